@@ -1,0 +1,4 @@
+from flowkit.registry import Registry
+
+DRIFTS = Registry("flowkit.drifts", "drift")
+register = DRIFTS.register

@@ -1,0 +1,263 @@
+"""Name -> component registries, extended by third-party plug-ins through entry points.
+
+A :class:`Registry` maps names to factories (usually classes). ``build(name, **options)``
+checks the options against the factory's signature before calling it, so a typo or a
+wrongly typed option fails with a message that names it instead of deep inside a solver.
+
+Plug-ins declare entry points in the group of a registry (``flowkit.couplers``,
+``flowkit.drifts``, ``flowkit.samplers``); the entry point's name is the registered name
+and its object the factory. They are loaded lazily, on the first look-up, and a plug-in
+that fails to import never breaks the registry: it is reported by a warning and by
+:meth:`Registry.broken`, and building it raises :class:`PluginError` chained to the
+original exception.
+
+Example:
+    >>> from flowkit.registry import Registry
+    >>> reg = Registry("example.group", "widget")
+    >>> @reg.register("double")
+    ... class Double:
+    ...     def __init__(self, factor: float = 2.0):
+    ...         self.factor = factor
+    >>> reg.build("double", factor=3).factor
+    3
+"""
+from __future__ import annotations
+
+import difflib
+import inspect
+import types
+import typing
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable, TypeVar
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+BUILTIN = "built-in"
+
+
+class PluginError(RuntimeError):
+    """A plug-in's entry point could not be loaded or registered."""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One registered name: its factory and where it came from."""
+
+    name: str
+    factory: Callable[..., Any]
+    source: str  # "built-in", or "<distribution> <version>" for a plug-in
+
+
+@dataclass(frozen=True)
+class BrokenPlugin:
+    """A plug-in entry point that failed; ``error`` is the original exception."""
+
+    name: str
+    source: str
+    error: BaseException
+
+
+class Registry:
+    """A registry of named factories for one kind of component.
+
+    Args:
+        group: entry-point group scanned for plug-ins (``None`` disables plug-ins).
+        kind: what the entries are ("coupler", "sampler", ...), used in messages.
+    """
+
+    def __init__(self, group: str | None, kind: str) -> None:
+        self.group = group
+        self.kind = kind
+        self._entries: dict[str, Entry] = {}
+        self._broken: dict[str, BrokenPlugin] = {}
+        self._plugins_loaded = group is None
+        self._loading_source: str | None = None
+
+    # -- registration -------------------------------------------------------------
+    def register(self, name: str, factory: F | None = None) -> Any:
+        """Register ``factory`` under ``name``; usable as ``@registry.register("name")``.
+
+        Raises:
+            ValueError: ``name`` is empty or already registered (names are never
+                silently replaced: two plug-ins claiming one name is a bug to surface).
+        """
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
+
+        def decorate(obj: F) -> F:
+            if not callable(obj):
+                raise TypeError(f"{self.kind} {name!r}: factory must be callable, got {obj!r}")
+            if name in self._entries:
+                previous = self._entries[name]
+                if previous.factory is obj:
+                    return obj  # re-import of the same module: harmless
+                raise ValueError(
+                    f"{self.kind} {name!r} is already registered (from {previous.source}); "
+                    "choose another name"
+                )
+            self._entries[name] = Entry(name, obj, self._loading_source or BUILTIN)
+            return obj
+
+        return decorate if factory is None else decorate(factory)
+
+    # -- plug-ins ---------------------------------------------------------------
+    def _load_plugins(self) -> None:
+        if self._plugins_loaded:
+            return
+        self._plugins_loaded = True  # set first: a plug-in may look names up while loading
+        import entrypoints
+
+        try:
+            eps = entrypoints.get_group_all(self.group)
+        except Exception as exc:  # a malformed metadata file must not break built-ins
+            warnings.warn(f"flowkit: could not scan entry points {self.group!r}: {exc}", stacklevel=3)
+            return
+        for ep in eps:
+            distro = getattr(ep, "distro", None)
+            source = f"{distro.name} {distro.version}" if distro is not None else "unknown distribution"
+            if ep.name in self._entries:
+                continue  # the plug-in module registered itself when imported by another entry
+            self._loading_source = source
+            try:
+                obj = ep.load()
+                if ep.name not in self._entries:
+                    self.register(ep.name, obj)
+            except Exception as exc:
+                self._broken[ep.name] = BrokenPlugin(ep.name, source, exc)
+                warnings.warn(
+                    f"flowkit: {self.kind} plug-in {ep.name!r} from {source} failed to load: "
+                    f"{type(exc).__name__}: {exc}",
+                    stacklevel=3,
+                )
+            finally:
+                self._loading_source = None
+
+    # -- look-up ----------------------------------------------------------------
+    def names(self) -> list[str]:
+        """Sorted names that can be built (broken plug-ins excluded; see :meth:`broken`)."""
+        self._load_plugins()
+        return sorted(self._entries)
+
+    def entries(self) -> list[Entry]:
+        self._load_plugins()
+        return [self._entries[n] for n in sorted(self._entries)]
+
+    def broken(self) -> list[BrokenPlugin]:
+        """Plug-ins that failed to load, with their errors."""
+        self._load_plugins()
+        return [self._broken[n] for n in sorted(self._broken)]
+
+    def __contains__(self, name: object) -> bool:
+        self._load_plugins()
+        return name in self._entries
+
+    def get(self, name: str) -> Callable[..., Any]:
+        """The factory registered as ``name``.
+
+        Raises:
+            PluginError: ``name`` is a plug-in that failed to load (original error chained).
+            KeyError: unknown name; the message lists the names and the closest match.
+        """
+        self._load_plugins()
+        if name in self._entries:
+            return self._entries[name].factory
+        if name in self._broken:
+            bad = self._broken[name]
+            raise PluginError(
+                f"{self.kind} {name!r} from {bad.source} failed to load: "
+                f"{type(bad.error).__name__}: {bad.error}"
+            ) from bad.error
+        available = sorted(self._entries)
+        close = difflib.get_close_matches(str(name), available, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"unknown {self.kind} {name!r}{hint} available: {', '.join(available) or '(none)'}")
+
+    def build(self, name: str, **options: Any) -> Any:
+        """Build ``name`` with ``options`` after checking them against its signature.
+
+        Raises:
+            KeyError: unknown name.
+            TypeError: an unknown option, or an option whose type contradicts the
+                factory's annotation (named in the message).
+        """
+        factory = self.get(name)
+        check_options(factory, options, f"{self.kind} {name!r}")
+        return factory(**options)
+
+
+# -- option checking ------------------------------------------------------------------
+def _signature_target(factory: Callable[..., Any]) -> Callable[..., Any]:
+    return factory.__init__ if inspect.isclass(factory) else factory  # type: ignore[misc]
+
+
+def check_options(factory: Callable[..., Any], options: dict[str, Any], what: str) -> None:
+    """Raise ``TypeError`` naming the first option that ``factory`` does not accept."""
+    target = _signature_target(factory)
+    try:
+        sig = inspect.signature(target)
+    except (TypeError, ValueError):
+        return  # builtins without a signature: let the call itself complain
+    params = {k: p for k, p in sig.parameters.items() if k != "self"}
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    keywordable = {
+        k: p for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    }
+    for key in options:
+        if key not in keywordable and not takes_any:
+            valid = ", ".join(sorted(keywordable)) or "(none)"
+            close = difflib.get_close_matches(key, list(keywordable), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise TypeError(f"{what} got an unknown option {key!r}{hint}; valid options: {valid}")
+    try:
+        hints = typing.get_type_hints(target)
+    except Exception:
+        hints = {}
+    for key, value in options.items():
+        if key in hints and not _matches(value, hints[key]):
+            raise TypeError(
+                f"{what}: option {key!r} must be {_describe(hints[key])}, got {type(value).__name__} {value!r}"
+            )
+    missing = [
+        k for k, p in keywordable.items() if p.default is p.empty and k not in options
+    ]
+    if missing:
+        raise TypeError(f"{what} needs option(s) {', '.join(repr(m) for m in missing)}")
+
+
+_SIMPLE = (bool, int, float, str)
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    """True unless ``hint`` is a simple type (or union of them) that ``value`` violates."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if origin is typing.Literal:
+        return value in typing.get_args(hint)
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin in (tuple, list) and isinstance(value, (tuple, list)):
+        return True
+    if hint in (tuple, list, dict):
+        return isinstance(value, hint)
+    return True  # complex annotations (tensors, callables, protocols) are checked by the factory
+
+
+def _describe(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return "None"
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(hint))
+    return getattr(hint, "__name__", str(hint))

@@ -1,0 +1,22 @@
+"""Samplers: integrate from noise (t = 1) to data (t = 0) with one contract for all.
+
+::
+
+    sampler = flowkit.samplers.build("euler", steps=10)
+    x0 = sampler.sample(model, torch.randn(16, 2))
+    sampler.nfe   # model evaluations used
+
+Built-in: ``euler``, ``adaptive`` (torchdiffeq), ``divsde`` (DSDFM Algorithm 1),
+``vp_sde`` and ``ve_sde`` (reverse-SDE Euler-Maruyama or probability-flow ODE for score
+models).
+"""
+from flowkit.samplers._registry import SAMPLERS, register
+from flowkit.samplers.base import CountingModel, Sampler
+
+names = SAMPLERS.names
+build = SAMPLERS.build
+get = SAMPLERS.get
+
+from flowkit.samplers import euler, adaptive, divsde, reverse_sde  # noqa: E402,F401  (registers built-ins)
+
+__all__ = ["CountingModel", "SAMPLERS", "Sampler", "build", "get", "names", "register"]

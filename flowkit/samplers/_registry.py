@@ -1,0 +1,4 @@
+from flowkit.registry import Registry
+
+SAMPLERS = Registry("flowkit.samplers", "sampler")
+register = SAMPLERS.register

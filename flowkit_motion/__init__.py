@@ -1,0 +1,7 @@
+"""flowkit_motion: human-motion synthesis on flowkit (DSDFM and its baselines).
+
+Sub-packages: ``data`` (BVH, skeletons, datasets), ``models`` (motion VQ-VAE),
+``eval`` (action-recognition evaluators and motion metrics), ``render`` (stick figures),
+``cli`` (the ``flowkit-motion`` command), ``configs`` (one TOML per method).
+"""
+__version__ = "0.1.0"
