@@ -116,13 +116,13 @@ class Registry:
         for ep in eps:
             distro = getattr(ep, "distro", None)
             source = f"{distro.name} {distro.version}" if distro is not None else "unknown distribution"
-            if ep.name in self._entries:
-                continue  # the plug-in module registered itself when imported by another entry
             self._loading_source = source
             try:
                 obj = ep.load()
-                if ep.name not in self._entries:
-                    self.register(ep.name, obj)
+                # register() accepts the very object already registered (a module that
+                # registered itself on import) and refuses a different one: a plug-in
+                # claiming a built-in's name is reported as broken, never silently dropped.
+                self.register(ep.name, obj)
             except Exception as exc:
                 self._broken[ep.name] = BrokenPlugin(ep.name, source, exc)
                 warnings.warn(

@@ -1,0 +1,97 @@
+"""``exact_ot``: exact squared-Euclidean assignment (uniform marginals, equal sizes).
+
+With N points on each side and weights 1/N the optimal transport plan is a permutation
+(Birkhoff), so the OT problem is a linear assignment problem, solved exactly by scipy's
+Jonker-Volgenant-style ``linear_sum_assignment``.
+
+Cost matrix. ``sum_i ||a_i - b_p(i)||^2`` differs from ``-2 sum_i a_i . b_p(i)`` only by
+terms that do not depend on the permutation, so the solver gets ``-a' b'^T`` -- one
+matmul -- where ``a' = a - mean(a)`` and ``b' = b - mean(b)``. Centring changes the
+matrix only by row and column constants (same optimal permutation) but removes the
+large common offset that would otherwise swamp float32 dot products: with data at
+mean 1e3 a float32 ``a @ b.T`` loses every significant digit of the part that decides
+the assignment (tests/core/test_couplers.py measures both).
+"""
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+from flowkit.couplers._registry import register
+from flowkit.couplers.base import Coupler
+
+Precision = Literal["auto", "float32", "float64"]
+_PRECISIONS = ("auto", "float32", "float64")
+
+
+def check_precision(precision: str) -> str:
+    if precision not in _PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(_PRECISIONS)}, got {precision!r}")
+    return precision
+
+
+def compute_dtype(x: torch.Tensor, precision: str) -> torch.dtype:
+    """The dtype the cost matmul runs in: float64 for float64 input or when asked, else float32."""
+    if precision == "float64" or (precision == "auto" and x.dtype == torch.float64):
+        return torch.float64
+    return torch.float32
+
+
+def centered_inner(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> torch.Tensor:
+    """``(a - mean a) @ (b - mean b)^T`` on the input device in the chosen precision.
+
+    Maximising ``sum_i G[i, p(i)]`` over permutations ``p`` with this ``G`` is the same
+    problem as minimising the squared-Euclidean pairing cost.
+    """
+    dtype = compute_dtype(a, precision)
+    a = a.to(dtype)
+    b = b.to(dtype)
+    return (a - a.mean(0)) @ (b - b.mean(0)).T
+
+
+def pairing_cost(a: torch.Tensor, b: torch.Tensor, perm: torch.Tensor) -> float:
+    """``sum_i ||a_i - b_perm[i]||^2`` of (N, D) matrices, in float64, without cancellation."""
+    diff = a.to(torch.float64) - b.to(torch.float64)[perm.to(a.device)]
+    return float((diff * diff).sum())
+
+
+def solve_assignment(gain: torch.Tensor) -> torch.Tensor:
+    """Permutation maximising ``sum_i gain[i, p(i)]`` (exact; scipy, float64 on the CPU)."""
+    # minimise the negated gain: scipy's maximize=True makes its own negated copy, and
+    # the float64 copy made here is needed anyway (measured 39 vs 44 ms at N = 1024).
+    # (The full distance matrix is 3x slower to solve than the centred gain: 135 ms.)
+    g = gain.detach().to(device="cpu", dtype=torch.float64).neg().numpy()
+    rows, cols = linear_sum_assignment(g)
+    # rows come back as 0..N-1 in order for a square matrix; scatter anyway to not rely on it
+    perm = np.empty(g.shape[0], dtype=np.int64)
+    perm[rows] = cols
+    return torch.from_numpy(perm)
+
+
+@register("exact_ot")
+class ExactOT(Coupler):
+    """Exact minibatch OT: the permutation minimising ``sum_i ||z0_i - z1_p(i)||^2``.
+
+    Args:
+        precision: dtype of the cost matmul. ``"auto"`` (default) uses float64 for
+            float64 input and float32 otherwise (on centred data, so the relative
+            error of the cost stays at float32 epsilon; the assignment solver always
+            runs in float64). ``"float64"`` forces float64 (about 1.7x slower matmul
+            at D = 7680 on CPU), ``"float32"`` forces float32.
+
+    Example:
+        >>> import torch, flowkit
+        >>> c = flowkit.couplers.build("exact_ot")
+        >>> z0 = torch.tensor([[0.0], [10.0]]); z1 = torch.tensor([[9.0], [1.0]])
+        >>> c.pair(z0, z1)[1].flatten().tolist()
+        [1.0, 9.0]
+    """
+
+    def __init__(self, precision: Precision = "auto") -> None:
+        self.precision = check_precision(precision)
+
+    def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        return solve_assignment(centered_inner(z0, z1, self.precision))

@@ -17,6 +17,6 @@ names = SAMPLERS.names
 build = SAMPLERS.build
 get = SAMPLERS.get
 
-from flowkit.samplers import euler, adaptive, divsde, reverse_sde  # noqa: E402,F401  (registers built-ins)
+from flowkit.samplers import euler, adaptive, divsde, drift_sde, reverse_sde  # noqa: E402,F401  (registers built-ins)
 
 __all__ = ["CountingModel", "SAMPLERS", "Sampler", "build", "get", "names", "register"]

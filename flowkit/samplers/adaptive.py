@@ -1,0 +1,88 @@
+"""Adaptive (or any torchdiffeq) ODE integration of dz/dt = v(z, t) from t = 1 to t = 0.
+
+Wraps ``torchdiffeq.odeint``; the NFE reported is the number of model calls the solver
+made (including its initial step-size probes).
+
+Example:
+    >>> import torch, flowkit
+    >>> sampler = flowkit.samplers.build("adaptive", rtol=1e-6, atol=1e-6)
+    >>> v = lambda z, t, cond=None: z                  # dz/dt = z  ->  z(0) = z(1) / e
+    >>> out = sampler.sample(v, torch.ones(1, 1))
+    >>> round(float(out), 4), sampler.nfe > 0
+    (0.3679, True)
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+
+from flowkit.checks import check_positive, check_positive_int
+from flowkit.samplers._registry import register
+from flowkit.samplers.base import CountingModel, Sampler
+
+
+def _solvers() -> list[str]:
+    from torchdiffeq._impl.odeint import SOLVERS  # the solver table odeint itself consults
+
+    return sorted(SOLVERS)
+
+
+@register("adaptive")
+class AdaptiveSampler(Sampler):
+    """torchdiffeq ODE sampler.
+
+    Args:
+        method: any torchdiffeq method ("dopri5", "dopri8", "bosh3", "rk4", "euler", ...).
+        rtol: relative tolerance.
+        atol: absolute tolerance.
+        step_size: step size for fixed-grid methods (passed as ``options["step_size"]``).
+        record_steps: with ``record=True``, the solution is returned at
+            ``record_steps + 1`` equally spaced times from 1 to 0.
+        options: further torchdiffeq ``options`` (e.g. ``{"max_num_steps": 10000}``).
+    """
+
+    def __init__(
+        self,
+        method: str = "dopri5",
+        rtol: float = 1e-5,
+        atol: float = 1e-5,
+        step_size: Optional[float] = None,
+        record_steps: int = 10,
+        options: Optional[dict] = None,
+    ) -> None:
+        solvers = _solvers()
+        if method not in solvers:
+            raise ValueError(f"method must be one of {', '.join(solvers)}; got {method!r}")
+        self.method = method
+        self.rtol = check_positive(rtol, "rtol")
+        self.atol = check_positive(atol, "atol")
+        self.step_size = None if step_size is None else check_positive(step_size, "step_size")
+        self.record_steps = check_positive_int(record_steps, "record_steps")
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict of torchdiffeq options, got {type(options).__name__}")
+        self.options = dict(options or {})
+        if self.step_size is not None:
+            self.options["step_size"] = self.step_size
+
+    def _run(
+        self,
+        model: CountingModel,
+        z1: torch.Tensor,
+        generator: Optional[torch.Generator],
+        record: bool,
+    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+        from torchdiffeq import odeint
+
+        n = self.record_steps if record else 1
+        times = torch.linspace(1.0, 0.0, n + 1, dtype=z1.dtype, device=z1.device)
+
+        def func(t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+            return model(z, t)
+
+        sol = odeint(
+            func, z1, times, rtol=self.rtol, atol=self.atol, method=self.method, options=self.options or None
+        )
+        if not record:
+            return sol[-1], None, None
+        return sol[-1], list(sol.unbind(0)), times.tolist()

@@ -1,0 +1,4 @@
+from flowkit.registry import Registry
+
+OBJECTIVES = Registry("flowkit.objectives", "objective")
+register = OBJECTIVES.register

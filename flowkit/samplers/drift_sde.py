@@ -1,0 +1,83 @@
+"""``drift_sde``: a stochastic sampler driven by the learned drift that keeps diversity.
+
+flowkit's extension, not the DSDFM paper's (the paper's sampler is ``divsde``). On the
+path z_t = (1-t) z0 + t z1 with z1 ~ N(0, I), a velocity model v(z, t) ~ E[z1 - z0 | z_t]
+gives at every step the two posterior-mean estimates
+
+    z0_hat  = z_t - t v(z_t, t)          (re-estimated at every step, unlike divsde)
+    eps_hat = z_t + (1-t) v(z_t, t)      (= E[z1 | z_t])
+
+and the score of the path marginal, grad log p_t(z) = -eps_hat / t. For any g(t) the SDE
+integrated from t = 1 down to 0
+
+    dz = [v - g^2/2 * grad log p_t] dt + g dw_bar
+
+has the same marginals p_t as the ODE dz = v dt (Fokker-Planck: the extra diffusion
+g^2/2 Lap p cancels against the score drift). We take g(t)^2 = 2 eta^2 t, which removes
+the 1/t of the score, so one Euler-Maruyama step from t to t - h is
+
+    z_{t-h} = z_t - h v - h eta^2 eps_hat + eta sqrt(2 t h) xi
+            = z_t + h z0_hat - h (1 + eta^2) eps_hat + eta sqrt(2 t h) xi,   xi ~ N(0, I).
+
+The extra drift pushes the state away from its noise estimate while fresh noise is added
+in proportion, so samples drawn from one z1 with different noise spread out (the larger
+eta, the less the output depends on z1) instead of collapsing onto one z0_hat, while the
+marginal at t = 0 stays the model's data distribution. eta = 0 is exactly the Euler sampler. The last
+step (from t = 1/steps to 0) uses g = 0 on that interval (a valid choice of g(t): the
+marginals are unchanged), so the output carries no unresolved step noise. NFE = steps.
+
+Example:
+    >>> import torch, flowkit
+    >>> sampler = flowkit.samplers.build("drift_sde", steps=50, eta=1.0)
+    >>> v = lambda z, t, cond=None: z - 2.0
+    >>> sampler.sample(v, torch.randn(8, 2), generator=torch.Generator().manual_seed(0)).shape
+    torch.Size([8, 2])
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import torch
+
+from flowkit.checks import check_nonnegative, check_positive_int
+from flowkit.samplers._registry import register
+from flowkit.samplers.base import CountingModel, Sampler, randn_like
+from flowkit.samplers.euler import time_grid
+
+
+@register("drift_sde")
+class DriftSDESampler(Sampler):
+    """Marginal-preserving SDE sampler for a velocity model (see module docstring).
+
+    Args:
+        steps: Euler-Maruyama steps from t = 1 to 0 (= model evaluations).
+        eta: noise level, g(t)^2 = 2 eta^2 t (0 = Euler ODE sampler).
+    """
+
+    def __init__(self, steps: int = 100, eta: float = 1.0) -> None:
+        self.steps = check_positive_int(steps, "steps")
+        self.eta = check_nonnegative(eta, "eta")
+
+    def _run(
+        self,
+        model: CountingModel,
+        z1: torch.Tensor,
+        generator: Optional[torch.Generator],
+        record: bool,
+    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+        grid = time_grid(self.steps)
+        z = z1
+        states = [z1] if record else None
+        last = len(grid) - 2
+        for i, (t, t_next) in enumerate(zip(grid[:-1], grid[1:])):
+            h = t - t_next
+            v = model(z, t)
+            if self.eta == 0.0 or i == last:
+                z = z - h * v
+            else:
+                eps_hat = z + (1.0 - t) * v
+                z = z - h * v - (h * self.eta**2) * eps_hat + self.eta * math.sqrt(2.0 * t * h) * randn_like(z, generator)
+            if states is not None:
+                states.append(z)
+        return z, states, (grid if record else None)

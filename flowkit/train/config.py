@@ -1,0 +1,334 @@
+"""TrainConfig: every knob of a training run, validated, and saved next to the run.
+
+A config round-trips through JSON and TOML files (``save`` / ``load``), so the copy that
+the trainer writes into the run folder re-runs the same training. ``None`` means "off" or
+"not set" for every optional field; TOML has no null, so ``None`` fields are simply left
+out of a TOML file and come back as their default (which is ``None`` for all of them).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
+
+from flowkit.checks import check_nonnegative, check_positive, check_positive_int
+
+# Fields that may change between a run and its resumption without changing the math of
+# the remaining steps (how long to train, how often to save or log, where to run).
+RESUMABLE_CHANGES = frozenset(
+    {
+        "max_steps",
+        "epochs",
+        "checkpoint_every",
+        "keep_last",
+        "log_every",
+        "progress",
+        "device",
+        "prefetch_coupling",
+        "coupling_workers",
+        "tensorboard",
+    }
+)
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run.
+
+    Length: ``max_steps`` optimizer steps and/or ``epochs`` passes over the data (training
+    stops at whichever comes first; at least one must be set).
+
+    Attributes:
+        max_steps: number of optimizer steps, or None.
+        epochs: number of passes over the data, or None.
+        batch_size: GLOBAL batch size (split evenly over ranks under DDP).
+        drop_last: drop the incomplete last batch of an epoch (keeps every batch the
+            same size, which OT couplings and DDP prefer).
+        shuffle: reshuffle the data each epoch (seeded by ``seed`` and the epoch).
+        optimizer: "adam", "adamw" or "sgd" (ignored when an optimizer is passed in).
+        lr: peak learning rate.
+        weight_decay: weight decay of the optimizer.
+        betas: Adam betas (b1, b2).
+        momentum: SGD momentum.
+        grad_clip: clip the global gradient norm to this value; None = no clipping.
+        ema_decay: decay of the exponential moving average of the weights (0 = the EMA
+            is a copy of the weights).
+        ema_warmup: use min(ema_decay, (1 + step) / (10 + step)) so early EMA weights
+            are not dominated by the random initialisation.
+        lr_schedule: "constant", "cosine" (to ``lr_min`` at the last step) or "step"
+            (multiply by ``lr_gamma`` every ``lr_step_epochs`` epochs; the DSDFM paper's
+            "x0.98 every 10 epochs" is the default of those two).
+        lr_gamma: factor of the "step" schedule.
+        lr_step_epochs: period in epochs of the "step" schedule.
+        lr_min: final learning rate of the "cosine" schedule.
+        warmup_steps: linear warm-up from 0 to ``lr`` over this many steps.
+        mixed_precision: "no", "bf16" or "fp16" autocast; applied on CUDA only (CPU runs
+            stay in float32 so that CPU results are bitwise reproducible).
+        seed: seed of everything the trainer draws (data order, noise, objective).
+        device: "cpu", "cuda" or "auto" (cuda when available).
+        checkpoint_every: save a checkpoint every this many steps (and always at the
+            end); None = only at the end.
+        keep_last: how many recent checkpoints to keep (the best one is kept as well).
+        best_metric: metric that picks the best checkpoint (a logged training metric
+            such as "loss", or one returned by the trainer's ``evaluate`` callback);
+            None = no best checkpoint.
+        best_mode: "min" or "max" for ``best_metric``.
+        log_every: write a metrics line every this many steps.
+        progress: show a tqdm bar; None = only when stderr is a terminal.
+        tensorboard: also log to TensorBoard when the package is installed.
+        prefetch_coupling: build (and couple) the next batch while the current step runs.
+        coupling_workers: worker processes that build batches when prefetching (0 = one
+            background thread; scipy's assignment solver holds the GIL, so a process is
+            what takes exact OT off the critical path).
+
+    Example:
+        >>> cfg = TrainConfig(max_steps=100, batch_size=64, lr=1e-3)
+        >>> TrainConfig.from_dict(cfg.to_dict()) == cfg
+        True
+    """
+
+    max_steps: Optional[int] = None
+    epochs: Optional[int] = None
+    batch_size: int = 128
+    drop_last: bool = True
+    shuffle: bool = True
+    optimizer: Literal["adam", "adamw", "sgd"] = "adam"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    betas: tuple[float, float] = (0.9, 0.999)
+    momentum: float = 0.0
+    grad_clip: Optional[float] = None
+    ema_decay: float = 0.999
+    ema_warmup: bool = True
+    lr_schedule: Literal["constant", "cosine", "step"] = "constant"
+    lr_gamma: float = 0.98
+    lr_step_epochs: int = 10
+    lr_min: float = 0.0
+    warmup_steps: int = 0
+    mixed_precision: Literal["no", "bf16", "fp16"] = "no"
+    seed: int = 0
+    device: Literal["cpu", "cuda", "auto"] = "auto"
+    checkpoint_every: Optional[int] = None
+    keep_last: int = 3
+    best_metric: Optional[str] = None
+    best_mode: Literal["min", "max"] = "min"
+    log_every: int = 10
+    progress: Optional[bool] = None
+    tensorboard: bool = True
+    prefetch_coupling: bool = True
+    coupling_workers: int = 1
+
+    def __post_init__(self) -> None:
+        hints = get_type_hints(type(self))
+        for f in fields(self):
+            _check_type(getattr(self, f.name), hints[f.name], f.name)
+        self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
+        if self.max_steps is not None:
+            check_positive_int(self.max_steps, "max_steps")
+        if self.epochs is not None:
+            check_positive_int(self.epochs, "epochs")
+        check_positive_int(self.batch_size, "batch_size")
+        check_positive(self.lr, "lr")
+        check_nonnegative(self.weight_decay, "weight_decay")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas!r}")
+        check_nonnegative(self.momentum, "momentum")
+        if self.grad_clip is not None:
+            check_positive(self.grad_clip, "grad_clip")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must lie in [0, 1), got {self.ema_decay!r}")
+        check_positive(self.lr_gamma, "lr_gamma")
+        check_positive_int(self.lr_step_epochs, "lr_step_epochs")
+        check_nonnegative(self.lr_min, "lr_min")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps!r}")
+        if self.checkpoint_every is not None:
+            check_positive_int(self.checkpoint_every, "checkpoint_every")
+        check_positive_int(self.keep_last, "keep_last")
+        if self.best_metric is not None and not self.best_metric:
+            raise ValueError("best_metric must be a metric name or None, got an empty string")
+        check_positive_int(self.log_every, "log_every")
+        if self.coupling_workers < 0:
+            raise ValueError(f"coupling_workers must be >= 0, got {self.coupling_workers!r}")
+
+    def total_steps(self, steps_per_epoch: Optional[int]) -> int:
+        """The step count the run stops at, given the number of batches per epoch.
+
+        Raises:
+            ValueError: neither ``max_steps`` nor ``epochs`` is set, or only ``epochs``
+                is set and the data has no length.
+        """
+        if self.max_steps is None and self.epochs is None:
+            raise ValueError("TrainConfig: set max_steps or epochs (both are None)")
+        candidates = []
+        if self.max_steps is not None:
+            candidates.append(self.max_steps)
+        if self.epochs is not None:
+            if steps_per_epoch is None:
+                if self.max_steps is None:
+                    raise ValueError("TrainConfig: epochs needs data with a length; set max_steps for an iterable")
+            else:
+                candidates.append(self.epochs * steps_per_epoch)
+        return min(candidates)
+
+    # -- (de)serialisation ------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-compatible dict (tuples become lists)."""
+        out = dataclasses.asdict(self)
+        out["betas"] = list(self.betas)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "config") -> "TrainConfig":
+        """Build from a dict; unknown keys are refused with a ValueError naming them.
+
+        Args:
+            data: field -> value.
+            source: what to name in error messages (a file path).
+        """
+        if not isinstance(data, dict):
+            raise TypeError(f"{source}: expected a table of settings, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown TrainConfig key(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+        values = dict(data)
+        if "betas" in values and isinstance(values["betas"], list):
+            values["betas"] = tuple(values["betas"])
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{source}: {exc}") from exc
+
+    def save(self, path: Union[str, os.PathLike]) -> Path:
+        """Write to ``path`` (".json" or ".toml") atomically; returns the path."""
+        path = Path(path)
+        if path.suffix == ".json":
+            text = json.dumps(self.to_dict(), indent=2) + "\n"
+        elif path.suffix == ".toml":
+            text = to_toml(self.to_dict())
+        else:
+            raise ValueError(f"config path {path}: use a .json or .toml suffix")
+        atomic_write_text(path, text)
+        return path
+
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike], section: Optional[str] = None) -> "TrainConfig":
+        """Read a ".json" or ".toml" file; ``section`` picks a sub-table (e.g. "train").
+
+        Raises:
+            ValueError: bad suffix, unparsable file or bad values (message names the file).
+        """
+        path = Path(path)
+        try:
+            if path.suffix == ".json":
+                data = json.loads(path.read_text())
+            elif path.suffix == ".toml":
+                data = tomllib.loads(path.read_text())
+            else:
+                raise ValueError(f"config path {path}: use a .json or .toml suffix")
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
+        if section is not None:
+            if section not in data:
+                raise ValueError(f"config file {path} has no [{section}] table")
+            data = data[section]
+        return cls.from_dict(data, source=str(path))
+
+
+def _check_type(value: Any, hint: Any, name: str) -> None:
+    origin = get_origin(hint)
+    if origin is Union:
+        args = get_args(hint)
+        if value is None and type(None) in args:
+            return
+        hint = next(a for a in args if a is not type(None))
+        origin = get_origin(hint)
+    if origin is Literal:
+        if value not in get_args(hint):
+            choices = ", ".join(repr(a) for a in get_args(hint))
+            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        return
+    if origin is tuple:
+        if not isinstance(value, (tuple, list)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+        ):
+            raise TypeError(f"{name} must be a pair of numbers, got {value!r}")
+        return
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif hint is str:
+        ok = isinstance(value, str)
+    else:
+        ok = True
+    if not ok:
+        raise TypeError(f"{name} must be {hint.__name__}, got {type(value).__name__} {value!r}")
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """Serialise a flat dict of scalars / lists of scalars as TOML (None keys omitted)."""
+    lines = []
+    for key, value in data.items():
+        if value is None:
+            continue
+        lines.append(f"{key} = {_toml_value(value, key)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any, key: str) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        if isinstance(value, float) and value != value or value in (float("inf"), float("-inf")):
+            raise ValueError(f"{key}: {value!r} cannot be written to TOML")
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v, key) for v in value) + "]"
+    raise TypeError(f"{key}: cannot write {type(value).__name__} to TOML")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temp file in the same folder, fsync and rename."""
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    fsync_dir(path.parent)
+
+
+def fsync_dir(folder: Path) -> None:
+    """fsync a directory so a rename inside it survives a power loss (POSIX only)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return  # e.g. Windows: directories cannot be opened
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on directories; the rename still happened
+    finally:
+        os.close(fd)

@@ -1,0 +1,682 @@
+"""The training engine: one loop for the VQ-VAE, the latent drift and every baseline.
+
+What it promises (each has a test in tests/train):
+- deterministic: batches, noise and objective draws are functions of (seed, step,
+  rank); a run killed at any moment and resumed ends with bitwise the same weights as
+  an uninterrupted run on CPU;
+- checkpoints are atomic, checksummed, loaded with ``weights_only=True``; a corrupt one
+  is reported and skipped for the previous one; one from another model or config is
+  refused naming the differences;
+- a NaN/inf loss stops the run naming the step, with the last good checkpoint intact;
+- SIGINT/SIGTERM finish the step, checkpoint, and print how to resume;
+- the same code runs under ``torchrun`` with DistributedDataParallel.
+"""
+from __future__ import annotations
+
+import math
+import os
+import random
+import shlex
+import signal
+import sys
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Union
+
+import numpy as np
+import torch
+
+from flowkit.train import distributed
+from flowkit.train.checkpoint import (
+    CheckpointError,
+    checkpoint_name,
+    compare_state_dicts,
+    latest_valid_checkpoint,
+    list_checkpoints,
+    model_signature,
+    save_checkpoint,
+)
+from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig, fsync_dir
+from flowkit.train.data import (
+    OBJECTIVE,
+    BatchSource,
+    Position,
+    derive_seed,
+    iterable_batches,
+    stream_batches,
+)
+from flowkit.train.ema import EMA
+from flowkit.train.rundir import RunLog, prepare, truncate_metrics
+from flowkit.train.schedule import lr_factor
+from flowkit.types import Batch, LossOutput
+
+Objective = Callable[[torch.nn.Module, Any, Optional[torch.Generator]], Union[LossOutput, torch.Tensor]]
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss (or gradient norm) became NaN or inf; the message names the step."""
+
+
+class CheckpointMismatchError(ValueError):
+    """A checkpoint belongs to another model or config; the message names the keys."""
+
+
+@dataclass
+class TrainResult:
+    """What :meth:`Trainer.fit` returns.
+
+    Attributes:
+        steps: completed optimizer steps.
+        epochs: completed passes over the data (fractional; None for iterables).
+        final_loss: mean loss of the last logging interval.
+        wall_seconds: wall time of this ``fit`` call.
+        last_checkpoint: the newest checkpoint written (or resumed from).
+        best_checkpoint: ``best.pt`` when ``best_metric`` is set.
+        run_dir: the run folder, or None.
+        interrupted: stopped by SIGINT/SIGTERM (resumable).
+        metrics: mean metrics of the last logging interval.
+    """
+
+    steps: int
+    epochs: Optional[float]
+    final_loss: float
+    wall_seconds: float
+    last_checkpoint: Optional[Path] = None
+    best_checkpoint: Optional[Path] = None
+    run_dir: Optional[Path] = None
+    interrupted: bool = False
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+class Trainer:
+    """Train ``model`` on ``objective`` over ``data``.
+
+    Args:
+        model: the network (an ``nn.Module``); moved to the configured device.
+        objective: ``objective(model, batch, generator) -> LossOutput`` (or a scalar
+            tensor); e.g. ``flowkit.objectives.build("derode")``.
+        data: a tensor, a tuple of tensors (e.g. ``(z0, labels)``), a TensorDataset or
+            a map-style Dataset (the trainer batches, shuffles and shards it itself,
+            resumably), or any iterable of ready batches (passed through; bitwise
+            resumption then needs an iterable that repeats its order).
+        config: the :class:`TrainConfig`.
+        coupler: e.g. ``flowkit.couplers.build("exact_ot")``. With one, each batch is
+            z0 or (z0, labels); the trainer draws z1 ~ N(0, I), couples (within labels)
+            and passes a :class:`flowkit.types.Batch`. Without one, batches go to the
+            objective as they are.
+        run_dir: folder for config, logs and checkpoints; None = nothing written (and
+            no resumption).
+        optimizer: an optimizer over ``model``'s parameters; default from the config.
+        scheduler: a torch LR scheduler stepped once per step; default: the config's
+            schedule applied to the optimizer's initial learning rates.
+        evaluate: optional ``evaluate(trainer) -> dict[str, float]`` called at every
+            checkpoint on rank 0 (its metrics can be the ``best_metric``).
+        resume_command: the command line printed after an interrupt (default: this
+            process's command line with ``--resume`` appended).
+
+    Example:
+        >>> import torch
+        >>> net = torch.nn.Linear(2, 2)
+        >>> x = torch.randn(64, 2)
+        >>> mse = lambda model, batch, g: ((model(batch) - batch) ** 2).mean()
+        >>> cfg = TrainConfig(max_steps=5, batch_size=16, device="cpu", progress=False)
+        >>> Trainer(net, mse, x, cfg).fit().steps
+        5
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        objective: Objective,
+        data: Any,
+        config: Optional[TrainConfig] = None,
+        coupler: Any = None,
+        run_dir: Union[str, os.PathLike, None] = None,
+        optimizer: Optional[torch.optim.Optimizer] = None,
+        scheduler: Any = None,
+        evaluate: Optional[Callable[["Trainer"], dict[str, float]]] = None,
+        resume_command: Optional[str] = None,
+    ) -> None:
+        if config is None:
+            config = TrainConfig()
+        if not isinstance(config, TrainConfig):
+            raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+        if not isinstance(model, torch.nn.Module):
+            raise TypeError(f"model must be a torch.nn.Module, got {type(model).__name__}")
+        if not callable(objective):
+            raise TypeError(f"objective must be callable(model, batch, generator), got {type(objective).__name__}")
+        self.config = config
+        self.objective = objective
+        self.coupler = coupler
+        self.evaluate = evaluate
+        self.resume_command = resume_command
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+
+        if config.device == "auto":
+            device_type = "cuda" if torch.cuda.is_available() else "cpu"
+        else:
+            device_type = config.device
+            if device_type == "cuda" and not torch.cuda.is_available():
+                raise ValueError("device 'cuda' was asked for but CUDA is not available; use 'cpu' or 'auto'")
+        self.rank, self.world_size, local_rank = distributed.setup(device_type)
+        self.device = torch.device(f"cuda:{local_rank}" if device_type == "cuda" else "cpu")
+        self.is_main = self.rank == 0
+
+        self.model = model.to(self.device)
+        self._ema = EMA(self.model, config.ema_decay, config.ema_warmup)
+        if self.world_size > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self._wrapped: torch.nn.Module = DistributedDataParallel(
+                self.model, device_ids=[local_rank] if device_type == "cuda" else None
+            )
+        else:
+            self._wrapped = self.model
+        self.optimizer = optimizer if optimizer is not None else self._build_optimizer()
+        self.scheduler = scheduler
+        self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
+
+        self._amp_dtype: Optional[torch.dtype] = None
+        if config.mixed_precision != "no":
+            if device_type == "cuda":
+                self._amp_dtype = torch.bfloat16 if config.mixed_precision == "bf16" else torch.float16
+            else:
+                warnings.warn("mixed_precision is applied on CUDA only; this CPU run stays in float32", stacklevel=2)
+        self._scaler = (
+            torch.amp.GradScaler("cuda") if self._amp_dtype is torch.float16 else None
+        )
+
+        # map-style data: the trainer owns order and sharding; else pass batches through
+        self._source: Optional[BatchSource] = None
+        self._iterable = None
+        try:
+            self._source = BatchSource(
+                data,
+                config.batch_size,
+                drop_last=config.drop_last,
+                shuffle=config.shuffle,
+                seed=config.seed,
+                rank=self.rank,
+                world_size=self.world_size,
+                coupler=coupler,
+            )
+        except TypeError:
+            if not hasattr(data, "__iter__"):
+                raise TypeError(
+                    f"data must be a tensor, tuple of tensors, Dataset or iterable of batches, got {type(data).__name__}"
+                ) from None
+            self._iterable = data
+        self.steps_per_epoch = self._source.steps_per_epoch if self._source is not None else None
+        self.total_steps = config.total_steps(self.steps_per_epoch)
+
+        self.step = 0
+        self.position = Position()
+        self._best: Optional[dict[str, Any]] = None
+        self._last_ckpt: Optional[Path] = None
+        self._stop_signal: Optional[int] = None
+        self._objective_gen = torch.Generator(device=self.device)
+
+    # -- public helpers -------------------------------------------------------------
+    @property
+    def ema_model(self) -> torch.nn.Module:
+        """The EMA weights in a copy of the model (eval mode): use it for sampling."""
+        return self._ema.model
+
+    @property
+    def checkpoint_dir(self) -> Optional[Path]:
+        return None if self.run_dir is None else self.run_dir / "checkpoints"
+
+    def _build_optimizer(self) -> torch.optim.Optimizer:
+        c = self.config
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        if not params:
+            raise ValueError("model has no trainable parameters")
+        if c.optimizer == "adam":
+            return torch.optim.Adam(params, lr=c.lr, betas=c.betas, weight_decay=c.weight_decay)
+        if c.optimizer == "adamw":
+            return torch.optim.AdamW(params, lr=c.lr, betas=c.betas, weight_decay=c.weight_decay)
+        return torch.optim.SGD(params, lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+
+    # -- the loop -------------------------------------------------------------------
+    def fit(self, resume: bool = False) -> TrainResult:
+        """Train to ``total_steps``; with ``resume`` continue from the newest valid checkpoint.
+
+        Returns:
+            A :class:`TrainResult` (``interrupted`` is True after SIGINT/SIGTERM).
+
+        Raises:
+            NonFiniteLossError: the loss became NaN/inf (message names the step).
+            CheckpointMismatchError: the checkpoint is from another model or config.
+            ValueError: ``run_dir`` holds checkpoints and ``resume`` is False.
+        """
+        t_start = time.perf_counter()
+        cfg = self.config
+        ckpt_dir = self.checkpoint_dir
+        resumed = False
+        if resume:
+            if ckpt_dir is None:
+                raise ValueError("resume=True needs a run_dir")
+            resumed = self._resume(ckpt_dir)
+        elif ckpt_dir is not None and list_checkpoints(ckpt_dir):
+            raise ValueError(
+                f"run_dir {self.run_dir} already holds checkpoints; pass resume=True to continue it "
+                "or choose another folder"
+            )
+        if not resumed:
+            self._seed_globals(cfg.seed if self.rank == 0 else derive_seed(cfg.seed, 4, self.rank))
+        log: Optional[RunLog] = None
+        if self.run_dir is not None and self.is_main:
+            prepare(self.run_dir, cfg, resumed)
+            _remove_stale_temps(self.run_dir / "checkpoints")
+            # lines logged after the checkpoint we restart from are logged again
+            truncate_metrics(self.run_dir / "metrics.jsonl", self.step)
+            log = RunLog(self.run_dir, cfg.tensorboard)
+
+        batches = self._batches()
+        bar = self._progress_bar()
+        handlers = self._install_signal_handlers()
+        interval: dict[str, list[float]] = {}
+        since_ckpt: dict[str, list[float]] = {}
+        last_metrics: dict[str, float] = {}
+        t_interval, steps_interval = time.perf_counter(), 0
+        interrupted = False
+        try:
+            while self.step < self.total_steps:
+                position, batch = next(batches)
+                loss_value, metrics, stop = self._train_step(batch)
+                self.position = self._next_position(position)
+                self.step += 1
+                steps_interval += 1
+                for k, v in metrics.items():
+                    interval.setdefault(k, []).append(v)
+                    since_ckpt.setdefault(k, []).append(v)
+                if self.step % cfg.log_every == 0 or self.step == self.total_steps or stop:
+                    now = time.perf_counter()
+                    last_metrics = {k: float(np.mean(v)) for k, v in interval.items()}
+                    record = {
+                        "step": self.step,
+                        "epoch": self._epochs_done(),
+                        "lr": self.optimizer.param_groups[0]["lr"],
+                        **last_metrics,
+                        "steps_per_s": steps_interval / max(now - t_interval, 1e-9),
+                        "wall_s": now - t_start,
+                    }
+                    if log is not None:
+                        log.write(record)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{last_metrics.get('loss', float('nan')):.4g}", lr=f"{record['lr']:.3g}")
+                    interval, t_interval, steps_interval = {}, now, 0
+                if bar is not None:
+                    bar.update(1)
+                if stop or self.step == self.total_steps or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0):
+                    self._checkpoint({k: float(np.mean(v)) for k, v in since_ckpt.items()})
+                    since_ckpt = {}
+                if stop:
+                    interrupted = True
+                    self._print_resume_hint()
+                    break
+        finally:
+            self._restore_signal_handlers(handlers)
+            _close(batches)
+            if bar is not None:
+                bar.close()
+            if log is not None:
+                log.close()
+        if self.world_size > 1:
+            torch.distributed.barrier()
+        if not last_metrics and interval:
+            last_metrics = {k: float(np.mean(v)) for k, v in interval.items()}
+        return TrainResult(
+            steps=self.step,
+            epochs=self._epochs_done(),
+            final_loss=last_metrics.get("loss", float("nan")),
+            wall_seconds=time.perf_counter() - t_start,
+            last_checkpoint=self._last_ckpt,
+            best_checkpoint=(ckpt_dir / "best.pt") if (ckpt_dir is not None and self._best is not None) else None,
+            run_dir=self.run_dir,
+            interrupted=interrupted,
+            metrics=last_metrics,
+        )
+
+    def _train_step(self, batch: Any) -> tuple[float, dict[str, float], bool]:
+        cfg = self.config
+        batch = _to_device(batch, self.device)
+        epoch = self.position.epoch
+        factor = None
+        if self.scheduler is None:
+            factor = lr_factor(cfg, self.step, epoch, self.total_steps)
+            for g, base in zip(self.optimizer.param_groups, self._base_lrs):
+                g["lr"] = base * factor
+        self._wrapped.train()
+        self._objective_gen.manual_seed(derive_seed(cfg.seed, OBJECTIVE, self.step, self.rank))
+        if self._amp_dtype is not None:
+            with torch.autocast(device_type="cuda", dtype=self._amp_dtype):
+                out = self.objective(self._wrapped, batch, self._objective_gen)
+        else:
+            out = self.objective(self._wrapped, batch, self._objective_gen)
+        loss, metrics = _split_output(out)
+        loss_value = float(loss.detach())
+        bad, stop = distributed.any_flags(
+            [not math.isfinite(loss_value), self._stop_signal is not None], self.world_size, self.device
+        )
+        if bad:
+            self._raise_nonfinite("loss", loss_value)
+        self.optimizer.zero_grad(set_to_none=True)
+        if self._scaler is not None:
+            self._scaler.scale(loss).backward()
+        else:
+            loss.backward()
+        if cfg.grad_clip is not None:
+            if self._scaler is not None:
+                self._scaler.unscale_(self.optimizer)
+            norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip))
+            metrics["grad_norm"] = norm
+            # with fp16 the scaler skips steps with inf gradients by design
+            if self._scaler is None and not math.isfinite(norm):
+                self._raise_nonfinite("gradient norm", norm)
+        if self._scaler is not None:
+            self._scaler.step(self.optimizer)
+            self._scaler.update()
+        else:
+            self.optimizer.step()
+        if self.scheduler is not None:
+            self.scheduler.step()
+        self._ema.update(self.model, self.step)
+        metrics["loss"] = loss_value
+        return loss_value, metrics, stop
+
+    def _raise_nonfinite(self, what: str, value: float) -> None:
+        last = self._last_ckpt if self._last_ckpt is not None else "none written yet"
+        raise NonFiniteLossError(
+            f"{what} is {value} at step {self.step + 1} (epoch {self.position.epoch}, after {self.step} "
+            f"completed steps); training stopped and nothing was saved for this step. Last good checkpoint: {last}"
+        )
+
+    # -- data -------------------------------------------------------------------------
+    def _batches(self):
+        cfg = self.config
+        if self._source is None:
+            return iterable_batches(self._iterable, self.position, self.coupler, cfg.seed, self.rank)
+        if not cfg.prefetch_coupling:
+            mode = "inline"
+        elif cfg.coupling_workers == 0:
+            mode = "thread"
+        else:
+            mode = "process"
+        spe = self._source.steps_per_epoch
+        start = Position(self.step // spe, self.step % spe)
+        stream = stream_batches(self._source, start, mode, cfg.coupling_workers, derive_seed(cfg.seed, 5, self.rank))
+        return _with_positions(stream, start, spe)
+
+    def _next_position(self, used: Position) -> Position:
+        if self.steps_per_epoch is not None and used.index + 1 == self.steps_per_epoch:
+            return Position(used.epoch + 1, 0)
+        return Position(used.epoch, used.index + 1)
+
+    def _epochs_done(self) -> Optional[float]:
+        if self.steps_per_epoch is None:
+            return None
+        return self.step / self.steps_per_epoch
+
+    # -- checkpoints ------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a bitwise resumption needs (tensors and plain values only)."""
+        import flowkit
+
+        np_state = np.random.get_state()
+        py_state = random.getstate()
+        return {
+            "step": self.step,
+            "epoch": self.position.epoch,
+            "position": {"epoch": self.position.epoch, "index": self.position.index},
+            "world_size": self.world_size,
+            "model": self.model.state_dict(),
+            "ema": self._ema.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict() if self.scheduler is not None else None,
+            "scaler": self._scaler.state_dict() if self._scaler is not None else None,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else [],
+                "numpy": {
+                    "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+                    "pos": int(np_state[2]),
+                    "has_gauss": int(np_state[3]),
+                    "cached_gaussian": float(np_state[4]),
+                },
+                "python": {
+                    "version": int(py_state[0]),
+                    "state": torch.tensor(list(py_state[1]), dtype=torch.int64),
+                    "gauss_next": py_state[2],
+                },
+            },
+            "generators": {"objective": self._objective_gen.get_state()},
+            "config": self.config.to_dict(),
+            "model_signature": model_signature(self.model.state_dict()),
+            "best": self._best,
+            "versions": {"flowkit": getattr(flowkit, "__version__", None), "torch": str(torch.__version__)},
+        }
+
+    def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
+        """Restore a :meth:`state_dict` after checking model keys/shapes and config.
+
+        Raises:
+            CheckpointMismatchError: naming mismatched model keys or config fields.
+        """
+        problems = compare_state_dicts(state["model_signature"], self.model.state_dict())
+        if problems:
+            raise CheckpointMismatchError(f"{source} is from another model: {problems}")
+        saved, now = state["config"], self.config.to_dict()
+        diff = [
+            f"{k} (checkpoint {saved.get(k)!r}, now {now.get(k)!r})"
+            for k in sorted(set(saved) | set(now))
+            if k not in RESUMABLE_CHANGES and saved.get(k) != now.get(k)
+        ]
+        if diff:
+            raise CheckpointMismatchError(
+                f"{source} was written with another config; mismatched keys: {', '.join(diff)}"
+            )
+        self.model.load_state_dict(state["model"])
+        self._ema.load_state_dict(state["ema"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.scheduler is not None and state.get("scheduler") is not None:
+            self.scheduler.load_state_dict(state["scheduler"])
+        if self._scaler is not None and state.get("scaler") is not None:
+            self._scaler.load_state_dict(state["scaler"])
+        self.step = int(state["step"])
+        self.position = Position(int(state["position"]["epoch"]), int(state["position"]["index"]))
+        self._best = state.get("best")
+        rng = state["rng"]
+        if self.rank == 0 and int(state.get("world_size", 1)) == self.world_size:
+            torch.set_rng_state(rng["torch"])
+            if self.device.type == "cuda" and rng["cuda"]:
+                torch.cuda.set_rng_state_all(rng["cuda"])
+            n = rng["numpy"]
+            np.random.set_state(
+                ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+            )
+            p = rng["python"]
+            random.setstate((p["version"], tuple(int(v) for v in p["state"].tolist()), p["gauss_next"]))
+            self._objective_gen.set_state(state["generators"]["objective"])
+        else:
+            # other ranks (and other world sizes) get fresh, still seeded, global streams
+            self._seed_globals(derive_seed(self.config.seed, 4, self.rank, self.step))
+
+    def _resume(self, ckpt_dir: Path) -> bool:
+        found = latest_valid_checkpoint(ckpt_dir, quarantine_bad=self.is_main)
+        if self.world_size > 1:
+            torch.distributed.barrier()  # rank 0 may have renamed corrupt files meanwhile
+        if found is None:
+            if self.is_main:
+                print(f"flowkit: no valid checkpoint in {ckpt_dir}; starting from step 0", file=sys.stderr)
+            return False
+        path, state = found
+        self.load_state_dict(state, source=f"checkpoint {path}")
+        self._last_ckpt = path
+        if self.is_main:
+            print(f"flowkit: resuming from {path} (step {self.step})", file=sys.stderr)
+        return True
+
+    def _checkpoint(self, metrics: dict[str, float]) -> None:
+        ckpt_dir = self.checkpoint_dir
+        if ckpt_dir is None:
+            return
+        if self.is_main:
+            cfg = self.config
+            if self.evaluate is not None:
+                metrics = {**metrics, **{k: float(v) for k, v in self.evaluate(self).items()}}
+            new_best = False
+            if cfg.best_metric is not None:
+                if cfg.best_metric not in metrics:
+                    raise ValueError(
+                        f"best_metric {cfg.best_metric!r} is not among the metrics {sorted(metrics)}"
+                    )
+                value = metrics[cfg.best_metric]
+                if math.isfinite(value) and (
+                    self._best is None
+                    or (value < self._best["value"] if cfg.best_mode == "min" else value > self._best["value"])
+                ):
+                    self._best = {"metric": cfg.best_metric, "value": value, "step": self.step}
+                    new_best = True
+            state = self.state_dict()
+            state["metrics"] = metrics
+            path = save_checkpoint(state, ckpt_dir / checkpoint_name(self.step))
+            self._last_ckpt = path
+            if new_best:
+                _link_atomic(path, ckpt_dir / "best.pt")
+            for _, old in list_checkpoints(ckpt_dir)[cfg.keep_last :]:
+                old.unlink()
+            fsync_dir(ckpt_dir)
+        else:
+            self._last_ckpt = ckpt_dir / checkpoint_name(self.step)
+
+    # -- global RNGs, progress, signals --------------------------------------------------
+    @staticmethod
+    def _seed_globals(seed: int) -> None:
+        torch.manual_seed(seed)
+        np.random.seed(seed % 2**32)
+        random.seed(seed)
+
+    def _progress_bar(self):
+        show = self.config.progress
+        if show is None:
+            show = sys.stderr.isatty()
+        if not show or not self.is_main:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.total_steps, initial=self.step, unit="step", dynamic_ncols=True)
+
+    def _install_signal_handlers(self) -> Optional[dict[int, Any]]:
+        if threading.current_thread() is not threading.main_thread():
+            return None  # signals can only be handled in the main thread
+        self._stop_signal = None
+
+        def handler(signum: int, frame: Any) -> None:
+            if self._stop_signal is not None:  # second signal: stop now
+                signal.signal(signum, signal.SIG_DFL)
+                raise KeyboardInterrupt
+            self._stop_signal = signum
+            if self.is_main:
+                print(
+                    f"flowkit: {signal.Signals(signum).name} received; finishing step {self.step + 1}, "
+                    "then checkpointing (send it again to stop at once)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
+        return old
+
+    @staticmethod
+    def _restore_signal_handlers(old: Optional[dict[int, Any]]) -> None:
+        if old:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+
+    def _print_resume_hint(self) -> None:
+        if not self.is_main:
+            return
+        if self.resume_command is not None:
+            cmd = self.resume_command
+        else:
+            argv = list(sys.argv)
+            if argv and argv[0] not in ("", "-c"):
+                cmd = shlex.join([sys.executable, *argv] + ([] if "--resume" in argv else ["--resume"]))
+            else:
+                cmd = f"Trainer(..., run_dir={str(self.run_dir)!r}).fit(resume=True)"
+        where = self._last_ckpt if self._last_ckpt is not None else "(no run_dir: nothing saved)"
+        print(
+            f"flowkit: stopped at step {self.step} of {self.total_steps}; checkpoint {where}\n"
+            f"flowkit: resume with: {cmd}",
+            flush=True,
+        )
+
+
+# -- small helpers ----------------------------------------------------------------------
+def _split_output(out: Any) -> tuple[torch.Tensor, dict[str, float]]:
+    if isinstance(out, LossOutput):
+        loss, metrics = out.loss, {k: float(v) for k, v in out.metrics.items()}
+    elif isinstance(out, torch.Tensor):
+        loss, metrics = out, {}
+    else:
+        raise TypeError(f"objective must return a LossOutput or a scalar tensor, got {type(out).__name__}")
+    if not isinstance(loss, torch.Tensor) or loss.numel() != 1:
+        raise ValueError(f"objective loss must be a scalar tensor, got shape {tuple(getattr(loss, 'shape', ()))}")
+    return loss.reshape(()), metrics
+
+
+def _to_device(obj: Any, device: torch.device) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device, non_blocking=True)
+    if isinstance(obj, Batch):
+        return obj.to(device)
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_device(v, device) for v in obj)
+    if isinstance(obj, dict):
+        return {k: _to_device(v, device) for k, v in obj.items()}
+    return obj
+
+
+def _with_positions(stream: Any, start: Position, spe: int):
+    epoch, index = start.epoch, start.index
+    try:
+        for batch in stream:
+            yield Position(epoch, index), batch
+            index += 1
+            if index == spe:
+                epoch, index = epoch + 1, 0
+    finally:
+        _close(stream)
+
+
+def _close(it: Any) -> None:
+    for name in ("close", "_shutdown_workers"):
+        fn = getattr(it, name, None)
+        if fn is not None:
+            fn()
+
+
+def _link_atomic(src: Path, dst: Path) -> None:
+    """Point ``dst`` at ``src``'s content: a hard link (no copy) renamed into place."""
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    if tmp.exists():
+        tmp.unlink()
+    try:
+        os.link(src, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+
+
+def _remove_stale_temps(folder: Path) -> None:
+    """Delete temp files a killed save left behind (never a finished checkpoint)."""
+    for p in folder.glob(".*.tmp"):
+        p.unlink()

@@ -1,0 +1,44 @@
+"""``flowkit-motion render FILE --out OUT.gif``: stick figures of a sample file (or a BVH)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("render", help="render a sample .npz (or a .bvh) to GIF / MP4 / filmstrip PNG")
+    p.add_argument("file", metavar="FILE", help="sample .npz (see docs/motion-data.md) or .bvh")
+    p.add_argument("--out", required=True, help="output .gif, .mp4 (needs ffmpeg) or .png (filmstrip)")
+    p.add_argument("--max", type=int, default=16, help="render at most this many samples (default 16)")
+    p.add_argument("--cols", type=int, default=None, help="grid columns (default: square grid)")
+    p.add_argument("--fps", type=float, default=None, help="playback rate (default: the file's)")
+    p.add_argument("--frames", type=int, default=6, help="poses per row of a filmstrip")
+    p.set_defaults(func=run)
+
+
+def load_for_render(file: Path):
+    """(list of motions, skeleton, titles, fps) from a sample file or BVH."""
+    from flowkit_motion.data import load_samples, read_bvh
+
+    if file.suffix.lower() == ".bvh":
+        m = read_bvh(file)
+        return [m.positions], m.skeleton(), [file.stem], m.fps
+    s = load_samples(file)
+    titles = [s.label_name(i) or f"#{i}" for i in range(len(s))]
+    return list(s.positions), s.skeleton, titles, s.fps
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.render import render_animation, render_filmstrip
+
+    if args.max < 1:
+        raise ValueError(f"--max: expected >= 1, got {args.max}")
+    motions, skel, titles, fps = load_for_render(Path(args.file))
+    motions, titles = motions[: args.max], titles[: args.max]
+    out = Path(args.out)
+    if out.suffix.lower() == ".png":
+        render_filmstrip(motions, skel, out, titles=titles, frames=args.frames)
+    else:
+        render_animation(motions, skel, out, titles=titles, fps=args.fps or fps, cols=args.cols)
+    print(f"wrote {out} ({len(motions)} motion(s))")
+    return 0

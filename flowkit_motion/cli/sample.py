@@ -1,0 +1,79 @@
+"""``flowkit-motion sample``: draw motions from a trained run and save them (.npz, optional BVH).
+
+Example::
+
+    flowkit-motion sample --run runs/dsdfm --n 1000 --out samples.npz
+    flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "sample",
+        help="generate motions from a trained run",
+        description="Sample motions from a run folder written by 'flowkit-motion train'.",
+    )
+    p.add_argument("--run", required=True, help="run folder")
+    p.add_argument("--n", type=int, default=100, help="number of motions")
+    p.add_argument("--label", default=None,
+                   help="action name or index (conditional runs; default: equally many of every action)")
+    p.add_argument("--sampler", default=None, help="sampler name (default: the run's), e.g. divsde, euler, vp_sde")
+    p.add_argument("--steps", type=int, default=None, help="sampler steps")
+    p.add_argument("--eta", type=float, default=None, help="DivSDE diversity strength")
+    p.add_argument("--set", dest="sampler_options", action="append", default=[], metavar="OPTION=VALUE",
+                   help="another sampler option, e.g. --set probability_flow=true (repeatable)")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
+    p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def sampler_overrides(args: argparse.Namespace) -> dict:
+    """The sampler options given on the command line (name, steps, eta, --set)."""
+    from flowkit_motion.config import ConfigError, parse_value
+
+    opts: dict = {}
+    if args.sampler is not None:
+        opts["name"] = args.sampler
+    if args.steps is not None:
+        opts["steps"] = args.steps
+    if args.eta is not None:
+        opts["eta"] = args.eta
+    for item in args.sampler_options:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r} must look like option=value (e.g. --set probability_flow=true)")
+        key, _, text = item.partition("=")
+        opts[key.strip()] = parse_value(text.strip())
+    return opts
+
+
+def parse_label(text):
+    """An action given on the command line: an index if it is an integer, else a name."""
+    if text is None:
+        return None
+    return int(text) if text.lstrip("-").isdigit() else text
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.pipeline import load
+
+    if args.n < 1:
+        raise ValueError(f"--n must be >= 1, got {args.n}")
+    pipe = load(args.run, device=args.device)
+    samples = pipe.sample(
+        args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
+        batch_size=args.batch_size, progress=not args.no_progress,
+    )
+    out = pipe.save(samples, args.out)
+    print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
+    if args.bvh:
+        paths = pipe.write_bvh(samples, Path(args.bvh))
+        print(f"{len(paths)} BVH files written to {args.bvh}")
+    return 0

@@ -1,0 +1,53 @@
+"""``flowkit-motion train``: both stages of a method config (VQ-VAE, then the latent flow).
+
+Example::
+
+    flowkit-motion train --config dsdfm --data bandai-namco-2 --profile cpu-quick --out runs/dsdfm
+    flowkit-motion train --config vpsde --profile cpu-quick --stage1-from runs/dsdfm --out runs/vpsde
+    flowkit-motion train --config dsdfm --set stage2.objective.lambda_cl=1 --out runs/cl1
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from flowkit_motion.config import available_configs
+
+    p = subparsers.add_parser(
+        "train",
+        help="train a method (stage 1 VQ-VAE + stage 2 flow) into a run folder",
+        description="Train both stages of a method configuration. The resolved config is saved in the run folder.",
+    )
+    p.add_argument("--config", default="dsdfm", help=f"config name ({', '.join(available_configs())}) or a .toml path")
+    p.add_argument("--data", default=None, help="dataset name (default: the config's data.name)")
+    p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
+    p.add_argument("--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)")
+    p.add_argument("--cond", choices=["action", "none"], default=None, help="action-conditional or unconditional")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set stage2.sampler.eta=0.5 (repeatable)")
+    p.add_argument("--stage1-from", default=None, metavar="RUN",
+                   help="reuse the trained VQ-VAE of another run (shared latent space for baselines)")
+    p.add_argument("--out", required=True, help="run folder to create")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default=None, help="override the training device")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.config import load_config
+    from flowkit_motion.run import train_run
+
+    overrides = list(args.overrides)
+    if args.data_root is not None:
+        overrides.insert(0, f"data.root={json.dumps(args.data_root)}")
+    cfg = load_config(args.config, profile=args.profile, overrides=overrides, data=args.data, cond=args.cond)
+    run_dir = train_run(
+        cfg, args.out, stage1_from=args.stage1_from, progress=not args.no_progress,
+        device=args.device, overwrite=args.overwrite,
+    )
+    print(f"run written to {run_dir}")
+    print(f"  sample with: flowkit-motion sample --run {run_dir} --n 100 --out {run_dir}/samples.npz")
+    return 0

@@ -1,0 +1,55 @@
+"""Cache folder for derived data and atomic-write helpers."""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable, Union
+
+__all__ = ["cache_dir", "atomic_save_npz", "fingerprint_files"]
+
+
+def cache_dir() -> Path:
+    """Folder for derived data (unpacked archives, parsed arrays, trained evaluators).
+
+    ``$FLOWKIT_CACHE`` if set, else ``~/.cache/flowkit``; created on first use. Never
+    inside ../shared or the repository.
+
+    Example:
+        >>> cache_dir()  # doctest: +SKIP
+        PosixPath('/root/.cache/flowkit')
+    """
+    env = os.environ.get("FLOWKIT_CACHE")
+    path = Path(env).expanduser() if env else Path.home() / ".cache" / "flowkit"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def atomic_save_npz(path: Union[str, os.PathLike], **arrays) -> Path:
+    """``np.savez`` to a temporary file in the same folder, then ``os.replace``."""
+    import numpy as np
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
+    os.close(fd)
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; caches are shared with other users of the folder
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def fingerprint_files(paths: Iterable[Path], base: Path) -> str:
+    """SHA-256 over (relative name, size, mtime_ns) of each file: cheap change detection."""
+    h = hashlib.sha256()
+    for p in sorted(paths):
+        st = p.stat()
+        h.update(f"{p.relative_to(base)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()

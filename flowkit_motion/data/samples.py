@@ -1,0 +1,144 @@
+"""The sample file format: generated (or real) motions with labels, as one ``.npz``.
+
+Fields (format version 1):
+- ``positions``: (N, T, J, 3) float32, metres, Y up;
+- ``labels``: (N,) int64 class index, -1 = none;
+- ``label_names``: (C,) unicode class names (may be empty);
+- ``skeleton``: 0-d unicode, a name known to :func:`get_skeleton`;
+- ``fps``: 0-d float64;
+- ``format_version``: 0-d int64 (= 1).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List, Optional, Sequence, Union
+
+import numpy as np
+
+from flowkit_motion.data.cache import atomic_save_npz
+from flowkit_motion.data.skeletons import Skeleton, get_skeleton
+
+__all__ = ["MotionSamples", "save_samples", "load_samples", "SAMPLES_FORMAT_VERSION"]
+
+SAMPLES_FORMAT_VERSION = 1
+_FIELDS = ("positions", "labels", "label_names", "skeleton", "fps", "format_version")
+
+
+@dataclass
+class MotionSamples:
+    """Motions loaded from a sample file.
+
+    Attributes: positions (N, T, J, 3) float32; labels (N,) int64 (-1 none);
+    label_names list of str; skeleton (Skeleton); fps float; path (source or None).
+    """
+
+    positions: np.ndarray
+    labels: np.ndarray
+    label_names: List[str]
+    skeleton: Skeleton
+    fps: float
+    path: Optional[Path] = None
+
+    def __len__(self) -> int:
+        return int(self.positions.shape[0])
+
+    def label_name(self, i: int) -> str:
+        """Name of sample i's label ('' when it has none)."""
+        y = int(self.labels[i])
+        return self.label_names[y] if 0 <= y < len(self.label_names) else ""
+
+
+def _as_numpy(x, name: str) -> np.ndarray:
+    if hasattr(x, "detach"):  # torch tensor without importing torch
+        x = x.detach().cpu().numpy()
+    try:
+        return np.asarray(x)
+    except Exception as exc:  # pragma: no cover - exotic inputs
+        raise TypeError(f"{name}: cannot convert {type(x).__name__} to an array") from exc
+
+
+def _validate(positions, labels, label_names, skeleton, fps, where: str):
+    pos = _as_numpy(positions, "positions")
+    if pos.ndim != 4 or pos.shape[-1] != 3:
+        raise ValueError(f"{where}positions: expected (N, T, J, 3), got {tuple(pos.shape)}")
+    if not np.issubdtype(pos.dtype, np.floating):
+        raise ValueError(f"{where}positions: expected floats, got dtype {pos.dtype}")
+    if not np.isfinite(pos).all():
+        raise ValueError(f"{where}positions: contains NaN or inf")
+    try:
+        skel = get_skeleton(str(skeleton)) if not isinstance(skeleton, Skeleton) else skeleton
+    except ValueError as exc:
+        raise ValueError(f"{where}{exc}") from None
+    if pos.shape[2] != skel.num_joints:
+        raise ValueError(f"{where}positions: {pos.shape[2]} joints, skeleton {skel.name!r} has {skel.num_joints}")
+    lab = _as_numpy(labels, "labels")
+    if lab.shape != (pos.shape[0],):
+        raise ValueError(f"{where}labels: expected shape ({pos.shape[0]},), got {tuple(lab.shape)}")
+    if lab.size and not np.issubdtype(lab.dtype, np.integer):
+        if not np.all(np.equal(np.mod(lab, 1), 0)):
+            raise ValueError(f"{where}labels: expected integers, got dtype {lab.dtype}")
+    lab = lab.astype(np.int64)
+    names = [str(n) for n in label_names]
+    if lab.size and (lab.min() < -1 or (lab.max() >= len(names) and lab.max() >= 0 and names)):
+        raise ValueError(f"{where}labels: values must be -1 or in [0, {len(names)}), got [{lab.min()}, {lab.max()}]")
+    if lab.size and not names and lab.max() >= 0:
+        raise ValueError(f"{where}label_names: empty but labels go up to {lab.max()}")
+    f = float(fps)
+    if not (np.isfinite(f) and f > 0):
+        raise ValueError(f"{where}fps: expected a positive number, got {fps!r}")
+    return pos.astype(np.float32), lab, names, skel, f
+
+
+def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: Sequence[str],
+                 skeleton: Union[str, Skeleton], fps: float) -> Path:
+    """Write a sample file atomically (temp file + os.replace).
+
+    Args:
+        path: output ``.npz``; positions: (N, T, J, 3) metres (numpy or torch);
+        labels: (N,) ints, -1 = none; label_names: class names; skeleton: name or Skeleton;
+        fps: frame rate.
+    Returns:
+        the path written.
+
+    Example:
+        >>> save_samples("gen.npz", x, y, ds.label_names, "bandai-namco-2", 20)  # doctest: +SKIP
+    """
+    pos, lab, names, skel, f = _validate(positions, labels, label_names, skeleton, fps, "")
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"path: sample files end in .npz, got {path}")
+    return atomic_save_npz(
+        path, positions=pos, labels=lab, label_names=np.asarray(names, dtype=np.str_),
+        skeleton=np.asarray(skel.name), fps=np.asarray(f, dtype=np.float64),
+        format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64),
+    )
+
+
+def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
+    """Read and validate a sample file; errors name the file and the field.
+
+    Example:
+        >>> s = load_samples("gen.npz")  # doctest: +SKIP
+        >>> s.positions.shape             # (N, T, J, 3)
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such sample file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable .npz sample file ({exc})") from None
+    missing = [k for k in _FIELDS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing field(s) {', '.join(missing)}")
+    ver = int(data["format_version"])
+    if ver != SAMPLES_FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {ver} is not supported (expected {SAMPLES_FORMAT_VERSION})")
+    pos, lab, names, skel, f = _validate(
+        data["positions"], data["labels"], data["label_names"].tolist(), str(data["skeleton"]),
+        float(data["fps"]), f"{path}: ",
+    )
+    return MotionSamples(positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path)

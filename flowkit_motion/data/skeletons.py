@@ -1,0 +1,145 @@
+"""Skeleton definitions: joint names, parents, kinematic chains (for plotting), rest pose.
+
+Known skeletons: "bandai-namco-2" (21 joints; the constant ``joint_Root`` of the BVH files
+is dropped, so ``Hips`` is the root, index 0), "smpl-24" (HumanAct12) and "humanml3d-22"
+(the first 22 SMPL joints, as in HumanML3D's ``t2m`` skeleton). Consumers should read J
+from ``len(skeleton.joint_names)``, never hard-code it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+__all__ = ["Skeleton", "get_skeleton", "skeleton_names"]
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """A named joint hierarchy.
+
+    Attributes:
+        name: registry name ("bandai-namco-2", ...).
+        joint_names: J names; parents: J parent indices (-1 root; parents come first).
+        chains: lists of joint indices drawn as polylines (for stick figures).
+        rest_offsets: optional (J, 3) rest-pose offsets in metres (BVH export directions).
+        facing: (right_hip, left_hip, right_shoulder, left_shoulder) indices for the facing
+            direction (forward = up x (right - left), Y up).
+        root: index of the root joint (the one whose first-frame position is subtracted).
+    """
+
+    name: str
+    joint_names: Tuple[str, ...]
+    parents: Tuple[int, ...]
+    chains: Tuple[Tuple[int, ...], ...]
+    rest_offsets: Optional[Tuple[Tuple[float, float, float], ...]] = None
+    facing: Tuple[int, int, int, int] = (0, 0, 0, 0)
+    root: int = 0
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def index(self, joint: str) -> int:
+        """Index of a joint by name (ValueError naming it when unknown)."""
+        try:
+            return self.joint_names.index(joint)
+        except ValueError:
+            raise ValueError(f"joint: {joint!r} is not in skeleton {self.name!r}") from None
+
+    def bones(self) -> List[Tuple[int, int]]:
+        """(parent, child) pairs."""
+        return [(p, j) for j, p in enumerate(self.parents) if p >= 0]
+
+
+def _chains_from(names: Sequence[str], chains: Sequence[Sequence[str]]) -> Tuple[Tuple[int, ...], ...]:
+    idx = {n: i for i, n in enumerate(names)}
+    return tuple(tuple(idx[n] for n in c) for c in chains)
+
+
+_BANDAI = (
+    ("Hips", -1, (0.0, 0.0, 0.0)),
+    ("Spine", "Hips", (0.157357, 0, 0)),
+    ("Chest", "Spine", (0.0898455, -0.00406207, 0)),
+    ("Neck", "Chest", (0.163773, 0, 0)),
+    ("Head", "Neck", (0.0645672, 0, 0)),
+    ("Shoulder_L", "Chest", (0.129942, -0.00242716, 0.0498039)),
+    ("UpperArm_L", "Shoulder_L", (0.0534809, 0, 0)),
+    ("LowerArm_L", "UpperArm_L", (0.243286, 1.87007e-07, 0)),
+    ("Hand_L", "LowerArm_L", (0.222916, 0, 0)),
+    ("Shoulder_R", "Chest", (0.129945, -0.00242716, -0.0498039)),
+    ("UpperArm_R", "Shoulder_R", (-0.0534813, 0, 0)),
+    ("LowerArm_R", "UpperArm_R", (-0.243289, 3.22201e-06, 0)),
+    ("Hand_R", "LowerArm_R", (-0.222915, -1.08084e-06, 0)),
+    ("UpperLeg_L", "Hips", (-0.0219248, -0.0646944, 0)),
+    ("LowerLeg_L", "UpperLeg_L", (0.390811, 0, -1.23785e-07)),
+    ("Foot_L", "LowerLeg_L", (0.409854, 0, -1.26872e-07)),
+    ("Toes_L", "Foot_L", (0.117543, 0, 0)),
+    ("UpperLeg_R", "Hips", (-0.0219251, 0.0646944, 0)),
+    ("LowerLeg_R", "UpperLeg_R", (-0.390811, -2.28153e-05, -0.000401928)),
+    ("Foot_R", "LowerLeg_R", (-0.409854, 0, 0)),
+    ("Toes_R", "Foot_R", (-0.117543, 0, 0)),
+)
+
+_SMPL = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
+    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+    "left_wrist", "right_wrist", "left_hand", "right_hand",
+)
+_SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+# HumanML3D's t2m_kinematic_chain (right leg, left leg, spine, right arm, left arm)
+_T2M_CHAINS = ((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15), (9, 14, 17, 19, 21), (9, 13, 16, 18, 20))
+
+
+def _build() -> Dict[str, Skeleton]:
+    names = tuple(n for n, _, _ in _BANDAI)
+    idx = {n: i for i, n in enumerate(names)}
+    bandai = Skeleton(
+        name="bandai-namco-2",
+        joint_names=names,
+        parents=tuple(-1 if p == -1 else idx[p] for _, p, _ in _BANDAI),
+        chains=_chains_from(names, [
+            ["Hips", "Spine", "Chest", "Neck", "Head"],
+            ["Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"],
+            ["Chest", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"],
+            ["Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"],
+            ["Hips", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"],
+        ]),
+        rest_offsets=tuple(o for _, _, o in _BANDAI),
+        facing=(idx["UpperLeg_R"], idx["UpperLeg_L"], idx["UpperArm_R"], idx["UpperArm_L"]),
+    )
+    smpl = Skeleton(
+        name="smpl-24", joint_names=_SMPL, parents=_SMPL_PARENTS,
+        chains=_T2M_CHAINS[:3] + ((9, 14, 17, 19, 21, 23), (9, 13, 16, 18, 20, 22)),
+        facing=(2, 1, 17, 16),
+    )
+    t2m = Skeleton(
+        name="humanml3d-22", joint_names=_SMPL[:22], parents=_SMPL_PARENTS[:22], chains=_T2M_CHAINS,
+        facing=(2, 1, 17, 16),
+    )
+    return {s.name: s for s in (bandai, smpl, t2m)}
+
+
+_SKELETONS = _build()
+
+
+def skeleton_names() -> List[str]:
+    """Names accepted by :func:`get_skeleton`."""
+    return sorted(_SKELETONS)
+
+
+def get_skeleton(name: str) -> Skeleton:
+    """A known skeleton by name.
+
+    Example:
+        >>> get_skeleton("bandai-namco-2").num_joints
+        21
+    """
+    if isinstance(name, Skeleton):
+        return name
+    try:
+        return _SKELETONS[name]
+    except KeyError:
+        raise ValueError(f"skeleton: unknown name {name!r}; known: {', '.join(skeleton_names())}") from None

@@ -1,0 +1,162 @@
+"""Train the Action2Motion-architecture recogniser on a dataset's train split.
+
+Recipe (``RECIPE_VERSION``; bump it when anything below changes, so cached evaluators
+trained with an older recipe are not reused):
+- one random 60-frame window per train clip per epoch (``MotionClips.windows(mode="random")``:
+  the augmentation), preprocessed as the evaluator will preprocess any motion;
+- inputs standardised per channel with train-set statistics during training; the affine
+  map is then folded into the GRU's input weights (W' = W / s, b' = b - W' m), so the saved
+  network is exactly the Action2Motion architecture on raw positions;
+- Adam with a one-cycle learning-rate schedule, gradient clipping at norm 1;
+- test-split accuracy on the centred ("eval") window of every REAL held-out clip.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from flowkit.checks import check_positive, check_positive_int
+from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.model import ActionRecognizer
+
+RECIPE_VERSION = 1
+WINDOW = 60
+TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz"}
+
+
+@dataclass
+class TrainEvaluatorConfig:
+    """Options of :func:`train_evaluator` (defaults: the cached evaluator's recipe)."""
+
+    epochs: int = 8
+    batch_size: int = 128
+    lr: float = 3e-3
+    seed: int = 0
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        check_positive_int(self.epochs, "epochs")
+        check_positive_int(self.batch_size, "batch_size")
+        check_positive(self.lr, "lr")
+        check_positive_int(self.threads, "threads")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ValueError(f"seed must be an int, got {self.seed!r}")
+
+
+def data_version(data: str) -> dict[str, Any]:
+    """What the trained evaluator depends on: dataset preprocessing version and split file."""
+    if data != "bandai-namco-2":
+        raise ValueError(f"data: no trainable evaluator for {data!r}; trainable: {sorted(TRAINABLE)}")
+    from flowkit_motion.data import bandai
+
+    split = Path(bandai.SPLIT_FILE)
+    return {"dataset": data, "preprocess_version": int(bandai.PREPROCESS_VERSION), "fps": float(bandai.TARGET_FPS),
+            "split_file": split.name, "split_sha256": hashlib.sha256(split.read_bytes()).hexdigest(),
+            "recipe_version": RECIPE_VERSION, "window": WINDOW}
+
+
+def _fold_standardisation(model: ActionRecognizer, mean: torch.Tensor, std: torch.Tensor) -> None:
+    """Make model(x) compute what it computed on (x - mean) / std."""
+    with torch.no_grad():
+        w = model.recurrent.weight_ih_l0
+        w.div_(std[None, :])
+        model.recurrent.bias_ih_l0.sub_(w @ mean)
+
+
+def train_evaluator(
+    data: str = "bandai-namco-2",
+    config: Optional[TrainEvaluatorConfig] = None,
+    root: Any = None,
+    log: Optional[Callable[[str], None]] = None,
+) -> tuple[MotionEvaluator, dict[str, Any]]:
+    """Train an evaluator on ``data``'s train split; measure accuracy on its test split.
+
+    Args:
+        data: dataset name (only "bandai-namco-2" is trainable here).
+        config: training options.
+        root: dataset location (default: the shared data folder).
+        log: called with one progress line per epoch.
+
+    Returns:
+        (evaluator, report) with report keys test_accuracy, test_clips, train_clips,
+        seconds, per-epoch history and the config.
+
+    Example:
+        >>> ev, report = train_evaluator("bandai-namco-2")   # doctest: +SKIP
+        >>> report["test_accuracy"] > 0.9                     # doctest: +SKIP
+    """
+    from flowkit_motion.data import load_dataset
+
+    cfg = config or TrainEvaluatorConfig()
+    version = data_version(data)
+    preprocess = TRAINABLE[data]
+    t_start = time.perf_counter()
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        train = load_dataset(data, split="train", root=root)
+        test = load_dataset(data, split="test", root=root)
+        if list(train.label_names) != list(test.label_names):
+            raise ValueError(f"{data}: train and test splits disagree on label names")
+        torch.manual_seed(cfg.seed)
+        model = ActionRecognizer(train.skeleton.num_joints * 3, train.num_classes)
+        ev = MotionEvaluator(model, name=data, skeleton=train.skeleton.name, fps=train.fps, length=WINDOW,
+                             label_names=train.label_names, preprocess=preprocess)
+        x_ref, _ = train.windows(WINDOW, mode="eval")
+        ref = ev.prepare(x_ref)
+        mean, std = ref.mean((0, 1)), ref.std((0, 1)).clamp_min(1e-3)
+        x_test, y_test = test.windows(WINDOW, mode="eval")
+        y_test_t = torch.from_numpy(y_test)
+
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        steps_per_epoch = -(-len(train) // cfg.batch_size)
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps_per_epoch,
+                                                    pct_start=0.15)
+        rng = np.random.default_rng(cfg.seed)
+        gen = torch.Generator().manual_seed(cfg.seed)
+        history = []
+        for epoch in range(cfg.epochs):
+            xw, yw = train.windows(WINDOW, mode="random", rng=rng)
+            x = (ev.prepare(xw) - mean) / std
+            y = torch.from_numpy(yw)
+            perm = torch.randperm(len(y), generator=gen)
+            model.train()
+            loss_sum, correct = 0.0, 0
+            for s in range(0, len(y), cfg.batch_size):
+                idx = perm[s:s + cfg.batch_size]
+                out = model(x[idx])
+                loss = F.cross_entropy(out, y[idx])
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+                opt.step()
+                sched.step()
+                loss_sum += float(loss) * len(idx)
+                correct += int((out.argmax(1) == y[idx]).sum())
+            history.append({"epoch": epoch + 1, "loss": loss_sum / len(y), "train_accuracy": correct / len(y),
+                            "seconds": time.perf_counter() - t_start})
+            if log:
+                log(f"[train-evaluator] epoch {epoch + 1}/{cfg.epochs}: loss {loss_sum / len(y):.3f}, "
+                    f"train acc {correct / len(y):.3f}, {time.perf_counter() - t_start:.0f} s")
+        model.eval()
+        _fold_standardisation(model, mean, std)
+        logits = ev.logits(x_test)
+        acc = float((logits.argmax(1) == y_test_t).double().mean())
+        per_class = {}
+        for c, name in enumerate(train.label_names):
+            m = y_test_t == c
+            per_class[name] = float((logits.argmax(1)[m] == c).double().mean()) if m.any() else float("nan")
+    finally:
+        torch.set_num_threads(old_threads)
+    seconds = time.perf_counter() - t_start
+    report = {"test_accuracy": acc, "test_clips": int(len(test)), "train_clips": int(len(train)),
+              "per_class_test_accuracy": per_class, "seconds": seconds, "history": history, "config": asdict(cfg)}
+    ev.meta = {"data": version, "version": f"{data}-recipe{RECIPE_VERSION}", "test_accuracy": acc, "train": report}
+    return ev, report

@@ -1,0 +1,8 @@
+"""Motion models of flowkit_motion: the DSDFM stage-1 VQ-VAE, its profiles and its training."""
+from .quantizer import QuantizeStats, VectorQuantizer
+from .vqvae import JointTransformer, MotionVQVAE, VQVAEOutput, mpjpe, vqvae_objective
+
+__all__ = [
+    "JointTransformer", "MotionVQVAE", "QuantizeStats", "VQVAEOutput", "VectorQuantizer",
+    "mpjpe", "vqvae_objective",
+]

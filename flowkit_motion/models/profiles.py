@@ -1,0 +1,157 @@
+"""Named hyperparameter profiles of the stage-1 motion VQ-VAE ("paper" and "cpu-quick").
+
+A profile is plain data: the :class:`~flowkit_motion.models.MotionVQVAE` options plus the
+training schedule. The pipeline's TOML configs mirror these values; ``build_vqvae`` turns a
+profile into a model, with per-option overrides.
+
+Example:
+    >>> from flowkit_motion.models.profiles import build_vqvae, get_profile
+    >>> m = build_vqvae("cpu-quick", num_joints=21, frames=60)
+    >>> get_profile("cpu-quick").batch_size
+    32
+"""
+from __future__ import annotations
+
+import inspect
+from dataclasses import asdict, dataclass
+from typing import Any, Literal, Optional
+
+from .vqvae import MotionVQVAE
+
+
+@dataclass(frozen=True)
+class VQVAEProfile:
+    """Model options and training schedule of one profile.
+
+    Attributes:
+        name: profile name.
+        model: keyword options of :class:`MotionVQVAE` (without num_joints / frames).
+        batch_size: windows per optimiser step.
+        lr: peak learning rate (Adam / AdamW).
+        schedule: "step" (multiply by ``lr_decay`` every ``lr_decay_every`` epochs, the
+            paper's schedule) or "cosine" (linear warm-up, cosine to ``lr_min_ratio * lr``
+            over ``max_steps``).
+        lr_decay, lr_decay_every: the step schedule's factor and period in epochs.
+        lr_min_ratio: final lr / peak lr of the cosine schedule.
+        warmup_steps: linear warm-up steps.
+        epochs: passes over the training clips (one random window per clip per pass), or None.
+        max_steps: optimiser steps, or None (then ``epochs`` decides).
+        weight_decay: AdamW weight decay.
+        grad_clip: max global gradient norm (None: no clipping).
+        windows_per_clip: random 60-frame crops per training clip in the window pool (one
+            Trainer epoch = this many passes over the clips).
+        description: what the profile is for and how it was chosen.
+    """
+
+    name: str
+    model: dict[str, Any]
+    batch_size: int
+    lr: float
+    schedule: Literal["step", "cosine"] = "cosine"
+    lr_decay: float = 0.98
+    lr_decay_every: int = 10
+    lr_min_ratio: float = 0.05
+    warmup_steps: int = 50
+    epochs: Optional[int] = None
+    max_steps: Optional[int] = None
+    weight_decay: float = 0.0
+    grad_clip: Optional[float] = 1.0
+    windows_per_clip: int = 1
+    description: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict copy (for TOML/JSON configs and run folders)."""
+        return asdict(self)
+
+
+PAPER = VQVAEProfile(
+    name="paper",
+    model=dict(
+        d_model=64, layers=4, heads=8, ff_mult=4, hidden=256, gru_layers=1, bidirectional=True,
+        pool="cls", downsample=4, num_codes=512, code_dim=512, beta=0.25, ema=True, decay=0.99,
+        reset_dead=True, reset_threshold=1.0, init_from_data=True, decoder_head="transformer",
+        decoder_layers=4, dropout=0.1, reduction="mean",
+    ),
+    batch_size=128,
+    lr=1e-2,
+    schedule="step",
+    lr_decay=0.98,
+    lr_decay_every=10,
+    warmup_steps=0,
+    epochs=500,
+    windows_per_clip=10,
+    description=(
+        "Paper Sec. 5.1: 4 Transformer layers x 8 heads, codebook 512 x 512, batch 128, "
+        "lr 1e-2 decayed x0.98 every 10 epochs, 500 epochs. Not stated by the paper and chosen "
+        "here: d_model 64, GRU width 256, CLS-token frame summary, temporal downsampling x4 "
+        "(T2M-GPT, whose 512 x 512 codebook the paper matches), beta 0.25, EMA codebook with "
+        "dead-code reset. Meant for a GPU (see docs/vqvae.md for the lr 1e-2 caveat)."
+    ),
+)
+
+CPU_QUICK = VQVAEProfile(
+    name="cpu-quick",
+    model=dict(
+        d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, gru_layers=1, bidirectional=True,
+        pool="flatten", downsample=4, num_codes=512, code_dim=64, beta=0.25, ema=True, decay=0.99,
+        reset_dead=True, reset_threshold=1.0, init_from_data=True, decoder_head="mlp",
+        decoder_layers=1, dropout=0.0, reduction="mean",
+    ),
+    batch_size=32,
+    lr=2e-3,
+    schedule="cosine",
+    lr_min_ratio=0.05,
+    warmup_steps=50,
+    max_steps=1500,
+    weight_decay=0.0,
+    grad_clip=1.0,
+    windows_per_clip=4,
+    description=(
+        "Trains stage 1 in about 4 minutes on 2 CPU cores: one joint-Transformer layer "
+        "(d_model 32, 2 heads; attention on 21-token sequences is the CPU bottleneck and its "
+        "cost grows with the head count), flattened frame summary, biGRU 128, x4 temporal "
+        "downsampling (60 frames -> 15 codes), codebook 512 x 64 with EMA + dead-code reset, "
+        "per-frame MLP decoder head, batch 32, Adam lr 2e-3 with warm-up and cosine decay."
+    ),
+)
+
+PROFILES: dict[str, VQVAEProfile] = {p.name: p for p in (PAPER, CPU_QUICK)}
+
+
+def get_profile(name: str) -> VQVAEProfile:
+    """The profile called ``name``.
+
+    Raises:
+        ValueError: unknown name (the message lists the known ones).
+    """
+    if name not in PROFILES:
+        raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {name!r}")
+    return PROFILES[name]
+
+
+def build_vqvae(profile: str, num_joints: int, frames: int, **overrides: Any) -> MotionVQVAE:
+    """Build a :class:`MotionVQVAE` from a named profile.
+
+    Args:
+        profile: "paper" or "cpu-quick".
+        num_joints: joints per frame of the dataset (21 for Bandai-Namco-2).
+        frames: window length (60).
+        **overrides: MotionVQVAE options replacing the profile's values.
+
+    Returns:
+        An untrained model (call ``set_normalization`` with training windows before training).
+
+    Raises:
+        ValueError: unknown profile; TypeError: an override that MotionVQVAE does not take.
+
+    Example:
+        >>> build_vqvae("paper", 21, 60).quantizer.num_codes
+        512
+    """
+    prof = get_profile(profile)
+    allowed = set(inspect.signature(MotionVQVAE.__init__).parameters) - {"self", "num_joints", "frames"}
+    unknown = sorted(set(overrides) - allowed)
+    if unknown:
+        raise TypeError(f"unknown VQ-VAE option(s) {unknown}; known: {sorted(allowed)}")
+    options = {**prof.model, **overrides}
+    return MotionVQVAE(num_joints=num_joints, frames=frames, **options)

@@ -1,0 +1,365 @@
+"""Stage 2 of DSDFM and its baselines: latents from the trained VQ-VAE, then a flow on them.
+
+Everything here is generic: the coupler, drift, objective and sampler are built by name
+from the ``[stage2.*]`` sections of a resolved config (see :mod:`flowkit_motion.config`),
+so DSDFM, VPSDE, VESDE, flow matching and OT-without-consistency run through the same
+functions.
+
+Latent normalisation: the flow sees ``(z - mean) / std`` with per-channel statistics of
+the training latents (``normalize = "channel"``: one mean/std per latent dimension D,
+pooled over clips and tokens; ``"token"``: one per (token, dimension); ``"none"``). The
+statistics are stored in the run and undone before decoding, so the Gaussian prior
+N(0, I) at t = 1 matches the data's scale at t = 0.
+
+Example:
+    >>> # given a trained vqvae and windows x (N, 60, J, 3):
+    >>> # z = extract_latents(vqvae, x); stats = LatentStats.fit(z, "channel")
+    >>> # drift, result = train_stage2(cfg, stats.normalize(z), labels, run_dir)
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+from flowkit_motion.config import ConfigError, registry_options
+
+
+# -- latent statistics -----------------------------------------------------------------
+@dataclass
+class LatentStats:
+    """Mean/std used to normalise latents (shapes (D,) for "channel", (L, D) for "token")."""
+
+    mode: str
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    @classmethod
+    def fit(cls, z: torch.Tensor, mode: str = "channel", min_std: float = 1e-6) -> "LatentStats":
+        """Statistics of training latents ``z`` (N, L, D).
+
+        Raises:
+            ValueError: ``z`` is not a non-empty (N, L, D) tensor or ``mode`` is unknown.
+        """
+        if not isinstance(z, torch.Tensor) or z.dim() != 3 or z.shape[0] == 0:
+            raise ValueError(f"latents must be a non-empty (N, L, D) tensor, got {getattr(z, 'shape', type(z))}")
+        z = z.detach().double()
+        if mode == "channel":
+            mean, std = z.mean(dim=(0, 1)), z.std(dim=(0, 1))
+        elif mode == "token":
+            mean, std = z.mean(dim=0), z.std(dim=0) if z.shape[0] > 1 else torch.ones_like(z[0])
+        elif mode == "none":
+            mean, std = torch.zeros(z.shape[-1], dtype=z.dtype), torch.ones(z.shape[-1], dtype=z.dtype)
+        else:
+            raise ValueError(f"normalize must be 'channel', 'token' or 'none', got {mode!r}")
+        # a dead channel (constant) keeps std 1 rather than blowing up to 1/eps
+        std = torch.where(std > min_std, std, torch.ones_like(std))
+        return cls(mode, mean.float(), std.float())
+
+    def normalize(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.mean.to(z)) / self.std.to(z)
+
+    def denormalize(self, z: torch.Tensor) -> torch.Tensor:
+        return z * self.std.to(z) + self.mean.to(z)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "mean": self.mean.clone(), "std": self.std.clone()}
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any]) -> "LatentStats":
+        return cls(str(state["mode"]), state["mean"].float(), state["std"].float())
+
+
+# -- latents -------------------------------------------------------------------------------
+def training_windows(clips: Any, window: int, windows_per_clip: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``windows_per_clip`` random ``window``-frame windows of every clip, with labels.
+
+    Returns:
+        ``(x (N * windows_per_clip, window, J, 3) float32, labels (N * windows_per_clip,))``.
+
+    Raises:
+        ValueError: the clip set is empty or ``windows_per_clip`` < 1.
+    """
+    if windows_per_clip < 1:
+        raise ValueError(f"stage2.windows_per_clip must be >= 1, got {windows_per_clip}")
+    if len(clips.positions) == 0:
+        raise ValueError("the training split holds no clips: cannot extract latents from an empty dataset")
+    rng = np.random.default_rng(seed)
+    xs, ys = [], []
+    for _ in range(windows_per_clip):
+        x, y = clips.windows(length=window, mode="random", rng=rng)
+        xs.append(x)
+        ys.append(np.asarray(y))
+    return np.concatenate(xs), np.concatenate(ys).astype(np.int64)
+
+
+@torch.no_grad()
+def extract_latents(
+    vqvae: nn.Module,
+    x: np.ndarray | torch.Tensor,
+    latent: str = "z",
+    batch_size: int = 256,
+    progress: bool = False,
+) -> torch.Tensor:
+    """Encode motions (N, T, J, 3) to latents (N, L, D): the encoder output or its codes.
+
+    Args:
+        vqvae: a trained :class:`flowkit_motion.models.MotionVQVAE` (put in eval mode).
+        x: motion windows in metres.
+        latent: "z" (encoder output) or "zq" (nearest codebook vectors).
+        batch_size: windows per forward pass.
+        progress: show a tqdm bar.
+    """
+    if latent not in ("z", "zq"):
+        raise ValueError(f"stage2.latent must be 'z' or 'zq', got {latent!r}")
+    x = torch.as_tensor(np.asarray(x), dtype=torch.float32)
+    if x.dim() != 4 or x.shape[0] == 0:
+        raise ValueError(f"motions must be a non-empty (N, T, J, 3) array, got shape {tuple(x.shape)}")
+    was_training = vqvae.training
+    vqvae.eval()
+    device = next(vqvae.parameters()).device
+    out = []
+    starts = range(0, x.shape[0], batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="encode latents", unit="batch", leave=False)
+    for s in starts:
+        z = vqvae.encode(x[s : s + batch_size].to(device))
+        if latent == "zq":
+            z = vqvae.quantize(z)[0]
+        out.append(z.float().cpu())
+    vqvae.train(was_training)
+    return torch.cat(out)
+
+
+def max_pairwise_distance(z: torch.Tensor, max_rows: int = 4096, seed: int = 0) -> float:
+    """Largest Euclidean distance between two rows of ``z`` (N, ...) (rows subsampled to ``max_rows``).
+
+    VE-SDE's sigma_max (Song & Ermon 2020, technique 1): the prior must cover every
+    pair of training points.
+    """
+    flat = z.reshape(z.shape[0], -1).double()
+    if flat.shape[0] > max_rows:
+        g = torch.Generator().manual_seed(seed)
+        flat = flat[torch.randperm(flat.shape[0], generator=g)[:max_rows]]
+    best = 0.0
+    for s in range(0, flat.shape[0], 1024):
+        best = max(best, float(torch.cdist(flat[s : s + 1024], flat).max()))
+    return best
+
+
+def resolve_auto_options(cfg: dict[str, Any], z_normalized: torch.Tensor) -> dict[str, Any]:
+    """Replace ``"auto"`` values (VE-SDE ``sigma_max``) by numbers measured on the latents.
+
+    Returns a copy of ``cfg``; the run saves this copy so sampling reuses the same numbers.
+    """
+    cfg = copy.deepcopy(cfg)
+    measured: Optional[float] = None
+    for sec in ("objective", "sampler"):
+        section = cfg["stage2"][sec]
+        if section.get("sigma_max") == "auto":
+            if measured is None:
+                measured = round(max_pairwise_distance(z_normalized), 4)
+            section["sigma_max"] = measured
+    return cfg
+
+
+# -- building the parts ----------------------------------------------------------------
+def build_drift(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Optional[int]) -> nn.Module:
+    """The ``[stage2.drift]`` network for latents of shape (L, D), class-conditioned if ``num_classes``."""
+    import flowkit.drifts
+
+    section = cfg["stage2"]["drift"]
+    opts = registry_options(section)
+    length, dim = latent_shape
+    if section["name"] == "mlp":  # vectors: the pipeline flattens (L, D) for it
+        opts.update(dim=length * dim)
+    else:
+        opts.update(dim=dim, seq_len=length)
+    opts["num_classes"] = num_classes
+    return flowkit.drifts.build(section["name"], **opts)
+
+
+class FlatDrift(nn.Module):
+    """Wrap a vector drift (B, L*D) so that it takes and returns (B, L, D) latents."""
+
+    def __init__(self, net: nn.Module, latent_shape: tuple[int, int]) -> None:
+        super().__init__()
+        self.net = net
+        self.latent_shape = tuple(latent_shape)
+
+    def forward(self, z: torch.Tensor, t: torch.Tensor, cond: Optional[torch.Tensor] = None) -> torch.Tensor:
+        return self.net(z.reshape(z.shape[0], -1), t, cond).reshape(z.shape)
+
+
+def build_model(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Optional[int]) -> nn.Module:
+    """:func:`build_drift`, wrapped by :class:`FlatDrift` when the drift works on vectors."""
+    net = build_drift(cfg, latent_shape, num_classes)
+    return FlatDrift(net, latent_shape) if cfg["stage2"]["drift"]["name"] == "mlp" else net
+
+
+def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
+    """Build ``stage2.<what>`` (coupler / objective / sampler) from its registry."""
+    import importlib
+
+    group = {"coupler": "couplers", "objective": "objectives", "sampler": "samplers"}[what]
+    reg = importlib.import_module(f"flowkit.{group}")
+    section = cfg["stage2"][what]
+    opts = {**registry_options(section), **extra}
+    bad = [k for k, v in opts.items() if v == "auto"]
+    if bad:
+        raise ConfigError(f"stage2.{what}.{bad[0]} = 'auto' must be resolved from the latents first (train the run)")
+    try:
+        return reg.build(section["name"], **opts)
+    except TypeError as exc:
+        raise ConfigError(f"[stage2.{what}] {exc}") from exc
+
+
+def num_classes_for(cfg: Mapping[str, Any], label_names: list[str]) -> Optional[int]:
+    """Class count of the drift: the number of actions when conditional, else None."""
+    return len(label_names) if cfg["data"]["cond"] == "action" else None
+
+
+# -- training --------------------------------------------------------------------------------
+def train_config(cfg: Mapping[str, Any], progress: Optional[bool] = None, device: Optional[str] = None) -> Any:
+    """The :class:`flowkit.train.TrainConfig` of ``[stage2.train]``."""
+    from flowkit.train import TrainConfig
+
+    opts = dict(cfg["stage2"]["train"])
+    if progress is not None:
+        opts["progress"] = progress
+    if device is not None:
+        opts["device"] = device
+    try:
+        return TrainConfig.from_dict(opts, source="[stage2.train]")
+    except TypeError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def train_stage2(
+    cfg: Mapping[str, Any],
+    z: torch.Tensor,
+    labels: Optional[torch.Tensor],
+    num_classes: Optional[int],
+    run_dir: Optional[str | Path] = None,
+    progress: Optional[bool] = None,
+    device: Optional[str] = None,
+) -> tuple[nn.Module, Any]:
+    """Train the stage-2 drift (or score) network on normalised latents.
+
+    Args:
+        cfg: resolved config (``"auto"`` options already resolved).
+        z: normalised training latents (N, L, D).
+        labels: (N,) action labels, used (label-aware coupling + class-conditioned drift)
+            when ``data.cond == "action"``; ignored otherwise.
+        num_classes: number of actions for a conditional drift, or None.
+        run_dir: folder for the trainer's checkpoints and logs.
+        progress: tqdm bar (None: only on a terminal).
+        device: "cpu" / "cuda" / "auto" override of ``stage2.train.device``.
+
+    Returns:
+        ``(ema_model, train_result)``: the EMA network (the one sampled from) and the
+        trainer's result.
+    """
+    from flowkit.train import Trainer
+
+    if z.dim() != 3 or z.shape[0] == 0:
+        raise ValueError(f"stage-2 latents must be a non-empty (N, L, D) tensor, got {tuple(z.shape)}")
+    conditional = cfg["data"]["cond"] == "action"
+    if conditional and labels is None:
+        raise ValueError("data.cond = 'action' needs labels for the latents")
+    model = build_model(cfg, (z.shape[1], z.shape[2]), num_classes if conditional else None)
+    objective = build_part(cfg, "objective")
+    coupler = build_part(cfg, "coupler")
+    # plain tensors: the trainer indexes them directly (and can ship them to its
+    # coupling worker processes cheaply)
+    data = (z.float().contiguous(), labels.long().contiguous()) if conditional else z.float().contiguous()
+    trainer = Trainer(model, objective, data, config=train_config(cfg, progress, device), coupler=coupler, run_dir=run_dir)
+    result = trainer.fit()
+    return trainer.ema_model, result
+
+
+# -- sampling ---------------------------------------------------------------------------------
+def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> Any:
+    """Build the sampler of ``cfg`` or, with ``overrides`` holding ``name``, another one.
+
+    Options missing from a VE-SDE sampler (``sigma_min``/``sigma_max``) are taken from the
+    objective so the reverse SDE matches the trained one.
+    """
+    from flowkit_motion.config import check_compatible
+
+    section = dict(cfg["stage2"]["sampler"])
+    if overrides:
+        if "name" in overrides and overrides["name"] != section["name"]:
+            section = {"name": overrides["name"]}
+        section.update({k: v for k, v in overrides.items() if v is not None})
+    check_compatible(cfg, section["name"])
+    objective = cfg["stage2"]["objective"]
+    if objective["name"] == "dsm_ve":
+        for key in ("sigma_min", "sigma_max"):
+            if key in objective and key not in section:
+                section[key] = objective[key]
+    if objective["name"] == "dsm_vp":
+        for key in ("beta_min", "beta_max"):
+            if key in objective and key not in section:
+                section[key] = objective[key]
+    return build_part({"stage2": {"sampler": section}}, "sampler"), section
+
+
+@torch.no_grad()
+def sample_latents(
+    model: nn.Module,
+    sampler: Any,
+    n: int,
+    latent_shape: tuple[int, int],
+    labels: Optional[torch.Tensor],
+    generator: Optional[torch.Generator] = None,
+    batch_size: int = 512,
+    device: Optional[torch.device] = None,
+    progress: bool = False,
+) -> tuple[torch.Tensor, int]:
+    """Draw ``n`` normalised latents: noise z1 ~ N(0, I) at t = 1 integrated to t = 0.
+
+    Returns:
+        ``(latents (n, L, D) on CPU, total model evaluations)``.
+    """
+    device = device or next(model.parameters()).device
+    outs, nfe = [], 0
+    starts = range(0, n, batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="sample", unit="batch", leave=False)
+    for s in starts:
+        b = min(batch_size, n - s)
+        z1 = torch.randn((b, *latent_shape), generator=generator).to(device)
+        cond = None if labels is None else labels[s : s + b].to(device)
+        result = sampler.run(model, z1, cond=cond, generator=generator)
+        outs.append(result.samples.float().cpu())
+        nfe += result.nfe
+    return torch.cat(outs), nfe
+
+
+__all__ = [
+    "FlatDrift",
+    "LatentStats",
+    "build_drift",
+    "build_model",
+    "build_part",
+    "extract_latents",
+    "max_pairwise_distance",
+    "num_classes_for",
+    "resolve_auto_options",
+    "sample_latents",
+    "sampler_for",
+    "train_config",
+    "train_stage2",
+    "training_windows",
+]

@@ -1,0 +1,320 @@
+"""Couplers against independent references: brute force, the transport LP (scipy linprog,
+HiGHS), LP duality for the semi-dual, and the permutation / label contracts."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import linprog
+
+import flowkit
+from flowkit.couplers.ctransform import CTransformOT, repair, semi_dual
+from flowkit.couplers.exact import ExactOT, pairing_cost, solve_assignment
+
+COUPLERS = ["random", "exact_ot", "ctransform_ot"]
+
+
+# -- references -----------------------------------------------------------------------
+def cost_matrix(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+    """Squared distances computed row by row in float64 (no matmul shortcut)."""
+    a = a.reshape(a.shape[0], -1).double().numpy()
+    b = b.reshape(b.shape[0], -1).double().numpy()
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
+
+
+def brute_force_optimum(c: np.ndarray) -> float:
+    n = c.shape[0]
+    perms = np.array(list(itertools.permutations(range(n))))
+    return float(c[np.arange(n), perms].sum(1).min())
+
+
+def lp_optimum(c: np.ndarray):
+    """Transport LP min <P, C>, P 1 = 1, P^T 1 = 1, P >= 0 (weights 1 per point)."""
+    n = c.shape[0]
+    rows = np.kron(np.eye(n), np.ones((1, n)))  # sum_j P_ij = 1
+    cols = np.kron(np.ones((1, n)), np.eye(n))  # sum_i P_ij = 1
+    res = linprog(c.ravel(), A_eq=np.vstack([rows, cols]), b_eq=np.ones(2 * n), bounds=(0, None), method="highs")
+    assert res.status == 0, res.message
+    return res
+
+
+def recover_perm(z1: torch.Tensor, z1p: torch.Tensor) -> torch.Tensor:
+    """Index p with z1p[i] == z1[p[i]] exactly; fails unless z1p is a row permutation of z1."""
+    a, b = z1p.reshape(len(z1p), -1), z1.reshape(len(z1), -1)
+    eq = (a[:, None, :] == b[None, :, :]).all(-1)
+    assert bool((eq.sum(1) == 1).all()), "a paired row is not exactly one row of z1"
+    p = eq.int().argmax(1)
+    assert sorted(p.tolist()) == list(range(len(z1))), "some z1 row used twice"
+    return p
+
+
+def data(n, shape, dtype=torch.float64, seed=0, offset=0.0):
+    g = torch.Generator().manual_seed(seed)
+    z0 = torch.randn(n, *shape, generator=g, dtype=dtype) + offset
+    z1 = torch.randn(n, *shape, generator=g, dtype=dtype) + offset / 2
+    return z0, z1
+
+
+# -- exact_ot -------------------------------------------------------------------------
+@pytest.mark.parametrize("n", [2, 3, 5, 7])
+@pytest.mark.parametrize("shape", [(2,), (15, 8)])
+def test_exact_matches_brute_force(n, shape):
+    for seed in range(3):
+        z0, z1 = data(n, shape, seed=seed)
+        _, z1p = flowkit.couplers.build("exact_ot").pair(z0, z1)
+        got = float(((z0 - z1p) ** 2).sum())
+        assert got == pytest.approx(brute_force_optimum(cost_matrix(z0, z1)), rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_exact_matches_transport_lp(dtype):
+    z0, z1 = data(20, (15, 8), dtype=dtype, seed=1)
+    _, z1p = flowkit.couplers.build("exact_ot").pair(z0, z1)
+    c = cost_matrix(z0, z1)
+    p = recover_perm(z1, z1p)
+    assert c[np.arange(20), p.numpy()].sum() == pytest.approx(lp_optimum(c).fun, rel=1e-9)
+
+
+def test_exact_float32_large_offset_is_still_optimal():
+    """float32 input, data at means 1e3 and 5e2: centring keeps the float32 matmul exact enough.
+
+    The naive float32 a @ b.T (no centring) measurably picks a worse pairing here, so
+    this data can tell the two apart."""
+    z0, z1 = data(256, (64,), dtype=torch.float32, seed=2, offset=1000.0)
+    a, b = z0.double(), z1.double()
+    opt = pairing_cost(a, b, ExactOT(precision="float64").assign(a, b))
+    ours = pairing_cost(a, b, ExactOT().assign(z0, z1))  # auto -> float32 matmul
+    naive = pairing_cost(a, b, solve_assignment(z0 @ z1.T))
+    rand = pairing_cost(a, b, torch.arange(256))
+    assert ours == pytest.approx(opt, rel=1e-7)
+    assert (naive - opt) / (rand - opt) > 1e-2  # the reference can fail: naive loses > 1% of the OT gain
+
+
+def test_exact_recovers_a_hidden_permutation():
+    z0, _ = data(50, (3,), seed=3)
+    hidden = torch.randperm(50, generator=torch.Generator().manual_seed(0))
+    z1 = z0[hidden] + 1e-3  # z0[i] sits next to z1[inv[i]]
+    _, z1p = flowkit.couplers.build("exact_ot").pair(z0, z1)
+    torch.testing.assert_close(z1p, z0 + 1e-3)
+
+
+# -- ctransform_ot --------------------------------------------------------------------
+def test_semi_dual_weak_and_strong_duality():
+    """F(f) <= OPT/N for any f; F(f*) = OPT/N at the LP's dual potentials f*."""
+    z0, z1 = data(12, (2,), seed=4)
+    c = cost_matrix(z0, z1)
+    res = lp_optimum(c)
+    n = 12
+    ct = np.ascontiguousarray(c.T)
+    f_star = res.eqlin.marginals[:n]
+    value, _, _ = semi_dual(ct, f_star)
+    assert value == pytest.approx(res.fun / n, rel=1e-9)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        assert semi_dual(ct, rng.normal(size=n) * 3)[0] <= res.fun / n + 1e-12
+
+
+def test_semi_dual_gradient_is_a_supergradient():
+    z0, z1 = data(10, (2,), seed=5)
+    ct = np.ascontiguousarray(cost_matrix(z0, z1).T)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        f, h = rng.normal(size=10), rng.normal(size=10)
+        v, g, _ = semi_dual(ct, f)
+        assert semi_dual(ct, f + h)[0] <= v + g @ h + 1e-12  # concavity
+
+
+def test_repair_gives_permutation_and_solves_residual_exactly():
+    z0, z1 = data(7, (2,), seed=6)
+    c = cost_matrix(z0, z1)
+    rows = np.array([0, 0, 0, 1, 2, 3, 3])  # rows 0 and 3 over-full, 4..6 empty
+    perm, conflicts = repair(c, rows)
+    assert sorted(perm.tolist()) == list(range(7))
+    assert conflicts == 5  # columns 0, 1, 2, 5, 6 went to over-full rows
+    assert perm[1] == 3 and perm[2] == 4  # rows with exactly one column keep it
+    r, cc = [0, 3, 4, 5, 6], [0, 1, 2, 5, 6]
+    assert c[r, perm[r]].sum() == pytest.approx(brute_force_optimum(c[np.ix_(r, cc)]), rel=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(2,), (15, 8)])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_ctransform_is_permutation_within_tolerance(shape, dtype):
+    z0, z1 = data(96, shape, dtype=dtype, seed=7)
+    c = flowkit.couplers.build("ctransform_ot", report_gap=True)
+    a, z1p = c.pair(z0, z1)
+    assert a is z0 and z1p.dtype == dtype and z1p.shape == z1.shape
+    p = recover_perm(z1, z1p)
+    cm = cost_matrix(z0, z1)
+    opt = lp_optimum(cm).fun if shape == (2,) else brute_force_free_opt(cm)
+    assert c.last_cost == pytest.approx(cm[np.arange(96), p.numpy()].sum(), rel=1e-9)
+    assert c.last_exact_cost == pytest.approx(opt, rel=1e-6)
+    assert c.last_gap == pytest.approx((c.last_cost - opt) / opt, abs=1e-6)
+    assert 0 <= c.last_gap <= 5e-3
+    assert isinstance(c.last_conflicts, int) and 0 <= c.last_conflicts <= 96
+    assert c.last_iterations >= 1
+
+
+def brute_force_free_opt(cm: np.ndarray) -> float:
+    """Optimum by scipy's assignment solver on the row-by-row float64 matrix (a second
+    route: no centring, no matmul)."""
+    from scipy.optimize import linear_sum_assignment
+
+    r, c = linear_sum_assignment(cm)
+    return float(cm[r, c].sum())
+
+
+def test_ctransform_gap_off_by_default_and_zero_on_identical_sets():
+    z0, _ = data(40, (3,), seed=8)
+    c = flowkit.couplers.build("ctransform_ot")
+    c.pair(z0, z0.flip(0))
+    assert c.last_gap is None and c.last_exact_cost is None
+    c = flowkit.couplers.build("ctransform_ot", report_gap=True)
+    _, z1p = c.pair(z0, z0.flip(0))
+    assert c.last_exact_cost == 0.0 and c.last_gap == 0.0 and c.last_cost == 0.0
+    torch.testing.assert_close(z1p, z0)
+
+
+def test_ctransform_few_iterations_still_permutation():
+    z0, z1 = data(200, (8,), seed=9)
+    c = flowkit.couplers.build("ctransform_ot", max_iter=3, report_gap=True)
+    _, z1p = c.pair(z0, z1)
+    recover_perm(z1, z1p)
+    assert c.last_conflicts > 0  # 3 iterations do not converge: the repair did work
+    assert c.last_gap >= 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n,d", [(128, 64), (256, 64), (128, 7680), (256, 7680)])
+def test_ctransform_gap_target(n, d):
+    z0, z1 = data(n, (d,), dtype=torch.float32, seed=10)
+    c = flowkit.couplers.build("ctransform_ot", report_gap=True)
+    _, z1p = c.pair(z0, z1)
+    recover_perm(z1, z1p)
+    assert 0 <= c.last_gap <= 5e-3
+
+
+# -- shapes, dtypes, labels -----------------------------------------------------------
+@pytest.mark.parametrize("name", COUPLERS)
+@pytest.mark.parametrize("shape", [(2,), (15, 8)])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_pair_returns_row_permutation(name, shape, dtype):
+    z0, z1 = data(33, shape, dtype=dtype, seed=11)
+    a, b = flowkit.couplers.build(name).pair(z0, z1, generator=torch.Generator().manual_seed(0))
+    assert a is z0 and b.shape == z1.shape and b.dtype == dtype and b.device == z1.device
+    recover_perm(z1, b)
+
+
+@pytest.mark.parametrize("name", COUPLERS)
+def test_labels_pair_within_label_optimally(name):
+    g = torch.Generator().manual_seed(12)
+    y = torch.tensor([2] * 9 + [0] * 6 + [5] + [1] * 8)[torch.randperm(24, generator=g)]  # one singleton
+    z0, z1 = data(24, (15, 8), seed=12)
+    a, b, y_out = flowkit.couplers.build(name).pair(z0, z1, y0=y, generator=g)
+    assert a is z0 and y_out is y
+    p = recover_perm(z1, b)
+    for label in torch.unique(y):
+        rows = (y == label).nonzero(as_tuple=True)[0]
+        group_cols = p[rows]
+        # the group received as many z1 rows as it has z0 rows (checked by the perm);
+        # within the group the pairing is optimal for exact_ot / within 0.5% for ctransform
+        cm = cost_matrix(z0[rows], z1[group_cols])
+        got = float(np.trace(cm))
+        opt = brute_force_free_opt(cm) if rows.numel() > 7 else brute_force_optimum(cm)
+        if name == "exact_ot":
+            assert got == pytest.approx(opt, rel=1e-12)
+        elif name == "ctransform_ot":
+            assert got <= opt * (1 + 5e-3) + 1e-12
+
+
+def test_ctransform_stats_sum_over_label_groups():
+    y = torch.tensor([0, 1, 1, 1, 0, 2, 1, 0, 0, 1])  # label 2 is a singleton
+    z0, z1 = data(10, (2,), seed=13)
+    c = flowkit.couplers.build("ctransform_ot", report_gap=True)
+    _, b, _ = c.pair(z0, z1, y0=y)
+    assert c.last_cost == pytest.approx(float(((z0 - b) ** 2).sum()), rel=1e-12)
+    e = flowkit.couplers.build("exact_ot")
+    _, be, _ = e.pair(z0, z1, y0=y)
+    assert c.last_exact_cost == pytest.approx(float(((z0 - be) ** 2).sum()), rel=1e-12)
+
+
+def test_random_is_seeded_uniform_permutation():
+    c = flowkit.couplers.build("random")
+    z0, z1 = data(6, (2,), seed=14)
+    b1 = c.pair(z0, z1, generator=torch.Generator().manual_seed(3))[1]
+    b2 = c.pair(z0, z1, generator=torch.Generator().manual_seed(3))[1]
+    torch.testing.assert_close(b1, b2)
+    # uniform over the 6 permutations of 3 rows: chi-square over 3000 draws
+    x = torch.arange(3.0)[:, None]
+    g = torch.Generator().manual_seed(4)
+    counts: dict[tuple, int] = {}
+    for _ in range(3000):
+        key = tuple(c.pair(x, x, generator=g)[1].flatten().int().tolist())
+        counts[key] = counts.get(key, 0) + 1
+    assert len(counts) == 6
+    chi2 = sum((v - 500) ** 2 / 500 for v in counts.values())
+    assert chi2 < 20.5  # p = 0.001 for 5 degrees of freedom
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("name", COUPLERS)
+def test_cuda_tensors_stay_on_device(name):
+    z0, z1 = (t.cuda() for t in data(64, (15, 8), dtype=torch.float32, seed=15))
+    y = (torch.arange(64) % 3).cuda()
+    a, b, _ = flowkit.couplers.build(name).pair(z0, z1, y0=y)
+    assert b.device == z1.device
+    recover_perm(z1.cpu(), b.cpu())
+
+
+# -- errors and registry --------------------------------------------------------------
+@pytest.mark.parametrize("name", COUPLERS)
+def test_bad_input_names_the_argument(name):
+    c = flowkit.couplers.build(name)
+    z = torch.randn(8, 3)
+    with pytest.raises(ValueError, match="z1"):
+        c.pair(z, torch.randn(7, 3))
+    with pytest.raises(ValueError, match="z1"):
+        c.pair(z, torch.randn(8, 4))
+    bad = z.clone()
+    bad[2, 1] = math.nan
+    with pytest.raises(ValueError, match="z0"):
+        c.pair(bad, z)
+    bad[2, 1] = math.inf
+    with pytest.raises(ValueError, match="z1"):
+        c.pair(z, bad)
+    with pytest.raises(ValueError, match="z0"):
+        c.pair(torch.randn(0, 3), torch.randn(0, 3))
+    with pytest.raises(ValueError, match="y0"):
+        c.pair(z, z.clone(), y0=torch.zeros(7, dtype=torch.long))
+    with pytest.raises(ValueError, match="y0"):
+        c.pair(z, z.clone(), y0=torch.zeros(8, 1, dtype=torch.long))
+
+
+def test_option_values_are_checked():
+    for opt, val in [("max_iter", 0), ("max_iter", -3), ("history", 0), ("tol", -1.0)]:
+        with pytest.raises(ValueError, match=opt):
+            flowkit.couplers.build("ctransform_ot", **{opt: val})
+    with pytest.raises(TypeError, match="precision"):
+        flowkit.couplers.build("exact_ot", precision="half")
+    with pytest.raises(ValueError, match="precision"):
+        ExactOT(precision="half")  # direct construction is checked too
+    with pytest.raises(TypeError, match="report_gap"):
+        flowkit.couplers.build("ctransform_ot", report_gap="yes")
+    with pytest.raises(ValueError, match="report_gap"):
+        CTransformOT(report_gap="yes")
+
+
+def test_registry():
+    assert set(COUPLERS) <= set(flowkit.couplers.names())
+    assert isinstance(flowkit.couplers.build("exact_ot"), ExactOT)
+    assert isinstance(flowkit.couplers.build("ctransform_ot", max_iter=10, tol=0), CTransformOT)
+    with pytest.raises(TypeError, match="max_iters"):
+        flowkit.couplers.build("ctransform_ot", max_iters=10)
+    with pytest.raises(TypeError, match="reg"):
+        flowkit.couplers.build("exact_ot", reg=0.1)
+    with pytest.raises(KeyError) as err:
+        flowkit.couplers.build("exact_ott")
+    assert "did you mean 'exact_ot'" in str(err.value)
+    assert "ctransform_ot" in str(err.value)  # lists the available names

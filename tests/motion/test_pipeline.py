@@ -1,0 +1,221 @@
+"""The two-stage pipeline on real Bandai-Namco-2 clips: train, load, sample, errors.
+
+The fixture trains the ``tiny`` profile (seconds) on a label-stratified subset of the real
+training split, so every test here runs the code path a user runs, on real motions.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import flowkit.couplers
+import flowkit.objectives
+from flowkit.types import Batch
+from flowkit_motion.cli import main as cli_main
+from flowkit_motion.config import ConfigError, load_config
+from flowkit_motion.pipeline import MotionPipeline, load
+from flowkit_motion.run import train_run
+from flowkit_motion.stage2 import (
+    LatentStats,
+    build_model,
+    extract_latents,
+    train_stage2,
+    training_windows,
+)
+
+CLIPS_PER_LABEL = 24
+
+
+def _subset(clips, per_label: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    index = []
+    for c in range(len(clips.label_names)):
+        rows = np.nonzero(clips.labels == c)[0]
+        index += rng.choice(rows, size=min(per_label, rows.size), replace=False).tolist()
+    return clips.subset(sorted(index))
+
+
+@pytest.fixture(scope="module")
+def train_clips(shared_data):
+    from flowkit_motion.data import load_dataset
+
+    return _subset(load_dataset("bandai-namco-2", split="train"), CLIPS_PER_LABEL)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(train_clips, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "dsdfm-tiny"
+    cfg = load_config("dsdfm", profile="tiny")
+    train_run(cfg, out, clips=train_clips, progress=False, device="cpu", log=lambda m: None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def pipe(tiny_run) -> MotionPipeline:
+    return load(tiny_run, device="cpu")
+
+
+def test_run_folder_records_the_resolved_config_and_shapes(tiny_run, train_clips):
+    from flowkit_motion.config import read_run_config
+
+    cfg = read_run_config(tiny_run)
+    assert cfg["method"] == {**cfg["method"], "name": "dsdfm", "profile": "tiny"}
+    meta = json.loads((tiny_run / "meta.json").read_text())
+    assert meta["complete"] and meta["num_train_clips"] == len(train_clips)
+    assert meta["label_names"] == train_clips.label_names and meta["num_joints"] == 21
+    L, D = meta["latent_shape"]
+    assert L == cfg["data"]["window"] // 4 and D > 0
+
+
+def test_sample_two_lines_returns_labelled_motions(pipe, train_clips):
+    motions = pipe.sample(6, label="run")
+    assert motions.positions.shape == (6, 60, 21, 3) and motions.positions.dtype == np.float32
+    assert np.isfinite(motions.positions).all()
+    run = train_clips.label_names.index("run")
+    assert (motions.labels == run).all() and motions.label_name(0) == "run"
+    assert motions.skeleton.name == "bandai-namco-2" and motions.fps == 20.0
+    # no label on a conditional run: every action equally often
+    balanced = pipe.sample(20, seed=1)
+    assert np.bincount(balanced.labels, minlength=10).tolist() == [2] * 10
+    # per-sample labels, by name or index
+    mixed = pipe.sample(3, label=["walk", 3, "wave-left-hand"])
+    assert mixed.labels.tolist() == [0, 3, 5]
+
+
+def test_sampling_is_seeded_and_decodes_the_flow_latents(pipe):
+    a = pipe.sample(4, label=0, seed=3).positions
+    b = pipe.sample(4, label=0, seed=3).positions
+    c = pipe.sample(4, label=0, seed=4).positions
+    assert np.array_equal(a, b) and not np.allclose(a, c)
+    # sample == decode(sample_latents): one path, no hidden post-processing
+    z, labels, nfe = pipe.sample_latents(4, label=0, seed=3)
+    assert np.allclose(pipe.decode(z), a, atol=1e-5) and nfe >= 1
+    # the sampler can be swapped by name at sampling time (DerODE alone: one Euler step)
+    z1, _, nfe1 = pipe.sample_latents(4, label=0, seed=3, sampler={"name": "euler", "steps": 1})
+    assert nfe1 == 1 and z1.shape == z.shape
+
+
+def test_samples_save_and_load_round_trip(pipe, tmp_path):
+    from flowkit_motion.data import load_samples, read_bvh
+
+    motions = pipe.sample(3, label="walk")
+    path = pipe.save(motions, tmp_path / "s.npz")
+    back = load_samples(path)
+    assert np.array_equal(back.positions, motions.positions) and back.labels.tolist() == motions.labels.tolist()
+    assert back.label_names == pipe.label_names
+    paths = pipe.write_bvh(motions, tmp_path / "bvh")
+    assert len(paths) == 3 and paths[0].name == "0000_walk.bvh"
+    bvh = read_bvh(paths[0])
+    assert bvh.positions.shape[0] == 60
+
+
+def test_bad_labels_name_the_valid_ones(pipe):
+    with pytest.raises(ValueError, match=r"unknown label 'jog'.*valid labels: walk, walk-turn-left"):
+        pipe.sample(2, label="jog")
+    with pytest.raises(ValueError, match=r"unknown label 'runn' \(did you mean 'run'\?\)"):
+        pipe.sample(2, label="runn")
+    with pytest.raises(ValueError, match=r"label index 10 is out of range; valid: 0=walk"):
+        pipe.sample(2, label=10)
+    with pytest.raises(ValueError, match=r"got 2 labels for n=3"):
+        pipe.sample(3, label=["walk", "run"])
+    with pytest.raises(ValueError, match=r"n must be a positive integer"):
+        pipe.sample(0)
+
+
+def test_wrong_joint_count_and_incompatible_sampler_are_refused(pipe):
+    with pytest.raises(ValueError, match=r"have 22 joints but run .* was trained on 21"):
+        pipe.encode(np.zeros((2, 60, 22, 3), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"have 30 frames but the run's window is 60"):
+        pipe.encode(np.zeros((2, 30, 21, 3), dtype=np.float32))
+    with pytest.raises(ConfigError, match=r"sampler 'vp_sde' integrates a score"):
+        pipe.sample(2, sampler={"name": "vp_sde"})
+    with pytest.raises(ConfigError, match=r"unknown option 'etta' \(did you mean 'eta'\?\)"):
+        pipe.sample(2, sampler={"etta": 0.5})
+
+
+def test_missing_and_incomplete_runs_are_named(tmp_path, tiny_run):
+    import shutil
+
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load(tmp_path / "nope")
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_run, broken)
+    (broken / "meta.json").unlink()
+    with pytest.raises(FileNotFoundError, match="meta.json is missing"):
+        load(broken)
+    shutil.copy(tiny_run / "meta.json", broken / "meta.json")
+    (broken / "stage2" / "model.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="stage-2 checkpoint .* is missing"):
+        load(broken)
+
+
+def test_empty_dataset_is_refused_before_anything_is_written(train_clips, tmp_path):
+    empty = train_clips.subset([])
+    with pytest.raises(ValueError, match="empty"):
+        train_run(load_config("dsdfm", profile="tiny"), tmp_path / "r", clips=empty, log=lambda m: None)
+    assert not (tmp_path / "r").exists()
+    with pytest.raises(ValueError, match="holds no clips"):
+        training_windows(empty, 60, 1, 0)
+
+
+def test_existing_run_folder_is_not_overwritten_silently(tiny_run):
+    with pytest.raises(ValueError, match="exists and is not empty; pass --overwrite"):
+        train_run(load_config("dsdfm", profile="tiny"), tiny_run, log=lambda m: None)
+
+
+def test_stage1_from_shares_the_latent_space_and_checks_compatibility(tiny_run, train_clips, tmp_path, pipe):
+    out = tmp_path / "fm"
+    cfg = load_config("fm-random", profile="tiny", cond="none", overrides=["stage2.train.epochs=1"])
+    train_run(cfg, out, clips=train_clips, stage1_from=tiny_run, progress=False, device="cpu", log=lambda m: None)
+    other = load(out, device="cpu")
+    x, _ = train_clips.windows(60)
+    assert torch.equal(extract_latents(other.vqvae, x[:8]), extract_latents(pipe.vqvae, x[:8]))
+    assert not other.conditional and (other.sample(3).labels == -1).all()
+    with pytest.raises(ValueError, match="trained unconditionally"):
+        other.sample(2, label="run")
+    bad = load_config("fm-random", profile="tiny", overrides=["data.window=32"])
+    with pytest.raises(ConfigError, match=r"incompatible --stage1-from .*data.window is 60"):
+        train_run(bad, tmp_path / "bad", clips=train_clips, stage1_from=tiny_run, log=lambda m: None)
+
+
+def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
+    from flowkit_motion.data import load_samples
+
+    out = tmp_path / "cli.npz"
+    code = cli_main(["sample", "--run", str(tiny_run), "--n", "5", "--label", "run", "--steps", "5",
+                     "--no-progress", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    assert "divsde(steps=5, eta=0.1)" in capsys.readouterr().out
+    assert load_samples(out).positions.shape == (5, 60, 21, 3)
+    code = cli_main(["sample", "--run", str(tiny_run), "--n", "2", "--label", "jog", "--out", str(out)])
+    assert code == 2 and "valid labels: walk" in capsys.readouterr().err
+
+
+def test_stage2_training_on_real_latents_lowers_the_loss(pipe, train_clips):
+    """A short DerODE training on real encoder latents: held-out loss drops clearly."""
+    cfg = load_config("dsdfm", profile="tiny", overrides=["stage2.train.epochs=12", "stage2.train.batch_size=64"])
+    x, y = training_windows(train_clips, 60, 2, seed=5)
+    z = extract_latents(pipe.vqvae, x)
+    stats = LatentStats.fit(z[: len(z) // 2])
+    zn, y = stats.normalize(z), torch.as_tensor(y)
+    train, held = slice(0, len(z) // 2), slice(len(z) // 2, None)
+    objective = flowkit.objectives.build("derode", lambda_cl=0.3)
+
+    def held_out_loss(model) -> float:
+        g = torch.Generator().manual_seed(123)  # the same noise, times and pairs for both models
+        z0 = zn[held]
+        z1 = torch.randn(z0.shape, generator=g)
+        z0, z1, yy = flowkit.couplers.build("exact_ot").pair(z0, z1, y0=y[held])
+        with torch.no_grad():
+            return float(objective(model.eval(), Batch(z0, z1, yy), g).metrics["drift"])
+
+    torch.manual_seed(0)
+    untrained = build_model(cfg, tuple(zn.shape[1:]), 10)
+    before = held_out_loss(untrained)
+    trained, result = train_stage2(cfg, zn[train], y[train], 10, progress=False, device="cpu")
+    after = held_out_loss(trained)
+    assert result.steps >= 12
+    assert after < 0.8 * before, (before, after)

@@ -1,0 +1,290 @@
+"""Stage-1 motion VQ-VAE: quantiser maths, shapes on real windows, losses, training, bad input."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from flowkit_motion.models import MotionVQVAE, VectorQuantizer, mpjpe, vqvae_objective
+from flowkit_motion.models.profiles import PROFILES, build_vqvae, get_profile
+from flowkit_motion.models.stage1 import evaluate_reconstruction, load_vqvae, save_vqvae, train_vqvae
+
+TINY = dict(d_model=16, layers=1, heads=2, hidden=32, num_codes=32, code_dim=16)
+
+
+@pytest.fixture(scope="module")
+def bandai(shared_data):
+    from flowkit_motion.data import load_dataset
+
+    return load_dataset("bandai-namco-2", split="train"), load_dataset("bandai-namco-2", split="test")
+
+
+@pytest.fixture(scope="module")
+def test_windows(bandai) -> torch.Tensor:
+    x, _ = bandai[1].windows(60, mode="eval")
+    return torch.from_numpy(x)
+
+
+# ---------------------------------------------------------------------------- quantiser
+def test_nearest_code_matches_brute_force():
+    g = torch.Generator().manual_seed(0)
+    vq = VectorQuantizer(num_codes=50, code_dim=7, init_from_data=False)
+    z = torch.randn(300, 7, generator=g)
+    expected = torch.cdist(z, vq.codebook).argmin(1)
+    assert torch.equal(vq.nearest(z), expected)
+    vq.eval()
+    zq, codes, stats = vq(z.reshape(3, 100, 7))
+    assert torch.equal(codes.reshape(-1), expected)
+    assert torch.allclose(zq.reshape(-1, 7), vq.codebook[expected])
+    assert stats.used_codes == int(expected.unique().numel())
+
+
+def test_ema_with_zero_decay_is_a_kmeans_step():
+    # decay 0: each used code becomes the centroid of its assigned vectors (closed form)
+    g = torch.Generator().manual_seed(1)
+    a = torch.randn(40, 2, generator=g) * 0.1 + torch.tensor([3.0, 0.0])
+    b = torch.randn(60, 2, generator=g) * 0.1 + torch.tensor([-3.0, 0.0])
+    vq = VectorQuantizer(num_codes=2, code_dim=2, decay=0.0, reset_dead=False, init_from_data=False, eps=0.0)
+    vq.codebook.copy_(torch.tensor([[1.0, 1.0], [-1.0, -1.0]]))
+    vq.train()
+    vq(torch.cat([a, b])[None])
+    assert torch.allclose(vq.codebook[0], a.mean(0), atol=1e-6)
+    assert torch.allclose(vq.codebook[1], b.mean(0), atol=1e-6)
+    assert vq.ema_count.tolist() == [40.0, 60.0]
+
+
+def test_ema_update_matches_hand_computed_moving_averages():
+    d, eps = 0.9, 1e-5
+    vq = VectorQuantizer(num_codes=3, code_dim=2, decay=d, reset_dead=False, init_from_data=False, eps=eps)
+    init = torch.tensor([[0.0, 0.0], [5.0, 5.0], [-5.0, 5.0]])
+    vq.codebook.copy_(init)
+    vq.ema_sum.copy_(init)
+    z = torch.tensor([[0.2, 0.0], [0.0, 0.4], [4.0, 6.0]])
+    vq.train()
+    vq(z[None])
+    count = d * 1.0 + (1 - d) * torch.tensor([2.0, 1.0, 0.0])
+    sums = d * init + (1 - d) * torch.stack([z[:2].sum(0), z[2], torch.zeros(2)])
+    n = count.sum()
+    smoothed = (count + eps) / (n + 3 * eps) * n
+    assert torch.allclose(vq.ema_count, count)
+    assert torch.allclose(vq.codebook, sums / smoothed[:, None], atol=1e-6)
+
+
+def test_dead_codes_are_reset_to_batch_vectors_in_training_only():
+    vq = VectorQuantizer(num_codes=4, code_dim=3, decay=0.5, reset_dead=True, reset_threshold=1.0, init_from_data=False)
+    vq.codebook.copy_(torch.tensor([[0.0, 0, 0], [100.0, 0, 0], [0, 100.0, 0], [0, 0, 100.0]]))
+    vq.ema_sum.copy_(vq.codebook)
+    z = torch.randn(64, 3, generator=torch.Generator().manual_seed(2)) * 0.1
+    vq.eval()
+    before = vq.codebook.clone()
+    _, _, stats = vq(z[None])
+    assert stats.reset_codes == 0 and torch.equal(vq.codebook, before)
+    vq.train()
+    _, codes, stats = vq(z[None])
+    assert stats.reset_codes == 3  # codes 1-3 got no assignment: 0.5 * 1 < 1
+    for row in vq.codebook[1:]:
+        assert torch.isclose(z, row[None]).all(1).any(), "a reset code must be an encoder output"
+    assert vq.usage()["dead_codes"] == 0.0  # reset codes get one batch of credit
+    assert codes.unique().numel() >= 2  # the batch is re-assigned to the reset codes
+
+
+def test_codebook_is_initialised_from_the_first_batch():
+    vq = VectorQuantizer(num_codes=8, code_dim=4, init_from_data=True)
+    z = torch.randn(100, 4, generator=torch.Generator().manual_seed(3))
+    vq.train()
+    vq(z[None])
+    # with EMA on, one update blends counts; with decay 0.99 the codes stay near data rows
+    dist = torch.cdist(vq.codebook, z).min(1).values
+    assert bool(vq.initialised) and float(dist.max()) < 0.5
+
+
+def test_straight_through_gradients_and_codebook_gradient():
+    torch.manual_seed(4)
+    vq = VectorQuantizer(num_codes=5, code_dim=3, ema=False, reset_dead=False, init_from_data=False)
+    z = torch.randn(2, 6, 3, requires_grad=True)
+    w = torch.randn(2, 6, 3)
+    zq, codes, stats = vq(z)
+    (zq * w).sum().backward(retain_graph=True)
+    assert torch.allclose(z.grad, w)  # identity Jacobian through the quantiser
+    assert vq.codebook.grad is None  # the decoder path does not move the codebook
+    z.grad = None
+    stats.commit_loss.backward(retain_graph=True)
+    expected = 2 * (z.detach() - vq.codebook.detach()[codes]) / z.numel()
+    assert torch.allclose(z.grad, expected, atol=1e-6)
+    assert vq.codebook.grad is None
+    stats.codebook_loss.backward()
+    flat_z, flat_c = z.detach().reshape(-1, 3), codes.reshape(-1)
+    grad = torch.zeros(5, 3).index_add_(0, flat_c, 2 * (vq.codebook.detach()[flat_c] - flat_z) / z.numel())
+    assert torch.allclose(vq.codebook.grad, grad, atol=1e-6)
+
+
+def test_usage_perplexity_of_uniform_counts_is_the_codebook_size():
+    vq = VectorQuantizer(num_codes=16, code_dim=2)
+    vq.ema_count.fill_(3.0)
+    u = vq.usage()
+    assert u["perplexity"] == pytest.approx(16.0, rel=1e-5)
+    assert u["used_codes"] == 16 and u["dead_codes"] == 0
+    vq.ema_count[:4] = 0.0
+    assert vq.usage()["dead_codes"] == 4
+
+
+# ---------------------------------------------------------------------------- model on real windows
+def test_shapes_and_round_trips_on_real_windows(test_windows, tmp_path):
+    torch.manual_seed(0)
+    x = test_windows[:6]
+    model = build_vqvae("cpu-quick", num_joints=x.shape[2], frames=60)
+    model.set_normalization(test_windows)
+    flat = test_windows.numpy().reshape(-1, x.shape[2], 3)
+    assert np.allclose(model.pos_mean.numpy(), flat.mean(0), atol=1e-5)
+    assert np.allclose(model.pos_std.numpy(), np.maximum(flat.std(0, ddof=1), 1e-3), rtol=1e-4)
+    model.eval()
+    z = model.encode(x)
+    assert z.shape == (6, 15, 64)
+    zq, codes, stats = model.quantize(z)
+    assert zq.shape == z.shape and codes.shape == (6, 15) and codes.dtype == torch.long
+    x_hat = model.decode(zq)
+    assert x_hat.shape == x.shape and torch.isfinite(x_hat).all()
+    assert torch.allclose(model.decode_codes(codes), x_hat, atol=1e-5)
+    x_hat2, out = model(x)
+    assert torch.allclose(x_hat2, x_hat, atol=1e-5) and torch.isfinite(out.loss)
+    path = save_vqvae(model, tmp_path / "vq.pt", profile="cpu-quick")
+    again = load_vqvae(path)
+    assert torch.allclose(again.reconstruct(x), model.reconstruct(x), atol=1e-6)
+
+
+@pytest.mark.parametrize("pool,head", [("mean", "transformer"), ("cls", "mlp")])
+def test_other_encoder_and_decoder_variants(test_windows, pool, head):
+    model = MotionVQVAE(num_joints=test_windows.shape[2], frames=60, pool=pool, decoder_head=head, decoder_layers=1, **TINY)
+    x = test_windows[:3]
+    x_hat, out = model(x)
+    out.loss.backward()
+    assert x_hat.shape == x.shape
+    assert model.joint_in.weight.grad is not None and model.joint_in.weight.grad.abs().sum() > 0
+
+
+def test_loss_terms_follow_eq3(test_windows):
+    torch.manual_seed(1)
+    x = test_windows[:4]
+    model = MotionVQVAE(num_joints=21, frames=60, beta=0.25, **TINY)
+    model.set_normalization(test_windows)
+    model.eval()
+    x_hat, out = model(x)
+    err = np.linalg.norm((x_hat - x).detach().numpy(), axis=-1)  # per-joint Euclidean, not squared
+    assert float(out.recon) == pytest.approx(err.mean() / float(model.pos_scale), rel=1e-5)
+    assert float(out.mpjpe_m) == pytest.approx(err.mean(), rel=1e-5)
+    assert float(out.loss) == pytest.approx(float(out.recon) + 0.25 * float(out.commit), rel=1e-5)
+    summed = MotionVQVAE(num_joints=21, frames=60, beta=0.25, reduction="sum", **TINY)
+    summed.load_state_dict(model.state_dict())
+    summed.eval()
+    _, out_s = summed(x)
+    assert float(out_s.recon) == pytest.approx(float(out.recon) * 60 * 21, rel=1e-4)
+    assert float(out_s.commit) == pytest.approx(float(out.commit) * 15 * 16, rel=1e-4)
+
+
+def test_gradient_codebook_mode_adds_the_codebook_term(test_windows):
+    model = MotionVQVAE(num_joints=21, frames=60, ema=False, **TINY)
+    model.eval()
+    _, out = model(test_windows[:2])
+    assert float(out.loss) == pytest.approx(float(out.recon) + float(out.codebook) + model.beta * float(out.commit), rel=1e-5)
+    out.loss.backward()
+    assert model.quantizer.codebook.grad is not None
+
+
+def test_mpjpe_root_alignment():
+    x = torch.zeros(2, 4, 3, 3)
+    y = x.clone()
+    y[..., 0] += 0.5  # a pure translation of every joint
+    y[1, :, 2, 1] += 1.0  # plus one joint off by 1 in window 1
+    assert torch.allclose(mpjpe(y, x, root_align=False), torch.tensor([0.5, (2 * 0.5 + 5**0.5 / 2) / 3]))
+    assert torch.allclose(mpjpe(y, x), torch.tensor([0.0, 1.0 / 3]))
+
+
+def test_objective_accepts_tensor_or_pair_and_reports_metrics(test_windows):
+    model = MotionVQVAE(num_joints=21, frames=60, **TINY)
+    model.eval()
+    torch.manual_seed(0)
+    a = vqvae_objective(model, test_windows[:2])
+    b = vqvae_objective(model, (test_windows[:2], torch.zeros(2, dtype=torch.long)))
+    assert float(a.loss) == pytest.approx(float(b.loss))
+    assert {"recon", "commit", "mpjpe_mm", "perplexity", "used_codes"} <= set(a.metrics)
+    with pytest.raises(ValueError, match="batch"):
+        vqvae_objective(model, "windows")
+
+
+# ---------------------------------------------------------------------------- profiles
+def test_profiles_and_parameter_counts():
+    assert set(PROFILES) == {"paper", "cpu-quick"}
+    paper = build_vqvae("paper", num_joints=21, frames=60)
+    assert len(paper.spatial.encoder.layers) == 4
+    assert paper.spatial.encoder.layers[0].self_attn.num_heads == 8
+    assert tuple(paper.quantizer.codebook.shape) == (512, 512)
+    assert get_profile("paper").batch_size == 128 and get_profile("paper").lr == 1e-2
+    for m in (paper, build_vqvae("cpu-quick", 21, 60)):
+        counts = m.num_parameters()
+        trainable = sum(p.numel() for p in m.parameters())
+        assert counts["total"] == trainable + (m.quantizer.codebook.numel() if m.quantizer.ema else 0)
+    assert build_vqvae("cpu-quick", 21, 60, code_dim=32).code_dim == 32
+    with pytest.raises(ValueError, match="profile"):
+        build_vqvae("gpu-fast", 21, 60)
+    with pytest.raises(TypeError, match="codebook_size"):
+        build_vqvae("paper", 21, 60, codebook_size=3)
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_bad_input_names_the_argument():
+    model = MotionVQVAE(num_joints=21, frames=60, **TINY)
+    with pytest.raises(ValueError, match="x has 20 joints"):
+        model.encode(torch.zeros(1, 60, 20, 3))
+    with pytest.raises(ValueError, match="x must have shape"):
+        model.encode(torch.zeros(60, 21, 3))
+    bad = torch.zeros(1, 60, 21, 3)
+    bad[0, 3, 4, 1] = float("nan")
+    with pytest.raises(ValueError, match="x contains 1 NaN"):
+        model(bad)
+    with pytest.raises(ValueError, match="downsample"):
+        model.encode(torch.zeros(1, 58, 21, 3))
+    with pytest.raises(ValueError, match="zq"):
+        model.decode(torch.zeros(1, 15, 7))
+    with pytest.raises(ValueError, match="codes"):
+        model.decode_codes(torch.full((1, 15), 99, dtype=torch.long))
+    with pytest.raises(ValueError, match="downsample"):
+        MotionVQVAE(num_joints=21, frames=60, downsample=3)
+    with pytest.raises(ValueError, match="heads"):
+        MotionVQVAE(num_joints=21, frames=60, d_model=30, heads=4)
+    with pytest.raises(ValueError, match="windows"):
+        model.set_normalization(np.zeros((3, 60, 19, 3)))
+
+
+def test_train_vqvae_rejects_bad_data(tmp_path):
+    with pytest.raises(ValueError, match="data must have shape"):
+        train_vqvae(np.zeros((4, 60, 21)), "cpu-quick", max_steps=1)
+    with pytest.raises(ValueError, match="data has windows of 30 frames"):
+        train_vqvae(np.zeros((4, 30, 21, 3), dtype=np.float32), "cpu-quick", max_steps=1)
+    with pytest.raises(ValueError, match="path"):
+        load_vqvae(tmp_path)
+
+
+# ---------------------------------------------------------------------------- training
+def test_short_real_training_lowers_the_loss(bandai, tmp_path):
+    train, test = bandai
+    small = dict(d_model=16, layers=1, heads=2, hidden=64, code_dim=32, num_codes=128)
+    torch.manual_seed(0)
+    before_model = build_vqvae("cpu-quick", 21, 60, **small)
+    x_test = torch.from_numpy(test.windows(60, mode="eval")[0])
+    res = train_vqvae(
+        train, "cpu-quick", test=x_test, run_dir=tmp_path / "run", max_steps=60, windows_per_clip=1,
+        train_options=dict(progress=False, log_every=10, warmup_steps=5, lr=3e-3), **small,
+    )
+    before_model.set_normalization(torch.from_numpy(train.windows(60, mode="random", rng=np.random.default_rng([0, 0]))[0]))
+    before = evaluate_reconstruction(before_model, x_test)["mpjpe_mm"]
+    after = res.metrics["test_mpjpe_mm"]
+    assert res.metrics["steps"] == 60
+    assert after < 0.6 * before, (before, after)
+    import json
+
+    lines = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    losses = [l["loss"] for l in lines if "loss" in l]
+    assert losses[-1] < losses[0]
+    assert (tmp_path / "run" / "vqvae.pt").is_file()
+    again = load_vqvae(tmp_path / "run")
+    assert evaluate_reconstruction(again, x_test)["mpjpe_mm"] == pytest.approx(after, rel=1e-5)

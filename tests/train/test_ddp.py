@@ -1,0 +1,61 @@
+"""The trainer under `torchrun --nproc_per_node=2` (gloo on CPU): matches one process with
+the same global batch, converges with per-rank coupling, resumes across world sizes."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+
+SCRIPT = Path(__file__).with_name("_ddp_script.py")
+ENV = {**{k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")},
+       "OMP_NUM_THREADS": "1"}
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not dist.is_available(), reason="torch without distributed")]
+
+
+def _run(run_dir: Path, world: int, *args: str) -> list[dict]:
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={world}"] if world > 1 else [sys.executable]
+    proc = subprocess.run([*launcher, str(SCRIPT), str(run_dir), *args], env=ENV, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+
+
+def _weights(run_dir: Path) -> dict:
+    return torch.load(run_dir / "final.pt", weights_only=True)
+
+
+def _max_diff(a: dict, b: dict) -> float:
+    return max(float((a[p][k] - b[p][k]).abs().max()) for p in ("model", "ema") for k in a[p])
+
+
+def test_two_ranks_match_one_process_and_resume_across_world_sizes(tmp_path):
+    single = tmp_path / "single"
+    (out,) = _run(single, 1)
+    assert out["world"] == 1
+    ddp = tmp_path / "ddp"
+    (out,) = _run(ddp, 2)  # only rank 0 prints and writes
+    assert out["world"] == 2 and out["steps"] == 40
+    assert _max_diff(_weights(single), _weights(ddp)) < 1e-5
+    lines = (ddp / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["step"] for x in lines] == list(range(1, 41))  # one writer
+    # 2 ranks for 20 steps, then 1 process resumes to 40: same math, same global batches
+    mixed = tmp_path / "mixed"
+    _run(mixed, 2, "--steps", "20")
+    (out,) = _run(mixed, 1, "--resume")
+    assert out["steps"] == 40
+    assert _max_diff(_weights(single), _weights(mixed)) < 1e-5
+
+
+def test_two_ranks_converge_with_per_rank_coupling(tmp_path):
+    ddp = tmp_path / "ddp"
+    _run(ddp, 2, "--objective", "fm", "--steps", "150")
+    lines = [json.loads(x) for x in (ddp / "metrics.jsonl").read_text().splitlines()]
+    first = sum(r["loss"] for r in lines[:10]) / 10
+    last = sum(r["loss"] for r in lines[-10:]) / 10
+    assert last < 0.6 * first, (first, last)
