@@ -3,7 +3,7 @@
 Usage:
     python benchmarks/bench_couplers.py                      # B in 128..1024, D in 64, 7680
     python benchmarks/bench_couplers.py --sizes 128,256 --dims 64 --repeats 3 --json out.json
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_couplers.py --threads 1 --clock cpu   # shared box
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_couplers.py --threads 1 --clock cpu   # busy machine
 
 Prints a Markdown table of median wall-clock milliseconds (``--repeats`` timed calls after
 one warm-up call, the same float32 batch each time). torchcfm and POT are optional: when
@@ -31,7 +31,6 @@ from typing import Callable, Optional
 import torch
 
 import flowkit
-from flowkit.couplers.ctransform import threadpool_limits
 from flowkit.couplers.exact import pairing_cost
 
 
@@ -146,14 +145,13 @@ def main(argv: Optional[list[str]] = None) -> int:
         "torch_threads": torch.get_num_threads(),
         "cpus": os.cpu_count(),
         "loadavg_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
-        "threadpoolctl": threadpool_limits is not None,
         "torchcfm": cfm_note,
         "repeats": args.repeats,
         "clock": args.clock,
         "openblas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
     print(f"{cfm_note}. torch {env['torch']} ({env['torch_threads']} threads), {env['cpus']} CPUs, "
-          f"load average at end {env['loadavg_at_end']}, threadpoolctl {'on' if env['threadpoolctl'] else 'absent'}; "
+          f"load average at end {env['loadavg_at_end']}; "
           f"OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; {args.clock} clock, "
           f"median of {args.repeats} after 1 warm-up, float32 N(0, I) batches.\n")
     print(table(rows))

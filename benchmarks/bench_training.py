@@ -12,7 +12,8 @@ Workloads:
           depth 2; on CUDA width 512, depth 8, heads 8), DerODE loss.
 
 Prefetch modes: ``inline`` (coupling inside the step), ``thread`` (a background thread;
-scipy's assignment solver holds the GIL), ``process`` (one DataLoader worker process).
+scipy's assignment solver holds the GIL), ``process`` (one DataLoader worker process),
+``processN`` (N worker processes building consecutive batches in parallel).
 
     python benchmarks/bench_training.py                  # everything, auto device
     python benchmarks/bench_training.py --quick          # fewer steps, toy2d only
@@ -72,7 +73,7 @@ def time_steps(workload: str, coupler: str, mode: str, steps: int, warmup: int, 
     cfg = TrainConfig(
         max_steps=warmup + steps, batch_size=256, lr=1e-4, seed=seed, device=device, progress=False,
         tensorboard=False, log_every=10**6, prefetch_coupling=mode != "inline",
-        coupling_workers=1 if mode == "process" else 0,
+        coupling_workers=(int(mode[7:] or 1) if mode.startswith("process") else 0),
     )
     Trainer(model, timed, data, cfg, coupler=flowkit.couplers.build(coupler)).fit()
     deltas = [b - a for a, b in zip(stamps[warmup:], stamps[warmup + 1 :])]
@@ -84,9 +85,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--workloads", default="toy2d,latent")
     ap.add_argument("--couplers", default="random,exact_ot,ctransform_ot")
-    ap.add_argument("--modes", default="inline,thread,process")
-    ap.add_argument("--steps", type=int, default=30)
-    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--modes", default="inline,thread,process,process4")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = torch default)")
     ap.add_argument("--quick", action="store_true", help="toy2d only, 10 steps, 1 repeat")

@@ -1,3 +1,413 @@
-"""placeholder"""
-def add_arguments(p): pass
-def run_from_args(a): return 0
+"""2-D toy benchmark: every coupler x every flow sampler on two toy transport problems.
+
+Tasks (flowkit convention: source at t = 1, target data at t = 0):
+``8gaussians->moons`` and ``normal->8gaussians``. For every registered coupler a drift
+MLP is trained with a lean Adam loop on flowkit's ``derode`` objective with
+``lambda_cl=0`` (plain flow matching / OT flow matching), plus a ``dsdfm`` row
+(``ctransform_ot`` + ``lambda_cl=0.3``, the paper's recipe) and, when torchcfm is
+installed, torchcfm's ``ExactOptimalTransportConditionalFlowMatcher`` training the SAME
+network with the same data stream, steps, batch, optimiser and seed.
+
+Reported per row: exact W2 to held-out target samples after sampling with every flow
+sampler (1- and 10-step Euler, dopri5 at rtol 1e-5 with its NFE, the stochastic
+samplers on the Gaussian-source task, plug-in samplers with their defaults), the
+straightness of the learned flow, and training seconds (wall and process CPU). Written
+to ``--out``: ``results.md``, ``results.json`` and ``trajectories_<method>.png``.
+
+Run: ``flowkit toy2d`` (or ``python benchmarks/toy2d.py``); ``--quick`` for a smoke run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import torch
+
+from flowkit.bench.data2d import DISTRIBUTIONS
+from flowkit.bench.flowmetrics import straightness, wasserstein2
+from flowkit.checks import check_positive, check_positive_int
+from flowkit.types import Batch
+
+TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
+    "8gaussians->moons": ("8gaussians", "moons"),
+    "normal->8gaussians": ("normal", "8gaussians"),
+}
+# score-model samplers need a network that outputs grad log p_t, not a velocity
+SCORE_SAMPLERS = frozenset({"vp_sde", "ve_sde"})
+# samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
+GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
+TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
+
+
+@dataclass
+class Config:
+    """Settings of one benchmark run (the CLI options)."""
+
+    steps: int = 2000
+    batch: int = 256
+    lr: float = 1e-3
+    hidden: int = 256
+    depth: int = 3
+    n_eval: int = 2000
+    seed: int = 0
+    threads: int = 1
+    tasks: list[str] = field(default_factory=lambda: list(TASKS))
+    couplers: Optional[list[str]] = None  # None: every registered coupler
+    dsdfm: bool = True
+    torchcfm: bool = True
+    straight_steps: int = 100
+    plot_points: int = 300
+
+    def check(self) -> "Config":
+        for name in ("steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points"):
+            check_positive_int(getattr(self, name), name)
+        check_positive(self.lr, "lr")
+        for task in self.tasks:
+            if task not in TASKS:
+                raise ValueError(f"unknown task {task!r}; available: {', '.join(TASKS)}")
+        return self
+
+
+QUICK = dict(steps=60, batch=64, hidden=32, depth=2, n_eval=200, straight_steps=20, plot_points=50)
+
+
+# -- data ---------------------------------------------------------------------------------
+def draw(task: str, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """(target z0, source z1) batches of ``task``; target first, in both training loops."""
+    source, target = TASKS[task]
+    z0 = DISTRIBUTIONS[target](n, generator)
+    z1 = DISTRIBUTIONS[source](n, generator)
+    return z0, z1
+
+
+def eval_sets(task: str, n: int, seed: int) -> dict[str, torch.Tensor]:
+    """Held-out sets, independent of the training stream: source, two target sets."""
+    source, target = TASKS[task]
+    gen = torch.Generator().manual_seed(10_000 + seed)
+    return {
+        "source": DISTRIBUTIONS[source](n, gen),
+        "target": DISTRIBUTIONS[target](n, gen),
+        "target2": DISTRIBUTIONS[target](n, gen),
+    }
+
+
+# -- training -----------------------------------------------------------------------------
+def make_model(cfg: Config, seed: int) -> torch.nn.Module:
+    from flowkit import drifts
+
+    torch.manual_seed(seed)  # identical initial weights for every row of a seed
+    return drifts.build("mlp", dim=2, hidden=cfg.hidden, depth=cfg.depth)
+
+
+def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: int) -> tuple[torch.nn.Module, dict[str, float]]:
+    """Lean Adam loop: draw, couple, derode loss, step. Returns (model, timing + final loss)."""
+    from flowkit import couplers, objectives
+
+    model = make_model(cfg, seed)
+    pairing = couplers.build(coupler)
+    objective = objectives.build("derode", lambda_cl=lambda_cl)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(seed + 1)
+    losses: list[float] = []
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(cfg.steps):
+        z0, z1 = draw(task, cfg.batch, gen)
+        z0, z1 = pairing.pair(z0, z1, generator=gen)
+        out = objective(model, Batch(z0, z1), generator=gen)
+        opt.zero_grad(set_to_none=True)
+        out.loss.backward()
+        opt.step()
+        losses.append(out.metrics.get("drift", float(out.loss)))
+    timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
+    timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
+    return model, timing
+
+
+def torchcfm_available() -> tuple[bool, str]:
+    """(available, reason): torchcfm and POT importable?"""
+    try:
+        from torchcfm.conditional_flow_matching import ExactOptimalTransportConditionalFlowMatcher  # noqa: F401
+    except ImportError as exc:
+        return False, f"torchcfm not installed ({exc}); its row is skipped ({TORCHCFM_HINT})"
+    return True, ""
+
+
+def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, dict[str, float]]:
+    """torchcfm's exact-OT CFM (sigma = 0) on the same network, data stream, steps and seed.
+
+    torchcfm's convention is t = 0 source, t = 1 target with target velocity
+    ut = x1 - x0; ours is t = 1 source, so the network is called at 1 - t and regresses
+    -ut: the same path and loss, only the time axis flipped, so both rows are sampled by
+    the same flowkit samplers.
+    """
+    import numpy as np
+    from torchcfm.conditional_flow_matching import ExactOptimalTransportConditionalFlowMatcher
+
+    model = make_model(cfg, seed)
+    np.random.seed(seed)  # torchcfm draws its plan samples from numpy's global RNG
+    fm = ExactOptimalTransportConditionalFlowMatcher(sigma=0.0)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(seed + 1)
+    losses: list[float] = []
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(cfg.steps):
+        z0, z1 = draw(task, cfg.batch, gen)
+        t, xt, ut = fm.sample_location_and_conditional_flow(z1, z0)
+        loss = (model(xt, 1.0 - t) + ut).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
+    timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
+    return model, timing
+
+
+# -- evaluation ---------------------------------------------------------------------------
+def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
+    """(column label, sampler name, options) for every flow sampler applicable to ``task``."""
+    from flowkit import samplers
+
+    gaussian_source = TASKS[task][0] == "normal"
+    fixed = {
+        "euler": [("euler-1", {"steps": 1}), ("euler-10", {"steps": 10})],
+        "adaptive": [("dopri5", {"method": "dopri5", "rtol": 1e-5, "atol": 1e-5})],
+    }
+    out = []
+    for name in samplers.names():
+        if name in SCORE_SAMPLERS or (name in GAUSSIAN_SOURCE_SAMPLERS and not gaussian_source):
+            continue
+        for label, opts in fixed.get(name, [(name, {})]):
+            out.append((label, name, opts))
+    return out
+
+
+def evaluate(model: torch.nn.Module, task: str, cfg: Config, seed: int) -> tuple[dict[str, Any], torch.Tensor]:
+    """W2 / NFE per sampler and straightness; returns (metrics, Euler trajectory)."""
+    from flowkit import samplers
+
+    model.eval()
+    data = eval_sets(task, cfg.n_eval, seed)
+    result: dict[str, Any] = {"samplers": {}}
+    gen = torch.Generator().manual_seed(20_000 + seed)
+    for label, name, opts in sampler_configs(task):
+        sampler = samplers.build(name, **opts)
+        start = time.perf_counter()
+        x0 = sampler.sample(model, data["source"], generator=gen)
+        result["samplers"][label] = {
+            "sampler": name,
+            "options": opts,
+            "w2": wasserstein2(x0, data["target"]),
+            "nfe": sampler.nfe,
+            "sample_s": time.perf_counter() - start,
+        }
+    s, traj = straightness(model, data["source"], steps=cfg.straight_steps)
+    result["straightness"] = s
+    return result, traj
+
+
+# -- the run ------------------------------------------------------------------------------
+def methods(cfg: Config) -> list[dict[str, Any]]:
+    """The rows to train: one per coupler (lambda_cl = 0), dsdfm, torchcfm."""
+    from flowkit import couplers
+
+    names = cfg.couplers if cfg.couplers is not None else couplers.names()
+    for name in names:
+        couplers.get(name)  # unknown coupler: KeyError with the available names, before training
+    rows = [{"method": f"fm-{n}", "coupler": n, "lambda_cl": 0.0, "impl": "flowkit"} for n in names]
+    if cfg.dsdfm:
+        rows.append({"method": "dsdfm", "coupler": "ctransform_ot", "lambda_cl": 0.3, "impl": "flowkit"})
+    if cfg.torchcfm:
+        rows.append({"method": "torchcfm-exact-ot", "coupler": "torchcfm OTPlanSampler('exact')", "lambda_cl": 0.0, "impl": "torchcfm"})
+    return rows
+
+
+def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Train and evaluate every row on every task; write results.md/json and PNGs.
+
+    Returns:
+        The JSON rows (also written to ``out_dir / "results.json"``).
+    """
+    cfg.check()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    notes: list[str] = []
+    if cfg.torchcfm:
+        ok, reason = torchcfm_available()
+        if not ok:
+            cfg.torchcfm = False
+            notes.append(reason)
+            log(reason)
+    rows: list[dict[str, Any]] = []
+    floors: dict[str, float] = {}
+    trajectories: dict[str, dict[str, torch.Tensor]] = {}
+    for task in cfg.tasks:
+        data = eval_sets(task, cfg.n_eval, cfg.seed)
+        floors[task] = wasserstein2(data["target2"], data["target"])
+        trajectories.setdefault("_target", {})[task] = data["target"]
+        for spec in methods(cfg):
+            if spec["impl"] == "torchcfm":
+                model, timing = train_torchcfm(task, cfg, cfg.seed)
+            else:
+                model, timing = train_flowkit(task, spec["coupler"], spec["lambda_cl"], cfg, cfg.seed)
+            metrics, traj = evaluate(model, task, cfg, cfg.seed)
+            row = {"task": task, **spec, **timing, **metrics, "seed": cfg.seed}
+            rows.append(row)
+            trajectories.setdefault(spec["method"], {})[task] = traj[:: max(1, cfg.straight_steps // 20), : cfg.plot_points]
+            s = metrics["samplers"]
+            log(
+                f"{task:20s} {spec['method']:20s} W2 euler-1 {s['euler-1']['w2']:.3f}  euler-10 {s['euler-10']['w2']:.3f}  "
+                f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
+                f"train {timing['train_s']:.1f}s"
+            )
+    report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
+    write_atomic(out_dir / "results.json", json.dumps(report, indent=2))
+    write_atomic(out_dir / "results.md", markdown(report))
+    plot_trajectories(trajectories, out_dir)
+    return rows
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The Markdown table of a report."""
+    rows = report["rows"]
+    labels: list[str] = []
+    for row in rows:
+        for label in row["samplers"]:
+            if label not in labels:
+                labels.append(label)
+    cfg = report["config"]
+    lines = [
+        "# flowkit 2-D toy benchmark",
+        "",
+        f"steps {cfg['steps']}, batch {cfg['batch']}, Adam lr {cfg['lr']}, MLP hidden {cfg['hidden']} depth {cfg['depth']}, "
+        f"seed {cfg['seed']}, {cfg['threads']} thread(s); W2 exact on {cfg['n_eval']} held-out points.",
+        "W2 floor (two independent target sets): " + ", ".join(f"{t} {v:.3f}" for t, v in report["w2_floor"].items()),
+        "",
+    ]
+    header = ["task", "method", "coupler", "λ_cl"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
+    lines.append("| " + " | ".join(header) + " |")
+    lines.append("|" + "---|" * len(header))
+    for row in rows:
+        cells = [row["task"], row["method"], row["coupler"], f"{row['lambda_cl']:g}"]
+        for label in labels:
+            entry = row["samplers"].get(label)
+            cells.append("n/a" if entry is None else f"{entry['w2']:.3f}")
+        dopri = row["samplers"].get("dopri5")
+        cells += [str(dopri["nfe"]) if dopri else "n/a", f"{row['straightness']:.4f}", f"{row['train_s']:.1f}", f"{row['train_cpu_s']:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run).")
+    lines += [f"Note: {n}" for n in report["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and os.replace (no half files)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def plot_trajectories(trajectories: dict[str, dict[str, torch.Tensor]], out_dir: Path) -> list[Path]:
+    """One PNG per method: one panel per task, paths from t = 1 (blue) to t = 0 (red)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    targets = trajectories["_target"]
+    written = []
+    for method, per_task in trajectories.items():
+        if method == "_target":
+            continue
+        fig, axes = plt.subplots(1, len(per_task), figsize=(5 * len(per_task), 5), squeeze=False)
+        for ax, (task, traj) in zip(axes[0], per_task.items()):
+            tgt = targets[task].numpy()
+            ax.scatter(tgt[:, 0], tgt[:, 1], s=2, c="0.8", label="held-out target")
+            tr = traj.numpy()
+            ax.plot(tr[:, :, 0], tr[:, :, 1], c="olive", alpha=0.25, lw=0.6)
+            ax.scatter(tr[0, :, 0], tr[0, :, 1], s=4, c="tab:blue", label="source (t = 1)")
+            ax.scatter(tr[-1, :, 0], tr[-1, :, 1], s=4, c="tab:red", label="generated (t = 0)")
+            ax.set_title(f"{method}: {task}")
+            ax.set_aspect("equal")
+            ax.legend(loc="upper right", fontsize=7)
+        path = out_dir / f"trajectories_{method}.png"
+        fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{path.name}.", suffix=".png")
+        os.close(fd)
+        try:
+            fig.savefig(tmp, dpi=90)
+            os.replace(tmp, path)
+        finally:
+            plt.close(fig)
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        written.append(path)
+    return written
+
+
+# -- command line -------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``flowkit toy2d`` / ``benchmarks/toy2d.py``."""
+    d = Config()
+    parser.add_argument("--out", type=Path, default=Path("out/toy2d"), help="output folder (default ./out/toy2d)")
+    parser.add_argument("--quick", action="store_true", help="tiny smoke run (seconds): " + ", ".join(f"{k}={v}" for k, v in QUICK.items()))
+    parser.add_argument("--steps", type=int, default=None, help=f"training steps per row (default {d.steps})")
+    parser.add_argument("--batch", type=int, default=None, help=f"batch size (default {d.batch})")
+    parser.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
+    parser.add_argument("--hidden", type=int, default=None, help=f"MLP width (default {d.hidden})")
+    parser.add_argument("--depth", type=int, default=None, help=f"MLP hidden layers (default {d.depth})")
+    parser.add_argument("--n-eval", type=int, default=None, dest="n_eval", help=f"held-out points for W2 (default {d.n_eval})")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)")
+    parser.add_argument("--tasks", nargs="+", default=None, choices=list(TASKS), help="tasks (default: all)")
+    parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
+    parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (ctransform_ot, lambda_cl=0.3)")
+    parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """A :class:`Config` from parsed options (``--quick`` sets the small defaults)."""
+    base = dict(QUICK) if args.quick else {}
+    for key in ("steps", "batch", "lr", "hidden", "depth", "n_eval"):
+        value = getattr(args, key)
+        if value is not None:
+            base[key] = value
+    cfg = Config(seed=args.seed, threads=args.threads, dsdfm=not args.no_dsdfm, torchcfm=not args.no_torchcfm, **base)
+    if args.tasks:
+        cfg.tasks = list(args.tasks)
+    cfg.couplers = args.couplers
+    return cfg.check()
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """CLI entry: run and print where the results went."""
+    cfg = config_from_args(args)
+    start = time.perf_counter()
+    run(cfg, args.out)
+    print(f"wrote {args.out}/results.md, results.json and trajectory PNGs in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """``python -m flowkit.bench.toy2d [options]``."""
+    parser = argparse.ArgumentParser(prog="toy2d", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    return run_from_args(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -17,45 +17,27 @@ zero or several columns) and the columns that went to them form a square residua
 problem, re-solved exactly with the assignment solver. The result is always a
 permutation; its cost can exceed the optimum only through the rows that were kept.
 
-Solver choice: scipy's ``L-BFGS-B`` (``minimize(-F)``, analytic supergradient). The
-cost matmul runs on the input device; the (N, N) matrix is then copied to the host once
-and the objective is evaluated in numpy on its transpose (one contiguous argmin per
-evaluation): measured 1.7 ms per evaluation at N = 1024 against 14 ms for the same
-reduction in torch on one CPU thread (torch's min over dim 0 plus bincount), and L-BFGS
-itself is a host algorithm. See docs/couplers.md for the measured gap, conflicts and
-timings.
+Solver choice: ``torch.optim.LBFGS`` with the strong-Wolfe line search, minimising -F
+with the analytic supergradient written into ``.grad``. The cost matmul runs on the
+input device; the (N, N) matrix is then copied to the host once and F is evaluated in
+numpy on its transpose (one contiguous argmin per evaluation): 1.7 ms per evaluation at
+N = 1024 against 14 ms for the same reduction in torch on one CPU thread. scipy's
+``L-BFGS-B`` gave the same quality but was 4-5x slower on the shared 2-core box (its
+BLAS calls on tiny vectors spawn threads; e.g. N = 1024, D = 7680: 16.4 s vs 3.5 s wall,
+8 vs 0 conflicts). See docs/couplers.md for the measured gap, conflicts and timings.
 """
 from __future__ import annotations
 
-import contextlib
-from typing import Optional
+from typing import Literal, Optional
 
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment, minimize
 
-try:  # optional: see _one_blas_thread
-    from threadpoolctl import threadpool_limits
-except ImportError:  # pragma: no cover - depends on the environment
-    threadpool_limits = None
-
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.couplers._registry import register
 from flowkit.couplers.base import Coupler, Paired
 from flowkit.couplers.exact import Precision, centered_inner, check_precision, pairing_cost, solve_assignment
-
-
-def _one_blas_thread() -> contextlib.AbstractContextManager:
-    """Run L-BFGS-B with one BLAS thread when threadpoolctl is installed.
-
-    scipy's L-BFGS-B calls BLAS on vectors of length N and 2m x 2m matrices, far too
-    small to gain from threads; on a busy machine the thread hand-offs dominate. Measured
-    on the (contended) 2-core dev box, N = 1024, D = 64, 500 iterations: 5.3 s with the
-    default threads against 0.74 s with OPENBLAS_NUM_THREADS=1.
-    """
-    if threadpool_limits is None:
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def semi_dual(cost_t: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -123,13 +105,19 @@ class CTransformOT(Coupler):
 
     Args:
         max_iter: L-BFGS iterations (each costs one (N, N) min-reduction, sometimes more
-            for the line search). Fewer iterations leave more conflicts to repair.
-        tol: L-BFGS-B ``ftol``: stop when the relative decrease of F is below it. It also
-            stops, with an exact optimum, as soon as no column conflicts.
+            for the line search; at most 1.25 * max_iter evaluations). Fewer iterations
+            leave more conflicts to repair.
+        tol: ``tolerance_change`` of ``torch.optim.LBFGS``: stop when F or the step
+            changes by less. It also stops, with an exact optimum, as soon as no column
+            conflicts (zero supergradient).
         history: L-BFGS memory (pairs of correction vectors).
         report_gap: also solve the exact assignment and set :attr:`last_gap` (costs an
             extra exact solve; off by default).
-        precision: dtype of the cost matmul, as for ``exact_ot``; L-BFGS runs in float64.
+        precision: dtype of the cost matmul, as for ``exact_ot``; L-BFGS runs in float64 on the host.
+        solver: ``"torch"`` (default): ``torch.optim.LBFGS`` with strong-Wolfe line search;
+            ``"scipy"``: ``scipy.optimize.minimize(method="L-BFGS-B")`` with ``ftol=tol``.
+            Same quality; scipy has less per-iteration overhead on an idle machine but its
+            BLAS threads stall on a busy one (docs/couplers.md has the numbers).
 
     Attributes (after each :meth:`pair`; summed over label groups):
         last_cost: squared-Euclidean cost of the returned pairing (float64).
@@ -156,6 +144,7 @@ class CTransformOT(Coupler):
         history: int = 10,
         report_gap: bool = False,
         precision: Precision = "auto",
+        solver: Literal["torch", "scipy"] = "torch",
     ) -> None:
         self.max_iter = check_positive_int(max_iter, "max_iter")
         self.tol = check_nonnegative(tol, "tol")
@@ -164,11 +153,14 @@ class CTransformOT(Coupler):
             raise ValueError(f"report_gap must be a bool, got {report_gap!r}")
         self.report_gap = report_gap
         self.precision = check_precision(precision)
+        if solver not in ("torch", "scipy"):
+            raise ValueError(f"solver must be 'torch' or 'scipy', got {solver!r}")
+        self.solver = solver
         self._in_pair = False
         self._reset()
 
     def __repr__(self) -> str:  # options only, not the last_* statistics
-        opts = ("max_iter", "tol", "history", "report_gap", "precision")
+        opts = ("max_iter", "tol", "history", "report_gap", "precision", "solver")
         return f"{type(self).__name__}({', '.join(f'{k}={getattr(self, k)!r}' for k in opts)})"
 
     def _reset(self) -> None:
@@ -238,21 +230,46 @@ class CTransformOT(Coupler):
 
     def _solve(self, cost: np.ndarray) -> tuple[np.ndarray, int]:
         cost_t = np.ascontiguousarray(cost.T)
+        f, iters = (self._lbfgs_torch if self.solver == "torch" else self._lbfgs_scipy)(cost_t)
+        _, _, rows = semi_dual(cost_t, f)
+        perm, conflicts = repair(cost, rows)
+        self.last_conflicts += conflicts
+        return perm, iters
 
+    def _lbfgs_scipy(self, cost_t: np.ndarray) -> tuple[np.ndarray, int]:
         def objective(f: np.ndarray) -> tuple[float, np.ndarray]:
             value, grad, _ = semi_dual(cost_t, f)
             return -value, -grad
 
-        with _one_blas_thread():
-            res = minimize(
-                objective,
-                np.zeros(cost.shape[0]),
-                jac=True,
-                method="L-BFGS-B",
-                # gtol = 0: the supergradient is a multiple of 1/N, zero only at an exact optimum
-                options={"maxiter": self.max_iter, "ftol": self.tol, "gtol": 0.0, "maxcor": self.history},
-            )
-        _, _, rows = semi_dual(cost_t, res.x)
-        perm, conflicts = repair(cost, rows)
-        self.last_conflicts += conflicts
-        return perm, int(res.nit)
+        res = minimize(
+            objective,
+            np.zeros(cost_t.shape[0]),
+            jac=True,
+            method="L-BFGS-B",
+            # gtol = 0: the supergradient is a multiple of 1/N, zero only at an exact optimum
+            options={"maxiter": self.max_iter, "ftol": self.tol, "gtol": 0.0, "maxcor": self.history},
+        )
+        return res.x, int(res.nit)
+
+    def _lbfgs_torch(self, cost_t: np.ndarray) -> tuple[np.ndarray, int]:
+        f = torch.zeros(cost_t.shape[0], dtype=torch.float64)
+        lbfgs = torch.optim.LBFGS(
+            [f],
+            lr=1.0,
+            max_iter=self.max_iter,
+            history_size=self.history,
+            line_search_fn="strong_wolfe",
+            # tolerance_grad = 0: the supergradient is a multiple of 1/N, zero only at an
+            # exact optimum, where L-BFGS then stops
+            tolerance_grad=0.0,
+            tolerance_change=self.tol,
+        )
+
+        def closure() -> torch.Tensor:
+            # analytic supergradient of -F, written straight into .grad (no autograd)
+            value, grad, _ = semi_dual(cost_t, f.detach().numpy())
+            f.grad = torch.from_numpy(-grad)
+            return torch.tensor(-value, dtype=torch.float64)
+
+        lbfgs.step(closure)
+        return f.detach().numpy(), int(lbfgs.state[f].get("n_iter", 0))

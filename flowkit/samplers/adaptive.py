@@ -3,6 +3,13 @@
 Wraps ``torchdiffeq.odeint``; the NFE reported is the number of model calls the solver
 made (including its initial step-size probes).
 
+Staying inside the trained time range: torchdiffeq's adaptive Runge-Kutta solvers step
+PAST the last output time and interpolate back (dopri5 evaluated the model at t = -0.13
+on a 2-D toy). For those methods the sampler passes ``step_t=[0]`` (unless the caller set
+``step_t`` or ``jump_t``), which makes the solver land exactly on t = 0, and it clamps the
+time handed to the model into [0, 1] as a guard against round-off (and against methods
+such as the Adams family that have no ``step_t``).
+
 Example:
     >>> import torch, flowkit
     >>> sampler = flowkit.samplers.build("adaptive", rtol=1e-6, atol=1e-6)
@@ -20,6 +27,10 @@ import torch
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
 from flowkit.samplers.base import CountingModel, Sampler
+
+
+# torchdiffeq methods built on RKAdaptiveStepsizeODESolver (they accept step_t / jump_t)
+_RK_ADAPTIVE = {"dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun"}
 
 
 def _solvers() -> list[str]:
@@ -77,12 +88,14 @@ class AdaptiveSampler(Sampler):
         n = self.record_steps if record else 1
         times = torch.linspace(1.0, 0.0, n + 1, dtype=z1.dtype, device=z1.device)
 
-        def func(t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-            return model(z, t)
+        options = dict(self.options)
+        if self.method in _RK_ADAPTIVE and "step_t" not in options and "jump_t" not in options:
+            options["step_t"] = torch.zeros(1, dtype=z1.dtype, device=z1.device)
 
-        sol = odeint(
-            func, z1, times, rtol=self.rtol, atol=self.atol, method=self.method, options=self.options or None
-        )
+        def func(t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+            return model(z, t.clamp(0.0, 1.0))
+
+        sol = odeint(func, z1, times, rtol=self.rtol, atol=self.atol, method=self.method, options=options or None)
         if not record:
             return sol[-1], None, None
         return sol[-1], list(sol.unbind(0)), times.tolist()

@@ -110,6 +110,11 @@ class BatchSource:
         self._order_epoch = -1
         self._order: Optional[torch.Tensor] = None
 
+    @property
+    def on_cpu(self) -> bool:
+        """False when the data tensors live on a GPU (worker processes cannot use them)."""
+        return self.tensors is None or all(t.device.type == "cpu" for t in self.tensors)
+
     def order(self, epoch: int) -> torch.Tensor:
         if epoch != self._order_epoch:
             if self.shuffle:
@@ -157,7 +162,8 @@ def couple(coupler: Any, items: Any, generator: torch.Generator) -> Batch:
         z0 = items
     if not isinstance(z0, torch.Tensor) or not z0.is_floating_point():
         raise ValueError(f"with a coupler the data z0 must be a floating tensor, got {type(z0).__name__}")
-    z1 = torch.randn(z0.shape, generator=generator, dtype=z0.dtype)
+    # drawn on the CPU whatever the data's device: the same numbers on every machine
+    z1 = torch.randn(z0.shape, generator=generator, dtype=z0.dtype).to(z0.device)
     if labels is None:
         a, b = coupler.pair(z0, z1, generator=generator)
         return Batch(a, b, None)
@@ -211,9 +217,20 @@ def stream_batches(source: BatchSource, start: Position, mode: str, workers: int
             # a generator of our own: otherwise the loader draws its worker seed from the
             # global torch RNG, which would shift dropout noise after a resume
             generator=seeded_generator(seed),
+            worker_init_fn=_ignore_stop_signals,
         )
         return iter(loader)
     raise ValueError(f"unknown prefetch mode {mode!r}")
+
+
+def _ignore_stop_signals(worker_id: int) -> None:
+    """Workers leave SIGINT/SIGTERM to the main process: Ctrl-C reaches the whole process
+    group, and a worker dying on it would fail the step the main process still finishes
+    before checkpointing. Workers exit when the main process shuts the loader down."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 class _threaded:

@@ -286,7 +286,10 @@ class Trainer:
         try:
             while self.step < self.total_steps:
                 position, batch = next(batches)
+                self.position = position  # the batch in use (its epoch drives the schedule)
                 loss_value, metrics, stop = self._train_step(batch)
+                if self.world_size == 1:
+                    stop = stop or self._stop_signal is not None  # a signal during backward
                 self.position = self._next_position(position)
                 self.step += 1
                 steps_interval += 1
@@ -402,8 +405,8 @@ class Trainer:
             return iterable_batches(self._iterable, self.position, self.coupler, cfg.seed, self.rank)
         if not cfg.prefetch_coupling:
             mode = "inline"
-        elif cfg.coupling_workers == 0:
-            mode = "thread"
+        elif cfg.coupling_workers == 0 or not self._source.on_cpu:
+            mode = "thread"  # (forked workers cannot touch CUDA tensors)
         else:
             mode = "process"
         spe = self._source.steps_per_epoch

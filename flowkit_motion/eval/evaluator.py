@@ -20,11 +20,12 @@ that is checked on load.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence, Union
+from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -41,6 +42,22 @@ HUMANACT12_LABELS = (
     "warm_up", "walk", "run", "jump", "drink", "lift_dumbbell", "sit", "eat", "turn steering wheel", "phone",
     "boxing", "throw",
 )
+
+
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch on one thread inside the block (restored after).
+
+    The GRU's per-step matrix products (batch x 128 x 384) are too small to split; with a
+    second OpenMP thread on a loaded 2-core machine we measured 13x more CPU time for the
+    same forward pass (threads spin-wait for each other), and no gain when idle.
+    """
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 def state_checksum(state: Mapping[str, torch.Tensor]) -> str:
@@ -173,10 +190,11 @@ class MotionEvaluator:
     def _run(self, x: Any, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
         inp = self.prepare(x)
         feats = []
-        for s in range(0, inp.shape[0], batch_size):
-            feats.append(self.model.features(inp[s:s + batch_size]))
-        f = torch.cat(feats)
-        return f, self.model.linear2(f)
+        with single_thread():
+            for s in range(0, inp.shape[0], batch_size):
+                feats.append(self.model.features(inp[s:s + batch_size]))
+            f = torch.cat(feats)
+            return f, self.model.linear2(f)
 
     def features(self, x: Any, batch_size: int = 1024) -> torch.Tensor:
         """(B, length, J, 3) motions -> (B, 30) features."""

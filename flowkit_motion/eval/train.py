@@ -7,7 +7,8 @@ trained with an older recipe are not reused):
 - inputs standardised per channel with train-set statistics during training; the affine
   map is then folded into the GRU's input weights (W' = W / s, b' = b - W' m), so the saved
   network is exactly the Action2Motion architecture on raw positions;
-- Adam with a one-cycle learning-rate schedule, gradient clipping at norm 1;
+- Adam (lr 3e-3, batch 128, 16 epochs) with a one-cycle learning-rate schedule, gradient
+  clipping at norm 1, one torch thread;
 - test-split accuracy on the centred ("eval") window of every REAL held-out clip.
 """
 from __future__ import annotations
@@ -35,11 +36,13 @@ TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz"}
 class TrainEvaluatorConfig:
     """Options of :func:`train_evaluator` (defaults: the cached evaluator's recipe)."""
 
-    epochs: int = 8
+    epochs: int = 16
     batch_size: int = 128
     lr: float = 3e-3
     seed: int = 0
-    threads: int = 2
+    # one thread: a GRU's per-step matmuls are too small to split, and on a busy machine
+    # a second OpenMP thread spin-waits (measured 1.3 ms vs 70 ms CPU per sample)
+    threads: int = 1
 
     def __post_init__(self) -> None:
         check_positive_int(self.epochs, "epochs")
@@ -138,7 +141,7 @@ def train_evaluator(
                 torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
                 opt.step()
                 sched.step()
-                loss_sum += float(loss) * len(idx)
+                loss_sum += float(loss.detach()) * len(idx)
                 correct += int((out.argmax(1) == y[idx]).sum())
             history.append({"epoch": epoch + 1, "loss": loss_sum / len(y), "train_accuracy": correct / len(y),
                             "seconds": time.perf_counter() - t_start})

@@ -130,7 +130,11 @@ class MotionVQVAE(nn.Module):
         dropout: dropout in the Transformer layers.
         reduction: "mean" (recon averaged over B, T, J; VQ terms over latent elements) or
             "sum" (paper's literal sums over t, v and over latent elements, averaged over B).
-        root_joint: index of the root joint (for root-aligned metrics).
+        root_joint: index of the root joint (root-aligned metrics, ``root_relative``).
+        root_relative: represent each frame inside the model as (root position, other
+            joints relative to the root) before normalising, so the pose is not entangled
+            with the metres-long root trajectory of walking/running windows; the decoder
+            predicts the same representation and the loss is still on positions.
 
     Example:
         >>> m = MotionVQVAE(num_joints=21, frames=8, d_model=16, layers=1, heads=2, hidden=32,
@@ -167,6 +171,7 @@ class MotionVQVAE(nn.Module):
         dropout: float = 0.0,
         reduction: Literal["mean", "sum"] = "mean",
         root_joint: int = 0,
+        root_relative: bool = True,
     ) -> None:
         super().__init__()
         self.num_joints = check_positive_int(num_joints, "num_joints")
@@ -193,6 +198,7 @@ class MotionVQVAE(nn.Module):
         self.decoder_head = decoder_head
         self.reduction = reduction
         self.root_joint = root_joint
+        self.root_relative = bool(root_relative)
         self.d_model = d_model
         self.code_dim = check_positive_int(code_dim, "code_dim")
         self.config: dict[str, Any] = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -233,12 +239,32 @@ class MotionVQVAE(nn.Module):
             self.head_out = nn.Linear(d_model, 3)
         self.act = nn.GELU()
 
+    # ------------------------------------------------------------ representation
+    def to_features(self, x: torch.Tensor) -> torch.Tensor:
+        """Positions -> internal (un-normalised) features: root kept, others root-relative."""
+        if not self.root_relative:
+            return x
+        r = self.root_joint
+        root = x[:, :, r : r + 1]
+        rel = x - root
+        return torch.cat([rel[:, :, :r], root, rel[:, :, r + 1 :]], dim=2)
+
+    def from_features(self, f: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`to_features`."""
+        if not self.root_relative:
+            return f
+        r = self.root_joint
+        root = f[:, :, r : r + 1]
+        return torch.cat([f[:, :, :r] + root, root, f[:, :, r + 1 :] + root], dim=2)
+
     # ------------------------------------------------------------ statistics
     @torch.no_grad()
     def set_normalization(self, windows: Union[torch.Tensor, np.ndarray], min_std: float = 1e-3) -> None:
         """Store per-joint, per-axis mean and std of training windows (N, T, J, 3) as buffers.
 
-        ``pos_scale`` (the RMS of the stds, metres) is the unit of the reconstruction loss.
+        The statistics are those of the internal features (see ``root_relative``).
+        ``pos_scale`` (the RMS of the per-axis position stds, metres) is the unit of the
+        reconstruction loss.
 
         Example:
             >>> m = MotionVQVAE(num_joints=2, frames=4, d_model=8, layers=1, heads=2, hidden=8,
@@ -248,10 +274,10 @@ class MotionVQVAE(nn.Module):
         """
         w = torch.as_tensor(np.asarray(windows) if not isinstance(windows, torch.Tensor) else windows).float()
         self._check_positions(w, "windows")
-        flat = w.reshape(-1, self.num_joints, 3)
+        flat = self.to_features(w).reshape(-1, self.num_joints, 3)
         self.pos_mean.copy_(flat.mean(0))
         self.pos_std.copy_(flat.std(0).clamp_min(min_std))
-        self.pos_scale.copy_(self.pos_std.pow(2).mean().sqrt())
+        self.pos_scale.copy_(w.reshape(-1, self.num_joints, 3).std(0).pow(2).mean().sqrt().clamp_min(min_std))
 
     # ------------------------------------------------------------ checks
     def _check_positions(self, x: Any, name: str) -> torch.Tensor:
@@ -269,7 +295,7 @@ class MotionVQVAE(nn.Module):
         """Positions (B, T, J, 3) in metres -> pre-quantisation latents z (B, T / downsample, code_dim)."""
         self._check_positions(x, "x")
         B, T, J, _ = x.shape
-        xn = (x - self.pos_mean) / self.pos_std
+        xn = (self.to_features(x) - self.pos_mean) / self.pos_std
         tok = self.joint_in(xn.reshape(B * T, J, 3))  # one Transformer batch of B*T frames
         if self.pool == "cls":
             h = self.spatial(tok, extra=self.cls.expand(B * T, 1, -1))[:, -1]
@@ -308,7 +334,7 @@ class MotionVQVAE(nn.Module):
         else:
             tok = self.head_in(self.act(h)).reshape(B * T, J, self.d_model)
             xn = self.head_out(self.head_spatial(tok)).reshape(B, T, J, 3)
-        return xn * self.pos_std + self.pos_mean
+        return self.from_features(xn * self.pos_std + self.pos_mean)
 
     def decode_codes(self, codes: torch.Tensor) -> torch.Tensor:
         """Code indices (B, L) -> positions (B, L * downsample, J, 3)."""

@@ -112,7 +112,7 @@ def test_lambda_zero_is_plain_drift_matching_with_one_forward():
     assert model.calls == [6]
     zt = (1 - t[:, None]) * z0 + t[:, None] * z1
     ref = ((model(zt, t) - (z1 - z0)) ** 2).mean()
-    assert out.loss.item() == pytest.approx(float(ref), rel=1e-12)
+    assert out.loss.item() == pytest.approx(ref.item(), rel=1e-12)
     assert out.metrics == {"drift": pytest.approx(float(ref)), "consistency": 0.0, "total": pytest.approx(float(ref))}
 
 

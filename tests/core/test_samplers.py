@@ -260,6 +260,27 @@ def _model(z, t, cond=None):
     return 0.5 * z + (0.0 if cond is None else cond.to(z)[:, None])
 
 
+@pytest.mark.parametrize(
+    "name,opts",
+    [("euler", {}), ("adaptive", {}), ("adaptive", {"method": "bosh3"}), ("adaptive", {"method": "explicit_adams"}),
+     ("adaptive", {"method": "rk4", "step_size": 0.3}), ("divsde", {}), ("drift_sde", {}), ("vp_sde", {"steps": 50}),
+     ("ve_sde", {"steps": 50})],
+)
+def test_model_sees_per_sample_times_inside_0_1(name, opts):
+    # dopri5 without step_t evaluates this field at t = -0.13 (it steps past the end)
+    seen = []
+
+    def model(z, t, cond=None):
+        assert t.shape == (z.shape[0],) and t.dtype == z.dtype
+        seen.append(t)
+        return 3 * torch.sin(5 * z) + t[:, None]
+
+    sampler = flowkit.samplers.build(name, **opts)
+    sampler.sample(model, noise(100, 2), generator=torch.Generator().manual_seed(0))
+    t_all = torch.cat(seen)
+    assert float(t_all.min()) >= 0.0 and float(t_all.max()) <= 1.0 and len(seen) == sampler.nfe
+
+
 @pytest.mark.parametrize("name", STOCHASTIC)
 def test_generator_makes_samples_reproducible(name):
     sampler = flowkit.samplers.build(name, steps=20)

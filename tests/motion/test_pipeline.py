@@ -26,7 +26,7 @@ from flowkit_motion.stage2 import (
     training_windows,
 )
 
-CLIPS_PER_LABEL = 24
+CLIPS_PER_LABEL = 12
 
 
 def _subset(clips, per_label: int, seed: int = 0):

@@ -134,7 +134,10 @@ def test_shapes_and_round_trips_on_real_windows(test_windows, tmp_path):
     x = test_windows[:6]
     model = build_vqvae("cpu-quick", num_joints=x.shape[2], frames=60)
     model.set_normalization(test_windows)
-    flat = test_windows.numpy().reshape(-1, x.shape[2], 3)
+    w = test_windows.numpy()
+    feats = w - w[:, :, :1]  # root-relative joints, the root (joint 0) itself kept
+    feats[:, :, 0] = w[:, :, 0]
+    flat = feats.reshape(-1, x.shape[2], 3)
     assert np.allclose(model.pos_mean.numpy(), flat.mean(0), atol=1e-5)
     assert np.allclose(model.pos_std.numpy(), np.maximum(flat.std(0, ddof=1), 1e-3), rtol=1e-4)
     model.eval()
@@ -168,7 +171,8 @@ def test_loss_terms_follow_eq3(test_windows):
     model = MotionVQVAE(num_joints=21, frames=60, beta=0.25, **TINY)
     model.set_normalization(test_windows)
     model.eval()
-    x_hat, out = model(x)
+    with torch.no_grad():
+        x_hat, out = model(x)
     err = np.linalg.norm((x_hat - x).detach().numpy(), axis=-1)  # per-joint Euclidean, not squared
     assert float(out.recon) == pytest.approx(err.mean() / float(model.pos_scale), rel=1e-5)
     assert float(out.mpjpe_m) == pytest.approx(err.mean(), rel=1e-5)
@@ -176,7 +180,8 @@ def test_loss_terms_follow_eq3(test_windows):
     summed = MotionVQVAE(num_joints=21, frames=60, beta=0.25, reduction="sum", **TINY)
     summed.load_state_dict(model.state_dict())
     summed.eval()
-    _, out_s = summed(x)
+    with torch.no_grad():
+        _, out_s = summed(x)
     assert float(out_s.recon) == pytest.approx(float(out.recon) * 60 * 21, rel=1e-4)
     assert float(out_s.commit) == pytest.approx(float(out.commit) * 15 * 16, rel=1e-4)
 

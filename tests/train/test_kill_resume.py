@@ -24,6 +24,7 @@ def _start(run_dir: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(SCRIPT), str(run_dir), "--steps", str(STEPS), *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+        start_new_session=True,  # its own process group, like a job in a terminal
     )
 
 
@@ -72,12 +73,15 @@ def reference(tmp_path_factory) -> Path:
     return run_dir / "final.pt"
 
 
-def test_sigterm_then_sigint_checkpoint_exit0_and_resume_bitwise(tmp_path, reference):
+def test_sigterm_then_ctrl_c_checkpoint_exit0_and_resume_bitwise(tmp_path, reference):
     run_dir = tmp_path / "run"
     for sig, at in ((signal.SIGTERM, 20), (signal.SIGINT, 60)):
         proc = _start(run_dir, "--sleep", "0.02", *(["--resume"] if sig == signal.SIGINT else []))
         _wait_for_step(proc, run_dir, at)
-        proc.send_signal(sig)
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)  # Ctrl-C: the main process AND its batch worker get it
+        else:
+            proc.send_signal(sig)
         rc, out, err = _finish(proc)
         assert rc == 0, err
         assert "interrupted=True" in out

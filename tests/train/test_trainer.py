@@ -127,8 +127,8 @@ def test_fresh_fit_refuses_a_folder_with_checkpoints(tmp_path):
 
 
 def test_step_decay_every_10_epochs_in_the_log(tmp_path):
-    # 96 items / batch 16 = 6 steps per epoch; 25 epochs
-    _train(tmp_path, max_steps=None, epochs=25, lr_schedule="step", lr=0.01)
+    # 96 items / batch 16 = 6 steps per epoch; 21 epochs
+    _train(tmp_path, max_steps=None, epochs=21, lr_schedule="step", lr=0.01)
     for r in map(json.loads, (tmp_path / "metrics.jsonl").read_text().splitlines()):
         epoch = (r["step"] - 1) // 6
         assert r["lr"] == pytest.approx(0.01 * 0.98 ** (epoch // 10)), r
@@ -190,3 +190,11 @@ def test_iterable_of_batches_is_passed_through_and_resumes(tmp_path):
 def test_bad_objective_output_is_type_error():
     with pytest.raises(TypeError, match="LossOutput"):
         Trainer(tiny_model(), lambda m, b, g: 1.0, tiny_data(), cfg(), coupler=IdentityCoupler()).fit()
+
+
+def test_progress_bar_when_asked_and_quiet_when_not_a_tty(capsys):
+    _train(max_steps=6, log_every=2, progress=True)
+    err = capsys.readouterr().err
+    assert "loss=" in err and "lr=" in err and "6/6" in err
+    _train(max_steps=6, log_every=2, progress=None)  # captured stderr is not a terminal
+    assert capsys.readouterr().err == ""

@@ -1,0 +1,87 @@
+"""Data benchmarks: full Bandai-Namco-2 parse, cached load, BVH read/write, rendering.
+
+Targets (issue 4, idle 2-core machine): full parse + FK + resample of all 2,902 clips
+<= 20 s with a process pool of 2; cached load <= 2 s; 4x4 grid GIF of 60-frame clips < 30 s.
+
+Usage:
+    python benchmarks/bench_data.py [--root PATH] [--repeats 3] [--workers 2] [--unpack]
+Prints a table of medians over the repeats.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _median_time(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", default=None, help="Bandai-Namco-2 source (default: ../shared/data/bandai-namco-2)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--unpack", action="store_true", help="also time unpacking the archive into a fresh cache")
+    args = ap.parse_args(argv)
+
+    from flowkit_motion.data import load_dataset, read_bvh, write_bvh
+    from flowkit_motion.data.bandai import default_root, parse_folder, resolve_source
+    from flowkit_motion.render import render_gif
+
+    root = Path(args.root) if args.root else default_root()
+    rows = []
+    if args.unpack:
+        with tempfile.TemporaryDirectory() as d:
+            old = os.environ.get("FLOWKIT_CACHE")
+            os.environ["FLOWKIT_CACHE"] = d
+            t = time.perf_counter()
+            resolve_source(root)
+            rows.append(("unpack archive into a fresh cache (once)", time.perf_counter() - t, "-"))
+            if old is None:
+                del os.environ["FLOWKIT_CACHE"]
+            else:
+                os.environ["FLOWKIT_CACHE"] = old
+    folder, _ = resolve_source(root)
+    files = sorted((folder / "data").glob("*.bvh"))
+    n = len(files)
+    t_full = _median_time(lambda: parse_folder(folder, workers=args.workers), args.repeats)
+    rows.append((f"full parse+FK+resample, {n} clips, {args.workers} procs", t_full, "<= 20 s"))
+    load_dataset("bandai-namco-2", split="all", root=root)  # make sure the cache exists
+    t_cached = _median_time(lambda: load_dataset("bandai-namco-2", split="train", root=root), args.repeats * 2)
+    rows.append(("cached load (split=train)", t_cached, "<= 2 s"))
+    sample = files[:: max(1, n // 50)]
+    t_read = _median_time(lambda: [read_bvh(f) for f in sample], args.repeats) / len(sample)
+    rows.append(("read_bvh per clip (1 proc)", t_read, "-"))
+    ms = [read_bvh(f) for f in sample[:10]]
+    with tempfile.TemporaryDirectory() as d:
+        t_write = _median_time(
+            lambda: [write_bvh(Path(d) / "x.bvh", m.positions[:, 1:], "bandai-namco-2", m.fps) for m in ms],
+            args.repeats) / len(ms)
+        rows.append(("write_bvh per clip (rotations from positions)", t_write, "-"))
+        clips = load_dataset("bandai-namco-2", split="test", root=root)
+        x, y = clips.windows(60)
+        idx = list(range(0, len(x), max(1, len(x) // 16)))[:16]
+        titles = [clips.label_names[y[i]] for i in idx]
+        t_render = _median_time(lambda: render_gif(x[idx], clips.skeleton, Path(d) / "g.gif", titles=titles),
+                                args.repeats)
+        rows.append(("render_gif 4x4 grid, 60 frames", t_render, "< 30 s"))
+    print(f"{'benchmark':52s} {'median s':>10s}  target")
+    for name, t, target in rows:
+        print(f"{name:52s} {t:10.3f}  {target}")
+    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]}, repeats {args.repeats})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,273 @@
+"""The evaluation protocol: generated motions against real ones, R repeats, 95% intervals.
+
+Per repeat r (seed + r):
+1. G: ``n`` generated motions (all of them when the file has exactly ``n``; a random
+   subset of ``n`` otherwise; fewer than ``n`` is an error).
+2. Reference set (train split) and "Real" set (test split): ``n`` real windows each, with
+   the label histogram of G (conditional) or of the train split (unconditional), drawn
+   per class without replacement from a pool of random 60-frame windows of every clip
+   (``windows_per_clip`` per clip, fixed per seed and cached with their features).
+3. Rows. Generated: FID(G, ref), KID(G, ref), precision / recall (ref vs G), diversity(G),
+   and for labelled G accuracy (labels vs the evaluator's argmax) and multimodality(G).
+   Real: the same with the test windows in place of G (the paper's Table 2 "Real" row).
+
+Each metric is reported as mean and 1.96 * std / sqrt(R) over the repeats.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence, Union
+
+import numpy as np
+import torch
+
+from flowkit import metrics as M
+from flowkit.checks import check_positive_int
+from flowkit_motion.eval.evaluator import MotionEvaluator
+
+UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
+CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality")
+TITLES = {"fid": "FID ↓", "kid": "KID ↓", "precision": "Precision ↑", "recall": "Recall ↑",
+          "diversity": "Diversity →", "accuracy": "Accuracy ↑", "multimodality": "Multimodality →"}
+POOL_VERSION = 1
+
+
+# -------------------------------------------------------------------- real windows
+def _pool_cache_path(ev: MotionEvaluator, clips: Any, split: str, per_clip: int, seed: int) -> Optional[Path]:
+    from flowkit_motion.data import cache_dir
+
+    key = json.dumps([POOL_VERSION, ev.checksum, clips.dataset, split, clips.cache_file, list(clips.names),
+                      per_clip, seed, ev.length])
+    h = hashlib.sha256(key.encode()).hexdigest()[:20]
+    return cache_dir() / "eval-features" / f"{ev.name}-{split}-{h}.npz"
+
+
+def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, seed: int = 0,
+              use_cache: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Features, logits and labels of ``per_clip`` random windows of every clip.
+
+    Window w of all clips is ``clips.windows(length, "random", rng)`` with one numpy
+    Generator seeded by ``seed`` (w = 0 .. per_clip-1 in turn). Results are cached under
+    cache_dir()/eval-features keyed by evaluator checksum, clip list and seed.
+    """
+    path = _pool_cache_path(ev, clips, split, per_clip, seed) if use_cache else None
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            return torch.from_numpy(z["features"]), torch.from_numpy(z["logits"]), torch.from_numpy(z["labels"])
+    rng = np.random.default_rng(seed)
+    feats, logits, labels = [], [], []
+    for _ in range(per_clip):
+        x, y = clips.windows(ev.length, mode="random", rng=rng)
+        f, lg = ev.features_and_logits(x)
+        feats.append(f)
+        logits.append(lg)
+        labels.append(torch.from_numpy(y))
+    f, lg, y = torch.cat(feats), torch.cat(logits), torch.cat(labels)
+    if path is not None:
+        from flowkit_motion.data.cache import atomic_save_npz
+
+        atomic_save_npz(path, features=f.numpy(), logits=lg.numpy(), labels=y.numpy())
+    return f, lg, y
+
+
+def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Generator, what: str,
+                  notes: list[str]) -> torch.Tensor:
+    """Indices into the pool with ``counts[c]`` rows of each class c (without replacement when possible)."""
+    out = []
+    for c, k in enumerate(counts.tolist()):
+        if k == 0:
+            continue
+        rows = torch.nonzero(pool_labels == c).flatten()
+        if rows.numel() == 0:
+            raise ValueError(f"{what}: class {c} is needed {k} times but has no clips")
+        if k <= rows.numel():
+            pick = rows[torch.randperm(rows.numel(), generator=g)[:k]]
+        else:
+            msg = f"{what}: class {c} needs {k} windows but the pool has {rows.numel()}; drawn with replacement"
+            if msg not in notes:
+                notes.append(msg)
+            pick = rows[torch.randint(0, rows.numel(), (k,), generator=g)]
+        out.append(pick)
+    return torch.cat(out)
+
+
+# -------------------------------------------------------------------- metrics of one set
+def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Optional[torch.Tensor],
+                 ref: torch.Tensor, g: torch.Generator, opts: dict[str, Any]) -> dict[str, float]:
+    p, r = M.precision_recall(ref, feats, k=opts["k"])
+    out = {
+        "fid": M.fid(feats, ref),
+        "kid": M.kid(feats, ref, num_subsets=opts["kid_subsets"], subset_size=min(len(feats), len(ref), 1000),
+                     generator=g),
+        "precision": p, "recall": r,
+        "diversity": M.diversity(feats, num_pairs=opts["diversity_pairs"], generator=g),
+    }
+    if labels is not None:
+        out["accuracy"] = M.accuracy(logits, labels)
+        out["multimodality"] = M.multimodality(feats, labels, num_pairs=opts["multimodality_pairs"], generator=g)
+    return out
+
+
+# -------------------------------------------------------------------- public entry
+def evaluate_samples(
+    samples: Any,
+    data: Optional[str] = None,
+    n: int = 1000,
+    repeats: int = 20,
+    seed: int = 0,
+    evaluator: Optional[MotionEvaluator] = None,
+    root: Any = None,
+    name: str = "Generated",
+    windows_per_clip: int = 3,
+    diversity_pairs: int = 200,
+    multimodality_pairs: int = 20,
+    kid_subsets: int = 100,
+    k: int = 3,
+    use_cache: bool = True,
+    log: Optional[Callable[[str], None]] = None,
+) -> dict[str, Any]:
+    """Evaluate generated motions with the paper's metrics (see the module docstring).
+
+    Args:
+        samples: a :class:`flowkit_motion.data.MotionSamples` or the path of a sample file.
+        data: dataset / evaluator name; default from the samples' skeleton
+            ("bandai-namco-2" skeleton -> "bandai-namco-2", "smpl-24" -> "humanact12").
+        n: motions per set and repeat (the file needs at least n).
+        repeats: R.
+        seed: first seed; repeat r uses seed + r.
+        evaluator: a MotionEvaluator to use instead of ``load_evaluator(data)``.
+        root: dataset location (HumanAct12 needs one).
+        name: row name of the generated set.
+        windows_per_clip: random windows per real clip in the pool real sets are drawn from.
+        diversity_pairs / multimodality_pairs: S_d / S_l.
+        kid_subsets: KID subsets; k: precision/recall neighbour rank.
+        use_cache: cache real-window features under cache_dir()/eval-features.
+        log: progress lines.
+
+    Returns:
+        {"data", "evaluator", "mode" ("conditional" | "unconditional"), "n", "repeats",
+        "seed", "metrics" (column order), "rows": {"Real": {metric: {"mean", "interval",
+        "repeats", "values"}}, name: {...}}, "notes": [...]}.
+
+    Example:
+        >>> res = evaluate_samples("samples.npz", n=600, repeats=20)   # doctest: +SKIP
+        >>> print(to_markdown(res))                                      # doctest: +SKIP
+    """
+    from flowkit_motion.data import MotionSamples, load_dataset, load_samples
+    from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
+
+    if isinstance(samples, (str, os.PathLike)):
+        samples = load_samples(samples)
+    if not isinstance(samples, MotionSamples):
+        raise TypeError(f"samples must be MotionSamples or a sample-file path, got {type(samples).__name__}")
+    for arg, v in (("n", n), ("repeats", repeats), ("windows_per_clip", windows_per_clip),
+                   ("diversity_pairs", diversity_pairs), ("multimodality_pairs", multimodality_pairs),
+                   ("kid_subsets", kid_subsets), ("k", k)):
+        check_positive_int(v, arg)
+    if data is None:
+        data = BY_SKELETON.get(samples.skeleton.name)
+        if data is None:
+            raise ValueError(f"samples: no evaluator for skeleton {samples.skeleton.name!r}; pass data= "
+                             f"(known: {sorted(set(BY_SKELETON.values()))})")
+    ev = evaluator or load_evaluator(data, root=root, log=log)
+    ev.check_samples(samples, str(samples.path) if samples.path else "samples")
+    total = len(samples)
+    if total < n:
+        raise ValueError(f"samples: {total} motions but n={n} were requested; pass n={total} or generate more "
+                         "(no silent truncation)")
+    labels_all = torch.from_numpy(np.asarray(samples.labels, dtype=np.int64))
+    conditional = bool((labels_all >= 0).all())
+    metric_names = CONDITIONAL if conditional else UNCONDITIONAL
+    if n < diversity_pairs:
+        raise ValueError(f"n={n} is fewer than diversity_pairs={diversity_pairs} (each pair needs a distinct first sample)")
+    opts = dict(k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs, multimodality_pairs=multimodality_pairs)
+    notes: list[str] = []
+
+    gen_f, gen_l = ev.features_and_logits(samples.positions)
+    train = load_dataset(data, split="train", root=root)
+    test = load_dataset(data, split="test", root=root)
+    if log:
+        log(f"[evaluate] {total} samples; real pools: {len(train)} train / {len(test)} test clips x {windows_per_clip}")
+    tr_f, _, tr_y = real_pool(ev, train, "train", windows_per_clip, seed, use_cache)
+    te_f, te_l, te_y = real_pool(ev, test, "test", windows_per_clip, seed + 1, use_cache)
+    C = ev.num_classes
+
+    if conditional:
+        counts_all = torch.bincount(labels_all, minlength=C)
+        too_few = [ev.label_names[c] for c in range(C) if 0 < counts_all[c] < multimodality_pairs]
+        if too_few and total == n:
+            raise ValueError(f"samples: classes {too_few} have fewer than multimodality_pairs={multimodality_pairs} "
+                             "motions; multimodality needs that many per class")
+    rows_gen, rows_real = [], []
+    for r in range(repeats):
+        g = torch.Generator().manual_seed(seed + r)
+        pick = torch.arange(total) if total == n else torch.randperm(total, generator=g)[:n]
+        if conditional:
+            counts = torch.bincount(labels_all[pick], minlength=C)
+        else:
+            # unconditional: real sets follow the train split's label distribution
+            counts = torch.bincount(tr_y[torch.randint(0, len(tr_y), (n,), generator=g)], minlength=C)
+        ref_idx = _draw_matched(tr_y, counts, g, "train pool", notes)
+        real_idx = _draw_matched(te_y, counts, g, "test pool", notes)
+        gl = labels_all[pick] if conditional else None
+        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g, opts))
+        rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
+                                      tr_f[ref_idx], g, opts))
+    summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731
+    return {
+        "data": data, "evaluator": ev.describe(), "mode": "conditional" if conditional else "unconditional",
+        "samples": str(samples.path) if samples.path else None, "num_samples": total, "n": n, "repeats": repeats,
+        "seed": seed, "metrics": list(metric_names), "rows": {"Real": summarise(rows_real), name: summarise(rows_gen)},
+        "notes": notes,
+    }
+
+
+evaluate_motions = evaluate_samples
+
+
+# -------------------------------------------------------------------- output
+def _fmt(mean: float, interval: float) -> str:
+    digits = 3 if abs(mean) < 100 else 1
+    return f"{mean:.{digits}f} ± {interval:.{digits}f}"
+
+
+def to_markdown(result: dict[str, Any]) -> str:
+    """The result rows as a Markdown table (mean ± 95% interval)."""
+    cols = result["metrics"]
+    head = "| Method | " + " | ".join(TITLES.get(c, c) for c in cols) + " |"
+    sep = "|---|" + "|".join("---" for _ in cols) + "|"
+    lines = [head, sep]
+    for row_name, row in result["rows"].items():
+        lines.append(f"| {row_name} | " + " | ".join(_fmt(row[c]["mean"], row[c]["interval"]) for c in cols) + " |")
+    cap = (f"\n{result['mode']} evaluation on {result['data']}: n = {result['n']} per set, R = {result['repeats']} "
+           f"repeats, mean ± 1.96·std/√R; evaluator {result['evaluator'].get('name')} "
+           f"({result['evaluator'].get('checksum')}).")
+    notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
+    return "\n".join(lines) + "\n" + cap + notes + "\n"
+
+
+def write_result(result: dict[str, Any], json_path: Union[str, os.PathLike],
+                 md_path: Union[str, os.PathLike, None] = None) -> list[Path]:
+    """Write the result as JSON (and Markdown) atomically; returns the paths written."""
+    written = []
+    for path, text in ((json_path, json.dumps(result, indent=2) + "\n"), (md_path, to_markdown(result) if md_path else None)):
+        if path is None or text is None:
+            continue
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        written.append(path)
+    return written

@@ -1,0 +1,146 @@
+"""The evaluation protocol and the evaluate / train-evaluator commands on real Bandai-Namco-2 clips."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from flowkit_motion.cli import main
+from flowkit_motion.data import MotionSamples, load_dataset, save_samples
+from flowkit_motion.eval import ActionRecognizer, MotionEvaluator, evaluate_samples, to_markdown
+
+N = 200  # per set: small for speed, >= the 200 diversity pairs
+
+
+@pytest.fixture(scope="module")
+def test_clips(shared_data):
+    return load_dataset("bandai-namco-2", split="test")
+
+
+@pytest.fixture(scope="module")
+def evaluator(test_clips) -> MotionEvaluator:
+    """An untrained (seeded) network: the protocol's bookkeeping does not depend on training."""
+    torch.manual_seed(0)
+    return MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton="bandai-namco-2", fps=20.0,
+                           length=60, label_names=test_clips.label_names, preprocess="facing-z,root-xyz")
+
+
+@pytest.fixture(scope="module")
+def real_samples(test_clips) -> MotionSamples:
+    """Real test windows posing as generated samples: 20 per class."""
+    x, y = test_clips.windows(60, mode="random", rng=123)
+    idx = np.concatenate([np.flatnonzero(y == c)[:20] for c in range(10)])
+    return MotionSamples(positions=x[idx], labels=y[idx], label_names=list(test_clips.label_names),
+                         skeleton=test_clips.skeleton, fps=20.0)
+
+
+def run_eval(samples, evaluator, **kw):
+    opts = dict(n=N, repeats=3, windows_per_clip=1, kid_subsets=10, use_cache=False, evaluator=evaluator)
+    opts.update(kw)
+    return evaluate_samples(samples, "bandai-namco-2", **opts)
+
+
+def test_real_motions_score_like_the_real_row_and_noise_scores_worse(real_samples, evaluator):
+    res = run_eval(real_samples, evaluator)
+    assert res["mode"] == "conditional" and list(res["rows"]) == ["Real", "Generated"]
+    assert res["metrics"] == ["fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality"]
+    real, gen = res["rows"]["Real"], res["rows"]["Generated"]
+    for row in (real, gen):
+        assert all(row[m]["repeats"] == 3 and row[m]["interval"] >= 0 for m in res["metrics"])
+    # the same kind of data: the generated row's FID is within a factor of the Real row's
+    assert gen["fid"]["mean"] < 3 * real["fid"]["mean"] + 0.05
+    noisy = MotionSamples(positions=real_samples.positions + np.random.default_rng(0).normal(
+        0, 0.05, real_samples.positions.shape).astype(np.float32), labels=real_samples.labels,
+        label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=20.0)
+    res_noisy = run_eval(noisy, evaluator)
+    assert res_noisy["rows"]["Generated"]["fid"]["mean"] > 3 * gen["fid"]["mean"]
+    assert res_noisy["rows"]["Real"] == res["rows"]["Real"]  # real rows depend only on seed and label counts
+    md = to_markdown(res)
+    assert md.startswith("| Method | FID ↓ | KID ↓") and "| Real |" in md and "| Generated |" in md
+
+
+def test_unlabelled_samples_get_the_unconditional_metrics(real_samples, evaluator):
+    s = MotionSamples(positions=real_samples.positions, labels=np.full(len(real_samples), -1),
+                      label_names=[], skeleton=real_samples.skeleton, fps=20.0)
+    res = run_eval(s, evaluator, repeats=2)
+    assert res["mode"] == "unconditional"
+    assert list(res["rows"]["Generated"]) == ["fid", "kid", "precision", "recall", "diversity"]
+
+
+def test_larger_files_are_subsampled_per_repeat(real_samples, evaluator):
+    res = run_eval(real_samples, evaluator, n=N, repeats=2)
+    big = MotionSamples(positions=np.concatenate([real_samples.positions] * 2),
+                        labels=np.concatenate([real_samples.labels] * 2), label_names=real_samples.label_names,
+                        skeleton=real_samples.skeleton, fps=20.0)
+    res_big = run_eval(big, evaluator, n=N, repeats=2)
+    assert res_big["num_samples"] == 2 * N and res["num_samples"] == N
+
+
+def test_bad_sample_files_are_refused(real_samples, evaluator, test_clips):
+    with pytest.raises(ValueError, match=r"samples: 200 motions but n=1000 .* pass n=200"):
+        run_eval(real_samples, evaluator, n=1000)
+    short = MotionSamples(positions=real_samples.positions[:, :50], labels=real_samples.labels,
+                          label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=20.0)
+    with pytest.raises(ValueError, match="have 50 frames .* expects exactly 60"):
+        run_eval(short, evaluator)
+    fps30 = MotionSamples(positions=real_samples.positions, labels=real_samples.labels,
+                          label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=30.0)
+    with pytest.raises(ValueError, match="30 fps but the bandai-namco-2 evaluator needs 20 fps"):
+        run_eval(fps30, evaluator)
+    nan = real_samples.positions.copy()
+    nan[7, 10, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf in 1 motion"):
+        run_eval(MotionSamples(positions=nan, labels=real_samples.labels, label_names=real_samples.label_names,
+                               skeleton=real_samples.skeleton, fps=20.0), evaluator)
+    from flowkit_motion.data import get_skeleton
+
+    smpl = MotionSamples(positions=np.zeros((N, 60, 24, 3), np.float32), labels=np.full(N, -1), label_names=[],
+                         skeleton=get_skeleton("smpl-24"), fps=20.0)
+    with pytest.raises(ValueError, match="skeleton 'smpl-24' but the bandai-namco-2 evaluator needs 'bandai-namco-2'"):
+        run_eval(smpl, evaluator)
+    renamed = MotionSamples(positions=real_samples.positions, labels=real_samples.labels,
+                            label_names=[n.upper() for n in real_samples.label_names], skeleton=real_samples.skeleton,
+                            fps=20.0)
+    with pytest.raises(ValueError, match="label names .* differ"):
+        run_eval(renamed, evaluator)
+    few = real_samples.labels.copy()
+    few[few == 3] = 4  # class 3 absent, class 4 doubled: fine; now make class 5 tiny
+    few[np.flatnonzero(few == 5)[:15]] = 6
+    s = MotionSamples(positions=real_samples.positions, labels=few, label_names=real_samples.label_names,
+                      skeleton=real_samples.skeleton, fps=20.0)
+    with pytest.raises(ValueError, match=r"classes \['wave-left-hand'\] have fewer than multimodality_pairs=20"):
+        run_eval(s, evaluator)
+
+
+def test_evaluate_command_writes_json_and_markdown(real_samples, evaluator, tmp_path, capsys):
+    path = save_samples(tmp_path / "gen.npz", real_samples.positions, real_samples.labels, real_samples.label_names,
+                        "bandai-namco-2", 20.0)
+    ev_file = evaluator.save(tmp_path / "ev.pt")
+    rc = main(["evaluate", "--samples", str(path), "--evaluator", str(ev_file), "--n", str(N), "--repeats", "2",
+               "--out", str(tmp_path / "res")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "| Real |" in out
+    data = json.loads((tmp_path / "res.json").read_text())
+    assert data["rows"]["Generated"]["accuracy"]["repeats"] == 2
+    assert (tmp_path / "res.md").read_text().startswith("| Method |")
+    rc = main(["evaluate", "--samples", str(path), "--evaluator", str(ev_file), "--n", "5000"])
+    assert rc == 2 and "pass n=200" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_train_evaluator_command_then_evaluate_real_clips(shared_data, tmp_path, capsys):
+    """Full recipe through the CLI, then real held-out clips as samples: accuracy >= 0.9."""
+    ev_file = tmp_path / "bn2.pt"
+    assert main(["train-evaluator", "--data", "bandai-namco-2", "--out", str(ev_file)]) == 0
+    out = capsys.readouterr().out
+    acc = float(out.split("test-split accuracy: ")[1].split()[0])
+    assert acc >= 0.90
+    test = load_dataset("bandai-namco-2", split="test")
+    x, y = test.windows(60, mode="eval")
+    path = save_samples(tmp_path / "real.npz", x, y, test.label_names, "bandai-namco-2", 20.0)
+    assert main(["evaluate", "--samples", str(path), "--evaluator", str(ev_file), "--n", str(len(y)),
+                 "--repeats", "3", "--out", str(tmp_path / "r")]) == 0
+    rows = json.loads((tmp_path / "r.json").read_text())["rows"]
+    assert rows["Generated"]["accuracy"]["mean"] >= 0.90 and rows["Real"]["accuracy"]["mean"] >= 0.85
