@@ -67,11 +67,11 @@ def load_torchcfm() -> tuple[Optional[type], str]:
     return OTPlanSampler, f"torchcfm {getattr(torchcfm, '__version__', '?')}"
 
 
-def run(sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int) -> tuple[list[dict], str]:
+def run(sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int, solver: str) -> tuple[list[dict], str]:
     sampler_cls, cfm_note = load_torchcfm()
     exact = flowkit.couplers.build("exact_ot")
-    ctrans = flowkit.couplers.build("ctransform_ot", max_iter=max_iter)
-    ctrans_gap = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, report_gap=True)
+    ctrans = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, solver=solver)
+    ctrans_gap = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, report_gap=True, solver=solver)
     rows = []
     for d in dims:
         for b in sizes:
@@ -123,6 +123,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="timed calls per cell (median reported)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=500, help="ctransform_ot max_iter")
+    p.add_argument("--solver", choices=["torch", "scipy"], default="torch", help="ctransform_ot solver")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: leave torch's)")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                    help="wall (default) or cpu = process CPU time: on a shared machine, with --threads 1 "
@@ -138,7 +139,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
 
-    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter)
+    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver)
     env = {
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -148,11 +149,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         "torchcfm": cfm_note,
         "repeats": args.repeats,
         "clock": args.clock,
+        "ctransform_solver": args.solver,
         "openblas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
     print(f"{cfm_note}. torch {env['torch']} ({env['torch_threads']} threads), {env['cpus']} CPUs, "
           f"load average at end {env['loadavg_at_end']}; "
-          f"OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; {args.clock} clock, "
+          f"OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver {args.solver}; {args.clock} clock, "
           f"median of {args.repeats} after 1 warm-up, float32 N(0, I) batches.\n")
     print(table(rows))
     if args.json:

@@ -75,7 +75,9 @@ def time_steps(workload: str, coupler: str, mode: str, steps: int, warmup: int, 
         tensorboard=False, log_every=10**6, prefetch_coupling=mode != "inline",
         coupling_workers=(int(mode[7:] or 1) if mode.startswith("process") else 0),
     )
-    Trainer(model, timed, data, cfg, coupler=flowkit.couplers.build(coupler)).fit()
+    result = Trainer(model, timed, data, cfg, coupler=flowkit.couplers.build(coupler)).fit()
+    if result.interrupted:  # Ctrl-C / SIGTERM stop the benchmark, not just this row
+        raise KeyboardInterrupt
     deltas = [b - a for a, b in zip(stamps[warmup:], stamps[warmup + 1 :])]
     return statistics.median(deltas)
 

@@ -4,7 +4,9 @@ Tasks (flowkit convention: source at t = 1, target data at t = 0):
 ``8gaussians->moons`` and ``normal->8gaussians``. For every registered coupler a drift
 MLP is trained with a lean Adam loop on flowkit's ``derode`` objective with
 ``lambda_cl=0`` (plain flow matching / OT flow matching), plus a ``dsdfm`` row
-(``ctransform_ot`` + ``lambda_cl=0.3``, the paper's recipe) and, when torchcfm is
+(OT coupling + ``lambda_cl=0.3``, the paper's loss; coupler ``exact_ot`` by default, which
+solves the same assignment as the paper's ``ctransform_ot`` exactly and ~20x faster, so
+the row isolates the consistency term) and, when torchcfm is
 installed, torchcfm's ``ExactOptimalTransportConditionalFlowMatcher`` training the SAME
 network with the same data stream, steps, batch, optimiser and seed.
 
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import tempfile
 import time
@@ -44,6 +45,10 @@ SCORE_SAMPLERS = frozenset({"vp_sde", "ve_sde"})
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
+# Benchmark-only coupler options. ctransform_ot's default L-BFGS budget (500 iterations)
+# costs ~0.2 s per 256-point pair here, 10-30x a training step; 100 iterations keeps the
+# default run in budget, and the measured pairing gap to exact OT is reported per row.
+COUPLER_OPTIONS: dict[str, dict[str, Any]] = {"ctransform_ot": {"max_iter": 100}}
 
 
 @dataclass
@@ -61,12 +66,14 @@ class Config:
     tasks: list[str] = field(default_factory=lambda: list(TASKS))
     couplers: Optional[list[str]] = None  # None: every registered coupler
     dsdfm: bool = True
+    dsdfm_coupler: str = "exact_ot"
     torchcfm: bool = True
     straight_steps: int = 100
+    gap_batches: int = 10
     plot_points: int = 300
 
     def check(self) -> "Config":
-        for name in ("steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points"):
+        for name in ("steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
         for task in self.tasks:
@@ -75,7 +82,7 @@ class Config:
         return self
 
 
-QUICK = dict(steps=60, batch=64, hidden=32, depth=2, n_eval=200, straight_steps=20, plot_points=50)
+QUICK = dict(steps=60, batch=64, hidden=32, depth=2, n_eval=200, straight_steps=20, plot_points=50, gap_batches=2)
 
 
 # -- data ---------------------------------------------------------------------------------
@@ -111,7 +118,7 @@ def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: 
     from flowkit import couplers, objectives
 
     model = make_model(cfg, seed)
-    pairing = couplers.build(coupler)
+    pairing = couplers.build(coupler, **COUPLER_OPTIONS.get(coupler, {}))
     objective = objectives.build("derode", lambda_cl=lambda_cl)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed + 1)
@@ -124,7 +131,7 @@ def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: 
         opt.zero_grad(set_to_none=True)
         out.loss.backward()
         opt.step()
-        losses.append(out.metrics.get("drift", float(out.loss)))
+        losses.append(out.metrics["drift"] if "drift" in out.metrics else float(out.loss.detach()))
     timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
     timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
     return model, timing
@@ -164,13 +171,29 @@ def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
     timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
     return model, timing
 
 
 # -- evaluation ---------------------------------------------------------------------------
+def pairing_gap(task: str, coupler: str, cfg: Config, seed: int) -> float:
+    """Mean relative excess cost of ``coupler``'s pairing over exact OT on fresh batches."""
+    from flowkit import couplers
+
+    pairing = couplers.build(coupler, **COUPLER_OPTIONS.get(coupler, {}))
+    exact = couplers.build("exact_ot", precision="float64")
+    gen = torch.Generator().manual_seed(30_000 + seed)
+    gaps = []
+    for _ in range(cfg.gap_batches):
+        z0, z1 = draw(task, cfg.batch, gen)
+        cost = float((z0 - pairing.pair(z0, z1, generator=gen)[1]).double().pow(2).sum())
+        best = float((z0 - exact.pair(z0, z1)[1]).double().pow(2).sum())
+        gaps.append((cost - best) / best)
+    return sum(gaps) / len(gaps)
+
+
 def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
     """(column label, sampler name, options) for every flow sampler applicable to ``task``."""
     from flowkit import samplers
@@ -181,7 +204,8 @@ def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
         "adaptive": [("dopri5", {"method": "dopri5", "rtol": 1e-5, "atol": 1e-5})],
     }
     out = []
-    for name in samplers.names():
+    # the columns the benchmark is about first (euler, adaptive), then the others A-Z
+    for name in sorted(samplers.names(), key=lambda n: ({"euler": 0, "adaptive": 1}.get(n, 2), n)):
         if name in SCORE_SAMPLERS or (name in GAUSSIAN_SOURCE_SAMPLERS and not gaussian_source):
             continue
         for label, opts in fixed.get(name, [(name, {})]):
@@ -223,13 +247,17 @@ def methods(cfg: Config) -> list[dict[str, Any]]:
         couplers.get(name)  # unknown coupler: KeyError with the available names, before training
     rows = [{"method": f"fm-{n}", "coupler": n, "lambda_cl": 0.0, "impl": "flowkit"} for n in names]
     if cfg.dsdfm:
-        rows.append({"method": "dsdfm", "coupler": "ctransform_ot", "lambda_cl": 0.3, "impl": "flowkit"})
+        rows.append({"method": "dsdfm", "coupler": cfg.dsdfm_coupler, "lambda_cl": 0.3, "impl": "flowkit"})
     if cfg.torchcfm:
         rows.append({"method": "torchcfm-exact-ot", "coupler": "torchcfm OTPlanSampler('exact')", "lambda_cl": 0.0, "impl": "torchcfm"})
     return rows
 
 
-def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+def _log(message: str) -> None:
+    print(message, flush=True)  # progress lines must appear while a long run goes on
+
+
+def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
     """Train and evaluate every row on every task; write results.md/json and PNGs.
 
     Returns:
@@ -259,6 +287,8 @@ def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = print) -> list[
             else:
                 model, timing = train_flowkit(task, spec["coupler"], spec["lambda_cl"], cfg, cfg.seed)
             metrics, traj = evaluate(model, task, cfg, cfg.seed)
+            if spec["impl"] == "flowkit":
+                metrics["pair_gap"] = pairing_gap(task, spec["coupler"], cfg, cfg.seed)
             row = {"task": task, **spec, **timing, **metrics, "seed": cfg.seed}
             rows.append(row)
             trajectories.setdefault(spec["method"], {})[task] = traj[:: max(1, cfg.straight_steps // 20), : cfg.plot_points]
@@ -292,11 +322,12 @@ def markdown(report: dict[str, Any]) -> str:
         "W2 floor (two independent target sets): " + ", ".join(f"{t} {v:.3f}" for t, v in report["w2_floor"].items()),
         "",
     ]
-    header = ["task", "method", "coupler", "λ_cl"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
+    header = ["task", "method", "coupler", "λ_cl", "pair gap"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for row in rows:
-        cells = [row["task"], row["method"], row["coupler"], f"{row['lambda_cl']:g}"]
+        gap = row.get("pair_gap")
+        cells = [row["task"], row["method"], row["coupler"], f"{row['lambda_cl']:g}", "n/a" if gap is None else f"{100 * gap:.2f}%"]
         for label in labels:
             entry = row["samplers"].get(label)
             cells.append("n/a" if entry is None else f"{entry['w2']:.3f}")
@@ -304,6 +335,12 @@ def markdown(report: dict[str, Any]) -> str:
         cells += [str(dopri["nfe"]) if dopri else "n/a", f"{row['straightness']:.4f}", f"{row['train_s']:.1f}", f"{row['train_cpu_s']:.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    lines.append(
+        "pair gap: excess squared-Euclidean cost of the training coupler over exact OT on fresh batches. "
+        "Coupler options used here: " + (", ".join(f"{k} {v}" for k, v in COUPLER_OPTIONS.items()) or "defaults") + "."
+    )
+    lines.append("straightness: Liu et al.'s E||(z1 - z0) - v(z_t, t)||^2 along the learned ODE (Euler, "
+                 f"{cfg['straight_steps']} steps). Train times on a shared machine are indicative only.")
     lines.append("n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run).")
     lines += [f"Note: {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"
@@ -375,7 +412,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)")
     parser.add_argument("--tasks", nargs="+", default=None, choices=list(TASKS), help="tasks (default: all)")
     parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
-    parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (ctransform_ot, lambda_cl=0.3)")
+    parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (lambda_cl=0.3)")
+    parser.add_argument("--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})")
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
 
 
@@ -386,7 +424,10 @@ def config_from_args(args: argparse.Namespace) -> Config:
         value = getattr(args, key)
         if value is not None:
             base[key] = value
-    cfg = Config(seed=args.seed, threads=args.threads, dsdfm=not args.no_dsdfm, torchcfm=not args.no_torchcfm, **base)
+    cfg = Config(
+        seed=args.seed, threads=args.threads, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
+        torchcfm=not args.no_torchcfm, **base,
+    )
     if args.tasks:
         cfg.tasks = list(args.tasks)
     cfg.couplers = args.couplers

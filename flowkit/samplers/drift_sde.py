@@ -26,6 +26,13 @@ marginal at t = 0 stays the model's data distribution. eta = 0 is exactly the Eu
 step (from t = 1/steps to 0) uses g = 0 on that interval (a valid choice of g(t): the
 marginals are unchanged), so the output carries no unresolved step noise. NFE = steps.
 
+Coupling caveat: grad log p_t = -E[z1 | z_t] / t needs z1 ~ N(0, I) INDEPENDENT of z0
+(random pairing, plain flow matching). Under an OT coupler z1 depends on z0, the identity
+is only approximate and eta trades bias for diversity. Measured on 8 Gaussians at radius
+2 (MLP 128x3, 2000 steps of lambda_cl = 0 DerODE, batch 256, 100 sampler steps): mean
+radius 1.996 / 1.997 / 2.009 at eta = 0 / 0.3 / 1 with random pairing, but 1.984 / 1.955
+/ 1.819 with exact_ot.
+
 Example:
     >>> import torch, flowkit
     >>> sampler = flowkit.samplers.build("drift_sde", steps=50, eta=1.0)

@@ -116,6 +116,10 @@ class SDE(abc.ABC):
         drift, diffusion = self.sde(z, t)
         return drift * dt, diffusion * math.sqrt(dt)
 
+    def __repr__(self) -> str:
+        opts = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if isinstance(v, (int, float)) and not k.startswith("_"))
+        return f"{type(self).__name__}({opts})"
+
     def reverse(self, score_fn: ScoreFn, probability_flow: bool = False) -> "ReverseSDE":
         """The reverse-time SDE (or probability-flow ODE) for ``score_fn(z, t)``.
 

@@ -178,8 +178,16 @@ def load_model_weights(
     path: Union[str, os.PathLike], model: torch.nn.Module, which: str = "ema"
 ) -> torch.nn.Module:
     """Load the ``"ema"`` (default, used for sampling) or ``"model"`` weights of a
-    checkpoint into ``model``; ``path`` is a checkpoint file or a run folder (its
-    newest valid checkpoint, or ``best.pt`` when present is NOT preferred: pass it).
+    checkpoint into ``model``.
+
+    Args:
+        path: a checkpoint file (e.g. ``run/checkpoints/best.pt``) or a run folder (its
+            newest valid checkpoint is used).
+        model: receives the weights (keys and shapes must match).
+        which: "ema" or "model".
+
+    Returns:
+        ``model``.
 
     Raises:
         CheckpointError: no valid checkpoint, or keys/shapes do not match ``model``.

@@ -284,6 +284,7 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
     trans = np.broadcast_to(off, (T, J, 3)).copy()
     rots = np.empty((T, J, 3, 3))
     col = 0
+    groups: dict = {}  # rotation order -> (joints, their value columns): one vectorised call per order
     for j, chans in enumerate(channels):
         order = ""
         rcols = []
@@ -296,9 +297,13 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
                 rcols.append(col)
             col += 1
         if order:
-            rots[:, j] = euler_to_matrix(values[:, rcols], order)
+            g = groups.setdefault(order, ([], []))
+            g[0].append(j)
+            g[1].append(rcols)
         else:
             rots[:, j] = np.eye(3)
+    for order, (joints, cols) in groups.items():
+        rots[:, joints] = euler_to_matrix(values[:, np.asarray(cols)], order)  # (T, Jg, k) angles
     glob_r, glob_p = forward_kinematics(rots, trans, par)
     es = list(end_sites)
     if include_end_sites and es:

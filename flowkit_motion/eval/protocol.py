@@ -1,8 +1,9 @@
 """The evaluation protocol: generated motions against real ones, R repeats, 95% intervals.
 
 Per repeat r (seed + r):
-1. G: ``n`` generated motions (all of them when the file has exactly ``n``; a random
-   subset of ``n`` otherwise; fewer than ``n`` is an error).
+1. G: ``n`` generated motions (all of them when the file has exactly ``n``; otherwise a
+   random subset of ``n``, stratified by label so the file's label proportions are kept;
+   fewer than ``n`` is an error).
 2. Reference set (train split) and "Real" set (test split): ``n`` real windows each, with
    the label histogram of G (conditional) or of the train split (unconditional), drawn
    per class without replacement from a pool of random 60-frame windows of every clip
@@ -34,6 +35,7 @@ CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "mu
 TITLES = {"fid": "FID ↓", "kid": "KID ↓", "precision": "Precision ↑", "recall": "Recall ↑",
           "diversity": "Diversity →", "accuracy": "Accuracy ↑", "multimodality": "Multimodality →"}
 POOL_VERSION = 1
+GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
 
 
 # -------------------------------------------------------------------- real windows
@@ -55,9 +57,13 @@ def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, se
     cache_dir()/eval-features keyed by evaluator checksum, clip list and seed.
     """
     path = _pool_cache_path(ev, clips, split, per_clip, seed) if use_cache else None
+    if path is not None and str(path) in _MEMORY:
+        return _MEMORY[str(path)]
     if path is not None and path.is_file():
         with np.load(path) as z:
-            return torch.from_numpy(z["features"]), torch.from_numpy(z["logits"]), torch.from_numpy(z["labels"])
+            out = torch.from_numpy(z["features"]), torch.from_numpy(z["logits"]), torch.from_numpy(z["labels"])
+        _remember(str(path), out)
+        return out
     rng = np.random.default_rng(seed)
     feats, logits, labels = [], [], []
     for _ in range(per_clip):
@@ -71,7 +77,43 @@ def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, se
         from flowkit_motion.data.cache import atomic_save_npz
 
         atomic_save_npz(path, features=f.numpy(), logits=lg.numpy(), labels=y.numpy())
+        _remember(str(path), (f, lg, y))
     return f, lg, y
+
+
+_MEMORY: dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+
+def _remember(key: str, value: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> None:
+    # a few pools (train + test of one or two evaluators) cover an ablation's repeated calls
+    if len(_MEMORY) >= 8:
+        _MEMORY.pop(next(iter(_MEMORY)))
+    _MEMORY[key] = value
+
+
+def _stratified_counts(counts: torch.Tensor, n: int) -> torch.Tensor:
+    """Split n over classes proportionally to ``counts`` (largest remainder; sums to n)."""
+    share = counts.double() * n / counts.sum()
+    out = share.floor().long()
+    rest = n - int(out.sum())
+    if rest:
+        order = torch.argsort(share - out.double(), descending=True, stable=True)
+        out[order[:rest]] += 1
+    return out
+
+
+def _subsample(labels: Optional[torch.Tensor], total: int, n: int, g: torch.Generator) -> torch.Tensor:
+    """n of ``total`` samples; labelled files keep their label proportions (stratified)."""
+    if total == n:
+        return torch.arange(total)
+    if labels is None:
+        return torch.randperm(total, generator=g)[:n]
+    counts = _stratified_counts(torch.bincount(labels), n)
+    picks = []
+    for c, k in enumerate(counts.tolist()):
+        rows = torch.nonzero(labels == c).flatten()
+        picks.append(rows[torch.randperm(rows.numel(), generator=g)[:k]])
+    return torch.cat(picks)
 
 
 def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Generator, what: str,
@@ -197,15 +239,19 @@ def evaluate_samples(
     C = ev.num_classes
 
     if conditional:
-        counts_all = torch.bincount(labels_all, minlength=C)
+        counts_all = _stratified_counts(torch.bincount(labels_all, minlength=C), n)
         too_few = [ev.label_names[c] for c in range(C) if 0 < counts_all[c] < multimodality_pairs]
-        if too_few and total == n:
+        if too_few:
             raise ValueError(f"samples: classes {too_few} have fewer than multimodality_pairs={multimodality_pairs} "
                              "motions; multimodality needs that many per class")
     rows_gen, rows_real = [], []
     for r in range(repeats):
+        # two streams: g draws the real sets and the Real row's randomness, g_gen the generated
+        # subset and its metrics; so for a given seed and label histogram every method is
+        # compared against the very same real sets, whatever the size of its sample file
         g = torch.Generator().manual_seed(seed + r)
-        pick = torch.arange(total) if total == n else torch.randperm(total, generator=g)[:n]
+        g_gen = torch.Generator().manual_seed(GEN_STREAM + seed + r)
+        pick = _subsample(labels_all if conditional else None, total, n, g_gen)
         if conditional:
             counts = torch.bincount(labels_all[pick], minlength=C)
         else:
@@ -213,10 +259,10 @@ def evaluate_samples(
             counts = torch.bincount(tr_y[torch.randint(0, len(tr_y), (n,), generator=g)], minlength=C)
         ref_idx = _draw_matched(tr_y, counts, g, "train pool", notes)
         real_idx = _draw_matched(te_y, counts, g, "test pool", notes)
-        gl = labels_all[pick] if conditional else None
-        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g, opts))
         rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
                                       tr_f[ref_idx], g, opts))
+        gl = labels_all[pick] if conditional else None
+        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, opts))
     summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731
     return {
         "data": data, "evaluator": ev.describe(), "mode": "conditional" if conditional else "unconditional",

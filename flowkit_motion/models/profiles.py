@@ -94,7 +94,7 @@ CPU_QUICK = VQVAEProfile(
     model=dict(
         d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, gru_layers=1, bidirectional=True,
         pool="flatten", downsample=4, num_codes=512, code_dim=64, beta=0.25, ema=True, decay=0.99,
-        reset_dead=True, reset_threshold=1.0, init_from_data=True, decoder_head="mlp",
+        reset_dead=True, reset_threshold=0.1, init_from_data=True, decoder_head="mlp",
         decoder_layers=1, dropout=0.0, reduction="mean",
     ),
     batch_size=32,
@@ -102,7 +102,7 @@ CPU_QUICK = VQVAEProfile(
     schedule="cosine",
     lr_min_ratio=0.05,
     warmup_steps=50,
-    max_steps=1500,
+    max_steps=1000,
     weight_decay=0.0,
     grad_clip=1.0,
     windows_per_clip=4,

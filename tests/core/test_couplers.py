@@ -141,9 +141,10 @@ def test_repair_gives_permutation_and_solves_residual_exactly():
 
 @pytest.mark.parametrize("shape", [(2,), (15, 8)])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_ctransform_is_permutation_within_tolerance(shape, dtype):
+@pytest.mark.parametrize("solver", ["torch", "scipy"])
+def test_ctransform_is_permutation_within_tolerance(shape, dtype, solver):
     z0, z1 = data(96, shape, dtype=dtype, seed=7)
-    c = flowkit.couplers.build("ctransform_ot", report_gap=True)
+    c = flowkit.couplers.build("ctransform_ot", report_gap=True, solver=solver)
     a, z1p = c.pair(z0, z1)
     assert a is z0 and z1p.dtype == dtype and z1p.shape == z1.shape
     p = recover_perm(z1, z1p)
@@ -177,9 +178,10 @@ def test_ctransform_gap_off_by_default_and_zero_on_identical_sets():
     torch.testing.assert_close(z1p, z0)
 
 
-def test_ctransform_few_iterations_still_permutation():
+@pytest.mark.parametrize("solver", ["torch", "scipy"])
+def test_ctransform_few_iterations_still_permutation(solver):
     z0, z1 = data(200, (8,), seed=9)
-    c = flowkit.couplers.build("ctransform_ot", max_iter=3, report_gap=True)
+    c = flowkit.couplers.build("ctransform_ot", max_iter=3, report_gap=True, solver=solver)
     _, z1p = c.pair(z0, z1)
     recover_perm(z1, z1p)
     assert c.last_conflicts > 0  # 3 iterations do not converge: the repair did work
@@ -304,6 +306,10 @@ def test_option_values_are_checked():
         flowkit.couplers.build("ctransform_ot", report_gap="yes")
     with pytest.raises(ValueError, match="report_gap"):
         CTransformOT(report_gap="yes")
+    with pytest.raises(TypeError, match="solver"):
+        flowkit.couplers.build("ctransform_ot", solver="adam")
+    with pytest.raises(ValueError, match="solver"):
+        CTransformOT(solver="adam")
 
 
 def test_registry():

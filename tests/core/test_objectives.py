@@ -111,9 +111,10 @@ def test_lambda_zero_is_plain_drift_matching_with_one_forward():
     out = objectives.build("derode", lambda_cl=0.0, time_sampler=FixedTimes(t))(model, Batch(z0, z1))
     assert model.calls == [6]
     zt = (1 - t[:, None]) * z0 + t[:, None] * z1
-    ref = ((model(zt, t) - (z1 - z0)) ** 2).mean()
-    assert out.loss.item() == pytest.approx(ref.item(), rel=1e-12)
-    assert out.metrics == {"drift": pytest.approx(float(ref)), "consistency": 0.0, "total": pytest.approx(float(ref))}
+    with torch.no_grad():
+        ref = ((model(zt, t) - (z1 - z0)) ** 2).mean().item()
+    assert out.loss.item() == pytest.approx(ref, rel=1e-12)
+    assert out.metrics == {"drift": pytest.approx(ref), "consistency": 0.0, "total": pytest.approx(ref)}
 
 
 def test_exact_velocity_of_two_pair_toy_has_zero_loss():
@@ -261,7 +262,7 @@ def test_dsm_hand_computation_uses_batch_noise():
     a = obj(model, Batch(z0, None), torch.Generator().manual_seed(9))
     b2 = obj(model, Batch(z0, None), torch.Generator().manual_seed(9))
     assert a.loss.item() == b2.loss.item() != out.loss.item()
-    assert float(obj(model, z0, torch.Generator().manual_seed(9)).loss) == a.loss.item()  # bare tensor
+    assert obj(model, z0, torch.Generator().manual_seed(9)).loss.item() == a.loss.item()  # bare tensor
 
 
 def test_dsm_song_weighting_of_wrapped_eps_model_is_eps_loss():
@@ -272,8 +273,9 @@ def test_dsm_song_weighting_of_wrapped_eps_model_is_eps_loss():
     t = 1e-5 + (1 - 1e-5) * torch.rand(8, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     mean, std = sde.marginal_prob(z0, t)
     zt = mean + std[:, None] * xi
-    ref = ((eps_net(zt, t) - xi) ** 2).mean()
-    assert out.loss.item() == pytest.approx(float(ref), rel=1e-9)
+    with torch.no_grad():
+        ref = ((eps_net(zt, t) - xi) ** 2).mean().item()
+    assert out.loss.item() == pytest.approx(ref, rel=1e-9)
 
 
 def test_dsm_bad_options():

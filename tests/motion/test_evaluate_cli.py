@@ -37,7 +37,7 @@ def real_samples(test_clips) -> MotionSamples:
 
 
 def run_eval(samples, evaluator, **kw):
-    opts = dict(n=N, repeats=3, windows_per_clip=1, kid_subsets=10, use_cache=False, evaluator=evaluator)
+    opts = dict(n=N, repeats=3, windows_per_clip=1, kid_subsets=10, evaluator=evaluator)
     opts.update(kw)
     return evaluate_samples(samples, "bandai-namco-2", **opts)
 
@@ -76,6 +76,9 @@ def test_larger_files_are_subsampled_per_repeat(real_samples, evaluator):
                         skeleton=real_samples.skeleton, fps=20.0)
     res_big = run_eval(big, evaluator, n=N, repeats=2)
     assert res_big["num_samples"] == 2 * N and res["num_samples"] == N
+    # stratified: every repeat keeps 20 per class, so the real rows (drawn per label count) coincide
+    assert res_big["rows"]["Real"] == res["rows"]["Real"]
+    assert res_big["rows"]["Generated"]["fid"]["values"] != res["rows"]["Generated"]["fid"]["values"]
 
 
 def test_bad_sample_files_are_refused(real_samples, evaluator, test_clips):

@@ -15,11 +15,8 @@ FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
 
 
 @pytest.fixture(scope="module")
-def windows(tmp_path_factory):
-    import os
-
-    os.environ.setdefault("FLOWKIT_CACHE", str(tmp_path_factory.mktemp("cache")))
-    clips = load_dataset("bandai-namco-2", root=FIX)
+def windows():
+    clips = load_dataset("bandai-namco-2", root=FIX, use_cache=False)
     x, y = clips.windows(20)
     return clips, x, y
 
