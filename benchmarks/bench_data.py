@@ -55,8 +55,18 @@ def main(argv=None) -> int:
     folder, _ = resolve_source(root)
     files = sorted((folder / "data").glob("*.bvh"))
     n = len(files)
+    import resource
+
+    def _cpu() -> float:
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    c0 = _cpu()
     t_full = _median_time(lambda: parse_folder(folder, workers=args.workers), args.repeats)
+    cpu = (_cpu() - c0) / args.repeats
     rows.append((f"full parse+FK+resample, {n} clips, {args.workers} procs", t_full, "<= 20 s"))
+    # on a shared machine wall time is inflated; CPU seconds / workers bounds the idle wall time
+    rows.append((f"  same, CPU seconds (all processes) / {args.workers}", cpu / args.workers, "(idle estimate)"))
     load_dataset("bandai-namco-2", split="all", root=root)  # make sure the cache exists
     t_cached = _median_time(lambda: load_dataset("bandai-namco-2", split="train", root=root), args.repeats * 2)
     rows.append(("cached load (split=train)", t_cached, "<= 2 s"))

@@ -40,6 +40,7 @@ import json
 import math
 import os
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
@@ -78,6 +79,7 @@ SCHEMA: dict[str, Any] = {
     },
     "stage1": {
         "profile": str,  # flowkit_motion.models.build_vqvae profile
+        "evaluate": bool,  # measure reconstruction (MPJPE) on the test split after training
         "model": OPEN,  # overrides of the profile's model settings
         "train": OPEN,  # options of flowkit_motion.models.train_vqvae
     },
@@ -429,11 +431,26 @@ def _train_config_target() -> Optional[Callable[..., Any]]:
 
 
 def _train_vqvae_target() -> Optional[Callable[..., Any]]:
+    # [stage1.train]: train_vqvae's max_steps / epochs / windows_per_clip, plus any
+    # TrainConfig field (forwarded as train_options)
     try:
-        from flowkit_motion.models import train_vqvae
+        from flowkit.train.config import TrainConfig
+        from flowkit_motion.models.stage1 import train_vqvae
     except ImportError:
         return None
-    return _stage1_train_options_target(train_vqvae)
+    import inspect
+
+    own = inspect.signature(train_vqvae).parameters
+    tc = inspect.signature(TrainConfig).parameters
+    params = [own[k].replace(kind=inspect.Parameter.KEYWORD_ONLY) for k in ("max_steps", "epochs", "windows_per_clip") if k in own]
+    params += [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for k, p in tc.items() if k not in {q.name for q in params}]
+
+    def options(**kwargs: Any) -> None: ...
+
+    options.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    hints = {**typing.get_type_hints(TrainConfig), **{k: v for k, v in typing.get_type_hints(train_vqvae).items() if k in ("max_steps", "epochs", "windows_per_clip")}}
+    options.__annotations__ = hints
+    return options
 
 
 def _stage1_train_options_target(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.config import ConfigError, read_run_config
+from flowkit_motion.config import read_run_config
 from flowkit_motion.stage2 import LatentStats, build_model, sample_latents, sampler_for
 
 LabelArg = Union[None, int, str, Sequence[Union[int, str]], np.ndarray, torch.Tensor]
@@ -31,28 +31,18 @@ STAGE1_FILE = Path("stage1") / "vqvae.pt"
 STAGE2_FILE = Path("stage2") / "model.pt"
 
 
-# -- stage-1 checkpoint helpers (shared with the training driver) ---------------------------
-def save_vqvae(model: nn.Module, path: Path) -> Path:
-    """Save a MotionVQVAE with the constructor settings needed to rebuild it (atomic)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"config": dict(model.config), "state_dict": model.state_dict()}, tmp)
-    os.replace(tmp, path)
-    return path
-
-
 def load_vqvae(path: Path, device: Optional[Union[str, torch.device]] = None) -> nn.Module:
-    """Rebuild the MotionVQVAE saved by :func:`save_vqvae` (eval mode)."""
-    from flowkit_motion.models import MotionVQVAE
+    """The run's stage-1 VQ-VAE (``flowkit_motion.models.stage1.load_vqvae``), in eval mode.
+
+    Raises:
+        FileNotFoundError: the checkpoint is missing (message names it).
+    """
+    from flowkit_motion.models.stage1 import load_vqvae as _load
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"stage-1 checkpoint {path} is missing (was stage 1 trained?)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    model = MotionVQVAE(**state["config"])
-    model.load_state_dict(state["state_dict"])
-    return model.to(device or "cpu").eval()
+    return _load(path, device=device or "cpu").eval()
 
 
 def read_meta(run_dir: Path) -> dict[str, Any]:
@@ -328,4 +318,4 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev)
 
 
-__all__ = ["MotionPipeline", "load", "load_vqvae", "read_meta", "save_vqvae"]
+__all__ = ["MotionPipeline", "load", "load_vqvae", "read_meta"]

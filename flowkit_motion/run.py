@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
-from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta, save_vqvae
+from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
 from flowkit_motion.stage2 import (
     LatentStats,
     extract_latents,
@@ -83,42 +83,35 @@ def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], sou
             )
 
 
+# [stage1.train] keys that are train_vqvae's own arguments; every other key is a
+# flowkit.train.TrainConfig field forwarded through its ``train_options``
+STAGE1_ARGS = ("max_steps", "epochs", "windows_per_clip")
+
+
 def train_stage1(
-    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None]
+    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None],
+    test: Any = None,
 ) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Build the VQ-VAE of ``[stage1]`` and train it on ``clips``; returns (model, summary)."""
-    try:
-        from flowkit_motion.models import build_vqvae, train_vqvae
-    except ImportError:
-        return _adapter_stage1(cfg, clips, folder, progress, device, log)
-    s1 = cfg["stage1"]
-    model = build_vqvae(s1["profile"], num_joints=clips.skeleton.num_joints, frames=cfg["data"]["window"], **s1["model"])
-    opts = dict(s1["train"])
-    summary = train_vqvae(model, clips, run_dir=folder, window=cfg["data"]["window"], progress=progress,
-                          device=device, profile=s1["profile"], seed=cfg["data"]["seed"], **opts)
-    return model, summary if isinstance(summary, dict) else {"result": str(summary)}
+    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with ``flowkit_motion.models`` (H7).
 
-
-def _adapter_stage1(
-    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None]
-) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Stage 1 from MotionVQVAE + flowkit's Trainer, used while models has no train_vqvae."""
-    from flowkit.train import Trainer, TrainConfig
-    from flowkit_motion.models import MotionVQVAE, vqvae_objective
+    Writes ``folder/vqvae.pt``; returns (model in eval mode, measured numbers).
+    """
+    from flowkit_motion.models.stage1 import train_vqvae
 
     s1 = cfg["stage1"]
-    model_opts = {"num_joints": clips.skeleton.num_joints, "frames": cfg["data"]["window"], **s1["model"]}
-    model = MotionVQVAE(**model_opts)
-    rng = np.random.default_rng(cfg["data"]["seed"])
-    x = np.concatenate([clips.windows(cfg["data"]["window"], mode="random", rng=rng)[0] for _ in range(2)])
-    model.set_normalization(x)
-    train = {"batch_size": 64, "lr": 1e-3, "max_steps": 200, "seed": cfg["data"]["seed"], **s1["train"]}
-    if progress is not None:
-        train["progress"] = progress
+    args = {k: v for k, v in s1["train"].items() if k in STAGE1_ARGS}
+    train_options = {k: v for k, v in s1["train"].items() if k not in STAGE1_ARGS}
+    train_options["progress"] = progress
     if device is not None:
-        train["device"] = device
-    result = Trainer(model, vqvae_objective, torch.as_tensor(x), TrainConfig(**train), run_dir=folder).fit()
-    return model.cpu(), {"final_loss": result.final_loss, "steps": result.steps, **result.metrics}
+        train_options["device"] = device
+    result = train_vqvae(
+        clips, s1["profile"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
+        train_options=train_options, **args, **s1["model"],
+    )
+    metrics = dict(result.metrics)
+    if "test_mpjpe_mm" in metrics:
+        log(f"stage 1: test MPJPE {metrics['test_mpjpe_mm']:.1f} mm after {int(metrics.get('steps', 0))} steps")
+    return result.model, metrics
 
 
 def train_run(
@@ -192,8 +185,10 @@ def train_run(
         log(f"stage 1: reusing the VQ-VAE of {source_run}")
     else:
         log(f"stage 1: training the VQ-VAE (profile {cfg['stage1']['profile']!r})")
-        vqvae, stage1_summary = train_stage1(cfg, clips, out / "stage1", progress, device, log)
-        save_vqvae(vqvae, out / STAGE1_FILE)
+        test = None
+        if cfg["stage1"]["evaluate"]:
+            test = load_clips(cfg, split="test")
+        vqvae, stage1_summary = train_stage1(cfg, clips, out / "stage1", progress, device, log, test=test)
     times["stage1_s"] = time.perf_counter() - t0
     dev = torch.device("cuda" if device in (None, "auto", "cuda") and torch.cuda.is_available() and device != "cpu" else "cpu")
     vqvae = vqvae.to(dev).eval()

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 import time
@@ -62,6 +63,7 @@ class Config:
     depth: int = 3
     n_eval: int = 2000
     seed: int = 0
+    seeds: int = 1  # repeats with seeds seed, seed + 1, ...: the spread is the noise level
     threads: int = 1
     tasks: list[str] = field(default_factory=lambda: list(TASKS))
     couplers: Optional[list[str]] = None  # None: every registered coupler
@@ -73,7 +75,7 @@ class Config:
     plot_points: int = 300
 
     def check(self) -> "Config":
-        for name in ("steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
+        for name in ("seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
         for task in self.tasks:
@@ -277,27 +279,29 @@ def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = _log) -> list[d
     rows: list[dict[str, Any]] = []
     floors: dict[str, float] = {}
     trajectories: dict[str, dict[str, torch.Tensor]] = {}
-    for task in cfg.tasks:
-        data = eval_sets(task, cfg.n_eval, cfg.seed)
-        floors[task] = wasserstein2(data["target2"], data["target"])
-        trajectories.setdefault("_target", {})[task] = data["target"]
-        for spec in methods(cfg):
-            if spec["impl"] == "torchcfm":
-                model, timing = train_torchcfm(task, cfg, cfg.seed)
-            else:
-                model, timing = train_flowkit(task, spec["coupler"], spec["lambda_cl"], cfg, cfg.seed)
-            metrics, traj = evaluate(model, task, cfg, cfg.seed)
-            if spec["impl"] == "flowkit":
-                metrics["pair_gap"] = pairing_gap(task, spec["coupler"], cfg, cfg.seed)
-            row = {"task": task, **spec, **timing, **metrics, "seed": cfg.seed}
-            rows.append(row)
+    specs = methods(cfg)
+    for task, seed, spec in ((t, sd, sp) for t in cfg.tasks for sd in range(cfg.seed, cfg.seed + cfg.seeds) for sp in specs):
+        if task not in floors:
+            data = eval_sets(task, cfg.n_eval, cfg.seed)
+            floors[task] = wasserstein2(data["target2"], data["target"])
+            trajectories.setdefault("_target", {})[task] = data["target"]
+        if spec["impl"] == "torchcfm":
+            model, timing = train_torchcfm(task, cfg, seed)
+        else:
+            model, timing = train_flowkit(task, spec["coupler"], spec["lambda_cl"], cfg, seed)
+        metrics, traj = evaluate(model, task, cfg, seed)
+        if spec["impl"] == "flowkit":
+            metrics["pair_gap"] = pairing_gap(task, spec["coupler"], cfg, seed)
+        row = {"task": task, **spec, **timing, **metrics, "seed": seed}
+        rows.append(row)
+        if seed == cfg.seed:
             trajectories.setdefault(spec["method"], {})[task] = traj[:: max(1, cfg.straight_steps // 20), : cfg.plot_points]
-            s = metrics["samplers"]
-            log(
-                f"{task:20s} {spec['method']:20s} W2 euler-1 {s['euler-1']['w2']:.3f}  euler-10 {s['euler-10']['w2']:.3f}  "
-                f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
-                f"train {timing['train_s']:.1f}s"
-            )
+        s = metrics["samplers"]
+        log(
+            f"{task:20s} {spec['method']:20s} seed {seed}  W2 euler-1 {s['euler-1']['w2']:.3f}  euler-10 {s['euler-10']['w2']:.3f}  "
+            f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
+            f"train {timing['train_s']:.1f}s"
+        )
     report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
     write_atomic(out_dir / "results.json", json.dumps(report, indent=2))
     write_atomic(out_dir / "results.md", markdown(report))
@@ -318,16 +322,16 @@ def markdown(report: dict[str, Any]) -> str:
         "# flowkit 2-D toy benchmark",
         "",
         f"steps {cfg['steps']}, batch {cfg['batch']}, Adam lr {cfg['lr']}, MLP hidden {cfg['hidden']} depth {cfg['depth']}, "
-        f"seed {cfg['seed']}, {cfg['threads']} thread(s); W2 exact on {cfg['n_eval']} held-out points.",
+        f"seeds {cfg['seed']}..{cfg['seed'] + cfg['seeds'] - 1}, {cfg['threads']} thread(s); W2 exact on {cfg['n_eval']} held-out points.",
         "W2 floor (two independent target sets): " + ", ".join(f"{t} {v:.3f}" for t, v in report["w2_floor"].items()),
         "",
     ]
-    header = ["task", "method", "coupler", "λ_cl", "pair gap"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
+    header = ["task", "method", "seed", "coupler", "λ_cl", "pair gap"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for row in rows:
         gap = row.get("pair_gap")
-        cells = [row["task"], row["method"], row["coupler"], f"{row['lambda_cl']:g}", "n/a" if gap is None else f"{100 * gap:.2f}%"]
+        cells = [row["task"], row["method"], str(row["seed"]), row["coupler"], f"{row['lambda_cl']:g}", "n/a" if gap is None else f"{100 * gap:.2f}%"]
         for label in labels:
             entry = row["samplers"].get(label)
             cells.append("n/a" if entry is None else f"{entry['w2']:.3f}")
@@ -335,6 +339,8 @@ def markdown(report: dict[str, Any]) -> str:
         cells += [str(dopri["nfe"]) if dopri else "n/a", f"{row['straightness']:.4f}", f"{row['train_s']:.1f}", f"{row['train_cpu_s']:.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    if cfg["seeds"] > 1:
+        lines += summary_lines(rows, labels)
     lines.append(
         "pair gap: excess squared-Euclidean cost of the training coupler over exact OT on fresh batches. "
         "Coupler options used here: " + (", ".join(f"{k} {v}" for k, v in COUPLER_OPTIONS.items()) or "defaults") + "."
@@ -344,6 +350,30 @@ def markdown(report: dict[str, Any]) -> str:
     lines.append("n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run).")
     lines += [f"Note: {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"
+
+
+def _mean_std(values: list[float]) -> str:
+    m = sum(values) / len(values)
+    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 else 0.0
+    return f"{m:.3f} ± {sd:.3f}"
+
+
+def summary_lines(rows: list[dict[str, Any]], labels: list[str]) -> list[str]:
+    """Mean ± sample std over seeds per (task, method): the noise level of each number."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["task"], row["method"]), []).append(row)
+    header = ["task", "method", "seeds"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "train s", "train CPU s"]
+    lines = ["Mean ± std over seeds:", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for (task, method), group in groups.items():
+        cells = [task, method, str(len(group))]
+        for label in labels:
+            vals = [r["samplers"][label]["w2"] for r in group if label in r["samplers"]]
+            cells.append(_mean_std(vals) if vals else "n/a")
+        nfe = [float(r["samplers"]["dopri5"]["nfe"]) for r in group if "dopri5" in r["samplers"]]
+        cells += [_mean_std(nfe) if nfe else "n/a", _mean_std([r["train_s"] for r in group]), _mean_std([r["train_cpu_s"] for r in group])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -408,7 +438,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hidden", type=int, default=None, help=f"MLP width (default {d.hidden})")
     parser.add_argument("--depth", type=int, default=None, help=f"MLP hidden layers (default {d.depth})")
     parser.add_argument("--n-eval", type=int, default=None, dest="n_eval", help=f"held-out points for W2 (default {d.n_eval})")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--seeds", type=int, default=1, help="number of seeds to repeat every row with (default 1)")
     parser.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)")
     parser.add_argument("--tasks", nargs="+", default=None, choices=list(TASKS), help="tasks (default: all)")
     parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
@@ -425,7 +456,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         if value is not None:
             base[key] = value
     cfg = Config(
-        seed=args.seed, threads=args.threads, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
+        seed=args.seed, seeds=args.seeds, threads=args.threads, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
         torchcfm=not args.no_torchcfm, **base,
     )
     if args.tasks:

@@ -18,7 +18,7 @@ from typing import Any, Optional
 import torch
 
 from flowkit.checks import check_positive_int
-from flowkit.metrics._common import features, make_generator, same_dim
+from flowkit.metrics._common import features, int_labels, make_generator, same_dim
 
 
 def polynomial_kernel(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -33,6 +33,40 @@ def _indicators(n: int, m: int, s: int, g: torch.Generator) -> torch.Tensor:
     return ind.scatter_(1, idx, 1.0)
 
 
+def _offdiag_sum(k: torch.Tensor) -> torch.Tensor:
+    return k.sum() - torch.diagonal(k).sum()
+
+
+def stratified_mmd2(x: torch.Tensor, y: torch.Tensor, labels_x: torch.Tensor, labels_y: torch.Tensor) -> float:
+    """Unbiased MMD^2 of two sets with the SAME class counts (fixed, not random).
+
+    When both sets are drawn with fixed, equal class counts n_c (label-matched evaluation),
+    a distinct pair i != j of one set is of the same class less often than a cross-set pair
+    (sum n_c (n_c - 1) / (m (m - 1)) vs sum n_c^2 / m^2), so the usual estimator is biased
+    DOWN by about (between-class spread) / m and comes out negative for matching sets.
+    Here each within-set same-class block is reweighted by n_c / (n_c - 1), which makes the
+    estimate unbiased for the mixtures sum_c (n_c / m) P_c and sum_c (n_c / m) Q_c.
+    """
+    m = x.shape[0]
+    cx, cy = torch.bincount(labels_x), torch.bincount(labels_y)
+    if cx.shape != cy.shape or not torch.equal(cx, cy):
+        raise ValueError("labels_x and labels_y must have the same class counts for the stratified estimator")
+    present = torch.nonzero(cx).flatten()
+    if bool((cx[present] < 2).any()):
+        raise ValueError("the stratified KID needs at least 2 samples of every class present")
+
+    def within(z: torch.Tensor, lab: torch.Tensor) -> torch.Tensor:
+        k = polynomial_kernel(z, z)
+        total = _offdiag_sum(k)
+        for c in present.tolist():
+            rows = lab == c
+            n_c = int(cx[c])
+            total = total + _offdiag_sum(k[rows][:, rows]) / (n_c - 1)
+        return total / (m * m)
+
+    return float(within(x, labels_x) + within(y, labels_y) - 2 * polynomial_kernel(x, y).mean())
+
+
 def kid(
     x: Any,
     y: Any,
@@ -40,6 +74,8 @@ def kid(
     subset_size: Optional[int] = None,
     generator: Optional[torch.Generator] = None,
     seed: Optional[int] = None,
+    labels_x: Any = None,
+    labels_y: Any = None,
 ) -> float:
     """KID between two feature sets: unbiased MMD^2 averaged over random subsets.
 
@@ -50,6 +86,10 @@ def kid(
         subset_size: rows per subset drawn from each set; default min(N, M, 1000). Larger
             than N or M is an error (subsets are drawn without replacement).
         generator / seed: randomness for the subsets (default seed 0).
+        labels_x / labels_y: class labels of two label-matched sets (equal class counts):
+            use :func:`stratified_mmd2` on the full sets instead of random subsets (the
+            plain estimator is biased negative for such sets). Both or neither; requires
+            subset_size to be the full (equal) set size.
 
     Returns:
         Mean unbiased MMD^2 (can be slightly negative when the sets match).
@@ -75,6 +115,14 @@ def kid(
     m = subset_size
     if m < 2:
         raise ValueError("subset_size must be >= 2 for the unbiased estimator")
+    if (labels_x is None) != (labels_y is None):
+        raise ValueError("pass both labels_x and labels_y, or neither")
+    if labels_x is not None:
+        if not m == n == m_y:
+            raise ValueError(f"the stratified KID uses the full sets: needs N == M == subset_size, got {n}, {m_y}, {m}")
+        lx = int_labels(labels_x, n, "labels_x")
+        ly = int_labels(labels_y, m_y, "labels_y")
+        return stratified_mmd2(x, y, lx, ly)
     g = make_generator(generator, seed)
     if m == n == m_y:
         # every subset without replacement is the whole set: one evaluation is exact

@@ -31,7 +31,6 @@ import torch
 
 from flowkit.train import distributed
 from flowkit.train.checkpoint import (
-    CheckpointError,
     checkpoint_name,
     compare_state_dicts,
     latest_valid_checkpoint,

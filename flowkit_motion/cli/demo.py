@@ -38,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--n-per-action", type=int, default=None, help="samples per action (default 60; 2 with --quick)")
     p.add_argument("--no-eval", action="store_true", help="skip the metrics")
+    p.add_argument("--repeats", type=int, default=10, help="metric repeats for the 95%% intervals (default 10)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_demo(
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
-        overwrite=args.overwrite, progress=not args.no_progress,
+        overwrite=args.overwrite, progress=not args.no_progress, repeats=args.repeats,
     )
     return 0 if summary.get("ok") else 1
 
@@ -66,6 +67,7 @@ def run_demo(
     overrides: Optional[list[str]] = None,
     overwrite: bool = False,
     progress: bool = True,
+    repeats: int = 10,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary also written to ``out/summary.json``.
@@ -77,6 +79,7 @@ def run_demo(
         config / cond / data_root / overrides: as for ``flowkit-motion train``.
         n_per_action: samples per action (default 60, or 2 with ``quick``).
         evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
+        repeats: metric repeats (95% intervals over them).
         overwrite: replace ``out/run`` if it exists.
         progress: progress bars.
         log: where progress lines go.
@@ -89,7 +92,6 @@ def run_demo(
 
     t_start = time.perf_counter()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     sets = list(QUICK_OVERRIDES if quick else [])
     if data_root is not None:
         sets.insert(0, f"data.root={_json.dumps(str(data_root))}")
@@ -99,6 +101,7 @@ def run_demo(
     n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
     if n_per_action < 1:
         raise ValueError(f"--n-per-action must be >= 1, got {n_per_action}")
+    out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
 
@@ -129,11 +132,10 @@ def run_demo(
     metrics: dict[str, Any] = {}
     if evaluate:
         t0 = time.perf_counter()
-        metrics = _evaluate(samples_path, cfg, quick, log)
+        metrics = _evaluate(samples_path, out, cfg, quick, repeats, log)
         times["eval_s"] = time.perf_counter() - t0
-        if metrics:
-            (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-            log(f"[demo] metrics -> {out / 'metrics.json'}")
+        if metrics and not quick:
+            log(f"[demo] metrics -> {out / 'metrics.md'} and {out / 'metrics.json'}")
     times["total_s"] = time.perf_counter() - t_start
     meta = json.loads((run_dir / "meta.json").read_text())
     summary = {
@@ -192,38 +194,35 @@ def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Opt
     return Path(result) if result is not None else path
 
 
-def _evaluate(samples_path: Path, cfg: dict, quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
-    try:
-        from flowkit_motion import eval as motion_eval
-    except ImportError:
-        log("[demo] metrics skipped: flowkit_motion.eval is not available")
-        return {}
-    evaluate_fn = getattr(motion_eval, "evaluate_samples", None) or getattr(motion_eval, "evaluate_motions", None)
-    if evaluate_fn is None:
-        log("[demo] metrics skipped: flowkit_motion.eval has no evaluate_samples")
-        return {}
+def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int,
+              log: Callable[[str], None]) -> dict[str, Any]:
+    """The paper's metrics (H6's ``evaluate_samples``) of the demo's samples.
+
+    ``quick`` runs have too few samples for FID/diversity (n >= 200 pairs): they report the
+    evaluator's accuracy on them only, and only when the evaluator is already cached
+    (training it takes minutes).
+    """
+    import numpy as np
+
     from flowkit_motion.data import load_samples
+    from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
 
+    data = cfg["data"]["name"]
     samples = load_samples(samples_path)
-    result = evaluate_fn(samples, cfg["data"]["name"])
-    return _plain(result)
-
-
-def _plain(result: Any) -> Any:
-    """Metric rows / dataclasses -> JSON-ready dicts."""
-    import dataclasses
-
-    if dataclasses.is_dataclass(result) and not isinstance(result, type):
-        return _plain(dataclasses.asdict(result))
-    if isinstance(result, dict):
-        return {str(k): _plain(v) for k, v in result.items()}
-    if isinstance(result, (list, tuple)):
-        return [_plain(v) for v in result]
-    if hasattr(result, "item") and callable(result.item):
+    if quick:
         try:
-            return result.item()
-        except (ValueError, RuntimeError):
-            return str(result)
-    if isinstance(result, (int, float, str, bool)) or result is None:
-        return result
-    return str(result)
+            ev = load_evaluator(data, train_if_missing=False, log=None)
+        except FileNotFoundError:
+            log("[demo] metrics skipped (--quick and no cached evaluator)")
+            return {}
+        if (samples.labels < 0).any():
+            return {}
+        pred = ev.logits(samples.positions).argmax(1).numpy()
+        acc = float(np.mean(pred == samples.labels))
+        log(f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f} (chance {1 / len(samples.label_names):.3f})")
+        return {"accuracy": acc, "n": len(samples)}
+    result = evaluate_samples(samples, data, n=len(samples), repeats=repeats, name=cfg["method"]["name"],
+                              log=lambda m: log(f"[demo] {m}"))
+    write_result(result, out / "metrics.json", out / "metrics.md")
+    log("[demo] metrics (mean ± 95% interval over repeats):\n" + to_markdown(result))
+    return result

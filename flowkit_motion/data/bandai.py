@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import lzma
 import os
 import shutil
 import tarfile
 import tempfile
 import warnings
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
@@ -69,10 +71,18 @@ def _unpack(archive: Path) -> Path:
     dest = base / f"src-{key}"
     if not dest.is_dir():
         base.mkdir(parents=True, exist_ok=True)
+        import time
+
+        for old in base.glob(".unpack-*"):  # left by a killed unpack (never renamed into place)
+            if time.time() - old.stat().st_mtime > 6 * 3600:
+                shutil.rmtree(old, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(dir=base, prefix=".unpack-"))
         try:
-            with tarfile.open(archive, "r:*") as tf:
-                tf.extractall(tmp, filter="data")
+            try:
+                with tarfile.open(archive, "r:*") as tf:
+                    tf.extractall(tmp, filter="data")
+            except (tarfile.TarError, EOFError, lzma.LZMAError, zlib.error) as exc:
+                raise ValueError(f"{archive}: cannot unpack ({type(exc).__name__}: {exc})") from None
             try:
                 os.rename(tmp, dest)
             except OSError:
@@ -88,23 +98,35 @@ def _unpack(archive: Path) -> Path:
     raise ValueError(f"{archive}: archive has no folder with data/ and cfg/")
 
 
-def resolve_source(root: Union[str, os.PathLike, None]) -> Tuple[Path, str]:
-    """(folder with data/ and cfg/, cache key of the source)."""
+def _locate(root) -> Tuple[Optional[Path], Optional[Path]]:
+    """(folder with data/ + cfg/, or None; archive, or None) without unpacking anything."""
     r = Path(root) if root is not None else default_root()
     if not r.exists():
         raise FileNotFoundError(f"root: {r} does not exist (Bandai-Namco-2 folder or .tar.xz)")
     if r.is_file():
         if not r.name.endswith((".tar.xz", ".tar.gz", ".tar", ".tgz", ".txz")):
             raise ValueError(f"root: {r} is a file but not a tar archive")
-        return _unpack(r), _archive_key(r)
+        return None, r
     for cand in (r, r / ARCHIVE_DIRNAME):
         if _is_layout(cand):
-            files = list((cand / "data").iterdir()) + list((cand / "cfg").iterdir())
-            return cand, fingerprint_files([f for f in files if f.is_file()], cand)
+            return cand, None
     archives = sorted(r.glob("*.tar.xz")) + sorted(r.glob("*.tar.gz"))
     if archives:
-        return _unpack(archives[0]), _archive_key(archives[0])
+        return None, archives[0]
     raise ValueError(f"root: {r} has neither data/ + cfg/ nor a .tar.xz archive")
+
+
+def _folder_key(folder: Path) -> str:
+    files = list((folder / "data").iterdir()) + list((folder / "cfg").iterdir())
+    return fingerprint_files([f for f in files if f.is_file()], folder)
+
+
+def resolve_source(root: Union[str, os.PathLike, None]) -> Tuple[Path, str]:
+    """(folder with data/ and cfg/, cache key of the source); unpacks an archive once."""
+    folder, archive = _locate(root)
+    if archive is not None:
+        return _unpack(archive), _archive_key(archive)
+    return folder, _folder_key(folder)
 
 
 def _archive_key(a: Path) -> str:
@@ -207,8 +229,11 @@ def _cache_path(key: str, on_error: str) -> Path:
 
 
 def _load_all(root, on_error: str, workers: int, use_cache: bool) -> Dict:
-    folder, key = resolve_source(root)
+    folder, archive = _locate(root)
+    key = _archive_key(archive) if archive is not None else _folder_key(folder)
     cpath = _cache_path(key, on_error)
+    if folder is None and not (use_cache and cpath.is_file()):
+        folder = _unpack(archive)  # only unpack when the parsed cache cannot serve
     if use_cache and cpath.is_file():
         try:
             with np.load(cpath, allow_pickle=False) as z:
@@ -219,9 +244,11 @@ def _load_all(root, on_error: str, workers: int, use_cache: bool) -> Dict:
                         styles=np.asarray(meta["styles"]), content_names=meta["content_names"],
                         style_names=meta["style_names"], skipped=[tuple(s) for s in meta["skipped"]],
                         frames30=np.asarray(meta["frames30"], np.int64),
-                        source=str(folder), cache=str(cpath))
+                        source=str(folder or archive), cache=str(cpath))
         except (OSError, ValueError, KeyError) as exc:
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing")
+            if folder is None:
+                folder = _unpack(archive)
     d = parse_folder(folder, on_error=on_error, workers=workers)
     lens = np.array([p.shape[0] for p in d["positions"]], np.int64)
     meta = dict(names=d["names"], contents=d["contents"].tolist(), styles=d["styles"].tolist(),

@@ -11,6 +11,9 @@ Per repeat r (seed + r):
 3. Rows. Generated: FID(G, ref), KID(G, ref), precision / recall (ref vs G), diversity(G),
    and for labelled G accuracy (labels vs the evaluator's argmax) and multimodality(G).
    Real: the same with the test windows in place of G (the paper's Table 2 "Real" row).
+   KID of a set whose class counts were fixed to the reference's (the Real row; labelled G)
+   uses the label-stratified unbiased estimator (:func:`flowkit.metrics.stratified_mmd2`):
+   the plain one is biased negative for label-matched sets.
 
 Each metric is reported as mean and 1.96 * std / sqrt(R) over the repeats.
 """
@@ -139,12 +142,19 @@ def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Gene
 
 # -------------------------------------------------------------------- metrics of one set
 def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Optional[torch.Tensor],
-                 ref: torch.Tensor, g: torch.Generator, opts: dict[str, Any]) -> dict[str, float]:
+                 ref: torch.Tensor, g: torch.Generator, opts: dict[str, Any],
+                 matched: Optional[tuple[torch.Tensor, torch.Tensor]] = None) -> dict[str, float]:
+    """Metrics of one set against the reference. ``matched``: (labels, ref labels) when the
+    set's class counts were fixed to the reference's (then KID uses the stratified estimator)."""
     p, r = M.precision_recall(ref, feats, k=opts["k"])
+    m = min(len(feats), len(ref), 1000)
+    if matched is not None and len(feats) == len(ref) == m:
+        kid = M.kid(feats, ref, labels_x=matched[0], labels_y=matched[1])
+    else:
+        kid = M.kid(feats, ref, num_subsets=opts["kid_subsets"], subset_size=m, generator=g)
     out = {
         "fid": M.fid(feats, ref),
-        "kid": M.kid(feats, ref, num_subsets=opts["kid_subsets"], subset_size=min(len(feats), len(ref), 1000),
-                     generator=g),
+        "kid": kid,
         "precision": p, "recall": r,
         "diversity": M.diversity(feats, num_pairs=opts["diversity_pairs"], generator=g),
     }
@@ -224,10 +234,13 @@ def evaluate_samples(
     labels_all = torch.from_numpy(np.asarray(samples.labels, dtype=np.int64))
     conditional = bool((labels_all >= 0).all())
     metric_names = CONDITIONAL if conditional else UNCONDITIONAL
+    notes: list[str] = []
+    if n > 1000:
+        notes.append(f"n={n} > 1000: KID averages {kid_subsets} random subsets of 1000 with the plain estimator "
+                     "(the label-stratified one needs the full sets)")
     if n < diversity_pairs:
         raise ValueError(f"n={n} is fewer than diversity_pairs={diversity_pairs} (each pair needs a distinct first sample)")
     opts = dict(k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs, multimodality_pairs=multimodality_pairs)
-    notes: list[str] = []
 
     gen_f, gen_l = ev.features_and_logits(samples.positions)
     train = load_dataset(data, split="train", root=root)
@@ -259,10 +272,12 @@ def evaluate_samples(
             counts = torch.bincount(tr_y[torch.randint(0, len(tr_y), (n,), generator=g)], minlength=C)
         ref_idx = _draw_matched(tr_y, counts, g, "train pool", notes)
         real_idx = _draw_matched(te_y, counts, g, "test pool", notes)
+        # the test set always has the reference's class counts; a labelled generated set too
         rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
-                                      tr_f[ref_idx], g, opts))
+                                      tr_f[ref_idx], g, opts, matched=(te_y[real_idx], tr_y[ref_idx])))
         gl = labels_all[pick] if conditional else None
-        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, opts))
+        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, opts,
+                                     matched=(gl, tr_y[ref_idx]) if conditional else None))
     summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731
     return {
         "data": data, "evaluator": ev.describe(), "mode": "conditional" if conditional else "unconditional",
@@ -277,7 +292,7 @@ evaluate_motions = evaluate_samples
 
 # -------------------------------------------------------------------- output
 def _fmt(mean: float, interval: float) -> str:
-    digits = 3 if abs(mean) < 100 else 1
+    digits = 4 if abs(mean) < 0.1 else 3 if abs(mean) < 100 else 1
     return f"{mean:.{digits}f} ± {interval:.{digits}f}"
 
 

@@ -126,6 +126,45 @@ def test_kid_near_zero_for_one_distribution_and_positive_for_shifted():
     assert shifted > 0.05 and shifted > 20 * abs(same)
 
 
+def test_stratified_kid_removes_the_label_matching_bias():
+    # 4 well-separated classes, two INDEPENDENT sets with the same fixed class counts
+    means = 3 * torch.randn(4, 10, generator=gen(20))
+    labels = torch.arange(4).repeat_interleave(25)
+    plain, strat = [], []
+    for t in range(40):
+        g = gen(100 + t)
+        a = means[labels] + torch.randn(100, 10, generator=g)
+        b = means[labels] + torch.randn(100, 10, generator=g)
+        plain.append(M.kid(a, b, num_subsets=1))
+        strat.append(M.kid(a, b, labels_x=labels, labels_y=labels))
+    plain_t, strat_t = torch.tensor(plain), torch.tensor(strat)
+    sem = float(strat_t.std() / math.sqrt(40))
+    assert float(plain_t.mean()) < -10 * sem  # the plain estimator is clearly biased low here
+    assert abs(float(strat_t.mean())) < 3 * sem  # the stratified one is not
+
+
+def test_stratified_kid_matches_a_direct_weighted_mixture_estimate():
+    x = torch.randn(30, 3, generator=gen(1), dtype=torch.float64)
+    y = torch.randn(30, 3, generator=gen(2), dtype=torch.float64) + 0.5
+    lab = torch.tensor([0] * 10 + [1] * 20)
+    k = lambda a, b: (a @ b.T / 3 + 1) ** 3  # noqa: E731
+    w = {0: 10 / 30, 1: 20 / 30}
+
+    def within(z):  # sum_c,c' w_c w_c' * mean over distinct pairs of block (c, c')
+        tot = 0.0
+        for c in (0, 1):
+            for d in (0, 1):
+                blk = k(z[lab == c], z[lab == d])
+                mean = (blk.sum() - blk.diag().sum()) / (blk.numel() - blk.shape[0]) if c == d else blk.mean()
+                tot += w[c] * w[d] * float(mean)
+        return tot
+
+    ref = within(x) + within(y) - 2 * float(k(x, y).mean())
+    assert M.kid(x, y, labels_x=lab, labels_y=lab) == pytest.approx(ref, rel=1e-10)
+    with pytest.raises(ValueError, match="same class counts"):
+        M.kid(x, y, labels_x=lab, labels_y=lab.flip(0).roll(1) * 0)
+
+
 def test_kid_rejects_oversized_subsets():
     with pytest.raises(ValueError, match="subset_size=200 exceeds"):
         M.kid(torch.randn(100, 3), torch.randn(300, 3), subset_size=200)

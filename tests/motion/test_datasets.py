@@ -161,6 +161,18 @@ def test_packed_archive_is_unpacked_once(cache, tmp_path):
     assert len(list(base.glob("src-*"))) == 1
 
 
+def test_broken_archive_leaves_nothing_half_done(cache, tmp_path):
+    arc = tmp_path / "mini.tar.xz"
+    with tarfile.open(arc, "w:xz") as tf:
+        tf.add(FIX, arcname="Bandai-Namco-Research-Motiondataset-2")
+    data = arc.read_bytes()
+    arc.write_bytes(data[: len(data) // 2])  # as if the download was cut
+    with pytest.raises(ValueError, match="mini.tar.xz: cannot unpack"):
+        load_bandai(root=arc)
+    base = cache / "bandai-namco-2"
+    assert not list(base.glob("src-*")) and not list(base.glob(".unpack-*"))
+
+
 def test_bad_file_raise_or_skip_and_report(cache, tmp_path):
     src = tmp_path / "src"
     shutil.copytree(FIX, src)

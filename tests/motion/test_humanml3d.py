@@ -78,3 +78,14 @@ def test_bad_files(tmp_path):
     with pytest.warns(UserWarning, match="skipped 1"):
         clips = load_dataset("humanml3d", root=tmp_path, on_error="skip")
     assert len(clips) == 0 and clips.skipped[0][0] == "bad.npy"
+
+
+def test_bvh_export_of_real_humanml3d_joints(sample, tmp_path):
+    """Real SMPL-derived joints (rigid bones, no stored rest pose) survive BVH export."""
+    from flowkit_motion.data import get_skeleton, read_bvh, write_bvh
+
+    joints = read_joints(sample / "new_joints" / "012314.npy")
+    skel = get_skeleton("humanml3d-22")
+    back = read_bvh(write_bvh(tmp_path / "h.bvh", joints, skel, fps=20))
+    idx = [back.joint_names.index(n) for n in skel.joint_names]  # file order is depth-first
+    np.testing.assert_allclose(back.positions[:, idx], joints, atol=1e-4)  # measured 1.5e-6 m

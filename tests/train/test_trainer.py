@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import warnings
 
 import pytest
 import torch
@@ -96,7 +95,6 @@ def test_nan_loss_stops_naming_the_step_and_keeps_last_good_checkpoint(tmp_path)
         return out
 
     trainer = Trainer(tiny_model(), explodes, tiny_data(), cfg(checkpoint_every=5), coupler=IdentityCoupler(), run_dir=tmp_path)
-    before = None
     with pytest.raises(NonFiniteLossError, match=r"step 7\b.*ckpt-00000005\.pt"):
         trainer.fit()
     files = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())

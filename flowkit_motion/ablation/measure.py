@@ -1,0 +1,264 @@
+"""Train the shared-latent stage-2 methods and measure one row (timing, metrics, displacement).
+
+Timing method (the issue's): in the same process, at a fixed batch ``B``, one warm-up
+batch is sampled and discarded, then the ``n / B`` batches that make the evaluated set are
+each timed (stage-2 sampling and decoding separately, ``torch.cuda.synchronize`` on a
+GPU); the row reports the median batch time and ``B / median`` samples per second.
+
+Displacement (DivSDE over DerODE alone): on the first batch's noise z1 (same labels), the
+row's sampler output and ``euler(steps=1)`` (= z1 - v(z1, 1), DerODE's one step) are both
+computed; ``latent_std`` is the standard deviation of their difference in the flow's
+normalised latent space (the space the notes' 0.025 * eta prediction at 100 steps refers
+to), ``motion_m`` the mean per-joint distance of the decoded motions in metres.
+
+Example:
+    >>> # trainer = Trainings(out, profile, clips, device); run_dir = trainer.ensure(TRAININGS["dsdfm"])
+    >>> # row = measure_row(pipe, spec, profile, evaluator)
+"""
+from __future__ import annotations
+
+import copy
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional
+
+import numpy as np
+import torch
+
+from flowkit_motion.ablation.spec import BASE_TRAINING, AblationProfile, Row, Training
+from flowkit_motion.ablation.state import config_hash
+
+
+def stratified_subset(clips: Any, per_label: int, seed: int = 0) -> Any:
+    """``per_label`` clips of every action (all of a smaller class), chosen with ``seed``."""
+    rng = np.random.default_rng(seed)
+    index: list[int] = []
+    for c in range(len(clips.label_names)):
+        rows = np.nonzero(np.asarray(clips.labels) == c)[0]
+        index += rng.choice(rows, size=min(per_label, rows.size), replace=False).tolist()
+    return clips.subset(sorted(index))
+
+
+class Trainings:
+    """Stage-2 runs of one ablation, trained on demand and reused when complete.
+
+    Folder: ``<out>/runs/<training id>-<hash>``; the hash covers the resolved method config,
+    the ablation profile's data subset and (for every non-base training) the base run's
+    hash, so a changed VQ-VAE retrains everything that depends on it.
+
+    Args:
+        out: ablation output folder.
+        profile: the ablation profile.
+        clips: training clips (already subset for the profile).
+        device: "cpu" / "cuda" for both stages.
+        progress: trainer progress bars.
+        log: message sink.
+    """
+
+    def __init__(self, out: Path, profile: AblationProfile, clips: Any, device: str, progress: bool,
+                 log: Callable[[str], None]) -> None:
+        self.out = Path(out)
+        self.profile = profile
+        self.clips = clips
+        self.device = device
+        self.progress = progress
+        self.log = log
+        self._hashes: dict[str, str] = {}
+
+    def config(self, t: Training) -> dict[str, Any]:
+        from flowkit_motion.config import load_config
+
+        return load_config(t.config, profile=self.profile.config_profile, overrides=list(t.overrides), cond=t.cond)
+
+    def digest(self, t: Training) -> str:
+        if t.id not in self._hashes:
+            from flowkit_motion.ablation.spec import TRAININGS
+
+            parts: dict[str, Any] = {"config": self.config(t), "clips_per_label": self.profile.clips_per_label,
+                                     "num_clips": len(self.clips)}
+            if t.id != BASE_TRAINING:
+                parts["stage1"] = self.digest(TRAININGS[BASE_TRAINING])
+            self._hashes[t.id] = config_hash(parts)
+        return self._hashes[t.id]
+
+    def folder(self, t: Training) -> Path:
+        return self.out / "runs" / f"{t.id}-{self.digest(t)}"
+
+    def is_complete(self, t: Training) -> bool:
+        meta = self.folder(t) / "meta.json"
+        if not meta.is_file():
+            return False
+        import json
+
+        return bool(json.loads(meta.read_text()).get("complete"))
+
+    def ensure(self, t: Training) -> Path:
+        """The complete run folder of ``t`` (training it, and the base run first, if needed)."""
+        from flowkit_motion.ablation.spec import TRAININGS
+        from flowkit_motion.run import train_run
+
+        folder = self.folder(t)
+        if self.is_complete(t):
+            return folder
+        stage1_from = None
+        if t.id != BASE_TRAINING:
+            stage1_from = self.ensure(TRAININGS[BASE_TRAINING])
+        self.log(f"[train] {t.id} ({t.label}) -> {folder}")
+        # an interrupted earlier attempt left a partial folder: train it again from scratch
+        train_run(self.config(t), folder, stage1_from=stage1_from, progress=self.progress, device=self.device,
+                  overwrite=folder.exists(), clips=self.clips, log=lambda m: self.log(f"  {m}"))
+        return folder
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def num_params(module: torch.nn.Module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))
+
+
+def _train_summary(pipe: Any) -> dict[str, Any]:
+    meta = pipe.meta
+    s2 = meta.get("stage2", {})
+    return {
+        "stage2_train_s": meta.get("times", {}).get("stage2_s"),
+        "stage1_train_s": meta.get("times", {}).get("stage1_s"),
+        "stage1_reused": "copied_from" in meta.get("stage1", {}),
+        "trainer_wall_s": s2.get("wall_seconds"),
+        "steps": s2.get("steps"),
+        "epochs": pipe.config["stage2"]["train"].get("epochs"),
+        "final_loss": s2.get("final_loss"),
+        "params_stage2": num_params(pipe.model),
+        "params_stage1": num_params(pipe.vqvae),
+        "coupler": pipe.config["stage2"]["coupler"]["name"],
+        "objective": dict(pipe.config["stage2"]["objective"]),
+        "latent": pipe.config["stage2"]["latent"],
+        "train_device": meta.get("device"),
+    }
+
+
+def measure_row(
+    pipe: Any,
+    row: Row,
+    profile: AblationProfile,
+    evaluator: Any,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Sample ``profile.n`` motions with the row's sampler, time them, evaluate them.
+
+    Returns:
+        A dict with ``sampler`` (the options actually used), ``timing``, ``nfe``,
+        ``metrics`` (generated: metric -> mean/interval/values), ``real`` (the protocol's
+        Real row), ``mode``, ``displacement`` (when asked), ``train`` (training summary).
+    """
+    from flowkit_motion.data import MotionSamples
+    from flowkit_motion.eval import evaluate_samples
+    from flowkit_motion.stage2 import sampler_for
+
+    n, B = profile.n, profile.batch
+    if n % B:
+        raise ValueError(f"profile {profile.name!r}: n={n} must be a multiple of batch={B}")
+    _, section = sampler_for(pipe.config, row.sampler or None)  # raises on an incompatible pair
+    labels = pipe.labels_for(n, None)  # conditional: every action equally often
+    snap = pipe.config["stage2"]["snap_to_codebook"] if row.snap is None else row.snap
+    device = pipe.device
+    gen = torch.Generator().manual_seed(profile.seed)
+
+    def batch(i: int, g: torch.Generator) -> tuple[np.ndarray, float, float, int]:
+        lab = None if labels is None else labels[i * B:(i + 1) * B]
+        _sync(device)
+        t0 = time.perf_counter()
+        z, _, nfe = pipe.sample_latents(B, label=lab, sampler=row.sampler or None, seed=None, generator=g,
+                                        batch_size=B)
+        _sync(device)
+        t1 = time.perf_counter()
+        x = pipe.decode(z, snap=snap, batch_size=B)
+        _sync(device)
+        return x, t1 - t0, time.perf_counter() - t1, nfe
+
+    batch(0, torch.Generator().manual_seed(profile.seed + 999))  # warm-up (discarded)
+    xs, sample_t, decode_t, nfes = [], [], [], []
+    steps = range(n // B)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc=f"sample {row.id}", unit="batch", leave=False)
+    for i in steps:
+        x, ts, td, nfe = batch(i, gen)
+        xs.append(x)
+        sample_t.append(ts)
+        decode_t.append(td)
+        nfes.append(nfe)
+    total = [a + b for a, b in zip(sample_t, decode_t)]
+    med = statistics.median(total)
+    timing = {
+        "batch": B, "repeats": len(total), "warmup_batches": 1,
+        "inference_s": med, "samples_per_s": B / med if med > 0 else math.inf,
+        "sample_s": statistics.median(sample_t), "decode_s": statistics.median(decode_t),
+        "inference_s_all": total,
+    }
+    positions = np.concatenate(xs)
+    ys = np.full(n, -1, dtype=np.int64) if labels is None else labels.numpy().astype(np.int64)
+    samples = MotionSamples(positions=positions, labels=ys, label_names=list(pipe.label_names), skeleton=pipe.skeleton,
+                            fps=pipe.fps)
+    t0 = time.perf_counter()
+    res = evaluate_samples(samples, data=pipe.config["data"]["name"], n=n, repeats=profile.repeats, seed=profile.seed,
+                           evaluator=evaluator, name=row.id, diversity_pairs=profile.diversity_pairs,
+                           multimodality_pairs=profile.multimodality_pairs, kid_subsets=profile.kid_subsets)
+    out: dict[str, Any] = {
+        "sampler": section, "snap": snap, "nfe_per_batch": statistics.median(nfes), "timing": timing,
+        "metrics": res["rows"][row.id], "real": res["rows"]["Real"], "mode": res["mode"],
+        "eval": {"n": n, "repeats": profile.repeats, "evaluator": res["evaluator"], "notes": res["notes"],
+                 "seconds": time.perf_counter() - t0},
+        "train": _train_summary(pipe),
+    }
+    if row.displacement:
+        out["displacement"] = displacement(pipe, row, profile, labels, snap)
+    return out
+
+
+@torch.no_grad()
+def displacement(pipe: Any, row: Row, profile: AblationProfile, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
+    """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
+    from flowkit_motion.stage2 import sampler_for
+
+    B = profile.batch
+    g = torch.Generator().manual_seed(profile.seed + 12345)
+    z1 = torch.randn((B, *pipe.latent_shape), generator=g).to(pipe.device)
+    cond = None if labels is None else labels[:B].to(pipe.device)
+    built, section = sampler_for(pipe.config, row.sampler or None)
+    one, _ = sampler_for(pipe.config, {"name": "euler", "steps": 1})
+    z_s = built.run(pipe.model, z1, cond=cond, generator=g).samples.float()
+    z_1 = one.run(pipe.model, z1, cond=cond).samples.float()
+    d = (z_s - z_1).cpu()
+    x_s = pipe.decode(z_s, snap=snap, batch_size=B)
+    x_1 = pipe.decode(z_1, snap=snap, batch_size=B)
+    motion = float(np.linalg.norm(x_s - x_1, axis=-1).mean())
+    # the notes' prediction for Algorithm 1 (measured there on a Gaussian toy): 0.025 * eta at N = 100
+    predicted = None
+    if section.get("name") == "divsde":
+        n_steps, eta = int(section.get("steps", 100)), float(section.get("eta", 0.1))
+        predicted = {10: 0.29, 100: 0.025, 1000: 0.0025}.get(n_steps)
+        predicted = None if predicted is None else predicted * eta
+    return {"latent_std": float(d.std()), "latent_abs_max": float(d.abs().max()), "motion_m": motion,
+            "notes_prediction": predicted, "batch": B}
+
+
+def plan_digest(row: Row, training_digest: str, profile: AblationProfile) -> str:
+    """The measurement hash of a row: it ignores the row id, so identical measurements share it."""
+    p = profile.to_dict()
+    p.pop("description", None)
+    for k in ("table3_steps", "steps", "etas"):
+        p.pop(k, None)  # these choose rows; a row's own steps/eta sit in its sampler
+    return config_hash({"training": training_digest, "sampler": row.sampler, "snap": row.snap,
+                        "displacement": row.displacement, "profile": p, "version": MEASURE_VERSION})
+
+
+MEASURE_VERSION = 1  # bump when measure_row changes what it computes
+
+__all__ = ["MEASURE_VERSION", "Trainings", "displacement", "measure_row", "num_params", "plan_digest",
+           "stratified_subset"]
