@@ -21,7 +21,17 @@ def load_for_render(file: Path):
     from flowkit_motion.data import load_samples, read_bvh
 
     if file.suffix.lower() == ".bvh":
+        import numpy as np
+
+        from flowkit_motion.data import get_skeleton, skeleton_names
+
         m = read_bvh(file)
+        pos, names = m.positions, tuple(m.joint_names)
+        if len(names) > 1 and m.parents[1] == 0 and np.abs(pos[:, 0]).max() < 1e-9:
+            pos, names = pos[:, 1:], names[1:]  # a constant placeholder root (Bandai's joint_Root)
+        for known in skeleton_names():
+            if get_skeleton(known).joint_names == names:
+                return [pos], get_skeleton(known), [file.stem], m.fps
         return [m.positions], m.skeleton(), [file.stem], m.fps
     s = load_samples(file)
     titles = [s.label_name(i) or f"#{i}" for i in range(len(s))]

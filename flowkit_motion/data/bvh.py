@@ -1,8 +1,9 @@
 """BVH reading (any hierarchy, any channel order) with forward kinematics, and writing.
 
-We own this reader: it is numpy, vectorised over frames, about 3 ms for a typical
-Bandai-Namco clip, and it implements the two points where BVH readers disagree in the
-way these files need (position channels on every joint; errors that name the line).
+We own this reader: it is numpy, vectorised over frames, about 7 ms of CPU per
+Bandai-Namco clip with resampling, and it implements the two points where BVH readers
+disagree in the way these files need (position channels on every joint; errors that
+name the line).
 
 Semantics (documented in docs/motion-data.md):
 - Position channels REPLACE the OFFSET translation on the axes they name, on any joint
@@ -23,7 +24,7 @@ import tempfile
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import List, Optional, Tuple, Union
 
 import numpy as np
 

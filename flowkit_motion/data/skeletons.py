@@ -7,10 +7,9 @@ from ``len(skeleton.joint_names)``, never hard-code it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
 
 __all__ = ["Skeleton", "get_skeleton", "skeleton_names"]
 

@@ -97,6 +97,11 @@ def test_render_and_export_bvh_commands(samples, tmp_path, capsys):
         back = read_bvh(f)
         assert back.fps == 20.0
         np.testing.assert_allclose(back.positions, x[i], atol=1e-3)
-    # a BVH can be rendered directly too
+    # a BVH can be rendered directly too (ours, and an original with its constant joint_Root)
     assert main(["render", str(files[0]), "--out", str(tmp_path / "b.gif")]) == 0
+    from flowkit_motion.cli.render import load_for_render
+
+    orig = sorted((FIX / "data").glob("*.bvh"))[0]
+    motions, skel, _, fps = load_for_render(orig)
+    assert skel.name == "bandai-namco-2" and motions[0].shape[1] == 21 and fps == 30.0
     assert main(["render", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "x.gif")]) == 2

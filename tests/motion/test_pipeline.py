@@ -196,8 +196,11 @@ def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
 
 def test_stage2_training_on_real_latents_lowers_the_loss(pipe, train_clips):
     """A short DerODE training on real encoder latents: held-out loss drops clearly."""
-    cfg = load_config("dsdfm", profile="tiny", overrides=["stage2.train.epochs=12", "stage2.train.batch_size=64"])
-    x, y = training_windows(train_clips, 60, 2, seed=5)
+    cfg = load_config("dsdfm", profile="tiny", overrides=[
+        "stage2.train.epochs=30", "stage2.train.batch_size=64", "stage2.train.lr=2e-3",
+        "stage2.train.ema_decay=0.9", "stage2.drift.width=64",
+    ])
+    x, y = training_windows(train_clips, 60, 4, seed=5)
     z = extract_latents(pipe.vqvae, x)
     stats = LatentStats.fit(z[: len(z) // 2])
     zn, y = stats.normalize(z), torch.as_tensor(y)

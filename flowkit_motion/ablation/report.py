@@ -1,0 +1,352 @@
+"""Tables (Markdown), ratios and plots (PNG) from finished ablation rows.
+
+Paper numbers are HumanAct12 numbers from the paper's own tables. They are shown in a
+separate column labelled "paper, HumanAct12 (reference only)": the measured numbers are on
+Bandai-Namco-2 with another evaluator, so only the within-project comparisons (DSDFM vs
+VPSDE/VESDE vs the ablations, and ratios) are meaningful, never the absolute values.
+
+Example:
+    >>> text = tables_markdown([], {"profile": "tiny"})
+    >>> text.startswith("# ")
+    True
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence
+
+# paper, HumanAct12: Table 3 (unconditional) and Table 4 (action-conditional)
+PAPER_T3 = {
+    "vpsde": {"train_min": 42.93, 100: (2.54, 16.74), 500: (9.93, 15.63), 1000: (18.09, 14.31)},
+    "vesde": {"train_min": 40.57, 100: (2.68, 16.49), 500: (9.48, 14.92), 1000: (16.12, 14.17)},
+    "dsdfm": {"train_min": 25.33, 100: (1.60, 13.61), 500: (5.03, 12.86), 1000: (10.33, 12.24)},
+}
+PAPER_T4 = {
+    "vpsde": {"train_min": 12.54, 100: (2.47, 0.092), 500: (4.95, 0.088), 1000: (6.51, 0.080)},
+    "vesde": {"train_min": 12.57, 100: (2.35, 0.094), 500: (4.48, 0.089), 1000: (6.62, 0.078)},
+    "dsdfm": {"train_min": 7.02, 100: (1.01, 0.073), 500: (2.15, 0.068), 1000: (4.82, 0.054)},
+}
+PAPER_UNCOND = {  # Tables 1 and 5: FID, KID, precision, recall, diversity, params
+    "dsdfm": "12.86 / 0.10 / 0.75 / 0.85 / 18.41 / 15M",
+    "vpsde": "15.63 / 0.29 / 0.64 / 0.68 / 17.00 / 24M",
+    "vesde": "14.92 / 0.36 / 0.59 / 0.65 / 16.21 / 28M",
+}
+PAPER_COND = {  # Table 2: FID, accuracy, diversity, multimodality
+    "real": "0.020 / 0.997 / 6.850 / 2.450",
+    "dsdfm": "0.068 / 0.994 / 6.851 / 2.455 (15M)",
+}
+REF = "paper, HumanAct12 (reference only)"
+
+
+def _fmt(m: Optional[Mapping[str, Any]], digits: int = 3) -> str:
+    if not m:
+        return "—"
+    mean, iv = m["mean"], m.get("interval")
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "nan"
+    d = digits if abs(mean) < 100 else 1
+    return f"{mean:.{d}f} ± {iv:.{d}f}" if iv is not None else f"{mean:.{d}f}"
+
+
+def _num(x: Any, digits: int = 3) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        if math.isnan(x):
+            return "nan"
+        return f"{x:.{digits}g}" if abs(x) < 1e-2 and x != 0 else f"{x:.{digits}f}"
+    return str(x)
+
+
+def _params(n: Optional[int]) -> str:
+    if n is None:
+        return "—"
+    return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}k"
+
+
+def _metric(row: Mapping[str, Any], name: str) -> Optional[Mapping[str, Any]]:
+    return row.get("metrics", {}).get(name)
+
+
+def _mean(row: Optional[Mapping[str, Any]], name: str) -> Optional[float]:
+    m = None if row is None else _metric(row, name)
+    return None if m is None else m["mean"]
+
+
+def _by_id(rows: Sequence[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+    return {r["id"]: r for r in rows}
+
+
+def _table(head: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    out += ["| " + " | ".join(line) + " |" for line in lines]
+    return "\n".join(out) + "\n"
+
+
+def _group(rows: Sequence[Mapping[str, Any]], group: str) -> list[Mapping[str, Any]]:
+    return [r for r in rows if r.get("group") == group]
+
+
+def _real_line(rows: Sequence[Mapping[str, Any]], cols: Sequence[str]) -> Optional[list[str]]:
+    for r in rows:
+        if r.get("real"):
+            return ["Real (test split)"] + [_fmt(r["real"].get(c)) for c in cols]
+    return None
+
+
+# ---------------------------------------------------------------------------- tables
+def table3(rows: Sequence[Mapping[str, Any]]) -> str:
+    t3 = _group(rows, "table3")
+    if not t3:
+        return ""
+    steps = sorted({r["params"]["steps"] for r in t3})
+    by = {(r["params"]["method"], r["params"]["steps"]): r for r in t3}
+    head = ["Method", "Epochs", "Stage-2 training (s)"] + [f"{s} steps: inference s / FID (samples/s)" for s in steps]
+    head += [f"{REF}: Tab. 3 uncond. / Tab. 4 action (train min; s/FID at 100, 500, 1000)"]
+    lines = []
+    for method in ("vpsde", "vesde", "dsdfm"):
+        have = [by.get((method, s)) for s in steps]
+        first = next((r for r in have if r), None)
+        if first is None:
+            continue
+        cells = [first["label"], _num(first["train"].get("epochs")), _num(first["train"].get("stage2_train_s"), 1)]
+        for r in have:
+            if r is None:
+                cells.append("not run")
+            else:
+                cells.append(f"{r['timing']['inference_s']:.3f} / {_fmt(_metric(r, 'fid'), 2)} "
+                             f"({r['timing']['samples_per_s']:.0f})")
+        ref = []
+        for paper in (PAPER_T3, PAPER_T4):
+            p = paper[method]
+            ref.append(f"{p['train_min']} min; " + ", ".join(f"{p[s][0]}/{p[s][1]}" for s in (100, 500, 1000)))
+        cells.append(" — ".join(ref))
+        lines.append(cells)
+    b = t3[0]["timing"]["batch"]
+    return (_table(head, lines) + f"\nAction-conditional models (labels balanced over the 10 actions); inference s = "
+            f"median wall time of one batch of {b} (stage-2 sampling + decoding), after one warm-up batch; "
+            "FID ± 95% interval over the protocol's repeats.\n")
+
+
+def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
+    """The paper's efficiency claims as measured ratios (Markdown and a dict)."""
+    by = _by_id(rows)
+    t3 = _group(rows, "table3")
+    train = {}
+    for r in t3:
+        train.setdefault(r["params"]["method"], r["train"].get("stage2_train_s"))
+    out: dict[str, Any] = {}
+    lines = []
+    for base in ("vpsde", "vesde"):
+        if train.get("dsdfm") and train.get(base):
+            v = train["dsdfm"] / train[base]
+            p3 = PAPER_T3["dsdfm"]["train_min"] / PAPER_T3[base]["train_min"]
+            p4 = PAPER_T4["dsdfm"]["train_min"] / PAPER_T4[base]["train_min"]
+            out[f"train_dsdfm_over_{base}"] = v
+            lines.append([f"stage-2 training time DSDFM / {base.upper()} (same epochs)", f"{p3:.2f} (Tab. 3), {p4:.2f} (Tab. 4)",
+                          f"{v:.2f}", "yes" if v < 1 else "no"])
+    steps = sorted({r["params"]["steps"] for r in t3})
+    for s in steps:
+        d, v = by.get(f"t3-dsdfm-s{s}"), by.get(f"t3-vpsde-s{s}")
+        if d and v:
+            ratio = d["timing"]["inference_s"] / v["timing"]["inference_s"]
+            out[f"inference_dsdfm_over_vpsde_s{s}"] = ratio
+            paper = ""
+            if s in PAPER_T3["dsdfm"]:
+                paper = (f"{PAPER_T3['dsdfm'][s][0] / PAPER_T3['vpsde'][s][0]:.2f} (Tab. 3), "
+                         f"{PAPER_T4['dsdfm'][s][0] / PAPER_T4['vpsde'][s][0]:.2f} (Tab. 4)")
+            lines.append([f"inference time DSDFM / VPSDE at {s} steps", paper or "—", f"{ratio:.3f}",
+                          "yes" if ratio < 1 else "no"])
+    one = by.get("cond-derode1")
+    top = max(steps) if steps else None
+    vp = by.get(f"t3-vpsde-s{top}") if top else None
+    if one and vp:
+        sp = vp["timing"]["inference_s"] / one["timing"]["inference_s"]
+        out["speedup_derode1_over_vpsde_max_steps"] = sp
+        lines.append([f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(_metric(one, 'fid'), 2)} vs "
+                      f"{_fmt(_metric(vp, 'fid'), 2)})", "not reported", f"{sp:.1f}x",
+                      "faster" + (" and FID no worse" if (_mean(one, "fid") or 0) <= (_mean(vp, "fid") or 0) else
+                                  ", but FID worse")])
+    if not lines:
+        return "", out
+    text = _table(["Claim", "paper", "measured", "DSDFM better?"], lines)
+    return text, out
+
+
+def metric_table(rows: Sequence[Mapping[str, Any]], cols: Sequence[str], extra: Sequence[tuple[str, Any]] = (),
+                 ref: Optional[Mapping[str, str]] = None, real: bool = True) -> str:
+    if not rows:
+        return ""
+    head = ["Method"] + [c.capitalize() if c != "fid" and c != "kid" else c.upper() for c in cols]
+    head += [name for name, _ in extra]
+    if ref is not None:
+        head.append(REF)
+    lines = []
+    if real:
+        line = _real_line(rows, cols)
+        if line:
+            line += ["—"] * len(extra) + ([ref.get("real", "—")] if ref is not None else [])
+            lines.append(line)
+    for r in rows:
+        cells = [r["label"]] + [_fmt(_metric(r, c)) for c in cols] + [fn(r) for _, fn in extra]
+        if ref is not None:
+            cells.append(ref.get(r.get("params", {}).get("method", ""), "—"))
+        lines.append(cells)
+    return _table(head, lines)
+
+
+UNCOND_COLS = ("fid", "kid", "precision", "recall", "diversity")
+COND_COLS = ("fid", "accuracy", "diversity", "multimodality")
+
+
+def _train_s(r: Mapping[str, Any]) -> str:
+    return _num(r["train"].get("stage2_train_s"), 1)
+
+
+def _params_cell(r: Mapping[str, Any]) -> str:
+    t = r["train"]
+    return f"{_params(t.get('params_stage2'))} (+{_params(t.get('params_stage1'))} VQ-VAE)"
+
+
+def _disp(r: Mapping[str, Any]) -> str:
+    d = r.get("displacement")
+    if not d:
+        return "—"
+    pred = d.get("notes_prediction")
+    return f"{d['latent_std']:.4g}" + (f" (notes {pred:.4g})" if pred is not None else "")
+
+
+def _disp_m(r: Mapping[str, Any]) -> str:
+    d = r.get("displacement")
+    return "—" if not d else f"{d['motion_m']:.4g}"
+
+
+def _time_cell(r: Mapping[str, Any]) -> str:
+    return f"{r['timing']['inference_s']:.3f}"
+
+
+def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+    """Every table of the finished rows, with a provenance header; returns (markdown, ratios)."""
+    rows = list(rows)
+    parts = [f"# DSDFM ablation on Bandai-Namco-2 — profile {header.get('profile')}\n"]
+    prov = sorted({(r["provenance"]["device"], r["provenance"]["commit"]) for r in rows if "provenance" in r})
+    dates = sorted(r["provenance"]["date"] for r in rows if "provenance" in r)
+    parts.append(f"- rows: {len(rows)}; measured {dates[0] if dates else '—'} to {dates[-1] if dates else '—'}")
+    for dev, commit in prov:
+        parts.append(f"- device: {dev}; commit: {commit}")
+    if header.get("description"):
+        parts.append(f"- profile: {header['description']}")
+    if rows:
+        ev = rows[0].get("eval", {})
+        parts.append(f"- evaluation: n = {ev.get('n')} per set, R = {ev.get('repeats')} repeats, mean ± 1.96·std/√R; "
+                     f"seed {rows[0]['provenance']['seed']}")
+    parts.append(f"- missing rows: {', '.join(header.get('missing', [])) or 'none'}\n")
+    ratio_text, ratio_values = ratios(rows)
+    sections = [
+        ("Table 3 analogue: training and inference time vs FID", table3(rows)),
+        ("The paper's efficiency claims, as ratios", ratio_text),
+        ("Table 2 analogue: action-conditional", metric_table(_group(rows, "cond"), COND_COLS,
+                                                             [("#params", _params_cell)], PAPER_COND)),
+        ("Tables 1 and 5 analogue: unconditional", metric_table(_group(rows, "uncond"), UNCOND_COLS,
+                                                               [("#params", _params_cell)], PAPER_UNCOND)),
+        ("Coupler ablation (with stage-2 training cost)", metric_table(
+            _group(rows, "coupler"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False)),
+        ("lambda_cl ablation", metric_table(_group(rows, "lambda"), COND_COLS,
+                                            [("stage-2 training (s)", _train_s)], real=False)),
+        ("DivSDE eta (100 steps): diversity and the displacement over DerODE alone", metric_table(
+            _group(rows, "eta"), COND_COLS, [("latent displacement std", _disp), ("motion displacement (m)", _disp_m)])),
+        ("Sampler steps", metric_table(_group(rows, "steps"), COND_COLS,
+                                       [("NFE", lambda r: _num(r.get("nfe_per_batch"))), ("inference s", _time_cell),
+                                        ("latent displacement std", _disp)], real=False)),
+        ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
+    ]
+    for title, body in sections:
+        if body:
+            parts.append(f"## {title}\n\n{body}")
+    return "\n".join(parts) + "\n", ratio_values
+
+
+# ---------------------------------------------------------------------------- plots
+def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
+    """fid_vs_steps.png, fid_vs_time.png, diversity_vs_eta.png (those with data); returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from flowkit_motion.ablation.state import atomic_write_text  # noqa: F401  (same folder rules)
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def save(fig: Any, name: str) -> None:
+        path = folder / name
+        tmp = folder / f".{name}.tmp.png"
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        tmp.replace(path)
+        written.append(path)
+
+    def series(group: str, key: str) -> dict[str, list[Mapping[str, Any]]]:
+        out: dict[str, list[Mapping[str, Any]]] = {}
+        for r in _group(rows, group):
+            if r["params"].get("steps") is not None:
+                out.setdefault(f"{r['params'][key]} ({group})", []).append(r)
+        return {k: sorted(v, key=lambda r: r["params"]["steps"]) for k, v in out.items()}
+
+    curves = {**series("table3", "method"), **series("steps", "sampler")}
+    if curves:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name, rs in curves.items():
+            xs = [r["params"]["steps"] for r in rs]
+            ys = [_mean(r, "fid") for r in rs]
+            es = [_metric(r, "fid")["interval"] for r in rs]
+            ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel("sampler steps")
+        ax.set_ylabel("FID (Bandai-Namco-2 evaluator)")
+        ax.set_title("FID vs steps")
+        ax.legend(fontsize=7)
+        save(fig, "fid_vs_steps.png")
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name, rs in curves.items():
+            xs = [r["timing"]["inference_s"] for r in rs]
+            ys = [_mean(r, "fid") for r in rs]
+            ax.plot(xs, ys, marker="o", label=name)
+            for r, x, y in zip(rs, xs, ys):
+                ax.annotate(str(r["params"]["steps"]), (x, y), fontsize=6)
+        one = _by_id(rows).get("cond-derode1")
+        if one:
+            ax.plot([one["timing"]["inference_s"]], [_mean(one, "fid")], marker="*", ms=12, ls="", label="DerODE 1 step")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"inference seconds per batch of {next(iter(curves.values()))[0]['timing']['batch']}")
+        ax.set_ylabel("FID")
+        ax.set_title("FID vs inference time")
+        ax.legend(fontsize=7)
+        save(fig, "fid_vs_time.png")
+    eta = sorted(_group(rows, "eta"), key=lambda r: r["params"]["eta"])
+    if eta:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        xs = [r["params"]["eta"] for r in eta]
+        for m, style in (("diversity", "o-"), ("multimodality", "s-")):
+            if _metric(eta[0], m):
+                ax.errorbar(xs, [_mean(r, m) for r in eta], yerr=[_metric(r, m)["interval"] for r in eta], fmt=style,
+                            capsize=3, label=f"{m} (generated)")
+                real = eta[0].get("real", {}).get(m)
+                if real:
+                    ax.axhline(real["mean"], ls="--", lw=1, color="gray")
+        ax.set_xlabel("DivSDE eta (100 steps)")
+        ax.set_ylabel("diversity / multimodality (dashed: real)")
+        ax2 = ax.twinx()
+        ax2.plot(xs, [r["displacement"]["latent_std"] for r in eta], "k^:", label="latent displacement std")
+        ax2.set_ylabel("std(DivSDE - DerODE 1 step), latent")
+        ax.legend(fontsize=7, loc="upper left")
+        ax2.legend(fontsize=7, loc="lower right")
+        ax.set_title("Diversity vs eta")
+        save(fig, "diversity_vs_eta.png")
+    return written
+
+
+__all__ = ["PAPER_T3", "PAPER_T4", "metric_table", "ratios", "table3", "tables_markdown", "write_plots"]

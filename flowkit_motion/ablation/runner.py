@@ -1,0 +1,194 @@
+"""``python benchmarks/run_ablation.py``: the DSDFM comparisons and ablations, resumable.
+
+Flow: load the training clips once (stratified subset for ``tiny``), load the evaluator
+once, then for each selected row (``--only``): make sure its training exists (stage 1 is
+trained once in the base ``dsdfm`` run; every other method reuses it), skip the row if its
+state file exists with the same hash, otherwise measure it and write the state file
+atomically. At the end (also after an interruption) the tables, JSON and plots are
+rewritten from every finished row of the profile.
+
+Outputs under ``--out`` (default ``out/ablation``)::
+
+    rows/<row id>-<hash>.json   one finished row each (the resume state)
+    runs/<training>-<hash>/     the stage-2 run folders (stage 1 in runs/dsdfm-*)
+    results-<profile>.json      all finished rows of the profile + ratios
+    tables-<profile>.md         the Markdown tables
+    plots-<profile>/*.png       FID vs steps, FID vs inference seconds, diversity vs eta
+
+Example:
+    >>> from flowkit_motion.ablation.runner import main
+    >>> main(["--profile", "tiny", "--list"])   # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import torch
+
+from flowkit_motion.ablation.measure import Trainings, measure_row, plan_digest, stratified_subset
+from flowkit_motion.ablation.report import tables_markdown, write_plots
+from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, PROFILES, build_plan, select_rows
+from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="run_ablation.py",
+        description="DSDFM vs VPSDE/VESDE and the paper's open ablations on Bandai-Namco-2 (one shared latent space).")
+    p.add_argument("--profile", default="cpu-quick", choices=sorted(PROFILES),
+                   help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU)")
+    p.add_argument("--out", default="out/ablation", help="output folder (default out/ablation)")
+    p.add_argument("--only", default=None,
+                   help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent) "
+                        "or glob patterns (e.g. 't3-*-s100,eta')")
+    p.add_argument("--samplers", default=",".join(DEFAULT_SAMPLERS),
+                   help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
+    return p
+
+
+def run_ablation(
+    profile_name: str,
+    out: Path,
+    only: Optional[str] = None,
+    samplers: Sequence[str] = DEFAULT_SAMPLERS,
+    device: str = "auto",
+    progress: bool = True,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or resume) the selected rows and rewrite the report.
+
+    Args:
+        profile_name: key of :data:`flowkit_motion.ablation.spec.PROFILES`.
+        out: output folder.
+        only: ``--only`` selection (None: every row).
+        samplers: samplers of the steps ablation (unknown names raise ValueError).
+        device: "auto", "cpu" or "cuda".
+        progress: progress bars per stage.
+        force: recompute finished rows.
+        log: message sink.
+
+    Returns:
+        ``{"computed": [ids], "skipped": [ids], "reused": [ids], "files": [paths], "ratios": {...}}``.
+
+    Raises:
+        ValueError: unknown sampler, ``--only`` matching nothing, cuda requested without one.
+    """
+    profile = PROFILES[profile_name]
+    trainings, rows = build_plan(profile, samplers)
+    chosen = select_rows(rows, only)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available")
+    dev = "cuda" if device == "auto" and torch.cuda.is_available() else ("cpu" if device == "auto" else device)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = RowStore(out)
+    commit = git_commit()
+
+    from flowkit_motion.config import load_config
+    from flowkit_motion.run import load_clips
+
+    clips = load_clips(load_config("dsdfm", profile=profile.config_profile))
+    if profile.clips_per_label is not None:
+        clips = stratified_subset(clips, profile.clips_per_label, profile.seed)
+    trainer = Trainings(out, profile, clips, dev, progress, log)
+    digests = {r.id: plan_digest(r, trainer.digest(trainings[r.training]), profile) for r in chosen}
+    todo = [r for r in chosen if force or store.get(r.id, digests[r.id]) is None]
+    skipped = [r.id for r in chosen if r not in todo]
+    for rid in skipped:
+        log(f"[skip] {rid}: finished ({store.path(rid, digests[rid]).name})")
+    computed, reused = [], []
+    evaluator = None
+    pipes: dict[str, Any] = {}
+    bar = todo
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(todo, desc="rows", unit="row")
+    try:
+        for row in bar:
+            digest = digests[row.id]
+            same = None if force else store.find_same_measurement(digest)
+            if same is not None:  # e.g. coupler-exact_ot is the same measurement as cond-dsdfm
+                store.put({**same, "id": row.id, "group": row.group, "label": row.label, "params": row.params,
+                           "reused_from": same["id"]})
+                reused.append(row.id)
+                log(f"[reuse] {row.id}: same measurement as {same['id']}")
+                continue
+            t0 = time.perf_counter()
+            run_dir = trainer.ensure(trainings[row.training])
+            if evaluator is None:
+                from flowkit_motion.eval import load_evaluator
+
+                evaluator = load_evaluator(load_config("dsdfm")["data"]["name"], log=log)
+            if row.training not in pipes:
+                from flowkit_motion.pipeline import load
+
+                pipes = {row.training: load(run_dir, device=dev)}  # keep one loaded model at a time
+            pipe = pipes[row.training]
+            log(f"[row] {row.id}: {row.training} with {pipe.describe_sampler(row.sampler or None)}")
+            result = measure_row(pipe, row, profile, evaluator, progress=progress)
+            record = {"id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
+                      "training": row.training, "run_dir": str(run_dir), **result,
+                      "provenance": provenance(pipe.device, profile.seed, profile.name, commit),
+                      "wall_s": time.perf_counter() - t0}
+            store.put(record)
+            computed.append(row.id)
+            fid = result["metrics"]["fid"]["mean"]
+            log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
+                f"{record['wall_s']:.0f} s")
+    finally:
+        files = write_report(out, profile_name, {r.id for r in rows}, [r.id for r in rows])
+    return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],
+            "ratios": files["ratios"]}
+
+
+def write_report(out: Path, profile_name: str, valid_ids: set[str], order: Sequence[str]) -> dict[str, Any]:
+    """Rewrite results/tables/plots of ``profile_name`` from every finished row on disk."""
+    profile = PROFILES[profile_name]
+    latest: dict[str, dict[str, Any]] = {}
+    for r in RowStore(out).all():  # oldest first: the newest state of a row id wins
+        if r.get("provenance", {}).get("profile") == profile_name and r["id"] in valid_ids:
+            latest[r["id"]] = r
+    rank = {rid: i for i, rid in enumerate(order)}
+    rows = sorted(latest.values(), key=lambda r: rank[r["id"]])
+    missing = [rid for rid in order if rid not in latest]
+    md, ratio_values = tables_markdown(rows, {"profile": profile_name, "description": profile.description,
+                                              "missing": missing})
+    files = [atomic_write_text(out / f"tables-{profile_name}.md", md),
+             atomic_write_json(out / f"results-{profile_name}.json",
+                               {"profile": profile.to_dict(), "ratios": ratio_values, "missing": missing, "rows": rows})]
+    files += write_plots(rows, out / f"plots-{profile_name}")
+    return {"files": [str(f) for f in files], "ratios": ratio_values}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Command-line entry; returns the exit code (2 for bad arguments, with the reason on stderr)."""
+    args = parser().parse_args(argv)
+    samplers = [s for s in args.samplers.split(",")]
+    try:
+        if args.list:
+            trainings, rows = build_plan(PROFILES[args.profile], samplers)
+            for r in select_rows(rows, args.only):
+                print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
+            return 0
+        summary = run_ablation(args.profile, Path(args.out), args.only, samplers, args.device,
+                               progress=not args.no_progress, force=args.force)
+    except ValueError as exc:
+        print(f"run_ablation.py: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"computed {len(summary['computed'])}, reused {len(summary['reused'])}, skipped {len(summary['skipped'])} rows")
+    for f in summary["files"]:
+        print(f"wrote {f}")
+    return 0
+
+
+__all__ = ["main", "parser", "run_ablation", "write_report"]
