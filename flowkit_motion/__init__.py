@@ -5,3 +5,4 @@ Sub-packages: ``data`` (BVH, skeletons, datasets), ``models`` (motion VQ-VAE),
 ``cli`` (the ``flowkit-motion`` command), ``configs`` (one TOML per method).
 """
 __version__ = "0.1.0"
+from flowkit_motion.api import load  # noqa: E402,F401  (flowkit_motion.load(run_dir) -> pipeline)

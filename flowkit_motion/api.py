@@ -1,16 +1,60 @@
-"""The public Python API of flowkit_motion in one place.
+"""The public Python API of flowkit_motion: load a trained run, sample motions.
 
-``flowkit_motion.load(run_dir)`` loads a trained run; ``pipe.sample(n, label=...)`` draws
-motions (:class:`flowkit_motion.data.MotionSamples`)::
+::
 
     import flowkit_motion
     pipe = flowkit_motion.load("runs/dsdfm")
-    motions = pipe.sample(16, label="run")
+    motions = pipe.sample(16, label="run")      # MotionSamples: positions, labels, skeleton
 
-Training from Python: ``train_run(load_config("dsdfm", profile="cpu-quick"), "runs/dsdfm")``.
+Training from Python::
+
+    from flowkit_motion.api import load_config, train_run
+    train_run(load_config("dsdfm", profile="cpu-quick"), "runs/dsdfm")
+
+The heavy modules (torch, the models) are imported on first use, so ``import
+flowkit_motion`` stays cheap.
 """
-from flowkit_motion.config import ConfigError, available_configs, load_config
-from flowkit_motion.pipeline import MotionPipeline, load
-from flowkit_motion.run import train_run
+from __future__ import annotations
 
-__all__ = ["ConfigError", "MotionPipeline", "available_configs", "load", "load_config", "train_run"]
+import os
+from typing import TYPE_CHECKING, Any, Optional, Union
+
+from flowkit_motion.config import ConfigError, available_configs, load_config
+
+if TYPE_CHECKING:  # pragma: no cover
+    from flowkit_motion.pipeline import MotionPipeline
+
+
+def load(run_dir: Union[str, os.PathLike], device: Optional[str] = None) -> "MotionPipeline":
+    """Load a run folder written by ``flowkit-motion train`` for sampling.
+
+    Args:
+        run_dir: the run folder.
+        device: "cpu", "cuda" or None (cuda when available).
+
+    Returns:
+        A :class:`flowkit_motion.pipeline.MotionPipeline`; ``.sample(n, label=...)``
+        returns :class:`flowkit_motion.data.MotionSamples`.
+
+    Raises:
+        FileNotFoundError: missing folder / config / checkpoint; ValueError: incomplete run.
+
+    Example:
+        >>> import flowkit_motion                        # doctest: +SKIP
+        >>> pipe = flowkit_motion.load("runs/dsdfm")     # doctest: +SKIP
+        >>> pipe.sample(16, label="run").positions.shape  # doctest: +SKIP
+        (16, 60, 21, 3)
+    """
+    from flowkit_motion.pipeline import load as _load
+
+    return _load(run_dir, device=device)
+
+
+def train_run(cfg: Any, out: Union[str, os.PathLike], **options: Any) -> Any:
+    """Train both stages of a resolved config into ``out`` (see :func:`flowkit_motion.run.train_run`)."""
+    from flowkit_motion.run import train_run as _train_run
+
+    return _train_run(cfg, out, **options)
+
+
+__all__ = ["ConfigError", "available_configs", "load", "load_config", "train_run"]

@@ -38,13 +38,17 @@ def knn_radii(x: torch.Tensor, k: int = 3, chunk: int = 1024) -> torch.Tensor:
     return out
 
 
-def _coverage(queries: torch.Tensor, refs: torch.Tensor, radii: torch.Tensor, chunk: int) -> float:
-    sq = (refs * refs).sum(1)
-    inside = 0
-    for start in range(0, queries.shape[0], chunk):
-        d = _sq_dists(queries[start:start + chunk], refs, sq)
-        inside += int((d <= radii[None, :]).any(1).sum())
-    return inside / queries.shape[0]
+def _both_coverages(fake: torch.Tensor, real: torch.Tensor, r_fake: torch.Tensor, r_real: torch.Tensor,
+                    chunk: int) -> tuple[float, float]:
+    """One pass over the fake-real distances gives both directions."""
+    sq = (real * real).sum(1)
+    fake_inside = 0
+    real_covered = torch.zeros(real.shape[0], dtype=torch.bool)
+    for start in range(0, fake.shape[0], chunk):
+        d = _sq_dists(fake[start:start + chunk], real, sq)
+        fake_inside += int((d <= r_real[None, :]).any(1).sum())
+        real_covered |= (d <= r_fake[start:start + chunk, None]).any(0)
+    return fake_inside / fake.shape[0], float(real_covered.double().mean())
 
 
 def precision_recall(real: Any, fake: Any, k: int = 3, chunk: int = 1024) -> tuple[float, float]:
@@ -70,6 +74,4 @@ def precision_recall(real: Any, fake: Any, k: int = 3, chunk: int = 1024) -> tup
     check_positive_int(chunk, "chunk")
     r_real = knn_radii(real, k, chunk)
     r_fake = knn_radii(fake, k, chunk)
-    precision = _coverage(fake, real, r_real, chunk)
-    recall = _coverage(real, fake, r_fake, chunk)
-    return precision, recall
+    return _both_coverages(fake, real, r_fake, r_real, chunk)

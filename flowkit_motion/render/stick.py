@@ -262,7 +262,8 @@ def render_filmstrip(motions, skeleton: Union[str, Skeleton], out: Union[str, os
     for i, m in enumerate(ms):
         ts = np.linspace(0, m.shape[0] - 1, frames).round().astype(int)
         for k, t in enumerate(ts):
-            label = f"{titles[i]}  t={t}" if (titles and k == 0) else f"t={t}"
+            # the row's title replaces "t=0" on its first panel (long titles would be clipped)
+            label = str(titles[i])[:28] if (titles and k == 0) else f"t={t}"
             p = _Panel(axes[i * frames + k], m, skel, label, yaw, pitch)
             p.update(int(t))
     tmp = _temp_path(out)

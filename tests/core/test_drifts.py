@@ -9,6 +9,16 @@ import flowkit
 from flowkit.drifts.transformer import AdaLNBlock
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks gain nothing from threads, and on a busy machine OpenMP threads that
+    wait for each other made one 60-step test 27x slower (measured: 1.4 s vs 37 s)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _randomise(net: nn.Module, std: float = 0.2) -> nn.Module:
     """Give every parameter random values (the transformer starts with a zero output)."""
     gen = torch.Generator().manual_seed(0)

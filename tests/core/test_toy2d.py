@@ -14,6 +14,16 @@ from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.cli import main
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks gain nothing from threads, and on a busy machine OpenMP threads that
+    wait for each other made one 60-step test 27x slower (measured: 1.4 s vs 37 s)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def test_w2_matches_brute_force_over_all_permutations():
     gen = torch.Generator().manual_seed(3)
     for _ in range(5):
