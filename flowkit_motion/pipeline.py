@@ -197,7 +197,12 @@ class MotionPipeline:
         batch_size: int = 512,
         progress: bool = False,
     ) -> tuple[torch.Tensor, Optional[torch.Tensor], int]:
-        """Normalised latents (n, L, D), their labels (or None) and the model evaluations used."""
+        """Normalised latents (n, L, D), their labels (or None) and the model evaluations used.
+
+        The noise z1 is the first thing drawn from the seeded generator, so two samplers
+        called with the same seed start from the same z1 (e.g. DivSDE vs DerODE alone,
+        ``sampler={"name": "euler", "steps": 1}``: their difference is what DivSDE adds).
+        """
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         labels = self.labels_for(n, label)
@@ -272,6 +277,12 @@ class MotionPipeline:
             name = samples.label_name(i) or "sample"
             paths.append(Path(write_bvh(folder / f"{i:04d}_{name}.bvh", samples.positions[i], samples.skeleton, samples.fps)))
         return paths
+
+    def num_parameters(self) -> dict[str, int]:
+        """Parameter counts: ``stage1`` (VQ-VAE incl. codebook), ``stage2`` (drift), ``total``."""
+        s1 = int(self.vqvae.num_parameters()["total"])
+        s2 = sum(p.numel() for p in self.model.parameters())
+        return {"stage1": s1, "stage2": s2, "total": s1 + s2}
 
     def describe_sampler(self, overrides: Optional[Mapping[str, Any]] = None) -> str:
         _, section = sampler_for(self.config, overrides)

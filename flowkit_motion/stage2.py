@@ -337,9 +337,11 @@ def sample_latents(
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="sample", unit="batch", leave=False)
+    # all noise first: the same seed gives the same z1 whatever the sampler draws later
+    noise = torch.randn((n, *latent_shape), generator=generator)
     for s in starts:
         b = min(batch_size, n - s)
-        z1 = torch.randn((b, *latent_shape), generator=generator).to(device)
+        z1 = noise[s : s + b].to(device)
         cond = None if labels is None else labels[s : s + b].to(device)
         result = sampler.run(model, z1, cond=cond, generator=generator)
         outs.append(result.samples.float().cpu())

@@ -268,7 +268,15 @@ def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = _log) -> list[d
     cfg.check()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
+    try:
+        return _run(cfg, out_dir, log)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[str, Any]]:
     notes: list[str] = []
     if cfg.torchcfm:
         ok, reason = torchcfm_available()

@@ -51,6 +51,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice); 1 avoids spin-waiting on a shared machine")
     return p
 
 
@@ -175,6 +177,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser().parse_args(argv)
     samplers = [s for s in args.samplers.split(",")]
     try:
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f"--threads must be >= 1, got {args.threads}")
+            torch.set_num_threads(args.threads)
         if args.list:
             trainings, rows = build_plan(PROFILES[args.profile], samplers)
             for r in select_rows(rows, args.only):

@@ -24,7 +24,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any, Callable, Optional, Union
 
 import numpy as np
 import torch
@@ -148,7 +148,8 @@ def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Op
     set's class counts were fixed to the reference's (then KID uses the stratified estimator)."""
     p, r = M.precision_recall(ref, feats, k=opts["k"])
     m = min(len(feats), len(ref), 1000)
-    if matched is not None and len(feats) == len(ref) == m:
+    if matched is not None and len(feats) == len(ref) == m \
+            and not bool((torch.bincount(matched[0]) == 1).any()):  # a class of 1 has no within pairs
         kid = M.kid(feats, ref, labels_x=matched[0], labels_y=matched[1])
     else:
         kid = M.kid(feats, ref, num_subsets=opts["kid_subsets"], subset_size=m, generator=g)
@@ -220,12 +221,15 @@ def evaluate_samples(
                    ("diversity_pairs", diversity_pairs), ("multimodality_pairs", multimodality_pairs),
                    ("kid_subsets", kid_subsets), ("k", k)):
         check_positive_int(v, arg)
+    if name == "Real":
+        raise ValueError("name: 'Real' is the real-data row; choose another row name")
     if data is None:
         data = BY_SKELETON.get(samples.skeleton.name)
         if data is None:
             raise ValueError(f"samples: no evaluator for skeleton {samples.skeleton.name!r}; pass data= "
                              f"(known: {sorted(set(BY_SKELETON.values()))})")
-    ev = evaluator or load_evaluator(data, root=root, log=log)
+    # training a missing evaluator takes a minute or two: say so even when the caller passed no log
+    ev = evaluator or load_evaluator(data, root=root, log=log or print)
     ev.check_samples(samples, str(samples.path) if samples.path else "samples")
     total = len(samples)
     if total < n:

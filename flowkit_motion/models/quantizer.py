@@ -52,7 +52,9 @@ class VectorQuantizer(nn.Module):
         decay: EMA decay of the code counts / sums (also used for the usage statistics).
         reset_dead: replace codes whose EMA usage count falls below ``reset_threshold`` by
             random encoder outputs of the current batch (T2M-GPT's code reset).
-        reset_threshold: EMA assignments per batch under which a code counts as dead.
+        reset_threshold: EMA assignments per batch under which a code counts as dead; new
+            and reset codes start at this count. T2M-GPT uses 1.0 with ~4096 latents per
+            batch for 512 codes (8 per code); scale it with latents-per-batch / num_codes.
         init_from_data: initialise the whole codebook from random encoder outputs of the
             first training batch (avoids an initial collapse onto a few codes).
         eps: Laplace smoothing of the EMA counts.
@@ -87,14 +89,17 @@ class VectorQuantizer(nn.Module):
         self.ema = bool(ema)
         self.reset_dead = bool(reset_dead)
         self.init_from_data = bool(init_from_data)
+        # a fresh or reset code starts with this EMA count: at the threshold (as in T2M-GPT,
+        # where both are 1) a code that then goes unused is reset again at the next batch
+        self.credit = self.reset_threshold if (self.reset_dead and self.reset_threshold > 0) else 1.0
         init = torch.randn(num_codes, code_dim) / code_dim**0.5
         if self.ema:
             self.register_buffer("codebook", init)
-            self.register_buffer("ema_sum", init.clone())
+            self.register_buffer("ema_sum", init * self.credit)
         else:
             self.codebook = nn.Parameter(init)
         # EMA of per-code assignment counts: drives EMA updates, dead-code reset and reports
-        self.register_buffer("ema_count", torch.ones(num_codes))
+        self.register_buffer("ema_count", torch.full((num_codes,), self.credit))
         self.register_buffer("initialised", torch.tensor(not self.init_from_data))
 
     # ------------------------------------------------------------------ core
@@ -151,8 +156,8 @@ class VectorQuantizer(nn.Module):
     def _init_codebook(self, flat: torch.Tensor) -> None:
         self.codebook.data.copy_(self._random_rows(flat, self.num_codes))
         if self.ema:
-            self.ema_sum.copy_(self.codebook)
-        self.ema_count.fill_(1.0)
+            self.ema_sum.copy_(self.codebook * self.credit)
+        self.ema_count.fill_(self.credit)
         self.initialised.fill_(True)
 
     @staticmethod
@@ -184,8 +189,8 @@ class VectorQuantizer(nn.Module):
         new = self._random_rows(flat, n_dead)
         self.codebook.data[dead] = new
         if self.ema:
-            self.ema_sum[dead] = new
-        self.ema_count[dead] = 1.0  # give a reset code one batch-equivalent of credit
+            self.ema_sum[dead] = new * self.credit
+        self.ema_count[dead] = self.credit
         return n_dead
 
     @torch.no_grad()

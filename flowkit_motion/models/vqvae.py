@@ -2,7 +2,8 @@
 
 Data flow for positions ``x`` (B, T, J, 3) in metres (first-frame root subtracted):
 
-1. normalise per joint and axis with dataset statistics (buffers ``pos_mean``/``pos_std``);
+1. represent each frame as (root position, other joints minus the root) (``root_relative``)
+   and normalise per joint and axis with dataset statistics (buffers ``pos_mean``/``pos_std``);
 2. spatial encoder: every frame is a sequence of J joint tokens (Linear(3, d) + learned joint
    embedding) through a Transformer (batch = B*T frames, fused attention, no Python loops),
    summarised per frame by mean-pooling, a CLS token or flattening -> (B, T, hidden);

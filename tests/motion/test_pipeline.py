@@ -222,3 +222,43 @@ def test_stage2_training_on_real_latents_lowers_the_loss(pipe, train_clips):
     after = held_out_loss(trained)
     assert result.steps >= 12
     assert after < 0.8 * before, (before, after)
+
+
+def _nearest_centroid(train_z: torch.Tensor, train_y: torch.Tensor, num_classes: int):
+    means = torch.stack([train_z[train_y == c].reshape(int((train_y == c).sum()), -1).mean(0) for c in range(num_classes)])
+    return lambda z: torch.cdist(z.reshape(z.shape[0], -1), means).argmin(1)
+
+
+@pytest.mark.slow
+def test_conditional_samples_follow_their_labels(shared_data, tmp_path):
+    """A short cpu-quick run: generated latents and motions carry their action.
+
+    Checked twice, independently of the flow: a nearest-class-mean classifier fitted on
+    real training latents, and (when it is cached) the action-recognition evaluator on
+    the decoded motions. Chance is 1/10.
+    """
+    from flowkit_motion.data import load_dataset
+
+    clips = load_dataset("bandai-namco-2", split="train")
+    cfg = load_config("dsdfm", profile="cpu-quick", overrides=[
+        "stage1.train.max_steps=300", "stage1.evaluate=false", "stage2.train.epochs=15",
+    ])
+    run = train_run(cfg, tmp_path / "run", clips=clips, progress=False, device="cpu", log=lambda m: None)
+    pipe = load(run, device="cpu")
+    C = len(pipe.label_names)
+    x, y = clips.windows(60, mode="eval")
+    classify = _nearest_centroid(pipe.encode(x), torch.as_tensor(y), C)
+    per_label = 20
+    labels = torch.arange(C).repeat_interleave(per_label)
+    z, _, _ = pipe.sample_latents(len(labels), label=labels, seed=0)
+    latent_acc = float((classify(z) == labels).float().mean())
+    assert latent_acc > 0.3, latent_acc
+    try:
+        from flowkit_motion.eval import load_evaluator
+
+        ev = load_evaluator("bandai-namco-2", train_if_missing=False, log=None)
+    except (ImportError, FileNotFoundError):
+        return  # the evaluator is trained by its own tests / the demo; the latent check stands
+    motions = pipe.decode(z)
+    acc = float((ev.logits(motions).argmax(1) == labels).float().mean())
+    assert acc > 0.3, (acc, latent_acc)

@@ -1,0 +1,133 @@
+"""benchmarks/run_ablation.py in miniature: the tiny profile end to end on real Bandai-Namco-2 clips.
+
+The slow fixture trains the tiny DSDFM run (VQ-VAE + stage 2, 12 clips per action) and
+measures four rows; the tests then check the written tables / JSON / plots, that a rerun
+skips the finished rows, that ``--only`` restricts the run, and that bad names fail
+clearly. The tiny models are not meant to be good; only the DivSDE displacement is
+checked against a number (the notes' independent numpy measurement of Algorithm 1).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flowkit_motion.ablation.measure import plan_digest
+from flowkit_motion.ablation.runner import main, run_ablation
+from flowkit_motion.ablation.spec import PROFILES, build_plan, select_rows
+
+ONLY = "t3-dsdfm-s10,cond-derode1,eta-0.1,eta-1"
+IDS = ["t3-dsdfm-s10", "cond-derode1", "eta-0.1", "eta-1"]
+
+
+@pytest.fixture(scope="module")
+def tiny(shared_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ablation")
+    summary = run_ablation("tiny", out, only=ONLY, progress=False, log=lambda m: None)
+    return out, summary
+
+
+# ---------------------------------------------------------------- fast: plan and arguments
+def test_unknown_sampler_errors_clearly(tmp_path, capsys):
+    rc = main(["--profile", "tiny", "--out", str(tmp_path), "--samplers", "divsde,no_such_sampler"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "no_such_sampler" in err and "installed samplers" in err and "divsde" in err
+    assert not (tmp_path / "rows").exists()  # nothing was started
+
+
+def test_only_matching_nothing_errors_clearly(tmp_path, capsys):
+    rc = main(["--profile", "tiny", "--out", str(tmp_path), "--only", "t3-*,nosuch-row"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'nosuch-row' matches no row" in err and "groups:" in err
+
+
+def test_only_selects_ids_groups_and_globs():
+    _, rows = build_plan(PROFILES["tiny"])
+    assert [r.id for r in select_rows(rows, "eta")] == ["eta-0", "eta-0.1", "eta-0.5", "eta-1"]
+    assert [r.id for r in select_rows(rows, "t3-*-s10")] == ["t3-dsdfm-s10", "t3-vpsde-s10", "t3-vesde-s10"]
+    # run order is kept and duplicates are dropped
+    assert [r.id for r in select_rows(rows, "eta-1,cond-derode1,eta-1")] == ["cond-derode1", "eta-1"]
+    assert len(select_rows(rows, None)) == len(rows)
+
+
+def test_named_samplers_join_the_steps_ablation():
+    _, rows = build_plan(PROFILES["tiny"], ["divsde", "drift_sde", "vp_sde"])
+    steps = {r.id: r for r in select_rows(rows, "steps")}
+    assert {"steps-drift_sde-s1", "steps-drift_sde-s10", "steps-vp_sde-s2"} <= set(steps)
+    assert not any(k.startswith("steps-euler") for k in steps)  # only the named ones
+    assert steps["steps-vp_sde-s2"].training == "vpsde"  # a score sampler integrates its score model
+    assert steps["steps-drift_sde-s1"].training == "dsdfm"
+
+
+def test_all_stage2_methods_share_one_stage1_and_one_network_size():
+    from flowkit_motion.ablation.spec import BASE_TRAINING
+    from flowkit_motion.config import load_config
+
+    trainings, _ = build_plan(PROFILES["cpu-quick"])
+    assert BASE_TRAINING in trainings
+    cfgs = [load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond) for t in trainings.values()]
+    assert len({json.dumps(c["stage2"]["drift"], sort_keys=True) for c in cfgs}) == 1
+    assert len({json.dumps(c["stage2"]["train"], sort_keys=True) for c in cfgs}) == 1
+    assert len({json.dumps(c["stage1"], sort_keys=True) for c in cfgs}) == 1
+
+
+def test_measurement_hash_tracks_what_the_row_depends_on():
+    _, rows = build_plan(PROFILES["tiny"])
+    by = {r.id: r for r in rows}
+    p = PROFILES["tiny"]
+    # same training + same sampler -> the same measurement, whatever the row id
+    assert plan_digest(by["coupler-exact_ot"], "t", p) == plan_digest(by["cond-dsdfm"], "t", p)
+    assert plan_digest(by["eta-0"], "t", p) != plan_digest(by["eta-0.1"], "t", p)
+    assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "other-training", p)
+    assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "t", PROFILES["cpu-quick"])
+
+
+# ---------------------------------------------------------------- slow: end to end
+@pytest.mark.slow
+def test_tables_json_and_plots_are_written(tiny):
+    out, summary = tiny
+    assert summary["computed"] == IDS and summary["skipped"] == []
+    md = (out / "tables-tiny.md").read_text()
+    for title in ("Table 3 analogue", "Table 2 analogue", "DivSDE eta"):
+        assert title in md
+    assert "paper, HumanAct12 (reference only)" in md and "| Real (test split) |" in md
+    res = json.loads((out / "results-tiny.json").read_text())
+    assert [r["id"] for r in res["rows"]] == IDS
+    for r in res["rows"]:
+        prov = r["provenance"]
+        assert prov["profile"] == "tiny" and prov["seed"] == 0 and prov["device"].startswith("cpu")
+        assert prov["commit"] and r["wall_s"] > 0
+        assert r["timing"]["repeats"] == PROFILES["tiny"].n // PROFILES["tiny"].batch
+        assert r["timing"]["inference_s"] > 0 and r["train"]["stage2_train_s"] > 0
+        assert set(r["metrics"]) >= {"fid", "accuracy", "diversity", "multimodality"}
+    for name in ("fid_vs_steps.png", "fid_vs_time.png", "diversity_vs_eta.png"):
+        assert (out / "plots-tiny" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_divsde_displacement_matches_the_notes(tiny):
+    """Algorithm 1 contracts onto DerODE's estimate: std 0.025 * eta at 100 steps (notes, numpy)."""
+    out, _ = tiny
+    rows = {r["id"]: r for r in json.loads((out / "results-tiny.json").read_text())["rows"]}
+    for rid, eta in (("eta-0.1", 0.1), ("eta-1", 1.0)):
+        d = rows[rid]["displacement"]
+        assert d["notes_prediction"] == pytest.approx(0.025 * eta)
+        assert 0.6 * 0.025 * eta < d["latent_std"] < 1.5 * 0.025 * eta
+
+
+@pytest.mark.slow
+def test_rerun_skips_finished_rows_and_only_restricts(tiny):
+    out, _ = tiny
+    files = sorted((out / "rows").glob("*.json"))
+    stamps = {f: f.stat().st_mtime_ns for f in files}
+    again = run_ablation("tiny", out, only=ONLY, progress=False, log=lambda m: None)
+    assert again["computed"] == [] and again["skipped"] == IDS
+    assert {f: f.stat().st_mtime_ns for f in sorted((out / "rows").glob("*.json"))} == stamps
+    # a row that is the same measurement as a finished one is copied, not recomputed
+    one = run_ablation("tiny", out, only="steps-euler-s1", progress=False, log=lambda m: None)
+    assert one["computed"] == [] and one["reused"] == ["steps-euler-s1"]
+    res = json.loads((out / "results-tiny.json").read_text())
+    assert {r["id"] for r in res["rows"]} == set(IDS) | {"steps-euler-s1"}
+    assert "t3-vpsde-s10" in res["missing"]  # --only trained and measured nothing else
+    assert sorted(p.name.split("-")[0] for p in (out / "runs").iterdir()) == ["dsdfm"]
