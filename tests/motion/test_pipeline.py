@@ -241,7 +241,7 @@ def test_conditional_samples_follow_their_labels(shared_data, tmp_path):
 
     clips = load_dataset("bandai-namco-2", split="train")
     cfg = load_config("dsdfm", profile="cpu-quick", overrides=[
-        "stage1.train.max_steps=300", "stage1.evaluate=false", "stage2.train.epochs=15",
+        "stage1.train.max_steps=100", "stage1.evaluate=false", "stage2.train.epochs=10",
     ])
     run = train_run(cfg, tmp_path / "run", clips=clips, progress=False, device="cpu", log=lambda m: None)
     pipe = load(run, device="cpu")

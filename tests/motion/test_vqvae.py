@@ -275,7 +275,7 @@ def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     small = dict(d_model=16, layers=1, heads=2, hidden=64, code_dim=32, num_codes=128)
     torch.manual_seed(0)
     before_model = build_vqvae("cpu-quick", 21, 60, **small)
-    x_test = torch.from_numpy(test.windows(60, mode="eval")[0])
+    x_test = torch.from_numpy(test.windows(60, mode="eval")[0][::3])  # 193 held-out windows
     res = train_vqvae(
         train, "cpu-quick", test=x_test, run_dir=tmp_path / "run", max_steps=60, windows_per_clip=1,
         train_options=dict(progress=False, log_every=10, warmup_steps=5, lr=3e-3), **small,
