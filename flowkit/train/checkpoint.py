@@ -16,14 +16,13 @@ import hashlib
 import io
 import os
 import re
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Optional, Union
 
 import torch
 
-from flowkit.train.config import fsync_dir
+from flowkit.fileio import atomic_path, fsync_dir
 
 FORMAT = "flowkit-checkpoint"
 FORMAT_VERSION = 1
@@ -70,19 +69,8 @@ def save_checkpoint(state: dict[str, Any], path: Union[str, os.PathLike]) -> Pat
     buf = io.BytesIO()
     torch.save(full, buf)
     payload = buf.getvalue()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-            f.write(_trailer(payload))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    fsync_dir(path.parent)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(payload + _trailer(payload))
     return path
 
 

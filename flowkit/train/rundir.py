@@ -22,7 +22,8 @@ from typing import Any
 
 import torch
 
-from flowkit.train.config import TrainConfig, atomic_write_text
+from flowkit.fileio import atomic_write_text
+from flowkit.train.config import TrainConfig
 
 
 def code_version() -> dict[str, Any]:

@@ -38,7 +38,8 @@ from flowkit.train.checkpoint import (
     model_signature,
     save_checkpoint,
 )
-from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig, fsync_dir
+from flowkit.fileio import fsync_dir
+from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig
 from flowkit.train.data import (
     OBJECTIVE,
     BatchSource,
@@ -680,5 +681,5 @@ def _link_atomic(src: Path, dst: Path) -> None:
 
 def _remove_stale_temps(folder: Path) -> None:
     """Delete temp files a killed save left behind (never a finished checkpoint)."""
-    for p in folder.glob(".*.tmp"):
+    for p in folder.glob(".*.tmp*"):
         p.unlink()

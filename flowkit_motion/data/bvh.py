@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import List, Optional, Tuple, Union
 
 import numpy as np
 
+from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.rotations import euler_to_matrix, kabsch, matrix_to_euler, minimal_rotation
 
 __all__ = ["Motion", "read_bvh", "parse_bvh", "write_bvh", "positions_to_rotations", "forward_kinematics",
@@ -579,19 +579,5 @@ def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fp
     table = np.concatenate(cols, axis=1)
     body = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in table)
     text = "\n".join(out_lines) + "\n" + body + "\n"
-    return _atomic_write_text(Path(path), text)
+    return atomic_write_text(path, text)
 
-
-def _atomic_write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, 0o644)
-    try:
-        with os.fdopen(fd, "w", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path

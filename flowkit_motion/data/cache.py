@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Union
+
+from flowkit.fileio import atomic_path
 
 __all__ = ["cache_dir", "atomic_save_npz", "fingerprint_files"]
 
@@ -30,20 +31,9 @@ def atomic_save_npz(path: Union[str, os.PathLike], **arrays) -> Path:
     """``np.savez`` to a temporary file in the same folder, then ``os.replace``."""
     import numpy as np
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
-    os.close(fd)
-    os.chmod(tmp, 0o644)  # mkstemp makes 0600; caches are shared with other users of the folder
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)  # a file object: np.savez would append ".npz" to a name
+    return Path(path)
 
 
 def fingerprint_files(paths: Iterable[Path], base: Path) -> str:

@@ -23,13 +23,13 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
 
+from flowkit.fileio import atomic_path
 from flowkit_motion.eval.model import FEATURE_DIM, ActionRecognizer
 
 FILE_FORMAT = "flowkit-motion-evaluator"
@@ -226,19 +226,9 @@ class MotionEvaluator:
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
         """Write the evaluator file atomically (temp file + os.replace)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_path(path) as tmp:
             torch.save(self.to_dict(), tmp)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return Path(path)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "MotionEvaluator":

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
@@ -31,6 +30,7 @@ import torch
 
 from flowkit import metrics as M
 from flowkit.checks import check_positive_int
+from flowkit.fileio import atomic_write_text
 from flowkit_motion.eval.evaluator import MotionEvaluator
 
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
@@ -322,17 +322,5 @@ def write_result(result: dict[str, Any], json_path: Union[str, os.PathLike],
     for path, text in ((json_path, json.dumps(result, indent=2) + "\n"), (md_path, to_markdown(result) if md_path else None)):
         if path is None or text is None:
             continue
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        written.append(path)
+        written.append(atomic_write_text(path, text))
     return written

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
+from flowkit.fileio import atomic_path
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton
 
 __all__ = ["render_gif", "render_mp4", "render_animation", "render_filmstrip", "project", "as_motion_list"]
@@ -131,14 +131,6 @@ def _figure(n: int, cols: Optional[int], panel_size: float):
     return fig, axes
 
 
-def _temp_path(out: Path) -> Path:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
-    os.close(fd)
-    os.chmod(tmp, 0o644)
-    return Path(tmp)
-
-
 def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
                      titles: Optional[Sequence[str]] = None, fps: float = 20, cols: Optional[int] = None,
                      panel_size: float = 2.5, yaw: float = 35.0, pitch: float = 20.0) -> Path:
@@ -175,8 +167,7 @@ def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os
     fig, axes = _figure(len(ms), cols, panel_size)
     panels = [_Panel(ax, m, skel, titles[i] if titles else "", yaw, pitch) for i, (ax, m) in enumerate(zip(axes, ms))]
     T = max(m.shape[0] for m in ms)
-    tmp = _temp_path(out)
-    try:
+    with atomic_path(out) as tmp:
         if suffix == ".gif":
             _write_gif_blit(fig, panels, T, fps, tmp)
         else:
@@ -185,10 +176,6 @@ def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os
                     for p in panels:
                         p.update(t)
                     writer.grab_frame()
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return out
 
 
@@ -266,11 +253,6 @@ def render_filmstrip(motions, skeleton: Union[str, Skeleton], out: Union[str, os
             label = str(titles[i])[:28] if (titles and k == 0) else f"t={t}"
             p = _Panel(axes[i * frames + k], m, skel, label, yaw, pitch)
             p.update(int(t))
-    tmp = _temp_path(out)
-    try:
+    with atomic_path(out) as tmp:
         fig.savefig(str(tmp), dpi=80, format="png")
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return out
