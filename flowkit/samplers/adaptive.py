@@ -26,7 +26,7 @@ import torch
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, Sampler
+from flowkit.samplers.base import CountingModel, RunOutput, Sampler
 
 
 # torchdiffeq methods built on RKAdaptiveStepsizeODESolver (they accept step_t / jump_t)
@@ -76,13 +76,7 @@ class AdaptiveSampler(Sampler):
         if self.step_size is not None:
             self.options["step_size"] = self.step_size
 
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         from torchdiffeq import odeint
 
         n = self.record_steps if record else 1

@@ -37,19 +37,17 @@ class CountingModel:
         return out
 
 
+# What ``_run`` returns: (samples, recorded states or None, their times or None).
+RunOutput = tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]
+
+
 class Sampler(abc.ABC):
     """Base class of all samplers."""
 
     nfe: int = 0
 
     @abc.abstractmethod
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         """Integrate from ``z1`` at t = 1 to t = 0.
 
         Returns ``(samples, states, times)``; ``states``/``times`` list the recorded

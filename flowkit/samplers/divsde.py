@@ -36,7 +36,7 @@ import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, Sampler, randn_like
+from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
 
 
 @register("divsde")
@@ -52,13 +52,7 @@ class DivSDESampler(Sampler):
         self.steps = check_positive_int(steps, "steps")
         self.eta = check_nonnegative(eta, "eta")
 
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         n = self.steps
         dt = 1.0 / n
         z0_hat = z1 - model(z1, 1.0)  # DerODE one step: the only model evaluation

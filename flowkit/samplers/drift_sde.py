@@ -49,7 +49,7 @@ import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, Sampler, randn_like
+from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
 from flowkit.samplers.euler import time_grid
 
 
@@ -66,13 +66,7 @@ class DriftSDESampler(Sampler):
         self.steps = check_positive_int(steps, "steps")
         self.eta = check_nonnegative(eta, "eta")
 
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         grid = time_grid(self.steps)
         z = z1
         states = [z1] if record else None

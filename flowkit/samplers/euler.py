@@ -19,7 +19,7 @@ import torch
 
 from flowkit.checks import check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, Sampler
+from flowkit.samplers.base import CountingModel, RunOutput, Sampler
 
 
 def time_grid(steps: int, t_end: float = 0.0) -> list[float]:
@@ -41,13 +41,7 @@ class EulerSampler(Sampler):
     def __init__(self, steps: int = 10) -> None:
         self.steps = check_positive_int(steps, "steps")
 
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         grid = time_grid(self.steps)
         z = z1
         states = [z1] if record else None

@@ -34,7 +34,7 @@ import torch
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, Sampler, randn_like
+from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
 from flowkit.samplers.euler import time_grid
 from flowkit.sde.base import SDE, expand_as_batch
 from flowkit.sde.song import VESDE, VPSDE
@@ -69,13 +69,7 @@ class ReverseSDESampler(Sampler):
             raise ValueError(f"eps must be < 1 (the final time of the reverse process), got {eps!r}")
         self.noise_last = bool(noise_last)
 
-    def _run(
-        self,
-        model: CountingModel,
-        z1: torch.Tensor,
-        generator: Optional[torch.Generator],
-        record: bool,
-    ) -> tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]:
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
         rsde = self.sde.reverse(model, probability_flow=self.probability_flow)
         grid = time_grid(self.steps, t_end=self.eps)
         z = self.sde.prior_from_noise(z1)

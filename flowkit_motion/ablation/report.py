@@ -151,26 +151,30 @@ def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
         d, v = by.get(f"t3-dsdfm-s{s}"), by.get(f"t3-vpsde-s{s}")
         if d and v:
             ratio = d["timing"]["inference_s"] / v["timing"]["inference_s"]
+            only = d["timing"]["sample_s"] / v["timing"]["sample_s"]
             out[f"inference_dsdfm_over_vpsde_s{s}"] = ratio
+            out[f"sampling_only_dsdfm_over_vpsde_s{s}"] = only
             paper = ""
             if s in PAPER_T3["dsdfm"]:
                 paper = (f"{PAPER_T3['dsdfm'][s][0] / PAPER_T3['vpsde'][s][0]:.2f} (Tab. 3), "
                          f"{PAPER_T4['dsdfm'][s][0] / PAPER_T4['vpsde'][s][0]:.2f} (Tab. 4)")
-            lines.append([f"inference time DSDFM / VPSDE at {s} steps", paper or "—", f"{ratio:.3f}",
-                          "yes" if ratio < 1 else "no"])
+            lines.append([f"inference time DSDFM / VPSDE at {s} steps", paper or "—",
+                          f"{ratio:.3f} (stage-2 sampling alone: {only:.3f})", "yes" if ratio < 1 else "no"])
     one = by.get("cond-derode1")
     top = max(steps) if steps else None
     vp = by.get(f"t3-vpsde-s{top}") if top else None
     if one and vp:
         sp = vp["timing"]["inference_s"] / one["timing"]["inference_s"]
+        sp_only = vp["timing"]["sample_s"] / one["timing"]["sample_s"]
         out["speedup_derode1_over_vpsde_max_steps"] = sp
+        out["sampling_only_speedup_derode1_over_vpsde_max_steps"] = sp_only
         lines.append([f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(_metric(one, 'fid'), 2)} vs "
-                      f"{_fmt(_metric(vp, 'fid'), 2)})", "not reported", f"{sp:.1f}x",
+                      f"{_fmt(_metric(vp, 'fid'), 2)})", "not reported", f"{sp:.1f}x (stage-2 sampling alone: {sp_only:.0f}x)",
                       "faster" + (" and FID no worse" if (_mean(one, "fid") or 0) <= (_mean(vp, "fid") or 0) else
                                   ", but FID worse")])
     if not lines:
         return "", out
-    text = _table(["Claim", "paper", "measured", "DSDFM better?"], lines)
+    text = _table(["Claim", "paper", "measured (sampling + decoding)", "DSDFM better?"], lines)
     return text, out
 
 
