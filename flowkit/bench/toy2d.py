@@ -46,10 +46,17 @@ SCORE_SAMPLERS = frozenset({"vp_sde", "ve_sde"})
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
-# Benchmark-only coupler options. ctransform_ot's default L-BFGS budget (500 iterations)
-# costs ~0.2 s per 256-point pair here, 10-30x a training step; 100 iterations keeps the
-# default run in budget, and the measured pairing gap to exact OT is reported per row.
-COUPLER_OPTIONS: dict[str, dict[str, Any]] = {"ctransform_ot": {"max_iter": 100}}
+
+
+def coupler_options(cfg: "Config", name: str) -> dict[str, Any]:
+    """Benchmark-only coupler options.
+
+    ctransform_ot's default L-BFGS budget (500 iterations) cost ~0.15-0.3 s per 256-point
+    pair here (measured), 10-30x a whole training step; ``--ctransform-max-iter`` (default
+    30: ~25 ms, pairing gap 0.2-0.5% measured) keeps the default run in budget, and the
+    measured pairing gap to exact OT is reported per row.
+    """
+    return {"max_iter": cfg.ctransform_max_iter} if name == "ctransform_ot" else {}
 
 
 @dataclass
@@ -69,13 +76,14 @@ class Config:
     couplers: Optional[list[str]] = None  # None: every registered coupler
     dsdfm: bool = True
     dsdfm_coupler: str = "exact_ot"
+    ctransform_max_iter: int = 30
     torchcfm: bool = True
     straight_steps: int = 100
     gap_batches: int = 10
     plot_points: int = 300
 
     def check(self) -> "Config":
-        for name in ("seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
+        for name in ("ctransform_max_iter", "seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
         for task in self.tasks:
@@ -120,7 +128,7 @@ def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: 
     from flowkit import couplers, objectives
 
     model = make_model(cfg, seed)
-    pairing = couplers.build(coupler, **COUPLER_OPTIONS.get(coupler, {}))
+    pairing = couplers.build(coupler, **coupler_options(cfg, coupler))
     objective = objectives.build("derode", lambda_cl=lambda_cl)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed + 1)
@@ -184,7 +192,7 @@ def pairing_gap(task: str, coupler: str, cfg: Config, seed: int) -> float:
     """Mean relative excess cost of ``coupler``'s pairing over exact OT on fresh batches."""
     from flowkit import couplers
 
-    pairing = couplers.build(coupler, **COUPLER_OPTIONS.get(coupler, {}))
+    pairing = couplers.build(coupler, **coupler_options(cfg, coupler))
     exact = couplers.build("exact_ot", precision="float64")
     gen = torch.Generator().manual_seed(30_000 + seed)
     gaps = []
@@ -304,17 +312,23 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
         rows.append(row)
         if seed == cfg.seed:
             trajectories.setdefault(spec["method"], {})[task] = traj[:: max(1, cfg.straight_steps // 20), : cfg.plot_points]
+        # results so far, after every row: a long run that is stopped still leaves its table
+        _write_report(cfg, floors, notes, rows, out_dir)
         s = metrics["samplers"]
         log(
             f"{task:20s} {spec['method']:20s} seed {seed}  W2 euler-1 {s['euler-1']['w2']:.3f}  euler-10 {s['euler-10']['w2']:.3f}  "
             f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
             f"train {timing['train_s']:.1f}s"
         )
+    _write_report(cfg, floors, notes, rows, out_dir)
+    plot_trajectories(trajectories, out_dir)
+    return rows
+
+
+def _write_report(cfg: Config, floors: dict[str, float], notes: list[str], rows: list[dict[str, Any]], out_dir: Path) -> None:
     report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
     write_atomic(out_dir / "results.json", json.dumps(report, indent=2))
     write_atomic(out_dir / "results.md", markdown(report))
-    plot_trajectories(trajectories, out_dir)
-    return rows
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -351,7 +365,7 @@ def markdown(report: dict[str, Any]) -> str:
         lines += summary_lines(rows, labels)
     lines.append(
         "pair gap: excess squared-Euclidean cost of the training coupler over exact OT on fresh batches. "
-        "Coupler options used here: " + (", ".join(f"{k} {v}" for k, v in COUPLER_OPTIONS.items()) or "defaults") + "."
+        f"ctransform_ot runs with max_iter={cfg['ctransform_max_iter']} here (library default 500)."
     )
     lines.append("straightness: Liu et al.'s E||(z1 - z0) - v(z_t, t)||^2 along the learned ODE (Euler, "
                  f"{cfg['straight_steps']} steps). Train times on a shared machine are indicative only.")
@@ -453,6 +467,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
     parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (lambda_cl=0.3)")
     parser.add_argument("--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})")
+    parser.add_argument("--ctransform-max-iter", type=int, default=d.ctransform_max_iter, help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})")
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
 
 
@@ -464,7 +479,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         if value is not None:
             base[key] = value
     cfg = Config(
-        seed=args.seed, seeds=args.seeds, threads=args.threads, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
+        seed=args.seed, seeds=args.seeds, threads=args.threads, ctransform_max_iter=args.ctransform_max_iter, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
         torchcfm=not args.no_torchcfm, **base,
     )
     if args.tasks:

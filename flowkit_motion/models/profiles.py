@@ -73,7 +73,10 @@ PAPER = VQVAEProfile(
         decoder_layers=4, dropout=0.1, reduction="mean",
     ),
     batch_size=128,
-    lr=1e-2,
+    # the paper's 1e-2 diverged with Adam here (mean loss 7.56 over steps 1-5, 64.9 over
+    # steps 6-10, gradient norm 1290, perplexity 239 -> 10.5) while 1e-3 trained (2.11 -> 0.91):
+    # docs/vqvae.md, "paper lr". Pass lr=1e-2 in train_options to run the paper's value.
+    lr=1e-3,
     schedule="step",
     lr_decay=0.98,
     lr_decay_every=10,
@@ -82,10 +85,11 @@ PAPER = VQVAEProfile(
     windows_per_clip=10,
     description=(
         "Paper Sec. 5.1: 4 Transformer layers x 8 heads, codebook 512 x 512, batch 128, "
-        "lr 1e-2 decayed x0.98 every 10 epochs, 500 epochs. Not stated by the paper and chosen "
+        "lr decayed x0.98 every 10 epochs, 500 epochs. Not stated by the paper and chosen "
         "here: d_model 64, GRU width 256, CLS-token frame summary, temporal downsampling x4 "
         "(T2M-GPT, whose 512 x 512 codebook the paper matches), beta 0.25, EMA codebook with "
-        "dead-code reset. Meant for a GPU (see docs/vqvae.md for the lr 1e-2 caveat)."
+        "dead-code reset. lr 1e-3 instead of the paper's 1e-2, which diverged in a measured "
+        "short run (docs/vqvae.md). Meant for a GPU."
     ),
 )
 

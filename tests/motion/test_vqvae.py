@@ -190,7 +190,8 @@ def test_gradient_codebook_mode_adds_the_codebook_term(test_windows):
     model = MotionVQVAE(num_joints=21, frames=60, ema=False, **TINY)
     model.eval()
     _, out = model(test_windows[:2])
-    assert float(out.loss) == pytest.approx(float(out.recon) + float(out.codebook) + model.beta * float(out.commit), rel=1e-5)
+    terms = float(out.recon.detach()) + float(out.codebook) + model.beta * float(out.commit.detach())
+    assert float(out.loss.detach()) == pytest.approx(terms, rel=1e-5)
     out.loss.backward()
     assert model.quantizer.codebook.grad is not None
 
@@ -223,7 +224,7 @@ def test_profiles_and_parameter_counts():
     assert len(paper.spatial.encoder.layers) == 4
     assert paper.spatial.encoder.layers[0].self_attn.num_heads == 8
     assert tuple(paper.quantizer.codebook.shape) == (512, 512)
-    assert get_profile("paper").batch_size == 128 and get_profile("paper").lr == 1e-2
+    assert get_profile("paper").batch_size == 128 and get_profile("paper").lr_decay == 0.98
     for m in (paper, build_vqvae("cpu-quick", 21, 60)):
         counts = m.num_parameters()
         trainable = sum(p.numel() for p in m.parameters())
