@@ -118,9 +118,10 @@ def run_ablation(
     try:
         for row in bar:
             digest = digests[row.id]
-            same = None if force else store.find_same_measurement(digest)
+            same = None if force else (store.find_same_measurement(digest) or
+                                       _same_resolved(store, trainer, trainings[row.training], row, profile.name))
             if same is not None:  # e.g. coupler-exact_ot is the same measurement as cond-dsdfm
-                store.put({**same, "id": row.id, "group": row.group, "label": row.label, "params": row.params,
+                store.put({**same, "id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
                            "reused_from": same["id"]})
                 reused.append(row.id)
                 log(f"[reuse] {row.id}: same measurement as {same['id']}")
@@ -151,6 +152,30 @@ def run_ablation(
         files = write_report(out, profile_name, {r.id for r in rows}, [r.id for r in rows])
     return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],
             "ratios": files["ratios"]}
+
+
+def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any, profile: str) -> Optional[dict]:
+    """A finished row of the same trained run whose RESOLVED sampler and snap equal this row's.
+
+    ``cond-vpsde`` (the config's sampler) and ``t3-vpsde-s100`` (``vp_sde``, 100 steps) are
+    one measurement although their overrides differ; only a trained run's config can tell
+    (VE-SDE's sigma_max is resolved at training), so untrained runs never match.
+    """
+    if not trainer.is_complete(training):
+        return None
+    from flowkit_motion.config import read_run_config
+    from flowkit_motion.stage2 import sampler_for
+
+    folder = trainer.folder(training)
+    cfg = read_run_config(folder)
+    _, section = sampler_for(cfg, row.sampler or None)
+    snap = cfg["stage2"]["snap_to_codebook"] if row.snap is None else row.snap
+    for r in store.all():
+        if (r.get("run_dir") == str(folder) and r.get("sampler") == section and r.get("snap") == snap
+                and r.get("provenance", {}).get("profile") == profile
+                and (not row.displacement or r.get("displacement"))):
+            return r
+    return None
 
 
 def write_report(out: Path, profile_name: str, valid_ids: set[str], order: Sequence[str]) -> dict[str, Any]:

@@ -135,7 +135,11 @@ class MotionVQVAE(nn.Module):
         root_relative: represent each frame inside the model as (root position, other
             joints relative to the root) before normalising, so the pose is not entangled
             with the metres-long root trajectory of walking/running windows; the decoder
-            predicts the same representation and the loss is still on positions.
+            predicts the same representation.
+        recon_space: where the per-joint Euclidean error of the loss is measured:
+            "positions" (paper eq. 3 literally) or "root_relative" (the root joint's
+            position error plus every other joint's error relative to the root, so pose
+            errors are not drowned by root-trajectory errors; needs ``root_relative``).
 
     Example:
         >>> m = MotionVQVAE(num_joints=21, frames=8, d_model=16, layers=1, heads=2, hidden=32,
@@ -173,6 +177,7 @@ class MotionVQVAE(nn.Module):
         reduction: Literal["mean", "sum"] = "mean",
         root_joint: int = 0,
         root_relative: bool = True,
+        recon_space: Literal["positions", "root_relative"] = "positions",
     ) -> None:
         super().__init__()
         self.num_joints = check_positive_int(num_joints, "num_joints")
@@ -200,6 +205,11 @@ class MotionVQVAE(nn.Module):
         self.reduction = reduction
         self.root_joint = root_joint
         self.root_relative = bool(root_relative)
+        if recon_space not in ("positions", "root_relative"):
+            raise ValueError(f"recon_space must be 'positions' or 'root_relative', got {recon_space!r}")
+        if recon_space == "root_relative" and not root_relative:
+            raise ValueError("recon_space='root_relative' needs root_relative=True")
+        self.recon_space = recon_space
         self.d_model = d_model
         self.code_dim = check_positive_int(code_dim, "code_dim")
         self.config: dict[str, Any] = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -357,7 +367,10 @@ class MotionVQVAE(nn.Module):
         averages over B (the paper's literal sums; T*J times larger recon gradients).
         """
         err = torch.linalg.vector_norm(x_hat - x, dim=-1)  # (B, T, J) metres
-        recon = err / self.pos_scale
+        if self.recon_space == "root_relative":
+            recon = torch.linalg.vector_norm(self.to_features(x_hat) - self.to_features(x), dim=-1) / self.pos_scale
+        else:
+            recon = err / self.pos_scale
         codebook, commit = stats.codebook_loss, stats.commit_loss
         if self.reduction == "mean":
             recon = recon.mean()
