@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -255,9 +256,11 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)], check=True, timeout=120)
     python = str(venv / ("Scripts" if os.name == "nt" else "bin") / "python")
+    # build from a copy: setuptools writes build/ and *.egg-info next to the sources
+    source = shutil.copytree(EXAMPLE, tmp_path / "src", ignore=shutil.ignore_patterns("build", "*.egg-info"))
     # the venv sees this environment's pip, setuptools, torch and (editable) flowkit
     pip = subprocess.run(
-        [python, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "--quiet", str(EXAMPLE)],
+        [python, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "--quiet", str(source)],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )
     assert pip.returncode == 0, pip.stdout + pip.stderr

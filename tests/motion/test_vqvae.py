@@ -186,6 +186,23 @@ def test_loss_terms_follow_eq3(test_windows):
     assert float(out_s.commit) == pytest.approx(float(out.commit) * 15 * 16, rel=1e-4)
 
 
+def test_root_relative_recon_space(test_windows):
+    torch.manual_seed(2)
+    x = test_windows[:3]
+    model = MotionVQVAE(num_joints=21, frames=60, recon_space="root_relative", **TINY)
+    model.set_normalization(test_windows)
+    model.eval()
+    with torch.no_grad():
+        x_hat, out = model(x)
+    a, b = x_hat.numpy(), x.numpy()
+    ra, rb = a - a[:, :, :1], b - b[:, :, :1]
+    ra[:, :, 0], rb[:, :, 0] = a[:, :, 0], b[:, :, 0]  # the root keeps its own position error
+    expected = np.linalg.norm(ra - rb, axis=-1).mean() / float(model.pos_scale)
+    assert float(out.recon) == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="recon_space"):
+        MotionVQVAE(num_joints=21, frames=60, recon_space="root_relative", root_relative=False, **TINY)
+
+
 def test_gradient_codebook_mode_adds_the_codebook_term(test_windows):
     model = MotionVQVAE(num_joints=21, frames=60, ema=False, **TINY)
     model.eval()
