@@ -92,7 +92,10 @@ class Trainings:
             return False
         import json
 
-        return bool(json.loads(meta.read_text()).get("complete"))
+        data = json.loads(meta.read_text())
+        # train_run writes complete = true even when the trainer stopped on SIGINT/SIGTERM
+        # (TrainResult.interrupted); such a run is half-trained and must be trained again
+        return bool(data.get("complete")) and not data.get("stage2", {}).get("interrupted", False)
 
     def ensure(self, t: Training) -> Path:
         """The complete run folder of ``t`` (training it, and the base run first, if needed)."""
@@ -109,6 +112,10 @@ class Trainings:
         # an interrupted earlier attempt left a partial folder: train it again from scratch
         train_run(self.config(t), folder, stage1_from=stage1_from, progress=self.progress, device=self.device,
                   overwrite=folder.exists(), clips=self.clips, log=lambda m: self.log(f"  {m}"))
+        if not self.is_complete(t):
+            # the trainer caught a SIGINT/SIGTERM and returned early: stop the whole run here
+            # (finished rows are kept; the rerun retrains this one) instead of measuring it
+            raise KeyboardInterrupt(f"training {t.id} was interrupted; rerun the same command to continue")
         return folder
 
 

@@ -131,3 +131,22 @@ def test_rerun_skips_finished_rows_and_only_restricts(tiny):
     assert {r["id"] for r in res["rows"]} == set(IDS) | {"steps-euler-s1"}
     assert "t3-vpsde-s10" in res["missing"]  # --only trained and measured nothing else
     assert sorted(p.name.split("-")[0] for p in (out / "runs").iterdir()) == ["dsdfm"]
+
+
+def test_an_interrupted_training_is_not_reused(tmp_path):
+    """train_run marks a run complete even when the trainer stopped on SIGINT; the ablation must not trust it."""
+    from flowkit_motion.ablation.measure import Trainings
+    from flowkit_motion.ablation.spec import TRAININGS
+
+    tr = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
+    t = TRAININGS["vpsde"]
+    folder = tr.folder(t)
+    assert folder.name.startswith("vpsde-") and not tr.is_complete(t)
+    folder.mkdir(parents=True)
+    (folder / "meta.json").write_text(json.dumps({"complete": True, "stage2": {"interrupted": True, "steps": 5}}))
+    assert not tr.is_complete(t)
+    (folder / "meta.json").write_text(json.dumps({"complete": True, "stage2": {"interrupted": False, "steps": 9}}))
+    assert tr.is_complete(t)
+    # the base run's hash is part of every other training's: a new VQ-VAE retrains them all
+    other = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 121, device="cpu", progress=False, log=lambda m: None)
+    assert other.folder(t) != folder

@@ -28,6 +28,7 @@ def test_windows(bandai) -> torch.Tensor:
 # ---------------------------------------------------------------------------- quantiser
 def test_nearest_code_matches_brute_force():
     g = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
     vq = VectorQuantizer(num_codes=50, code_dim=7, init_from_data=False)
     z = torch.randn(300, 7, generator=g)
     expected = torch.cdist(z, vq.codebook).argmin(1)
@@ -35,7 +36,8 @@ def test_nearest_code_matches_brute_force():
     vq.eval()
     zq, codes, stats = vq(z.reshape(3, 100, 7))
     assert torch.equal(codes.reshape(-1), expected)
-    assert torch.allclose(zq.reshape(-1, 7), vq.codebook[expected])
+    # z + sg(c - z) equals c up to float rounding
+    assert torch.allclose(zq.reshape(-1, 7), vq.codebook[expected], atol=1e-6)
     assert stats.used_codes == int(expected.unique().numel())
 
 
@@ -228,7 +230,7 @@ def test_objective_accepts_tensor_or_pair_and_reports_metrics(test_windows):
     torch.manual_seed(0)
     a = vqvae_objective(model, test_windows[:2])
     b = vqvae_objective(model, (test_windows[:2], torch.zeros(2, dtype=torch.long)))
-    assert float(a.loss) == pytest.approx(float(b.loss))
+    assert float(a.loss.detach()) == pytest.approx(float(b.loss.detach()))
     assert {"recon", "commit", "mpjpe_mm", "perplexity", "used_codes"} <= set(a.metrics)
     with pytest.raises(ValueError, match="batch"):
         vqvae_objective(model, "windows")
@@ -296,21 +298,22 @@ def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     before_model = build_vqvae("cpu-quick", 21, 60, **small)
     x_test = torch.from_numpy(test.windows(60, mode="eval")[0][::3])  # 193 held-out windows
     res = train_vqvae(
-        train, "cpu-quick", test=x_test, run_dir=tmp_path / "run", max_steps=60, windows_per_clip=1,
+        train, "cpu-quick", test=x_test, run_dir=tmp_path / "run", max_steps=100, windows_per_clip=1,
         train_options=dict(progress=False, log_every=10, warmup_steps=5, lr=3e-3), **small,
     )
     before_model.set_normalization(torch.from_numpy(train.windows(60, mode="random", rng=np.random.default_rng([0, 0]))[0]))
-    # the loss is on positions as given, so the error it lowers first is the raw one (the root
-    # trajectory dominates it in 60 steps; root-aligned error falls later)
-    before = evaluate_reconstruction(before_model, x_test)["mpjpe_raw_mm"]
-    after = res.metrics["test_mpjpe_raw_mm"]
-    assert res.metrics["steps"] == 60
-    assert after < 0.7 * before, (before, after)
+    before_eval = evaluate_reconstruction(before_model, x_test)
+    before, before_raw = before_eval["mpjpe_mm"], before_eval["mpjpe_raw_mm"]
+    after, after_raw = res.metrics["test_mpjpe_mm"], res.metrics["test_mpjpe_raw_mm"]
+    assert res.metrics["steps"] == 100
+    # held-out error falls both after root alignment and on the positions as given
+    assert after < 0.9 * before, (before, after)
+    assert after_raw < 0.9 * before_raw, (before_raw, after_raw)
     import json
 
     lines = [json.loads(l) for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     losses = [l["loss"] for l in lines if "loss" in l]
-    assert losses[-1] < losses[0]
+    assert losses[-1] < 0.8 * losses[0], losses
     assert (tmp_path / "run" / "vqvae.pt").is_file()
     again = load_vqvae(tmp_path / "run")
-    assert evaluate_reconstruction(again, x_test)["mpjpe_raw_mm"] == pytest.approx(after, rel=1e-5)
+    assert evaluate_reconstruction(again, x_test)["mpjpe_mm"] == pytest.approx(after, rel=1e-5)
