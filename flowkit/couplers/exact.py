@@ -24,6 +24,9 @@ from flowkit.couplers._registry import register
 from flowkit.couplers.base import Coupler
 
 Precision = Literal["auto", "float32", "float64"]
+
+# Up to this many dimensions exact_ot solves on squared distances, above it on the gain.
+DISTANCE_FORM_MAX_DIM = 16
 _PRECISIONS = ("auto", "float32", "float64")
 
 
@@ -94,4 +97,15 @@ class ExactOT(Coupler):
         self.precision = check_precision(precision)
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
-        return solve_assignment(centered_inner(z0, z1, self.precision))
+        gain = centered_inner(z0, z1, self.precision)
+        if z0.shape[1] > DISTANCE_FORM_MAX_DIM:
+            return solve_assignment(gain)
+        # Low dimension: hand the solver the (centred) squared distances instead. Same
+        # optimal permutation (they differ from -2 * gain by row and column constants),
+        # but scipy's solver finishes 3-4x sooner on them at D <= 8 and later at D >= 64
+        # (CPU ms, N = 256 / 1024: D = 2: 2.6 / 91 vs 8.0 / 411 for the gain; D = 64:
+        # 3.2 / 98 vs 2.0 / 54; docs/couplers.md).
+        a = z0.to(gain.dtype) - z0.to(gain.dtype).mean(0)
+        b = z1.to(gain.dtype) - z1.to(gain.dtype).mean(0)
+        dist = (a * a).sum(1, keepdim=True) + (b * b).sum(1)[None] - 2.0 * gain
+        return solve_assignment(dist.neg_())

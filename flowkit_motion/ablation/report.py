@@ -261,7 +261,8 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         ("DivSDE eta (100 steps): diversity and the displacement over DerODE alone", metric_table(
             _group(rows, "eta"), COND_COLS, [("latent displacement std", _disp), ("motion displacement (m)", _disp_m)])),
         ("Sampler steps", metric_table(_group(rows, "steps"), COND_COLS,
-                                       [("NFE", lambda r: _num(r.get("nfe_per_batch"))), ("inference s", _time_cell),
+                                       [("steps", lambda r: _num(r["params"].get("steps"))),
+                                        ("NFE", lambda r: _num(int(r["nfe_per_batch"]))), ("inference s", _time_cell),
                                         ("latent displacement std", _disp)], real=False)),
         ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
     ]

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
+
+from flowkit.fileio import atomic_write_json
 
 # A seconds-scale run for tests and smoke checks: the "tiny" profile plus a stage 1 that
 # stops after a handful of steps. Kept here (not in dsdfm.toml) because it is a property
@@ -152,9 +153,7 @@ def run_demo(
         "stage2": meta.get("stage2", {}),
         "profile": profile,
     }
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    os.replace(tmp, out / "summary.json")
+    atomic_write_json(out / "summary.json", summary)
     log(f"[demo] done in {times['total_s']:.0f} s. Summary: {out / 'summary.json'}")
     log(f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --label {pipe.label_names[0]} "
         f"--out {out / 'more.npz'}" if pipe.conditional else

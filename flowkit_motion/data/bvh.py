@@ -412,7 +412,8 @@ def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sit
 
     Example:
         >>> m = read_bvh("clip.bvh")            # doctest: +SKIP
-        >>> m.positions.shape, m.fps             # ((T, J, 3), 30.0)
+        >>> m.positions.shape, m.fps             # doctest: +SKIP
+        ((T, J, 3), 30.0)
     """
     p = Path(path)
     raw = p.read_bytes()

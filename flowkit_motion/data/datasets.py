@@ -40,7 +40,7 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
 
     Example:
         >>> ds = load_dataset("bandai-namco-2", split="train")  # doctest: +SKIP
-        >>> x, y = ds.windows(length=60, mode="random", rng=0)
+        >>> x, y = ds.windows(length=60, mode="random", rng=0)  # doctest: +SKIP
     """
     _ensure_registered()
     try:

@@ -71,7 +71,8 @@ def recover_from_ric(features: np.ndarray, joints: int = 22) -> np.ndarray:
 
     Example:
         >>> xyz = recover_from_ric(np.load("new_joint_vecs/012314.npy"))  # doctest: +SKIP
-        >>> xyz.shape                                                      # (170, 22, 3)
+        >>> xyz.shape                                                      # doctest: +SKIP
+        (170, 22, 3)
     """
     x = _check_features(features, joints)
     inv, root = recover_root(x)

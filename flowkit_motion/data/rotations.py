@@ -32,7 +32,8 @@ def axis_rotation(axis: str, angle_rad: np.ndarray) -> np.ndarray:
         (S..., 3, 3) matrices.
 
     Example:
-        >>> axis_rotation("Z", np.array(np.pi / 2)) @ np.array([1.0, 0, 0])  # ~ [0, 1, 0]
+        >>> (axis_rotation("Z", np.array(np.pi / 2)) @ np.array([1.0, 0, 0])).round(6) + 0.0
+        array([0., 1., 0.])
     """
     a = np.asarray(angle_rad, dtype=np.float64)
     c, s = np.cos(a), np.sin(a)

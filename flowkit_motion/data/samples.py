@@ -121,7 +121,8 @@ def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
 
     Example:
         >>> s = load_samples("gen.npz")  # doctest: +SKIP
-        >>> s.positions.shape             # (N, T, J, 3)
+        >>> s.positions.shape             # doctest: +SKIP
+        (N, T, J, 3)
     """
     path = Path(path)
     if not path.is_file():

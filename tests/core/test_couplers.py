@@ -70,8 +70,9 @@ def test_exact_matches_brute_force(n, shape):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_exact_matches_transport_lp(dtype):
-    z0, z1 = data(20, (15, 8), dtype=dtype, seed=1)
+@pytest.mark.parametrize("shape", [(15, 8), (2,)])  # gain form and low-D distance form
+def test_exact_matches_transport_lp(dtype, shape):
+    z0, z1 = data(20, shape, dtype=dtype, seed=1)
     _, z1p = flowkit.couplers.build("exact_ot").pair(z0, z1)
     c = cost_matrix(z0, z1)
     p = recover_perm(z1, z1p)
