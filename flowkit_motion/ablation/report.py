@@ -6,7 +6,7 @@ Bandai-Namco-2 with another evaluator, so only the within-project comparisons (D
 VPSDE/VESDE vs the ablations, and ratios) are meaningful, never the absolute values.
 
 Example:
-    >>> text = tables_markdown([], {"profile": "tiny"})
+    >>> text, ratios = tables_markdown([], {"profile": "tiny"})
     >>> text.startswith("# ")
     True
 """
