@@ -44,6 +44,8 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
+from flowkit.fileio import atomic_write_text
+
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 RESOLVED_NAME = "config.toml"
 
@@ -593,12 +595,7 @@ def dumps(cfg: Mapping[str, Any]) -> str:
 
 def save_config(cfg: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Write ``cfg`` as TOML atomically (temp file + rename); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("# resolved flowkit_motion config (written by the pipeline)\n" + dumps(cfg), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, "# resolved flowkit_motion config (written by the pipeline)\n" + dumps(cfg))
 
 
 def read_run_config(run_dir: str | os.PathLike) -> dict[str, Any]:

@@ -18,7 +18,6 @@ Example:
 from __future__ import annotations
 
 import copy
-import json
 import os
 import platform
 import shutil
@@ -29,6 +28,7 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
+from flowkit.fileio import atomic_path, atomic_write_json
 from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
 from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
 from flowkit_motion.stage2 import (
@@ -39,12 +39,6 @@ from flowkit_motion.stage2 import (
     train_stage2,
     training_windows,
 )
-
-
-def _atomic_json(path: Path, data: Mapping[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
@@ -211,11 +205,9 @@ def train_run(
                                  progress=progress, device=device)
     times["stage2_s"] = time.perf_counter() - t0
     model = model.cpu()
-    tmp = out / STAGE2_FILE
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": model.state_dict(), "latent_shape": list(zn.shape[1:]), "num_classes": num_classes,
-                "stats": stats.state_dict()}, tmp.with_name(tmp.name + ".tmp"))
-    os.replace(tmp.with_name(tmp.name + ".tmp"), tmp)
+    with atomic_path(out / STAGE2_FILE) as tmp:
+        torch.save({"state_dict": model.state_dict(), "latent_shape": list(zn.shape[1:]), "num_classes": num_classes,
+                    "stats": stats.state_dict()}, tmp)
 
     meta = {
         "complete": True,
@@ -237,7 +229,7 @@ def train_run(
         "python": platform.python_version(),
         "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    _atomic_json(out / META_NAME, meta)
+    atomic_write_json(out / META_NAME, meta)
     log(f"stage 2 done in {times['stage2_s']:.1f} s; run complete: {out}")
     return out
 

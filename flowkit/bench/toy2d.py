@@ -23,14 +23,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
+
+from flowkit.fileio import atomic_path, atomic_write_text
 
 from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
@@ -327,8 +327,8 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
 
 def _write_report(cfg: Config, floors: dict[str, float], notes: list[str], rows: list[dict[str, Any]], out_dir: Path) -> None:
     report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
-    write_atomic(out_dir / "results.json", json.dumps(report, indent=2))
-    write_atomic(out_dir / "results.md", markdown(report))
+    atomic_write_text(out_dir / "results.json", json.dumps(report, indent=2))
+    atomic_write_text(out_dir / "results.md", markdown(report))
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -398,19 +398,6 @@ def summary_lines(rows: list[dict[str, Any]], labels: list[str]) -> list[str]:
     return lines + [""]
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and os.replace (no half files)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def plot_trajectories(trajectories: dict[str, dict[str, torch.Tensor]], out_dir: Path) -> list[Path]:
     """One PNG per method: one panel per task, paths from t = 1 (blue) to t = 0 (red)."""
     import matplotlib
@@ -435,15 +422,11 @@ def plot_trajectories(trajectories: dict[str, dict[str, torch.Tensor]], out_dir:
             ax.set_aspect("equal")
             ax.legend(loc="upper right", fontsize=7)
         path = out_dir / f"trajectories_{method}.png"
-        fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{path.name}.", suffix=".png")
-        os.close(fd)
         try:
-            fig.savefig(tmp, dpi=90)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=90)
         finally:
             plt.close(fig)
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         written.append(path)
     return written
 

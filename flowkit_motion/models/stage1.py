@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,8 @@ from typing import Any, Optional, Union
 
 import numpy as np
 import torch
+
+from flowkit.fileio import atomic_path
 
 from flowkit.checks import check_positive_int
 
@@ -169,15 +170,8 @@ def save_vqvae(model: MotionVQVAE, path: Union[str, os.PathLike], **extra: Any) 
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": dict(model.config),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **extra,
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
     return path
 
 
