@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from flowkit.fileio import atomic_path, atomic_write_json
+from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
 from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
 from flowkit_motion.stage2 import (
@@ -102,6 +103,7 @@ def train_stage1(
         clips, s1["profile"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
         train_options=train_options, **args, **s1["model"],
     )
+    _stop_if_interrupted(result.train_result, "stage 1", folder.parent)
     metrics = dict(result.metrics)
     if "test_mpjpe_mm" in metrics:
         log(f"stage 1: test MPJPE {metrics['test_mpjpe_mm']:.1f} mm after {int(metrics.get('steps', 0))} steps")
@@ -204,6 +206,7 @@ def train_run(
     model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / "stage2",
                                  progress=progress, device=device)
     times["stage2_s"] = time.perf_counter() - t0
+    _stop_if_interrupted(result, "stage 2", out)
     model = model.cpu()
     with atomic_path(out / STAGE2_FILE) as tmp:
         torch.save({"state_dict": model.state_dict(), "latent_shape": list(zn.shape[1:]), "num_classes": num_classes,
@@ -232,6 +235,15 @@ def train_run(
     atomic_write_json(out / META_NAME, meta)
     log(f"stage 2 done in {times['stage2_s']:.1f} s; run complete: {out}")
     return out
+
+
+def _stop_if_interrupted(result: Any, stage: str, out: Path) -> None:
+    """A signal-stopped stage must not be recorded as a finished run."""
+    if getattr(result, "interrupted", False):
+        raise RunInterrupted(
+            f"{stage} was interrupted at step {getattr(result, 'steps', '?')}; {out} is incomplete "
+            "(train again with --overwrite)"
+        )
 
 
 def _result_summary(result: Any) -> dict[str, Any]:

@@ -14,6 +14,8 @@ import pkgutil
 import sys
 from typing import Optional, Sequence
 
+from flowkit_motion.errors import RunInterrupted
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowkit-motion", description="Human-motion synthesis with flowkit (DSDFM).")
@@ -45,7 +47,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     torch.set_num_threads(args.threads)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, FileNotFoundError, KeyError, RunInterrupted) as exc:
         # user errors: one clear line, no traceback
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"flowkit-motion {args.command}: error: {msg}", file=sys.stderr)

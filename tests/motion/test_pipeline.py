@@ -270,3 +270,15 @@ def test_conditional_samples_follow_their_labels(shared_data, tmp_path):
         return  # this short stage 1 decodes too coarsely for the evaluator (measured: 100 steps)
     acc = float((ev.logits(pipe.decode(z)).argmax(1) == labels).float().mean())
     assert acc > 0.3, (acc, recon_acc, latent_acc)
+
+
+def test_an_interrupted_stage_is_not_recorded_as_a_finished_run(tmp_path):
+    """A signal-stopped trainer returns interrupted=True: the driver must refuse to mark the run complete."""
+    from types import SimpleNamespace
+
+    from flowkit_motion.errors import RunInterrupted
+    from flowkit_motion.run import _stop_if_interrupted
+
+    _stop_if_interrupted(SimpleNamespace(interrupted=False, steps=5), "stage 2", tmp_path)
+    with pytest.raises(RunInterrupted, match="stage 2 was interrupted at step 5"):
+        _stop_if_interrupted(SimpleNamespace(interrupted=True, steps=5), "stage 2", tmp_path)
