@@ -17,12 +17,11 @@ Example:
 """
 from __future__ import annotations
 
-import copy
 import math
 import statistics
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch

@@ -16,6 +16,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
+from flowkit.fileio import atomic_path
+
 # paper, HumanAct12: Table 3 (unconditional) and Table 4 (action-conditional)
 PAPER_T3 = {
     "vpsde": {"train_min": 42.93, 100: (2.54, 16.74), 500: (9.93, 15.63), 1000: (18.09, 14.31)},
@@ -280,18 +282,17 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flowkit_motion.ablation.state import atomic_write_text  # noqa: F401  (same folder rules)
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
 
     def save(fig: Any, name: str) -> None:
         path = folder / name
-        tmp = folder / f".{name}.tmp.png"
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        tmp.replace(path)
+        try:
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        finally:
+            plt.close(fig)
         written.append(path)
 
     def series(group: str, key: str) -> dict[str, list[Mapping[str, Any]]]:

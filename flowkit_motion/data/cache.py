@@ -19,7 +19,7 @@ def cache_dir() -> Path:
 
     Example:
         >>> cache_dir()  # doctest: +SKIP
-        PosixPath('/root/.cache/flowkit')
+        PosixPath('.../.cache/flowkit')
     """
     env = os.environ.get("FLOWKIT_CACHE")
     path = Path(env).expanduser() if env else Path.home() / ".cache" / "flowkit"
