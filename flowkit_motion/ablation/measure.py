@@ -172,7 +172,6 @@ def measure_row(
     labels = pipe.labels_for(n, None)  # conditional: every action equally often
     snap = pipe.config["stage2"]["snap_to_codebook"] if row.snap is None else row.snap
     device = pipe.device
-    gen = torch.Generator().manual_seed(profile.seed)
 
     def batch(i: int, g: torch.Generator) -> tuple[np.ndarray, float, float, int]:
         lab = None if labels is None else labels[i * B:(i + 1) * B]
@@ -187,6 +186,9 @@ def measure_row(
         return x, t1 - t0, time.perf_counter() - t1, nfe
 
     batch(0, torch.Generator().manual_seed(profile.seed + 999))  # warm-up (discarded)
+    # one generator per batch, seeded by (seed, batch index): z1 is the first draw of each, so
+    # batch i starts from the same noise in EVERY row whatever randomness the sampler uses
+    # afterwards (DivSDE draws per step, euler draws none): rows are paired comparisons
     xs, sample_t, decode_t, nfes = [], [], [], []
     steps = range(n // B)
     if progress:
@@ -194,7 +196,7 @@ def measure_row(
 
         steps = tqdm(steps, desc=f"sample {row.id}", unit="batch", leave=False)
     for i in steps:
-        x, ts, td, nfe = batch(i, gen)
+        x, ts, td, nfe = batch(i, batch_generator(profile.seed, i))
         xs.append(x)
         sample_t.append(ts)
         decode_t.append(td)
@@ -254,6 +256,17 @@ def displacement(pipe: Any, row: Row, profile: AblationProfile, labels: Optional
             "notes_prediction": predicted, "batch": B}
 
 
+def batch_generator(seed: int, index: int) -> torch.Generator:
+    """The generator of evaluated batch ``index``: seeded by (seed, index) through numpy's SeedSequence.
+
+    Example:
+        >>> a = torch.randn(3, generator=batch_generator(0, 2))
+        >>> bool((a == torch.randn(3, generator=batch_generator(0, 2))).all())
+        True
+    """
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1))
+
+
 def plan_digest(row: Row, training_digest: str, profile: AblationProfile) -> str:
     """The measurement hash of a row: it ignores the row id, so identical measurements share it."""
     p = profile.to_dict()
@@ -264,7 +277,7 @@ def plan_digest(row: Row, training_digest: str, profile: AblationProfile) -> str
                         "displacement": row.displacement, "profile": p, "version": MEASURE_VERSION})
 
 
-MEASURE_VERSION = 1  # bump when measure_row changes what it computes
+MEASURE_VERSION = 2  # bump when measure_row changes what it computes (2: one generator per batch)
 
-__all__ = ["MEASURE_VERSION", "Trainings", "displacement", "measure_row", "num_params", "plan_digest",
+__all__ = ["MEASURE_VERSION", "Trainings", "batch_generator", "displacement", "measure_row", "num_params", "plan_digest",
            "stratified_subset"]

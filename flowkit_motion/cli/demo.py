@@ -24,13 +24,6 @@ from flowkit.fileio import atomic_write_json
 # of the demo, not of the method.
 QUICK_OVERRIDES: list[str] = []
 
-# The demo's stage-1 budget. The cpu-quick profile trains 1000 VQ-VAE steps (49 mm test
-# MPJPE after 800, docs/vqvae.md); at 470 ms a step on an idle 2-core machine that alone
-# would take ~8 minutes, so the demo stops stage 1 at 500 steps to finish in about 10
-# minutes and says so. ``--full-stage1`` trains the whole profile.
-DEMO_STAGE1_STEPS = 500
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "demo",
@@ -48,8 +41,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=10, help="metric repeats for the 95%% intervals (default 10)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable)")
-    p.add_argument("--full-stage1", action="store_true",
-                   help=f"train the cpu-quick VQ-VAE for its full 1000 steps (default: {DEMO_STAGE1_STEPS}, to fit ~10 min)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -60,7 +51,6 @@ def run(args: argparse.Namespace) -> int:
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
         overwrite=args.overwrite, progress=not args.no_progress, repeats=args.repeats,
-        full_stage1=args.full_stage1,
     )
     return 0 if summary.get("ok") else 1
 
@@ -78,7 +68,6 @@ def run_demo(
     overwrite: bool = False,
     progress: bool = True,
     repeats: int = 10,
-    full_stage1: bool = False,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary also written to ``out/summary.json``.
@@ -93,8 +82,6 @@ def run_demo(
         repeats: metric repeats (95% intervals over them).
         overwrite: replace ``out/run`` if it exists.
         progress: progress bars.
-        full_stage1: train stage 1 for the profile's full budget instead of
-            ``DEMO_STAGE1_STEPS`` steps.
         log: where progress lines go.
     """
     import json as _json
@@ -106,8 +93,6 @@ def run_demo(
     t_start = time.perf_counter()
     out = Path(out)
     sets = list(QUICK_OVERRIDES if quick else [])
-    if not quick and not full_stage1:
-        sets.append(f"stage1.train.max_steps={DEMO_STAGE1_STEPS}")
     if data_root is not None:
         sets.insert(0, f"data.root={_json.dumps(str(data_root))}")
     sets += list(overrides or [])
@@ -119,9 +104,6 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
-    if not quick and not full_stage1:
-        log(f"[demo] stage 1 stops at {DEMO_STAGE1_STEPS} VQ-VAE steps to fit ~10 minutes "
-            "(the profile's full 1000: --full-stage1)")
 
     t0 = time.perf_counter()
     run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, log=lambda m: log(f"[demo] {m}"))

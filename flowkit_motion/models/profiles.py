@@ -96,7 +96,7 @@ PAPER = VQVAEProfile(
 CPU_QUICK = VQVAEProfile(
     name="cpu-quick",
     model=dict(
-        d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, gru_layers=1, bidirectional=True,
+        d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, temporal="conv", conv_depth=3,
         pool="flatten", downsample=4, num_codes=512, code_dim=64, beta=0.25, ema=True, decay=0.9,
         reset_dead=True, reset_threshold=0.1, init_from_data=True, decoder_head="mlp",
         decoder_layers=1, dropout=0.0, reduction="mean", recon_space="root_relative",
@@ -111,13 +111,16 @@ CPU_QUICK = VQVAEProfile(
     grad_clip=1.0,
     windows_per_clip=4,
     description=(
-        "Trains stage 1 in about 4 minutes on 2 CPU cores: one joint-Transformer layer "
+        "Trains stage 1 in about 4-5 minutes on 2 CPU cores: one joint-Transformer layer "
         "(d_model 32, 2 heads; attention on 21-token sequences is the CPU bottleneck and its "
-        "cost grows with the head count), flattened frame summary, biGRU 128, x4 temporal "
-        "downsampling (60 frames -> 15 codes), codebook 512 x 64 with EMA (decay 0.9) and "
-        "dead-code reset below 0.1 assignments per batch (batch 32 gives ~1 latent per code), "
-        "root-relative reconstruction loss, per-frame MLP decoder head, batch 32, Adam lr 2e-3 "
-        "with warm-up and cosine decay. Measured: 49.2 mm root-aligned test MPJPE after 800 steps."
+        "cost grows with the head count), flattened frame summary, dilated residual temporal "
+        "convolutions (width 128, 3 blocks, dilation 1/3/9) instead of the paper's GRU "
+        "(a biGRU 128 in the same place reached 67.0 mm after 500 steps, the convolutions "
+        "41.5), x4 temporal downsampling (60 frames -> 15 codes), codebook 512 x 64 with EMA "
+        "(decay 0.9) and dead-code reset below 0.1 assignments per batch (batch 32 gives ~1 "
+        "latent per code), root-relative reconstruction loss, per-frame MLP decoder head, "
+        "batch 32, Adam lr 2e-3 with warm-up and cosine decay over 1000 steps. Measured: "
+        "27.2 mm (seed 0) root-aligned test MPJPE after the 1000 steps (docs/vqvae.md)."
     ),
 )
 

@@ -34,7 +34,22 @@ from .profiles import VQVAEProfile, build_vqvae, get_profile
 from .vqvae import MotionVQVAE, mpjpe, vqvae_objective
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+
+# version 1 (before the ``temporal`` option) named the GRUs enc_gru / enc_gru_proj /
+# dec_gru / dec_gru_proj; version 2 nests them as enc_temporal.{gru,proj}. Old files load.
+_V1_KEYS = {"enc_gru.": "enc_temporal.gru.", "enc_gru_proj.": "enc_temporal.proj.",
+            "dec_gru.": "dec_temporal.gru.", "dec_gru_proj.": "dec_temporal.proj."}
+
+
+def _upgrade_state_dict(state_dict: dict[str, Any], version: int) -> dict[str, Any]:
+    if version >= 2:
+        return state_dict
+    out = {}
+    for key, value in state_dict.items():
+        prefix = next((p for p in _V1_KEYS if key.startswith(p)), None)
+        out[key if prefix is None else _V1_KEYS[prefix] + key[len(prefix):]] = value
+    return out
 
 
 @dataclass
@@ -192,8 +207,12 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
         raise ValueError(f"path: {path} is not a readable VQ-VAE checkpoint ({exc})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"path: {path} is not a flowkit VQ-VAE checkpoint (format {state.get('format') if isinstance(state, dict) else None!r})")
+    version = int(state.get("version", 1))
+    if version > CHECKPOINT_VERSION:
+        raise ValueError(f"path: {path} was written by a newer flowkit_motion (checkpoint version {version} > "
+                         f"{CHECKPOINT_VERSION}); upgrade flowkit_motion to load it")
     model = MotionVQVAE(**state["config"])
-    model.load_state_dict(state["state_dict"])
+    model.load_state_dict(_upgrade_state_dict(state["state_dict"], version))
     return model.to(device).eval()
 
 

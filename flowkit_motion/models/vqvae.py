@@ -78,6 +78,31 @@ def _check_pow2(value: int, name: str) -> int:
     return value
 
 
+class DilatedResidualStack(nn.Module):
+    """Residual 1-D convolutions over time with growing dilation (``depth`` blocks, rate 3).
+
+    Each block is GELU -> Conv1d(k=3, dilation 3**i) -> GELU -> Conv1d(k=1) plus the input,
+    so ``depth`` = 3 sees 27 frames either side without any recurrence: the CPU-friendly
+    alternative to the GRU (all frames in one batched convolution instead of T sequential
+    matrix products). Input and output are (B, channels, T).
+    """
+
+    def __init__(self, channels: int, depth: int) -> None:
+        super().__init__()
+        self.blocks = nn.ModuleList(
+            nn.Sequential(
+                nn.GELU(), nn.Conv1d(channels, channels, 3, padding=3**i, dilation=3**i),
+                nn.GELU(), nn.Conv1d(channels, channels, 1),
+            )
+            for i in range(depth)
+        )
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        for block in self.blocks:
+            h = h + block(h)
+        return h
+
+
 @dataclass
 class VQVAEOutput:
     """Loss terms of one forward pass (all tensors are scalars).
@@ -117,6 +142,11 @@ class MotionVQVAE(nn.Module):
         heads: attention heads (paper: 8).
         ff_mult: feed-forward multiplier of the Transformer layers.
         hidden: width of the GRUs and temporal convolutions.
+        temporal: the temporal model of encoder and decoder: "gru" (the paper's GRU over
+            the T frames), "gru-latent" (the GRU runs over the L = T / downsample latent
+            steps instead: ``downsample`` times fewer sequential steps) or "conv" (dilated
+            residual convolutions, :class:`DilatedResidualStack`, no recurrence).
+        conv_depth: residual blocks per stack when ``temporal="conv"``.
         gru_layers: layers of each GRU.
         bidirectional: bidirectional GRUs (whole windows are encoded offline).
         pool: per-frame summary of the joint tokens: "mean", "cls" or "flatten"
@@ -159,6 +189,8 @@ class MotionVQVAE(nn.Module):
         heads: int = 8,
         ff_mult: int = 2,
         hidden: int = 256,
+        temporal: Literal["gru", "gru-latent", "conv"] = "gru",
+        conv_depth: int = 3,
         gru_layers: int = 1,
         bidirectional: bool = True,
         pool: Literal["mean", "cls", "flatten"] = "mean",
@@ -191,6 +223,10 @@ class MotionVQVAE(nn.Module):
         self.downsample = _check_pow2(downsample, "downsample")
         if frames % downsample:
             raise ValueError(f"frames={frames} must be divisible by downsample={downsample}")
+        if temporal not in ("gru", "gru-latent", "conv"):
+            raise ValueError(f"temporal must be 'gru', 'gru-latent' or 'conv', got {temporal!r}")
+        self.temporal = temporal
+        check_positive_int(conv_depth, "conv_depth")
         if pool not in ("mean", "cls", "flatten"):
             raise ValueError(f"pool must be 'mean', 'cls' or 'flatten', got {pool!r}")
         if decoder_head not in ("mlp", "transformer"):
@@ -227,9 +263,7 @@ class MotionVQVAE(nn.Module):
             self.cls = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
         summary = J * d_model if pool == "flatten" else d_model
         self.frame_proj = nn.Linear(summary, hidden)
-        self.enc_gru = nn.GRU(hidden, hidden, gru_layers, batch_first=True, bidirectional=bidirectional)
-        gru_out = hidden * (2 if bidirectional else 1)
-        self.enc_gru_proj = nn.Linear(gru_out, hidden)
+        self.enc_temporal = self._temporal_model(hidden, gru_layers, bidirectional, conv_depth)
         steps = int(math.log2(downsample))
         self.down = nn.ModuleList([nn.Conv1d(hidden, hidden, 4, stride=2, padding=1) for _ in range(steps)])
         self.to_code = nn.Linear(hidden, code_dim)
@@ -240,8 +274,7 @@ class MotionVQVAE(nn.Module):
         # --- decoder (mirror)
         self.from_code = nn.Linear(code_dim, hidden)
         self.up = nn.ModuleList([nn.Conv1d(hidden, hidden, 3, padding=1) for _ in range(steps)])
-        self.dec_gru = nn.GRU(hidden, hidden, gru_layers, batch_first=True, bidirectional=bidirectional)
-        self.dec_gru_proj = nn.Linear(gru_out, hidden)
+        self.dec_temporal = self._temporal_model(hidden, gru_layers, bidirectional, conv_depth)
         if decoder_head == "mlp":
             self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, J * 3))
         else:
@@ -249,6 +282,18 @@ class MotionVQVAE(nn.Module):
             self.head_spatial = JointTransformer(J, d_model, decoder_layers, heads, ff_mult, dropout)
             self.head_out = nn.Linear(d_model, 3)
         self.act = nn.GELU()
+
+    def _temporal_model(self, hidden: int, gru_layers: int, bidirectional: bool, conv_depth: int) -> nn.Module:
+        if self.temporal == "conv":
+            return DilatedResidualStack(hidden, conv_depth)
+        gru = nn.GRU(hidden, hidden, gru_layers, batch_first=True, bidirectional=bidirectional)
+        return nn.ModuleDict({"gru": gru, "proj": nn.Linear(hidden * (2 if bidirectional else 1), hidden)})
+
+    def _run_temporal(self, module: nn.Module, h: torch.Tensor) -> torch.Tensor:
+        """(B, hidden, steps) -> (B, hidden, steps) through the GRU or the convolution stack."""
+        if self.temporal == "conv":
+            return module(h)
+        return module["proj"](module["gru"](h.transpose(1, 2))[0]).transpose(1, 2)
 
     # ------------------------------------------------------------ representation
     def to_features(self, x: torch.Tensor) -> torch.Tensor:
@@ -313,11 +358,13 @@ class MotionVQVAE(nn.Module):
         else:
             h = self.spatial(tok)
             h = h.mean(1) if self.pool == "mean" else h.reshape(B * T, J * self.d_model)
-        h = self.act(self.frame_proj(h)).reshape(B, T, self.hidden)
-        h = self.enc_gru_proj(self.enc_gru(h)[0])
-        h = h.transpose(1, 2)  # (B, hidden, T) for the convolutions
+        h = self.act(self.frame_proj(h)).reshape(B, T, self.hidden).transpose(1, 2)  # (B, hidden, T)
+        if self.temporal != "gru-latent":
+            h = self._run_temporal(self.enc_temporal, h)
         for conv in self.down:
             h = self.act(conv(h))
+        if self.temporal == "gru-latent":
+            h = self._run_temporal(self.enc_temporal, h)
         return self.to_code(h.transpose(1, 2))
 
     def quantize(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, QuantizeStats]:
@@ -334,11 +381,14 @@ class MotionVQVAE(nn.Module):
             raise ValueError(f"zq must have shape (B, L, {self.code_dim}), got {tuple(zq.shape)}")
         B, L, _ = zq.shape
         h = self.from_code(zq).transpose(1, 2)
+        if self.temporal == "gru-latent":
+            h = self._run_temporal(self.dec_temporal, h)
         for conv in self.up:
             h = self.act(conv(nn.functional.interpolate(h, scale_factor=2, mode="nearest")))
+        if self.temporal != "gru-latent":
+            h = self._run_temporal(self.dec_temporal, h)
         h = h.transpose(1, 2)
         T = h.shape[1]
-        h = self.dec_gru_proj(self.dec_gru(h)[0])
         J = self.num_joints
         if self.decoder_head == "mlp":
             xn = self.head(h).reshape(B, T, J, 3)
@@ -398,9 +448,9 @@ class MotionVQVAE(nn.Module):
         def count(mods: list[Optional[nn.Module]]) -> int:
             return sum(p.numel() for m in mods if m is not None for p in m.parameters())
 
-        enc = [self.joint_in, self.spatial, self.frame_proj, self.enc_gru, self.enc_gru_proj, self.down, self.to_code]
+        enc = [self.joint_in, self.spatial, self.frame_proj, self.enc_temporal, self.down, self.to_code]
         enc_n = count(enc) + (self.cls.numel() if self.pool == "cls" else 0)
-        dec = [self.from_code, self.up, self.dec_gru, self.dec_gru_proj]
+        dec = [self.from_code, self.up, self.dec_temporal]
         dec += [self.head] if self.decoder_head == "mlp" else [self.head_in, self.head_spatial, self.head_out]
         code_n = self.quantizer.codebook.numel()
         return {"encoder": enc_n, "decoder": count(dec), "codebook": code_n, "total": enc_n + count(dec) + code_n}

@@ -150,3 +150,29 @@ def test_an_interrupted_training_is_not_reused(tmp_path):
     # the base run's hash is part of every other training's: a new VQ-VAE retrains them all
     other = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 121, device="cpu", progress=False, log=lambda m: None)
     assert other.folder(t) != folder
+
+
+@pytest.mark.slow
+def test_every_row_starts_each_batch_from_the_same_noise(tiny):
+    """Per-batch generators pair the rows: DivSDE at eta 0 reproduces DerODE's one step on batch 1 too.
+
+    With one generator shared across batches, batch 1's z1 would depend on how much noise the
+    sampler drew in batch 0 (DivSDE draws every step, euler none) and the two would differ.
+    """
+    import torch
+
+    from flowkit_motion.ablation.measure import batch_generator
+    from flowkit_motion.pipeline import load
+
+    out, _ = tiny
+    pipe = load(next((out / "runs").glob("dsdfm-*")))
+    B = PROFILES["tiny"].batch
+    labels = pipe.labels_for(2 * B, None)[B:]
+    z = {}
+    for name, sampler in (("divsde", {"name": "divsde", "steps": 10, "eta": 0.0}), ("euler", {"name": "euler", "steps": 1})):
+        z[name] = pipe.sample_latents(B, label=labels, sampler=sampler, seed=None, generator=batch_generator(0, 1),
+                                      batch_size=B)[0]
+    assert torch.allclose(z["divsde"], z["euler"], atol=1e-4)
+    other = pipe.sample_latents(B, label=labels, sampler={"name": "euler", "steps": 1}, seed=None,
+                                generator=batch_generator(0, 2), batch_size=B)[0]
+    assert not torch.allclose(other, z["euler"], atol=1e-2)

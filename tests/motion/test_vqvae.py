@@ -167,6 +167,58 @@ def test_other_encoder_and_decoder_variants(test_windows, pool, head):
     assert model.joint_in.weight.grad is not None and model.joint_in.weight.grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize("temporal,gru_steps", [("gru", 60), ("gru-latent", 15), ("conv", None)])
+def test_temporal_models(test_windows, temporal, gru_steps):
+    """The paper's GRU runs over the 60 frames, "gru-latent" over the 15 latents, "conv" has no GRU."""
+    model = MotionVQVAE(num_joints=test_windows.shape[2], frames=60, temporal=temporal, **TINY)
+    seen = []
+    for m in model.modules():
+        if isinstance(m, torch.nn.GRU):
+            m.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].shape[1]))
+    x = test_windows[:3]
+    x_hat, out = model(x)
+    out.loss.backward()
+    assert seen == ([] if gru_steps is None else [gru_steps, gru_steps])  # encoder, decoder
+    assert x_hat.shape == x.shape and model.encode(x).shape[1] == 15
+    assert all(p.grad is not None for p in model.enc_temporal.parameters())
+    counts = model.num_parameters()
+    assert counts["total"] == sum(p.numel() for p in model.parameters()) + model.quantizer.codebook.numel()
+
+
+def test_conv_temporal_stack_sees_27_frames():
+    """Dilations 1, 3, 9 with kernel 3: an output frame depends on inputs within 13 frames."""
+    from flowkit_motion.models.vqvae import DilatedResidualStack
+
+    stack = DilatedResidualStack(4, depth=3)
+    h = torch.zeros(1, 4, 60, requires_grad=True)
+    stack(h)[0, :, 30].sum().backward()
+    touched = torch.nonzero(h.grad.abs().sum(1)[0]).flatten()
+    assert touched.min() == 30 - 13 and touched.max() == 30 + 13
+
+
+def test_version_1_checkpoints_still_load(test_windows, tmp_path):
+    """Files written before the temporal option named the GRUs enc_gru / dec_gru (version 1)."""
+    torch.manual_seed(0)
+    model = MotionVQVAE(num_joints=21, frames=60, temporal="gru", **TINY).eval()
+    model.set_normalization(test_windows)
+    path = save_vqvae(model, tmp_path / "v2.pt")
+    state = torch.load(path, weights_only=True)
+    old = {"enc_temporal.gru.": "enc_gru.", "enc_temporal.proj.": "enc_gru_proj.",
+           "dec_temporal.gru.": "dec_gru.", "dec_temporal.proj.": "dec_gru_proj."}
+    renamed = {}
+    for k, v in state["state_dict"].items():
+        p = next((p for p in old if k.startswith(p)), None)
+        renamed[k if p is None else old[p] + k[len(p):]] = v
+    assert "enc_gru_proj.weight" in renamed and "dec_gru.weight_ih_l0" in renamed
+    config = {k: v for k, v in state["config"].items() if k not in ("temporal", "conv_depth")}
+    torch.save({**state, "version": 1, "config": config, "state_dict": renamed}, tmp_path / "v1.pt")
+    x = test_windows[:2]
+    assert torch.allclose(load_vqvae(tmp_path / "v1.pt").reconstruct(x), model.reconstruct(x), atol=1e-6)
+    torch.save({**state, "version": 99}, tmp_path / "v99.pt")
+    with pytest.raises(ValueError, match="newer flowkit_motion"):
+        load_vqvae(tmp_path / "v99.pt")
+
+
 def test_loss_terms_follow_eq3(test_windows):
     torch.manual_seed(1)
     x = test_windows[:4]
@@ -276,6 +328,8 @@ def test_bad_input_names_the_argument():
         MotionVQVAE(num_joints=21, frames=60, downsample=3)
     with pytest.raises(ValueError, match="heads"):
         MotionVQVAE(num_joints=21, frames=60, d_model=30, heads=4)
+    with pytest.raises(ValueError, match="temporal must be"):
+        MotionVQVAE(num_joints=21, frames=60, temporal="lstm")
     with pytest.raises(ValueError, match="windows"):
         model.set_normalization(np.zeros((3, 60, 19, 3)))
 
