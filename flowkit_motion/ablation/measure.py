@@ -75,9 +75,16 @@ class Trainings:
         if t.id not in self._hashes:
             from flowkit_motion.ablation.spec import TRAININGS
 
-            parts: dict[str, Any] = {"config": self.config(t), "clips_per_label": self.profile.clips_per_label,
+            cfg = self.config(t)
+            parts: dict[str, Any] = {"config": cfg, "clips_per_label": self.profile.clips_per_label,
                                      "num_clips": len(self.clips)}
-            if t.id != BASE_TRAINING:
+            if t.id == BASE_TRAINING:
+                # the config names the VQ-VAE profile; its settings live in Python, so a changed
+                # profile (e.g. GRU -> convolutions) must change the hash too
+                from flowkit_motion.models.profiles import get_profile
+
+                parts["stage1_profile"] = get_profile(cfg["stage1"]["profile"]).to_dict()
+            else:
                 parts["stage1"] = self.digest(TRAININGS[BASE_TRAINING])
             self._hashes[t.id] = config_hash(parts)
         return self._hashes[t.id]

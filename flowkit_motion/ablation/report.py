@@ -248,6 +248,8 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         parts.append(f"- evaluation: n = {ev.get('n')} per set, R = {ev.get('repeats')} repeats, mean ± 1.96·std/√R; "
                      f"seed {rows[0]['provenance']['seed']}")
     parts.append(f"- missing rows: {', '.join(header.get('missing', [])) or 'none'}\n")
+    if header.get("stale"):
+        parts.append(f"- of these, measured on an older training or code and not shown: {', '.join(header['stale'])}\n")
     ratio_text, ratio_values = ratios(rows)
     sections = [
         ("Table 3 analogue: training and inference time vs FID", table3(rows)),

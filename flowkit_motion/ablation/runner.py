@@ -102,7 +102,7 @@ def run_ablation(
     if profile.clips_per_label is not None:
         clips = stratified_subset(clips, profile.clips_per_label, profile.seed)
     trainer = Trainings(out, profile, clips, dev, progress, log)
-    digests = {r.id: plan_digest(r, trainer.digest(trainings[r.training]), profile) for r in chosen}
+    digests = {r.id: plan_digest(r, trainer.digest(trainings[r.training]), profile) for r in rows}
     todo = [r for r in chosen if force or store.get(r.id, digests[r.id]) is None]
     skipped = [r.id for r in chosen if r not in todo]
     for rid in skipped:
@@ -149,7 +149,7 @@ def run_ablation(
             log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
                 f"{record['wall_s']:.0f} s")
     finally:
-        files = write_report(out, profile_name, {r.id for r in rows}, [r.id for r in rows])
+        files = write_report(out, profile_name, digests, [r.id for r in rows])
     return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],
             "ratios": files["ratios"]}
 
@@ -178,21 +178,34 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     return None
 
 
-def write_report(out: Path, profile_name: str, valid_ids: set[str], order: Sequence[str]) -> dict[str, Any]:
-    """Rewrite results/tables/plots of ``profile_name`` from every finished row on disk."""
+def write_report(out: Path, profile_name: str, digests: dict[str, str], order: Sequence[str]) -> dict[str, Any]:
+    """Rewrite results/tables/plots of ``profile_name`` from the finished rows on disk.
+
+    Only a row whose state file carries its CURRENT measurement hash (``digests``: row id ->
+    hash) is reported; rows measured on older trainings or code (another VQ-VAE, an older
+    ``MEASURE_VERSION``) are listed as ``stale`` and left out, so one table never mixes
+    latent spaces.
+    """
     profile = PROFILES[profile_name]
     latest: dict[str, dict[str, Any]] = {}
-    for r in RowStore(out).all():  # oldest first: the newest state of a row id wins
-        if r.get("provenance", {}).get("profile") == profile_name and r["id"] in valid_ids:
+    stale: set[str] = set()
+    for r in RowStore(out).all():
+        if r.get("provenance", {}).get("profile") != profile_name or r["id"] not in digests:
+            continue
+        if r.get("hash") == digests[r["id"]]:
             latest[r["id"]] = r
+        else:
+            stale.add(r["id"])
     rank = {rid: i for i, rid in enumerate(order)}
     rows = sorted(latest.values(), key=lambda r: rank[r["id"]])
     missing = [rid for rid in order if rid not in latest]
+    stale_ids = [rid for rid in order if rid in stale and rid not in latest]
     md, ratio_values = tables_markdown(rows, {"profile": profile_name, "description": profile.description,
-                                              "missing": missing})
+                                              "missing": missing, "stale": stale_ids})
     files = [atomic_write_text(out / f"tables-{profile_name}.md", md),
              atomic_write_json(out / f"results-{profile_name}.json",
-                               {"profile": profile.to_dict(), "ratios": ratio_values, "missing": missing, "rows": rows})]
+                               {"profile": profile.to_dict(), "ratios": ratio_values, "missing": missing,
+                                "stale": stale_ids, "rows": rows})]
     files += write_plots(rows, out / f"plots-{profile_name}")
     return {"files": [str(f) for f in files], "ratios": ratio_values}
 

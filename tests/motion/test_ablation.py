@@ -152,6 +152,25 @@ def test_an_interrupted_training_is_not_reused(tmp_path):
     assert other.folder(t) != folder
 
 
+def test_a_changed_vqvae_profile_retrains_everything(tmp_path, monkeypatch):
+    """The configs only NAME the VQ-VAE profile; its settings live in profiles.py and must enter the hash."""
+    import dataclasses
+
+    from flowkit_motion.ablation.measure import Trainings
+    from flowkit_motion.ablation.spec import TRAININGS
+    from flowkit_motion.models import profiles
+
+    def folders():
+        tr = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
+        return {k: tr.folder(TRAININGS[k]) for k in ("dsdfm", "vpsde")}
+
+    before = folders()
+    changed = dataclasses.replace(profiles.CPU_QUICK, model={**profiles.CPU_QUICK.model, "temporal": "gru"})
+    monkeypatch.setitem(profiles.PROFILES, "cpu-quick", changed)
+    after = folders()
+    assert all(after[k] != before[k] for k in before)
+
+
 @pytest.mark.slow
 def test_every_row_starts_each_batch_from_the_same_noise(tiny):
     """Per-batch generators pair the rows: DivSDE at eta 0 reproduces DerODE's one step on batch 1 too.
@@ -176,3 +195,18 @@ def test_every_row_starts_each_batch_from_the_same_noise(tiny):
     other = pipe.sample_latents(B, label=labels, sampler={"name": "euler", "steps": 1}, seed=None,
                                 generator=batch_generator(0, 2), batch_size=B)[0]
     assert not torch.allclose(other, z["euler"], atol=1e-2)
+
+
+def test_rows_of_an_older_training_are_reported_stale_not_mixed_in(tmp_path):
+    from flowkit_motion.ablation.runner import write_report
+    from flowkit_motion.ablation.state import RowStore
+
+    store = RowStore(tmp_path)
+    store.put({"id": "t3-dsdfm-s10", "group": "table3", "label": "DSDFM", "params": {}, "hash": "0ld0ld0ld0ld",
+               "provenance": {"profile": "tiny"}})
+    write_report(tmp_path, "tiny", {"t3-dsdfm-s10": "n3wn3wn3wn3w", "cond-dsdfm": "aaaaaaaaaaaa"},
+                 ["t3-dsdfm-s10", "cond-dsdfm"])
+    res = json.loads((tmp_path / "results-tiny.json").read_text())
+    assert res["rows"] == [] and res["stale"] == ["t3-dsdfm-s10"]
+    assert res["missing"] == ["t3-dsdfm-s10", "cond-dsdfm"]
+    assert "not shown: t3-dsdfm-s10" in (tmp_path / "tables-tiny.md").read_text()
