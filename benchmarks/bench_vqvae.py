@@ -8,6 +8,7 @@ machine the CPU time per thread is the less contended number.
 
     python benchmarks/bench_vqvae.py                      # both profiles
     python benchmarks/bench_vqvae.py --profiles cpu-quick --repeats 10 --threads 2
+    python benchmarks/bench_vqvae.py --profiles cpu-quick --temporal gru gru-latent conv --threads 1
 """
 from __future__ import annotations
 
@@ -20,11 +21,12 @@ import torch
 from flowkit_motion.models.profiles import build_vqvae, get_profile
 
 
-def time_profile(name: str, repeats: int, batch: int | None, joints: int, frames: int) -> dict[str, float]:
+def time_profile(name: str, repeats: int, batch: int | None, joints: int, frames: int,
+                 temporal: str | None = None) -> dict[str, float]:
     prof = get_profile(name)
     bs = batch or prof.batch_size
     torch.manual_seed(0)
-    model = build_vqvae(name, num_joints=joints, frames=frames)
+    model = build_vqvae(name, num_joints=joints, frames=frames, **({} if temporal is None else {"temporal": temporal}))
     x = torch.randn(bs, frames, joints, 3) * 0.3
     model.set_normalization(x)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
@@ -63,6 +65,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch", type=int, default=None, help="override every profile's batch size")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    ap.add_argument("--temporal", nargs="+", default=[None], choices=[None, "gru", "gru-latent", "conv"],
+                    help="temporal models to compare (default: each profile's own)")
     ap.add_argument("--joints", type=int, default=21)
     ap.add_argument("--frames", type=int, default=60)
     args = ap.parse_args()
@@ -70,13 +74,15 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.frames} frames x {args.joints} joints, "
           f"median of {args.repeats} steps")
-    header = f"{'profile':<10} {'batch':>5} {'train ms/step':>13} {'cpu ms/step':>11} {'enc+dec ms':>10} {'params':>10} {'encoder':>9} {'decoder':>9} {'codebook':>9}"
+    header = f"{'profile':<10} {'temporal':<10} {'batch':>5} {'train ms/step':>13} {'cpu ms/step':>11} {'enc+dec ms':>10} {'params':>10} {'encoder':>9} {'decoder':>9} {'codebook':>9}"
     print(header)
     print("-" * len(header))
     for name in args.profiles:
-        r = time_profile(name, args.repeats, args.batch, args.joints, args.frames)
-        print(f"{name:<10} {r['batch']:>5} {r['train_ms']:>13.0f} {r['train_cpu_ms']:>11.0f} {r['infer_ms']:>10.0f} "
-              f"{r['params']:>10,} {r['encoder']:>9,} {r['decoder']:>9,} {r['codebook']:>9,}", flush=True)
+        for temporal in args.temporal:
+            r = time_profile(name, args.repeats, args.batch, args.joints, args.frames, temporal)
+            shown = temporal or get_profile(name).model.get("temporal", "gru")
+            print(f"{name:<10} {shown:<10} {r['batch']:>5} {r['train_ms']:>13.0f} {r['train_cpu_ms']:>11.0f} {r['infer_ms']:>10.0f} "
+                  f"{r['params']:>10,} {r['encoder']:>9,} {r['decoder']:>9,} {r['codebook']:>9,}", flush=True)
 
 
 if __name__ == "__main__":
