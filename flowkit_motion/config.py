@@ -470,7 +470,14 @@ def _stage1_train_options_target(fn: Callable[..., Any]) -> Callable[..., Any]:
     def options(**kwargs: Any) -> None: ...
 
     options.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
-    options.__annotations__ = {k: v for k, v in getattr(fn, "__annotations__", {}).items() if k not in {p.name for p in fixed}}
+    # resolve the string annotations (``from __future__ import annotations``) in fn's own
+    # module: resolved later in this module, names like Literal would fail and silently
+    # switch the type check off
+    try:
+        hints = typing.get_type_hints(fn)
+    except Exception:
+        hints = dict(getattr(fn, "__annotations__", {}))
+    options.__annotations__ = {k: v for k, v in hints.items() if k not in {p.name for p in fixed}}
     return options
 
 

@@ -90,6 +90,8 @@ def test_overrides_types_and_section_replacement():
         ("data.window=sixty", r"'data.window' must be int, got str"),
         ("data.cond=action-label", r"'data.cond' must be one of"),
         ("stage2.sampler.steps=2.5", r"option 'steps' must be int"),
+        ('stage1.model.temporal="lstm"', r"\[stage1.model\]: option 'temporal' must be one of 'gru', 'gru-latent', 'conv'"),
+        ('stage1.model.hidden="wide"', r"\[stage1.model\]: option 'hidden' must be int"),
         ("stage2.drift.dim=4", r"'stage2.drift.dim' is set by the pipeline"),
         ("stage2.objective.name=dsm_vp", r"incompatible config: objective 'dsm_vp' learns a score"),
         ("stage2.sampler", r"must look like key.path=value"),
