@@ -242,6 +242,11 @@ def build_plan(profile: AblationProfile, samplers: Sequence[str] = DEFAULT_SAMPL
         else:  # a plug-in without a steps option runs once at its defaults
             rows.append(Row(f"steps-{name}", "steps", training, {"name": name}, name,
                             displacement=True, params={"sampler": name, "steps": None}))
+    # the flow-matching baseline samples with Euler at 100 steps (100 network evaluations vs
+    # DivSDE's one): its own steps curve says what its FID costs in evaluations
+    for s in profile.steps:
+        rows.append(Row(f"steps-fm-random-euler-s{s}", "steps", "fm-random", {"name": "euler", "steps": s},
+                        "euler on FM, random coupling", params={"sampler": "euler (FM, random coupling)", "steps": s}))
     for latent, tr in (("z", "dsdfm"), ("zq", "dsdfm-zq")):
         for snap in (False, True):
             rows.append(Row(f"latent-{latent}{'-snap' if snap else ''}", "latent", tr, {}, f"{latent}, snap {snap}",
