@@ -223,6 +223,7 @@ class MotionPipeline:
         generator: Optional[torch.Generator] = None,
         batch_size: int = 512,
         progress: bool = False,
+        snap: Optional[bool] = None,
     ) -> Any:
         """Generate ``n`` motions.
 
@@ -236,6 +237,8 @@ class MotionPipeline:
             generator: a torch.Generator for the noise.
             batch_size: samples per sampler call.
             progress: tqdm bar over batches.
+            snap: quantise the generated latents to the VQ-VAE codebook before decoding
+                (None: the run's ``stage2.snap_to_codebook``).
 
         Returns:
             :class:`flowkit_motion.data.MotionSamples` with positions (n, window, J, 3),
@@ -253,7 +256,7 @@ class MotionPipeline:
         from flowkit_motion.data import MotionSamples
 
         z, labels, nfe = self.sample_latents(n, label, sampler, seed, generator, batch_size, progress)
-        positions = self.decode(z, batch_size=batch_size)
+        positions = self.decode(z, snap=snap, batch_size=batch_size)
         ys = np.full(n, -1, dtype=np.int64) if labels is None else labels.numpy().astype(np.int64)
         self.last_nfe = nfe
         return MotionSamples(positions=positions, labels=ys, label_names=list(self.label_names),

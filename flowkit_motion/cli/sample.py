@@ -26,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eta", type=float, default=None, help="DivSDE diversity strength")
     p.add_argument("--set", dest="sampler_options", action="append", default=[], metavar="OPTION=VALUE",
                    help="another sampler option, e.g. --set probability_flow=true (repeatable)")
+    p.add_argument("--snap", action=argparse.BooleanOptionalAction, default=None,
+                   help="quantise generated latents to the codebook before decoding (default: the run's setting)")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = load(args.run, device=args.device)
     samples = pipe.sample(
         args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-        batch_size=args.batch_size, progress=not args.no_progress,
+        batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
     )
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")

@@ -96,6 +96,9 @@ def test_sampling_is_seeded_and_decodes_the_flow_latents(pipe):
     # the sampler can be swapped by name at sampling time (DerODE alone: one Euler step)
     z1, _, nfe1 = pipe.sample_latents(4, label=0, seed=3, sampler={"name": "euler", "steps": 1})
     assert nfe1 == 1 and z1.shape == z.shape
+    # snapping at sampling time decodes codebook vectors: the motion of the nearest codes
+    snapped = pipe.sample(4, label=0, seed=3, snap=True).positions
+    assert np.allclose(snapped, pipe.decode(z, snap=True), atol=1e-5) and not np.allclose(snapped, a, atol=1e-4)
 
 
 def test_samples_save_and_load_round_trip(pipe, tmp_path):
@@ -190,6 +193,10 @@ def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     assert "divsde(steps=5, eta=0.1)" in capsys.readouterr().out
     assert load_samples(out).positions.shape == (5, 60, 21, 3)
+    snapped = tmp_path / "snap.npz"
+    assert cli_main(["sample", "--run", str(tiny_run), "--n", "5", "--label", "run", "--steps", "5", "--snap",
+                     "--no-progress", "--out", str(snapped)]) == 0
+    assert not np.allclose(load_samples(snapped).positions, load_samples(out).positions, atol=1e-4)
     code = cli_main(["sample", "--run", str(tiny_run), "--n", "2", "--label", "jog", "--out", str(out)])
     assert code == 2 and "valid labels: walk" in capsys.readouterr().err
 
