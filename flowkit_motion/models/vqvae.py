@@ -103,6 +103,22 @@ class DilatedResidualStack(nn.Module):
         return h
 
 
+class TemporalGRU(nn.Module):
+    """(Bi)GRU over time followed by a projection back to ``channels``; (B, channels, T) in and out.
+
+    The same interface as :class:`DilatedResidualStack`, so the encoder and decoder call
+    either without knowing which one it is.
+    """
+
+    def __init__(self, channels: int, layers: int, bidirectional: bool) -> None:
+        super().__init__()
+        self.gru = nn.GRU(channels, channels, layers, batch_first=True, bidirectional=bidirectional)
+        self.proj = nn.Linear(channels * (2 if bidirectional else 1), channels)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.proj(self.gru(h.transpose(1, 2))[0]).transpose(1, 2)
+
+
 @dataclass
 class VQVAEOutput:
     """Loss terms of one forward pass (all tensors are scalars).
@@ -286,14 +302,7 @@ class MotionVQVAE(nn.Module):
     def _temporal_model(self, hidden: int, gru_layers: int, bidirectional: bool, conv_depth: int) -> nn.Module:
         if self.temporal == "conv":
             return DilatedResidualStack(hidden, conv_depth)
-        gru = nn.GRU(hidden, hidden, gru_layers, batch_first=True, bidirectional=bidirectional)
-        return nn.ModuleDict({"gru": gru, "proj": nn.Linear(hidden * (2 if bidirectional else 1), hidden)})
-
-    def _run_temporal(self, module: nn.Module, h: torch.Tensor) -> torch.Tensor:
-        """(B, hidden, steps) -> (B, hidden, steps) through the GRU or the convolution stack."""
-        if self.temporal == "conv":
-            return module(h)
-        return module["proj"](module["gru"](h.transpose(1, 2))[0]).transpose(1, 2)
+        return TemporalGRU(hidden, gru_layers, bidirectional)
 
     # ------------------------------------------------------------ representation
     def to_features(self, x: torch.Tensor) -> torch.Tensor:
@@ -360,11 +369,11 @@ class MotionVQVAE(nn.Module):
             h = h.mean(1) if self.pool == "mean" else h.reshape(B * T, J * self.d_model)
         h = self.act(self.frame_proj(h)).reshape(B, T, self.hidden).transpose(1, 2)  # (B, hidden, T)
         if self.temporal != "gru-latent":
-            h = self._run_temporal(self.enc_temporal, h)
+            h = self.enc_temporal(h)
         for conv in self.down:
             h = self.act(conv(h))
         if self.temporal == "gru-latent":
-            h = self._run_temporal(self.enc_temporal, h)
+            h = self.enc_temporal(h)
         return self.to_code(h.transpose(1, 2))
 
     def quantize(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, QuantizeStats]:
@@ -382,11 +391,11 @@ class MotionVQVAE(nn.Module):
         B, L, _ = zq.shape
         h = self.from_code(zq).transpose(1, 2)
         if self.temporal == "gru-latent":
-            h = self._run_temporal(self.dec_temporal, h)
+            h = self.dec_temporal(h)
         for conv in self.up:
             h = self.act(conv(nn.functional.interpolate(h, scale_factor=2, mode="nearest")))
         if self.temporal != "gru-latent":
-            h = self._run_temporal(self.dec_temporal, h)
+            h = self.dec_temporal(h)
         h = h.transpose(1, 2)
         T = h.shape[1]
         J = self.num_joints
