@@ -18,7 +18,7 @@ import time
 
 import torch
 
-from flowkit_motion.models.profiles import build_vqvae, get_profile
+from flowkit_motion.vqvae.presets import build_vqvae, get_profile
 
 
 def time_profile(name: str, repeats: int, batch: int | None, joints: int, frames: int,

@@ -19,10 +19,10 @@ from __future__ import annotations
 import os
 from typing import TYPE_CHECKING, Any, Optional, Union
 
-from flowkit_motion.config import ConfigError, available_configs, load_config
+from flowkit_motion.method.config import ConfigError, available_configs, load_config
 
 if TYPE_CHECKING:  # pragma: no cover
-    from flowkit_motion.pipeline import MotionPipeline
+    from flowkit_motion.method.pipeline import MotionPipeline
 
 
 def load(run_dir: Union[str, os.PathLike], device: Optional[str] = None) -> "MotionPipeline":
@@ -33,7 +33,7 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[str] = None) -> "Mot
         device: "cpu", "cuda" or None (cuda when available).
 
     Returns:
-        A :class:`flowkit_motion.pipeline.MotionPipeline`; ``.sample(n, label=...)``
+        A :class:`flowkit_motion.method.pipeline.MotionPipeline`; ``.sample(n, label=...)``
         returns :class:`flowkit_motion.data.MotionSamples`.
 
     Raises:
@@ -45,14 +45,14 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[str] = None) -> "Mot
         >>> pipe.sample(16, label="run").positions.shape  # doctest: +SKIP
         (16, 60, 21, 3)
     """
-    from flowkit_motion.pipeline import load as _load
+    from flowkit_motion.method.pipeline import load as _load
 
     return _load(run_dir, device=device)
 
 
 def train_run(cfg: Any, out: Union[str, os.PathLike], **options: Any) -> Any:
-    """Train both stages of a resolved config into ``out`` (see :func:`flowkit_motion.run.train_run`)."""
-    from flowkit_motion.run import train_run as _train_run
+    """Train both stages of a resolved config into ``out`` (see :func:`flowkit_motion.method.train.train_run`)."""
+    from flowkit_motion.method.train import train_run as _train_run
 
     return _train_run(cfg, out, **options)
 

@@ -67,7 +67,7 @@ class Trainings:
         self._hashes: dict[str, str] = {}
 
     def config(self, t: Training) -> dict[str, Any]:
-        from flowkit_motion.config import load_config
+        from flowkit_motion.method.config import load_config
 
         return load_config(t.config, profile=self.profile.config_profile, overrides=list(t.overrides), cond=t.cond)
 
@@ -81,7 +81,7 @@ class Trainings:
             if t.id == BASE_TRAINING:
                 # the config names the VQ-VAE profile; its settings live in Python, so a changed
                 # profile (e.g. GRU -> convolutions) must change the hash too
-                from flowkit_motion.models.profiles import get_profile
+                from flowkit_motion.vqvae.presets import get_profile
 
                 parts["stage1_profile"] = get_profile(cfg["stage1"]["profile"]).to_dict()
             else:
@@ -106,7 +106,7 @@ class Trainings:
     def ensure(self, t: Training) -> Path:
         """The complete run folder of ``t`` (training it, and the base run first, if needed)."""
         from flowkit_motion.ablation.spec import TRAININGS
-        from flowkit_motion.run import train_run
+        from flowkit_motion.method.train import train_run
 
         folder = self.folder(t)
         if self.is_complete(t):
@@ -170,7 +170,7 @@ def measure_row(
     """
     from flowkit_motion.data import MotionSamples
     from flowkit_motion.eval import evaluate_samples
-    from flowkit_motion.stage2 import sampler_for
+    from flowkit_motion.method.stage2 import sampler_for
 
     n, B = profile.n, profile.batch
     if n % B:
@@ -239,7 +239,7 @@ def measure_row(
 @torch.no_grad()
 def displacement(pipe: Any, row: Row, profile: AblationProfile, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
     """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
-    from flowkit_motion.stage2 import sampler_for
+    from flowkit_motion.method.stage2 import sampler_for
 
     B = profile.batch
     g = torch.Generator().manual_seed(profile.seed + 12345)

@@ -95,8 +95,8 @@ def run_ablation(
     store = RowStore(out)
     commit = git_commit()
 
-    from flowkit_motion.config import load_config
-    from flowkit_motion.run import load_clips
+    from flowkit_motion.method.config import load_config
+    from flowkit_motion.method.train import load_clips
 
     clips = load_clips(load_config("dsdfm", profile=profile.config_profile))
     if profile.clips_per_label is not None:
@@ -133,7 +133,7 @@ def run_ablation(
 
                 evaluator = load_evaluator(load_config("dsdfm")["data"]["name"], log=log)
             if row.training not in pipes:
-                from flowkit_motion.pipeline import load
+                from flowkit_motion.method.pipeline import load
 
                 pipes = {row.training: load(run_dir, device=dev)}  # keep one loaded model at a time
             pipe = pipes[row.training]
@@ -163,8 +163,8 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     """
     if not trainer.is_complete(training):
         return None
-    from flowkit_motion.config import read_run_config
-    from flowkit_motion.stage2 import sampler_for
+    from flowkit_motion.method.config import read_run_config
+    from flowkit_motion.method.stage2 import sampler_for
 
     folder = trainer.folder(training)
     cfg = read_run_config(folder)

@@ -1,6 +1,6 @@
 """What the ablation runs: profiles, stage-2 trainings and measurement rows.
 
-A *training* is one stage-2 method trained by :func:`flowkit_motion.run.train_run`; every
+A *training* is one stage-2 method trained by :func:`flowkit_motion.method.train.train_run`; every
 training except the base one (``dsdfm``, which also trains the VQ-VAE) reuses the base
 run's stage 1 (``stage1_from``), so all stage-2 methods share ONE latent space, with the
 same drift network size, epochs and seed (from the method config's profile).

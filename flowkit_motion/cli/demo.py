@@ -86,9 +86,9 @@ def run_demo(
     """
     import json as _json
 
-    from flowkit_motion.config import load_config
-    from flowkit_motion.pipeline import load
-    from flowkit_motion.run import train_run
+    from flowkit_motion.method.config import load_config
+    from flowkit_motion.method.pipeline import load
+    from flowkit_motion.method.train import train_run
 
     t_start = time.perf_counter()
     out = Path(out)

@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def sampler_overrides(args: argparse.Namespace) -> dict:
     """The sampler options given on the command line (name, steps, eta, --set)."""
-    from flowkit_motion.config import ConfigError, parse_value
+    from flowkit_motion.method.config import ConfigError, parse_value
 
     opts: dict = {}
     if args.sampler is not None:
@@ -64,7 +64,7 @@ def parse_label(text):
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.pipeline import load
+    from flowkit_motion.method.pipeline import load
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")

@@ -13,7 +13,7 @@ import json
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from flowkit_motion.config import available_configs
+    from flowkit_motion.method.config import available_configs
 
     p = subparsers.add_parser(
         "train",
@@ -37,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.config import load_config
-    from flowkit_motion.run import train_run
+    from flowkit_motion.method.config import load_config
+    from flowkit_motion.method.train import train_run
 
     overrides = list(args.overrides)
     if args.data_root is not None:

@@ -62,7 +62,7 @@ def test_named_samplers_join_the_steps_ablation():
 
 def test_all_stage2_methods_share_one_stage1_and_one_network_size():
     from flowkit_motion.ablation.spec import BASE_TRAINING
-    from flowkit_motion.config import load_config
+    from flowkit_motion.method.config import load_config
 
     trainings, _ = build_plan(PROFILES["cpu-quick"])
     assert BASE_TRAINING in trainings
@@ -158,7 +158,7 @@ def test_a_changed_vqvae_profile_retrains_everything(tmp_path, monkeypatch):
 
     from flowkit_motion.ablation.measure import Trainings
     from flowkit_motion.ablation.spec import TRAININGS
-    from flowkit_motion.models import profiles
+    from flowkit_motion.vqvae import presets as profiles
 
     def folders():
         tr = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
@@ -181,7 +181,7 @@ def test_every_row_starts_each_batch_from_the_same_noise(tiny):
     import torch
 
     from flowkit_motion.ablation.measure import batch_generator
-    from flowkit_motion.pipeline import load
+    from flowkit_motion.method.pipeline import load
 
     out, _ = tiny
     pipe = load(next((out / "runs").glob("dsdfm-*")))

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.config import (
+from flowkit_motion.method.config import (
     ConfigError,
     available_configs,
     dumps,
@@ -17,7 +17,7 @@ from flowkit_motion.config import (
     save_config,
     set_key,
 )
-from flowkit_motion.stage2 import LatentStats, max_pairwise_distance, resolve_auto_options
+from flowkit_motion.method.stage2 import LatentStats, max_pairwise_distance, resolve_auto_options
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
 

@@ -15,10 +15,10 @@ import flowkit.couplers
 import flowkit.objectives
 from flowkit.types import Batch
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.config import ConfigError, load_config
-from flowkit_motion.pipeline import MotionPipeline, load
-from flowkit_motion.run import train_run
-from flowkit_motion.stage2 import (
+from flowkit_motion.method.config import ConfigError, load_config
+from flowkit_motion.method.pipeline import MotionPipeline, load
+from flowkit_motion.method.train import train_run
+from flowkit_motion.method.stage2 import (
     LatentStats,
     build_model,
     extract_latents,
@@ -59,7 +59,7 @@ def pipe(tiny_run) -> MotionPipeline:
 
 
 def test_run_folder_records_the_resolved_config_and_shapes(tiny_run, train_clips):
-    from flowkit_motion.config import read_run_config
+    from flowkit_motion.method.config import read_run_config
 
     cfg = read_run_config(tiny_run)
     assert cfg["method"] == {**cfg["method"], "name": "dsdfm", "profile": "tiny"}
@@ -284,7 +284,7 @@ def test_an_interrupted_stage_is_not_recorded_as_a_finished_run(tmp_path):
     from types import SimpleNamespace
 
     from flowkit_motion.errors import RunInterrupted
-    from flowkit_motion.run import _stop_if_interrupted
+    from flowkit_motion.method.train import _stop_if_interrupted
 
     _stop_if_interrupted(SimpleNamespace(interrupted=False, steps=5), "stage 2", tmp_path)
     with pytest.raises(RunInterrupted, match="stage 2 was interrupted at step 5"):

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from flowkit_motion.models import MotionVQVAE, VectorQuantizer, mpjpe, vqvae_objective
-from flowkit_motion.models.profiles import PROFILES, build_vqvae, get_profile
-from flowkit_motion.models.stage1 import evaluate_reconstruction, load_vqvae, save_vqvae, train_vqvae
+from flowkit_motion.vqvae import MotionVQVAE, VectorQuantizer, mpjpe, vqvae_objective
+from flowkit_motion.vqvae.presets import PROFILES, build_vqvae, get_profile
+from flowkit_motion.vqvae.train import evaluate_reconstruction, load_vqvae, save_vqvae, train_vqvae
 
 TINY = dict(d_model=16, layers=1, heads=2, hidden=32, num_codes=32, code_dim=16)
 
@@ -187,7 +187,7 @@ def test_temporal_models(test_windows, temporal, gru_steps):
 
 def test_conv_temporal_stack_sees_27_frames():
     """Dilations 1, 3, 9 with kernel 3: an output frame depends on inputs within 13 frames."""
-    from flowkit_motion.models.vqvae import DilatedResidualStack
+    from flowkit_motion.vqvae.model import DilatedResidualStack
 
     stack = DilatedResidualStack(4, depth=3)
     h = torch.zeros(1, 4, 60, requires_grad=True)

@@ -1,11 +1,11 @@
 """Named hyperparameter profiles of the stage-1 motion VQ-VAE ("paper" and "cpu-quick").
 
-A profile is plain data: the :class:`~flowkit_motion.models.MotionVQVAE` options plus the
+A profile is plain data: the :class:`~flowkit_motion.vqvae.MotionVQVAE` options plus the
 training schedule. The pipeline's TOML configs mirror these values; ``build_vqvae`` turns a
 profile into a model, with per-option overrides.
 
 Example:
-    >>> from flowkit_motion.models.profiles import build_vqvae, get_profile
+    >>> from flowkit_motion.vqvae.presets import build_vqvae, get_profile
     >>> m = build_vqvae("cpu-quick", num_joints=21, frames=60)
     >>> get_profile("cpu-quick").batch_size
     32
@@ -16,7 +16,7 @@ import inspect
 from dataclasses import asdict, dataclass
 from typing import Any, Literal, Optional
 
-from .vqvae import MotionVQVAE
+from .model import MotionVQVAE
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@
     out/stage2/...         the flowkit Trainer's checkpoints and metrics
 
 Example:
-    >>> from flowkit_motion.config import load_config
-    >>> from flowkit_motion.run import train_run
+    >>> from flowkit_motion.method.config import load_config
+    >>> from flowkit_motion.method.train import train_run
     >>> cfg = load_config("dsdfm", profile="cpu-quick")          # doctest: +SKIP
     >>> train_run(cfg, "runs/dsdfm")                             # doctest: +SKIP
 """
@@ -30,9 +30,9 @@ import torch
 
 from flowkit.fileio import atomic_path, atomic_write_json
 from flowkit_motion.errors import RunInterrupted
-from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
-from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
-from flowkit_motion.stage2 import (
+from flowkit_motion.method.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
+from flowkit_motion.method.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
+from flowkit_motion.method.stage2 import (
     LatentStats,
     extract_latents,
     num_classes_for,
@@ -87,11 +87,11 @@ def train_stage1(
     cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None],
     test: Any = None,
 ) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with ``flowkit_motion.models`` (H7).
+    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with ``flowkit_motion.vqvae`` (H7).
 
     Writes ``folder/vqvae.pt``; returns (model in eval mode, measured numbers).
     """
-    from flowkit_motion.models.stage1 import train_vqvae
+    from flowkit_motion.vqvae.train import train_vqvae
 
     s1 = cfg["stage1"]
     args = {k: v for k, v in s1["train"].items() if k in STAGE1_ARGS}
@@ -124,7 +124,7 @@ def train_run(
     """Train both stages of ``cfg`` into the run folder ``out``.
 
     Args:
-        cfg: a resolved config from :func:`flowkit_motion.config.load_config`.
+        cfg: a resolved config from :func:`flowkit_motion.method.config.load_config`.
         out: run folder to create.
         stage1_from: run folder whose VQ-VAE is reused (copied) instead of training one,
             so several stage-2 methods share one latent space.

@@ -2,14 +2,14 @@
 
 ``train_vqvae`` draws a pool of random 60-frame training windows (``windows_per_clip`` per
 clip, each pass re-cropped), fits the normalisation statistics on it, trains with
-:class:`flowkit.train.Trainer` and :func:`~flowkit_motion.models.vqvae.vqvae_objective`
+:class:`flowkit.train.Trainer` and :func:`~flowkit_motion.vqvae.model.vqvae_objective`
 (no coupler: each batch of windows goes to the objective as is), then measures the
 reconstruction error on held-out windows and writes ``vqvae.pt`` into the run folder.
 
 Example (about 4 minutes on 2 idle cores)::
 
     from flowkit_motion.data import load_dataset
-    from flowkit_motion.models.stage1 import train_vqvae
+    from flowkit_motion.vqvae.train import train_vqvae
     res = train_vqvae(load_dataset("bandai-namco-2", split="train"), "cpu-quick",
                       test=load_dataset("bandai-namco-2", split="test"), run_dir="runs/vq")
     print(res.metrics["test_mpjpe_mm"])
@@ -30,8 +30,8 @@ from flowkit.fileio import atomic_path
 
 from flowkit.checks import check_positive_int
 
-from .profiles import VQVAEProfile, build_vqvae, get_profile
-from .vqvae import MotionVQVAE, mpjpe, vqvae_objective
+from .presets import VQVAEProfile, build_vqvae, get_profile
+from .model import MotionVQVAE, mpjpe, vqvae_objective
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"
 CHECKPOINT_VERSION = 2
@@ -262,7 +262,7 @@ def train_vqvae(
 
     Args:
         data: training clips (``load_dataset(..., split="train")``) or windows (N, T, J, 3).
-        profile: "cpu-quick" or "paper" (see :mod:`flowkit_motion.models.profiles`).
+        profile: "cpu-quick" or "paper" (see :mod:`flowkit_motion.vqvae.presets`).
         test: held-out clips or windows for the final reconstruction error (optional).
         run_dir: folder for the Trainer's logs/checkpoints and ``vqvae.pt``; None = nothing
             written.

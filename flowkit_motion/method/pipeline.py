@@ -6,7 +6,7 @@
     pipe = flowkit_motion.load("runs/dsdfm")
     motions = pipe.sample(16, label="run")      # MotionSamples: positions, labels, skeleton
 
-A run folder (written by :func:`flowkit_motion.run.train_run`) holds ``config.toml`` (the
+A run folder (written by :func:`flowkit_motion.method.train.train_run`) holds ``config.toml`` (the
 resolved config), ``meta.json`` (labels, skeleton, shapes, timings), ``stage1/vqvae.pt``
 (the VQ-VAE) and ``stage2/model.pt`` (EMA weights of the stage-2 network and the latent
 normalisation statistics).
@@ -22,8 +22,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.config import read_run_config
-from flowkit_motion.stage2 import LatentStats, build_model, sample_latents, sampler_for
+from flowkit_motion.method.config import read_run_config
+from flowkit_motion.method.stage2 import LatentStats, build_model, sample_latents, sampler_for
 
 LabelArg = Union[None, int, str, Sequence[Union[int, str]], np.ndarray, torch.Tensor]
 META_NAME = "meta.json"
@@ -32,12 +32,12 @@ STAGE2_FILE = Path("stage2") / "model.pt"
 
 
 def load_vqvae(path: Path, device: Optional[Union[str, torch.device]] = None) -> nn.Module:
-    """The run's stage-1 VQ-VAE (``flowkit_motion.models.stage1.load_vqvae``), in eval mode.
+    """The run's stage-1 VQ-VAE (``flowkit_motion.vqvae.train.load_vqvae``), in eval mode.
 
     Raises:
         FileNotFoundError: the checkpoint is missing (message names it).
     """
-    from flowkit_motion.models.stage1 import load_vqvae as _load
+    from flowkit_motion.vqvae.train import load_vqvae as _load
 
     path = Path(path)
     if not path.is_file():
@@ -72,7 +72,7 @@ class MotionPipeline:
         skeleton: :class:`flowkit_motion.data.Skeleton` of the motions.
         fps: frame rate of the motions.
         vqvae, model: the stage-1 VQ-VAE and the stage-2 EMA network (eval mode).
-        stats: :class:`flowkit_motion.stage2.LatentStats` normalising the latents.
+        stats: :class:`flowkit_motion.method.stage2.LatentStats` normalising the latents.
     """
 
     def __init__(self, run_dir: Path, config: dict[str, Any], meta: dict[str, Any], vqvae: nn.Module,
@@ -163,7 +163,7 @@ class MotionPipeline:
     @torch.no_grad()
     def encode(self, x: Any) -> torch.Tensor:
         """Motions (N, window, J, 3) -> normalised latents (N, L, D), as stage 2 saw them."""
-        from flowkit_motion.stage2 import extract_latents
+        from flowkit_motion.method.stage2 import extract_latents
 
         x = self.check_motions(x)
         z = extract_latents(self.vqvae, x, self.config["stage2"]["latent"])
@@ -297,7 +297,7 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     """Load a trained run folder for sampling.
 
     Args:
-        run_dir: folder written by ``flowkit-motion train`` (or :func:`flowkit_motion.run.train_run`).
+        run_dir: folder written by ``flowkit-motion train`` (or :func:`flowkit_motion.method.train.train_run`).
         device: "cpu", "cuda" or None (cuda when available).
 
     Returns:

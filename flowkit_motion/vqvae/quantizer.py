@@ -8,7 +8,7 @@ paper's eq. 3 are returned separately:
   ``ema=True`` the codebook is a buffer moved by exponential moving averages of the
   assigned encoder outputs, and the term is reported but carries no gradient);
 - ``commit_loss = ||sg(zq) - z||^2`` pulls the encoder towards its codes (weighted by beta
-  in :class:`flowkit_motion.models.MotionVQVAE`).
+  in :class:`flowkit_motion.vqvae.MotionVQVAE`).
 
 Both are means over the (B, L, D) latent elements.
 """

@@ -9,7 +9,7 @@ Data flow for positions ``x`` (B, T, J, 3) in metres (first-frame root subtracte
    summarised per frame by mean-pooling, a CLS token or flattening -> (B, T, hidden);
 3. temporal encoder: a (bi)GRU over the T frames, then ``log2(downsample)`` strided Conv1d
    (kernel 4, stride 2) -> (B, L = T / downsample, hidden) -> Linear -> z (B, L, code_dim);
-4. vector quantiser (:class:`~flowkit_motion.models.quantizer.VectorQuantizer`) -> zq;
+4. vector quantiser (:class:`~flowkit_motion.vqvae.quantizer.VectorQuantizer`) -> zq;
 5. decoder (mirror): Linear -> ``log2(downsample)`` x (nearest upsample x2 + Conv1d) -> GRU ->
    per-frame head ("mlp": hidden -> J*3, or "transformer": J joint tokens through a Transformer)
    -> de-normalise -> x_hat (B, T, J, 3) in metres.
@@ -171,7 +171,7 @@ class MotionVQVAE(nn.Module):
         num_codes, code_dim: codebook size (paper: 512 x 512).
         beta: commitment weight (the paper does not give it; 0.25 as in van den Oord et al.).
         ema, decay, reset_dead, reset_threshold, init_from_data: quantiser options
-            (see :class:`~flowkit_motion.models.quantizer.VectorQuantizer`).
+            (see :class:`~flowkit_motion.vqvae.quantizer.VectorQuantizer`).
         decoder_head: "mlp" (per-frame MLP hidden -> J*3) or "transformer" (J joint tokens).
         decoder_layers: Transformer layers of the "transformer" decoder head.
         dropout: dropout in the Transformer layers.

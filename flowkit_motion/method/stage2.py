@@ -1,7 +1,7 @@
 """Stage 2 of DSDFM and its baselines: latents from the trained VQ-VAE, then a flow on them.
 
 Everything here is generic: the coupler, drift, objective and sampler are built by name
-from the ``[stage2.*]`` sections of a resolved config (see :mod:`flowkit_motion.config`),
+from the ``[stage2.*]`` sections of a resolved config (see :mod:`flowkit_motion.method.config`),
 so DSDFM, VPSDE, VESDE, flow matching and OT-without-consistency run through the same
 functions.
 
@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.config import ConfigError, registry_options
+from flowkit_motion.method.config import ConfigError, registry_options
 
 
 # -- latent statistics -----------------------------------------------------------------
@@ -109,7 +109,7 @@ def extract_latents(
     """Encode motions (N, T, J, 3) to latents (N, L, D): the encoder output or its codes.
 
     Args:
-        vqvae: a trained :class:`flowkit_motion.models.MotionVQVAE` (put in eval mode).
+        vqvae: a trained :class:`flowkit_motion.vqvae.MotionVQVAE` (put in eval mode).
         x: motion windows in metres.
         latent: "z" (encoder output) or "zq" (nearest codebook vectors).
         batch_size: windows per forward pass.
@@ -292,7 +292,7 @@ def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] =
     Options missing from a VE-SDE sampler (``sigma_min``/``sigma_max``) are taken from the
     objective so the reverse SDE matches the trained one.
     """
-    from flowkit_motion.config import check_compatible
+    from flowkit_motion.method.config import check_compatible
 
     section = dict(cfg["stage2"]["sampler"])
     if overrides:

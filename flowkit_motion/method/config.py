@@ -27,7 +27,7 @@ Every error is a :class:`ConfigError` (a ``ValueError``) naming the key and, for
 typo, the closest valid key.
 
 Example:
-    >>> from flowkit_motion.config import load_config
+    >>> from flowkit_motion.method.config import load_config
     >>> cfg = load_config("dsdfm", profile="cpu-quick", overrides=["stage2.sampler.eta=0.5"])
     >>> cfg["stage2"]["sampler"]["eta"]
     0.5
@@ -80,10 +80,10 @@ SCHEMA: dict[str, Any] = {
         "seed": int,
     },
     "stage1": {
-        "profile": str,  # flowkit_motion.models.build_vqvae profile
+        "profile": str,  # flowkit_motion.vqvae.build_vqvae profile
         "evaluate": bool,  # measure reconstruction (MPJPE) on the test split after training
         "model": OPEN,  # overrides of the profile's model settings
-        "train": OPEN,  # options of flowkit_motion.models.train_vqvae
+        "train": OPEN,  # options of flowkit_motion.vqvae.train_vqvae
     },
     "stage2": {
         "latent": Choice("z", "zq"),  # model encoder outputs or their quantised codes
@@ -437,7 +437,7 @@ def _train_vqvae_target() -> Optional[Callable[..., Any]]:
     # TrainConfig field (forwarded as train_options)
     try:
         from flowkit.train.config import TrainConfig
-        from flowkit_motion.models.stage1 import train_vqvae
+        from flowkit_motion.vqvae.train import train_vqvae
     except ImportError:
         return None
     import inspect
@@ -484,7 +484,7 @@ def _stage1_train_options_target(fn: Callable[..., Any]) -> Callable[..., Any]:
 def _stage1_model_target() -> Optional[Callable[..., Any]]:
     # build_vqvae takes **overrides; the options it forwards are MotionVQVAE's
     try:
-        from flowkit_motion.models import MotionVQVAE
+        from flowkit_motion.vqvae import MotionVQVAE
     except ImportError:
         return None
     return _stage1_train_options_target(MotionVQVAE.__init__)

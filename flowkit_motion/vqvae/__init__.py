@@ -1,6 +1,6 @@
 """Motion models of flowkit_motion: the DSDFM stage-1 VQ-VAE, its profiles and its training."""
 from .quantizer import QuantizeStats, VectorQuantizer
-from .vqvae import JointTransformer, MotionVQVAE, VQVAEOutput, mpjpe, vqvae_objective
+from .model import JointTransformer, MotionVQVAE, VQVAEOutput, mpjpe, vqvae_objective
 
 __all__ = [
     "JointTransformer", "MotionVQVAE", "QuantizeStats", "VQVAEOutput", "VectorQuantizer",
