@@ -1,8 +1,54 @@
 """flowkit_motion: human-motion synthesis on flowkit (DSDFM and its baselines).
 
-Sub-packages: ``data`` (BVH, skeletons, datasets), ``models`` (motion VQ-VAE),
-``eval`` (action-recognition evaluators and motion metrics), ``render`` (stick figures),
-``cli`` (the ``flowkit-motion`` command), ``configs`` (one TOML per method).
+The package reads like its pipeline: ``data`` (BVH, skeletons, datasets) -> ``vqvae``
+(stage 1: the motion VQ-VAE, its presets and training) -> ``method`` (method configs,
+stage 2 on the VQ-VAE latents, the run folder, training and sampling a run) -> ``eval``
+(action-recognition evaluators and motion metrics) -> ``render`` (stick figures) ->
+``cli`` (the ``flowkit-motion`` command). ``ablation`` is the experiment runner behind
+``benchmarks/run_ablation.py``.
+
+``import flowkit_motion`` imports neither torch nor scipy: the public API below is loaded
+on first use::
+
+    import flowkit_motion
+    pipe = flowkit_motion.load("runs/dsdfm")
+    motions = pipe.sample(16, label="run")      # MotionSamples: positions, labels, skeleton
+
+    cfg = flowkit_motion.load_config("dsdfm", profile="cpu-quick")
+    flowkit_motion.train_run(cfg, "runs/dsdfm")
+
+Example:
+    >>> import flowkit_motion
+    >>> "dsdfm" in flowkit_motion.available_configs()
+    True
 """
+from typing import Any
+
+from flowkit_motion import _aliases
+
 __version__ = "0.1.0"
-from flowkit_motion.api import load  # noqa: E402,F401  (flowkit_motion.load(run_dir) -> pipeline)
+_aliases.install()
+
+# public name -> module defining it (loaded on first attribute access)
+_API = {
+    "ConfigError": "flowkit_motion.method.config",
+    "available_configs": "flowkit_motion.method.config",
+    "load_config": "flowkit_motion.method.config",
+    "load": "flowkit_motion.method.pipeline",
+    "train_run": "flowkit_motion.method.train",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _API:
+        import importlib
+
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'flowkit_motion' has no attribute {name!r}")
+
+
+def __dir__() -> list:
+    return sorted(list(globals()) + list(_API))
+
+
+__all__ = ["ConfigError", "available_configs", "load", "load_config", "train_run"]
