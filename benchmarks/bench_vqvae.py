@@ -18,12 +18,12 @@ import time
 
 import torch
 
-from flowkit_motion.vqvae.presets import build_vqvae, get_profile
+from flowkit_motion.vqvae.presets import build_vqvae, get_preset
 
 
 def time_profile(name: str, repeats: int, batch: int | None, joints: int, frames: int,
                  temporal: str | None = None) -> dict[str, float]:
-    prof = get_profile(name)
+    prof = get_preset(name)
     bs = batch or prof.batch_size
     torch.manual_seed(0)
     model = build_vqvae(name, num_joints=joints, frames=frames, **({} if temporal is None else {"temporal": temporal}))
@@ -80,7 +80,7 @@ def main() -> None:
     for name in args.profiles:
         for temporal in args.temporal:
             r = time_profile(name, args.repeats, args.batch, args.joints, args.frames, temporal)
-            shown = temporal or get_profile(name).model.get("temporal", "gru")
+            shown = temporal or get_preset(name).model.get("temporal", "gru")
             print(f"{name:<10} {shown:<10} {r['batch']:>5} {r['train_ms']:>13.0f} {r['train_cpu_ms']:>11.0f} {r['infer_ms']:>10.0f} "
                   f"{r['params']:>10,} {r['encoder']:>9,} {r['decoder']:>9,} {r['codebook']:>9,}", flush=True)
 

@@ -13,6 +13,6 @@ Example:
     >>> run_ablation("tiny", "out/ablation-tiny", only="eta")   # doctest: +SKIP
 """
 from flowkit_motion.ablation.runner import main, run_ablation
-from flowkit_motion.ablation.spec import PROFILES, build_plan, select_rows
+from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
 
-__all__ = ["PROFILES", "build_plan", "main", "run_ablation", "select_rows"]
+__all__ = ["SCALES", "build_plan", "main", "run_ablation", "select_rows"]

@@ -26,7 +26,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from flowkit_motion.ablation.spec import BASE_TRAINING, AblationProfile, Row, Training
+from flowkit_motion.ablation.spec import BASE_TRAINING, AblationScale, Row, Training
 from flowkit_motion.ablation.state import config_hash
 
 
@@ -56,7 +56,7 @@ class Trainings:
         log: message sink.
     """
 
-    def __init__(self, out: Path, profile: AblationProfile, clips: Any, device: str, progress: bool,
+    def __init__(self, out: Path, profile: AblationScale, clips: Any, device: str, progress: bool,
                  log: Callable[[str], None]) -> None:
         self.out = Path(out)
         self.profile = profile
@@ -81,9 +81,9 @@ class Trainings:
             if t.id == BASE_TRAINING:
                 # the config names the VQ-VAE profile; its settings live in Python, so a changed
                 # profile (e.g. GRU -> convolutions) must change the hash too
-                from flowkit_motion.vqvae.presets import get_profile
+                from flowkit_motion.vqvae.presets import get_preset
 
-                parts["stage1_profile"] = get_profile(cfg["stage1"]["profile"]).to_dict()
+                parts["stage1_profile"] = get_preset(cfg["stage1"]["preset"]).to_dict()
             else:
                 parts["stage1"] = self.digest(TRAININGS[BASE_TRAINING])
             self._hashes[t.id] = config_hash(parts)
@@ -157,7 +157,7 @@ def _train_summary(pipe: Any) -> dict[str, Any]:
 def measure_row(
     pipe: Any,
     row: Row,
-    profile: AblationProfile,
+    profile: AblationScale,
     evaluator: Any,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -237,7 +237,7 @@ def measure_row(
 
 
 @torch.no_grad()
-def displacement(pipe: Any, row: Row, profile: AblationProfile, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
+def displacement(pipe: Any, row: Row, profile: AblationScale, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
     """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
     from flowkit_motion.method.stage2 import sampler_for
 
@@ -274,7 +274,7 @@ def batch_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1))
 
 
-def plan_digest(row: Row, training_digest: str, profile: AblationProfile) -> str:
+def plan_digest(row: Row, training_digest: str, profile: AblationScale) -> str:
     """The measurement hash of a row: it ignores the row id, so identical measurements share it."""
     p = profile.to_dict()
     p.pop("description", None)

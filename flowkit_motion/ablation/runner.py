@@ -31,7 +31,7 @@ import torch
 
 from flowkit_motion.ablation.measure import Trainings, measure_row, plan_digest, stratified_subset
 from flowkit_motion.ablation.report import tables_markdown, write_plots
-from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, PROFILES, build_plan, select_rows
+from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, build_plan, select_rows
 from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
 
 
@@ -39,7 +39,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run_ablation.py",
         description="DSDFM vs VPSDE/VESDE and the paper's open ablations on Bandai-Namco-2 (one shared latent space).")
-    p.add_argument("--profile", default="cpu-quick", choices=sorted(PROFILES),
+    p.add_argument("--profile", default="cpu-quick", choices=sorted(SCALES),
                    help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU)")
     p.add_argument("--out", default="out/ablation", help="output folder (default out/ablation)")
     p.add_argument("--only", default=None,
@@ -69,7 +69,7 @@ def run_ablation(
     """Run (or resume) the selected rows and rewrite the report.
 
     Args:
-        profile_name: key of :data:`flowkit_motion.ablation.spec.PROFILES`.
+        profile_name: key of :data:`flowkit_motion.ablation.spec.SCALES`.
         out: output folder.
         only: ``--only`` selection (None: every row).
         samplers: samplers of the steps ablation (unknown names raise ValueError).
@@ -84,7 +84,7 @@ def run_ablation(
     Raises:
         ValueError: unknown sampler, ``--only`` matching nothing, cuda requested without one.
     """
-    profile = PROFILES[profile_name]
+    profile = SCALES[profile_name]
     trainings, rows = build_plan(profile, samplers)
     chosen = select_rows(rows, only)
     if device == "cuda" and not torch.cuda.is_available():
@@ -163,7 +163,7 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     """
     if not trainer.is_complete(training):
         return None
-    from flowkit_motion.method.config import read_run_config
+    from flowkit_motion.method.rundir import read_run_config
     from flowkit_motion.method.stage2 import sampler_for
 
     folder = trainer.folder(training)
@@ -186,7 +186,7 @@ def write_report(out: Path, profile_name: str, digests: dict[str, str], order: S
     ``MEASURE_VERSION``) are listed as ``stale`` and left out, so one table never mixes
     latent spaces.
     """
-    profile = PROFILES[profile_name]
+    profile = SCALES[profile_name]
     latest: dict[str, dict[str, Any]] = {}
     stale: set[str] = set()
     for r in RowStore(out).all():
@@ -220,7 +220,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 raise ValueError(f"--threads must be >= 1, got {args.threads}")
             torch.set_num_threads(args.threads)
         if args.list:
-            trainings, rows = build_plan(PROFILES[args.profile], samplers)
+            trainings, rows = build_plan(SCALES[args.profile], samplers)
             for r in select_rows(rows, args.only):
                 print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
             return 0

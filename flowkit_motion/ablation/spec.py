@@ -11,8 +11,8 @@ Rows are grouped (``table3``, ``cond``, ``uncond``, ``coupler``, ``lambda``, ``e
 ``steps``, ``latent``) and selected with ``--only`` by id, group or glob pattern.
 
 Example:
-    >>> from flowkit_motion.ablation.spec import build_plan, PROFILES
-    >>> trainings, rows = build_plan(PROFILES["tiny"], samplers=["divsde", "euler"])
+    >>> from flowkit_motion.ablation.spec import build_plan, SCALES
+    >>> trainings, rows = build_plan(SCALES["tiny"], samplers=["divsde", "euler"])
     >>> "t3-vpsde-s10" in {r.id for r in rows}
     True
 """
@@ -25,7 +25,7 @@ from typing import Any, Optional, Sequence
 
 
 @dataclass(frozen=True)
-class AblationProfile:
+class AblationScale:
     """Sizes of one ablation run.
 
     Attributes:
@@ -64,16 +64,16 @@ class AblationProfile:
         return asdict(self)
 
 
-PROFILES: dict[str, AblationProfile] = {
+SCALES: dict[str, AblationScale] = {
     p.name: p
     for p in (
-        AblationProfile(
+        AblationScale(
             name="tiny", config_profile="tiny", clips_per_label=12, n=200, repeats=2, batch=100, kid_subsets=5,
             diversity_pairs=100, multimodality_pairs=10, table3_steps=(10, 20, 50), steps=(1, 2, 10),
             description="seconds-scale smoke test of the script (tiny models, 12 clips per action, n 200, R 2); "
                         "its numbers mean nothing",
         ),
-        AblationProfile(
+        AblationScale(
             name="cpu-quick", config_profile="cpu-quick", clips_per_label=None, n=1000, repeats=10, batch=250,
             kid_subsets=50, diversity_pairs=200, multimodality_pairs=20, table3_steps=(100, 500, 1000),
             steps=(1, 2, 10, 100),
@@ -81,7 +81,7 @@ PROFILES: dict[str, AblationProfile] = {
                         "depth 2, 30 epochs), all training clips, n 1000 motions per row, R 10 repeats "
                         "(paper: 20), KID 50 subsets, timing over 4 batches of 250 after one warm-up batch",
         ),
-        AblationProfile(
+        AblationScale(
             name="paper", config_profile="paper", clips_per_label=None, n=2000, repeats=20, batch=500,
             kid_subsets=100, diversity_pairs=200, multimodality_pairs=20, table3_steps=(100, 500, 1000),
             steps=(1, 2, 10, 100),
@@ -203,7 +203,7 @@ def check_samplers(names: Sequence[str]) -> list[str]:
     return out
 
 
-def build_plan(profile: AblationProfile, samplers: Sequence[str] = DEFAULT_SAMPLERS) -> tuple[dict[str, Training], list[Row]]:
+def build_plan(profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLERS) -> tuple[dict[str, Training], list[Row]]:
     """All trainings and rows of an ablation run.
 
     Args:
@@ -280,6 +280,6 @@ def select_rows(rows: Sequence[Row], only: Optional[str]) -> list[Row]:
 
 
 __all__ = [
-    "AblationProfile", "BASE_TRAINING", "GROUPS", "PROFILES", "Row", "TRAININGS", "Training", "build_plan",
+    "AblationScale", "BASE_TRAINING", "GROUPS", "SCALES", "Row", "TRAININGS", "Training", "build_plan",
     "check_samplers", "sampler_accepts", "select_rows",
 ]

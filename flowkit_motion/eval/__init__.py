@@ -10,7 +10,7 @@
 
 Definitions and protocol: docs/metrics.md.
 """
-from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12
+from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.model import ActionRecognizer
 from flowkit_motion.eval.protocol import evaluate_motions, evaluate_samples, real_pool, to_markdown, write_result
 from flowkit_motion.eval.registry import cached_path, load_evaluator
@@ -18,6 +18,6 @@ from flowkit_motion.eval.train import TrainEvaluatorConfig, train_evaluator
 
 __all__ = [
     "ActionRecognizer", "MotionEvaluator", "TrainEvaluatorConfig", "cached_path", "evaluate_motions",
-    "evaluate_samples", "load_evaluator", "load_humanact12", "real_pool", "to_markdown", "train_evaluator",
+    "evaluate_samples", "load_evaluator", "load_humanact12_evaluator", "real_pool", "to_markdown", "train_evaluator",
     "write_result",
 ]

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from flowkit.fileio import atomic_path
-from flowkit_motion.eval.model import FEATURE_DIM, ActionRecognizer
+from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
 
 FILE_FORMAT = "flowkit-motion-evaluator"
 FILE_FORMAT_VERSION = 1
@@ -127,7 +127,7 @@ class MotionEvaluator:
 
     @property
     def feature_dim(self) -> int:
-        return FEATURE_DIM
+        return EMBEDDING_DIM
 
     @property
     def checksum(self) -> str:
@@ -286,7 +286,7 @@ def shared_data_dir() -> Path:
     return Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
-def load_humanact12(path: Union[str, os.PathLike, None] = None, verify: bool = True) -> MotionEvaluator:
+def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify: bool = True) -> MotionEvaluator:
     """The pretrained Action2Motion HumanAct12 recogniser (weights only).
 
     Args:

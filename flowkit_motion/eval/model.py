@@ -17,7 +17,7 @@ from torch import nn
 
 HIDDEN = 128
 LAYERS = 2
-FEATURE_DIM = 30
+EMBEDDING_DIM = 30
 
 
 class ActionRecognizer(nn.Module):
@@ -39,8 +39,8 @@ class ActionRecognizer(nn.Module):
         self.input_size = int(input_size)
         self.num_classes = int(num_classes)
         self.recurrent = nn.GRU(self.input_size, hidden_size, num_layers, batch_first=True)
-        self.linear1 = nn.Linear(hidden_size, FEATURE_DIM)
-        self.linear2 = nn.Linear(FEATURE_DIM, self.num_classes)
+        self.linear1 = nn.Linear(hidden_size, EMBEDDING_DIM)
+        self.linear2 = nn.Linear(EMBEDDING_DIM, self.num_classes)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """(B, T, J*3) -> (B, 30): tanh(linear1(last GRU output)), zero initial state."""

@@ -5,7 +5,7 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
-from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12
+from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.train import RECIPE_VERSION, TRAINABLE, TrainEvaluatorConfig, data_version, train_evaluator
 
 EVALUATOR_NAMES = ("bandai-namco-2", "humanact12")
@@ -54,7 +54,7 @@ def load_evaluator(
         torch.Size([1000, 30])
     """
     if name == "humanact12":
-        return load_humanact12(path)
+        return load_humanact12_evaluator(path)
     if name not in TRAINABLE:
         raise ValueError(f"evaluator: unknown name {name!r}; known: {', '.join(EVALUATOR_NAMES)}")
     if path is not None:

@@ -44,10 +44,7 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
-from flowkit.fileio import atomic_write_text
-
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-RESOLVED_NAME = "config.toml"
 
 
 class ConfigError(ValueError):
@@ -80,9 +77,10 @@ SCHEMA: dict[str, Any] = {
         "seed": int,
     },
     "stage1": {
-        "profile": str,  # flowkit_motion.vqvae.build_vqvae profile
+        "preset": str,  # flowkit_motion.vqvae.presets name (VQ-VAE size and schedule)
+        "profile": str,  # deprecated spelling of "preset" (renamed by upgrade_config)
         "evaluate": bool,  # measure reconstruction (MPJPE) on the test split after training
-        "model": OPEN,  # overrides of the profile's model settings
+        "model": OPEN,  # overrides of the preset's model settings
         "train": OPEN,  # options of flowkit_motion.vqvae.train_vqvae
     },
     "stage2": {
@@ -552,8 +550,32 @@ def load_config(
         set_key(body, f"data.cond={json.dumps(cond)}")
     for item in overrides:
         set_key(body, item)
+    body = upgrade_config(body)
     validate(body, deep=deep)
     return body
+
+
+def upgrade_config(cfg: dict[str, Any], warn: bool = True) -> dict[str, Any]:
+    """Rename keys of older configs in place (``stage1.profile`` -> ``stage1.preset``) and return ``cfg``.
+
+    Args:
+        cfg: a config dict (read from a file, a run folder or built by hand).
+        warn: emit a DeprecationWarning for each old key (off for run folders, which are
+            not edited by hand).
+
+    Example:
+        >>> upgrade_config({"stage1": {"profile": "cpu-quick"}}, warn=False)
+        {'stage1': {'preset': 'cpu-quick'}}
+    """
+    stage1 = cfg.get("stage1")
+    if isinstance(stage1, dict) and "profile" in stage1:
+        if warn:
+            import warnings
+
+            warnings.warn("config key 'stage1.profile' is deprecated; use 'stage1.preset'", DeprecationWarning,
+                          stacklevel=3)
+        stage1["preset"] = stage1.pop("profile")  # the later layer set it: it wins
+    return cfg
 
 
 # -- writing -----------------------------------------------------------------------------
@@ -602,22 +624,9 @@ def dumps(cfg: Mapping[str, Any]) -> str:
 
 def save_config(cfg: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Write ``cfg`` as TOML atomically (temp file + rename); returns the path."""
+    from flowkit.fileio import atomic_write_text  # flowkit imports torch: not at import time
+
     return atomic_write_text(path, "# resolved flowkit_motion config (written by the pipeline)\n" + dumps(cfg))
-
-
-def read_run_config(run_dir: str | os.PathLike) -> dict[str, Any]:
-    """The resolved config saved in a run folder.
-
-    Raises:
-        FileNotFoundError: the folder or its config.toml is missing (message names it).
-    """
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"run folder {run_dir} does not exist")
-    path = run_dir / RESOLVED_NAME
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a flowkit_motion run: {RESOLVED_NAME} is missing")
-    return read_toml(path)
 
 
 __all__ = [
@@ -631,9 +640,10 @@ __all__ = [
     "merge",
     "parse_value",
     "profiles_of",
-    "read_run_config",
+    "read_toml",
     "registry_options",
     "save_config",
     "set_key",
+    "upgrade_config",
     "validate",
 ]

@@ -6,14 +6,11 @@
     pipe = flowkit_motion.load("runs/dsdfm")
     motions = pipe.sample(16, label="run")      # MotionSamples: positions, labels, skeleton
 
-A run folder (written by :func:`flowkit_motion.method.train.train_run`) holds ``config.toml`` (the
-resolved config), ``meta.json`` (labels, skeleton, shapes, timings), ``stage1/vqvae.pt``
-(the VQ-VAE) and ``stage2/model.pt`` (EMA weights of the stage-2 network and the latent
-normalisation statistics).
+A run folder is written by :func:`flowkit_motion.method.train.train_run`; its files are
+described (and read) by :mod:`flowkit_motion.method.rundir`.
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence, Union
@@ -22,43 +19,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.method.config import read_run_config
+from flowkit.devices import resolve_device
+from flowkit_motion.method import rundir
 from flowkit_motion.method.stage2 import LatentStats, build_model, sample_latents, sampler_for
 
 LabelArg = Union[None, int, str, Sequence[Union[int, str]], np.ndarray, torch.Tensor]
-META_NAME = "meta.json"
-STAGE1_FILE = Path("stage1") / "vqvae.pt"
-STAGE2_FILE = Path("stage2") / "model.pt"
-
-
-def load_vqvae(path: Path, device: Optional[Union[str, torch.device]] = None) -> nn.Module:
-    """The run's stage-1 VQ-VAE (``flowkit_motion.vqvae.train.load_vqvae``), in eval mode.
-
-    Raises:
-        FileNotFoundError: the checkpoint is missing (message names it).
-    """
-    from flowkit_motion.vqvae.train import load_vqvae as _load
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"stage-1 checkpoint {path} is missing (was stage 1 trained?)")
-    return _load(path, device=device or "cpu").eval()
-
-
-def read_meta(run_dir: Path) -> dict[str, Any]:
-    path = Path(run_dir) / META_NAME
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a complete flowkit_motion run: {META_NAME} is missing")
-    meta = json.loads(path.read_text())
-    if not meta.get("complete"):
-        raise ValueError(f"run {run_dir} is incomplete (training did not finish); train it again")
-    return meta
-
-
-def _device(device: Optional[Union[str, torch.device]]) -> torch.device:
-    if device is None or device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 class MotionPipeline:
@@ -298,14 +263,15 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
 
     Args:
         run_dir: folder written by ``flowkit-motion train`` (or :func:`flowkit_motion.method.train.train_run`).
-        device: "cpu", "cuda" or None (cuda when available).
+        device: "cpu", "cuda", "auto" or None (cuda when available); see
+            :func:`flowkit.devices.resolve_device`.
 
     Returns:
         A :class:`MotionPipeline`.
 
     Raises:
         FileNotFoundError: the folder, its config or a checkpoint is missing (named).
-        ValueError: the run is incomplete or its files disagree.
+        ValueError: the run is incomplete or its files disagree, or an unknown / unavailable device.
 
     Example:
         >>> import flowkit_motion                          # doctest: +SKIP
@@ -313,14 +279,11 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
         >>> pipe.sample(16, label="run")                   # doctest: +SKIP
     """
     run_dir = Path(run_dir)
-    config = read_run_config(run_dir)
-    meta = read_meta(run_dir)
-    dev = _device(device)
-    vqvae = load_vqvae(run_dir / STAGE1_FILE, dev)
-    path = run_dir / STAGE2_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"stage-2 checkpoint {path} is missing (was stage 2 trained?)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    config = rundir.read_run_config(run_dir)
+    meta = rundir.read_meta(run_dir)
+    dev = resolve_device(device)
+    vqvae = rundir.load_stage1(run_dir, dev)
+    state = rundir.load_stage2(run_dir)
     latent_shape = tuple(state["latent_shape"])
     if tuple(meta["latent_shape"]) != latent_shape:
         raise ValueError(f"run {run_dir}: meta.json latent shape {meta['latent_shape']} != checkpoint {latent_shape}")
@@ -332,4 +295,4 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev)
 
 
-__all__ = ["MotionPipeline", "load", "load_vqvae", "read_meta"]
+__all__ = ["MotionPipeline", "load"]

@@ -1,13 +1,8 @@
 """The two-stage training driver behind ``flowkit-motion train``.
 
-``train_run(cfg, out)`` writes a run folder::
-
-    out/config.toml        resolved config (profile, overrides, "auto" values filled in)
-    out/meta.json          labels, skeleton, shapes, wall times, final losses; "complete"
-    out/stage1/vqvae.pt    the VQ-VAE (trained here, or copied from --stage1-from)
-    out/stage1/...         stage-1 training logs / checkpoints
-    out/stage2/model.pt    EMA weights of the stage-2 network + latent normalisation
-    out/stage2/...         the flowkit Trainer's checkpoints and metrics
+``train_run(cfg, out)`` writes a run folder (its files: :mod:`flowkit_motion.method.rundir`):
+stage 1 trains the VQ-VAE (or copies one with ``stage1_from``), stage 2 extracts latents
+and trains the flow on them, and ``meta.json`` is marked complete last.
 
 Example:
     >>> from flowkit_motion.method.config import load_config
@@ -20,7 +15,6 @@ from __future__ import annotations
 import copy
 import os
 import platform
-import shutil
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional
@@ -28,10 +22,10 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 import torch
 
-from flowkit.fileio import atomic_path, atomic_write_json
+from flowkit.devices import device_option, resolve_device
 from flowkit_motion.errors import RunInterrupted
-from flowkit_motion.method.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
-from flowkit_motion.method.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
+from flowkit_motion.method import rundir
+from flowkit_motion.method.config import ConfigError
 from flowkit_motion.method.stage2 import (
     LatentStats,
     extract_latents,
@@ -58,16 +52,6 @@ def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
     return clips
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ValueError(f"run folder {out} exists and is not empty; pass --overwrite or choose another --out")
-        if not ((out / RESOLVED_NAME).is_file() or (out / META_NAME).is_file()):
-            raise ValueError(f"refusing to overwrite {out}: it is not a flowkit_motion run folder")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-
 def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], source: Path) -> None:
     """Refuse to reuse a VQ-VAE trained on other data or windows (message names the key)."""
     for key in ("name", "window", "split"):
@@ -87,9 +71,9 @@ def train_stage1(
     cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None],
     test: Any = None,
 ) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with ``flowkit_motion.vqvae`` (H7).
+    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with :func:`flowkit_motion.vqvae.train.train_vqvae`.
 
-    Writes ``folder/vqvae.pt``; returns (model in eval mode, measured numbers).
+    Writes the VQ-VAE checkpoint into ``folder``; returns (model in eval mode, measured numbers).
     """
     from flowkit_motion.vqvae.train import train_vqvae
 
@@ -100,7 +84,7 @@ def train_stage1(
     if device is not None:
         train_options["device"] = device
     result = train_vqvae(
-        clips, s1["profile"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
+        clips, s1["preset"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
         train_options=train_options, **args, **s1["model"],
     )
     _stop_if_interrupted(result.train_result, "stage 1", folder.parent)
@@ -129,7 +113,8 @@ def train_run(
         stage1_from: run folder whose VQ-VAE is reused (copied) instead of training one,
             so several stage-2 methods share one latent space.
         progress: progress bars.
-        device: "cpu", "cuda" or "auto" for both stages (default: the configs').
+        device: "cpu", "cuda" or "auto" for both stages (default: the configs'); see
+            :func:`flowkit.devices.resolve_device`.
         overwrite: replace an existing run folder.
         clips: train on these :class:`flowkit_motion.data.MotionClips` instead of loading
             ``data.name`` / ``data.split`` (e.g. a subset; the run records their count).
@@ -144,12 +129,13 @@ def train_run(
     """
     cfg = copy.deepcopy(dict(cfg))
     out = Path(out)
+    device = device_option(device)
     source_run = None
     if stage1_from is not None:
         source_run = Path(stage1_from)
-        source_cfg = read_run_config(source_run)
-        if not (source_run / STAGE1_FILE).is_file():
-            raise FileNotFoundError(f"--stage1-from {source_run}: {STAGE1_FILE} is missing")
+        source_cfg = rundir.read_run_config(source_run)
+        if not (source_run / rundir.STAGE1_FILE).is_file():
+            raise FileNotFoundError(f"--stage1-from {source_run}: {rundir.STAGE1_FILE} is missing")
         stage1_compatible(cfg, source_cfg, source_run)
         cfg["stage1"] = copy.deepcopy(source_cfg["stage1"])  # the run records the VQ-VAE it really uses
     times: dict[str, float] = {}
@@ -159,34 +145,34 @@ def train_run(
     elif len(clips) == 0:
         raise ValueError("clips is empty: nothing to train on")
     times["data_s"] = time.perf_counter() - t0
-    _prepare_out(out, overwrite)  # only after the inputs are known to be usable
+    rundir.prepare(out, overwrite)  # only after the inputs are known to be usable
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
-    save_config(cfg, out / RESOLVED_NAME)  # early, so a crashed run is identifiable
+    rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
 
     # -- stage 1 --------------------------------------------------------------------------
     t0 = time.perf_counter()
     stage1_summary: dict[str, Any] = {}
     if source_run is not None:
-        (out / "stage1").mkdir(parents=True, exist_ok=True)
-        shutil.copy2(source_run / STAGE1_FILE, out / STAGE1_FILE)
-        vqvae = load_vqvae(out / STAGE1_FILE)
+        rundir.copy_stage1(source_run, out)
+        vqvae = rundir.load_stage1(out)
         if vqvae.num_joints != clips.skeleton.num_joints:
             raise ConfigError(f"--stage1-from {source_run}: VQ-VAE has {vqvae.num_joints} joints, data has "
                               f"{clips.skeleton.num_joints}")
         try:
-            stage1_summary = dict(read_meta(source_run).get("stage1", {}))
+            stage1_summary = dict(rundir.read_meta(source_run).get("stage1", {}))
         except (FileNotFoundError, ValueError):
             stage1_summary = {}
         stage1_summary["copied_from"] = str(source_run.resolve())
         log(f"stage 1: reusing the VQ-VAE of {source_run}")
     else:
-        log(f"stage 1: training the VQ-VAE (profile {cfg['stage1']['profile']!r})")
+        log(f"stage 1: training the VQ-VAE (preset {cfg['stage1']['preset']!r})")
         test = None
         if cfg["stage1"]["evaluate"]:
             test = load_clips(cfg, split="test")
-        vqvae, stage1_summary = train_stage1(cfg, clips, out / "stage1", progress, device, log, test=test)
+        vqvae, stage1_summary = train_stage1(cfg, clips, out / rundir.STAGE1_DIR, progress, device, log, test=test)
+        stage1_summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE1_DIR)
     times["stage1_s"] = time.perf_counter() - t0
-    dev = torch.device("cuda" if device in (None, "auto", "cuda") and torch.cuda.is_available() and device != "cpu" else "cpu")
+    dev = resolve_device(device)
     vqvae = vqvae.to(dev).eval()
 
     # -- stage 2 --------------------------------------------------------------------------
@@ -197,20 +183,19 @@ def train_run(
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
-    save_config(cfg, out / RESOLVED_NAME)
+    rundir.write_config(out, cfg)
     times["latents_s"] = time.perf_counter() - t0
     log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
         f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
     num_classes = num_classes_for(cfg, clips.label_names)
     t0 = time.perf_counter()
-    model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / "stage2",
+    model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / rundir.STAGE2_DIR,
                                  progress=progress, device=device)
     times["stage2_s"] = time.perf_counter() - t0
     _stop_if_interrupted(result, "stage 2", out)
-    model = model.cpu()
-    with atomic_path(out / STAGE2_FILE) as tmp:
-        torch.save({"state_dict": model.state_dict(), "latent_shape": list(zn.shape[1:]), "num_classes": num_classes,
-                    "stats": stats.state_dict()}, tmp)
+    rundir.save_stage2(out, model.cpu(), zn.shape[1:], num_classes, stats.state_dict())
+    stage2_summary = _result_summary(result)
+    stage2_summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE2_DIR)
 
     meta = {
         "complete": True,
@@ -225,14 +210,14 @@ def train_run(
         "num_train_clips": len(clips),
         "num_train_latents": int(zn.shape[0]),
         "stage1": _jsonable(stage1_summary),
-        "stage2": _jsonable(_result_summary(result)),
+        "stage2": _jsonable(stage2_summary),
         "times": {k: round(v, 2) for k, v in times.items()},
         "device": str(dev),
         "torch": torch.__version__,
         "python": platform.python_version(),
         "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    atomic_write_json(out / META_NAME, meta)
+    rundir.write_meta(out, meta)
     log(f"stage 2 done in {times['stage2_s']:.1f} s; run complete: {out}")
     return out
 

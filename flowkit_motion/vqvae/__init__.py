@@ -1,4 +1,4 @@
-"""Motion models of flowkit_motion: the DSDFM stage-1 VQ-VAE, its profiles and its training."""
+"""Motion models of flowkit_motion: the DSDFM stage-1 VQ-VAE, its presets and its training."""
 from .quantizer import QuantizeStats, VectorQuantizer
 from .model import JointTransformer, MotionVQVAE, VQVAEOutput, mpjpe, vqvae_objective
 

@@ -1,13 +1,13 @@
-"""Named hyperparameter profiles of the stage-1 motion VQ-VAE ("paper" and "cpu-quick").
+"""Named hyperparameter presets of the stage-1 motion VQ-VAE ("paper" and "cpu-quick").
 
-A profile is plain data: the :class:`~flowkit_motion.vqvae.MotionVQVAE` options plus the
+A preset is plain data: the :class:`~flowkit_motion.vqvae.MotionVQVAE` options plus the
 training schedule. The pipeline's TOML configs mirror these values; ``build_vqvae`` turns a
-profile into a model, with per-option overrides.
+preset into a model, with per-option overrides.
 
 Example:
-    >>> from flowkit_motion.vqvae.presets import build_vqvae, get_profile
+    >>> from flowkit_motion.vqvae.presets import build_vqvae, get_preset
     >>> m = build_vqvae("cpu-quick", num_joints=21, frames=60)
-    >>> get_profile("cpu-quick").batch_size
+    >>> get_preset("cpu-quick").batch_size
     32
 """
 from __future__ import annotations
@@ -20,11 +20,11 @@ from .model import MotionVQVAE
 
 
 @dataclass(frozen=True)
-class VQVAEProfile:
-    """Model options and training schedule of one profile.
+class VQVAEPreset:
+    """Model options and training schedule of one preset.
 
     Attributes:
-        name: profile name.
+        name: preset name.
         model: keyword options of :class:`MotionVQVAE` (without num_joints / frames).
         batch_size: windows per optimiser step.
         lr: peak learning rate (Adam / AdamW).
@@ -40,7 +40,7 @@ class VQVAEProfile:
         grad_clip: max global gradient norm (None: no clipping).
         windows_per_clip: random 60-frame crops per training clip in the window pool (one
             Trainer epoch = this many passes over the clips).
-        description: what the profile is for and how it was chosen.
+        description: what the preset is for and how it was chosen.
     """
 
     name: str
@@ -64,7 +64,7 @@ class VQVAEProfile:
         return asdict(self)
 
 
-PAPER = VQVAEProfile(
+PAPER = VQVAEPreset(
     name="paper",
     model=dict(
         d_model=64, layers=4, heads=8, ff_mult=4, hidden=256, gru_layers=1, bidirectional=True,
@@ -93,7 +93,7 @@ PAPER = VQVAEProfile(
     ),
 )
 
-CPU_QUICK = VQVAEProfile(
+CPU_QUICK = VQVAEPreset(
     name="cpu-quick",
     model=dict(
         d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, temporal="conv", conv_depth=3,
@@ -124,40 +124,40 @@ CPU_QUICK = VQVAEProfile(
     ),
 )
 
-PROFILES: dict[str, VQVAEProfile] = {p.name: p for p in (PAPER, CPU_QUICK)}
+PRESETS: dict[str, VQVAEPreset] = {p.name: p for p in (PAPER, CPU_QUICK)}
 
 
-def get_profile(name: str) -> VQVAEProfile:
-    """The profile called ``name``.
+def get_preset(name: str) -> VQVAEPreset:
+    """The preset called ``name``.
 
     Raises:
         ValueError: unknown name (the message lists the known ones).
     """
-    if name not in PROFILES:
-        raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {name!r}")
-    return PROFILES[name]
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]
 
 
-def build_vqvae(profile: str, num_joints: int, frames: int, **overrides: Any) -> MotionVQVAE:
-    """Build a :class:`MotionVQVAE` from a named profile.
+def build_vqvae(preset: str, num_joints: int, frames: int, **overrides: Any) -> MotionVQVAE:
+    """Build a :class:`MotionVQVAE` from a named preset.
 
     Args:
-        profile: "paper" or "cpu-quick".
+        preset: "paper" or "cpu-quick".
         num_joints: joints per frame of the dataset (21 for Bandai-Namco-2).
         frames: window length (60).
-        **overrides: MotionVQVAE options replacing the profile's values.
+        **overrides: MotionVQVAE options replacing the preset's values.
 
     Returns:
         An untrained model (call ``set_normalization`` with training windows before training).
 
     Raises:
-        ValueError: unknown profile; TypeError: an override that MotionVQVAE does not take.
+        ValueError: unknown preset; TypeError: an override that MotionVQVAE does not take.
 
     Example:
         >>> build_vqvae("paper", 21, 60).quantizer.num_codes
         512
     """
-    prof = get_profile(profile)
+    prof = get_preset(preset)
     allowed = set(inspect.signature(MotionVQVAE.__init__).parameters) - {"self", "num_joints", "frames"}
     unknown = sorted(set(overrides) - allowed)
     if unknown:

@@ -30,10 +30,11 @@ from flowkit.fileio import atomic_path
 
 from flowkit.checks import check_positive_int
 
-from .presets import VQVAEProfile, build_vqvae, get_profile
+from .presets import VQVAEPreset, build_vqvae, get_preset
 from .model import MotionVQVAE, mpjpe, vqvae_objective
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"
+CHECKPOINT_FILE = "vqvae.pt"  # inside a training folder
 CHECKPOINT_VERSION = 2
 
 # version 1 (before the ``temporal`` option) named the GRUs enc_gru / enc_gru_proj /
@@ -177,7 +178,7 @@ def evaluate_reconstruction(model: MotionVQVAE, windows: Any, batch_size: int = 
 def save_vqvae(model: MotionVQVAE, path: Union[str, os.PathLike], **extra: Any) -> Path:
     """Write the model (its constructor options, weights and buffers) atomically to ``path``.
 
-    ``extra`` plain values (profile name, metrics) are stored alongside.
+    ``extra`` plain values (preset name, metrics) are stored alongside.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -198,7 +199,7 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
     """
     path = Path(path)
     if path.is_dir():
-        path = path / "vqvae.pt"
+        path = path / CHECKPOINT_FILE
     if not path.is_file():
         raise ValueError(f"path: no VQ-VAE checkpoint at {path}")
     try:
@@ -217,8 +218,8 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
 
 
 # ---------------------------------------------------------------------------- training
-def train_config(profile: VQVAEProfile, windows_per_clip: int, **changes: Any) -> "Any":
-    """The :class:`flowkit.train.TrainConfig` of a profile.
+def preset_train_config(preset: VQVAEPreset, windows_per_clip: int, **changes: Any) -> "Any":
+    """The :class:`flowkit.train.TrainConfig` of a preset.
 
     The pool holds ``windows_per_clip`` crops per clip, so one Trainer epoch is that many
     passes over the clips: the paper's "500 epochs, x0.98 every 10 epochs" (counted in
@@ -227,14 +228,14 @@ def train_config(profile: VQVAEProfile, windows_per_clip: int, **changes: Any) -
     """
     from flowkit.train import TrainConfig
 
-    epochs = None if profile.epochs is None else max(1, math.ceil(profile.epochs / windows_per_clip))
+    epochs = None if preset.epochs is None else max(1, math.ceil(preset.epochs / windows_per_clip))
     options: dict[str, Any] = dict(
-        max_steps=profile.max_steps, epochs=epochs, batch_size=profile.batch_size,
-        optimizer="adamw" if profile.weight_decay else "adam", lr=profile.lr,
-        weight_decay=profile.weight_decay, grad_clip=profile.grad_clip,
-        lr_schedule=profile.schedule, lr_gamma=profile.lr_decay,
-        lr_step_epochs=max(1, round(profile.lr_decay_every / windows_per_clip)),
-        lr_min=profile.lr * profile.lr_min_ratio, warmup_steps=profile.warmup_steps,
+        max_steps=preset.max_steps, epochs=epochs, batch_size=preset.batch_size,
+        optimizer="adamw" if preset.weight_decay else "adam", lr=preset.lr,
+        weight_decay=preset.weight_decay, grad_clip=preset.grad_clip,
+        lr_schedule=preset.schedule, lr_gamma=preset.lr_decay,
+        lr_step_epochs=max(1, round(preset.lr_decay_every / windows_per_clip)),
+        lr_min=preset.lr * preset.lr_min_ratio, warmup_steps=preset.warmup_steps,
         # the VQ-VAE is used as trained (an EMA of encoder weights would not match the
         # EMA codebook buffers), so the Trainer's weight EMA is a plain copy
         ema_decay=0.0, prefetch_coupling=False, tensorboard=False, device="auto", log_every=50,
@@ -245,7 +246,7 @@ def train_config(profile: VQVAEProfile, windows_per_clip: int, **changes: Any) -
 
 def train_vqvae(
     data: Any,
-    profile: str = "cpu-quick",
+    preset: str = "cpu-quick",
     *,
     test: Any = None,
     run_dir: Union[str, os.PathLike, None] = None,
@@ -258,39 +259,39 @@ def train_vqvae(
     train_options: Optional[dict[str, Any]] = None,
     **model_overrides: Any,
 ) -> Stage1Result:
-    """Train the stage-1 VQ-VAE of a profile and measure it.
+    """Train the stage-1 VQ-VAE of a preset and measure it.
 
     Args:
         data: training clips (``load_dataset(..., split="train")``) or windows (N, T, J, 3).
-        profile: "cpu-quick" or "paper" (see :mod:`flowkit_motion.vqvae.presets`).
+        preset: "cpu-quick" or "paper" (see :mod:`flowkit_motion.vqvae.presets`).
         test: held-out clips or windows for the final reconstruction error (optional).
         run_dir: folder for the Trainer's logs/checkpoints and ``vqvae.pt``; None = nothing
             written.
-        max_steps, epochs: override the profile's training length (epochs count passes over
+        max_steps, epochs: override the preset's training length (epochs count passes over
             the window pool).
         frames: window length.
-        windows_per_clip: random crops per clip in the pool (default: the profile's).
+        windows_per_clip: random crops per clip in the pool (default: the preset's).
         seed: seed of the crops, the initialisation and the Trainer.
         resume: continue the Trainer's newest checkpoint in ``run_dir``.
         train_options: extra :class:`flowkit.train.TrainConfig` fields (e.g. ``progress``).
-        **model_overrides: MotionVQVAE options replacing the profile's.
+        **model_overrides: MotionVQVAE options replacing the preset's.
 
     Returns:
         :class:`Stage1Result` with the trained model and its measured numbers.
     """
     from flowkit.train import Trainer
 
-    prof = get_profile(profile)
+    prof = get_preset(preset)
     check_positive_int(frames, "frames")
     k = windows_per_clip if windows_per_clip is not None else prof.windows_per_clip
     pool = window_pool(data, frames, k, seed)
     torch.manual_seed(seed)
-    model = build_vqvae(profile, num_joints=pool.shape[2], frames=frames, **model_overrides)
+    model = build_vqvae(preset, num_joints=pool.shape[2], frames=frames, **model_overrides)
     model.set_normalization(pool)
     changes: dict[str, Any] = dict(seed=seed, **(train_options or {}))
     if max_steps is not None or epochs is not None:
         changes.update(max_steps=max_steps, epochs=epochs)
-    cfg = train_config(prof, k, **changes)
+    cfg = preset_train_config(prof, k, **changes)
     trainer = Trainer(model, vqvae_objective, pool, cfg, run_dir=run_dir)
     t0 = time.perf_counter()
     result = trainer.fit(resume=resume)
@@ -306,5 +307,5 @@ def train_vqvae(
     out_dir = Path(run_dir) if run_dir is not None else None
     ckpt = None
     if out_dir is not None:
-        ckpt = save_vqvae(model, out_dir / "vqvae.pt", profile=profile, metrics=metrics)
+        ckpt = save_vqvae(model, out_dir / CHECKPOINT_FILE, preset=preset, metrics=metrics)
     return Stage1Result(model=model, metrics=metrics, run_dir=out_dir, checkpoint=ckpt, train_result=result)

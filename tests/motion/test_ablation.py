@@ -14,7 +14,7 @@ import pytest
 
 from flowkit_motion.ablation.measure import plan_digest
 from flowkit_motion.ablation.runner import main, run_ablation
-from flowkit_motion.ablation.spec import PROFILES, build_plan, select_rows
+from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
 
 ONLY = "t3-dsdfm-s10,cond-derode1,eta-0.1,eta-1"
 IDS = ["t3-dsdfm-s10", "cond-derode1", "eta-0.1", "eta-1"]
@@ -43,7 +43,7 @@ def test_only_matching_nothing_errors_clearly(tmp_path, capsys):
 
 
 def test_only_selects_ids_groups_and_globs():
-    _, rows = build_plan(PROFILES["tiny"])
+    _, rows = build_plan(SCALES["tiny"])
     assert [r.id for r in select_rows(rows, "eta")] == ["eta-0", "eta-0.1", "eta-0.5", "eta-1"]
     assert [r.id for r in select_rows(rows, "t3-*-s10")] == ["t3-dsdfm-s10", "t3-vpsde-s10", "t3-vesde-s10"]
     # run order is kept and duplicates are dropped
@@ -52,7 +52,7 @@ def test_only_selects_ids_groups_and_globs():
 
 
 def test_named_samplers_join_the_steps_ablation():
-    _, rows = build_plan(PROFILES["tiny"], ["divsde", "drift_sde", "vp_sde"])
+    _, rows = build_plan(SCALES["tiny"], ["divsde", "drift_sde", "vp_sde"])
     steps = {r.id: r for r in select_rows(rows, "steps")}
     assert {"steps-drift_sde-s1", "steps-drift_sde-s10", "steps-vp_sde-s2"} <= set(steps)
     assert not any(k.startswith("steps-euler") for k in steps)  # only the named ones
@@ -64,7 +64,7 @@ def test_all_stage2_methods_share_one_stage1_and_one_network_size():
     from flowkit_motion.ablation.spec import BASE_TRAINING
     from flowkit_motion.method.config import load_config
 
-    trainings, _ = build_plan(PROFILES["cpu-quick"])
+    trainings, _ = build_plan(SCALES["cpu-quick"])
     assert BASE_TRAINING in trainings
     cfgs = [load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond) for t in trainings.values()]
     assert len({json.dumps(c["stage2"]["drift"], sort_keys=True) for c in cfgs}) == 1
@@ -73,14 +73,14 @@ def test_all_stage2_methods_share_one_stage1_and_one_network_size():
 
 
 def test_measurement_hash_tracks_what_the_row_depends_on():
-    _, rows = build_plan(PROFILES["tiny"])
+    _, rows = build_plan(SCALES["tiny"])
     by = {r.id: r for r in rows}
-    p = PROFILES["tiny"]
+    p = SCALES["tiny"]
     # same training + same sampler -> the same measurement, whatever the row id
     assert plan_digest(by["coupler-exact_ot"], "t", p) == plan_digest(by["cond-dsdfm"], "t", p)
     assert plan_digest(by["eta-0"], "t", p) != plan_digest(by["eta-0.1"], "t", p)
     assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "other-training", p)
-    assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "t", PROFILES["cpu-quick"])
+    assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "t", SCALES["cpu-quick"])
 
 
 # ---------------------------------------------------------------- slow: end to end
@@ -98,7 +98,7 @@ def test_tables_json_and_plots_are_written(tiny):
         prov = r["provenance"]
         assert prov["profile"] == "tiny" and prov["seed"] == 0 and prov["device"].startswith("cpu")
         assert prov["commit"] and r["wall_s"] > 0
-        assert r["timing"]["repeats"] == PROFILES["tiny"].n // PROFILES["tiny"].batch
+        assert r["timing"]["repeats"] == SCALES["tiny"].n // SCALES["tiny"].batch
         assert r["timing"]["inference_s"] > 0 and r["train"]["stage2_train_s"] > 0
         assert set(r["metrics"]) >= {"fid", "accuracy", "diversity", "multimodality"}
     for name in ("fid_vs_steps.png", "fid_vs_time.png", "diversity_vs_eta.png"):
@@ -138,7 +138,7 @@ def test_an_interrupted_training_is_not_reused(tmp_path):
     from flowkit_motion.ablation.measure import Trainings
     from flowkit_motion.ablation.spec import TRAININGS
 
-    tr = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
+    tr = Trainings(tmp_path, SCALES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
     t = TRAININGS["vpsde"]
     folder = tr.folder(t)
     assert folder.name.startswith("vpsde-") and not tr.is_complete(t)
@@ -148,7 +148,7 @@ def test_an_interrupted_training_is_not_reused(tmp_path):
     (folder / "meta.json").write_text(json.dumps({"complete": True, "stage2": {"interrupted": False, "steps": 9}}))
     assert tr.is_complete(t)
     # the base run's hash is part of every other training's: a new VQ-VAE retrains them all
-    other = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 121, device="cpu", progress=False, log=lambda m: None)
+    other = Trainings(tmp_path, SCALES["tiny"], clips=[None] * 121, device="cpu", progress=False, log=lambda m: None)
     assert other.folder(t) != folder
 
 
@@ -161,12 +161,12 @@ def test_a_changed_vqvae_profile_retrains_everything(tmp_path, monkeypatch):
     from flowkit_motion.vqvae import presets as profiles
 
     def folders():
-        tr = Trainings(tmp_path, PROFILES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
+        tr = Trainings(tmp_path, SCALES["tiny"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
         return {k: tr.folder(TRAININGS[k]) for k in ("dsdfm", "vpsde")}
 
     before = folders()
     changed = dataclasses.replace(profiles.CPU_QUICK, model={**profiles.CPU_QUICK.model, "temporal": "gru"})
-    monkeypatch.setitem(profiles.PROFILES, "cpu-quick", changed)
+    monkeypatch.setitem(profiles.PRESETS, "cpu-quick", changed)
     after = folders()
     assert all(after[k] != before[k] for k in before)
 
@@ -185,7 +185,7 @@ def test_every_row_starts_each_batch_from_the_same_noise(tiny):
 
     out, _ = tiny
     pipe = load(next((out / "runs").glob("dsdfm-*")))
-    B = PROFILES["tiny"].batch
+    B = SCALES["tiny"].batch
     labels = pipe.labels_for(2 * B, None)[B:]
     z = {}
     for name, sampler in (("divsde", {"name": "divsde", "steps": 10, "eta": 0.0}), ("euler", {"name": "euler", "steps": 1})):

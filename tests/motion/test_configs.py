@@ -13,10 +13,10 @@ from flowkit_motion.method.config import (
     dumps,
     load_config,
     profiles_of,
-    read_run_config,
     save_config,
     set_key,
 )
+from flowkit_motion.method.rundir import read_run_config
 from flowkit_motion.method.stage2 import LatentStats, max_pairwise_distance, resolve_auto_options
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
@@ -60,7 +60,7 @@ def test_baselines_are_dsdfm_with_named_parts_changed():
 def test_profile_overrides_apply_and_unknown_profile_is_named():
     base = load_config("dsdfm")
     quick = load_config("dsdfm", profile="cpu-quick")
-    assert base["stage1"]["profile"] == "paper" and quick["stage1"]["profile"] == "cpu-quick"
+    assert base["stage1"]["preset"] == "paper" and quick["stage1"]["preset"] == "cpu-quick"
     assert quick["stage2"]["drift"]["width"] < base["stage2"]["drift"]["width"]
     # profiles of the parent apply to an extending config, under its own parts
     vp = load_config("vpsde", profile="tiny")
@@ -172,3 +172,13 @@ def test_cli_reports_config_errors_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
     code = cli_main(["sample", "--run", str(tmp_path / "missing"), "--out", str(tmp_path / "s.npz")])
     assert code == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_stage1_profile_is_the_deprecated_spelling_of_stage1_preset(tmp_path):
+    with pytest.warns(DeprecationWarning, match="'stage1.profile' is deprecated; use 'stage1.preset'"):
+        cfg = load_config("dsdfm", profile="tiny", overrides=["stage1.profile=paper"])
+    assert cfg["stage1"]["preset"] == "paper" and "profile" not in cfg["stage1"]
+    old = tmp_path / "old.toml"
+    old.write_text('extends = "dsdfm"\n[stage1]\nprofile = "cpu-quick"\n')
+    with pytest.warns(DeprecationWarning):
+        assert load_config(old)["stage1"]["preset"] == "cpu-quick"

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from flowkit_motion.data import MotionSamples, get_skeleton
-from flowkit_motion.eval import ActionRecognizer, MotionEvaluator, load_humanact12
+from flowkit_motion.eval import ActionRecognizer, MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.evaluator import HUMANACT12_FILE
 from flowkit_motion.eval.train import _fold_standardisation
 
@@ -42,7 +42,7 @@ def humanml3d_as_smpl24(shared_data) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def humanact12(shared_data) -> MotionEvaluator:
-    return load_humanact12(shared_data / "action2motion-evaluator" / HUMANACT12_FILE)
+    return load_humanact12_evaluator(shared_data / "action2motion-evaluator" / HUMANACT12_FILE)
 
 
 def test_pretrained_state_dict_matches_the_checkpoint_exactly(humanact12, shared_data):

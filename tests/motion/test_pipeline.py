@@ -59,7 +59,7 @@ def pipe(tiny_run) -> MotionPipeline:
 
 
 def test_run_folder_records_the_resolved_config_and_shapes(tiny_run, train_clips):
-    from flowkit_motion.method.config import read_run_config
+    from flowkit_motion.method.rundir import read_run_config
 
     cfg = read_run_config(tiny_run)
     assert cfg["method"] == {**cfg["method"], "name": "dsdfm", "profile": "tiny"}
@@ -68,6 +68,10 @@ def test_run_folder_records_the_resolved_config_and_shapes(tiny_run, train_clips
     assert meta["label_names"] == train_clips.label_names and meta["num_joints"] == 21
     L, D = meta["latent_shape"]
     assert L == cfg["data"]["window"] // 4 and D > 0
+    # one config in one schema; what each stage's trainer ran with is recorded in meta.json
+    assert [p.relative_to(tiny_run).as_posix() for p in tiny_run.rglob("*.toml")] == ["config.toml"]
+    assert meta["stage1"]["trainer"]["max_steps"] == cfg["stage1"]["train"]["max_steps"]
+    assert meta["stage2"]["trainer"]["lr"] == cfg["stage2"]["train"]["lr"]
 
 
 def test_sample_two_lines_returns_labelled_motions(pipe, train_clips):

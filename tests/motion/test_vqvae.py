@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from flowkit_motion.vqvae import MotionVQVAE, VectorQuantizer, mpjpe, vqvae_objective
-from flowkit_motion.vqvae.presets import PROFILES, build_vqvae, get_profile
+from flowkit_motion.vqvae.presets import PRESETS, build_vqvae, get_preset
 from flowkit_motion.vqvae.train import evaluate_reconstruction, load_vqvae, save_vqvae, train_vqvae
 
 TINY = dict(d_model=16, layers=1, heads=2, hidden=32, num_codes=32, code_dim=16)
@@ -152,7 +152,7 @@ def test_shapes_and_round_trips_on_real_windows(test_windows, tmp_path):
     assert torch.allclose(model.decode_codes(codes), x_hat, atol=1e-5)
     x_hat2, out = model(x)
     assert torch.allclose(x_hat2, x_hat, atol=1e-5) and torch.isfinite(out.loss)
-    path = save_vqvae(model, tmp_path / "vq.pt", profile="cpu-quick")
+    path = save_vqvae(model, tmp_path / "vq.pt", preset="cpu-quick")
     again = load_vqvae(path)
     assert torch.allclose(again.reconstruct(x), model.reconstruct(x), atol=1e-6)
 
@@ -290,18 +290,18 @@ def test_objective_accepts_tensor_or_pair_and_reports_metrics(test_windows):
 
 # ---------------------------------------------------------------------------- profiles
 def test_profiles_and_parameter_counts():
-    assert set(PROFILES) == {"paper", "cpu-quick"}
+    assert set(PRESETS) == {"paper", "cpu-quick"}
     paper = build_vqvae("paper", num_joints=21, frames=60)
     assert len(paper.spatial.encoder.layers) == 4
     assert paper.spatial.encoder.layers[0].self_attn.num_heads == 8
     assert tuple(paper.quantizer.codebook.shape) == (512, 512)
-    assert get_profile("paper").batch_size == 128 and get_profile("paper").lr_decay == 0.98
+    assert get_preset("paper").batch_size == 128 and get_preset("paper").lr_decay == 0.98
     for m in (paper, build_vqvae("cpu-quick", 21, 60)):
         counts = m.num_parameters()
         trainable = sum(p.numel() for p in m.parameters())
         assert counts["total"] == trainable + (m.quantizer.codebook.numel() if m.quantizer.ema else 0)
     assert build_vqvae("cpu-quick", 21, 60, code_dim=32).code_dim == 32
-    with pytest.raises(ValueError, match="profile"):
+    with pytest.raises(ValueError, match="preset"):
         build_vqvae("gpu-fast", 21, 60)
     with pytest.raises(TypeError, match="codebook_size"):
         build_vqvae("paper", 21, 60, codebook_size=3)
