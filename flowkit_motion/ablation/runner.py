@@ -39,15 +39,16 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run_ablation.py",
         description="DSDFM vs VPSDE/VESDE and the paper's open ablations on Bandai-Namco-2 (one shared latent space).")
-    p.add_argument("--profile", default="cpu-quick", choices=sorted(SCALES),
-                   help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU)")
+    p.add_argument("--scale", "--profile", dest="scale", default="cpu-quick", choices=sorted(SCALES),
+                   help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU); "
+                        "--profile is the older spelling")
     p.add_argument("--out", default="out/ablation", help="output folder (default out/ablation)")
     p.add_argument("--only", default=None,
                    help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent) "
                         "or glob patterns (e.g. 't3-*-s100,eta')")
     p.add_argument("--samplers", default=",".join(DEFAULT_SAMPLERS),
                    help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--device", default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
@@ -57,7 +58,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def run_ablation(
-    profile_name: str,
+    scale: str,
     out: Path,
     only: Optional[str] = None,
     samplers: Sequence[str] = DEFAULT_SAMPLERS,
@@ -69,11 +70,11 @@ def run_ablation(
     """Run (or resume) the selected rows and rewrite the report.
 
     Args:
-        profile_name: key of :data:`flowkit_motion.ablation.spec.SCALES`.
+        scale: key of :data:`flowkit_motion.ablation.spec.SCALES`.
         out: output folder.
         only: ``--only`` selection (None: every row).
         samplers: samplers of the steps ablation (unknown names raise ValueError).
-        device: "auto", "cpu" or "cuda".
+        device: "auto", "cpu", "cuda" (see :func:`flowkit.devices.resolve_device`).
         progress: progress bars per stage.
         force: recompute finished rows.
         log: message sink.
@@ -82,14 +83,14 @@ def run_ablation(
         ``{"computed": [ids], "skipped": [ids], "reused": [ids], "files": [paths], "ratios": {...}}``.
 
     Raises:
-        ValueError: unknown sampler, ``--only`` matching nothing, cuda requested without one.
+        ValueError: unknown sampler, ``--only`` matching nothing, an unknown or unavailable device.
     """
-    profile = SCALES[profile_name]
+    from flowkit.devices import resolve_device
+
+    profile = SCALES[scale]
     trainings, rows = build_plan(profile, samplers)
     chosen = select_rows(rows, only)
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is available")
-    dev = "cuda" if device == "auto" and torch.cuda.is_available() else ("cpu" if device == "auto" else device)
+    dev = str(resolve_device(device))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = RowStore(out)
@@ -149,7 +150,7 @@ def run_ablation(
             log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
                 f"{record['wall_s']:.0f} s")
     finally:
-        files = write_report(out, profile_name, digests, [r.id for r in rows])
+        files = write_report(out, scale, digests, [r.id for r in rows])
     return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],
             "ratios": files["ratios"]}
 
@@ -178,19 +179,19 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     return None
 
 
-def write_report(out: Path, profile_name: str, digests: dict[str, str], order: Sequence[str]) -> dict[str, Any]:
-    """Rewrite results/tables/plots of ``profile_name`` from the finished rows on disk.
+def write_report(out: Path, scale: str, digests: dict[str, str], order: Sequence[str]) -> dict[str, Any]:
+    """Rewrite results/tables/plots of ``scale`` from the finished rows on disk.
 
     Only a row whose state file carries its CURRENT measurement hash (``digests``: row id ->
     hash) is reported; rows measured on older trainings or code (another VQ-VAE, an older
     ``MEASURE_VERSION``) are listed as ``stale`` and left out, so one table never mixes
     latent spaces.
     """
-    profile = SCALES[profile_name]
+    profile = SCALES[scale]
     latest: dict[str, dict[str, Any]] = {}
     stale: set[str] = set()
     for r in RowStore(out).all():
-        if r.get("provenance", {}).get("profile") != profile_name or r["id"] not in digests:
+        if r.get("provenance", {}).get("profile") != scale or r["id"] not in digests:
             continue
         if r.get("hash") == digests[r["id"]]:
             latest[r["id"]] = r
@@ -200,13 +201,13 @@ def write_report(out: Path, profile_name: str, digests: dict[str, str], order: S
     rows = sorted(latest.values(), key=lambda r: rank[r["id"]])
     missing = [rid for rid in order if rid not in latest]
     stale_ids = [rid for rid in order if rid in stale and rid not in latest]
-    md, ratio_values = tables_markdown(rows, {"profile": profile_name, "description": profile.description,
+    md, ratio_values = tables_markdown(rows, {"profile": scale, "description": profile.description,
                                               "missing": missing, "stale": stale_ids})
-    files = [atomic_write_text(out / f"tables-{profile_name}.md", md),
-             atomic_write_json(out / f"results-{profile_name}.json",
+    files = [atomic_write_text(out / f"tables-{scale}.md", md),
+             atomic_write_json(out / f"results-{scale}.json",
                                {"profile": profile.to_dict(), "ratios": ratio_values, "missing": missing,
                                 "stale": stale_ids, "rows": rows})]
-    files += write_plots(rows, out / f"plots-{profile_name}")
+    files += write_plots(rows, out / f"plots-{scale}")
     return {"files": [str(f) for f in files], "ratios": ratio_values}
 
 
@@ -220,11 +221,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 raise ValueError(f"--threads must be >= 1, got {args.threads}")
             torch.set_num_threads(args.threads)
         if args.list:
-            trainings, rows = build_plan(SCALES[args.profile], samplers)
+            trainings, rows = build_plan(SCALES[args.scale], samplers)
             for r in select_rows(rows, args.only):
                 print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
             return 0
-        summary = run_ablation(args.profile, Path(args.out), args.only, samplers, args.device,
+        summary = run_ablation(args.scale, Path(args.out), args.only, samplers, args.device,
                                progress=not args.no_progress, force=args.force)
     except ValueError as exc:
         print(f"run_ablation.py: error: {exc}", file=sys.stderr)

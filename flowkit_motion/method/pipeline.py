@@ -279,9 +279,9 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
         >>> pipe.sample(16, label="run")                   # doctest: +SKIP
     """
     run_dir = Path(run_dir)
+    dev = resolve_device(device)
     config = rundir.read_run_config(run_dir)
     meta = rundir.read_meta(run_dir)
-    dev = resolve_device(device)
     vqvae = rundir.load_stage1(run_dir, dev)
     state = rundir.load_stage2(run_dir)
     latent_shape = tuple(state["latent_shape"])

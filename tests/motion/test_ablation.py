@@ -37,7 +37,7 @@ def test_unknown_sampler_errors_clearly(tmp_path, capsys):
 
 
 def test_only_matching_nothing_errors_clearly(tmp_path, capsys):
-    rc = main(["--profile", "tiny", "--out", str(tmp_path), "--only", "t3-*,nosuch-row"])
+    rc = main(["--scale", "tiny", "--out", str(tmp_path), "--only", "t3-*,nosuch-row"])
     err = capsys.readouterr().err
     assert rc == 2 and "'nosuch-row' matches no row" in err and "groups:" in err
 
