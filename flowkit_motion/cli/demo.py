@@ -1,9 +1,9 @@
 """``flowkit-motion demo``: DSDFM end to end on Bandai-Namco-2 in minutes on a laptop CPU.
 
-Trains the ``cpu-quick`` profile of the ``dsdfm`` config (both stages), samples every
-action, evaluates the samples with the action-recognition metrics, renders a GIF grid and
-writes BVH files, printing where everything is. ``--quick`` is a seconds-scale smoke run
-(tiny models, few steps; its motions are not meant to look good).
+Parses the arguments of :func:`flowkit_motion.demo.run_demo`: trains the ``cpu-quick``
+profile of the ``dsdfm`` config (both stages), samples every action, evaluates the
+samples, renders a GIF grid and writes BVH files. ``--quick`` trains the config's ``tiny``
+profile instead (seconds; its motions are not meant to look good).
 
 Example::
 
@@ -12,17 +12,8 @@ Example::
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
-from typing import Any, Callable, Optional
 
-from flowkit.fileio import atomic_write_json
-
-# A seconds-scale run for tests and smoke checks: the "tiny" profile plus a stage 1 that
-# stops after a handful of steps. Kept here (not in dsdfm.toml) because it is a property
-# of the demo, not of the method.
-QUICK_OVERRIDES: list[str] = []
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -32,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and write BVH files.",
     )
     p.add_argument("--out", default="flowkit-demo", help="output folder (default: ./flowkit-demo)")
-    p.add_argument("--quick", action="store_true", help="seconds-scale smoke run (tiny models; for tests)")
+    p.add_argument("--quick", action="store_true", help="the config's tiny profile: a seconds-scale smoke run (for tests)")
     p.add_argument("--config", default="dsdfm", help="method config (default: dsdfm)")
     p.add_argument("--cond", choices=["action", "none"], default="action", help="action-conditional (default) or not")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
@@ -47,180 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.demo import run_demo
+
     summary = run_demo(
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
         overwrite=args.overwrite, progress=not args.no_progress, repeats=args.repeats,
     )
     return 0 if summary.get("ok") else 1
-
-
-def run_demo(
-    out: Path,
-    *,
-    quick: bool = False,
-    config: str = "dsdfm",
-    cond: str = "action",
-    data_root: Optional[str] = None,
-    n_per_action: Optional[int] = None,
-    evaluate: bool = True,
-    overrides: Optional[list[str]] = None,
-    overwrite: bool = False,
-    progress: bool = True,
-    repeats: int = 10,
-    log: Callable[[str], None] = print,
-) -> dict[str, Any]:
-    """Run the demo into ``out``; returns the summary also written to ``out/summary.json``.
-
-    Args:
-        out: output folder (run folder ``out/run``, samples, GIF, BVH, metrics).
-        quick: tiny profile, a few training steps, 2 samples per action, metrics only if
-            the evaluator is already cached.
-        config / cond / data_root / overrides: as for ``flowkit-motion train``.
-        n_per_action: samples per action (default 60, or 2 with ``quick``).
-        evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
-        repeats: metric repeats (95% intervals over them).
-        overwrite: replace ``out/run`` if it exists.
-        progress: progress bars.
-        log: where progress lines go.
-    """
-    import json as _json
-
-    from flowkit_motion.method.config import load_config
-    from flowkit_motion.method.pipeline import load
-    from flowkit_motion.method.train import train_run
-
-    t_start = time.perf_counter()
-    out = Path(out)
-    sets = list(QUICK_OVERRIDES if quick else [])
-    if data_root is not None:
-        sets.insert(0, f"data.root={_json.dumps(str(data_root))}")
-    sets += list(overrides or [])
-    profile = "tiny" if quick else "cpu-quick"
-    cfg = load_config(config, profile=profile, overrides=sets, cond=cond)
-    n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
-    if n_per_action < 1:
-        raise ValueError(f"--n-per-action must be >= 1, got {n_per_action}")
-    out.mkdir(parents=True, exist_ok=True)
-    times: dict[str, float] = {}
-    log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
-
-    t0 = time.perf_counter()
-    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, log=lambda m: log(f"[demo] {m}"))
-    times["train_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    pipe = load(run_dir)
-    n_actions = len(pipe.label_names) if pipe.conditional else 1
-    n = n_per_action * n_actions
-    samples = pipe.sample(n, seed=0, progress=progress)
-    samples_path = pipe.save(samples, out / "samples.npz")
-    times["sample_s"] = time.perf_counter() - t0
-    log(f"[demo] {n} motions sampled with {pipe.describe_sampler()} in {times['sample_s']:.1f} s -> {samples_path}")
-
-    # one motion per action as BVH, and a grid GIF (one column per action)
-    t0 = time.perf_counter()
-    firsts = _first_of_each_label(samples.labels, n_actions)
-    bvh_dir = out / "bvh"
-    picked = _subset(samples, firsts)
-    bvh_paths = pipe.write_bvh(picked, bvh_dir)
-    gif_path = _render_grid(samples, firsts, out / "samples.gif", quick)
-    times["render_s"] = time.perf_counter() - t0
-    log(f"[demo] {len(bvh_paths)} BVH files -> {bvh_dir}")
-    log(f"[demo] GIF grid -> {gif_path}" if gif_path else "[demo] GIF grid skipped (flowkit_motion.render unavailable)")
-
-    metrics: dict[str, Any] = {}
-    if evaluate:
-        t0 = time.perf_counter()
-        metrics = _evaluate(samples_path, out, cfg, quick, repeats, log)
-        times["eval_s"] = time.perf_counter() - t0
-        if metrics and not quick:
-            log(f"[demo] metrics -> {out / 'metrics.md'} and {out / 'metrics.json'}")
-    times["total_s"] = time.perf_counter() - t_start
-    meta = json.loads((run_dir / "meta.json").read_text())
-    summary = {
-        "ok": True,
-        "out": str(out.resolve()),
-        "run": str(Path(run_dir).resolve()),
-        "samples": str(samples_path),
-        "gif": str(gif_path) if gif_path else None,
-        "bvh": [str(p) for p in bvh_paths],
-        "metrics": metrics,
-        "times": {k: round(v, 1) for k, v in times.items()},
-        "run_times": meta.get("times", {}),
-        "stage1": meta.get("stage1", {}),
-        "stage2": meta.get("stage2", {}),
-        "profile": profile,
-    }
-    atomic_write_json(out / "summary.json", summary)
-    log(f"[demo] done in {times['total_s']:.0f} s. Summary: {out / 'summary.json'}")
-    log(f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --label {pipe.label_names[0]} "
-        f"--out {out / 'more.npz'}" if pipe.conditional else
-        f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --out {out / 'more.npz'}")
-    return summary
-
-
-def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> list[int]:
-    import numpy as np
-
-    labels = np.asarray(labels)
-    if labels.size and labels.max() < 0:
-        return list(range(min(len(labels), max(n_actions, 4))))
-    picked = []
-    for c in range(n_actions):
-        picked += [int(i) for i in np.nonzero(labels == c)[0][:per_label]]
-    return picked
-
-
-def _subset(samples: Any, index: list[int]) -> Any:
-    from flowkit_motion.data import MotionSamples
-
-    return MotionSamples(positions=samples.positions[index], labels=samples.labels[index],
-                         label_names=list(samples.label_names), skeleton=samples.skeleton, fps=samples.fps)
-
-
-def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Optional[Path]:
-    try:
-        from flowkit_motion.render import render_gif
-    except ImportError:
-        return None
-    motions = [samples.positions[i] for i in index]
-    titles = [samples.label_name(i) or f"sample {i}" for i in index]
-    if quick:  # a handful of frames keeps the smoke run in seconds
-        motions = [m[::10] for m in motions]
-    result = render_gif(motions, samples.skeleton, path, titles=titles, fps=samples.fps if not quick else 2)
-    return Path(result) if result is not None else path
-
-
-def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int,
-              log: Callable[[str], None]) -> dict[str, Any]:
-    """The paper's metrics (H6's ``evaluate_samples``) of the demo's samples.
-
-    ``quick`` runs have too few samples for FID/diversity (n >= 200 pairs): they report the
-    evaluator's accuracy on them only, and only when the evaluator is already cached
-    (training it takes minutes).
-    """
-    import numpy as np
-
-    from flowkit_motion.data import load_samples
-    from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
-
-    data = cfg["data"]["name"]
-    samples = load_samples(samples_path)
-    if quick:
-        try:
-            ev = load_evaluator(data, train_if_missing=False, log=None)
-        except FileNotFoundError:
-            log("[demo] metrics skipped (--quick and no cached evaluator)")
-            return {}
-        if (samples.labels < 0).any():
-            return {}
-        pred = ev.logits(samples.positions).argmax(1).numpy()
-        acc = float(np.mean(pred == samples.labels))
-        log(f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f} (chance {1 / len(samples.label_names):.3f})")
-        return {"accuracy": acc, "n": len(samples)}
-    result = evaluate_samples(samples, data, n=len(samples), repeats=repeats, name=cfg["method"]["name"],
-                              log=lambda m: log(f"[demo] {m}"))
-    write_result(result, out / "metrics.json", out / "metrics.md")
-    log("[demo] metrics (mean ± 95% interval over repeats):\n" + to_markdown(result))
-    return result

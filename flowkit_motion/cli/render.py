@@ -5,6 +5,16 @@ import argparse
 from pathlib import Path
 
 
+def __getattr__(name: str):
+    # load_for_render moved to flowkit_motion.render.files; imported lazily because every
+    # command module is imported at start-up and the renderer pulls in matplotlib
+    if name == "load_for_render":
+        from flowkit_motion.render.files import load_for_render
+
+        return load_for_render
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a sample .npz (or a .bvh) to GIF / MP4 / filmstrip PNG")
     p.add_argument("file", metavar="FILE", help="sample .npz (see docs/motion-data.md) or .bvh")
@@ -16,30 +26,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def load_for_render(file: Path):
-    """(list of motions, skeleton, titles, fps) from a sample file or BVH."""
-    from flowkit_motion.data import load_samples, read_bvh
-
-    if file.suffix.lower() == ".bvh":
-        import numpy as np
-
-        from flowkit_motion.data import get_skeleton, skeleton_names
-
-        m = read_bvh(file)
-        pos, names = m.positions, tuple(m.joint_names)
-        if len(names) > 1 and m.parents[1] == 0 and np.abs(pos[:, 0]).max() < 1e-9:
-            pos, names = pos[:, 1:], names[1:]  # a constant placeholder root (Bandai's joint_Root)
-        for known in skeleton_names():
-            if get_skeleton(known).joint_names == names:
-                return [pos], get_skeleton(known), [file.stem], m.fps
-        return [m.positions], m.skeleton(), [file.stem], m.fps
-    s = load_samples(file)
-    titles = [s.label_name(i) or f"#{i}" for i in range(len(s))]
-    return list(s.positions), s.skeleton, titles, s.fps
-
-
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.render import render_animation, render_filmstrip
+    from flowkit_motion.render.files import load_for_render
 
     if args.max < 1:
         raise ValueError(f"--max: expected >= 1, got {args.max}")
