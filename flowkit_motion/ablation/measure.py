@@ -1,6 +1,6 @@
 """Train the shared-latent stage-2 methods and measure one row (timing, metrics, displacement).
 
-Timing method (the issue's): in the same process, at a fixed batch ``B``, one warm-up
+Timing: in the same process, at a fixed batch ``B``, one warm-up
 batch is sampled and discarded, then the ``n / B`` batches that make the evaluated set are
 each timed (stage-2 sampling and decoding separately, ``torch.cuda.synchronize`` on a
 GPU); the row reports the median batch time and ``B / median`` samples per second.
@@ -8,8 +8,8 @@ GPU); the row reports the median batch time and ``B / median`` samples per secon
 Displacement (DivSDE over DerODE alone): on the first batch's noise z1 (same labels), the
 row's sampler output and ``euler(steps=1)`` (= z1 - v(z1, 1), DerODE's one step) are both
 computed; ``latent_std`` is the standard deviation of their difference in the flow's
-normalised latent space (the space the notes' 0.025 * eta prediction at 100 steps refers
-to), ``motion_m`` the mean per-joint distance of the decoded motions in metres.
+normalised latent space (the space in which Algorithm 1's displacement is predicted as
+about 0.025 * eta at 100 steps), ``motion_m`` the mean per-joint distance of the decoded motions in metres.
 
 Example:
     >>> # trainer = Trainings(out, profile, clips, device); run_dir = trainer.ensure(TRAININGS["dsdfm"])
@@ -253,7 +253,7 @@ def displacement(pipe: Any, row: Row, profile: AblationScale, labels: Optional[t
     x_s = pipe.decode(z_s, snap=snap, batch_size=B)
     x_1 = pipe.decode(z_1, snap=snap, batch_size=B)
     motion = float(np.linalg.norm(x_s - x_1, axis=-1).mean())
-    # the notes' prediction for Algorithm 1 (measured there on a Gaussian toy): 0.025 * eta at N = 100
+    # Algorithm 1's displacement on a Gaussian toy: about 0.025 * eta at N = 100 steps
     predicted = None
     if section.get("name") == "divsde":
         n_steps, eta = int(section.get("steps", 100)), float(section.get("eta", 0.1))

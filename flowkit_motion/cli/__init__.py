@@ -21,9 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowkit-motion", description="Human-motion synthesis with flowkit (DSDFM).")
     parser.add_argument(
         "--threads", type=int, default=int(os.environ.get("FLOWKIT_THREADS", "1")), metavar="N",
-        help="torch intra-op threads (default 1, or $FLOWKIT_THREADS): on 2 cores the cpu-quick "
-        "VQ-VAE step takes 470 ms with 1 thread and 880 ms with 2 (measured), and far longer "
-        "when another process shares the cores",
+        help="torch intra-op threads (default 1, or $FLOWKIT_THREADS): the models' matrix products are "
+        "small, so extra threads mostly spin-wait, and slow down badly when other processes share the cores",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):

@@ -48,9 +48,9 @@ HUMANACT12_LABELS = (
 def single_thread() -> Iterator[None]:
     """Run torch on one thread inside the block (restored after).
 
-    The GRU's per-step matrix products (batch x 128 x 384) are too small to split; with a
-    second OpenMP thread on a loaded 2-core machine we measured 13x more CPU time for the
-    same forward pass (threads spin-wait for each other), and no gain when idle.
+    The GRU's per-step matrix products (batch x 128 x 384) are too small to split: a second
+    OpenMP thread only spin-waits for the first, which costs CPU time on a loaded machine
+    and gains nothing on an idle one.
     """
     old = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -41,7 +41,7 @@ class TrainEvaluatorConfig:
     lr: float = 3e-3
     seed: int = 0
     # one thread: a GRU's per-step matmuls are too small to split, and on a busy machine
-    # a second OpenMP thread spin-waits (measured 1.3 ms vs 70 ms CPU per sample)
+    # the GRU's products are too small to split: a second OpenMP thread only spin-waits
     threads: int = 1
 
     def __post_init__(self) -> None:

@@ -73,9 +73,8 @@ PAPER = VQVAEPreset(
         decoder_layers=4, dropout=0.1, reduction="mean",
     ),
     batch_size=128,
-    # the paper's 1e-2 diverged with Adam here (mean loss 7.56 over steps 1-5, 64.9 over
-    # steps 6-10, gradient norm 1290, perplexity 239 -> 10.5) while 1e-3 trained (2.11 -> 0.91):
-    # docs/vqvae.md, "paper lr". Pass lr=1e-2 in train_options to run the paper's value.
+    # the paper's 1e-2 diverged with Adam (docs/vqvae.md, "paper lr") while 1e-3 trained;
+    # pass lr=1e-2 in train_options to run the paper's value.
     lr=1e-3,
     schedule="step",
     lr_decay=0.98,
@@ -115,12 +114,12 @@ CPU_QUICK = VQVAEPreset(
         "(d_model 32, 2 heads; attention on 21-token sequences is the CPU bottleneck and its "
         "cost grows with the head count), flattened frame summary, dilated residual temporal "
         "convolutions (width 128, 3 blocks, dilation 1/3/9) instead of the paper's GRU "
-        "(a biGRU 128 in the same place reached 67.0 mm after 500 steps, the convolutions "
-        "41.5), x4 temporal downsampling (60 frames -> 15 codes), codebook 512 x 64 with EMA "
+        "(they reconstruct better for the same steps: docs/vqvae.md), x4 temporal "
+        "downsampling (60 frames -> 15 codes), codebook 512 x 64 with EMA "
         "(decay 0.9) and dead-code reset below 0.1 assignments per batch (batch 32 gives ~1 "
         "latent per code), root-relative reconstruction loss, per-frame MLP decoder head, "
-        "batch 32, Adam lr 2e-3 with warm-up and cosine decay over 1000 steps. Measured: "
-        "27.2 mm (seed 0) root-aligned test MPJPE after the 1000 steps (docs/vqvae.md)."
+        "batch 32, Adam lr 2e-3 with warm-up and cosine decay over 1000 steps. Its test "
+        "reconstruction error: docs/vqvae.md."
     ),
 )
 
