@@ -21,7 +21,8 @@ from torch import nn
 
 from flowkit.devices import resolve_device
 from flowkit_motion.method import rundir
-from flowkit_motion.method.stage2 import LatentStats, build_model, sample_latents, sampler_for
+from flowkit_motion.method.latents import LatentStats, extract_latents
+from flowkit_motion.method.stage2 import build_model, sample_latents, sampler_for
 
 LabelArg = Union[None, int, str, Sequence[Union[int, str]], np.ndarray, torch.Tensor]
 
@@ -37,7 +38,7 @@ class MotionPipeline:
         skeleton: :class:`flowkit_motion.data.Skeleton` of the motions.
         fps: frame rate of the motions.
         vqvae, model: the stage-1 VQ-VAE and the stage-2 EMA network (eval mode).
-        stats: :class:`flowkit_motion.method.stage2.LatentStats` normalising the latents.
+        stats: :class:`flowkit_motion.method.latents.LatentStats` normalising the latents.
     """
 
     def __init__(self, run_dir: Path, config: dict[str, Any], meta: dict[str, Any], vqvae: nn.Module,
@@ -128,8 +129,6 @@ class MotionPipeline:
     @torch.no_grad()
     def encode(self, x: Any) -> torch.Tensor:
         """Motions (N, window, J, 3) -> normalised latents (N, L, D), as stage 2 saw them."""
-        from flowkit_motion.method.stage2 import extract_latents
-
         x = self.check_motions(x)
         z = extract_latents(self.vqvae, x, self.config["stage2"]["latent"])
         return self.stats.normalize(z)

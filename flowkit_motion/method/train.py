@@ -26,14 +26,8 @@ from flowkit.devices import device_option, resolve_device
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import ConfigError
-from flowkit_motion.method.stage2 import (
-    LatentStats,
-    extract_latents,
-    num_classes_for,
-    resolve_auto_options,
-    train_stage2,
-    training_windows,
-)
+from flowkit_motion.method.latents import LatentStats, extract_latents, resolve_auto_options, training_windows
+from flowkit_motion.method.stage2 import num_classes_for, train_stage2
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:

@@ -17,7 +17,7 @@ from flowkit_motion.method.config import (
     set_key,
 )
 from flowkit_motion.method.rundir import read_run_config
-from flowkit_motion.method.stage2 import LatentStats, max_pairwise_distance, resolve_auto_options
+from flowkit_motion.method.latents import LatentStats, max_pairwise_distance, resolve_auto_options
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
 

@@ -18,13 +18,8 @@ from flowkit_motion.cli import main as cli_main
 from flowkit_motion.method.config import ConfigError, load_config
 from flowkit_motion.method.pipeline import MotionPipeline, load
 from flowkit_motion.method.train import train_run
-from flowkit_motion.method.stage2 import (
-    LatentStats,
-    build_model,
-    extract_latents,
-    train_stage2,
-    training_windows,
-)
+from flowkit_motion.method.latents import LatentStats, extract_latents, training_windows
+from flowkit_motion.method.stage2 import build_model, train_stage2
 
 CLIPS_PER_LABEL = 12
 
