@@ -32,29 +32,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.data import load_samples
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-    from flowkit_motion.eval.protocol import evaluate_samples, to_markdown, write_result
+    from flowkit_motion.eval.protocol import to_markdown
+    from flowkit_motion.eval.source import evaluate_source
 
-    if args.samples:
-        samples = load_samples(args.samples)
-        default_out = Path(args.samples).with_suffix("")
-        default_out = default_out.with_name(default_out.name + ".eval")
-        name = args.name or "Generated"
-    else:
-        import flowkit_motion
-
-        run_dir = Path(args.run)
-        pipe = flowkit_motion.load(run_dir)
-        print(f"[evaluate] sampling {args.n} motions from {run_dir} ({pipe.describe_sampler()})")
-        samples = pipe.sample(args.n, label=args.label, seed=args.seed)
-        default_out = run_dir / "eval" / "metrics"
-        name = args.name or run_dir.name
-    evaluator = MotionEvaluator.load(args.evaluator) if args.evaluator else None
-    result = evaluate_samples(samples, data=args.data, n=args.n, repeats=args.repeats, seed=args.seed,
-                              evaluator=evaluator, root=args.root, name=name, log=print)
-    prefix = Path(args.out) if args.out else default_out
-    paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
+    result, paths = evaluate_source(
+        args.samples, args.run, data=args.data, root=args.root, n=args.n, repeats=args.repeats, seed=args.seed,
+        evaluator=args.evaluator, label=args.label, name=args.name, out=args.out,
+    )
     print(to_markdown(result))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0

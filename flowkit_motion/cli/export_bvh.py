@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 
@@ -15,13 +14,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.data import load_samples, write_bvh
+    from flowkit_motion.data import load_samples
+    from flowkit_motion.method.pipeline import write_bvh_files
 
     s = load_samples(Path(args.file))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for i in range(len(s)):
-        label = re.sub(r"[^A-Za-z0-9_.-]+", "-", s.label_name(i)) or "none"
-        write_bvh(out / f"sample_{i:04d}_{label}.bvh", s.positions[i], s.skeleton, fps=s.fps, order=args.order)
-    print(f"wrote {len(s)} BVH file(s) to {out}")
+    write_bvh_files(s, Path(args.out), prefix="sample_", order=args.order, unlabelled="none")
+    print(f"wrote {len(s)} BVH file(s) to {args.out}")
     return 0

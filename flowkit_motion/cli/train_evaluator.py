@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,24 +22,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-    from flowkit_motion.eval.registry import cached_path
-    from flowkit_motion.eval.train import TrainEvaluatorConfig, train_evaluator
+    from flowkit_motion.eval.train import train_and_save_evaluator
 
-    target = Path(args.out) if args.out else cached_path(args.data)
-    if target.is_file() and not args.force and args.out is None:
-        ev = MotionEvaluator.load(target)
+    ev, report, target = train_and_save_evaluator(
+        args.data, args.out, epochs=args.epochs, seed=args.seed, force=args.force, root=args.root,
+        report_path=args.report, log=print,
+    )
+    if report is None:
         acc = ev.meta.get("test_accuracy")
         print(f"cached evaluator {target} (test accuracy {acc:.3f}); pass --force to retrain")
         return 0
-    cfg = TrainEvaluatorConfig(seed=args.seed, **({"epochs": args.epochs} if args.epochs is not None else {}))
-    ev, report = train_evaluator(args.data, cfg, root=args.root, log=print)
-    ev.save(target)
     print(f"saved {target} (weights sha256 {ev.checksum[:16]})")
     print(f"test-split accuracy: {report['test_accuracy']:.3f} on {report['test_clips']} real held-out clips "
           f"(trained on {report['train_clips']}, {report['seconds']:.0f} s)")
     for name, acc in report["per_class_test_accuracy"].items():
         print(f"  {name:<22} {acc:.3f}")
-    if args.report:
-        Path(args.report).write_text(json.dumps(report, indent=2) + "\n")
     return 0

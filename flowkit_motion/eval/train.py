@@ -163,3 +163,44 @@ def train_evaluator(
               "per_class_test_accuracy": per_class, "seconds": seconds, "history": history, "config": asdict(cfg)}
     ev.meta = {"data": version, "version": f"{data}-recipe{RECIPE_VERSION}", "test_accuracy": acc, "train": report}
     return ev, report
+
+
+def train_and_save_evaluator(
+    data: str = "bandai-namco-2",
+    out: Optional[Any] = None,
+    *,
+    epochs: Optional[int] = None,
+    seed: int = 0,
+    force: bool = False,
+    root: Any = None,
+    report_path: Optional[Any] = None,
+    log: Optional[Callable[[str], None]] = None,
+) -> tuple[MotionEvaluator, Optional[dict[str, Any]], Path]:
+    """Train the evaluator of ``data`` and save it (``flowkit-motion train-evaluator``).
+
+    Args:
+        data: dataset name.
+        out: evaluator file; None = the cache path :func:`flowkit_motion.eval.load_evaluator`
+            looks in, where an existing evaluator is reused unless ``force``.
+        epochs: training epochs (None: the recipe's).
+        seed: training seed.
+        force: retrain even when the cached evaluator exists.
+        root: dataset location.
+        report_path: also write the training report here as JSON.
+        log: progress lines.
+
+    Returns:
+        ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
+    """
+    from flowkit.fileio import atomic_write_json
+    from flowkit_motion.eval.registry import cached_path
+
+    target = Path(out) if out else cached_path(data)
+    if target.is_file() and not force and out is None:
+        return MotionEvaluator.load(target), None, target
+    cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
+    ev, report = train_evaluator(data, cfg, root=root, log=log)
+    ev.save(target)
+    if report_path:
+        atomic_write_json(report_path, report)
+    return ev, report, target

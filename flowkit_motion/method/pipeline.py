@@ -234,16 +234,8 @@ class MotionPipeline:
         return save_samples(path, samples.positions, samples.labels, samples.label_names, samples.skeleton, samples.fps)
 
     def write_bvh(self, samples: Any, folder: Union[str, os.PathLike]) -> list[Path]:
-        """One BVH file per motion, named ``<index>_<label>.bvh``."""
-        from flowkit_motion.data import write_bvh
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        paths = []
-        for i in range(len(samples.positions)):
-            name = samples.label_name(i) or "sample"
-            paths.append(Path(write_bvh(folder / f"{i:04d}_{name}.bvh", samples.positions[i], samples.skeleton, samples.fps)))
-        return paths
+        """One BVH file per motion, named ``<index>_<label>.bvh`` (:func:`write_bvh_files`)."""
+        return write_bvh_files(samples, folder)
 
     def num_parameters(self) -> dict[str, int]:
         """Parameter counts: ``stage1`` (VQ-VAE incl. codebook), ``stage2`` (drift), ``total``."""
@@ -255,6 +247,34 @@ class MotionPipeline:
         _, section = sampler_for(self.config, overrides)
         opts = ", ".join(f"{k}={v}" for k, v in section.items() if k != "name")
         return f"{section['name']}({opts})"
+
+
+def write_bvh_files(samples: Any, folder: Union[str, os.PathLike], prefix: str = "", order: str = "ZXY",
+                    unlabelled: str = "sample") -> list[Path]:
+    """Write every motion of ``samples`` as ``folder/<prefix><index>_<label>.bvh``.
+
+    Args:
+        samples: :class:`flowkit_motion.data.MotionSamples`.
+        folder: output folder (created).
+        prefix: file name prefix.
+        order: rotation channel order of the BVH files.
+        unlabelled: the name used for a motion without a label.
+
+    Returns:
+        The written paths, in sample order.
+    """
+    import re
+
+    from flowkit_motion.data import write_bvh
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i in range(len(samples.positions)):
+        label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
+        paths.append(Path(write_bvh(folder / f"{prefix}{i:04d}_{label}.bvh", samples.positions[i], samples.skeleton,
+                                    fps=samples.fps, order=order)))
+    return paths
 
 
 def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.device]] = None) -> MotionPipeline:
@@ -294,4 +314,4 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev)
 
 
-__all__ = ["MotionPipeline", "load"]
+__all__ = ["MotionPipeline", "load", "write_bvh_files"]
