@@ -11,7 +11,7 @@ Example:
     ...     warnings.simplefilter("always")
     ...     from flowkit_motion.stage2 import LatentStats
     >>> LatentStats.__module__
-    'flowkit_motion.method.stage2'
+    'flowkit_motion.method.latents'
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import importlib.machinery
 import sys
 import types
 import warnings
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 # old dotted name -> new dotted name
 MOVED: dict[str, str] = {
@@ -109,6 +109,22 @@ class AliasFinder(importlib.abc.MetaPathFinder):
             return None
         is_package = any(k.startswith(fullname + ".") for k in MOVED)
         return importlib.machinery.ModuleSpec(fullname, _AliasLoader(), is_package=is_package)
+
+
+def renamed_attributes(module: str, names: dict[str, str]) -> Callable[[str], Any]:
+    """A module ``__getattr__`` serving old attribute names: ``{old: new}`` in the same module.
+
+    Each old name warns DeprecationWarning (once per call site) and returns the new object.
+    """
+
+    def __getattr__(attr: str) -> Any:
+        if attr in names:
+            warnings.warn(f"{module}.{attr} is deprecated; use {module}.{names[attr]}", DeprecationWarning,
+                          stacklevel=2)
+            return getattr(sys.modules[module], names[attr])
+        raise AttributeError(f"module {module!r} has no attribute {attr!r}")
+
+    return __getattr__
 
 
 def install() -> None:

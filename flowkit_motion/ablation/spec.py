@@ -283,3 +283,7 @@ __all__ = [
     "AblationScale", "BASE_TRAINING", "GROUPS", "SCALES", "Row", "TRAININGS", "Training", "build_plan",
     "check_samplers", "sampler_accepts", "select_rows",
 ]
+
+from flowkit_motion._aliases import renamed_attributes  # noqa: E402
+
+__getattr__ = renamed_attributes(__name__, {"PROFILES": "SCALES", "AblationProfile": "AblationScale"})

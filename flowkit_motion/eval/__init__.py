@@ -21,3 +21,7 @@ __all__ = [
     "evaluate_samples", "load_evaluator", "load_humanact12_evaluator", "real_pool", "to_markdown", "train_evaluator",
     "write_result",
 ]
+
+from flowkit_motion._aliases import renamed_attributes  # noqa: E402
+
+__getattr__ = renamed_attributes(__name__, {"load_humanact12": "load_humanact12_evaluator"})

@@ -106,7 +106,7 @@ def test_tables_json_and_plots_are_written(tiny):
 
 
 @pytest.mark.slow
-def test_divsde_displacement_matches_the_notes(tiny):
+def test_divsde_displacement_matches_the_algorithm_1_prediction(tiny):
     """Algorithm 1 contracts onto DerODE's estimate: std 0.025 * eta at 100 steps (notes, numpy)."""
     out, _ = tiny
     rows = {r["id"]: r for r in json.loads((out / "results-tiny.json").read_text())["rows"]}

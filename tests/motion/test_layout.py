@@ -95,3 +95,30 @@ def test_every_public_name_is_defined_in_one_module():
                 where[name].append(module)
     twice = {name: mods for name, mods in where.items() if len(mods) > 1}
     assert not twice, f"public names defined in more than one module: {twice}"
+
+
+@pytest.mark.parametrize("module, old, new", [
+    ("flowkit_motion.eval", "load_humanact12", "load_humanact12_evaluator"),
+    ("flowkit_motion.ablation", "PROFILES", "SCALES"),
+    ("flowkit_motion.ablation.spec", "AblationProfile", "AblationScale"),
+])
+def test_renamed_attributes_still_resolve_with_a_warning(module, old, new):
+    mod = importlib.import_module(module)
+    with pytest.warns(DeprecationWarning, match=f"{module}.{old} is deprecated; use {module}.{new}"):
+        assert getattr(mod, old) is getattr(mod, new)
+    with pytest.raises(AttributeError):
+        getattr(mod, "no_such_name")
+
+
+def test_old_names_at_old_module_paths_reach_their_new_homes():
+    from flowkit_motion.method import rundir
+    from flowkit_motion.vqvae import presets
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from flowkit_motion.config import read_run_config
+        from flowkit_motion.models.profiles import PROFILES, get_profile
+        from flowkit_motion.pipeline import META_NAME, STAGE1_FILE
+
+    assert read_run_config is rundir.read_run_config and META_NAME == rundir.META_FILE == "meta.json"
+    assert STAGE1_FILE == rundir.STAGE1_FILE and PROFILES is presets.PRESETS and get_profile is presets.get_preset
