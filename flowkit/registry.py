@@ -1,7 +1,7 @@
 """Name -> component registries, extended by third-party plug-ins through entry points.
 
 A :class:`Registry` maps names to factories (usually classes). ``build(name, **options)``
-checks the options against the factory's signature before calling it, so a typo or a
+checks the options against the factory's signature (:mod:`flowkit.options`) before calling it, so a typo or a
 wrongly typed option fails with a message that names it instead of deep inside a solver.
 
 Plug-ins declare entry points in the group of a registry (``flowkit.couplers``,
@@ -24,12 +24,12 @@ Example:
 from __future__ import annotations
 
 import difflib
-import inspect
-import types
-import typing
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, TypeVar
+
+from flowkit.options import check_options as _check_options
+from flowkit.options import spec_from
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -178,86 +178,19 @@ class Registry:
 
         Raises:
             KeyError: unknown name.
-            TypeError: an unknown option, or an option whose type contradicts the
-                factory's annotation (named in the message).
+            flowkit.options.OptionError: an unknown or missing option, or one whose
+                type contradicts the factory's annotation (named in the message; a
+                ``TypeError`` and a ``ValueError``).
         """
         factory = self.get(name)
-        check_options(factory, options, f"{self.kind} {name!r}")
+        _check_options(options, spec_from(factory), where=f"{self.kind} {name!r}")
         return factory(**options)
 
 
-# -- option checking ------------------------------------------------------------------
-def _signature_target(factory: Callable[..., Any]) -> Callable[..., Any]:
-    return factory.__init__ if inspect.isclass(factory) else factory  # type: ignore[misc]
-
-
-def check_options(factory: Callable[..., Any], options: dict[str, Any], what: str) -> None:
-    """Raise ``TypeError`` naming the first option that ``factory`` does not accept."""
-    target = _signature_target(factory)
-    try:
-        sig = inspect.signature(target)
-    except (TypeError, ValueError):
-        return  # builtins without a signature: let the call itself complain
-    params = {k: p for k, p in sig.parameters.items() if k != "self"}
-    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    keywordable = {
-        k: p for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-    }
-    for key in options:
-        if key not in keywordable and not takes_any:
-            valid = ", ".join(sorted(keywordable)) or "(none)"
-            close = difflib.get_close_matches(key, list(keywordable), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise TypeError(f"{what} got an unknown option {key!r}{hint}; valid options: {valid}")
-    try:
-        hints = typing.get_type_hints(target)
-    except Exception:
-        hints = {}
-    for key, value in options.items():
-        if key in hints and not _matches(value, hints[key]):
-            raise TypeError(
-                f"{what}: option {key!r} must be {_describe(hints[key])}, got {type(value).__name__} {value!r}"
-            )
-    missing = [
-        k for k, p in keywordable.items() if p.default is p.empty and k not in options
-    ]
-    if missing:
-        raise TypeError(f"{what} needs option(s) {', '.join(repr(m) for m in missing)}")
-
-
-_SIMPLE = (bool, int, float, str)
-
-
-def _matches(value: Any, hint: Any) -> bool:
-    """True unless ``hint`` is a simple type (or union of them) that ``value`` violates."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        return any(_matches(value, h) for h in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if origin is typing.Literal:
-        return value in typing.get_args(hint)
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if hint is str:
-        return isinstance(value, str)
-    if origin in (tuple, list) and isinstance(value, (tuple, list)):
-        return True
-    if hint in (tuple, list, dict):
-        return isinstance(value, hint)
-    return True  # complex annotations (tensors, callables, protocols) are checked by the factory
-
-
-def _describe(hint: Any) -> str:
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_describe(h) for h in typing.get_args(hint))
-    if hint is type(None):
-        return "None"
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(hint))
-    return getattr(hint, "__name__", str(hint))
+# -- compatibility -------------------------------------------------------------------
+def __getattr__(name: str) -> Any:
+    # ``check_options(factory, options, what)`` moved to flowkit.options (spec first);
+    # the old factory-first call keeps working for code written against it.
+    if name == "check_options":
+        return lambda factory, options, what: _check_options(dict(options), spec_from(factory), where=what)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

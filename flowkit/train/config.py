@@ -8,15 +8,17 @@ out of a TOML file and come back as their default (which is ``None`` for all of 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, Optional, Union
 
 from flowkit.checks import check_nonnegative, check_positive, check_positive_int
 from flowkit.fileio import atomic_write_text
+from flowkit.options import OptionError, OptionSpec, check_options, spec_from
 
 # Fields that may change between a run and its resumption without changing the math of
 # the remaining steps (how long to train, how often to save or log, where to run).
@@ -124,9 +126,7 @@ class TrainConfig:
     coupling_workers: int = 1
 
     def __post_init__(self) -> None:
-        hints = get_type_hints(type(self))
-        for f in fields(self):
-            _check_type(getattr(self, f.name), hints[f.name], f.name)
+        check_options({f.name: getattr(self, f.name) for f in fields(self)}, _spec(), where="TrainConfig")
         self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
         if self.max_steps is not None:
             check_positive_int(self.max_steps, "max_steps")
@@ -185,23 +185,26 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> "TrainConfig":
-        """Build from a dict; unknown keys are refused with a ValueError naming them.
+        """Build from a dict; unknown keys and wrong types are refused naming them.
 
         Args:
             data: field -> value.
             source: what to name in error messages (a file path).
+
+        Raises:
+            OptionError: an unknown key or a wrongly typed value (after ``source``).
+            ValueError: a value out of range (after ``source``).
         """
         if not isinstance(data, dict):
             raise TypeError(f"{source}: expected a table of settings, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown TrainConfig key(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+        check_options(data, _spec(), where=source)
         values = dict(data)
         if "betas" in values and isinstance(values["betas"], list):
             values["betas"] = tuple(values["betas"])
         try:
             return cls(**values)
+        except OptionError:
+            raise
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"{source}: {exc}") from exc
 
@@ -225,15 +228,18 @@ class TrainConfig:
             ValueError: bad suffix, unparsable file or bad values (message names the file).
         """
         path = Path(path)
-        try:
-            if path.suffix == ".json":
+        if path.suffix == ".json":
+            try:
                 data = json.loads(path.read_text())
-            elif path.suffix == ".toml":
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
+        elif path.suffix == ".toml":
+            try:
                 data = tomllib.loads(path.read_text())
-            else:
-                raise ValueError(f"config path {path}: use a .json or .toml suffix")
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
+        else:
+            raise ValueError(f"config path {path}: use a .json or .toml suffix")
         if section is not None:
             if section not in data:
                 raise ValueError(f"config file {path} has no [{section}] table")
@@ -241,37 +247,10 @@ class TrainConfig:
         return cls.from_dict(data, source=str(path))
 
 
-def _check_type(value: Any, hint: Any, name: str) -> None:
-    origin = get_origin(hint)
-    if origin is Union:
-        args = get_args(hint)
-        if value is None and type(None) in args:
-            return
-        hint = next(a for a in args if a is not type(None))
-        origin = get_origin(hint)
-    if origin is Literal:
-        if value not in get_args(hint):
-            choices = ", ".join(repr(a) for a in get_args(hint))
-            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-        return
-    if origin is tuple:
-        if not isinstance(value, (tuple, list)) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-        ):
-            raise TypeError(f"{name} must be a pair of numbers, got {value!r}")
-        return
-    if hint is bool:
-        ok = isinstance(value, bool)
-    elif hint is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif hint is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    elif hint is str:
-        ok = isinstance(value, str)
-    else:
-        ok = True
-    if not ok:
-        raise TypeError(f"{name} must be {hint.__name__}, got {type(value).__name__} {value!r}")
+@functools.lru_cache(maxsize=None)
+def _spec() -> OptionSpec:
+    # built on first use: the dataclass must exist before its fields can be read
+    return spec_from(TrainConfig)
 
 
 def to_toml(data: dict[str, Any]) -> str:

@@ -8,7 +8,8 @@ from typing import Literal, Optional
 import pytest
 
 import flowkit
-from flowkit.registry import BUILTIN, Registry, check_options
+from flowkit.options import check_options, spec_from
+from flowkit.registry import BUILTIN, Registry
 
 
 @pytest.fixture
@@ -100,7 +101,7 @@ def test_var_keyword_factory_accepts_any_option():
     def anything(**kwargs):
         return kwargs
 
-    check_options(anything, {"whatever": 1}, "x")
+    check_options({"whatever": 1}, spec_from(anything), "x")
 
 
 def test_global_registries_have_builtins_and_suggest():
