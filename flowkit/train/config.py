@@ -11,11 +11,11 @@ import dataclasses
 import functools
 import json
 import os
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, Optional, Union
 
+from flowkit import tomlio
 from flowkit.checks import check_nonnegative, check_positive, check_positive_int
 from flowkit.fileio import atomic_write_text
 from flowkit.options import OptionError, OptionSpec, check_options, spec_from
@@ -214,7 +214,7 @@ class TrainConfig:
         if path.suffix == ".json":
             text = json.dumps(self.to_dict(), indent=2) + "\n"
         elif path.suffix == ".toml":
-            text = to_toml(self.to_dict())
+            text = tomlio.dumps(self.to_dict())
         else:
             raise ValueError(f"config path {path}: use a .json or .toml suffix")
         atomic_write_text(path, text)
@@ -234,10 +234,7 @@ class TrainConfig:
             except json.JSONDecodeError as exc:
                 raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
         elif path.suffix == ".toml":
-            try:
-                data = tomllib.loads(path.read_text())
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"config file {path} cannot be parsed: {exc}") from exc
+            data = tomlio.load(path)
         else:
             raise ValueError(f"config path {path}: use a .json or .toml suffix")
         if section is not None:
@@ -251,29 +248,3 @@ class TrainConfig:
 def _spec() -> OptionSpec:
     # built on first use: the dataclass must exist before its fields can be read
     return spec_from(TrainConfig)
-
-
-def to_toml(data: dict[str, Any]) -> str:
-    """Serialise a flat dict of scalars / lists of scalars as TOML (None keys omitted)."""
-    lines = []
-    for key, value in data.items():
-        if value is None:
-            continue
-        lines.append(f"{key} = {_toml_value(value, key)}")
-    return "\n".join(lines) + "\n"
-
-
-def _toml_value(value: Any, key: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        if isinstance(value, float) and value != value or value in (float("inf"), float("-inf")):
-            raise ValueError(f"{key}: {value!r} cannot be written to TOML")
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a JSON string is a valid TOML basic string
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v, key) for v in value) + "]"
-    raise TypeError(f"{key}: cannot write {type(value).__name__} to TOML")
-
-
