@@ -66,6 +66,8 @@ class DerODELoss:
     (0.0 when lambda_cl = 0: not computed) and ``total``.
     """
 
+    predicts = "drift"  # the model outputs the velocity (see flowkit.fit)
+
     def __init__(
         self,
         lambda_cl: float = 0.3,

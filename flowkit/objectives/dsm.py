@@ -50,6 +50,8 @@ class DenoisingScoreMatching:
         weighting: "song" (lambda = std^2) or "likelihood" (lambda = g^2).
     """
 
+    predicts = "score"  # the model outputs grad log p_t under ``self.sde`` (see flowkit.fit)
+
     def __init__(self, sde: SDE, eps: float = 1e-5, weighting: Literal["song", "likelihood"] = "song") -> None:
         if not isinstance(sde, SDE):
             raise TypeError(f"sde must be a flowkit.sde.SDE, got {type(sde).__name__}")

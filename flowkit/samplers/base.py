@@ -11,7 +11,7 @@ the base class checks the inputs and counts model evaluations.
 from __future__ import annotations
 
 import abc
-from typing import Callable, Optional
+from typing import Callable, ClassVar, Optional
 
 import torch
 
@@ -42,9 +42,17 @@ RunOutput = tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[floa
 
 
 class Sampler(abc.ABC):
-    """Base class of all samplers."""
+    """Base class of all samplers.
+
+    Class attributes (read by :mod:`flowkit.fit`):
+        needs: "drift" (the model outputs a velocity) or "score" (grad log p_t).
+        sde_type: for a score sampler, the :class:`flowkit.sde.SDE` class it integrates;
+            it then takes that SDE object as its ``sde`` option.
+    """
 
     nfe: int = 0
+    needs: ClassVar[str] = "drift"
+    sde_type: ClassVar[Optional[type]] = None
 
     @abc.abstractmethod
     def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:

@@ -43,6 +43,9 @@ from flowkit.sde.song import VESDE, VPSDE
 class ReverseSDESampler(Sampler):
     """Euler-Maruyama on the reverse SDE (or Euler on the probability-flow ODE) of ``sde``.
 
+    A score sampler (``needs = "score"``, see :mod:`flowkit.fit`): subclasses narrow
+    ``sde_type`` to the SDE family they integrate.
+
     Args:
         sde: the forward :class:`flowkit.sde.SDE` the score model was trained for.
         steps: number of steps from t = 1 to t = eps (= model evaluations).
@@ -50,6 +53,9 @@ class ReverseSDESampler(Sampler):
         eps: final time (> 0, < 1).
         noise_last: add noise on the last step too (default: noise-free last step).
     """
+
+    needs = "score"
+    sde_type: type = SDE
 
     def __init__(
         self,
@@ -59,8 +65,8 @@ class ReverseSDESampler(Sampler):
         eps: float = 1e-3,
         noise_last: bool = False,
     ) -> None:
-        if not isinstance(sde, SDE):
-            raise TypeError(f"sde must be a flowkit.sde.SDE, got {type(sde).__name__}")
+        if not isinstance(sde, self.sde_type):
+            raise TypeError(f"sde must be a flowkit.sde.{self.sde_type.__name__}, got {type(sde).__name__}")
         self.sde = sde
         self.steps = check_positive_int(steps, "steps")
         self.probability_flow = bool(probability_flow)
@@ -87,6 +93,18 @@ class ReverseSDESampler(Sampler):
         return z, states, (grid if record else None)
 
 
+def _sde_of(cls: type, sde: Optional[SDE], given: dict[str, Optional[float]], defaults: dict[str, float]) -> SDE:
+    """``sde`` itself (its parameters must agree with any given), or a new ``cls`` from the parameters."""
+    if sde is None:
+        return cls(**{k: defaults[k] if v is None else v for k, v in given.items()})
+    if not isinstance(sde, cls):
+        raise TypeError(f"sde must be a flowkit.sde.{cls.__name__}, got {type(sde).__name__}")
+    for key, value in given.items():
+        if value is not None and float(value) != float(getattr(sde, key)):
+            raise ValueError(f"{key}={value!r} contradicts the given sde's {key}={getattr(sde, key)!r}; pass one of them")
+    return sde
+
+
 @register("vp_sde")
 class VPSDESampler(ReverseSDESampler):
     """Reverse VP-SDE sampler (score model; Song et al. 2021 schedule).
@@ -95,21 +113,27 @@ class VPSDESampler(ReverseSDESampler):
         steps: Euler-Maruyama steps (paper baselines: 100 / 500 / 1000).
         probability_flow: Euler on the probability-flow ODE instead.
         eps: final time.
-        beta_min: VP beta(0).
-        beta_max: VP beta(1).
+        beta_min: VP beta(0) (default 0.1, or the ``sde``'s).
+        beta_max: VP beta(1) (default 20, or the ``sde``'s).
         noise_last: add noise on the last step too.
+        sde: the trained objective's :class:`flowkit.sde.VPSDE` itself
+            (:func:`flowkit.fit.build_sampler` passes it).
     """
+
+    sde_type = VPSDE
 
     def __init__(
         self,
         steps: int = 1000,
         probability_flow: bool = False,
         eps: float = 1e-3,
-        beta_min: float = 0.1,
-        beta_max: float = 20.0,
+        beta_min: Optional[float] = None,
+        beta_max: Optional[float] = None,
         noise_last: bool = False,
+        sde: Optional[VPSDE] = None,
     ) -> None:
-        super().__init__(VPSDE(beta_min=beta_min, beta_max=beta_max), steps, probability_flow, eps, noise_last)
+        sde = _sde_of(VPSDE, sde, {"beta_min": beta_min, "beta_max": beta_max}, {"beta_min": 0.1, "beta_max": 20.0})
+        super().__init__(sde, steps, probability_flow, eps, noise_last)
 
 
 @register("ve_sde")
@@ -120,19 +144,26 @@ class VESDESampler(ReverseSDESampler):
         steps: Euler-Maruyama steps.
         probability_flow: Euler on the probability-flow ODE instead.
         eps: final time.
-        sigma_min: VE sigma(0).
-        sigma_max: VE sigma(1); near the largest pairwise latent distance
-            (:func:`flowkit.sde.suggest_sigma_max`), and equal to the one used in training.
+        sigma_min: VE sigma(0) (default 0.01, or the ``sde``'s).
+        sigma_max: VE sigma(1) (default 50, or the ``sde``'s); near the largest pairwise
+            latent distance (:func:`flowkit.sde.suggest_sigma_max`), and equal to the one
+            used in training.
         noise_last: add noise on the last step too.
+        sde: the trained objective's :class:`flowkit.sde.VESDE` itself
+            (:func:`flowkit.fit.build_sampler` passes it).
     """
+
+    sde_type = VESDE
 
     def __init__(
         self,
         steps: int = 1000,
         probability_flow: bool = False,
         eps: float = 1e-3,
-        sigma_min: float = 0.01,
-        sigma_max: float = 50.0,
+        sigma_min: Optional[float] = None,
+        sigma_max: Optional[float] = None,
         noise_last: bool = False,
+        sde: Optional[VESDE] = None,
     ) -> None:
-        super().__init__(VESDE(sigma_min=sigma_min, sigma_max=sigma_max), steps, probability_flow, eps, noise_last)
+        sde = _sde_of(VESDE, sde, {"sigma_min": sigma_min, "sigma_max": sigma_max}, {"sigma_min": 0.01, "sigma_max": 50.0})
+        super().__init__(sde, steps, probability_flow, eps, noise_last)
