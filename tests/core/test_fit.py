@@ -1,6 +1,11 @@
 """flowkit.fit: objective/sampler fit from declarations; score samplers get the objective's SDE."""
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -11,6 +16,7 @@ from flowkit.samplers import SAMPLERS, Sampler
 from flowkit.samplers.reverse_sde import ReverseSDESampler
 from flowkit.sde import VESDE, VPSDE
 
+ROOT = Path(__file__).resolve().parents[2]
 DRIFT_BUILTINS = ["adaptive", "divsde", "drift_sde", "euler"]
 
 
@@ -90,3 +96,12 @@ def test_undeclared_objective_is_a_drift_objective_and_bad_declarations_are_name
     with pytest.raises(ValueError, match="declares predicts='energy'"):
         fitting_samplers(Weird())
 
+
+def test_readme_compose_block_runs_in_a_fresh_interpreter(tmp_path):
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Compose in Python"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert "flowkit.objectives.build" in code
+    proc = subprocess.run([sys.executable, "-c", "import torch; torch.set_num_threads(1)\n" + code],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
