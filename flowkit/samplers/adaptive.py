@@ -10,6 +10,11 @@ on a 2-D toy). For those methods the sampler passes ``step_t=[0]`` (unless the c
 time handed to the model into [0, 1] as a guard against round-off (and against methods
 such as the Adams family that have no ``step_t``).
 
+The solver owns its loop, so ``callback`` is called at every MODEL EVALUATION (not at
+output times): ``i`` counts evaluations, ``t`` is the time evaluated, ``t_next`` is None
+(the solver chooses it, and may reject the step), ``z`` the state evaluated and
+``denoised`` the straight-path estimate ``z - t v``. The progress bar counts evaluations.
+
 Example:
     >>> import torch, flowkit
     >>> sampler = flowkit.samplers.build("adaptive", rtol=1e-6, atol=1e-6)
@@ -20,13 +25,13 @@ Example:
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Optional
 
 import torch
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, RunOutput, Sampler
+from flowkit.samplers.base import Callback, RunOutput, Sampler, StepContext
 
 
 # torchdiffeq methods built on RKAdaptiveStepsizeODESolver (they accept step_t / jump_t)
@@ -76,7 +81,18 @@ class AdaptiveSampler(Sampler):
         if self.step_size is not None:
             self.options["step_size"] = self.step_size
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
+    def _steps_hint(self) -> Optional[int]:
+        return None  # the solver picks its steps: the bar counts model evaluations
+
+    def integrate(
+        self,
+        ctx: StepContext,
+        z1: torch.Tensor,
+        record: bool,
+        callback: Optional[Callback] = None,
+        bar: Any = None,
+    ) -> RunOutput:
+        # torchdiffeq owns the loop: callback and bar follow the model evaluations
         from torchdiffeq import odeint
 
         n = self.record_steps if record else 1
@@ -87,7 +103,15 @@ class AdaptiveSampler(Sampler):
             options["step_t"] = torch.zeros(1, dtype=z1.dtype, device=z1.device)
 
         def func(t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-            return model(z, t.clamp(0.0, 1.0))
+            t = t.clamp(0.0, 1.0)
+            v = ctx.model(z, t)
+            if callback is not None:
+                tf = float(t)
+                callback({"i": ctx.i, "t": tf, "t_next": None, "z": z, "denoised": z - tf * v})
+            if bar is not None:
+                bar.update(1)
+            ctx.i += 1
+            return v
 
         sol = odeint(func, z1, times, rtol=self.rtol, atol=self.atol, method=self.method, options=options or None)
         if not record:

@@ -1,22 +1,45 @@
-"""The sampler contract shared by every sampler (k-diffusion style: one signature for all).
+"""The sampler contract shared by every sampler: the base class owns the loop, a sampler its step.
 
 ``sampler.sample(model, z1, cond=None, generator=None)`` integrates from the noise end
 t = 1 down to the data end t = 0 and returns the samples; afterwards ``sampler.nfe``
 holds the number of model evaluations. ``sampler.run(...)`` takes the same arguments
 plus ``record`` and returns a :class:`flowkit.types.SampleResult` with the trajectory.
+Both take ``callback`` (called after every step with ``{"i", "t", "t_next", "z",
+"denoised"}``, k-diffusion's shape) and ``progress`` (a tqdm bar over the steps).
 
-A new sampler subclasses :class:`Sampler` and writes one method, :meth:`Sampler._run`;
-the base class checks the inputs and counts model evaluations.
+:class:`Sampler` owns the time grid, the loop, NFE counting, trajectory recording, the
+callback and the progress bar. A new sampler writes its update rule,
+:meth:`Sampler.step` (torchdiffeq's ``_step_func`` shape: one step from ``t`` to
+``t_next``), and, where needed, :meth:`Sampler.grid` (a non-uniform grid) and
+:meth:`Sampler.start` (the initial state, or work done once per run).
+
+Example:
+    >>> import torch
+    >>> from flowkit.samplers.base import Sampler
+    >>> class Midpoint(Sampler):
+    ...     def __init__(self, steps: int = 4):
+    ...         self.steps = steps
+    ...     def step(self, ctx, z, t, t_next):
+    ...         h = t - t_next
+    ...         return z - h * ctx.model(z - h / 2 * ctx.model(z, t), t - h / 2)
+    >>> seen = []
+    >>> out = Midpoint().sample(lambda z, t, cond=None: -z, torch.ones(1, 1), callback=lambda s: seen.append(s["t_next"]))
+    >>> round(out.item(), 4), seen                     # (1 + h + h^2/2)^4 with h = 1/4
+    (2.6949, [0.75, 0.5, 0.25, 0.0])
 """
 from __future__ import annotations
 
-import abc
-from typing import Callable, ClassVar, Optional
+import contextlib
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar, Iterator, Optional, Union
 
 import torch
 
-from flowkit.checks import check_same_batch, check_tensor
+from flowkit.checks import check_positive_int, check_same_batch, check_tensor
 from flowkit.types import DriftModel, SampleResult
+
+Callback = Callable[[dict[str, Any]], None]
+StepOutput = Union[torch.Tensor, tuple[torch.Tensor, Optional[torch.Tensor]]]
 
 
 class CountingModel:
@@ -37,12 +60,69 @@ class CountingModel:
         return out
 
 
-# What ``_run`` returns: (samples, recorded states or None, their times or None).
+@dataclass
+class StepContext:
+    """What a step can use besides its state and times.
+
+    Attributes:
+        model: the model as ``model(z, t)`` (``t`` a float or a (B,) tensor), counted.
+        generator: the random source of the run (None: torch's global one).
+        grid: the run's times, 1 first.
+        i: index of the current step (``grid[i] -> grid[i + 1]``).
+        want_denoised: a callback is listening, so a step should return its estimate of
+            z at t = 0 when it has one (it may skip that work otherwise).
+        state: per-run scratch space, filled by :meth:`Sampler.start`.
+    """
+
+    model: CountingModel
+    generator: Optional[torch.Generator]
+    grid: list[float] = field(default_factory=list)
+    i: int = 0
+    want_denoised: bool = False
+    state: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def last(self) -> bool:
+        """True on the final step of the grid."""
+        return self.i == len(self.grid) - 2
+
+
+# What ``integrate`` returns: (samples, recorded states or None, their times or None).
 RunOutput = tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]
 
 
-class Sampler(abc.ABC):
+def time_grid(steps: int, t_end: float = 0.0) -> list[float]:
+    """``steps + 1`` equally spaced times from 1 down to ``t_end`` (exact end points).
+
+    Example:
+        >>> time_grid(4)
+        [1.0, 0.75, 0.5, 0.25, 0.0]
+    """
+    check_positive_int(steps, "steps")
+    grid = [1.0 - (1.0 - t_end) * k / steps for k in range(steps + 1)]
+    grid[-1] = t_end  # no round-off at the data end
+    return grid
+
+
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, total: Optional[int]) -> Iterator[Any]:
+    if not enabled:
+        yield None
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, unit="step", dynamic_ncols=True, leave=False)
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
+class Sampler:
     """Base class of all samplers.
+
+    A subclass writes :meth:`step`; the default :meth:`grid` is ``self.steps`` equal
+    steps from 1 to 0.
 
     Class attributes (read by :mod:`flowkit.fit`):
         needs: "drift" (the model outputs a velocity) or "score" (grad log p_t).
@@ -54,13 +134,52 @@ class Sampler(abc.ABC):
     needs: ClassVar[str] = "drift"
     sde_type: ClassVar[Optional[type]] = None
 
-    @abc.abstractmethod
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
-        """Integrate from ``z1`` at t = 1 to t = 0.
+    # -- what a sampler writes ----------------------------------------------------------
+    def grid(self) -> list[float]:
+        """The times of the run, from 1 down (default: ``time_grid(self.steps)``)."""
+        return time_grid(self.steps)  # type: ignore[attr-defined]
 
-        Returns ``(samples, states, times)``; ``states``/``times`` list the recorded
-        trajectory (input noise first) when ``record`` is true, else None.
+    def start(self, ctx: StepContext, z1: torch.Tensor) -> torch.Tensor:
+        """The state at ``grid[0]`` for noise ``z1`` (default: ``z1``); may fill ``ctx.state``."""
+        return z1
+
+    def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
+        """One update from time ``t`` to ``t_next`` < ``t``.
+
+        Returns:
+            The new state, or ``(new state, denoised)`` with ``denoised`` the current
+            estimate of z at t = 0 (None when the sampler has none).
         """
+        raise NotImplementedError(f"{type(self).__name__} must define step(ctx, z, t, t_next)")
+
+    # -- the loop -------------------------------------------------------------------------
+    def integrate(
+        self,
+        ctx: StepContext,
+        z1: torch.Tensor,
+        record: bool,
+        callback: Optional[Callback] = None,
+        bar: Any = None,
+    ) -> RunOutput:
+        """Run the grid: ``start``, then ``step`` per interval, recording and reporting."""
+        ctx.grid = grid = list(self.grid())
+        z = self.start(ctx, z1)
+        states = [z] if record else None
+        for i, (t, t_next) in enumerate(zip(grid[:-1], grid[1:])):
+            ctx.i = i
+            out = self.step(ctx, z, t, t_next)
+            z, denoised = out if isinstance(out, tuple) else (out, None)
+            if states is not None:
+                states.append(z)
+            if callback is not None:
+                callback({"i": i, "t": t, "t_next": t_next, "z": z, "denoised": denoised})
+            if bar is not None:
+                bar.update(1)
+        return z, states, (grid if record else None)
+
+    def _steps_hint(self) -> Optional[int]:
+        steps = getattr(self, "steps", None)
+        return steps if isinstance(steps, int) else None
 
     def run(
         self,
@@ -69,18 +188,41 @@ class Sampler(abc.ABC):
         cond: Optional[torch.Tensor] = None,
         generator: Optional[torch.Generator] = None,
         record: bool = False,
+        *,
+        callback: Optional[Callback] = None,
+        progress: bool = False,
     ) -> SampleResult:
-        """Sample and return a :class:`SampleResult` (samples, nfe, optional trajectory)."""
+        """Sample and return a :class:`SampleResult` (samples, nfe, optional trajectory).
+
+        Args:
+            model, z1, cond, generator: as for :meth:`sample`.
+            record: keep the trajectory (the start state, then the state after every step).
+            callback: called after every step with ``{"i", "t", "t_next", "z", "denoised"}``.
+            progress: show a tqdm bar over the steps.
+        """
         check_tensor(z1, "z1")
         if cond is not None:
             check_same_batch(z1, cond, "z1", "cond")
+        if callback is not None and not callable(callback):
+            raise TypeError(f"callback must be callable, got {type(callback).__name__}")
+        owns_loop = type(self)._run is not Sampler._run
+        if owns_loop and callback is not None:
+            raise ValueError(f"{type(self).__name__} overrides _run() and so cannot report steps to callback; write step() instead")
         counted = CountingModel(model, cond)
-        with torch.no_grad():
-            samples, states, times = self._run(counted, z1, generator, record)
+        with torch.no_grad(), _progress_bar(progress, self._steps_hint()) as bar:
+            if owns_loop:
+                samples, states, times = self._run(counted, z1, generator, record)
+            else:
+                ctx = StepContext(counted, generator, want_denoised=callback is not None)
+                samples, states, times = self.integrate(ctx, z1, record, callback, bar)
         self.nfe = counted.calls
         traj = torch.stack(states) if record and states else None
         tt = torch.tensor(times, dtype=z1.dtype) if record and times else None
         return SampleResult(samples=samples, nfe=counted.calls, trajectory=traj, times=tt)
+
+    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
+        """Older extension point: a sampler overriding it owns its whole loop (no callback)."""
+        return self.integrate(StepContext(model, generator), z1, record)
 
     def sample(
         self,
@@ -88,6 +230,9 @@ class Sampler(abc.ABC):
         z1: torch.Tensor,
         cond: Optional[torch.Tensor] = None,
         generator: Optional[torch.Generator] = None,
+        *,
+        callback: Optional[Callback] = None,
+        progress: bool = False,
     ) -> torch.Tensor:
         """Map noise ``z1`` (t = 1) to samples (t = 0); sets ``self.nfe``.
 
@@ -96,11 +241,13 @@ class Sampler(abc.ABC):
             z1: noise batch (B, ...).
             cond: optional per-row conditioning (B,) passed through to the model.
             generator: random source for stochastic samplers.
+            callback: called after every step with ``{"i", "t", "t_next", "z", "denoised"}``.
+            progress: show a tqdm bar over the steps.
 
         Returns:
             Tensor of the same shape as ``z1``.
         """
-        return self.run(model, z1, cond, generator).samples
+        return self.run(model, z1, cond, generator, callback=callback, progress=progress).samples
 
     def __repr__(self) -> str:
         opts = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_") and k != "nfe")
@@ -112,6 +259,3 @@ def randn_like(x: torch.Tensor, generator: Optional[torch.Generator]) -> torch.T
     if generator is None or generator.device == x.device:
         return torch.randn(x.shape, dtype=x.dtype, device=x.device, generator=generator)
     return torch.randn(x.shape, dtype=x.dtype, generator=generator).to(x.device)
-
-
-ScoreFn = Callable[[torch.Tensor, float], torch.Tensor]

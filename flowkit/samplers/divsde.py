@@ -10,7 +10,8 @@ dt = 1/N to the destination times t = (N-1)/N, ..., 1/N:
 
 Coefficients are taken at the destination time t, which avoids the 1/(1-t) singularity
 at t = 1 and the 1/t^2 one at t = 0. The state after the t = 1/N step is the output
-(for N = 1 there is no step and the output is z0_hat itself).
+(for N = 1 there is no step and the output is z0_hat itself). The denoised estimate
+reported to a callback is z0_hat at every step.
 
 What it measurably does (notes; tests/core/test_samplers.py re-measures it): the output
 differs from z0_hat by a standard deviation of about 0.29*eta at N = 10, 0.025*eta at
@@ -30,13 +31,11 @@ Example:
 from __future__ import annotations
 
 import math
-from typing import Optional
-
 import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
+from flowkit.samplers.base import Sampler, StepContext, StepOutput, randn_like
 
 
 @register("divsde")
@@ -52,26 +51,23 @@ class DivSDESampler(Sampler):
         self.steps = check_positive_int(steps, "steps")
         self.eta = check_nonnegative(eta, "eta")
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
+    def grid(self) -> list[float]:
+        # destination times (N-1)/N, ..., 1/N; for N = 1 one "step" to t = 0 hands back z0_hat
         n = self.steps
-        dt = 1.0 / n
-        z0_hat = z1 - model(z1, 1.0)  # DerODE one step: the only model evaluation
-        z = z1
-        states = [z1] if record else None
-        times = [1.0] if record else None
-        for k in range(n - 1, 0, -1):
-            t = k / n  # destination time of this step
-            z_new = z + dt / (1 - t) * z + (2 * t * dt / (1 - t)) * ((1 - t) * z0_hat - z) / t**2
-            if self.eta > 0:
-                eps = randn_like(z, generator)
-                z_new = z_new + self.eta * eps * math.sqrt(2 * t / (1 - t)) * math.sqrt(dt)
-            z = z_new
-            if states is not None:
-                states.append(z)
-                times.append(t)
-        if n == 1:
-            z = z0_hat  # no reverse step to take: the chain's output is DerODE's estimate
-            if states is not None:
-                states.append(z)
-                times.append(0.0)
-        return z, states, times
+        return [1.0] + [k / n for k in range(n - 1, 0, -1)] if n > 1 else [1.0, 0.0]
+
+    def start(self, ctx: StepContext, z1: torch.Tensor) -> torch.Tensor:
+        ctx.state["z0_hat"] = z1 - ctx.model(z1, 1.0)  # DerODE one step: the only model evaluation
+        return z1
+
+    def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
+        z0_hat = ctx.state["z0_hat"]
+        if self.steps == 1:
+            return z0_hat, z0_hat  # no reverse step to take: the chain's output is DerODE's estimate
+        dt = 1.0 / self.steps
+        s = t_next  # coefficients at the destination time
+        z_new = z + dt / (1 - s) * z + (2 * s * dt / (1 - s)) * ((1 - s) * z0_hat - z) / s**2
+        if self.eta > 0:
+            eps = randn_like(z, ctx.generator)
+            z_new = z_new + self.eta * eps * math.sqrt(2 * s / (1 - s)) * math.sqrt(dt)
+        return z_new, z0_hat

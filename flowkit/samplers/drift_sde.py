@@ -43,14 +43,11 @@ Example:
 from __future__ import annotations
 
 import math
-from typing import Optional
-
 import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
-from flowkit.samplers.euler import time_grid
+from flowkit.samplers.base import Sampler, StepContext, StepOutput, randn_like
 
 
 @register("drift_sde")
@@ -66,19 +63,12 @@ class DriftSDESampler(Sampler):
         self.steps = check_positive_int(steps, "steps")
         self.eta = check_nonnegative(eta, "eta")
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
-        grid = time_grid(self.steps)
-        z = z1
-        states = [z1] if record else None
-        last = len(grid) - 2
-        for i, (t, t_next) in enumerate(zip(grid[:-1], grid[1:])):
-            h = t - t_next
-            v = model(z, t)
-            if self.eta == 0.0 or i == last:
-                z = z - h * v
-            else:
-                eps_hat = z + (1.0 - t) * v
-                z = z - h * v - (h * self.eta**2) * eps_hat + self.eta * math.sqrt(2.0 * t * h) * randn_like(z, generator)
-            if states is not None:
-                states.append(z)
-        return z, states, (grid if record else None)
+    def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
+        h = t - t_next
+        v = ctx.model(z, t)
+        denoised = z - t * v if ctx.want_denoised else None
+        if self.eta == 0.0 or ctx.last:
+            return z - h * v, denoised
+        eps_hat = z + (1.0 - t) * v
+        noise = self.eta * math.sqrt(2.0 * t * h) * randn_like(z, ctx.generator)
+        return z - h * v - (h * self.eta**2) * eps_hat + noise, denoised

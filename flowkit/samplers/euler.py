@@ -2,6 +2,8 @@
 
     z_{t - h} = z_t - h v(z_t, t),   h = 1 / steps
 
+The denoised estimate reported to a callback is z_t - t v(z_t, t) (the straight path's).
+
 With ``steps=1`` this is DerODE's one-step generator z0_hat = z1 - v(z1, 1).
 
 Example:
@@ -13,21 +15,11 @@ Example:
 """
 from __future__ import annotations
 
-from typing import Optional
-
 import torch
 
 from flowkit.checks import check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, RunOutput, Sampler
-
-
-def time_grid(steps: int, t_end: float = 0.0) -> list[float]:
-    """``steps + 1`` equally spaced times from 1 down to ``t_end`` (exact end points)."""
-    check_positive_int(steps, "steps")
-    grid = [1.0 - (1.0 - t_end) * k / steps for k in range(steps + 1)]
-    grid[-1] = t_end  # no round-off at the data end
-    return grid
+from flowkit.samplers.base import Sampler, StepContext, StepOutput
 
 
 @register("euler")
@@ -41,12 +33,6 @@ class EulerSampler(Sampler):
     def __init__(self, steps: int = 10) -> None:
         self.steps = check_positive_int(steps, "steps")
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
-        grid = time_grid(self.steps)
-        z = z1
-        states = [z1] if record else None
-        for t, t_next in zip(grid[:-1], grid[1:]):
-            z = z - (t - t_next) * model(z, t)
-            if states is not None:
-                states.append(z)
-        return z, states, (grid if record else None)
+    def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
+        v = ctx.model(z, t)
+        return z - (t - t_next) * v, (z - t * v if ctx.want_denoised else None)

@@ -15,7 +15,8 @@ returns ``z_mean`` (noise-free, "denoise" at the end), unless ``noise_last=True`
 The input ``z1`` is standard normal noise, as for every flowkit sampler; the VE sampler
 scales it by ``sigma_max`` to get a prior sample (so the first trajectory row is
 ``sigma_max * z1``). For a noise-prediction network wrap it first with
-:func:`flowkit.sde.noise_to_score`.
+:func:`flowkit.sde.noise_to_score`. The denoised estimate reported to a callback is
+Tweedie's ``(z + std(t)^2 score) / alpha(t)`` at the start of each step.
 
 Example:
     >>> import torch, flowkit
@@ -34,8 +35,7 @@ import torch
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import CountingModel, RunOutput, Sampler, randn_like
-from flowkit.samplers.euler import time_grid
+from flowkit.samplers.base import Sampler, StepContext, StepOutput, randn_like, time_grid
 from flowkit.sde.base import SDE, expand_as_batch
 from flowkit.sde.song import VESDE, VPSDE
 
@@ -75,22 +75,33 @@ class ReverseSDESampler(Sampler):
             raise ValueError(f"eps must be < 1 (the final time of the reverse process), got {eps!r}")
         self.noise_last = bool(noise_last)
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
-        rsde = self.sde.reverse(model, probability_flow=self.probability_flow)
-        grid = time_grid(self.steps, t_end=self.eps)
-        z = self.sde.prior_from_noise(z1)
-        states = [z] if record else None
-        for i, (t, t_next) in enumerate(zip(grid[:-1], grid[1:])):
-            h = t - t_next
-            tt = torch.full((z.shape[0],), t, dtype=z.dtype, device=z.device)
-            drift, diffusion = rsde.sde(z, tt)
-            z = z - h * drift
-            noisy = not self.probability_flow and (self.noise_last or i < self.steps - 1)
-            if noisy:
-                z = z + expand_as_batch(diffusion, z, "diffusion") * math.sqrt(h) * randn_like(z, generator)
-            if states is not None:
-                states.append(z)
-        return z, states, (grid if record else None)
+    def grid(self) -> list[float]:
+        return time_grid(self.steps, t_end=self.eps)
+
+    def start(self, ctx: StepContext, z1: torch.Tensor) -> torch.Tensor:
+        last: dict[str, torch.Tensor] = {}
+
+        def score(z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            last["score"] = out = ctx.model(z, t)  # kept for the denoised estimate
+            return out
+
+        ctx.state["rsde"] = self.sde.reverse(score, probability_flow=self.probability_flow)
+        ctx.state["last"] = last
+        return self.sde.prior_from_noise(z1)
+
+    def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
+        h = t - t_next
+        tt = torch.full((z.shape[0],), t, dtype=z.dtype, device=z.device)
+        drift, diffusion = ctx.state["rsde"].sde(z, tt)
+        z_next = z - h * drift
+        if not self.probability_flow and (self.noise_last or not ctx.last):
+            z_next = z_next + expand_as_batch(diffusion, z, "diffusion") * math.sqrt(h) * randn_like(z, ctx.generator)
+        return z_next, (self._tweedie(z, tt, ctx.state["last"]["score"]) if ctx.want_denoised else None)
+
+    def _tweedie(self, z: torch.Tensor, t: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
+        """E[z0 | z_t] = (z + std^2 score) / alpha for p_t(z | z0) = N(alpha z0, std^2 I)."""
+        alpha, std = self.sde.marginal_prob(torch.ones_like(z), t)
+        return (z + expand_as_batch(std, z, "std") ** 2 * score) / alpha
 
 
 def _sde_of(cls: type, sde: Optional[SDE], given: dict[str, Optional[float]], defaults: dict[str, float]) -> SDE:

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import shutil
+import site
 import subprocess
 import sys
 import textwrap
@@ -254,8 +255,14 @@ def test_global_registry_and_cli_with_broken_plugin_in_new_interpreter(tmp_path)
 def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     """Really pip-install the example into a venv layered over the test environment."""
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)], check=True, timeout=120)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     python = str(venv / ("Scripts" if os.name == "nt" else "bin") / "python")
+    # layer it over THIS environment (which may itself be a venv, so --system-site-packages
+    # would reach the wrong one): addsitedir also runs its .pth files (the editable flowkit)
+    own_site = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    lines = "".join(f"import site; site.addsitedir({p!r})\n" for p in site.getsitepackages())
+    Path(own_site, "zz_layer.pth").write_text(lines)
     # build from a copy: setuptools writes build/ and *.egg-info next to the sources
     source = shutil.copytree(EXAMPLE, tmp_path / "src", ignore=shutil.ignore_patterns("build", "*.egg-info"))
     # the venv sees this environment's pip, setuptools, torch and (editable) flowkit
@@ -281,5 +288,13 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     assert result["cls"] == "flowkit_plugin_example" and result["nfe"] == 20
     assert result["value"] == pytest.approx(1.105**10, rel=1e-12)
     assert any(line.split() == ["heun", "flowkit_plugin_example", "0.1.0"] for line in proc.stdout.splitlines())
+    # the sampler contract tests loop over the registered names: the installed plug-in gets them
+    contract = subprocess.run(
+        [python, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-k", "heun",
+         str(ROOT / "tests" / "core" / "test_sampler_contract.py")],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )
+    assert contract.returncode == 0 and " passed" in contract.stdout, contract.stdout + contract.stderr
+    assert "6 passed" in contract.stdout  # shape/dtype x2, record, callback, cond, declaration
     # and the environment the tests run in is untouched
     assert "heun" not in Registry("flowkit.samplers", "sampler").names()

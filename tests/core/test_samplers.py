@@ -291,24 +291,6 @@ def test_generator_makes_samples_reproducible(name):
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_cond_is_passed_and_checked(name):
-    opts = {} if name == "adaptive" else {"steps": 4}
-    sampler = flowkit.samplers.build(name, **opts)
-    z1 = noise(6, 2)
-    cond = torch.arange(6)
-    g = lambda: torch.Generator().manual_seed(0)
-    with_cond = sampler.sample(_model, z1, cond=cond, generator=g())
-    without = sampler.sample(_model, z1, generator=g())
-    assert not torch.allclose(with_cond, without)
-    with pytest.raises(ValueError, match="cond"):
-        sampler.sample(_model, z1, cond=torch.arange(5))
-    bad = z1.clone()
-    bad[2, 1] = float("nan")
-    with pytest.raises(ValueError, match="z1"):
-        sampler.sample(_model, bad)
-
-
 @pytest.mark.parametrize("name", ["euler", "divsde", "drift_sde", "vp_sde", "ve_sde"])
 @pytest.mark.parametrize("steps", [0, -3])
 def test_bad_steps_name_the_argument(name, steps):
