@@ -1,7 +1,9 @@
 """2-D toy benchmark: every coupler x every flow sampler on two toy transport problems.
 
 Tasks (flowkit convention: source at t = 1, target data at t = 0):
-``8gaussians->moons`` and ``normal->8gaussians``. For every registered coupler a drift
+``8gaussians-to-moons`` and ``normal-to-8gaussians`` (the older names
+``8gaussians->moons`` / ``normal->8gaussians`` are still accepted, with a deprecation
+warning: a ``>`` in a shell command is a redirect). For every registered coupler a drift
 MLP is trained with a lean Adam loop on flowkit's ``derode`` objective with
 ``lambda_cl=0`` (plain flow matching / OT flow matching), plus a ``dsdfm`` row
 (OT coupling + ``lambda_cl=0.3``, the paper's loss; coupler ``exact_ot`` by default, which
@@ -23,7 +25,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -38,11 +42,10 @@ from flowkit.checks import check_positive, check_positive_int
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
-    "8gaussians->moons": ("8gaussians", "moons"),
-    "normal->8gaussians": ("normal", "8gaussians"),
+    "8gaussians-to-moons": ("8gaussians", "moons"),
+    "normal-to-8gaussians": ("normal", "8gaussians"),
 }
-# score-model samplers need a network that outputs grad log p_t, not a velocity
-SCORE_SAMPLERS = frozenset({"vp_sde", "ve_sde"})
+DEPRECATED_TASKS = {f"{src}->{dst}": name for name, (src, dst) in TASKS.items()}
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
@@ -86,10 +89,27 @@ class Config:
         for name in ("ctransform_max_iter", "seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
-        for task in self.tasks:
-            if task not in TASKS:
-                raise ValueError(f"unknown task {task!r}; available: {', '.join(TASKS)}")
+        self.tasks = [task_name(task) for task in self.tasks]
         return self
+
+
+def task_name(name: str) -> str:
+    """The task called ``name``; a deprecated ``a->b`` name maps to ``a-to-b`` with a warning.
+
+    Raises:
+        ValueError: unknown task (the message lists the tasks).
+
+    Example:
+        >>> task_name("normal-to-8gaussians")
+        'normal-to-8gaussians'
+    """
+    if name in TASKS:
+        return name
+    if name in DEPRECATED_TASKS:
+        new = DEPRECATED_TASKS[name]
+        warnings.warn(f"toy2d task name {name!r} is deprecated; use {new!r}", DeprecationWarning, stacklevel=3)
+        return new
+    raise ValueError(f"unknown task {name!r}; available: {', '.join(TASKS)}")
 
 
 QUICK = dict(steps=60, batch=64, hidden=32, depth=2, n_eval=200, straight_steps=20, plot_points=50, gap_batches=2)
@@ -207,7 +227,9 @@ def pairing_gap(task: str, coupler: str, cfg: Config, seed: int) -> float:
 def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
     """(column label, sampler name, options) for every flow sampler applicable to ``task``."""
     from flowkit import samplers
+    from flowkit.fit import fitting_samplers
 
+    flow_samplers = set(fitting_samplers("derode"))  # the rows train a velocity
     gaussian_source = TASKS[task][0] == "normal"
     fixed = {
         "euler": [("euler-1", {"steps": 1}), ("euler-10", {"steps": 10})],
@@ -216,7 +238,7 @@ def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
     out = []
     # the columns the benchmark is about first (euler, adaptive), then the others A-Z
     for name in sorted(samplers.names(), key=lambda n: ({"euler": 0, "adaptive": 1}.get(n, 2), n)):
-        if name in SCORE_SAMPLERS or (name in GAUSSIAN_SOURCE_SAMPLERS and not gaussian_source):
+        if name not in flow_samplers or (name in GAUSSIAN_SOURCE_SAMPLERS and not gaussian_source):
             continue
         for label, opts in fixed.get(name, [(name, {})]):
             out.append((label, name, opts))
@@ -446,12 +468,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds to repeat every row with (default 1)")
     parser.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)")
-    parser.add_argument("--tasks", nargs="+", default=None, choices=list(TASKS), help="tasks (default: all)")
+    parser.add_argument("--tasks", nargs="+", default=None, type=_task_arg, metavar="TASK",
+                        help=f"tasks: {', '.join(TASKS)} (default: all)")
     parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
     parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (lambda_cl=0.3)")
     parser.add_argument("--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})")
     parser.add_argument("--ctransform-max-iter", type=int, default=d.ctransform_max_iter, help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})")
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
+
+
+def _task_arg(name: str) -> str:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DeprecationWarning)
+        try:
+            task = task_name(name)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from exc
+    for w in caught:  # a CLI user would never see a DeprecationWarning otherwise
+        print(f"flowkit toy2d: {w.message}", file=sys.stderr)
+    return task
 
 
 def config_from_args(args: argparse.Namespace) -> Config:

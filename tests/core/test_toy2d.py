@@ -1,6 +1,8 @@
 """The 2-D toy benchmark: its metrics against closed forms / brute force, data, and a smoke run."""
 from __future__ import annotations
 
+import argparse
+
 import itertools
 import json
 import math
@@ -78,7 +80,7 @@ def test_toy_data_seeded_and_shaped():
 
 
 def test_quick_run_writes_table_json_and_pngs(tmp_path):
-    cfg = toy2d.Config(**toy2d.QUICK, tasks=["normal->8gaussians"], couplers=["random", "exact_ot"], torchcfm=False)
+    cfg = toy2d.Config(**toy2d.QUICK, tasks=["normal-to-8gaussians"], couplers=["random", "exact_ot"], torchcfm=False)
     cfg.steps = 30
     rows = toy2d.run(cfg, tmp_path, log=lambda _: None)
     assert [r["method"] for r in rows] == ["fm-random", "fm-exact_ot", "dsdfm"]
@@ -92,7 +94,7 @@ def test_quick_run_writes_table_json_and_pngs(tmp_path):
         assert row["straightness"] >= 0 and row["train_s"] > 0
     assert rows[1]["pair_gap"] == pytest.approx(0.0, abs=1e-9) and rows[0]["pair_gap"] > 0.1
     table = (tmp_path / "results.md").read_text()
-    assert table.count("| normal->8gaussians |") == 3 and "W2 euler-1" in table
+    assert table.count("| normal-to-8gaussians |") == 3 and "W2 euler-1" in table
     for method in ("fm-random", "fm-exact_ot", "dsdfm"):
         png = tmp_path / f"trajectories_{method}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -106,6 +108,26 @@ def test_toy2d_checks_options(tmp_path):
         toy2d.Config(steps=0).check()
     with pytest.raises(KeyError, match="exact_ot"):
         toy2d.run(toy2d.Config(**toy2d.QUICK, couplers=["exact-ot"], torchcfm=False), tmp_path, log=lambda _: None)
+
+
+def test_task_names_are_shell_safe_and_old_names_still_work(capsys):
+    assert all(set(name) <= set("abcdefghijklmnopqrstuvwxyz0123456789-") for name in toy2d.TASKS)
+    with pytest.warns(DeprecationWarning, match="'normal->8gaussians' is deprecated; use 'normal-to-8gaussians'"):
+        cfg = toy2d.Config(tasks=["normal->8gaussians", "8gaussians-to-moons"]).check()
+    assert cfg.tasks == ["normal-to-8gaussians", "8gaussians-to-moons"]
+    parser = argparse.ArgumentParser()
+    toy2d.add_arguments(parser)
+    args = parser.parse_args(["--tasks", "8gaussians->moons"])
+    assert toy2d.config_from_args(args).tasks == ["8gaussians-to-moons"]
+    assert "'8gaussians->moons' is deprecated" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--tasks", "moons-to-normal"])
+    assert "unknown task 'moons-to-normal'" in capsys.readouterr().err
+
+
+def test_flow_sampler_columns_come_from_the_fit_declarations():
+    names = [name for _, name, _ in toy2d.sampler_configs("normal-to-8gaussians")]
+    assert "vp_sde" not in names and "ve_sde" not in names and {"euler", "adaptive", "divsde", "drift_sde"} <= set(names)
 
 
 def test_torchcfm_absence_is_reported(monkeypatch):
