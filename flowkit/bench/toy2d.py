@@ -7,7 +7,7 @@ warning: a ``>`` in a shell command is a redirect). For every registered coupler
 MLP is trained with a lean Adam loop on flowkit's ``derode`` objective with
 ``lambda_cl=0`` (plain flow matching / OT flow matching), plus a ``dsdfm`` row
 (OT coupling + ``lambda_cl=0.3``, the paper's loss; coupler ``exact_ot`` by default, which
-solves the same assignment as the paper's ``ctransform_ot`` exactly and ~20x faster, so
+solves the same assignment as the paper's ``ctransform_ot`` exactly and much faster, so
 the row isolates the consistency term) and, when torchcfm is
 installed, torchcfm's ``ExactOptimalTransportConditionalFlowMatcher`` training the SAME
 network with the same data stream, steps, batch, optimiser and seed.
@@ -54,10 +54,9 @@ TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
 def coupler_options(cfg: "Config", name: str) -> dict[str, Any]:
     """Benchmark-only coupler options.
 
-    ctransform_ot's default L-BFGS budget (500 iterations) cost ~0.15-0.3 s per 256-point
-    pair here (measured), 10-30x a whole training step; ``--ctransform-max-iter`` (default
-    30: ~25 ms, pairing gap 0.2-0.5% measured) keeps the default run in budget, and the
-    measured pairing gap to exact OT is reported per row.
+    ctransform_ot's default L-BFGS budget (500 iterations) costs many training steps per
+    256-point pair in 2-D; ``--ctransform-max-iter`` (default 30) keeps the default run in
+    budget, and the pairing gap to exact OT that this leaves is reported per row.
     """
     return {"max_iter": cfg.ctransform_max_iter} if name == "ctransform_ot" else {}
 

@@ -13,7 +13,7 @@ VE (variance exploding, continuous SMLD), sigma(t) = sigma_min (sigma_max / sigm
     (As in score_sde the std at t = 0 is sigma_min, i.e. the data are taken as already
     perturbed by sigma_min.)
 
-Choosing ``sigma_max``: Song & Ermon (2020, technique 1) and the DSDFM notes advise
+Choosing ``sigma_max``: Song & Ermon (2020, technique 1) advise
 sigma_max near the largest pairwise Euclidean distance between training latents, so the
 prior covers the data; :func:`suggest_sigma_max` computes it.
 

@@ -125,7 +125,7 @@ def test_adaptive_tolerance_and_methods():
 
 # -- divsde -----------------------------------------------------------------------------
 def divsde_numpy(z1, z0_hat, n, eta, eps_list):
-    """Algorithm 1 as written in the notes, independently in numpy."""
+    """Algorithm 1 as written in the paper, independently in numpy."""
     z, dt = z1.copy(), 1.0 / n
     for i, k in enumerate(range(n - 1, 0, -1)):
         t = k / n
@@ -164,8 +164,8 @@ def test_divsde_eta0_is_deterministic_and_lands_on_z0_hat():
 
 @pytest.mark.parametrize("steps,per_eta", [(10, 0.29), (100, 0.025)])
 @pytest.mark.parametrize("eta", [0.1, 1.0])
-def test_divsde_measured_diversity_matches_notes(steps, per_eta, eta):
-    # Notes: std(output - z0_hat) ~ 0.29 eta at N = 10 and 0.025 eta at N = 100 (2000 x 8).
+def test_divsde_measured_diversity_matches_docstring(steps, per_eta, eta):
+    # the sampler docstring: std(output - z0_hat) ~ 0.29 eta at N = 10 and 0.025 eta at N = 100 (2000 x 8).
     z1 = noise(2000, 8, seed=5, dtype=torch.float64)
     target = noise(2000, 8, seed=6, dtype=torch.float64)
     model = lambda z, t, cond=None: z - target  # z0_hat = target
