@@ -324,3 +324,33 @@ def test_ill_typed_options_are_type_errors():
         flowkit.samplers.build("euler", steps=2.5)
     with pytest.raises(TypeError, match="probability_flow"):
         flowkit.samplers.build("vp_sde", probability_flow="yes")
+
+
+# -- callback's denoised estimates, against data concentrated at one point c ----------------
+C = torch.tensor([[0.5, -1.5]], dtype=torch.float64)
+
+
+def test_denoised_is_the_data_point_for_exact_velocity_and_divsde():
+    exact_velocity = lambda z, t, cond=None: (z - C) / t[:, None]  # noqa: E731  (z_t = (1-t) c + t z1)
+    for name in ("euler", "drift_sde", "divsde"):  # (adaptive would evaluate this field at t = 0)
+        seen = []
+        flowkit.samplers.build(name, steps=5).sample(exact_velocity, noise(4, 2, dtype=torch.float64),
+                                                    generator=torch.Generator().manual_seed(0), callback=seen.append)
+        assert seen, name
+        for s in seen:
+            torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-9, atol=1e-9, msg=name)
+
+
+@pytest.mark.parametrize("sde", [VPSDE(beta_max=10.0), VESDE(sigma_max=5.0)])
+def test_denoised_is_tweedies_estimate_for_score_samplers(sde):
+    def exact_score(z, t, cond=None):  # p_t = N(alpha c, std^2 I)
+        mean, std = sde.marginal_prob(C.expand_as(z), t)
+        return -(z - mean) / std[:, None] ** 2
+
+    name = "vp_sde" if isinstance(sde, VPSDE) else "ve_sde"
+    seen = []
+    sampler = flowkit.fit.build_sampler(name, flowkit.objectives.DenoisingScoreMatching(sde), steps=8)
+    sampler.sample(exact_score, noise(4, 2, dtype=torch.float64), generator=torch.Generator().manual_seed(0), callback=seen.append)
+    assert len(seen) == 8
+    for s in seen:
+        torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-7, atol=1e-7)
