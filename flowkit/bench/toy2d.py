@@ -149,21 +149,37 @@ def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: 
     model = make_model(cfg, seed)
     pairing = couplers.build(coupler, **coupler_options(cfg, coupler))
     objective = objectives.build("derode", lambda_cl=lambda_cl)
+
+    def loss_of(z0: torch.Tensor, z1: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, float]:
+        z0, z1 = pairing.pair(z0, z1, generator=gen)
+        out = objective(model, Batch(z0, z1), generator=gen)
+        return out.loss, out.metrics["drift"] if "drift" in out.metrics else float(out.loss.detach())
+
+    return model, _adam_loop(model, task, cfg, seed, loss_of)
+
+
+def _adam_loop(
+    model: torch.nn.Module,
+    task: str,
+    cfg: Config,
+    seed: int,
+    loss_of: Callable[[torch.Tensor, torch.Tensor, torch.Generator], tuple[torch.Tensor, float]],
+) -> dict[str, float]:
+    """``cfg.steps`` Adam steps on ``loss_of(z0, z1, gen)`` over one seeded data stream; timing + final loss."""
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed + 1)
     losses: list[float] = []
     wall, cpu = time.perf_counter(), time.process_time()
     for _ in range(cfg.steps):
         z0, z1 = draw(task, cfg.batch, gen)
-        z0, z1 = pairing.pair(z0, z1, generator=gen)
-        out = objective(model, Batch(z0, z1), generator=gen)
+        loss, value = loss_of(z0, z1, gen)
         opt.zero_grad(set_to_none=True)
-        out.loss.backward()
+        loss.backward()
         opt.step()
-        losses.append(out.metrics["drift"] if "drift" in out.metrics else float(out.loss.detach()))
+        losses.append(value)
     timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
     timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
-    return model, timing
+    return timing
 
 
 def torchcfm_available() -> tuple[bool, str]:
@@ -189,21 +205,13 @@ def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, 
     model = make_model(cfg, seed)
     np.random.seed(seed)  # torchcfm draws its plan samples from numpy's global RNG
     fm = ExactOptimalTransportConditionalFlowMatcher(sigma=0.0)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    gen = torch.Generator().manual_seed(seed + 1)
-    losses: list[float] = []
-    wall, cpu = time.perf_counter(), time.process_time()
-    for _ in range(cfg.steps):
-        z0, z1 = draw(task, cfg.batch, gen)
+
+    def loss_of(z0: torch.Tensor, z1: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, float]:
         t, xt, ut = fm.sample_location_and_conditional_flow(z1, z0)
         loss = (model(xt, 1.0 - t) + ut).pow(2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
-    timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
-    timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
-    return model, timing
+        return loss, float(loss.detach())
+
+    return model, _adam_loop(model, task, cfg, seed, loss_of)
 
 
 # -- evaluation ---------------------------------------------------------------------------
