@@ -88,6 +88,49 @@ class OptionSpec:
         """The listed option names, sorted."""
         return sorted(self.annotations)
 
+    def only(self, *names: str) -> "OptionSpec":
+        """The spec restricted to ``names`` (closed: other options become unknown)."""
+        return self._keep([n for n in names if n in self.annotations], open_=False)
+
+    def without(self, *names: str) -> "OptionSpec":
+        """The spec less ``names`` (e.g. the arguments a caller fills itself).
+
+        Example:
+            >>> def train(model, data, lr: float = 1e-3, epochs: int = 1): ...
+            >>> spec_from(train).without("model", "data").names(), spec_from(train).without("model", "data").required
+            (['epochs', 'lr'], frozenset())
+        """
+        return self._keep([n for n in self.annotations if n not in names], open_=self.open)
+
+    def merge(self, other: Any) -> "OptionSpec":
+        """Both specs' options; ``other`` (anything :func:`spec_from` takes) wins on a shared name.
+
+        Example:
+            >>> from dataclasses import dataclass
+            >>> @dataclass
+            ... class Cfg:
+            ...     lr: float = 1e-3
+            ...     epochs: int = 10
+            >>> def train(epochs: "int | None" = None, windows: int = 8): ...
+            >>> spec = spec_from(Cfg).merge(spec_from(train).only("epochs", "windows"))
+            >>> spec.names(), spec.defaults["epochs"]
+            (['epochs', 'lr', 'windows'], None)
+        """
+        other = spec_from(other)
+        annotations = {**self.annotations, **other.annotations}
+        defaults = {k: v for k, v in self.defaults.items() if k not in other.annotations} | dict(other.defaults)
+        required = (self.required - set(other.annotations)) | other.required
+        return OptionSpec(annotations, defaults, frozenset(required), self.open or other.open)
+
+    def _keep(self, names: list[str], open_: bool) -> "OptionSpec":
+        keep = set(names)
+        return OptionSpec(
+            {k: v for k, v in self.annotations.items() if k in keep},
+            {k: v for k, v in self.defaults.items() if k in keep},
+            frozenset(self.required & keep),
+            open_,
+        )
+
 
 def _module_namespace(obj: Any) -> dict[str, Any]:
     module = sys.modules.get(getattr(obj, "__module__", None) or "")

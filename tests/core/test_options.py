@@ -121,3 +121,20 @@ def test_train_config_reports_through_option_error(tmp_path):
         TrainConfig.from_dict({"lrr": 1.0}, source="cfg")
     with pytest.raises(OptionError, match="option 'betas' must be a tuple of"):
         TrainConfig(betas=(0.9,))
+
+
+def test_specs_combine_without_fake_signatures():
+    """The shapes a config layer needs: train settings = a dataclass's fields plus a few of a function's."""
+
+    def train_fn(model, data, epochs: Optional[int] = None, windows_per_clip: int = 4, *, log: bool = False): ...
+
+    spec = spec_from(Settings).merge(spec_from(train_fn).only("epochs", "windows_per_clip", "nope"))
+    assert spec.names() == ["epochs", "extra", "lr", "mode", "tags", "windows_per_clip"]
+    assert spec.required == {"lr"} and spec.defaults["epochs"] is None and not spec.open
+    check_options({"lr": 1, "windows_per_clip": 2}, spec, where="stage1.train")
+    with pytest.raises(OptionError, match=r"^stage1.train: option 'windows_per_clip' must be int, got str"):
+        check_options({"lr": 1, "windows_per_clip": "2"}, spec, where="stage1.train")
+    tunable = spec_from(train_fn).without("model", "data")
+    assert tunable.names() == ["epochs", "log", "windows_per_clip"] and tunable.required == frozenset()
+    with pytest.raises(OptionError, match="unknown option 'model'"):
+        check_options({"model": 1}, tunable)
