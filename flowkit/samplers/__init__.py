@@ -5,13 +5,15 @@
     sampler = flowkit.samplers.build("euler", steps=10)
     x0 = sampler.sample(model, torch.randn(16, 2))
     sampler.nfe   # model evaluations used
+    sampler.sample(model, z1, callback=lambda s: print(s["i"], s["t"]), progress=True)
 
 Built-in: ``euler``, ``adaptive`` (torchdiffeq), ``divsde`` (DSDFM Algorithm 1),
 ``vp_sde`` and ``ve_sde`` (reverse-SDE Euler-Maruyama or probability-flow ODE for score
-models).
+models). A new sampler subclasses :class:`Sampler` and writes one ``step`` (see
+:mod:`flowkit.samplers.base`); which objectives it fits is declared (see :mod:`flowkit.fit`).
 """
 from flowkit.samplers._registry import SAMPLERS, register
-from flowkit.samplers.base import CountingModel, Sampler
+from flowkit.samplers.base import CountingModel, Sampler, StepContext, time_grid
 
 names = SAMPLERS.names
 build = SAMPLERS.build
@@ -19,4 +21,4 @@ get = SAMPLERS.get
 
 from flowkit.samplers import euler, adaptive, divsde, drift_sde, reverse_sde  # noqa: E402,F401  (registers built-ins)
 
-__all__ = ["CountingModel", "SAMPLERS", "Sampler", "build", "get", "names", "register"]
+__all__ = ["CountingModel", "SAMPLERS", "Sampler", "StepContext", "build", "get", "names", "register", "time_grid"]
