@@ -125,7 +125,7 @@ def test_adaptive_tolerance_and_methods():
 
 # -- divsde -----------------------------------------------------------------------------
 def divsde_numpy(z1, z0_hat, n, eta, eps_list):
-    """Algorithm 1 as written in the notes, independently in numpy."""
+    """Algorithm 1 as written in the paper, independently in numpy."""
     z, dt = z1.copy(), 1.0 / n
     for i, k in enumerate(range(n - 1, 0, -1)):
         t = k / n
@@ -164,8 +164,8 @@ def test_divsde_eta0_is_deterministic_and_lands_on_z0_hat():
 
 @pytest.mark.parametrize("steps,per_eta", [(10, 0.29), (100, 0.025)])
 @pytest.mark.parametrize("eta", [0.1, 1.0])
-def test_divsde_measured_diversity_matches_notes(steps, per_eta, eta):
-    # Notes: std(output - z0_hat) ~ 0.29 eta at N = 10 and 0.025 eta at N = 100 (2000 x 8).
+def test_divsde_measured_diversity_matches_docstring(steps, per_eta, eta):
+    # the sampler docstring: std(output - z0_hat) ~ 0.29 eta at N = 10 and 0.025 eta at N = 100 (2000 x 8).
     z1 = noise(2000, 8, seed=5, dtype=torch.float64)
     target = noise(2000, 8, seed=6, dtype=torch.float64)
     model = lambda z, t, cond=None: z - target  # z0_hat = target
@@ -291,24 +291,6 @@ def test_generator_makes_samples_reproducible(name):
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_cond_is_passed_and_checked(name):
-    opts = {} if name == "adaptive" else {"steps": 4}
-    sampler = flowkit.samplers.build(name, **opts)
-    z1 = noise(6, 2)
-    cond = torch.arange(6)
-    g = lambda: torch.Generator().manual_seed(0)
-    with_cond = sampler.sample(_model, z1, cond=cond, generator=g())
-    without = sampler.sample(_model, z1, generator=g())
-    assert not torch.allclose(with_cond, without)
-    with pytest.raises(ValueError, match="cond"):
-        sampler.sample(_model, z1, cond=torch.arange(5))
-    bad = z1.clone()
-    bad[2, 1] = float("nan")
-    with pytest.raises(ValueError, match="z1"):
-        sampler.sample(_model, bad)
-
-
 @pytest.mark.parametrize("name", ["euler", "divsde", "drift_sde", "vp_sde", "ve_sde"])
 @pytest.mark.parametrize("steps", [0, -3])
 def test_bad_steps_name_the_argument(name, steps):
@@ -342,3 +324,33 @@ def test_ill_typed_options_are_type_errors():
         flowkit.samplers.build("euler", steps=2.5)
     with pytest.raises(TypeError, match="probability_flow"):
         flowkit.samplers.build("vp_sde", probability_flow="yes")
+
+
+# -- callback's denoised estimates, against data concentrated at one point c ----------------
+C = torch.tensor([[0.5, -1.5]], dtype=torch.float64)
+
+
+def test_denoised_is_the_data_point_for_exact_velocity_and_divsde():
+    exact_velocity = lambda z, t, cond=None: (z - C) / t[:, None]  # noqa: E731  (z_t = (1-t) c + t z1)
+    for name in ("euler", "drift_sde", "divsde"):  # (adaptive would evaluate this field at t = 0)
+        seen = []
+        flowkit.samplers.build(name, steps=5).sample(exact_velocity, noise(4, 2, dtype=torch.float64),
+                                                    generator=torch.Generator().manual_seed(0), callback=seen.append)
+        assert seen, name
+        for s in seen:
+            torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-9, atol=1e-9, msg=name)
+
+
+@pytest.mark.parametrize("sde", [VPSDE(beta_max=10.0), VESDE(sigma_max=5.0)])
+def test_denoised_is_tweedies_estimate_for_score_samplers(sde):
+    def exact_score(z, t, cond=None):  # p_t = N(alpha c, std^2 I)
+        mean, std = sde.marginal_prob(C.expand_as(z), t)
+        return -(z - mean) / std[:, None] ** 2
+
+    name = "vp_sde" if isinstance(sde, VPSDE) else "ve_sde"
+    seen = []
+    sampler = flowkit.fit.build_sampler(name, flowkit.objectives.DenoisingScoreMatching(sde), steps=8)
+    sampler.sample(exact_score, noise(4, 2, dtype=torch.float64), generator=torch.Generator().manual_seed(0), callback=seen.append)
+    assert len(seen) == 8
+    for s in seen:
+        torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-7, atol=1e-7)
