@@ -166,7 +166,18 @@ class Row:
 
 GROUPS = ("table3", "cond", "uncond", "coupler", "lambda", "eta", "steps", "latent")
 DEFAULT_SAMPLERS = ("divsde", "euler")
-T3_SAMPLER = {"dsdfm": "divsde", "vpsde": "vp_sde", "vesde": "ve_sde"}
+
+
+def config_sampler(training: str) -> str:
+    """The sampler a training's method config ships with (Table 3 samples each method with its own).
+
+    Example:
+        >>> config_sampler("vesde")
+        've_sde'
+    """
+    from flowkit_motion.method.config import load_config
+
+    return load_config(TRAININGS[training].config, deep=False)["stage2"]["sampler"]["name"]
 
 
 def sampler_accepts(name: str, option: str) -> bool:
@@ -217,7 +228,7 @@ def build_plan(profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLER
     rows: list[Row] = []
     for method in ("dsdfm", "vpsde", "vesde"):
         for s in profile.table3_steps:
-            rows.append(Row(f"t3-{method}-s{s}", "table3", method, {"name": T3_SAMPLER[method], "steps": s},
+            rows.append(Row(f"t3-{method}-s{s}", "table3", method, {"name": config_sampler(method), "steps": s},
                             TRAININGS[method].label.split(" (")[0], params={"steps": s, "method": method}))
     derode1 = {"name": "euler", "steps": 1}
     for suffix, group in (("", "cond"), ("-uncond", "uncond")):

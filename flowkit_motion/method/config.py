@@ -19,9 +19,11 @@ Three kinds of keys are checked:
 
 * fixed keys (``data.window``, ``stage2.latent``, ...) against :data:`SCHEMA` (type and
   allowed values),
-* registry options against the factory's signature (``flowkit.registry.check_options``),
+* registry options against the factory's signature (:func:`flowkit.options.check_options`),
+  less the options the pipeline fills itself (the drift's shapes, ``"auto"`` values),
 * open sections (``stage1.model``, ``stage1.train``, ``stage2.train``) against the
-  signature of the callable that receives them, when that module is importable.
+  options of what receives them (:data:`OPEN_TARGETS`, built from the real signatures),
+* the objective/sampler pair by what each declares (:func:`flowkit.fit.check_fit`).
 
 Every error is a :class:`ConfigError` (a ``ValueError``) naming the key and, for a
 typo, the closest valid key.
@@ -40,7 +42,6 @@ import json
 import math
 import os
 import tomllib
-import typing
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
@@ -108,10 +109,6 @@ AUTO_DRIFT_OPTIONS = ("dim", "seq_len", "num_classes")
 # options that may be the string "auto": resolved from the training latents at stage 2
 AUTO_VALUE_OPTIONS = {("stage2", "objective", "sigma_max"), ("stage2", "sampler", "sigma_max")}
 
-# objective family -> the samplers that integrate what it learns (plug-in samplers are
-# accepted with flow objectives, whose drift contract they share)
-FLOW_OBJECTIVES = ("derode",)
-SCORE_SAMPLERS = {"dsm_vp": ("vp_sde",), "dsm_ve": ("ve_sde",)}
 
 
 # -- file helpers ------------------------------------------------------------------------
@@ -328,12 +325,13 @@ def _registry(group: str) -> Any:
     return importlib.import_module(f"flowkit.{group}")
 
 
-def _check_options(factory: Callable[..., Any], options: Mapping[str, Any], where: str) -> None:
-    from flowkit.registry import check_options
+def _check_options(spec: Any, options: Mapping[str, Any], where: str) -> None:
+    """``options`` against ``spec`` (anything :func:`flowkit.options.spec_from` takes)."""
+    from flowkit.options import OptionError, check_options
 
     try:
-        check_options(factory, dict(options), where)
-    except TypeError as exc:
+        check_options(dict(options), spec, where)
+    except OptionError as exc:
         raise ConfigError(str(exc)) from exc
 
 
@@ -379,50 +377,46 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
             factory = reg.get(name)
         except KeyError as exc:
             raise ConfigError(f"config key '{where}.name': {exc.args[0]}") from None
+        from flowkit.options import spec_from
+
         opts = registry_options(section)
-        for opt in list(opts):
-            if (s, sec, opt) in AUTO_VALUE_OPTIONS and opts[opt] == "auto":
-                opts[opt] = 1.0  # placeholder of the right type; resolved from latents later
-        if sec == "drift":
-            opts.update(dim=8, seq_len=2)  # shapes come from the data; check the rest
-        _check_options(factory, opts, f"config [{where}] {name!r}")
+        # what the pipeline fills in later is neither given nor required here
+        later = [o for o in opts if (s, sec, o) in AUTO_VALUE_OPTIONS and opts[o] == "auto"]
+        later += list(AUTO_DRIFT_OPTIONS) if sec == "drift" else []
+        _check_options(spec_from(factory).without(*later), {k: v for k, v in opts.items() if k not in later}, f"config [{where}] {name!r}")
     for key in ("num_joints", "frames"):
         if key in cfg["stage1"].get("model", {}):
             raise ConfigError(f"config key 'stage1.model.{key}' is set by the pipeline from the data "
                               "(skeleton, data.window); remove it")
-    check_compatible(cfg)
     if deep:
+        check_compatible(cfg)
         for (s, sec), target in OPEN_TARGETS.items():
-            fn = target()
-            if fn is not None and sec in cfg[s]:
-                _check_options(fn, cfg[s][sec], f"config [{s}.{sec}]")
+            spec = target()
+            if spec is not None and sec in cfg[s]:
+                _check_options(spec, cfg[s][sec], f"config [{s}.{sec}]")
 
 
 def check_compatible(cfg: Mapping[str, Any], sampler: Optional[str] = None) -> None:
-    """Refuse an objective/sampler pair that cannot work together (named in the message).
+    """Refuse an objective/sampler pair that cannot work together (both named in the message).
 
-    Score objectives (``dsm_vp``, ``dsm_ve``) learn a score, which only their reverse-SDE
-    sampler integrates; flow objectives learn a velocity, which every other sampler uses.
+    Decided by what each declares (:func:`flowkit.fit.check_fit`): score objectives
+    (``dsm_vp``, ``dsm_ve``) learn a score that only the reverse SDE of the same family
+    integrates; a drift objective's velocity is what every other sampler integrates.
+
+    Raises:
+        ConfigError: the pair does not fit (lists the samplers that do).
     """
+    from flowkit.fit import check_fit
+
     objective = cfg["stage2"]["objective"]["name"]
     sampler = sampler or cfg["stage2"]["sampler"]["name"]
-    score_samplers = {s for v in SCORE_SAMPLERS.values() for s in v}
-    if objective in SCORE_SAMPLERS:
-        if sampler not in SCORE_SAMPLERS[objective]:
-            raise ConfigError(
-                f"incompatible config: objective {objective!r} learns a score; sampler {sampler!r} needs a "
-                f"velocity. Use sampler {' or '.join(repr(s) for s in SCORE_SAMPLERS[objective])}"
-            )
-    elif sampler in score_samplers:
-        raise ConfigError(
-            f"incompatible config: sampler {sampler!r} integrates a score, but objective {objective!r} learns a "
-            "velocity; use 'divsde', 'euler' or 'adaptive'"
-        )
-    if cfg["stage2"].get("snap_to_codebook") and cfg["stage2"].get("latent") == "zq":
-        pass  # snapping a zq model's output is the natural choice; nothing to refuse
+    try:
+        check_fit(objective, sampler)
+    except ValueError as exc:
+        raise ConfigError(f"incompatible config: {exc}") from exc
 
 
-def _train_config_target() -> Optional[Callable[..., Any]]:
+def _train_config_target() -> Optional[Any]:
     try:
         from flowkit.train.config import TrainConfig
     except ImportError:
@@ -430,65 +424,34 @@ def _train_config_target() -> Optional[Callable[..., Any]]:
     return TrainConfig
 
 
-def _train_vqvae_target() -> Optional[Callable[..., Any]]:
-    # [stage1.train]: train_vqvae's max_steps / epochs / windows_per_clip, plus any
-    # TrainConfig field (forwarded as train_options)
+# [stage1.train] keys that are train_vqvae's own arguments; every other key is a
+# flowkit.train.TrainConfig field forwarded through its ``train_options``
+STAGE1_ARGS = ("max_steps", "epochs", "windows_per_clip")
+
+
+def _train_vqvae_target() -> Optional[Any]:
     try:
+        from flowkit.options import spec_from
         from flowkit.train.config import TrainConfig
         from flowkit_motion.vqvae.train import train_vqvae
     except ImportError:
         return None
-    import inspect
-
-    own = inspect.signature(train_vqvae).parameters
-    tc = inspect.signature(TrainConfig).parameters
-    params = [own[k].replace(kind=inspect.Parameter.KEYWORD_ONLY) for k in ("max_steps", "epochs", "windows_per_clip") if k in own]
-    params += [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for k, p in tc.items() if k not in {q.name for q in params}]
-
-    def options(**kwargs: Any) -> None: ...
-
-    options.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
-    hints = {**typing.get_type_hints(TrainConfig), **{k: v for k, v in typing.get_type_hints(train_vqvae).items() if k in ("max_steps", "epochs", "windows_per_clip")}}
-    options.__annotations__ = hints
-    return options
+    return spec_from(TrainConfig).merge(spec_from(train_vqvae).only(*STAGE1_ARGS))
 
 
-def _stage1_train_options_target(fn: Callable[..., Any]) -> Callable[..., Any]:
-    # stage1.train holds only the tunable keyword options; the pipeline passes the
-    # model and data itself, so those parameters are filled with placeholders here.
-    import inspect
-
-    sig = inspect.signature(fn)
-    fixed = [
-        p for p in sig.parameters.values()
-        if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-    ]
-    params = [p.replace(default=None) if p in fixed else p for p in sig.parameters.values()]
-
-    def options(**kwargs: Any) -> None: ...
-
-    options.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
-    # resolve the string annotations (``from __future__ import annotations``) in fn's own
-    # module: resolved later in this module, names like Literal would fail and silently
-    # switch the type check off
+def _stage1_model_target() -> Optional[Any]:
+    # build_vqvae takes **overrides; the options it forwards are MotionVQVAE's, less the
+    # shapes the pipeline passes itself
     try:
-        hints = typing.get_type_hints(fn)
-    except Exception:
-        hints = dict(getattr(fn, "__annotations__", {}))
-    options.__annotations__ = {k: v for k, v in hints.items() if k not in {p.name for p in fixed}}
-    return options
-
-
-def _stage1_model_target() -> Optional[Callable[..., Any]]:
-    # build_vqvae takes **overrides; the options it forwards are MotionVQVAE's
-    try:
+        from flowkit.options import spec_from
         from flowkit_motion.vqvae import MotionVQVAE
     except ImportError:
         return None
-    return _stage1_train_options_target(MotionVQVAE.__init__)
+    return spec_from(MotionVQVAE).without("num_joints", "frames")
 
 
-OPEN_TARGETS: dict[tuple[str, str], Callable[[], Optional[Callable[..., Any]]]] = {
+# open section -> the option spec of what receives it (None when that module is missing)
+OPEN_TARGETS: dict[tuple[str, str], Callable[[], Optional[Any]]] = {
     ("stage2", "train"): _train_config_target,
     ("stage1", "train"): _train_vqvae_target,
     ("stage1", "model"): _stage1_model_target,

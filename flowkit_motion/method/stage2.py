@@ -66,7 +66,11 @@ def build_model(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_class
 
 
 def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
-    """Build ``stage2.<what>`` (coupler / objective / sampler) from its registry."""
+    """Build ``stage2.<what>`` (coupler / objective / sampler) from its registry.
+
+    A sampler is built for the config's objective (:func:`flowkit.fit.build_sampler`): a
+    score sampler integrates the objective's own SDE, not a copy of its parameters.
+    """
     import importlib
 
     group = {"coupler": "couplers", "objective": "objectives", "sampler": "samplers"}[what]
@@ -77,6 +81,10 @@ def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
     if bad:
         raise ConfigError(f"stage2.{what}.{bad[0]} = 'auto' must be resolved from the latents first (train the run)")
     try:
+        if what == "sampler":
+            from flowkit.fit import build_sampler
+
+            return build_sampler(section["name"], build_part(cfg, "objective"), **opts)
         return reg.build(section["name"], **opts)
     except TypeError as exc:
         raise ConfigError(f"[stage2.{what}] {exc}") from exc
@@ -150,8 +158,9 @@ def train_stage2(
 def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> Any:
     """Build the sampler of ``cfg`` or, with ``overrides`` holding ``name``, another one.
 
-    Options missing from a VE-SDE sampler (``sigma_min``/``sigma_max``) are taken from the
-    objective so the reverse SDE matches the trained one.
+    Returns:
+        ``(sampler, section)``: the sampler, built for the config's objective (so a reverse
+        SDE is the trained one), and its resolved ``[stage2.sampler]`` section.
     """
     from flowkit_motion.method.config import check_compatible
 
@@ -161,16 +170,7 @@ def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] =
             section = {"name": overrides["name"]}
         section.update({k: v for k, v in overrides.items() if v is not None})
     check_compatible(cfg, section["name"])
-    objective = cfg["stage2"]["objective"]
-    if objective["name"] == "dsm_ve":
-        for key in ("sigma_min", "sigma_max"):
-            if key in objective and key not in section:
-                section[key] = objective[key]
-    if objective["name"] == "dsm_vp":
-        for key in ("beta_min", "beta_max"):
-            if key in objective and key not in section:
-                section[key] = objective[key]
-    return build_part({"stage2": {"sampler": section}}, "sampler"), section
+    return build_part({"stage2": {"sampler": section, "objective": cfg["stage2"]["objective"]}}, "sampler"), section
 
 
 @torch.no_grad()

@@ -25,7 +25,7 @@ import torch
 from flowkit.devices import device_option, resolve_device
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
-from flowkit_motion.method.config import ConfigError
+from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
 from flowkit_motion.method.latents import LatentStats, extract_latents, resolve_auto_options, training_windows
 from flowkit_motion.method.stage2 import num_classes_for, train_stage2
 
@@ -56,9 +56,6 @@ def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], sou
             )
 
 
-# [stage1.train] keys that are train_vqvae's own arguments; every other key is a
-# flowkit.train.TrainConfig field forwarded through its ``train_options``
-STAGE1_ARGS = ("max_steps", "epochs", "windows_per_clip")
 
 
 def train_stage1(

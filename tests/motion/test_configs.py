@@ -93,7 +93,8 @@ def test_overrides_types_and_section_replacement():
         ('stage1.model.temporal="lstm"', r"\[stage1.model\]: option 'temporal' must be one of 'gru', 'gru-latent', 'conv'"),
         ('stage1.model.hidden="wide"', r"\[stage1.model\]: option 'hidden' must be int"),
         ("stage2.drift.dim=4", r"'stage2.drift.dim' is set by the pipeline"),
-        ("stage2.objective.name=dsm_vp", r"incompatible config: objective 'dsm_vp' learns a score"),
+        ("stage2.objective.name=dsm_vp", r"incompatible config: sampler 'divsde' integrates a drift, but objective 'dsm_vp' "
+                                         r"predicts a score under VPSDE; samplers that fit: vp_sde"),
         ("stage2.sampler", r"must look like key.path=value"),
         ("stage2=1", r"is a section"),
     ],
@@ -182,3 +183,17 @@ def test_stage1_profile_is_the_deprecated_spelling_of_stage1_preset(tmp_path):
     old.write_text('extends = "dsdfm"\n[stage1]\nprofile = "cpu-quick"\n')
     with pytest.warns(DeprecationWarning):
         assert load_config(old)["stage1"]["preset"] == "cpu-quick"
+
+
+def test_a_score_sampler_integrates_the_objectives_own_sde():
+    from flowkit_motion.method.stage2 import sampler_for
+
+    # the sampler section names no sigma: the reverse SDE is the objective's
+    cfg = load_config("vesde", profile="tiny", overrides=[
+        "stage2.objective.sigma_max=7.5", "stage2.sampler.name=euler", "stage2.sampler.name=ve_sde",
+        "stage2.sampler.steps=5"])
+    sampler, section = sampler_for(cfg)
+    assert section == {"name": "ve_sde", "steps": 5}
+    assert (sampler.sde.sigma_min, sampler.sde.sigma_max) == (0.01, 7.5)
+    with pytest.raises(ValueError, match="sigma_max=3.0 contradicts"):
+        sampler_for(cfg, {"sigma_max": 3.0})
