@@ -39,7 +39,6 @@ from __future__ import annotations
 import copy
 import difflib
 import json
-import math
 import os
 import tomllib
 from pathlib import Path
@@ -542,47 +541,19 @@ def upgrade_config(cfg: dict[str, Any], warn: bool = True) -> dict[str, Any]:
 
 
 # -- writing -----------------------------------------------------------------------------
-def _toml_value(value: Any, key: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v, key) for v in value) + "]"
-    raise ConfigError(f"config key {key!r}: cannot write {type(value).__name__} {value!r} to TOML")
-
-
-def _bare(key: str) -> str:
-    ok = key and all(c.isalnum() or c in "-_" for c in key)
-    return key if ok else json.dumps(key)
-
-
 def dumps(cfg: Mapping[str, Any]) -> str:
-    """A resolved config as TOML text (tables for nested dicts; reads back equal)."""
-    lines: list[str] = []
+    """A resolved config as TOML text (tables for nested dicts; reads back equal), by :mod:`flowkit.tomlio`.
 
-    def emit(table: Mapping[str, Any], path: tuple[str, ...]) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
-        tables = {k: v for k, v in table.items() if isinstance(v, Mapping)}
-        if path and (scalars or not tables):
-            lines.append(f"[{'.'.join(_bare(p) for p in path)}]")
-        for k, v in scalars.items():
-            lines.append(f"{_bare(k)} = {_toml_value(v, '.'.join(path + (k,)))}")
-        if path and (scalars or not tables):
-            lines.append("")
-        for k, v in tables.items():
-            emit(v, path + (k,))
+    Raises:
+        ConfigError: a value TOML cannot hold (NaN, infinity, ...), naming its key.
+    """
+    from flowkit.options import OptionError
+    from flowkit.tomlio import dumps as toml_dumps
 
-    emit(cfg, ())
-    return "\n".join(lines).rstrip() + "\n"
+    try:
+        return toml_dumps(cfg)
+    except OptionError as exc:
+        raise ConfigError(f"config key {exc}") from exc
 
 
 def save_config(cfg: Mapping[str, Any], path: str | os.PathLike) -> Path:
