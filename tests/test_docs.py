@@ -139,11 +139,16 @@ def test_bash_blocks(block, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("block", _bash(("slow", "tiny")))
 def test_slow_and_tiny_bash_blocks(block, tmp_path):
-    code = block.code
-    if block.mark == "tiny":
-        assert "--profile cpu-quick" in code, f"{block.where}: a 'tiny' block must use --profile cpu-quick"
-        code = code.replace("--profile cpu-quick", "--profile tiny")
-    run_bash(block, tmp_path, code)
+    run_bash(block, tmp_path, slow_code(block))
+
+
+def slow_code(block: Block) -> str:
+    """The code the slow tier runs: a 'tiny' block with its cpu-quick profile made tiny."""
+    if block.mark != "tiny":
+        return block.code
+    if "--profile cpu-quick" not in block.code:
+        raise ValueError(f"{block.where}: a 'tiny' block must use --profile cpu-quick")
+    return block.code.replace("--profile cpu-quick", "--profile tiny")
 
 
 def test_every_runnable_fence_is_python_or_bash_or_marked(tmp_path):
@@ -158,3 +163,9 @@ def test_every_runnable_fence_is_python_or_bash_or_marked(tmp_path):
     page.write_text("<!-- doc-test: sometimes -->\n```bash\necho\n```\n")
     with pytest.raises(ValueError, match="malformed doc-test marker"):
         blocks(page)
+    page.write_text("text\n<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --profile cpu-quick --out r\n```\n"
+                    "<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --out r\n```\n")
+    tiny, bad = blocks(page)
+    assert (tiny.mark, tiny.line) == ("tiny", 4) and slow_code(tiny) == "flowkit-motion train --profile tiny --out r\n"
+    with pytest.raises(ValueError, match="must use --profile cpu-quick"):
+        slow_code(bad)
