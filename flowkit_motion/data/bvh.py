@@ -18,12 +18,13 @@ Semantics (documented in docs/motion-data.md):
 """
 from __future__ import annotations
 
+import io
 import os
 import re
+import warnings
 from dataclasses import dataclass, field
-from itertools import chain
 from pathlib import Path
-from typing import List, Optional, Tuple, Union
+from typing import BinaryIO, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.rotations import euler_to_matrix, kabsch, matrix_to_euler, minimal_rotation
 
 __all__ = ["Motion", "read_bvh", "parse_bvh", "write_bvh", "positions_to_rotations", "forward_kinematics",
-           "resample_motion"]
+           "resample_motion", "brief_list"]
 
 _CHANNELS = {
     "xposition": ("pos", 0), "yposition": ("pos", 1), "zposition": ("pos", 2),
@@ -55,7 +56,9 @@ class Motion:
         channel_values: (T, C) raw values of the MOTION section (file units, degrees).
         end_sites: (parent joint index, (3,) scaled offset) for each End Site.
         source: file name (for messages).
-        translations: (T, J, 3) local translations FK used (OFFSET or position channels).
+        translations: (T, J, 3) local translations FK used (OFFSET or position channels);
+            None for a parsed file: :meth:`local_translations` rebuilds them.
+        scale: the length factor the file was read with.
     """
 
     positions: np.ndarray
@@ -69,6 +72,23 @@ class Motion:
     end_sites: List[Tuple[int, np.ndarray]] = field(default_factory=list)
     source: str = ""
     translations: Optional[np.ndarray] = None
+    scale: float = 0.01
+
+    def local_translations(self) -> np.ndarray:
+        """(T, J, 3) translations FK used: ``translations`` when set, else rebuilt from the
+        OFFSETs and the position channels of ``channel_values`` (a parsed file keeps only
+        the raw table, which halves its memory).
+
+        Example:
+            >>> m = parse_bvh(_EXAMPLE, scale=1.0)
+            >>> m.local_translations()[0].tolist()
+            [[1.0, 2.0, 3.0], [0.0, 0.0, 10.0]]
+        """
+        if self.translations is not None:
+            return self.translations
+        if self.channel_values is None:
+            raise ValueError("motion: has neither translations nor channel values")
+        return _local_translations(self.channel_values, self.offsets, self.channels, self.scale)
 
     @property
     def num_frames(self) -> int:
@@ -88,6 +108,41 @@ class Motion:
                         parents=tuple(par), chains=chains, rest_offsets=tuple(map(tuple, self.offsets.tolist())))
 
 
+def brief_list(items: Sequence, noun: str = "items", limit: int = 8) -> str:
+    """Comma-separated items, cut after ``limit`` so a message stays one readable line.
+
+    Example:
+        >>> brief_list([f"j{i}" for i in range(10000)], "joints", limit=3)
+        'j0, j1, j2 ... and 9,997 more joints'
+    """
+    items = [str(i) for i in items]
+    if len(items) <= limit:
+        return ", ".join(items)
+    return ", ".join(items[:limit]) + f" ... and {len(items) - limit:,} more {noun}"
+
+
+_EXAMPLE = """HIERARCHY
+ROOT a
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT b
+  {
+    OFFSET 0 0 10
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 5 0
+    }
+  }
+}
+MOTION
+Frames: 1
+Frame Time: 0.05
+1 2 3 0 90 0 0 0 0
+"""
+
+
 def _err(src: str, line: int, msg: str) -> ValueError:
     return ValueError(f"{src}: line {line}: {msg}")
 
@@ -96,38 +151,114 @@ def _to_float(tok: str, src: str, line: int, what: str) -> float:
     try:
         v = float(tok)
     except ValueError:
-        raise _err(src, line, f"non-numeric {what} {tok!r}") from None
+        raise _err(src, line, f"non-numeric {what} {tok[:40]!r}") from None
     if not np.isfinite(v):
         raise _err(src, line, f"non-finite {what} {tok!r}")
     return v
 
 
+_BLOCK = 1 << 22  # bytes of MOTION data parsed at a time: bounds the text held in memory
+_FK_CHUNK = 2048  # frames per forward-kinematics pass: bounds the temporaries
+
+
+def _decode(raw: bytes, src: str, line: int) -> str:
+    if b"\x00" in raw:
+        raise _err(src, line, "NUL byte in text")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise _err(src, line, "not UTF-8/ASCII text") from None
+
+
 def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
-              include_end_sites: bool = False) -> Motion:
+              include_end_sites: bool = False, strict: bool = False) -> Motion:
     """Parse BVH text into a :class:`Motion` (see :func:`read_bvh`)."""
+    if "\r" in text and "\n" not in text:
+        text = text.replace("\r", "\n")  # old Mac line ends: one line per CR
+    return _parse_stream(io.BytesIO(text.encode("utf-8")), str(source), scale, include_end_sites, strict,
+                         size_hint=len(text))
+
+
+def _parse_stream(fh: BinaryIO, src: str, scale: float, include_end_sites: bool, strict: bool,
+                  size_hint: int) -> Motion:
+    """The parser behind :func:`read_bvh` and :func:`parse_bvh`.
+
+    The HIERARCHY is tokenised line by line; the MOTION section is read in blocks of
+    ``_BLOCK`` bytes straight into a preallocated float64 table, so the peak memory is the
+    table plus the FK arrays, never the text split into Python strings.
+    """
     if not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale: expected a positive finite number, got {scale!r}")
-    src = str(source)
-    lines = text.splitlines()  # handles LF, CRLF and CR
     # ---- hierarchy: tokens with their line numbers
     toks: List[Tuple[str, int]] = []
-    motion_line = None
-    for i, ln in enumerate(lines):
-        s = ln.strip()
-        if s.upper() == "MOTION":
-            motion_line = i
+    lineno = 0
+    found_motion = False
+    while True:
+        raw = fh.readline()
+        if not raw:
             break
-        toks.extend((t, i + 1) for t in s.split())
-    if motion_line is None:
-        raise _err(src, len(lines), "no MOTION section (truncated file?)")
+        lineno += 1
+        s = _decode(raw, src, lineno).strip()
+        if s.upper() == "MOTION":
+            found_motion = True
+            break
+        toks.extend((t, lineno) for t in s.split())
+    if not found_motion:
+        raise _err(src, max(lineno, 1), "no MOTION section (truncated file?)")
+    motion_line = lineno  # 1-based line of MOTION
     if not toks or toks[0][0].upper() != "HIERARCHY":
         raise _err(src, toks[0][1] if toks else 1, "file must start with HIERARCHY")
+    names, parents, offsets, channels, end_sites = _parse_hierarchy(toks, src, scale, motion_line)
 
+    # ---- motion header
+    def header(key: str, pattern: str) -> str:
+        nonlocal lineno
+        raw_ = fh.readline()
+        if not raw_:
+            raise _err(src, lineno, f"missing '{key}' line (truncated file?)")
+        lineno += 1
+        s_ = _decode(raw_, src, lineno).strip()
+        m = re.match(pattern, s_, flags=re.IGNORECASE)
+        if not m:
+            raise _err(src, lineno, f"expected '{key} <value>', got {s_[:40]!r}")
+        return m.group(1)
+
+    fr = header("Frames:", r"frames\s*:\s*(\S+)$")
+    try:
+        num_frames = int(fr)
+    except ValueError:
+        raise _err(src, lineno, f"non-integer frame count {fr[:40]!r}") from None
+    if num_frames <= 0:
+        raise _err(src, lineno, f"zero frames (Frames: {num_frames})")
+    ft = header("Frame Time:", r"frame\s+time\s*:\s*(\S+)$")
+    frame_time = _to_float(ft, src, lineno, "Frame Time")
+    if frame_time <= 0:
+        raise _err(src, lineno, f"Frame Time must be positive, got {frame_time}")
+    first = lineno + 1  # 1-based line of the first data line
+    num_ch = sum(len(c) for c in channels)
+    values = _read_table(fh, src, first, num_ch, num_frames, size_hint, strict)
+    found = values.shape[0]
+    if found != num_frames:
+        msg = f"frame-count mismatch: header says {num_frames} frames, found {found} data lines"
+        if strict or found == 0:
+            raise _err(src, first + min(found, num_frames), msg)
+        warnings.warn(f"{src}: {msg}; reading the {found} frames present (strict=True refuses)", stacklevel=3)
+    fps = 1.0 / frame_time
+    if round(fps) > 0 and abs(fps - round(fps)) < 1e-4 * fps:
+        fps = float(round(fps))  # "Frame Time: 0.0333333" means 30 fps, not 30.00003
+    motion = _build_motion(values, names, parents, offsets, channels, end_sites, fps,
+                           scale, src, include_end_sites)
+    ok = np.isfinite(motion.positions).reshape(found, -1).all(axis=1)
+    if not ok.all():  # finite but huge values can overflow in FK
+        raise _err(src, first + int(np.argmin(ok)), "values overflow to inf in forward kinematics")
+    return motion
+
+
+def _parse_hierarchy(toks: List[Tuple[str, int]], src: str, scale: float, motion_line: int):
     names: List[str] = []
     parents: List[int] = []
     offsets: List[List[float]] = []
     channels: List[Tuple[str, ...]] = []
-    chan_lines: List[int] = []
     end_sites: List[Tuple[int, np.ndarray]] = []
     pos = 1
     n = len(toks)
@@ -141,7 +272,7 @@ def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
         need(1)
         t, ln_ = toks[pos]
         if t.upper() != word.upper():
-            raise _err(src, ln_, f"expected {word!r}, got {t!r}")
+            raise _err(src, ln_, f"expected {word!r}, got {t[:40]!r}")
         pos += 1
 
     def read_offset() -> List[float]:
@@ -173,7 +304,7 @@ def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
             try:
                 cnt = int(cnt_tok)
             except ValueError:
-                raise _err(src, cnt_line, f"non-numeric channel count {cnt_tok!r}") from None
+                raise _err(src, cnt_line, f"non-numeric channel count {cnt_tok[:40]!r}") from None
             if cnt < 0 or cnt > 6:
                 raise _err(src, cnt_line, f"channel count must be 0..6, got {cnt}")
             pos += 1
@@ -182,7 +313,7 @@ def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
             for k in range(cnt):
                 c, cl = toks[pos + k]
                 if c.lower() not in _CHANNELS:
-                    raise _err(src, cl, f"unknown channel name {c!r}")
+                    raise _err(src, cl, f"unknown channel name {c[:40]!r}")
                 chans.append(c)
             if len({c.lower() for c in chans}) != len(chans):
                 raise _err(src, cnt_line, f"repeated channel in {chans}")
@@ -191,14 +322,13 @@ def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
             parents.append(stack[-1] if stack else -1)
             offsets.append(off)
             channels.append(tuple(chans))
-            chan_lines.append(cnt_line)
             stack.append(len(names) - 1)
         elif tu == "END":
             if not stack:
                 raise _err(src, ln_, "End Site outside any joint")
             need(2)
             if toks[pos + 1][0].upper() != "SITE":
-                raise _err(src, toks[pos + 1][1], f"expected 'Site', got {toks[pos + 1][0]!r}")
+                raise _err(src, toks[pos + 1][1], f"expected 'Site', got {toks[pos + 1][0][:40]!r}")
             pos += 2
             expect("{")
             off = read_offset()
@@ -210,80 +340,121 @@ def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
             stack.pop()
             pos += 1
         else:
-            raise _err(src, ln_, f"unexpected token {t!r} in HIERARCHY")
+            raise _err(src, ln_, f"unexpected token {t[:40]!r} in HIERARCHY")
     if stack:
-        raise _err(src, motion_line + 1, "HIERARCHY not closed before MOTION (missing '}')")
+        raise _err(src, motion_line, "HIERARCHY not closed before MOTION (missing '}')")
     if not names:
-        raise _err(src, motion_line + 1, "no joints in HIERARCHY")
+        raise _err(src, motion_line, "no joints in HIERARCHY")
+    return names, parents, offsets, channels, end_sites
 
-    # ---- motion header
-    def header(idx: int, key: str, pattern: str) -> str:
-        if idx >= len(lines):
-            raise _err(src, idx, f"missing '{key}' line (truncated file?)")
-        s = lines[idx].strip()
-        m = re.match(pattern, s, flags=re.IGNORECASE)
-        if not m:
-            raise _err(src, idx + 1, f"expected '{key} <value>', got {s[:40]!r}")
-        return m.group(1)
 
-    li = motion_line + 1
-    fr = header(li, "Frames:", r"frames\s*:\s*(\S+)$")
-    try:
-        num_frames = int(fr)
-    except ValueError:
-        raise _err(src, li + 1, f"non-integer frame count {fr!r}") from None
-    if num_frames <= 0:
-        raise _err(src, li + 1, f"zero frames (Frames: {num_frames})")
-    ft = header(li + 1, "Frame Time:", r"frame\s+time\s*:\s*(\S+)$")
-    frame_time = _to_float(ft, src, li + 2, "Frame Time")
-    if frame_time <= 0:
-        raise _err(src, li + 2, f"Frame Time must be positive, got {frame_time}")
-    first = li + 2  # 0-based index of the first data line
-    data = lines[first:]
-    while data and not data[-1].strip():
-        data.pop()  # trailing blank lines are harmless
-    if len(data) != num_frames:
-        where = first + min(len(data), num_frames) + 1
-        raise _err(src, where, f"frame-count mismatch: header says {num_frames} frames, found {len(data)} data lines")
-    num_ch = sum(len(c) for c in channels)
-    split = [d.split() for d in data]
-    bad = [k for k, s in enumerate(split) if len(s) != num_ch]
-    if bad:
-        k = bad[0]
-        raise _err(src, first + k + 1, f"expected {num_ch} values, got {len(split[k])}")
-    if num_ch:
-        try:
-            values = np.array(list(chain.from_iterable(split)), dtype=np.float64).reshape(num_frames, num_ch)
-        except ValueError:
-            for k, s in enumerate(split):  # slow path only to find the line
-                for tok in s:
-                    _to_float(tok, src, first + k + 1, "value")
-            raise
-        finite = np.isfinite(values)
-        if not finite.all():
-            k = int(np.argwhere(~finite)[0, 0])
-            raise _err(src, first + k + 1, "non-finite value (NaN or inf)")
-    else:
-        values = np.zeros((num_frames, 0))
-    fps = 1.0 / frame_time
-    if round(fps) > 0 and abs(fps - round(fps)) < 1e-4 * fps:
-        fps = float(round(fps))  # "Frame Time: 0.0333333" means 30 fps, not 30.00003
-    motion = _build_motion(values, names, parents, offsets, channels, end_sites, fps,
-                           scale, src, include_end_sites)
-    ok = np.isfinite(motion.positions).reshape(num_frames, -1).all(axis=1)
-    if not ok.all():  # finite but huge values can overflow in FK
-        raise _err(src, first + int(np.argmin(ok)) + 1, "values overflow to inf in forward kinematics")
-    return motion
+def _read_table(fh: BinaryIO, src: str, first: int, num_ch: int, num_frames: int, size_hint: int,
+                strict: bool) -> np.ndarray:
+    """The MOTION values (rows, num_ch) float64, checked line by line without tokenising in Python."""
+    # never preallocate more rows than the bytes left could hold ("Frames: 10**12" must not allocate)
+    cap = min(num_frames, size_hint // max(2 * num_ch, 1) + 1) if num_ch else num_frames
+    table = np.empty((cap, num_ch))
+    extra: List[np.ndarray] = []
+    rows = 0  # data lines read
+    line = first  # 1-based line number of the next line
+    blank_at = 0  # first blank line seen (legal only if nothing follows)
+    tail = b""
+    while True:
+        chunk = fh.read(_BLOCK)
+        data = tail + chunk
+        if chunk:
+            cut = data.rfind(b"\n") + 1
+            if cut == 0:
+                tail = data
+                continue
+            block, tail = data[:cut], data[cut:]
+        else:
+            block, tail = data, b""
+        if block:
+            lines = block.split(b"\n")
+            if block.endswith(b"\n"):
+                lines.pop()
+            keep = []
+            for k, ln in enumerate(lines):
+                if ln.strip():
+                    if blank_at:
+                        raise _err(src, blank_at, f"expected {num_ch} values, got 0")
+                    keep.append(ln)
+                elif not blank_at:
+                    blank_at = line + k
+            nk = len(keep)
+            if nk:
+                vals = _block_values(keep, src, line, num_ch)
+                take = max(0, min(nk, cap - rows))
+                table[rows:rows + take] = vals[:take]
+                if take < nk:
+                    extra.append(vals[take:])
+                rows += nk
+            line += len(lines)
+        if not chunk:
+            break
+    if extra:
+        return np.concatenate([table[:cap]] + extra)
+    return table[:rows] if rows < cap else table
+
+
+def _block_values(lines: List[bytes], src: str, line0: int, num_ch: int) -> np.ndarray:
+    """(len(lines), num_ch) values of consecutive non-blank data lines (line0: first's number).
+
+    Fast path: numpy parses the joined block; every line must hold exactly ``num_ch``
+    tokens (checked by counting tokens per line). Any failure re-reads the block
+    token by token to name the first bad line.
+    """
+    n = len(lines)
+    counts_ok = all(len(ln.split()) == num_ch for ln in lines)
+    vals = None
+    if counts_ok:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # numpy warns (and stops) on unparsable text
+            try:
+                vals = np.fromstring(b" ".join(lines), dtype=np.float64, sep=" ")
+            except ValueError:
+                vals = None
+        if vals is not None and vals.size != n * num_ch:
+            vals = None
+    if vals is None or not np.isfinite(vals).all():
+        # slow path, only to name the line; line numbers count blank lines too, so recompute them
+        for k, ln in enumerate(lines):
+            toks = _decode(ln, src, line0 + k).split()
+            if len(toks) != num_ch:
+                raise _err(src, line0 + k, f"expected {num_ch} values, got {len(toks)}")
+            for tok in toks:
+                v = _to_float(tok, src, line0 + k, "value")
+        raise _err(src, line0, "unreadable values")  # pragma: no cover - the loop above names the line
+    return vals.reshape(n, num_ch)
+
+
+def _local_translations(values: np.ndarray, offsets: np.ndarray, channels, scale: float) -> np.ndarray:
+    """(T, J, 3) translation of each joint in its parent's frame: the OFFSET, with position
+    channels replacing the axes they name (joints past ``channels`` keep their offset)."""
+    trans = np.empty((values.shape[0],) + offsets.shape)
+    trans[:] = offsets
+    col = 0
+    for j, chans in enumerate(channels):
+        for c in chans:
+            kind, ax = _CHANNELS[c.lower()]
+            if kind == "pos":
+                trans[:, j, ax] = values[:, col] * scale
+            col += 1
+    return trans
 
 
 def _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src,
                   include_end_sites) -> Motion:
     T = values.shape[0]
     J = len(names)
-    par = np.asarray(parents, dtype=np.int64)
+    es = list(end_sites) if include_end_sites else []
+    E = len(es)
+    par = np.concatenate([np.asarray(parents, dtype=np.int64), np.asarray([p for p, _ in es], dtype=np.int64)])
     off = np.asarray(offsets, dtype=np.float64).reshape(J, 3)
-    trans = np.broadcast_to(off, (T, J, 3)).copy()
-    rots = np.empty((T, J, 3, 3))
+    if E:
+        off = np.concatenate([off, np.stack([o for _, o in es])])
+    rots = np.empty((T, J + E, 3, 3))
     col = 0
     groups: dict = {}  # rotation order -> (joints, their value columns): one vectorised call per order
     for j, chans in enumerate(channels):
@@ -291,9 +462,7 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
         rcols = []
         for c in chans:
             kind, ax = _CHANNELS[c.lower()]
-            if kind == "pos":
-                trans[:, j, ax] = values[:, col] * scale
-            else:
+            if kind == "rot":
                 order += ax
                 rcols.append(col)
             col += 1
@@ -303,23 +472,20 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
             g[1].append(rcols)
         else:
             rots[:, j] = np.eye(3)
-    for order, (joints, cols) in groups.items():
-        rots[:, joints] = euler_to_matrix(values[:, np.asarray(cols)], order)  # (T, Jg, k) angles
-    glob_r, glob_p = forward_kinematics(rots, trans, par)
-    es = list(end_sites)
-    if include_end_sites and es:
-        extra = np.stack([glob_p[:, p] + np.einsum("tij,j->ti", glob_r[:, p], o) for p, o in es], axis=1)
-        glob_p = np.concatenate([glob_p, extra], axis=1)
-        names = list(names) + [f"{names[p]}_end" for p, _ in es]
-        par = np.concatenate([par, np.asarray([p for p, _ in es], dtype=np.int64)])
-        off = np.concatenate([off, np.stack([o for _, o in es])])
-        rots = np.concatenate([rots, np.broadcast_to(np.eye(3), (T, len(es), 3, 3))], axis=1)
-        channels = list(channels) + [()] * len(es)
-    if include_end_sites and es:
-        trans = np.concatenate([trans, np.broadcast_to(np.stack([o for _, o in es]), (T, len(es), 3))], axis=1)
-    return Motion(positions=glob_p, fps=float(fps), joint_names=list(names), parents=par, offsets=off,
-                  rotations=rots, channels=list(channels), channel_values=values, end_sites=es, source=src,
-                  translations=trans)
+    if E:
+        rots[:, J:] = np.eye(3)
+    glob_p = np.empty((T, J + E, 3))
+    # frames in chunks, translations rebuilt per chunk: the Euler temporaries, global rotations
+    # and translations stay a few MB (the Motion keeps rotations, positions and the raw table)
+    for s in range(0, T, _FK_CHUNK):
+        e = min(T, s + _FK_CHUNK)
+        for order, (joints, cols) in groups.items():
+            rots[s:e, joints] = euler_to_matrix(values[s:e, np.asarray(cols)], order)  # (t, Jg, k) angles
+        trans = _local_translations(values[s:e], off, channels, scale)
+        glob_p[s:e] = forward_kinematics(rots[s:e], trans, par)[1]
+    return Motion(positions=glob_p, fps=float(fps), joint_names=list(names) + [f"{names[p]}_end" for p, _ in es],
+                  parents=par, offsets=off, rotations=rots, channels=list(channels) + [()] * E,
+                  channel_values=values, end_sites=list(end_sites), source=src, scale=scale)
 
 
 def forward_kinematics(local_rot: np.ndarray, local_trans: np.ndarray, parents: np.ndarray
@@ -375,7 +541,7 @@ def resample_motion(motion: Motion, fps: float) -> Motion:
     """
     from scipy.spatial.transform import Rotation
 
-    if motion.rotations is None or motion.translations is None:
+    if motion.rotations is None or (motion.translations is None and motion.channel_values is None):
         raise ValueError("motion: needs local rotations and translations (a Motion read from BVH)")
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive number, got {fps!r}")
@@ -391,20 +557,24 @@ def resample_motion(motion: Motion, fps: float) -> Motion:
     q = Rotation.from_matrix(motion.rotations.reshape(-1, 3, 3)).as_quat().reshape(T, J, 4)
     qi = _slerp(q[i0], q[i1], np.broadcast_to(w[:, None], (n, J)))
     rots = Rotation.from_quat(qi.reshape(-1, 4)).as_matrix().reshape(n, J, 3, 3)
-    trans = (1.0 - w)[:, None, None] * motion.translations[i0] + w[:, None, None] * motion.translations[i1]
+    tr = motion.local_translations()
+    trans = (1.0 - w)[:, None, None] * tr[i0] + w[:, None, None] * tr[i1]
     _, pos = forward_kinematics(rots, trans, motion.parents)
     return Motion(positions=pos, fps=float(fps), joint_names=list(motion.joint_names), parents=motion.parents,
                   offsets=motion.offsets, rotations=rots, channels=list(motion.channels), channel_values=None,
-                  end_sites=list(motion.end_sites), source=motion.source, translations=trans)
+                  end_sites=list(motion.end_sites), source=motion.source, translations=trans, scale=motion.scale)
 
 
-def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sites: bool = False) -> Motion:
+def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sites: bool = False,
+             strict: bool = False) -> Motion:
     """Read a BVH file and run forward kinematics.
 
     Args:
         path: the .bvh file.
         scale: factor applied to every length (0.01: centimetres -> metres).
         include_end_sites: append End Sites as extra joints.
+        strict: refuse a file whose ``Frames:`` header disagrees with its data lines
+            (default: read the lines present and warn, naming the file and both counts).
     Returns:
         :class:`Motion` with world positions (T, J, 3).
     Raises:
@@ -416,16 +586,13 @@ def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sit
         ((T, J, 3), 30.0)
     """
     p = Path(path)
-    raw = p.read_bytes()
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise ValueError(f"{p}: line {line}: not UTF-8/ASCII text") from None
-    if "\x00" in text:
-        line = text[: text.index("\x00")].count("\n") + 1
-        raise ValueError(f"{p}: line {line}: NUL byte in text")
-    return parse_bvh(text, source=str(p), scale=scale, include_end_sites=include_end_sites)
+    with open(p, "rb") as fh:
+        head = fh.read(1 << 16)
+        if b"\r" in head and b"\n" not in head:  # old Mac line ends: small files only, read whole
+            return parse_bvh(_decode(head + fh.read(), str(p), 1), source=str(p), scale=scale,
+                             include_end_sites=include_end_sites, strict=strict)
+        fh.seek(0)
+        return _parse_stream(fh, str(p), scale, include_end_sites, strict, size_hint=p.stat().st_size)
 
 
 # ------------------------------------------------------------------------------------ writer

@@ -123,7 +123,7 @@ def test_bad_input_names_file_and_line(case, tmp_path):
     path = tmp_path / f"{case}.bvh"
     path.write_text(bad)
     with pytest.raises(ValueError) as info:
-        read_bvh(path)
+        read_bvh(path, strict=True)  # strict: a frame-count mismatch is refused too
     msg = str(info.value)
     assert str(path) in msg and re.search(r"line \d+", msg), msg
     n_lines = bad.count("\n") + 1
