@@ -1,4 +1,7 @@
-"""Bandai-Namco-Research-Motiondataset-2: parse, resample to 20 fps, cache, split.
+"""Bandai-Namco-Research-Motiondataset-2 and -1: parse, resample to 20 fps, cache, split.
+
+The two releases share vendor, skeleton, channel layout and folder layout; a
+:class:`Release` holds what differs (name, archive folder, label prefix, split file).
 
 Sources accepted as ``root``: the original layout (a folder holding ``data/*.bvh``,
 ``data/*.json`` and ``cfg/*.txt``), a folder containing that folder, the packed
@@ -7,7 +10,9 @@ An archive is unpacked once into ``cache_dir()/bandai-namco-2/`` (into a tempora
 folder first, then renamed, so a killed unpack leaves nothing half-done).
 
 Preprocessing (PREPROCESS_VERSION): BVH -> FK world positions -> centimetres to metres ->
-drop the constant ``joint_Root`` (21 joints, Hips is the root) -> resampling at t = k / 20 s
+drop ``joint_Root`` (21 joints, Hips is the root; FK has already composed joint_Root's motion
+into every joint, so a clip whose whole-body translation sits on joint_Root, as in some
+dataset-1 clips, keeps it) -> resampling at t = k / 20 s
 (30 -> 20 fps) by slerp of the local joint rotations and linear interpolation of the root
 translation, then FK (bones stay rigid; interpolating positions would shorten fast bones
 by up to 13 mm) -> float32. The parsed arrays are cached in one ``.npz`` keyed
@@ -24,50 +29,90 @@ import tarfile
 import tempfile
 import warnings
 import zlib
-from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from flowkit_motion.data.bvh import read_bvh, resample_motion
+from flowkit_motion.data.bvh import brief_list, read_bvh, resample_motion
 from flowkit_motion.data.cache import atomic_save_npz, cache_dir, fingerprint_files
 from flowkit_motion.data.clips import MotionClips
+from flowkit_motion.data.parallel import map_jobs
 from flowkit_motion.data.skeletons import get_skeleton
 
-__all__ = ["PREPROCESS_VERSION", "NAME", "load_bandai", "resolve_source", "parse_folder",
-           "make_split", "SPLIT_FILE", "default_root"]
+__all__ = ["PREPROCESS_VERSION", "NAME", "load_bandai", "load_bandai1", "resolve_source", "parse_folder",
+           "make_split", "SPLIT_FILE", "default_root", "Release", "BANDAI_1", "BANDAI_2", "split_report"]
 
-NAME = "bandai-namco-2"
 PREPROCESS_VERSION = 3
 TARGET_FPS = 20.0
-ARCHIVE_DIRNAME = "Bandai-Namco-Research-Motiondataset-2"
-SPLIT_FILE = Path(__file__).resolve().parent / "splits" / "bandai_namco_2.json"
-_PREFIX = "dataset-2_"
+_SPLITS = Path(__file__).resolve().parent / "splits"
 
 
-def default_root() -> Path:
+@dataclass(frozen=True)
+class Release:
+    """What differs between the Bandai-Namco releases.
+
+    Attributes:
+        name: dataset name (also the cache sub-folder and the default data folder name).
+        archive_dirname: top folder inside the packed archive.
+        prefix: prefix of every file and label name (stripped from label names).
+        split_file: the committed split. split_by_style: stratify the split by
+            (action, style) cells (dataset-2) or by action only (dataset-1: 1-2 clips per cell).
+        fallback_dirs: folders under ``shared/data`` tried when the first is absent.
+    """
+
+    name: str
+    archive_dirname: str
+    prefix: str
+    split_file: Path
+    split_by_style: bool
+    fallback_dirs: Tuple[str, ...] = ()
+
+
+BANDAI_2 = Release("bandai-namco-2", "Bandai-Namco-Research-Motiondataset-2", "dataset-2_",
+                   _SPLITS / "bandai_namco_2.json", split_by_style=True)
+BANDAI_1 = Release("bandai-namco-1", "Bandai-Namco-Research-Motiondataset-1", "dataset-1_",
+                   _SPLITS / "bandai_namco_1.json", split_by_style=False, fallback_dirs=("bandai-namco-1-sample",))
+RELEASES = {r.name: r for r in (BANDAI_1, BANDAI_2)}
+NAME = BANDAI_2.name
+ARCHIVE_DIRNAME = BANDAI_2.archive_dirname
+SPLIT_FILE = BANDAI_2.split_file
+
+
+def default_root(release: Release = BANDAI_2) -> Path:
     """Where the data is looked for when ``root`` is None.
 
-    ``$FLOWKIT_DATA/bandai-namco-2``, else ``$FLOWKIT_SHARED/data/bandai-namco-2``, else
-    ``<project>/../shared/data/bandai-namco-2``.
+    ``$FLOWKIT_DATA/<name>``, else ``$FLOWKIT_SHARED/data/<name>``, else
+    ``<project>/../shared/data/<name>`` (for dataset-1, ``bandai-namco-1-sample`` there
+    when the full release is absent).
+
+    Args:
+        release: :data:`BANDAI_2` or :data:`BANDAI_1`.
+    Returns:
+        the folder (it may not exist).
     """
     if os.environ.get("FLOWKIT_DATA"):
-        return Path(os.environ["FLOWKIT_DATA"]) / NAME
+        return Path(os.environ["FLOWKIT_DATA"]) / release.name
     if os.environ.get("FLOWKIT_SHARED"):
-        return Path(os.environ["FLOWKIT_SHARED"]) / "data" / NAME
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / NAME
+        base = Path(os.environ["FLOWKIT_SHARED"]) / "data"
+    else:
+        base = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+    for d in (release.name,) + release.fallback_dirs:
+        if (base / d).exists():
+            return base / d
+    return base / release.name
 
 
 def _is_layout(d: Path) -> bool:
     return (d / "data").is_dir() and (d / "cfg").is_dir()
 
 
-def _unpack(archive: Path) -> Path:
+def _unpack(archive: Path, release: Release = BANDAI_2) -> Path:
     """Unpack an archive once into the cache; returns the folder with data/ and cfg/."""
     st = archive.stat()
     key = hashlib.sha256(f"{archive.name}\0{st.st_size}\0{st.st_mtime_ns}".encode()).hexdigest()[:16]
-    base = cache_dir() / NAME
+    base = cache_dir() / release.name
     dest = base / f"src-{key}"
     if not dest.is_dir():
         base.mkdir(parents=True, exist_ok=True)
@@ -92,28 +137,29 @@ def _unpack(archive: Path) -> Path:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    for cand in (dest, dest / ARCHIVE_DIRNAME, *sorted(p for p in dest.iterdir() if p.is_dir())):
+    for cand in (dest, dest / release.archive_dirname, *sorted(p for p in dest.iterdir() if p.is_dir())):
         if _is_layout(cand):
             return cand
     raise ValueError(f"{archive}: archive has no folder with data/ and cfg/")
 
 
-def _locate(root) -> Tuple[Optional[Path], Optional[Path]]:
+def _locate(root, release: Release = BANDAI_2) -> Tuple[Optional[Path], Optional[Path]]:
     """(folder with data/ + cfg/, or None; archive, or None) without unpacking anything."""
-    r = Path(root) if root is not None else default_root()
+    r = Path(root) if root is not None else default_root(release)
     if not r.exists():
-        raise FileNotFoundError(f"root: {r} does not exist (Bandai-Namco-2 folder or .tar.xz)")
+        raise FileNotFoundError(f"root: {r} does not exist ({release.name} folder or .tar.xz)")
     if r.is_file():
         if not r.name.endswith((".tar.xz", ".tar.gz", ".tar", ".tgz", ".txz")):
             raise ValueError(f"root: {r} is a file but not a tar archive")
         return None, r
-    for cand in (r, r / ARCHIVE_DIRNAME):
+    for cand in (r, r / release.archive_dirname):
         if _is_layout(cand):
             return cand, None
     archives = sorted(r.glob("*.tar.xz")) + sorted(r.glob("*.tar.gz"))
     if archives:
         return None, archives[0]
-    raise ValueError(f"root: {r} has neither data/ + cfg/ nor a .tar.xz archive")
+    hint = " (a plain folder of .bvh files loads as dataset 'bvh-folder')" if any(r.rglob("*.bvh")) else ""
+    raise ValueError(f"root: {r} has neither data/ + cfg/ nor a .tar.xz archive{hint}")
 
 
 def _folder_key(folder: Path) -> str:
@@ -121,11 +167,11 @@ def _folder_key(folder: Path) -> str:
     return fingerprint_files([f for f in files if f.is_file()], folder)
 
 
-def resolve_source(root: Union[str, os.PathLike, None]) -> Tuple[Path, str]:
+def resolve_source(root: Union[str, os.PathLike, None], release: Release = BANDAI_2) -> Tuple[Path, str]:
     """(folder with data/ and cfg/, cache key of the source); unpacks an archive once."""
-    folder, archive = _locate(root)
+    folder, archive = _locate(root, release)
     if archive is not None:
-        return _unpack(archive), _archive_key(archive)
+        return _unpack(archive, release), _archive_key(archive)
     return folder, _folder_key(folder)
 
 
@@ -134,22 +180,23 @@ def _archive_key(a: Path) -> str:
     return hashlib.sha256(f"archive\0{a.name}\0{st.st_size}\0{st.st_mtime_ns}".encode()).hexdigest()
 
 
-def _read_labels(path: Path) -> List[str]:
+def _read_labels(path: Path, prefix: str) -> List[str]:
     if not path.is_file():
         raise ValueError(f"{path}: label file missing")
     out = []
     for line in path.read_text(encoding="utf-8").splitlines():
         s = line.strip()
         if s:
-            out.append(s[len(_PREFIX):] if s.startswith(_PREFIX) else s)
+            out.append(s[len(prefix):] if s.startswith(prefix) else s)
     if not out:
         raise ValueError(f"{path}: no labels")
     return out
 
 
-def _parse_one(args: Tuple[str, int, int]) -> Tuple[str, Optional[np.ndarray], int, int, int, str]:
-    """Worker: (bvh path, n_contents, n_styles) -> (stem, positions20 | None, content, style, frames30, error)."""
-    path, n_content, n_style = args
+def _parse_one(args: Tuple[str, int, int, bool]) -> Tuple[str, Optional[np.ndarray], int, int, int, str]:
+    """Worker: (bvh path, n_contents, n_styles, strict) -> (stem, positions20 | None, content, style, frames30,
+    error)."""
+    path, n_content, n_style, strict = args
     p = Path(path)
     try:
         js = p.with_suffix(".json")
@@ -162,14 +209,13 @@ def _parse_one(args: Tuple[str, int, int]) -> Tuple[str, Optional[np.ndarray], i
             raise ValueError(f"{js}: bad annotation ({exc})") from None
         if not (0 <= content < n_content and 0 <= style < n_style):
             raise ValueError(f"{js}: content {content} / style {style} out of range")
-        m = read_bvh(p, scale=0.01)
+        m = read_bvh(p, scale=0.01, strict=strict)
         names = get_skeleton(NAME).joint_names
         drop = m.joint_names[0] == "joint_Root"
-        if drop and np.abs(m.positions[:, 0]).max() > 1e-9:
-            raise ValueError(f"{p}: joint_Root moves; expected it constant at the origin")
         got = tuple(m.joint_names[1:] if drop else m.joint_names)
         if got != names:
-            raise ValueError(f"{p}: joints {got} differ from the bandai-namco-2 skeleton")
+            raise ValueError(f"{p}: joints [{brief_list(got, 'joints')}] differ from the Bandai-Namco skeleton "
+                             f"[{brief_list(names, 'joints')}]")
         # joint-space resampling keeps bones rigid (see resample_motion)
         x = resample_motion(m, TARGET_FPS).positions
         x = (x[:, 1:] if drop else x).astype(np.float32)
@@ -178,15 +224,19 @@ def _parse_one(args: Tuple[str, int, int]) -> Tuple[str, Optional[np.ndarray], i
         return p.stem, None, -1, -1, 0, str(exc)
 
 
-def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2):
-    """Parse every clip of a Bandai-Namco-2 folder (see module docstring).
+def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2, release: Release = BANDAI_2,
+                 strict: bool = False):
+    """Parse every clip of a Bandai-Namco folder (see module docstring).
 
+    Args:
+        folder: holds data/ and cfg/. on_error: "raise" or "skip". workers: processes.
+        release: which release's label prefix applies. strict: refuse frame-count mismatches.
     Returns:
         dict with names, positions (list), contents, styles, content_names, style_names,
         skipped [(file, reason)].
     """
-    contents = _read_labels(folder / "cfg" / "content_label.txt")
-    styles = _read_labels(folder / "cfg" / "style_label.txt")
+    contents = _read_labels(folder / "cfg" / "content_label.txt", release.prefix)
+    styles = _read_labels(folder / "cfg" / "style_label.txt", release.prefix)
     bvhs = sorted((folder / "data").glob("*.bvh"))
     skipped: List[Tuple[str, str]] = []
     stems = {b.stem for b in bvhs}
@@ -195,16 +245,8 @@ def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2):
             skipped.append((js.name, "annotation without a .bvh file"))
     if not bvhs:
         raise ValueError(f"{folder / 'data'}: no .bvh files")
-    jobs = [(str(b), len(contents), len(styles)) for b in bvhs]
-    import multiprocessing as mp
-
-    if workers > 1 and len(jobs) > 16 and "fork" in mp.get_all_start_methods():
-        # fork: workers run only numpy code, and unlike spawn it needs no `if __name__ ==
-        # "__main__"` guard in the caller's script
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
-            results = list(ex.map(_parse_one, jobs, chunksize=max(1, len(jobs) // (workers * 8))))
-    else:
-        results = [_parse_one(j) for j in jobs]
+    jobs = [(str(b), len(contents), len(styles), strict) for b in bvhs]
+    results, notes = map_jobs(_parse_one, jobs, workers)
     names, pos, cs, ss, n30 = [], [], [], [], []
     for (stem, x, c, s, f30, err), b in zip(results, bvhs):
         if err:
@@ -220,20 +262,22 @@ def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2):
         raise ValueError(f"{folder}: {len(skipped)} bad file(s) (on_error='skip' to leave them out):\n{lines}")
     return dict(names=names, positions=pos, contents=np.array(cs, np.int64), styles=np.array(ss, np.int64),
                 content_names=contents, style_names=styles, skipped=skipped,
-                frames30=np.array(n30, np.int64))
+                frames30=np.array(n30, np.int64), warnings=notes)
 
 
-def _cache_path(key: str, on_error: str) -> Path:
-    h = hashlib.sha256(f"{key}\0v{PREPROCESS_VERSION}\0{on_error}".encode()).hexdigest()[:20]
-    return cache_dir() / NAME / f"parsed-v{PREPROCESS_VERSION}-{h}.npz"
+def _cache_path(key: str, on_error: str, release: Release = BANDAI_2, strict: bool = False) -> Path:
+    extra = "\0strict" if strict else ""  # absent by default, so existing caches keep their names
+    h = hashlib.sha256(f"{key}\0v{PREPROCESS_VERSION}\0{on_error}{extra}".encode()).hexdigest()[:20]
+    return cache_dir() / release.name / f"parsed-v{PREPROCESS_VERSION}-{h}.npz"
 
 
-def _load_all(root, on_error: str, workers: int, use_cache: bool) -> Dict:
-    folder, archive = _locate(root)
+def _load_all(root, on_error: str, workers: int, use_cache: bool, release: Release = BANDAI_2,
+              strict: bool = False) -> Dict:
+    folder, archive = _locate(root, release)
     key = _archive_key(archive) if archive is not None else _folder_key(folder)
-    cpath = _cache_path(key, on_error)
+    cpath = _cache_path(key, on_error, release, strict)
     if folder is None and not (use_cache and cpath.is_file()):
-        folder = _unpack(archive)  # only unpack when the parsed cache cannot serve
+        folder = _unpack(archive, release)  # only unpack when the parsed cache cannot serve
     if use_cache and cpath.is_file():
         try:
             with np.load(cpath, allow_pickle=False) as z:
@@ -243,17 +287,18 @@ def _load_all(root, on_error: str, workers: int, use_cache: bool) -> Dict:
             return dict(names=meta["names"], positions=np.split(flat, bounds), contents=np.asarray(meta["contents"]),
                         styles=np.asarray(meta["styles"]), content_names=meta["content_names"],
                         style_names=meta["style_names"], skipped=[tuple(s) for s in meta["skipped"]],
-                        frames30=np.asarray(meta["frames30"], np.int64),
+                        frames30=np.asarray(meta["frames30"], np.int64), warnings=meta.get("warnings", []),
                         source=str(folder or archive), cache=str(cpath))
         except (OSError, ValueError, KeyError) as exc:
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing")
             if folder is None:
-                folder = _unpack(archive)
-    d = parse_folder(folder, on_error=on_error, workers=workers)
+                folder = _unpack(archive, release)
+    d = parse_folder(folder, on_error=on_error, workers=workers, release=release, strict=strict)
     lens = np.array([p.shape[0] for p in d["positions"]], np.int64)
     meta = dict(names=d["names"], contents=d["contents"].tolist(), styles=d["styles"].tolist(),
                 content_names=d["content_names"], style_names=d["style_names"], skipped=d["skipped"],
-                frames30=d["frames30"].tolist(), preprocess_version=PREPROCESS_VERSION, source_key=key)
+                frames30=d["frames30"].tolist(), preprocess_version=PREPROCESS_VERSION, source_key=key,
+                warnings=d["warnings"])
     if use_cache and d["positions"]:
         atomic_save_npz(cpath, positions=np.concatenate(d["positions"]), lengths=lens,
                         meta=np.asarray(json.dumps(meta)))
@@ -285,16 +330,46 @@ def make_split(names: Sequence[str], contents: Sequence[int], styles: Sequence[i
     return {"train": sorted(train), "test": sorted(test)}
 
 
-def _read_split() -> Dict[str, List[str]]:
-    if not SPLIT_FILE.is_file():
-        raise FileNotFoundError(f"{SPLIT_FILE}: split file missing (regenerate with make_split)")
-    d = json.loads(SPLIT_FILE.read_text())
-    return {"train": d["train"], "test": d["test"]}
+def split_report(names: Sequence[str], labels: Sequence[int], label_names: Sequence[str],
+                 styles: Optional[Sequence[int]] = None, test_fraction: float = 0.2, seed: int = 0) -> Dict:
+    """:func:`make_split` plus what it could not stratify: the split-file contents.
+
+    Stratified by (action, style) when ``styles`` is given, else by action. Every action
+    with >= 2 clips lands on both sides; actions with fewer are reported in ``too_rare``
+    (their single clip goes to "train").
+
+    Args:
+        names: clip names; labels: action index per clip; label_names: action names.
+        styles: style index per clip, or None. test_fraction, seed: see :func:`make_split`.
+    Returns:
+        dict with train, test (sorted names), too_rare (action names), test_fraction, seed.
+
+    Example:
+        >>> r = split_report(["a1", "a2", "b1"], [0, 0, 1], ["a", "b"])
+        >>> r["train"], r["test"], r["too_rare"]
+        (['a2', 'b1'], ['a1'], ['b'])
+    """
+    sty = np.zeros(len(names), np.int64) if styles is None else styles
+    sp = make_split(names, labels, sty, test_fraction, seed)
+    counts = np.bincount(np.asarray(labels, np.int64), minlength=len(label_names)) if len(labels) else []
+    rare = [label_names[i] for i, c in enumerate(counts) if 0 < c < 2]
+    return dict(train=sp["train"], test=sp["test"], too_rare=rare, test_fraction=test_fraction, seed=seed)
+
+
+def _read_split(path: Path = SPLIT_FILE) -> Dict[str, List[str]]:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: split file missing (write it with 'flowkit-motion data split')")
+    try:
+        d = json.loads(path.read_text())
+        return {"train": list(d["train"]), "test": list(d["test"])}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a split file ({type(exc).__name__}: {exc})") from None
 
 
 def load_bandai(split: str = "all", root=None, on_error: str = "raise", workers: int = 2,
-                use_cache: bool = True) -> MotionClips:
-    """Bandai-Namco-2 clips of one split (20 fps, metres, 21 joints).
+                use_cache: bool = True, strict: bool = False, split_file=None,
+                release: Release = BANDAI_2) -> MotionClips:
+    """Bandai-Namco clips of one split (20 fps, metres, 21 joints).
 
     Args:
         split: "train", "test" or "all" (the committed split file, see docs).
@@ -302,29 +377,58 @@ def load_bandai(split: str = "all", root=None, on_error: str = "raise", workers:
         on_error: "raise" on any bad file, or "skip" them (each is listed in
             ``clips.skipped`` and in a warning).
         workers: processes for the first parse. use_cache: read/write the parsed cache.
+        strict: refuse a BVH whose ``Frames:`` header disagrees with its data lines.
+        split_file: a split JSON to use instead of the committed one.
+        release: :data:`BANDAI_2` (default) or :data:`BANDAI_1`.
     Returns:
         :class:`MotionClips`.
+
+    Example:
+        >>> load_bandai("train").num_classes  # doctest: +SKIP
+        10
     """
     if split not in ("train", "test", "all"):
         raise ValueError(f"split: expected 'train', 'test' or 'all', got {split!r}")
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error: expected 'raise' or 'skip', got {on_error!r}")
-    d = _load_all(root, on_error, workers, use_cache)
+    d = _load_all(root, on_error, workers, use_cache, release, strict)
+    for msg in d["warnings"]:
+        warnings.warn(msg, stacklevel=2)
     if d["skipped"]:
-        warnings.warn(f"{NAME}: skipped {len(d['skipped'])} file(s): " +
+        warnings.warn(f"{release.name}: skipped {len(d['skipped'])} file(s): " +
                       "; ".join(f"{f}: {r}" for f, r in d["skipped"]), stacklevel=2)
     clips = MotionClips(positions=list(d["positions"]), labels=d["contents"], label_names=list(d["content_names"]),
                         names=list(d["names"]), fps=TARGET_FPS, skeleton=get_skeleton(NAME), styles=d["styles"],
-                        style_names=list(d["style_names"]), dataset=NAME, split="all", skipped=d["skipped"],
+                        style_names=list(d["style_names"]), dataset=release.name, split="all", skipped=d["skipped"],
                         source=d["source"], cache_file=d["cache"], source_frames=d["frames30"], source_fps=30.0)
     if split == "all":
         return clips
-    sp = _read_split()
+    path = Path(split_file) if split_file else release.split_file
+    sp = _read_split(path)
     wanted = set(sp[split])
     index = [i for i, n in enumerate(clips.names) if n in wanted]
     known = set(sp["train"]) | set(sp["test"])
     unknown = [n for n in clips.names if n not in known]
     if unknown:
-        warnings.warn(f"{NAME}: {len(unknown)} clip(s) are in no split of {SPLIT_FILE.name} "
-                      f"(e.g. {unknown[:3]}); they appear only in split='all'", stacklevel=2)
+        warnings.warn(f"{release.name}: {len(unknown)} clip(s) are in no split of {path.name} "
+                      f"(e.g. {unknown[:3]}); they appear only in split='all' (write a split for this "
+                      f"source with 'flowkit-motion data split {release.name} --root ...')", stacklevel=2)
     return clips.subset(index, split=split)
+
+
+def load_bandai1(split: str = "all", root=None, on_error: str = "raise", workers: int = 2,
+                 use_cache: bool = True, strict: bool = False, split_file=None) -> MotionClips:
+    """Bandai-Namco-Research-Motiondataset-1 clips (see :func:`load_bandai`).
+
+    Same skeleton, rate and preprocessing as dataset-2; label names lose their
+    ``dataset-1_`` prefix; clips whose whole-body motion sits on ``joint_Root`` keep it
+    (FK composes joint_Root and Hips). The committed split covers the 22-clip sample in
+    ``../shared/data/bandai-namco-1-sample``; for the full release pass ``split_file``
+    written by ``flowkit-motion data split bandai-namco-1 --root PATH --out FILE``.
+
+    Example:
+        >>> load_bandai1().label_names[:3]  # doctest: +SKIP
+        ['walk', 'run', 'dash']
+    """
+    return load_bandai(split=split, root=root, on_error=on_error, workers=workers, use_cache=use_cache,
+                       strict=strict, split_file=split_file, release=BANDAI_1)

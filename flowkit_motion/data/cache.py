@@ -14,15 +14,25 @@ __all__ = ["cache_dir", "atomic_save_npz", "fingerprint_files"]
 def cache_dir() -> Path:
     """Folder for derived data (unpacked archives, parsed arrays, trained evaluators).
 
-    ``$FLOWKIT_CACHE`` if set, else ``~/.cache/flowkit``; created on first use. Never
-    inside ../shared or the repository.
+    ``$FLOWKIT_CACHE`` if set, else ``$XDG_CACHE_HOME/flowkit`` (the XDG base-directory
+    convention), else ``~/.cache/flowkit``; created on first use. Never inside ../shared or
+    the repository.
+
+    Returns:
+        the folder (created).
 
     Example:
         >>> cache_dir()  # doctest: +SKIP
         PosixPath('.../.cache/flowkit')
     """
     env = os.environ.get("FLOWKIT_CACHE")
-    path = Path(env).expanduser() if env else Path.home() / ".cache" / "flowkit"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if env:
+        path = Path(env).expanduser()
+    elif xdg and Path(xdg).is_absolute():  # the spec says to ignore a relative value
+        path = Path(xdg) / "flowkit"
+    else:
+        path = Path.home() / ".cache" / "flowkit"
     path.mkdir(parents=True, exist_ok=True)
     return path
 

@@ -4,11 +4,14 @@ Fields (format version 1):
 - ``positions``: (N, T, J, 3) float32, metres, Y up;
 - ``labels``: (N,) int64 class index, -1 = none;
 - ``label_names``: (C,) unicode class names (may be empty);
-- ``skeleton``: 0-d unicode, a name known to :func:`get_skeleton`;
+- ``skeleton``: 0-d unicode, a name known to :func:`get_skeleton`, or the JSON
+  description of a custom skeleton (``Skeleton.to_dict``);
 - ``fps``: 0-d float64;
 - ``format_version``: 0-d int64 (= 1).
 """
 from __future__ import annotations
+
+import json
 
 import os
 from dataclasses import dataclass
@@ -18,7 +21,7 @@ from typing import List, Optional, Sequence, Union
 import numpy as np
 
 from flowkit_motion.data.cache import atomic_save_npz
-from flowkit_motion.data.skeletons import Skeleton, get_skeleton
+from flowkit_motion.data.skeletons import Skeleton, get_skeleton, skeleton_ref
 
 __all__ = ["MotionSamples", "save_samples", "load_samples", "SAMPLES_FORMAT_VERSION"]
 
@@ -91,6 +94,11 @@ def _validate(positions, labels, label_names, skeleton, fps, where: str):
     return pos.astype(np.float32), lab, names, skel, f
 
 
+def _skeleton_text(skel: Skeleton) -> str:
+    ref = skeleton_ref(skel)
+    return ref if isinstance(ref, str) else json.dumps(ref)
+
+
 def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: Sequence[str],
                  skeleton: Union[str, Skeleton], fps: float) -> Path:
     """Write a sample file atomically (temp file + os.replace).
@@ -111,7 +119,7 @@ def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: 
         raise ValueError(f"path: sample files end in .npz, got {path}")
     return atomic_save_npz(
         path, positions=pos, labels=lab, label_names=np.asarray(names, dtype=np.str_),
-        skeleton=np.asarray(skel.name), fps=np.asarray(f, dtype=np.float64),
+        skeleton=np.asarray(_skeleton_text(skel)), fps=np.asarray(f, dtype=np.float64),
         format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64),
     )
 

@@ -7,11 +7,14 @@ from ``len(skeleton.joint_names)``, never hard-code it.
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import re
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 
-__all__ = ["Skeleton", "get_skeleton", "skeleton_names"]
+__all__ = ["Skeleton", "get_skeleton", "skeleton_names", "skeleton_from_hierarchy", "skeleton_ref"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,120 @@ class Skeleton:
     def bones(self) -> List[Tuple[int, int]]:
         """(parent, child) pairs."""
         return [(p, j) for j, p in enumerate(self.parents) if p >= 0]
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain JSON-able description; :func:`get_skeleton` rebuilds the skeleton from it.
+
+        Example:
+            >>> s = get_skeleton("smpl-24")
+            >>> get_skeleton(s.to_dict()) == s
+            True
+        """
+        return dict(name=self.name, joint_names=list(self.joint_names), parents=list(self.parents),
+                    chains=[list(c) for c in self.chains],
+                    rest_offsets=None if self.rest_offsets is None else [list(o) for o in self.rest_offsets],
+                    facing=list(self.facing), root=self.root)
+
+
+def _from_dict(d: Dict[str, Any]) -> Skeleton:
+    try:
+        names = tuple(str(n) for n in d["joint_names"])
+        parents = tuple(int(p) for p in d["parents"])
+        off = d.get("rest_offsets")
+        skel = Skeleton(name=str(d["name"]), joint_names=names, parents=parents,
+                        chains=tuple(tuple(int(i) for i in c) for c in d.get("chains", ())),
+                        rest_offsets=None if off is None else tuple(tuple(float(v) for v in o) for o in off),
+                        facing=tuple(int(i) for i in d.get("facing", (0, 0, 0, 0))), root=int(d.get("root", 0)))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"skeleton: not a skeleton description ({type(exc).__name__}: {exc})") from None
+    J = len(names)
+    if len(parents) != J or any(not (-1 <= p < j) for j, p in enumerate(parents)):
+        raise ValueError(f"skeleton: {skel.name!r} needs one parent per joint, each earlier in the list or -1")
+    if skel.rest_offsets is not None and len(skel.rest_offsets) != J:
+        raise ValueError(f"skeleton: {skel.name!r} has {len(skel.rest_offsets)} rest offsets for {J} joints")
+    if any(not (0 <= i < J) for c in skel.chains for i in c) or any(not (0 <= i < J) for i in skel.facing):
+        raise ValueError(f"skeleton: {skel.name!r} has a chain or facing index outside 0..{J - 1}")
+    return skel
+
+
+def _chains_of(parents: Sequence[int]) -> Tuple[Tuple[int, ...], ...]:
+    """Polylines covering every bone: a chain starts at a root or a branching joint and
+    follows single children to a leaf or the next branch."""
+    kids: List[List[int]] = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    chains = []
+    for j, p in enumerate(parents):
+        if p < 0 or len(kids[p]) > 1 or parents[p] < 0:
+            chain = [j] if p < 0 else [p, j]
+            while len(kids[chain[-1]]) == 1:
+                chain.append(kids[chain[-1]][0])
+            if len(chain) > 1 and not (p < 0 and len(kids[j]) != 1):
+                chains.append(tuple(chain))
+    return tuple(chains)
+
+
+_SIDE = {"L": re.compile(r"(^|[^a-z])(l|left)([^a-z]|$)|^left|left$|^l(?=[A-Z])"),
+         "R": re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])")}
+_HIP_PARTS = ("upleg", "upperleg", "thigh", "hip")
+_ARM_PARTS = ("upperarm", "arm", "shoulder", "collar", "clavicle")
+
+
+def _side_joint(names: Sequence[str], side: str, parts: Sequence[str]) -> int:
+    for part in parts:
+        for i, n in enumerate(names):
+            low = n.lower()
+            spaced = re.sub(r"(?<=[a-z])(?=[A-Z])", "_", n).lower()  # LeftUpLeg -> left_up_leg
+            if part in low and "fore" not in low and "lower" not in low and (
+                    _SIDE[side].search(spaced) or _SIDE[side].search(n)):
+                return i
+    return -1
+
+
+def skeleton_from_hierarchy(joint_names: Sequence[str], parents: Sequence[int],
+                            offsets: Optional[Sequence[Sequence[float]]] = None, name: str = "") -> Skeleton:
+    """A :class:`Skeleton` for any joint hierarchy (e.g. the first file of a BVH folder).
+
+    Chains are derived from the tree; the facing joints are guessed from left/right hip
+    and upper-arm names (``LeftUpLeg``, ``UpperLeg_L``, ``left_hip``, ...); when they cannot
+    be found, ``facing`` is (0, 0, 0, 0) and facing canonicalisation leaves clips as they are.
+
+    Args:
+        joint_names: J names; parents: J parent indices (-1 root, parents first);
+        offsets: optional (J, 3) rest offsets in metres; name: skeleton name (default: a
+            hash of names and parents, so equal hierarchies get equal names).
+    Returns:
+        the Skeleton.
+
+    Example:
+        >>> s = skeleton_from_hierarchy(["Hips", "LeftUpLeg", "RightUpLeg", "Spine", "LeftArm", "RightArm"],
+        ...                             [-1, 0, 0, 0, 3, 3])
+        >>> s.facing, s.chains
+        ((2, 1, 5, 4), ((0, 1), (0, 2), (0, 3), (3, 4), (3, 5)))
+    """
+    names = tuple(str(n) for n in joint_names)
+    par = tuple(int(p) for p in parents)
+    if not name:
+        h = hashlib.sha256(json.dumps([names, par]).encode()).hexdigest()[:8]
+        name = f"bvh-{len(names)}j-{h}"
+    idx = [_side_joint(names, s, parts) for parts in (_HIP_PARTS, _ARM_PARTS) for s in ("R", "L")]
+    facing = tuple(idx) if min(idx) >= 0 and len(set(idx)) == 4 else (0, 0, 0, 0)
+    off = None if offsets is None else [list(map(float, o)) for o in offsets]
+    return _from_dict(dict(name=name, joint_names=names, parents=par, chains=_chains_of(par),
+                           rest_offsets=off, facing=facing, root=0))
+
+
+def skeleton_ref(skeleton: Skeleton) -> Union[str, Dict[str, Any]]:
+    """How a run or sample file refers to a skeleton: its name when registered (and
+    unchanged), else its full :meth:`Skeleton.to_dict` description.
+
+    Example:
+        >>> skeleton_ref(get_skeleton("bandai-namco-2"))
+        'bandai-namco-2'
+    """
+    known = _SKELETONS.get(skeleton.name)
+    return skeleton.name if known == skeleton else skeleton.to_dict()
 
 
 def _chains_from(names: Sequence[str], chains: Sequence[Sequence[str]]) -> Tuple[Tuple[int, ...], ...]:
@@ -129,8 +246,10 @@ def skeleton_names() -> List[str]:
     return sorted(_SKELETONS)
 
 
-def get_skeleton(name: str) -> Skeleton:
-    """A known skeleton by name.
+def get_skeleton(name: Union[str, Dict[str, Any], Skeleton]) -> Skeleton:
+    """A known skeleton by name, or one rebuilt from its :meth:`Skeleton.to_dict`
+    description (a dict or its JSON text), as runs and sample files of custom skeletons
+    store it.
 
     Example:
         >>> get_skeleton("bandai-namco-2").num_joints
@@ -138,6 +257,13 @@ def get_skeleton(name: str) -> Skeleton:
     """
     if isinstance(name, Skeleton):
         return name
+    if isinstance(name, dict):
+        return _from_dict(name)
+    if isinstance(name, str) and name.lstrip().startswith("{"):
+        try:
+            return _from_dict(json.loads(name))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"skeleton: unreadable description ({exc})") from None
     try:
         return _SKELETONS[name]
     except KeyError:
