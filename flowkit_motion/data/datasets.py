@@ -30,7 +30,8 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
     """Load a dataset split as :class:`MotionClips`.
 
     Args:
-        name: "bandai-namco-2" (root optional: defaults to ../shared/data), "humanact12"
+        name: "bandai-namco-2" / "bandai-namco-1" (root optional: defaults to
+            ../shared/data), "bvh-folder" (root: any folder of .bvh files), "humanact12"
             (root: humanact12poses.pkl or a folder of P..G..R..F..T..A....npy),
             "humanml3d" (root: folder with new_joint_vecs/ and/or new_joints/).
         split: "train", "test" or "all".
@@ -53,9 +54,11 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
 def _ensure_registered() -> None:
     if _LOADERS:
         return
-    from flowkit_motion.data import bandai
+    from flowkit_motion.data import bandai, folder
 
     register_dataset(bandai.NAME)(bandai.load_bandai)
+    register_dataset(bandai.BANDAI_1.name)(bandai.load_bandai1)
+    register_dataset(folder.NAME)(folder.load_bvh_folder)
     try:
         from flowkit_motion.data import humanact12, humanml3d
     except ImportError:  # pragma: no cover - modules are part of the package

@@ -98,11 +98,11 @@ def _chains_of(parents: Sequence[int]) -> Tuple[Tuple[int, ...], ...]:
             kids[p].append(j)
     chains = []
     for j, p in enumerate(parents):
-        if p < 0 or len(kids[p]) > 1 or parents[p] < 0:
+        if p < 0 or len(kids[p]) > 1:
             chain = [j] if p < 0 else [p, j]
             while len(kids[chain[-1]]) == 1:
                 chain.append(kids[chain[-1]][0])
-            if len(chain) > 1 and not (p < 0 and len(kids[j]) != 1):
+            if len(chain) > 1:
                 chains.append(tuple(chain))
     return tuple(chains)
 
