@@ -78,6 +78,9 @@ SCHEMA: dict[str, Any] = {
         "cond": Choice("action", "none"),
         "split": str,  # split used for training both stages
         "seed": int,
+        # loader options (flowkit_motion.data.datasets.dataset_options); absent = the loader's default
+        "label_pattern": str, "scale": float, "up": Choice("y", "z"), "fps": float,
+        "on_error": Choice("raise", "skip"), "strict": bool,
     },
     "stage1": {
         "profile": str,  # flowkit_motion.models.build_vqvae profile

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from flowkit.fileio import atomic_path, atomic_write_json
+from flowkit_motion.data.skeletons import skeleton_ref as _skeleton_ref
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, save_config
 from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
@@ -49,10 +50,11 @@ def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
         ValueError: the split holds no clips.
     """
     from flowkit_motion.data import load_dataset
+    from flowkit_motion.data.datasets import dataset_options
 
     data = cfg["data"]
     split = split or data["split"]
-    clips = load_dataset(data["name"], split=split, root=data["root"] or None)
+    clips = load_dataset(data["name"], split=split, root=data["root"] or None, **dataset_options(data))
     if len(clips) == 0:
         raise ValueError(f"dataset {data['name']!r} split {split!r} holds no clips: nothing to train on")
     return clips
@@ -218,7 +220,7 @@ def train_run(
         "profile": cfg["method"]["profile"],
         "dataset": cfg["data"]["name"],
         "label_names": list(clips.label_names),
-        "skeleton": clips.skeleton.name,
+        "skeleton": _skeleton_ref(clips.skeleton),  # a name, or the full description of a custom skeleton
         "num_joints": clips.skeleton.num_joints,
         "fps": float(clips.fps),
         "latent_shape": list(zn.shape[1:]),

@@ -5,6 +5,8 @@ Example::
     flowkit-motion train --config dsdfm --data bandai-namco-2 --profile cpu-quick --out runs/dsdfm
     flowkit-motion train --config vpsde --profile cpu-quick --stage1-from runs/dsdfm --out runs/vpsde
     flowkit-motion train --config dsdfm --set stage2.objective.lambda_cl=1 --out runs/cl1
+    flowkit-motion train --config dsdfm --profile tiny --data bvh-folder --data-root my_bvh \\
+        --label-pattern '^(?P<label>[a-z]+)_' --set data.scale=0.01 --out runs/mine
 """
 from __future__ import annotations
 
@@ -23,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default="dsdfm", help=f"config name ({', '.join(available_configs())}) or a .toml path")
     p.add_argument("--data", default=None, help="dataset name (default: the config's data.name)")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
+    p.add_argument("--label-pattern", default=None, metavar="REGEX",
+                   help="bvh-folder: labels from file names, groups (?P<label>...) [(?P<style>...)]")
     p.add_argument("--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)")
     p.add_argument("--cond", choices=["action", "none"], default=None, help="action-conditional or unconditional")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -43,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.data_root is not None:
         overrides.insert(0, f"data.root={json.dumps(args.data_root)}")
+    if args.label_pattern is not None:
+        overrides.insert(0, f"data.label_pattern={json.dumps(args.label_pattern)}")
     cfg = load_config(args.config, profile=args.profile, overrides=overrides, data=args.data, cond=args.cond)
     run_dir = train_run(
         cfg, args.out, stage1_from=args.stage1_from, progress=not args.no_progress,

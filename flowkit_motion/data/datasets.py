@@ -1,11 +1,11 @@
 """``load_dataset(name, ...)``: datasets by registry-style name (configs and the CLI use it)."""
 from __future__ import annotations
 
-from typing import Callable, Dict, List
+from typing import Any, Callable, Dict, List, Mapping
 
 from flowkit_motion.data.clips import MotionClips
 
-__all__ = ["load_dataset", "dataset_names", "register_dataset"]
+__all__ = ["load_dataset", "dataset_names", "register_dataset", "dataset_options"]
 
 _LOADERS: Dict[str, Callable[..., MotionClips]] = {}
 
@@ -49,6 +49,41 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
     except KeyError:
         raise ValueError(f"dataset: unknown name {name!r}; known: {', '.join(dataset_names())}") from None
     return fn(split=split, root=root, **options)
+
+
+# config key -> the datasets whose loaders take it
+_OPTION_KEYS = {
+    "label_pattern": ("bvh-folder",), "scale": ("bvh-folder",), "up": ("bvh-folder",), "fps": ("bvh-folder",),
+    "strict": ("bvh-folder", "bandai-namco-1", "bandai-namco-2"),
+    "on_error": ("bvh-folder", "bandai-namco-1", "bandai-namco-2", "humanact12", "humanml3d"),
+}
+
+
+def dataset_options(data: Mapping[str, Any]) -> Dict[str, Any]:
+    """Loader options of a config's ``[data]`` section (keys absent there keep the loader's default).
+
+    Args:
+        data: the section (``name`` and any of label_pattern, scale, up, fps, strict, on_error).
+    Returns:
+        keyword arguments for :func:`load_dataset`.
+    Raises:
+        ValueError: an option set for a dataset whose loader does not take it.
+
+    Example:
+        >>> dataset_options({"name": "bvh-folder", "root": "x", "label_pattern": "(?P<label>.+)", "up": "z"})
+        {'label_pattern': '(?P<label>.+)', 'up': 'z'}
+    """
+    out: Dict[str, Any] = {}
+    for key, names in _OPTION_KEYS.items():
+        if key not in data:
+            continue
+        if data["name"] not in names:
+            raise ValueError(f"data.{key}: applies to {', '.join(names)}, not dataset {data['name']!r}")
+        v = data[key]
+        if key == "label_pattern" and not v:
+            continue  # "" = no pattern
+        out[key] = v
+    return out
 
 
 def _ensure_registered() -> None:
