@@ -51,13 +51,14 @@ class Motion:
         fps: frames per second (1 / Frame Time).
         joint_names: J names. parents: (J,) int64 parent index, -1 for a root.
         offsets: (J, 3) rest offsets (scaled) from the HIERARCHY.
-        rotations: (T, J, 3, 3) local rotation matrices (None when not read from BVH).
+        rotations: (T, J, 3, 3) local rotation matrices, or None: a parsed file keeps only
+            the raw table (a third of the memory); :meth:`local_rotations` rebuilds them.
         channels: per joint, the tuple of channel names as written in the file.
         channel_values: (T, C) raw values of the MOTION section (file units, degrees).
         end_sites: (parent joint index, (3,) scaled offset) for each End Site.
         source: file name (for messages).
-        translations: (T, J, 3) local translations FK used (OFFSET or position channels);
-            None for a parsed file: :meth:`local_translations` rebuilds them.
+        translations: (T, J, 3) local translations FK used (OFFSET or position channels),
+            or None (parsed file): :meth:`local_translations` rebuilds them.
         scale: the length factor the file was read with.
     """
 
@@ -73,6 +74,21 @@ class Motion:
     source: str = ""
     translations: Optional[np.ndarray] = None
     scale: float = 0.01
+
+    def local_rotations(self) -> np.ndarray:
+        """(T, J, 3, 3) local rotation matrices: ``rotations`` when set, else rebuilt from
+        the rotation channels of ``channel_values``.
+
+        Example:
+            >>> m = parse_bvh(_EXAMPLE, scale=1.0)
+            >>> m.local_rotations()[0, 0].round(6).tolist()
+            [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]
+        """
+        if self.rotations is not None:
+            return self.rotations
+        if self.channel_values is None:
+            raise ValueError("motion: has neither rotations nor channel values")
+        return _local_rotations(self.channel_values, self.channels, len(self.joint_names))
 
     def local_translations(self) -> np.ndarray:
         """(T, J, 3) translations FK used: ``translations`` when set, else rebuilt from the
@@ -157,7 +173,7 @@ def _to_float(tok: str, src: str, line: int, what: str) -> float:
     return v
 
 
-_BLOCK = 1 << 22  # bytes of MOTION data parsed at a time: bounds the text held in memory
+_BLOCK = 1 << 20  # bytes of MOTION data parsed at a time: bounds the text held in memory
 _FK_CHUNK = 2048  # frames per forward-kinematics pass: bounds the temporaries
 
 
@@ -444,17 +460,11 @@ def _local_translations(values: np.ndarray, offsets: np.ndarray, channels, scale
     return trans
 
 
-def _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src,
-                  include_end_sites) -> Motion:
-    T = values.shape[0]
-    J = len(names)
-    es = list(end_sites) if include_end_sites else []
-    E = len(es)
-    par = np.concatenate([np.asarray(parents, dtype=np.int64), np.asarray([p for p, _ in es], dtype=np.int64)])
-    off = np.asarray(offsets, dtype=np.float64).reshape(J, 3)
-    if E:
-        off = np.concatenate([off, np.stack([o for _, o in es])])
-    rots = np.empty((T, J + E, 3, 3))
+def _local_rotations(values: np.ndarray, channels, num_joints: int) -> np.ndarray:
+    """(T, num_joints, 3, 3) local rotations from the rotation channels (identity for joints
+    without any, and for joints past ``channels`` such as End Sites)."""
+    rots = np.empty((values.shape[0], num_joints, 3, 3))
+    rots[:] = np.eye(3)
     col = 0
     groups: dict = {}  # rotation order -> (joints, their value columns): one vectorised call per order
     for j, chans in enumerate(channels):
@@ -470,21 +480,30 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
             g = groups.setdefault(order, ([], []))
             g[0].append(j)
             g[1].append(rcols)
-        else:
-            rots[:, j] = np.eye(3)
+    for order, (joints, cols) in groups.items():
+        rots[:, joints] = euler_to_matrix(values[:, np.asarray(cols)], order)  # (T, Jg, k) angles
+    return rots
+
+
+def _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src,
+                  include_end_sites) -> Motion:
+    T = values.shape[0]
+    J = len(names)
+    es = list(end_sites) if include_end_sites else []
+    E = len(es)
+    par = np.concatenate([np.asarray(parents, dtype=np.int64), np.asarray([p for p, _ in es], dtype=np.int64)])
+    off = np.asarray(offsets, dtype=np.float64).reshape(J, 3)
     if E:
-        rots[:, J:] = np.eye(3)
+        off = np.concatenate([off, np.stack([o for _, o in es])])
     glob_p = np.empty((T, J + E, 3))
-    # frames in chunks, translations rebuilt per chunk: the Euler temporaries, global rotations
-    # and translations stay a few MB (the Motion keeps rotations, positions and the raw table)
+    # frames in chunks, local rotations and translations rebuilt per chunk: the Motion keeps
+    # only the raw table and the positions (both on demand: local_rotations/local_translations)
     for s in range(0, T, _FK_CHUNK):
-        e = min(T, s + _FK_CHUNK)
-        for order, (joints, cols) in groups.items():
-            rots[s:e, joints] = euler_to_matrix(values[s:e, np.asarray(cols)], order)  # (t, Jg, k) angles
-        trans = _local_translations(values[s:e], off, channels, scale)
-        glob_p[s:e] = forward_kinematics(rots[s:e], trans, par)[1]
+        v = values[s:s + _FK_CHUNK]
+        glob_p[s:s + _FK_CHUNK] = forward_kinematics(_local_rotations(v, channels, J + E),
+                                                     _local_translations(v, off, channels, scale), par)[1]
     return Motion(positions=glob_p, fps=float(fps), joint_names=list(names) + [f"{names[p]}_end" for p, _ in es],
-                  parents=par, offsets=off, rotations=rots, channels=list(channels) + [()] * E,
+                  parents=par, offsets=off, rotations=None, channels=list(channels) + [()] * E,
                   channel_values=values, end_sites=list(end_sites), source=src, scale=scale)
 
 
@@ -541,11 +560,11 @@ def resample_motion(motion: Motion, fps: float) -> Motion:
     """
     from scipy.spatial.transform import Rotation
 
-    if motion.rotations is None or (motion.translations is None and motion.channel_values is None):
+    if motion.channel_values is None and (motion.rotations is None or motion.translations is None):
         raise ValueError("motion: needs local rotations and translations (a Motion read from BVH)")
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive number, got {fps!r}")
-    T, J = motion.rotations.shape[:2]
+    T, J = motion.positions.shape[:2]
     src = motion.fps
     if T == 1 or fps == src:
         return motion
@@ -554,7 +573,7 @@ def resample_motion(motion: Motion, fps: float) -> Motion:
     i0 = np.minimum(np.floor(u + 1e-9).astype(np.int64), T - 1)
     i1 = np.minimum(i0 + 1, T - 1)
     w = u - i0
-    q = Rotation.from_matrix(motion.rotations.reshape(-1, 3, 3)).as_quat().reshape(T, J, 4)
+    q = Rotation.from_matrix(motion.local_rotations().reshape(-1, 3, 3)).as_quat().reshape(T, J, 4)
     qi = _slerp(q[i0], q[i1], np.broadcast_to(w[:, None], (n, J)))
     rots = Rotation.from_quat(qi.reshape(-1, 4)).as_matrix().reshape(n, J, 3, 3)
     tr = motion.local_translations()

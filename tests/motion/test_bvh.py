@@ -54,7 +54,7 @@ def test_channel_orders_match_scipy_intrinsic(order):
     rows = [f"0 0 0 {a[0]} {a[1]} {a[2]} 0 0 0" for a in ang]
     m = parse_bvh(_two_joint(channels_root="Xposition Yposition Zposition " + chans, rows=rows), scale=1.0)
     ref = Rotation.from_euler(order, ang, degrees=True).as_matrix()  # uppercase = intrinsic
-    np.testing.assert_allclose(m.rotations[:, 0], ref, atol=1e-12)
+    np.testing.assert_allclose(m.local_rotations()[:, 0], ref, atol=1e-12)
     np.testing.assert_allclose(m.positions[:, 1], ref @ np.array([0, 0, 10.0]), atol=1e-10)
 
 

@@ -59,10 +59,10 @@ def test_joint_space_resampling_matches_scipy_slerp():
 
     m = read_bvh(sorted((FIX / "data").glob("*.bvh"))[0])
     r = resample_motion(m, 20.0)
-    T, J = m.rotations.shape[:2]
+    T, J = m.local_rotations().shape[:2]
     t_src = np.arange(T) / 30.0
     t_dst = np.arange(r.num_frames) / 20.0
-    rots = np.stack([Slerp(t_src, Rotation.from_matrix(m.rotations[:, j]))(t_dst).as_matrix() for j in range(J)], 1)
+    rots = np.stack([Slerp(t_src, Rotation.from_matrix(m.local_rotations()[:, j]))(t_dst).as_matrix() for j in range(J)], 1)
     trans = np.stack([np.stack([np.interp(t_dst, t_src, m.local_translations()[:, j, a]) for a in range(3)], -1)
                       for j in range(J)], 1)
     _, ref = forward_kinematics(rots, trans, m.parents)
