@@ -16,7 +16,8 @@ Labels, in order of preference:
    indices into ``cfg/content_label.txt`` / ``cfg/style_label.txt``, or names;
    ``label`` / ``action`` are accepted for ``content``); a prefix that every name of a
    label file shares (``dataset-1_``) is dropped;
-3. ``label_pattern``: a regular expression searched in the clip name, with named groups
+3. ``label_pattern``: a regular expression searched (``re.search``) in the clip name (the
+   path relative to root without ``.bvh``, e.g. ``day2/walk_01``), with named groups
    ``label`` and optionally ``style``;
 4. none: the clips are unlabelled (label -1), for unconditional training.
 Label and style names are sorted (label-file order for per-file JSON indices).
@@ -114,7 +115,7 @@ def _parse_all(root: Path, files: List[Path], scale: float, up: str, fps: Option
             out, k = {}, 0
             for n, r in zip(meta["names"], meta["results"]):
                 if not r["error"]:
-                    r["positions"] = parts[k]
+                    r["positions"] = parts[k].reshape(r.pop("shape"))
                     k += 1
                 out[n] = r
             if list(out) == names:
@@ -124,11 +125,14 @@ def _parse_all(root: Path, files: List[Path], scale: float, up: str, fps: Option
     results, notes = map_jobs(_parse_one, [(str(f), scale, up, fps, strict) for f in files], workers)
     out = dict(zip(names, results))
     if use_cache:
+        # clips flattened: files of another hierarchy (other J) are cached too, to be reported
         ok = [r for r in results if not r["error"]]
-        flat = np.concatenate([r["positions"] for r in ok]) if ok else np.zeros((0, 0, 3), np.float32)
-        lens = np.array([r["positions"].shape[0] for r in ok], np.int64)
+        flat = np.concatenate([r["positions"].ravel() for r in ok]) if ok else np.zeros(0, np.float32)
+        lens = np.array([r["positions"].size for r in ok], np.int64)
         meta = dict(names=names, warnings=notes,
-                    results=[{k: v for k, v in r.items() if k != "positions"} for r in results])
+                    results=[dict({k: v for k, v in r.items() if k != "positions"},
+                                  **({"shape": list(r["positions"].shape)} if not r["error"] else {}))
+                             for r in results])
         atomic_save_npz(cpath, positions=flat, lengths=lens, meta=np.asarray(json.dumps(meta)))
     return out, notes, str(cpath) if use_cache else ""
 
