@@ -1,11 +1,13 @@
 """Data benchmarks: full Bandai-Namco-2 parse, cached load, BVH read/write, rendering.
 
-Targets (issue 4, idle 2-core machine): full parse + FK + resample of all 2,902 clips
-<= 20 s with a process pool of 2; cached load <= 2 s; 4x4 grid GIF of 60-frame clips < 30 s.
+Targets (idle 2-core machine): full parse + FK + resample of all 2,902 clips
+<= 20 s with a process pool of 2; cached load <= 2 s; 4x4 grid GIF of 60-frame clips < 30 s;
+a ``bvh-folder`` of 100 real BVH files (the dataset-2 archive's first 100) parses in < 10 s,
+its cached reload < 1 s.
 
 Usage:
-    python benchmarks/bench_data.py [--root PATH] [--repeats 3] [--workers 2] [--unpack]
-Prints a table of medians over the repeats.
+    python benchmarks/bench_data.py [--root PATH] [--repeats 3] [--workers 2] [--unpack] [--only folder]
+Prints a table of medians over the repeats, headed by date, commit, machine and load.
 """
 from __future__ import annotations
 
@@ -33,7 +35,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--unpack", action="store_true", help="also time unpacking the archive into a fresh cache")
+    ap.add_argument("--only", choices=["all", "folder"], default="all", help="'folder': only the bvh-folder case")
     args = ap.parse_args(argv)
+    _print_header()
 
     from flowkit_motion.data import load_dataset, read_bvh, write_bvh
     from flowkit_motion.data.bandai import default_root, parse_folder, resolve_source
@@ -55,6 +59,10 @@ def main(argv=None) -> int:
     folder, _ = resolve_source(root)
     files = sorted((folder / "data").glob("*.bvh"))
     n = len(files)
+    rows += _bench_bvh_folder(files[:100], args.repeats, args.workers)
+    if args.only == "folder":
+        _print_rows(rows, args.repeats)
+        return 0
     import resource
 
     def _cpu() -> float:
@@ -86,11 +94,65 @@ def main(argv=None) -> int:
         t_render = _median_time(lambda: render_gif(x[idx], clips.skeleton, Path(d) / "g.gif", titles=titles),
                                 args.repeats)
         rows.append(("render_gif 4x4 grid, 60 frames", t_render, "< 30 s"))
+    _print_rows(rows, args.repeats)
+    return 0
+
+
+def _print_header() -> None:
+    import platform
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = "unknown"
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}   commit {commit}   "
+          f"machine {platform.node()} ({os.cpu_count()} cores, {platform.machine()})   load {load} (1/5/15 min)")
+
+
+def _print_rows(rows, repeats: int) -> None:
     print(f"{'benchmark':52s} {'median s':>10s}  target")
     for name, t, target in rows:
         print(f"{name:52s} {t:10.3f}  {target}")
-    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]}, repeats {args.repeats})")
-    return 0
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]}, repeats {repeats}, load at the end {load})")
+
+
+def _bench_bvh_folder(files, repeats: int, workers: int):
+    """A plain folder of real BVH files (copies, outside the repository) as dataset bvh-folder."""
+    import shutil
+
+    from flowkit_motion.data import load_dataset
+
+    rows = []
+    old = os.environ.get("FLOWKIT_CACHE")
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "bvh"
+        src.mkdir()
+        for f in files:
+            shutil.copy(f, src / f.name)
+        pattern = r"dataset-2_(?P<label>[^_]+)_(?P<style>[^_]+)_"
+        k = [0]
+
+        def fresh() -> None:  # a new empty cache each time: a true first parse
+            k[0] += 1
+            os.environ["FLOWKIT_CACHE"] = str(Path(d) / f"cache{k[0]}")
+            load_dataset("bvh-folder", root=src, label_pattern=pattern, workers=workers)
+
+        try:
+            t_parse = _median_time(fresh, repeats)
+            t_cached = _median_time(lambda: load_dataset("bvh-folder", split="train", root=src, label_pattern=pattern),
+                                    repeats * 2)
+        finally:
+            if old is None:
+                os.environ.pop("FLOWKIT_CACHE", None)
+            else:
+                os.environ["FLOWKIT_CACHE"] = old
+    rows.append((f"bvh-folder: {len(files)} real BVH files, parse, {workers} procs", t_parse, "< 10 s"))
+    rows.append(("bvh-folder: cached reload (split=train)", t_cached, "< 1 s"))
+    return rows
 
 
 if __name__ == "__main__":

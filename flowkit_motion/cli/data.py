@@ -154,8 +154,8 @@ def run_info(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         path = Path(args.target)
-        name = args.dataset or (_guess(path) if path.exists() and args.target != path.name else args.target)
-        opts = _loader_options(name, args) if not (path.suffix == ".npz" and path.is_file()) else {}
+        is_samples = path.suffix == ".npz" and path.is_file()
+        opts = {} if is_samples else _loader_options(_resolve(args.target, args.dataset)[0], args)
         opts.pop("on_error", None)
         info = collect_info(args.target, args.dataset, args.on_error, **opts)
     if args.json:
@@ -187,8 +187,12 @@ def run_info(args: argparse.Namespace) -> int:
         print("  too rare to split (1 clip, train only): " + ", ".join(info["too_rare_to_split"]))
     for s in info.get("skipped", []):
         print(f"  skipped {s['file']}: {s['reason']}")
-    for w in caught:
-        print(f"  warning: {w.message}")
+    seen = set()
+    for w in caught:  # the loads of all / train / test repeat them; skipped files are listed above
+        msg = str(w.message)
+        if msg not in seen and not msg.startswith(f"{info.get('dataset')}: skipped "):
+            seen.add(msg)
+            print(f"  warning: {msg}")
     return 0
 
 
