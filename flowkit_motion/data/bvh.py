@@ -440,7 +440,7 @@ def _block_values(lines: List[bytes], src: str, line0: int, num_ch: int) -> np.n
             if len(toks) != num_ch:
                 raise _err(src, line0 + k, f"expected {num_ch} values, got {len(toks)}")
             for tok in toks:
-                v = _to_float(tok, src, line0 + k, "value")
+                _to_float(tok, src, line0 + k, "value")
         raise _err(src, line0, "unreadable values")  # pragma: no cover - the loop above names the line
     return vals.reshape(n, num_ch)
 
