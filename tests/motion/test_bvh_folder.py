@@ -319,3 +319,59 @@ def test_config_keys_map_onto_loader_options(folder):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert dataset_options({"name": "bandai-namco-2", "root": ""}) == {}
+
+
+_CMU = [  # (name, parent) of the CMU mocap skeleton as its BVH conversions write it: 31 joints
+    ("Hips", None), ("LHipJoint", "Hips"), ("LeftUpLeg", "LHipJoint"), ("LeftLeg", "LeftUpLeg"),
+    ("LeftFoot", "LeftLeg"), ("LeftToeBase", "LeftFoot"), ("RHipJoint", "Hips"), ("RightUpLeg", "RHipJoint"),
+    ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"), ("RightToeBase", "RightFoot"), ("LowerBack", "Hips"),
+    ("Spine", "LowerBack"), ("Spine1", "Spine"), ("Neck", "Spine1"), ("Neck1", "Neck"), ("Head", "Neck1"),
+    ("LeftShoulder", "Spine1"), ("LeftArm", "LeftShoulder"), ("LeftForeArm", "LeftArm"), ("LeftHand", "LeftForeArm"),
+    ("LeftFingerBase", "LeftHand"), ("LeftHandIndex1", "LeftFingerBase"), ("LThumb", "LeftHand"),
+    ("RightShoulder", "Spine1"), ("RightArm", "RightShoulder"), ("RightForeArm", "RightArm"),
+    ("RightHand", "RightForeArm"), ("RightFingerBase", "RightHand"), ("RightHandIndex1", "RightFingerBase"),
+    ("RThumb", "RightHand"),
+]
+
+
+def _cmu_text(frames: int, rng) -> str:
+    kids = {n: [c for c, p in _CMU if p == n] for n, _ in _CMU}
+    lines = ["HIERARCHY"]
+
+    def emit(n, d):
+        ind = "  " * d
+        lines.extend([f"{ind}{'ROOT' if d == 0 else 'JOINT'} {n}", f"{ind}{{",
+                  f"{ind}  OFFSET {rng.uniform(-3, 3):.4f} {rng.uniform(-3, 3):.4f} {rng.uniform(2, 9):.4f}",
+                  f"{ind}  CHANNELS " + ("6 Xposition Yposition Zposition " if d == 0 else "3 ") +
+                  "Zrotation Yrotation Xrotation"])
+        for c in kids[n]:
+            emit(c, d + 1)
+        if not kids[n]:
+            lines.extend([f"{ind}  End Site", f"{ind}  {{", f"{ind}    OFFSET 0 0 1", f"{ind}  }}"])
+        lines.append(f"{ind}}}")
+
+    emit("Hips", 0)
+    rows = [" ".join(f"{v:.4f}" for v in np.concatenate([rng.normal(size=3) * 10, rng.uniform(-30, 30, 93)]))
+            for _ in range(frames)]
+    return "\n".join(lines) + f"\nMOTION\nFrames: {frames}\nFrame Time: 0.00833333\n" + "\n".join(rows) + "\n"
+
+
+def test_cmu_style_31_joints_120_fps_z_up(tmp_path, cache):
+    """Another skeleton, rate and up axis than Bandai's (CMU-style names, 3-channel joints)."""
+    rng = np.random.default_rng(0)
+    d = tmp_path / "cmu"
+    (d / "subject02").mkdir(parents=True)
+    for i, name in enumerate(["subject02/02_01_walk", "subject02/02_05_dance", "07_01_walk"]):
+        (d / f"{name}.bvh").write_text(_cmu_text(61 + 12 * i, rng))  # offsets differ per file: same hierarchy
+    clips = load_dataset("bvh-folder", root=d, up="z", label_pattern=r"\d+_\d+_(?P<label>[a-z]+)$")
+    assert clips.skeleton.num_joints == 31 and clips.label_names == ["dance", "walk"]
+    names = clips.skeleton.joint_names
+    assert [names[i] for i in clips.skeleton.facing] == ["RightUpLeg", "LeftUpLeg", "RightArm", "LeftArm"]
+    assert clips.fps == 20.0 and clips.source_fps == 120.0
+    assert clips.names == ["07_01_walk", "subject02/02_01_walk", "subject02/02_05_dance"]
+    m = read_bvh(d / "07_01_walk.bvh")
+    assert clips.source_frames[0] == m.num_frames == 85 and clips.lengths[0] == 15  # 84 / 6 + 1
+    ref = resample_motion(m, 20.0).positions
+    np.testing.assert_allclose(clips.positions[0][..., 1], ref[..., 2], rtol=1e-6, atol=1e-6)  # Z-up -> Y-up
+    x, _ = clips.windows(10, canonical=True)
+    assert x.shape == (3, 10, 31, 3) and np.isfinite(x).all()
