@@ -1,11 +1,11 @@
 """``load_dataset(name, ...)``: datasets by registry-style name (configs and the CLI use it)."""
 from __future__ import annotations
 
-from typing import Callable, Dict, List
+from typing import Any, Callable, Dict, List, Mapping
 
 from flowkit_motion.data.clips import MotionClips
 
-__all__ = ["load_dataset", "dataset_names", "register_dataset"]
+__all__ = ["load_dataset", "dataset_names", "register_dataset", "dataset_options"]
 
 _LOADERS: Dict[str, Callable[..., MotionClips]] = {}
 
@@ -30,7 +30,8 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
     """Load a dataset split as :class:`MotionClips`.
 
     Args:
-        name: "bandai-namco-2" (root optional: defaults to ../shared/data), "humanact12"
+        name: "bandai-namco-2" / "bandai-namco-1" (root optional: defaults to
+            ../shared/data), "bvh-folder" (root: any folder of .bvh files), "humanact12"
             (root: humanact12poses.pkl or a folder of P..G..R..F..T..A....npy),
             "humanml3d" (root: folder with new_joint_vecs/ and/or new_joints/).
         split: "train", "test" or "all".
@@ -50,12 +51,49 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
     return fn(split=split, root=root, **options)
 
 
+# config key -> the datasets whose loaders take it
+_OPTION_KEYS = {
+    "label_pattern": ("bvh-folder",), "scale": ("bvh-folder",), "up": ("bvh-folder",), "fps": ("bvh-folder",),
+    "strict": ("bvh-folder", "bandai-namco-1", "bandai-namco-2"),
+    "on_error": ("bvh-folder", "bandai-namco-1", "bandai-namco-2", "humanact12", "humanml3d"),
+}
+
+
+def dataset_options(data: Mapping[str, Any]) -> Dict[str, Any]:
+    """Loader options of a config's ``[data]`` section (keys absent there keep the loader's default).
+
+    Args:
+        data: the section (``name`` and any of label_pattern, scale, up, fps, strict, on_error).
+    Returns:
+        keyword arguments for :func:`load_dataset`.
+    Raises:
+        ValueError: an option set for a dataset whose loader does not take it.
+
+    Example:
+        >>> dataset_options({"name": "bvh-folder", "root": "x", "label_pattern": "(?P<label>.+)", "up": "z"})
+        {'label_pattern': '(?P<label>.+)', 'up': 'z'}
+    """
+    out: Dict[str, Any] = {}
+    for key, names in _OPTION_KEYS.items():
+        if key not in data:
+            continue
+        if data["name"] not in names:
+            raise ValueError(f"data.{key}: applies to {', '.join(names)}, not dataset {data['name']!r}")
+        v = data[key]
+        if key == "label_pattern" and not v:
+            continue  # "" = no pattern
+        out[key] = v
+    return out
+
+
 def _ensure_registered() -> None:
     if _LOADERS:
         return
-    from flowkit_motion.data import bandai
+    from flowkit_motion.data import bandai, folder
 
     register_dataset(bandai.NAME)(bandai.load_bandai)
+    register_dataset(bandai.BANDAI_1.name)(bandai.load_bandai1)
+    register_dataset(folder.NAME)(folder.load_bvh_folder)
     try:
         from flowkit_motion.data import humanact12, humanml3d
     except ImportError:  # pragma: no cover - modules are part of the package

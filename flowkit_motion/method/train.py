@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from flowkit.devices import device_option, resolve_device
+from flowkit_motion.data.skeletons import skeleton_ref as _skeleton_ref
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
@@ -37,10 +38,11 @@ def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
         ValueError: the split holds no clips.
     """
     from flowkit_motion.data import load_dataset
+    from flowkit_motion.data.datasets import dataset_options
 
     data = cfg["data"]
     split = split or data["split"]
-    clips = load_dataset(data["name"], split=split, root=data["root"] or None)
+    clips = load_dataset(data["name"], split=split, root=data["root"] or None, **dataset_options(data))
     if len(clips) == 0:
         raise ValueError(f"dataset {data['name']!r} split {split!r} holds no clips: nothing to train on")
     return clips
@@ -194,7 +196,7 @@ def train_run(
         "profile": cfg["method"]["profile"],
         "dataset": cfg["data"]["name"],
         "label_names": list(clips.label_names),
-        "skeleton": clips.skeleton.name,
+        "skeleton": _skeleton_ref(clips.skeleton),  # a name, or the full description of a custom skeleton
         "num_joints": clips.skeleton.num_joints,
         "fps": float(clips.fps),
         "latent_shape": list(zn.shape[1:]),

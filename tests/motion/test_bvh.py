@@ -54,7 +54,7 @@ def test_channel_orders_match_scipy_intrinsic(order):
     rows = [f"0 0 0 {a[0]} {a[1]} {a[2]} 0 0 0" for a in ang]
     m = parse_bvh(_two_joint(channels_root="Xposition Yposition Zposition " + chans, rows=rows), scale=1.0)
     ref = Rotation.from_euler(order, ang, degrees=True).as_matrix()  # uppercase = intrinsic
-    np.testing.assert_allclose(m.rotations[:, 0], ref, atol=1e-12)
+    np.testing.assert_allclose(m.local_rotations()[:, 0], ref, atol=1e-12)
     np.testing.assert_allclose(m.positions[:, 1], ref @ np.array([0, 0, 10.0]), atol=1e-10)
 
 
@@ -123,7 +123,7 @@ def test_bad_input_names_file_and_line(case, tmp_path):
     path = tmp_path / f"{case}.bvh"
     path.write_text(bad)
     with pytest.raises(ValueError) as info:
-        read_bvh(path)
+        read_bvh(path, strict=True)  # strict: a frame-count mismatch is refused too
     msg = str(info.value)
     assert str(path) in msg and re.search(r"line \d+", msg), msg
     n_lines = bad.count("\n") + 1
