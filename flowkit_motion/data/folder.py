@@ -50,7 +50,7 @@ from flowkit_motion.data.clips import MotionClips
 from flowkit_motion.data.parallel import map_jobs
 from flowkit_motion.data.skeletons import get_skeleton, skeleton_from_hierarchy
 
-__all__ = ["NAME", "load_bvh_folder", "find_bvh_files", "label_source", "PARSE_VERSION"]
+__all__ = ["load_bvh_folder", "find_bvh_files", "label_source", "PARSE_VERSION"]
 
 NAME = "bvh-folder"
 PARSE_VERSION = 1
