@@ -49,6 +49,7 @@ from flowkit.train.data import (
     stream_batches,
 )
 from flowkit.train.ema import EMA
+from flowkit.train.metrics_csv import MetricsCSV
 from flowkit.train.rundir import RunLog, prepare, truncate_metrics
 from flowkit.train.schedule import lr_factor
 from flowkit.types import Batch, LossOutput
@@ -268,12 +269,14 @@ class Trainer:
         if not resumed:
             self._seed_globals(cfg.seed if self.rank == 0 else derive_seed(cfg.seed, 4, self.rank))
         log: Optional[RunLog] = None
+        csv_log: Optional[MetricsCSV] = None
         if self.run_dir is not None and self.is_main:
             prepare(self.run_dir, cfg, resumed)
             _remove_stale_temps(self.run_dir / "checkpoints")
             # lines logged after the checkpoint we restart from are logged again
             truncate_metrics(self.run_dir / "metrics.jsonl", self.step)
             log = RunLog(self.run_dir, cfg.tensorboard)
+            csv_log = MetricsCSV(self.run_dir / "metrics.csv", self.step)
 
         batches = self._batches()
         bar = self._progress_bar()
@@ -309,6 +312,7 @@ class Trainer:
                     }
                     if log is not None:
                         log.write(record)
+                        csv_log.write(record)
                     if bar is not None:
                         bar.set_postfix(loss=f"{last_metrics.get('loss', float('nan')):.4g}", lr=f"{record['lr']:.3g}")
                     interval, t_interval, steps_interval = {}, now, 0
@@ -328,6 +332,7 @@ class Trainer:
                 bar.close()
             if log is not None:
                 log.close()
+                csv_log.close()
         if self.world_size > 1:
             torch.distributed.barrier()
         if not last_metrics and interval:

@@ -8,7 +8,8 @@ from pathlib import Path
 def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a sample .npz (or a .bvh) to GIF / MP4 / filmstrip PNG")
     p.add_argument("file", metavar="FILE", help="sample .npz (see docs/motion-data.md) or .bvh")
-    p.add_argument("--out", required=True, help="output .gif, .mp4 (needs ffmpeg) or .png (filmstrip)")
+    p.add_argument("--out", required=True, help="output .gif, .mp4 (ffmpeg, or pip install 'flowkit[mp4]') or .png (filmstrip)")
+    p.add_argument("--format", choices=("gif", "mp4", "png"), default=None, help="output format (default: --out's suffix)")
     p.add_argument("--max", type=int, default=16, help="render at most this many samples (default 16)")
     p.add_argument("--cols", type=int, default=None, help="grid columns (default: square grid)")
     p.add_argument("--fps", type=float, default=None, help="playback rate (default: the file's)")
@@ -46,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     motions, skel, titles, fps = load_for_render(Path(args.file))
     motions, titles = motions[: args.max], titles[: args.max]
     out = Path(args.out)
+    if args.format and out.suffix.lower() != "." + args.format:
+        out = out.with_name(out.name + "." + args.format)
     if out.suffix.lower() == ".png":
         render_filmstrip(motions, skel, out, titles=titles, frames=args.frames)
     else:

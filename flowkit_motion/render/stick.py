@@ -18,7 +18,7 @@ import numpy as np
 from flowkit.fileio import atomic_path
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton
 
-__all__ = ["render_gif", "render_mp4", "render_animation", "render_filmstrip", "project", "as_motion_list"]
+__all__ = ["render_gif", "render_mp4", "render_animation", "render_filmstrip", "project", "as_motion_list", "ffmpeg_exe"]
 
 _CHAIN_COLORS = ["#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2"]
 
@@ -134,7 +134,7 @@ def _figure(n: int, cols: Optional[int], panel_size: float):
 def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
                      titles: Optional[Sequence[str]] = None, fps: float = 20, cols: Optional[int] = None,
                      panel_size: float = 2.5, yaw: float = 35.0, pitch: float = 20.0) -> Path:
-    """Animate one or many motions in a grid; ``.gif`` (Pillow) or ``.mp4`` (needs ffmpeg).
+    """Animate one or many motions in a grid; ``.gif`` (Pillow) or ``.mp4`` (ffmpeg or the ``mp4`` extra).
 
     Args:
         motions: (T, J, 3), (N, T, J, 3) or a list of (T_i, J, 3), metres, Y up.
@@ -159,8 +159,9 @@ def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os
     if suffix == ".gif":
         writer = PillowWriter(fps=fps)
     elif suffix == ".mp4":
-        if shutil.which("ffmpeg") is None:
-            raise FileNotFoundError("ffmpeg not found on PATH: MP4 output needs it (write a .gif instead)")
+        import matplotlib
+
+        matplotlib.rcParams["animation.ffmpeg_path"] = ffmpeg_exe()
         writer = FFMpegWriter(fps=fps)
     else:
         raise ValueError(f"out: expected a .gif or .mp4 path, got {out}")
@@ -177,6 +178,24 @@ def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os
                         p.update(t)
                     writer.grab_frame()
     return out
+
+
+def ffmpeg_exe() -> str:
+    """The ffmpeg to write MP4 with: the one on PATH, else the binary in the imageio-ffmpeg wheel.
+
+    Raises:
+        FileNotFoundError: neither is there (the message names the extra to install).
+    """
+    exe = shutil.which("ffmpeg")
+    if exe:
+        return exe
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise FileNotFoundError(
+            "MP4 output needs ffmpeg: pip install 'flowkit[mp4]' (the imageio-ffmpeg wheel ships one), "
+            "or write a .gif") from None
+    return imageio_ffmpeg.get_ffmpeg_exe()
 
 
 def _write_gif_blit(fig, panels, T: int, fps: float, path: Path) -> None:
@@ -218,7 +237,7 @@ def render_gif(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathL
 
 def render_mp4(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
                titles: Optional[Sequence[str]] = None, fps: float = 20, **options) -> Path:
-    """MP4 animation (needs ffmpeg on PATH; FileNotFoundError otherwise)."""
+    """MP4 animation (ffmpeg on PATH or the ``mp4`` extra, see :func:`ffmpeg_exe`; FileNotFoundError otherwise)."""
     out = Path(out)
     if out.suffix.lower() != ".mp4":
         raise ValueError(f"out: expected a .mp4 path, got {out}")

@@ -1,6 +1,7 @@
 """Rendering: GIF frames/size, filmstrip PNG, pixels where the skeleton is, bad input."""
 from __future__ import annotations
 
+import importlib.util
 import shutil
 from pathlib import Path
 
@@ -74,7 +75,7 @@ def test_bad_input(windows, tmp_path):
     bad[0, 3, 2, 1] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         render_gif(bad, clips.skeleton, tmp_path / "a.gif")
-    if shutil.which("ffmpeg") is None:
+    if shutil.which("ffmpeg") is None and importlib.util.find_spec("imageio_ffmpeg") is None:
         with pytest.raises(FileNotFoundError, match="ffmpeg"):
             render_mp4(x[:1], clips.skeleton, tmp_path / "a.mp4")
     else:

@@ -1,0 +1,171 @@
+"""``flowkit-motion view INPUT... --out page.html``: one self-contained HTML page of 3D skeletons.
+
+INPUT is a sample file (.npz), one or more .bvh files, a dataset split
+(``bandai-namco-2:test``) or a trained run folder (sampled, with its training curves).
+
+Example::
+
+    flowkit-motion view samples.npz --compare bandai-namco-2:test --n 16 --out page.html
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "view", help="write a self-contained HTML page of animated 3D skeletons",
+        description="Write one HTML file (no network access needed) with an orbitable 3D view of each motion.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="sample .npz, .bvh file(s), a dataset split such as bandai-namco-2:test, or a run folder")
+    p.add_argument("--out", required=True, help="output .html")
+    p.add_argument("--compare", default=None, metavar="INPUT",
+                   help="real motions shown beside INPUT (a sample .npz, .bvh or dataset split)")
+    p.add_argument("--n", type=int, default=None,
+                   help="motions per group (default: all of a file, 16 of a dataset split or run)")
+    p.add_argument("--label", default=None, help="only this action (name or index)")
+    p.add_argument("--seed", type=int, default=0, help="which dataset clips / which samples of a run")
+    p.add_argument("--title", default=None, help="page title")
+    p.set_defaults(func=run)
+
+
+def _label_filter(names: List[str], labels: np.ndarray, label: Optional[str], where: str) -> np.ndarray:
+    if label is None:
+        return np.arange(len(labels))
+    from flowkit_motion.cli.sample import parse_label
+
+    want = parse_label(label)
+    if isinstance(want, int):
+        if not 0 <= want < len(names):
+            raise ValueError(f"--label: index {want} is out of range for {where} ({len(names)} actions)")
+    elif want not in names:
+        raise ValueError(f"--label: unknown action {want!r} in {where}; valid: {', '.join(names)}")
+    else:
+        want = names.index(want)
+    return np.flatnonzero(labels == want)
+
+
+def _spread(index: np.ndarray, n: Optional[int], default: Optional[int], seed: int) -> np.ndarray:
+    n = n if n is not None else default
+    if n is None or n >= len(index):
+        return index
+    return np.sort(np.random.default_rng(seed).choice(index, size=n, replace=False))
+
+
+def load_group(spec: List[str], args: argparse.Namespace) -> Tuple[List[np.ndarray], List[Dict[str, Any]], Any, float, list]:
+    """(motions, captions, skeleton, fps, plots) of one INPUT (or of several .bvh files)."""
+    first = spec[0]
+    path = Path(first)
+    if len(spec) > 1 or path.suffix.lower() == ".bvh":
+        return _bvh_group(spec)
+    if path.is_dir():
+        return _run_group(path, args)
+    if path.suffix.lower() == ".npz" or path.exists():
+        return _npz_group(path, args)
+    if ":" in first:
+        return _dataset_group(first, args)
+    raise FileNotFoundError(f"INPUT {first}: no such file, folder or dataset split (e.g. bandai-namco-2:test)")
+
+
+def _bvh_group(files: List[str]):
+    from flowkit_motion.cli.render import load_for_render
+
+    motions, captions, skel, fps = [], [], None, None
+    for i, f in enumerate(files):
+        p = Path(f)
+        if p.suffix.lower() != ".bvh":
+            raise ValueError(f"INPUT {f}: several inputs must all be .bvh files")
+        if not p.is_file():
+            raise FileNotFoundError(f"INPUT {f}: no such file")
+        ms, s, titles, r = load_for_render(p)
+        if skel is not None and (s.joint_names != skel.joint_names or r != fps):
+            raise ValueError(f"INPUT {f}: skeleton or frame rate differs from {files[0]}")
+        skel, fps = s, r
+        motions += ms
+        captions.append({"index": i, "label": titles[0]})
+    return motions, captions, skel, fps, []
+
+
+def _npz_group(path: Path, args):
+    from flowkit_motion.data import load_samples
+
+    s = load_samples(path)
+    index = _spread(_label_filter(s.label_names, s.labels, args.label, str(path)), args.n, None, args.seed)
+    extra = _extra_fields(path)
+    captions = []
+    for i in index:
+        c: Dict[str, Any] = {"index": int(i), "label": s.label_name(int(i))}
+        if "styles" in extra and "style_names" in extra and 0 <= int(extra["styles"][i]) < len(extra["style_names"]):
+            c["style"] = str(extra["style_names"][int(extra["styles"][i])])
+        if "sampler" in extra:
+            c["sampler"] = str(extra["sampler"])
+        captions.append(c)
+    return [s.positions[i] for i in index], captions, s.skeleton, s.fps, []
+
+
+def _extra_fields(path: Path) -> Dict[str, Any]:
+    # optional fields some writers add (styles, sampler); the format's own fields are validated by load_samples
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in ("styles", "style_names", "sampler") if k in z.files}
+
+
+def _dataset_group(spec: str, args):
+    from flowkit_motion.data import load_dataset
+
+    name, _, split = spec.partition(":")
+    clips = load_dataset(name, split=split or "all")
+    index = _spread(_label_filter(clips.label_names, clips.labels, args.label, spec), args.n, 16, args.seed)
+    captions = []
+    for i in index:
+        c = {"index": int(i), "label": clips.label_names[int(clips.labels[i])]}
+        st = int(clips.styles[i])
+        if 0 <= st < len(clips.style_names):
+            c["style"] = clips.style_names[st]
+        captions.append(c)
+    return [clips.positions[i] for i in index], captions, clips.skeleton, clips.fps, []
+
+
+def _run_group(path: Path, args):
+    from flowkit_motion.cli.sample import parse_label
+    from flowkit_motion.pipeline import load
+    from flowkit_motion.render.plots import plot_images
+
+    pipe = load(path, device="cpu")
+    n = args.n or 16
+    if n < 1:
+        raise ValueError(f"--n must be >= 1, got {n}")
+    s = pipe.sample(n, label=parse_label(args.label), seed=args.seed)
+    sampler = pipe.describe_sampler()
+    captions = [{"index": i, "label": s.label_name(i), "sampler": sampler} for i in range(n)]
+    return list(s.positions), captions, s.skeleton, s.fps, plot_images(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.render.viewer import Group, write_page
+
+    if args.n is not None and args.n < 1:
+        raise ValueError(f"--n must be >= 1, got {args.n}")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"--out: expected an .html path, got {out}")
+    motions, captions, skel, fps, plots = load_group(args.inputs, args)
+    if not motions:
+        raise ValueError(f"INPUT {args.inputs[0]}: no motions (after --label)")
+    groups = [Group("generated" if args.compare else "", motions, captions)]
+    if args.compare:
+        real, rcap, rskel, rfps, _ = load_group([args.compare], args)
+        if rskel.joint_names != skel.joint_names:
+            raise ValueError(f"--compare {args.compare}: skeleton {rskel.name!r} differs from {skel.name!r}")
+        if rfps != fps:
+            raise ValueError(f"--compare {args.compare}: {rfps:g} fps differs from the input's {fps:g} fps")
+        groups = [Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
+                  Group(f"real: {args.compare}", real, rcap)]
+    title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
+    write_page(out, groups, skel, fps, title=title, plots=plots)
+    total = sum(len(g.motions) for g in groups)
+    print(f"wrote {out} ({total} motion(s), {out.stat().st_size / 1e6:.2f} MB)")
+    return 0
