@@ -160,8 +160,10 @@ def run(args: argparse.Namespace) -> int:
         real, rcap, rskel, rfps, _ = load_group([args.compare], args)
         if rskel.joint_names != skel.joint_names:
             raise ValueError(f"--compare {args.compare}: skeleton {rskel.name!r} differs from {skel.name!r}")
-        if rfps != fps:
-            raise ValueError(f"--compare {args.compare}: {rfps:g} fps differs from the input's {fps:g} fps")
+        if rfps != fps:  # one clock for the whole page: the real clips are resampled to the input's rate
+            from flowkit_motion.data.clips import resample_linear
+
+            real = [resample_linear(m, rfps, fps) for m in real]
         groups = [Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
                   Group(f"real: {args.compare}", real, rcap)]
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))

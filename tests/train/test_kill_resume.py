@@ -118,3 +118,7 @@ def test_sigkill_at_three_random_moments_then_resume_is_bitwise_equal(tmp_path, 
     # the metrics log has each step exactly once despite the kills
     steps = [json.loads(line)["step"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, STEPS + 1)), note
+    # and so has metrics.csv, under one header
+    lines = (run_dir / "metrics.csv").read_text().splitlines()
+    assert lines[0].startswith("step,") and sum(line.startswith("step,") for line in lines) == 1, note
+    assert [int(line.split(",")[0]) for line in lines[1:]] == list(range(1, STEPS + 1)), note
