@@ -230,7 +230,7 @@
 
   // -------------------------------------------------------------- camera
   var view = { yaw: 0.65, pitch: 0.32, zoom: 1, panX: 0, panY: 0 };
-  var state = { playing: true, speed: 1, loop: true, time: 0, link: true, maxT: 1, last: null };
+  var state = { playing: true, speed: 1, loop: true, time: 0, link: true, follow: true, maxT: 1, last: null };
   var tiles = [];
   var skel = DATA.skeleton, fps = DATA.fps;
 
@@ -250,21 +250,31 @@
     }
     this.floor = minY;
     this.bounds = [minX, maxX, minZ, maxZ];
-    this.center = [(minX + maxX) / 2, minY + Math.min(0.9, (maxY - minY) / 2), (minZ + maxZ) / 2];
-    var extent = Math.max(maxX - minX, maxZ - minZ, maxY - minY, 1.2);
-    this.baseDist = 1.2 * extent + 0.9;
+    this.lift = Math.min(0.9, (maxY - minY) / 2);
+    this.center = [(minX + maxX) / 2, minY + this.lift, (minZ + maxZ) / 2];
+    this.root = skel.parents.indexOf(-1);
+    // the whole path in view, or (following) a body-sized view that moves with the root
+    this.fullDist = 1.2 * Math.max(maxX - minX, maxZ - minZ, maxY - minY, 1.2) + 0.9;
+    this.bodyDist = 1.2 * Math.max(maxY - minY, 1.2) + 0.9;
     this.dirty = true;
   }
+
+  Tile.prototype.aim = function (t) {
+    if (!state.follow) { this.baseDist = this.fullDist; return this.center; }
+    this.baseDist = this.bodyDist;
+    var o = (t * skel.joints.length + this.root) * 3;
+    return [this.pos[o], this.floor + this.lift, this.pos[o + 2]];
+  };
 
   Tile.prototype.cam = function () { return state.link ? view : this.view; };
 
   Tile.prototype.project = function (p, W, H) {
-    var c = this.cam(), x = p[0] - this.center[0], y = p[1] - this.center[1], z = p[2] - this.center[2];
+    var c = this.cam(), a = this.target, x = p[0] - a[0], y = p[1] - a[1], z = p[2] - a[2];
     var cy = Math.cos(c.yaw), sy = Math.sin(c.yaw), cp = Math.cos(c.pitch), sp = Math.sin(c.pitch);
     var x1 = cy * x - sy * z, z1 = sy * x + cy * z;
     var yv = cp * y - sp * z1, depth = this.baseDist * c.zoom - (sp * y + cp * z1);
-    depth = Math.max(depth, 0.05);
     var f = 1.25 * H;
+    if (depth < 0.1) return [NaN, NaN, depth];  // behind the camera: segments touching it are skipped
     return [W / 2 + c.panX + f * x1 / depth, H / 2 + c.panY - f * yv / depth, depth];
   };
 
@@ -276,12 +286,15 @@
     var cv = this.canvas, ctx = this.ctx, W = cv.width, H = cv.height, self = this;
     var J = skel.joints.length, par = skel.parents, t = this.frameAt(frame), pos = this.pos;
     function P(tt, j) { var o = (tt * J + j) * 3; return [pos[o], pos[o + 1], pos[o + 2]]; }
+    this.target = this.aim(t);
     ctx.fillStyle = "#fbfbfa";
     ctx.fillRect(0, 0, W, H);
-    // floor grid (0.5 m) around the motion's footprint
-    var b = this.bounds, step = 0.5, fy = this.floor;
-    var x0 = Math.floor((b[0] - 0.8) / step) * step, x1 = Math.ceil((b[1] + 0.8) / step) * step;
-    var z0 = Math.floor((b[2] - 0.8) / step) * step, z1 = Math.ceil((b[3] + 0.8) / step) * step;
+    // floor grid (0.5 m): around the motion's footprint, or around the figure when following
+    var b = state.follow ? [this.target[0] - 2.5, this.target[0] + 2.5, this.target[2] - 2.5, this.target[2] + 2.5]
+                         : [this.bounds[0] - 0.8, this.bounds[1] + 0.8, this.bounds[2] - 0.8, this.bounds[3] + 0.8];
+    var step = 0.5, fy = this.floor;
+    var x0 = Math.floor(b[0] / step) * step, x1 = Math.ceil(b[1] / step) * step;
+    var z0 = Math.floor(b[2] / step) * step, z1 = Math.ceil(b[3] / step) * step;
     ctx.lineWidth = 1;
     ctx.strokeStyle = "#dcdcd8";
     ctx.beginPath();
@@ -289,23 +302,17 @@
     for (var z = z0; z <= z1 + 1e-9; z += step) line(ctx, this.project([x0, fy, z], W, H), this.project([x1, fy, z], W, H));
     ctx.stroke();
     // root trajectory on the floor: all of it faint, the part played so far stronger
-    var root = 0;
-    for (var j = 0; j < J; j++) if (par[j] < 0) { root = j; break; }
+    var root = this.root, j, k, trail = [];
+    for (k = 0; k < this.T; k++) { var r = P(k, root); trail.push(this.project([r[0], fy, r[2]], W, H)); }
     ctx.lineWidth = 1.5;
     ctx.strokeStyle = "rgba(120, 126, 136, 0.35)";
     ctx.beginPath();
-    for (var k = 0; k < this.T; k++) {
-      var r = P(k, root), s = this.project([r[0], fy, r[2]], W, H);
-      if (k === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]);
-    }
+    for (k = 1; k < this.T; k++) line(ctx, trail[k - 1], trail[k]);
     ctx.stroke();
     ctx.strokeStyle = "#e08a1e";
     ctx.lineWidth = 2;
     ctx.beginPath();
-    for (k = 0; k <= t; k++) {
-      r = P(k, root); s = this.project([r[0], fy, r[2]], W, H);
-      if (k === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]);
-    }
+    for (k = 1; k <= t; k++) line(ctx, trail[k - 1], trail[k]);
     ctx.stroke();
     // shadow of the pose on the floor, then the bones back to front
     var scr = [], flat = [];
@@ -335,6 +342,7 @@
     });
     for (j = 0; j < J; j++) {
       ctx.fillStyle = COLORS[skel.sides[j]] || COLORS.C;
+      if (scr[j][0] !== scr[j][0]) continue;
       var rad = Math.max(1.5, f * (/head/i.test(skel.joints[j]) ? 0.075 : 0.024) / scr[j][2]);
       ctx.beginPath();
       ctx.arc(scr[j][0], scr[j][1], rad, 0, 2 * Math.PI);
@@ -344,7 +352,10 @@
     this.shown = t;
   };
 
-  function line(ctx, a, b) { ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); }
+  function line(ctx, a, b) {
+    if (a[0] !== a[0] || b[0] !== b[0]) return;  // NaN: an end behind the camera
+    ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]);
+  }
 
   // ------------------------------------------------------------- page
   function el(tag, attrs, text) {
@@ -506,6 +517,10 @@
       state.loop = e.target.checked;
       tiles.forEach(function (t) { t.dirty = true; });
     });
+    document.getElementById("follow").addEventListener("change", function (e) {
+      state.follow = e.target.checked;
+      tiles.forEach(function (t) { t.dirty = true; });
+    });
     document.getElementById("link").addEventListener("change", function (e) {
       state.link = e.target.checked;
       tiles.forEach(function (t) { t.dirty = true; });
@@ -581,7 +596,6 @@
       }
       samp.addEventListener("change", syncOptions);
       syncOptions();
-      document.getElementById("run-name").textContent = i.name || "";
       generate();
     }).catch(function (e) { status.textContent = "cannot reach the server: " + e; status.className = "error"; });
 
