@@ -135,3 +135,25 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(sample_file, tmp_path,
         err = capsys.readouterr().err.strip()
         assert word in err and len(err.splitlines()) == 1 and "Traceback" not in err, (argv, err)
     assert not list(tmp_path.iterdir())
+
+
+def test_render_mp4_uses_the_wheel_ffmpeg_without_a_system_one(sample_file, tmp_path, monkeypatch):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the mp4 extra is not installed")
+    path, x, _ = sample_file
+    monkeypatch.setenv("PATH", str(tmp_path))  # no ffmpeg on PATH, as on a fresh machine
+    assert cli_main(["render", str(path), "--max", "2", "--format", "mp4", "--out", str(tmp_path / "grid")]) == 0
+    frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "grid.mp4"))
+    assert frames == x.shape[1] and seconds == pytest.approx(x.shape[1] / 20, abs=0.1)
+
+
+def test_render_mp4_without_any_ffmpeg_names_the_extra(sample_file, tmp_path):
+    import subprocess
+    import sys
+
+    path, _, _ = sample_file
+    code = ("import sys; sys.modules['imageio_ffmpeg'] = None; from flowkit_motion.cli import main; "
+            "sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.run([sys.executable, "-c", code, "render", str(path), "--out", str(tmp_path / "a.mp4")],
+                          capture_output=True, text=True, env={"PATH": str(tmp_path), "MPLBACKEND": "Agg"}, timeout=120)
+    assert proc.returncode == 2 and "flowkit[mp4]" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "a.mp4").exists()

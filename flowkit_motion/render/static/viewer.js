@@ -633,7 +633,7 @@
           buildGrid([{ name: "", motions: motions }]);
           setPlaying(true);
           status.textContent = j.positions.length + " motions in " + ((performance.now() - t0) / 1000).toFixed(2) +
-            " s (sampling " + j.elapsed_s.toFixed(2) + " s, " + j.nfe + " network evaluations)";
+            " s (sampling " + j.elapsed_s.toFixed(2) + " s, " + j.nfe + (j.nfe === 1 ? " network evaluation)" : " network evaluations)");
           document.getElementById("dl-npz").disabled = false;
           document.getElementById("dl-bvh").disabled = false;
         })
