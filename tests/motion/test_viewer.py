@@ -146,14 +146,13 @@ def test_render_mp4_uses_the_wheel_ffmpeg_without_a_system_one(sample_file, tmp_
     assert frames == x.shape[1] and seconds == pytest.approx(x.shape[1] / 20, abs=0.1)
 
 
-def test_render_mp4_without_any_ffmpeg_names_the_extra(sample_file, tmp_path):
-    import subprocess
+def test_render_mp4_without_any_ffmpeg_names_the_extra(sample_file, tmp_path, monkeypatch, capsys):
     import sys
 
     path, _, _ = sample_file
-    code = ("import sys; sys.modules['imageio_ffmpeg'] = None; from flowkit_motion.cli import main; "
-            "sys.exit(main(sys.argv[1:]))")
-    proc = subprocess.run([sys.executable, "-c", code, "render", str(path), "--out", str(tmp_path / "a.mp4")],
-                          capture_output=True, text=True, env={"PATH": str(tmp_path), "MPLBACKEND": "Agg"}, timeout=120)
-    assert proc.returncode == 2 and "flowkit[mp4]" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # the extra is not installed: import fails
+    assert cli_main(["render", str(path), "--out", str(tmp_path / "a.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "flowkit[mp4]" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "a.mp4").exists()
