@@ -6,6 +6,7 @@ Layout (rank 0 writes it)::
       config.toml        resolved TrainConfig (re-runnable: TrainConfig.load(...))
       version.json       flowkit / torch / python versions, git commit, command line
       metrics.jsonl      one JSON object per logged step
+      metrics.csv        the same records as CSV rows (flowkit.train.metrics_csv)
       tensorboard/       event files, when the tensorboard package is installed
       checkpoints/       ckpt-<step>.pt (last K), best.pt (hard link to the best one)
 """

@@ -140,7 +140,9 @@ def _run_group(path: Path, args):
         raise ValueError(f"--n must be >= 1, got {n}")
     s = pipe.sample(n, label=parse_label(args.label), seed=args.seed)
     sampler = pipe.describe_sampler()
-    captions = [{"index": i, "label": s.label_name(i), "sampler": sampler} for i in range(n)]
+    style_name = getattr(s, "style_name", None)  # pipelines trained with styles name each motion's
+    captions = [{"index": i, "label": s.label_name(i), "sampler": sampler,
+                 **({"style": style_name(i)} if callable(style_name) else {})} for i in range(n)]
     return list(s.positions), captions, s.skeleton, s.fps, plot_images(path)
 
 
