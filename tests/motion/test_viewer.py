@@ -88,6 +88,17 @@ def test_view_sample_file_with_compare_keeps_positions_and_captions(sample_file,
     assert np.abs(shown[::2] - real[::3][: len(shown[::2])]).max() <= 0.0005 + 1e-6
 
 
+def test_view_several_bvh_files_shows_each_at_its_positions(tmp_path):
+    files = sorted((FIX / "data").glob("*.bvh"))[:3]
+    out = tmp_path / "bvh.html"
+    assert cli_main(["view", *map(str, files), "--out", str(out)]) == 0
+    data = page_data(out.read_text())
+    assert [m["caption"]["label"] for m in data["groups"][0]["motions"]] == [f.stem for f in files]
+    for f, shown in zip(files, _decoded(data)):
+        assert np.abs(shown - read_bvh(f).positions[:, 1:]).max() <= 0.0005 + 1e-6
+    assert cli_main(["view", str(files[0]), str(FIX / "README.md"), "--out", str(out)]) == 2
+
+
 def test_view_dataset_split_filters_by_label_and_captions_style(shared_data, tmp_path):
     out = tmp_path / "test.html"
     assert cli_main(["view", "bandai-namco-2:test", "--n", "5", "--label", "walk", "--out", str(out)]) == 0
