@@ -163,3 +163,30 @@ def test_served_page_generates_and_downloads(browser, tmp_path_factory, shared_d
     finally:
         rc, err = stop_server(proc)
     assert rc == 0 and "Traceback" not in err
+
+
+def test_view_page_draws_in_firefox_too(tmp_path):
+    import shutil
+    import subprocess
+
+    from PIL import Image
+
+    firefox = shutil.which("firefox") or shutil.which("firefox-esr")
+    if not firefox:
+        pytest.skip("no Firefox found (apt-get install firefox-esr)")
+    html = tmp_path / "page.html"
+    fix = Path(__file__).parent / "fixtures" / "bandai-mini" / "data"
+    assert cli_main(["view", *map(str, sorted(fix.glob("*.bvh"))[:2]), "--out", str(html)]) == 0
+    shot = tmp_path / "firefox.png"
+    subprocess.run([firefox, "--headless", "--window-size=1200,700", "--screenshot", str(shot), html.as_uri()],
+                   capture_output=True, timeout=180, env={**__import__("os").environ, "HOME": str(tmp_path)})
+    rgb = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    # the script paints the canvases' background (#fbfbfa): without it they stay white
+    canvas = np.abs(rgb - [251, 251, 250]).sum(-1) < 3
+    assert canvas.sum() > 10000, "no canvas was painted"
+    rows, cols = np.flatnonzero(canvas.any(1)), np.flatnonzero(canvas.any(0))
+    inside = rgb[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    # and on them limbs in the left (blue) and right (red) colours
+    blue = (np.abs(inside - [0x1f, 0x6f, 0xd1]).sum(-1) < 40).sum()
+    red = (np.abs(inside - [0xd1, 0x34, 0x3a]).sum(-1) < 40).sum()
+    assert blue > 200 and red > 200, (blue, red)
