@@ -358,7 +358,10 @@ class _Handler(BaseHTTPRequestHandler):
         if size < 0:
             raise BadRequest(f"Content-Length: negative: {size}")
         if size > MAX_BODY_BYTES:
-            self.close_connection = True  # the unread body must not be parsed as a next request
+            if size <= 64 * MAX_BODY_BYTES:
+                self.rfile.read(size)  # drained, so the client reads the 400 instead of a reset connection
+            else:
+                self.close_connection = True  # the unread body must not be parsed as a next request
             raise BadRequest(f"body: {size} bytes is over the limit of {MAX_BODY_BYTES}")
         return self.rfile.read(size)
 
