@@ -72,7 +72,10 @@ def load_group(spec: List[str], args: argparse.Namespace) -> Tuple[List[np.ndarr
 
 
 def _bvh_group(files: List[str]):
-    from flowkit_motion.cli.render import load_for_render
+    try:
+        from flowkit_motion.render.files import load_for_render
+    except ImportError:  # the layout where it lives beside the render command
+        from flowkit_motion.cli.render import load_for_render
 
     motions, captions, skel, fps = [], [], None, None
     for i, f in enumerate(files):
@@ -130,11 +133,11 @@ def _dataset_group(spec: str, args):
 
 
 def _run_group(path: Path, args):
+    import flowkit_motion
     from flowkit_motion.cli.sample import parse_label
-    from flowkit_motion.pipeline import load
     from flowkit_motion.render.plots import plot_images
 
-    pipe = load(path, device="cpu")
+    pipe = flowkit_motion.load(path, device="cpu")
     n = args.n or 16
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")

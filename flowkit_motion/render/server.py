@@ -38,7 +38,7 @@ import numpy as np
 
 from flowkit_motion.render.viewer import page_html, skeleton_info
 
-__all__ = ["BadRequest", "ViewerApp", "make_server", "MAX_BODY_BYTES"]
+__all__ = ["BadRequest", "ViewerApp", "make_server", "pipeline_guidance", "pipeline_styles", "MAX_BODY_BYTES"]
 
 MAX_BODY_BYTES = 16 * 1024
 _REQUEST_KEYS = ("n", "label", "style", "sampler", "steps", "eta", "guidance", "seed", "options")
@@ -88,10 +88,11 @@ class ViewerApp:
         self.plots = list(plots or [])
         self.lock = threading.Lock()
         self.labels: List[str] = list(getattr(pipe, "label_names", []) or [])
-        self.conditional = bool(getattr(pipe, "conditional", bool(self.labels)))
-        styles = getattr(pipe, "styles", None)
-        self.styles: Optional[List[str]] = list(styles) if styles else None
-        self.supports_guidance = bool(getattr(pipe, "supports_guidance", False))
+        factors = getattr(pipe, "factors", None)  # ("action", "style") where a pipeline names its condition
+        conditional = bool(getattr(pipe, "conditional", bool(self.labels)))
+        self.conditional = conditional and (factors is None or "action" in factors)
+        self.styles = pipeline_styles(pipe)
+        self.supports_guidance, self.default_guidance = pipeline_guidance(pipe)
         self.samplers = self._samplers()
         self._page: Optional[str] = None
 
@@ -106,14 +107,13 @@ class ViewerApp:
         import flowkit.samplers
 
         config = getattr(self.pipe, "config", None)
+        describe = getattr(self.pipe, "describe_sampler", None)
         out = []
         for name in flowkit.samplers.names():
-            if config is not None:
-                from flowkit_motion.config import check_compatible
-
+            if callable(describe):
                 try:
-                    check_compatible(config, name)
-                except ValueError:
+                    describe({"name": name})  # builds it for this run's objective
+                except (ValueError, TypeError):
                     continue  # e.g. a score sampler for a velocity model
             options = {}
             for p in inspect.signature(flowkit.samplers.get(name)).parameters.values():
@@ -137,7 +137,8 @@ class ViewerApp:
         window = getattr(self.pipe, "window", None)
         return {
             "name": self.name, "labels": self.labels, "conditional": self.conditional, "styles": self.styles,
-            "supports_guidance": self.supports_guidance, "max_guidance": self.max_guidance,
+            "supports_guidance": self.supports_guidance, "default_guidance": self.default_guidance,
+            "max_guidance": self.max_guidance,
             "samplers": self.samplers, "default_sampler": self.default_sampler(),
             "skeleton": skeleton_info(self.pipe.skeleton), "fps": float(self.pipe.fps),
             "frames": int(window) if window else None, "max_n": self.max_n, "max_steps": self.max_steps,
@@ -265,13 +266,17 @@ class ViewerApp:
         return {"positions": pos.tolist(), **meta}
 
     def sample_npz(self, raw: bytes) -> bytes:
-        """A sample file (``flowkit_motion.data.save_samples``) of the request's motions."""
-        from flowkit_motion.data import save_samples
-
+        """A sample file (``flowkit_motion.data.save_samples`` format) of the request's motions."""
         samples, _ = self.sample(self.parse(raw))
         with tempfile.TemporaryDirectory() as tmp:
-            path = save_samples(Path(tmp) / "motions.npz", samples.positions, samples.labels, samples.label_names,
-                                samples.skeleton, samples.fps)
+            save = getattr(self.pipe, "save", None)  # the pipeline's own writer keeps what it adds (styles)
+            if callable(save):
+                path = Path(save(samples, Path(tmp) / "motions.npz"))
+            else:
+                from flowkit_motion.data import save_samples
+
+                path = save_samples(Path(tmp) / "motions.npz", samples.positions, samples.labels,
+                                    samples.label_names, samples.skeleton, samples.fps)
             return path.read_bytes()
 
     def sample_bvh_zip(self, raw: bytes) -> bytes:
@@ -286,6 +291,40 @@ class ViewerApp:
                 path = write_bvh(Path(tmp) / name, samples.positions[i], samples.skeleton, samples.fps)
                 zf.write(path, name)
         return buf.getvalue()
+
+
+def pipeline_styles(pipe: Any) -> Optional[List[str]]:
+    """Style names a pipeline samples, or None when it has none.
+
+    ``pipe.styles`` where the pipeline says so; else its ``style_names`` when ``"style"`` is
+    one of its condition ``factors``.
+    """
+    styles = getattr(pipe, "styles", None)
+    if styles is None and "style" in tuple(getattr(pipe, "factors", None) or ()):
+        styles = getattr(pipe, "style_names", None)
+    return [str(v) for v in styles] if styles else None
+
+
+def pipeline_guidance(pipe: Any) -> Tuple[bool, Optional[float]]:
+    """(whether ``pipe.sample(..., guidance=w)`` is meaningful, the run's default scale).
+
+    ``pipe.supports_guidance`` where the pipeline says so; else: its ``sample`` takes
+    ``guidance`` and it is a conditional run trained with condition dropout (its null
+    class is what guidance extrapolates from).
+    """
+    config = getattr(pipe, "config", None) or {}
+    stage2 = config.get("stage2", {}) if isinstance(config, dict) else {}
+    flag = getattr(pipe, "supports_guidance", None)
+    if callable(flag):
+        flag = flag()
+    if flag is None:
+        try:
+            accepts = "guidance" in inspect.signature(pipe.sample).parameters
+        except (TypeError, ValueError):
+            accepts = False
+        flag = accepts and bool(getattr(pipe, "conditional", False)) and float(stage2.get("cond_dropout", 0) or 0) > 0
+    default = stage2.get("guidance")
+    return bool(flag), (float(default) if isinstance(default, (int, float)) and flag else (1.0 if flag else None))
 
 
 class _Handler(BaseHTTPRequestHandler):

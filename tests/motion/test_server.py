@@ -160,6 +160,25 @@ def test_twenty_concurrent_requests_each_get_their_own_motions(server, pipe):
         assert res["labels"] == [b["label"]] * 2 and res["nfe"] == b["steps"]
 
 
+def test_styles_and_guidance_are_offered_and_checked_when_the_pipeline_has_them(run_dir):
+    from flowkit_motion.render.server import BadRequest, ViewerApp
+
+    pipe = flowkit_motion.load(run_dir, device="cpu")
+    plain = ViewerApp(pipe)
+    assert plain.styles is None and plain.supports_guidance is False and plain.info()["default_guidance"] is None
+    # a pipeline trained with styles and condition dropout names them (the attributes of its contract)
+    pipe.styles, pipe.supports_guidance = ["elderly", "youthful"], True
+    app = ViewerApp(pipe, max_n=8)
+    info = app.info()
+    assert info["styles"] == ["elderly", "youthful"] and info["supports_guidance"] and info["default_guidance"] == 1.0
+    req = app.parse(json.dumps({"n": 2, "style": "elderly", "guidance": 2.5}).encode())
+    assert req["style"] == "elderly" and req["guidance"] == 2.5
+    for body, message in (({"n": 2, "style": "angry"}, "unknown style"), ({"n": 2, "guidance": 99}, "guidance: expected"),
+                          ({"n": 2, "guidance": float("nan")}, "guidance: expected a number")):
+        with pytest.raises(BadRequest, match=message):
+            app.parse(json.dumps(body).encode())
+
+
 def test_pretrained_without_a_loader_is_a_one_line_error(capsys):
     if hasattr(flowkit_motion, "load_pretrained"):
         pytest.skip("flowkit_motion.load_pretrained exists: --pretrained is served")

@@ -28,9 +28,12 @@ def page_data(html: str) -> dict:
 def tiny_run(tmp_path_factory) -> Path:
     """A ``tiny``-profile DSDFM run on a label-stratified subset of the real training split,
     trained once per test session (seconds) and shared by every module that asks."""
-    from flowkit_motion.config import load_config
+    import flowkit_motion
     from flowkit_motion.data import load_dataset
-    from flowkit_motion.run import train_run
+
+    # top-level names where the package exports them, else its api module
+    api = flowkit_motion if hasattr(flowkit_motion, "train_run") else __import__("flowkit_motion.api").api
+    load_config, train_run = api.load_config, api.train_run
 
     out = tmp_path_factory.getbasetemp() / "viewer-tiny-run"
     if (out / "meta.json").is_file() and json.loads((out / "meta.json").read_text()).get("complete"):

@@ -583,7 +583,7 @@
       field("Sampler", samp);
       var stepsL = field("Steps", number("steps", i.default_sampler.steps || 10, 1, i.max_steps, 1));
       var etaL = field("DivSDE \u03b7", number("eta", i.default_sampler.eta !== undefined ? i.default_sampler.eta : 0.1, 0, 10, 0.05));
-      if (i.supports_guidance) field("Guidance", number("guidance", i.default_guidance || 1, 0, i.max_guidance || 20, 0.5));
+      if (i.supports_guidance) field("Guidance", number("guidance", i.default_guidance === null ? 1 : i.default_guidance, 0, i.max_guidance, 0.5));
       field("Seed", number("seed", 0, 0, 2147483647, 1));
       function syncOptions() {
         var s = i.samplers.filter(function (x) { return x.name === samp.value; })[0];
