@@ -35,7 +35,14 @@ def load_pipeline(args: argparse.Namespace):
         load_pretrained = getattr(flowkit_motion, "load_pretrained", None)
         if load_pretrained is None:
             raise ValueError(f"--pretrained {args.pretrained}: this flowkit_motion has no pretrained pipelines; use --run RUN")
-        return load_pretrained(args.pretrained), args.pretrained
+        import inspect
+
+        try:
+            takes_device = "device" in inspect.signature(load_pretrained).parameters
+        except (TypeError, ValueError):
+            takes_device = False
+        pipe = load_pretrained(args.pretrained, device=args.device) if takes_device else load_pretrained(args.pretrained)
+        return pipe, args.pretrained
     return flowkit_motion.load(args.run, device=args.device), str(args.run)
 
 
