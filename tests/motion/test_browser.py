@@ -109,15 +109,36 @@ def test_view_page_draws_plays_and_downloads_bvh_that_reads_back(browser, tmp_pa
         assert name.endswith(".bvh")
         m = read_bvh(path)
         shown = decode_motion(data["groups"][group]["motions"][index], SKEL.num_joints)
-        assert m.joint_names == list(SKEL.joint_names) and m.positions.shape == shown.shape and m.fps == data["fps"]
-        err = np.linalg.norm(m.positions - shown, axis=-1)
-        assert np.abs(m.positions[:, 0] - shown[:, 0]).max() < 1e-5  # the root channel is exact
+        assert sorted(m.joint_names) == sorted(SKEL.joint_names) and m.fps == data["fps"]
+        back = m.positions[:, [m.joint_names.index(n) for n in SKEL.joint_names]]  # file order is depth-first
+        assert back.shape == shown.shape
+        err = np.linalg.norm(back - shown, axis=-1)
+        assert np.abs(back[:, 0] - shown[:, 0]).max() < 1e-5  # the root channel is exact
         if group == 1:  # real motion: rigid bones, so every joint comes back (quantisation of the page: 0.5 mm)
             assert err.max() < 0.005, err.max()
         else:  # generated: bones made rigid at their mean length
             bones = [np.linalg.norm(shown[:, j] - shown[:, p], axis=-1) for j, p in enumerate(SKEL.parents) if p >= 0]
             slack = sum(float(b.max() - b.min()) for b in bones)
             assert err.max() < 0.01 + slack, (err.max(), slack)
+    assert not errors, errors
+
+
+def test_bvh_of_a_skeleton_without_rest_offsets_reads_back(browser, shared_data, tmp_path):
+    # the real HumanML3D sequence: 22 SMPL joints, no rest pose (frame 0 is used), joints not in depth-first order
+    from flowkit_motion.data import load_dataset, save_samples
+
+    clips = load_dataset("humanml3d", root=shared_data / "humanml3d-sample")
+    x = clips.positions[0][:60]
+    npz, html = tmp_path / "h.npz", tmp_path / "h.html"
+    save_samples(npz, x[None], np.array([-1]), [], clips.skeleton, clips.fps)
+    assert cli_main(["view", str(npz), "--out", str(html)]) == 0
+    page, errors = _open(browser, html.as_uri())
+    _assert_drawn_and_playing(page, 0)
+    name, path = _download(page, ".tile >> nth=0 >> a.bvh")
+    m = read_bvh(path)
+    names = list(clips.skeleton.joint_names)
+    back = m.positions[:, [m.joint_names.index(n) for n in names]]
+    assert np.linalg.norm(back - x, axis=-1).max() < 0.005
     assert not errors, errors
 
 
