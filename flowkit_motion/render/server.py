@@ -415,7 +415,13 @@ _POST_ROUTES = {
 def make_server(app: ViewerApp, host: str = "127.0.0.1", port: int = 8000, quiet: bool = False) -> ThreadingHTTPServer:
     """A threading HTTP server for ``app`` bound to ``host:port`` (port 0 = any free port)."""
     handler = type("ViewerHandler", (_Handler,), {"app": app, "quiet": quiet})
-    server = ThreadingHTTPServer((host, port), handler)
-    server.daemon_threads = True  # a stuck client must not keep the process alive after Ctrl-C
+    server = _Server((host, port), handler)
     return server
+
+
+class _Server(ThreadingHTTPServer):
+    # the default listen backlog of 5 resets connections when a page or a script sends
+    # a burst of requests while one is sampling (seen with 20 at once)
+    request_queue_size = 128
+    daemon_threads = True  # a stuck client must not keep the process alive after Ctrl-C
 
