@@ -16,7 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src.add_argument("--samples", help="sample file (.npz from save_samples / flowkit-motion sample)")
     src.add_argument("--run", help="trained run folder: sample --n motions from it first")
     p.add_argument("--data", default=None, help="dataset / evaluator (default: from the samples' skeleton)")
-    p.add_argument("--root", default=None, help="dataset location")
+    p.add_argument("--data-root", "--root", dest="root", default=None, help="folder holding the dataset")
     p.add_argument("--n", type=int, default=1000, help="motions per set and repeat (default 1000)")
     p.add_argument("--repeats", type=int, default=20, help="repeats R (default 20)")
     p.add_argument("--seed", type=int, default=0)

@@ -11,8 +11,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Train Action2Motion's recogniser on the train split, save it (versioned, with checksum) "
                     "into the cache and report accuracy on the real test clips.",
     )
-    p.add_argument("--data", default="bandai-namco-2", help="dataset (default: bandai-namco-2)")
-    p.add_argument("--root", default=None, help="dataset location (default: the shared data folder)")
+    p.add_argument("--data", default="bandai-namco-2", help="dataset: bandai-namco-2 (default) or bandai-namco-1")
+    p.add_argument("--data-root", "--root", dest="root", default=None,
+                   help="folder holding the dataset (default: the shared data folder)")
     p.add_argument("--out", default=None, help="evaluator file (default: the cache path load_evaluator looks in)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs (default: the recipe's)")
     p.add_argument("--seed", type=int, default=0)

@@ -706,7 +706,7 @@ def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fp
     par = np.asarray(skel.parents, dtype=np.int64)
     bones = pos - np.where(par[None, :, None] >= 0, pos[:, np.maximum(par, 0)], pos)  # root bone = 0
     if offsets is not None:
-        off = np.asarray(offsets, dtype=np.float64)
+        off = np.array(offsets, dtype=np.float64)  # a copy: the root entry is zeroed below
         if off.shape != (J, 3):
             raise ValueError(f"offsets: expected ({J}, 3), got {off.shape}")
     elif skel.rest_offsets is not None:
@@ -716,6 +716,9 @@ def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fp
         off = np.where(norm > 1e-12, dirs / np.where(norm > 1e-12, norm, 1.0), 0.0) * lengths
     else:
         off = bones[0].copy()
+    # a given root OFFSET is only a placement (the root's position channels replace it):
+    # written as given so the hierarchy is the caller's, and left out of the rotation fit
+    header_off = off.copy() if offsets is not None else None
     off[par < 0] = 0.0
     local = positions_to_rotations(pos, par, off)
     eul = matrix_to_euler(local, order)  # (T, J, 3)
@@ -730,7 +733,7 @@ def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fp
         kw = "ROOT" if par[j] < 0 else "JOINT"
         out_lines.append(f"{ind}{kw} {skel.joint_names[j]}")
         out_lines.append(f"{ind}{{")
-        o = off[j] * u
+        o = (off if header_off is None else header_off)[j] * u
         out_lines.append(f"{ind}\tOFFSET {o[0]:.6f} {o[1]:.6f} {o[2]:.6f}")
         chans = (["Xposition", "Yposition", "Zposition"] if par[j] < 0 else []) + rot_names
         out_lines.append(f"{ind}\tCHANNELS {len(chans)} " + " ".join(chans))

@@ -8,7 +8,7 @@ from typing import Any, Callable, Optional, Union
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.train import RECIPE_VERSION, TRAINABLE, TrainEvaluatorConfig, data_version, train_evaluator
 
-EVALUATOR_NAMES = ("bandai-namco-2", "humanact12")
+EVALUATOR_NAMES = ("bandai-namco-2", "bandai-namco-1", "humanact12")
 # skeleton name -> evaluator name, for sample files that do not say which dataset they model
 BY_SKELETON = {"bandai-namco-2": "bandai-namco-2", "smpl-24": "humanact12"}
 
@@ -37,7 +37,7 @@ def load_evaluator(
     """The motion evaluator for a dataset.
 
     Args:
-        name: "bandai-namco-2" (trained on its train split, cached) or "humanact12"
+        name: "bandai-namco-2" or "bandai-namco-1" (trained on its train split, cached) or "humanact12"
             (the pretrained Action2Motion checkpoint from the shared data folder).
         path: explicit evaluator file (a trained one, or the HumanAct12 checkpoint).
         train_if_missing: train and cache the evaluator when no cached file exists

@@ -29,7 +29,8 @@ from flowkit_motion.eval.model import ActionRecognizer
 
 RECIPE_VERSION = 1
 WINDOW = 60
-TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz"}
+# datasets on the Bandai skeleton (dataset-1 is read onto dataset-2's 21 joints), each with a committed split
+TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz", "bandai-namco-1": "facing-z,root-xyz"}
 
 
 @dataclass
@@ -55,11 +56,11 @@ class TrainEvaluatorConfig:
 
 def data_version(data: str) -> dict[str, Any]:
     """What the trained evaluator depends on: dataset preprocessing version and split file."""
-    if data != "bandai-namco-2":
+    if data not in TRAINABLE:
         raise ValueError(f"data: no trainable evaluator for {data!r}; trainable: {sorted(TRAINABLE)}")
     from flowkit_motion.data import bandai
 
-    split = Path(bandai.SPLIT_FILE)
+    split = Path(bandai.RELEASES[data].split_file)
     return {"dataset": data, "preprocess_version": int(bandai.PREPROCESS_VERSION), "fps": float(bandai.TARGET_FPS),
             "split_file": split.name, "split_sha256": hashlib.sha256(split.read_bytes()).hexdigest(),
             "recipe_version": RECIPE_VERSION, "window": WINDOW}
@@ -82,7 +83,7 @@ def train_evaluator(
     """Train an evaluator on ``data``'s train split; measure accuracy on its test split.
 
     Args:
-        data: dataset name (only "bandai-namco-2" is trainable here).
+        data: dataset name, one of :data:`TRAINABLE` ("bandai-namco-2", "bandai-namco-1").
         config: training options.
         root: dataset location (default: the shared data folder).
         log: called with one progress line per epoch.

@@ -260,6 +260,9 @@ def write_bvh_files(samples: Any, folder: Union[str, os.PathLike], prefix: str =
         order: rotation channel order of the BVH files.
         unlabelled: the name used for a motion without a label.
 
+    The files carry the skeleton's rest offsets (a dataset's BVH OFFSETs) when it has them:
+    every file has the source hierarchy, and each motion is made rigid at those lengths.
+
     Returns:
         The written paths, in sample order.
     """
@@ -269,11 +272,15 @@ def write_bvh_files(samples: Any, folder: Union[str, os.PathLike], prefix: str =
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    # the source skeleton's own OFFSETs (they travel with the run and the sample file), so
+    # the files share the source files' hierarchy instead of each motion's mean bone lengths
+    rest = samples.skeleton.rest_offsets
+    offsets = None if rest is None else np.asarray(rest, dtype=np.float64)
     paths = []
     for i in range(len(samples.positions)):
         label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
         paths.append(Path(write_bvh(folder / f"{prefix}{i:04d}_{label}.bvh", samples.positions[i], samples.skeleton,
-                                    fps=samples.fps, order=order)))
+                                    fps=samples.fps, offsets=offsets, order=order)))
     return paths
 
 

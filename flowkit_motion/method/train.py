@@ -28,7 +28,7 @@ from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
 from flowkit_motion.method.latents import LatentStats, extract_latents, resolve_auto_options, training_windows
-from flowkit_motion.method.stage2 import num_classes_for, train_stage2
+from flowkit_motion.method.stage2 import num_classes_for, train_config, train_stage2
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
@@ -58,6 +58,42 @@ def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], sou
             )
 
 
+def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
+                      log: Callable[[str], None]) -> Optional[dict[str, int]]:
+    """Lower ``<stage>.train.batch_size`` to ``items`` when the data holds fewer items than one batch.
+
+    With ``drop_last`` (the default) a batch larger than the data would give no step at
+    all. The data's size is known only once it is loaded (skipped files, windows per
+    clip), so it cannot be checked with the config; one full batch of all items is what
+    such a small dataset can give. ``cfg`` is changed in place, so the run's
+    ``config.toml`` records the batch size really used. Larger data is left as it is.
+
+    Args:
+        cfg: resolved config (changed in place).
+        stage: "stage1" or "stage2".
+        items: training items of the stage (windows, latents).
+        default: the batch size used when the config sets none (the stage-1 preset's).
+        log: where the note goes.
+
+    Returns:
+        ``{"configured": B, "used": items}`` when lowered, else None.
+
+    Example:
+        >>> cfg = {"stage2": {"train": {"batch_size": 64}}}
+        >>> fit_batch_to_data(cfg, "stage2", 36, 64, log=print)
+        stage 2: batch_size 64 is larger than the 36 training items; using batch_size 36 (one batch per epoch)
+        {'configured': 64, 'used': 36}
+        >>> cfg["stage2"]["train"]["batch_size"]
+        36
+    """
+    section = cfg[stage].setdefault("train", {})
+    batch = int(section.get("batch_size", default))
+    if batch <= items or not section.get("drop_last", True):
+        return None
+    section["batch_size"] = int(items)
+    log(f"{stage[:5]} {stage[5:]}: batch_size {batch} is larger than the {items} training items; "
+        f"using batch_size {items} (one batch per epoch)")
+    return {"configured": batch, "used": int(items)}
 
 
 def train_stage1(
@@ -140,11 +176,15 @@ def train_run(
     times["data_s"] = time.perf_counter() - t0
     rundir.prepare(out, overwrite)  # only after the inputs are known to be usable
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
+    skipped = [{"file": str(f), "reason": str(why)} for f, why in getattr(clips, "skipped", [])]
+    for item in skipped:
+        log(f"data: skipped {item['file']}: {item['reason']}")
     rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
 
     # -- stage 1 --------------------------------------------------------------------------
     t0 = time.perf_counter()
     stage1_summary: dict[str, Any] = {}
+    batch_notes: dict[str, dict[str, int]] = {}
     if source_run is not None:
         rundir.copy_stage1(source_run, out)
         vqvae = rundir.load_stage1(out)
@@ -159,6 +199,14 @@ def train_run(
         log(f"stage 1: reusing the VQ-VAE of {source_run}")
     else:
         log(f"stage 1: training the VQ-VAE (preset {cfg['stage1']['preset']!r})")
+        from flowkit_motion.vqvae.presets import get_preset
+
+        preset = get_preset(cfg["stage1"]["preset"])
+        per_clip = cfg["stage1"]["train"].get("windows_per_clip") or preset.windows_per_clip
+        lowered = fit_batch_to_data(cfg, "stage1", len(clips) * int(per_clip), preset.batch_size, log)
+        if lowered:
+            batch_notes["stage1"] = lowered
+            rundir.write_config(out, cfg)
         test = None
         if cfg["stage1"]["evaluate"]:
             test = load_clips(cfg, split="test")
@@ -176,6 +224,9 @@ def train_run(
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
+    lowered = fit_batch_to_data(cfg, "stage2", int(zn.shape[0]), train_config(cfg).batch_size, log)
+    if lowered:
+        batch_notes["stage2"] = lowered
     rundir.write_config(out, cfg)
     times["latents_s"] = time.perf_counter() - t0
     log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
@@ -202,6 +253,8 @@ def train_run(
         "latent_shape": list(zn.shape[1:]),
         "num_train_clips": len(clips),
         "num_train_latents": int(zn.shape[0]),
+        "skipped_files": skipped,  # every file of the source left out, with its reason
+        "batch_size_lowered": batch_notes,  # stage -> {configured, used} when the data was smaller
         "stage1": _jsonable(stage1_summary),
         "stage2": _jsonable(stage2_summary),
         "times": {k: round(v, 2) for k, v in times.items()},
@@ -253,4 +306,4 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-__all__ = ["load_clips", "stage1_compatible", "train_run", "train_stage1"]
+__all__ = ["fit_batch_to_data", "load_clips", "stage1_compatible", "train_run", "train_stage1"]
