@@ -69,6 +69,27 @@ def test_run_folder_records_the_resolved_config_and_shapes(tiny_run, train_clips
     assert meta["stage2"]["trainer"]["lr"] == cfg["stage2"]["train"]["lr"]
 
 
+def test_batches_larger_than_a_small_dataset_are_lowered_and_recorded(train_clips, tiny_run, tmp_path):
+    from flowkit_motion.method.rundir import read_run_config
+
+    few = train_clips.subset(list(range(6)))  # 6 stage-1 windows (batch 16), 12 latents (batch 64)
+    lines: list[str] = []
+    out = train_run(load_config("dsdfm", profile="tiny"), tmp_path / "few", clips=few, progress=False,
+                    device="cpu", log=lines.append)
+    assert "stage 1: batch_size 16 is larger than the 6 training items; using batch_size 6 (one batch per epoch)" in lines
+    assert "stage 2: batch_size 64 is larger than the 12 training items; using batch_size 12 (one batch per epoch)" in lines
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["batch_size_lowered"] == {"stage1": {"configured": 16, "used": 6},
+                                          "stage2": {"configured": 64, "used": 12}}
+    cfg = read_run_config(out)
+    assert cfg["stage1"]["train"]["batch_size"] == 6 and cfg["stage2"]["train"]["batch_size"] == 12
+    assert meta["stage1"]["trainer"]["batch_size"] == 6 and meta["stage2"]["trainer"]["batch_size"] == 12
+    # data larger than a batch: the configured sizes are used as they are
+    big = json.loads((tiny_run / "meta.json").read_text())
+    assert big["batch_size_lowered"] == {} and big["skipped_files"] == []
+    assert read_run_config(tiny_run)["stage2"]["train"]["batch_size"] == 64
+
+
 def test_sample_two_lines_returns_labelled_motions(pipe, train_clips):
     motions = pipe.sample(6, label="run")
     assert motions.positions.shape == (6, 60, 21, 3) and motions.positions.dtype == np.float32
