@@ -76,7 +76,8 @@ def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
         log: where the note goes.
 
     Returns:
-        ``{"configured": B, "used": items}`` when lowered, else None.
+        ``{"configured": B, "used": items}`` when lowered (under torchrun ``items`` rounded
+        down to a multiple of the process count), else None.
 
     Example:
         >>> cfg = {"stage2": {"train": {"batch_size": 64}}}
@@ -88,12 +89,15 @@ def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
     """
     section = cfg[stage].setdefault("train", {})
     batch = int(section.get("batch_size", default))
-    if batch <= items or not section.get("drop_last", True):
-        return None
-    section["batch_size"] = int(items)
+    # a global batch splits evenly over torchrun's processes; each computes the same size
+    world = max(1, int(os.environ.get("WORLD_SIZE", "1") or 1))
+    used = int(items) // world * world
+    if batch <= items or not section.get("drop_last", True) or used == 0:
+        return None  # too few items for the processes: the trainer's own error says so
+    section["batch_size"] = used
     log(f"{stage[:5]} {stage[5:]}: batch_size {batch} is larger than the {items} training items; "
-        f"using batch_size {items} (one batch per epoch)")
-    return {"configured": batch, "used": int(items)}
+        f"using batch_size {used} (one batch per epoch)")
+    return {"configured": batch, "used": used}
 
 
 def train_stage1(

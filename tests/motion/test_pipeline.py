@@ -90,6 +90,20 @@ def test_batches_larger_than_a_small_dataset_are_lowered_and_recorded(train_clip
     assert read_run_config(tiny_run)["stage2"]["train"]["batch_size"] == 64
 
 
+def test_a_lowered_batch_splits_evenly_over_torchrun_processes(monkeypatch):
+    from flowkit_motion.method.train import fit_batch_to_data
+
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    notes: list[str] = []
+    cfg = {"stage2": {"train": {"batch_size": 64}}}
+    assert fit_batch_to_data(cfg, "stage2", 38, 64, notes.append) == {"configured": 64, "used": 36}
+    assert cfg["stage2"]["train"]["batch_size"] == 36 and "using batch_size 36" in notes[0]
+    # no drop_last: a short batch trains; fewer items than processes: left to the trainer's error
+    assert fit_batch_to_data({"stage2": {"train": {"batch_size": 64, "drop_last": False}}}, "stage2", 38, 64,
+                             notes.append) is None
+    assert fit_batch_to_data({"stage1": {"train": {}}}, "stage1", 3, 16, notes.append) is None and len(notes) == 1
+
+
 def test_sample_two_lines_returns_labelled_motions(pipe, train_clips):
     motions = pipe.sample(6, label="run")
     assert motions.positions.shape == (6, 60, 21, 3) and motions.positions.dtype == np.float32
