@@ -46,19 +46,28 @@ def load_vqvae(path: Path, device: Optional[Union[str, torch.device]] = None) ->
 
 
 def read_meta(run_dir: Path) -> dict[str, Any]:
-    path = Path(run_dir) / META_NAME
-    if not path.is_file():
+    """The ``meta.json`` of a complete run.
+
+    Raises:
+        FileNotFoundError: no meta.json.
+        ValueError: unreadable meta.json (file and line named) or an unfinished run.
+    """
+    from flowkit_motion.integrity import read_meta_file
+
+    meta = read_meta_file(Path(run_dir))
+    if meta is None:
         raise FileNotFoundError(f"{run_dir} is not a complete flowkit_motion run: {META_NAME} is missing")
-    meta = json.loads(path.read_text())
-    if not meta.get("complete"):
-        raise ValueError(f"run {run_dir} is incomplete (training did not finish); train it again")
+    if meta.get("complete") is not True:
+        done = ", ".join(meta.get("stages") or {}) or "none"
+        raise ValueError(f"run {run_dir} is incomplete (finished stages: {done}); continue its training with "
+                         "flowkit-motion train ... --resume")
     return meta
 
 
 def _device(device: Optional[Union[str, torch.device]]) -> torch.device:
-    if device is None or device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    from flowkit.devices import resolve_device
+
+    return device if isinstance(device, torch.device) else resolve_device(device, "device")
 
 
 class MotionPipeline:
@@ -315,13 +324,17 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     run_dir = Path(run_dir)
     config = read_run_config(run_dir)
     meta = read_meta(run_dir)
+    from flowkit_motion.integrity import verify_run_file
+
     dev = _device(device)
+    verify_run_file(run_dir, meta, STAGE1_FILE, "stage-1 weights")
     vqvae = load_vqvae(run_dir / STAGE1_FILE, dev)
-    path = run_dir / STAGE2_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"stage-2 checkpoint {path} is missing (was stage 2 trained?)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    latent_shape = tuple(state["latent_shape"])
+    path = verify_run_file(run_dir, meta, STAGE2_FILE, "stage-2 weights")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        latent_shape = tuple(state["latent_shape"])
+    except Exception as exc:  # a truncated or foreign file of a run without checksums
+        raise ValueError(f"stage-2 weights {path} are not readable ({type(exc).__name__}: {exc})") from exc
     if tuple(meta["latent_shape"]) != latent_shape:
         raise ValueError(f"run {run_dir}: meta.json latent shape {meta['latent_shape']} != checkpoint {latent_shape}")
     num_classes = state["num_classes"]

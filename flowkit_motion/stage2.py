@@ -250,6 +250,8 @@ def train_stage2(
     run_dir: Optional[str | Path] = None,
     progress: Optional[bool] = None,
     device: Optional[str] = None,
+    resume: bool = False,
+    resume_command: Optional[str] = None,
 ) -> tuple[nn.Module, Any]:
     """Train the stage-2 drift (or score) network on normalised latents.
 
@@ -262,6 +264,8 @@ def train_stage2(
         run_dir: folder for the trainer's checkpoints and logs.
         progress: tqdm bar (None: only on a terminal).
         device: "cpu" / "cuda" / "auto" override of ``stage2.train.device``.
+        resume: continue from the newest valid checkpoint in ``run_dir``.
+        resume_command: the command printed after SIGINT/SIGTERM.
 
     Returns:
         ``(ema_model, train_result)``: the EMA network (the one sampled from) and the
@@ -274,14 +278,20 @@ def train_stage2(
     conditional = cfg["data"]["cond"] == "action"
     if conditional and labels is None:
         raise ValueError("data.cond = 'action' needs labels for the latents")
-    model = build_model(cfg, (z.shape[1], z.shape[2]), num_classes if conditional else None)
+    tcfg = train_config(cfg, progress, device)
+    # the initial weights depend on the config's seed only, not on what ran before in this
+    # process (stage 1 trained or skipped on resume), so a resumed run starts identically
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(tcfg.seed)
+        model = build_model(cfg, (z.shape[1], z.shape[2]), num_classes if conditional else None)
     objective = build_part(cfg, "objective")
     coupler = build_part(cfg, "coupler")
     # plain tensors: the trainer indexes them directly (and can ship them to its
     # coupling worker processes cheaply)
     data = (z.float().contiguous(), labels.long().contiguous()) if conditional else z.float().contiguous()
-    trainer = Trainer(model, objective, data, config=train_config(cfg, progress, device), coupler=coupler, run_dir=run_dir)
-    result = trainer.fit()
+    trainer = Trainer(model, objective, data, config=tcfg, coupler=coupler, run_dir=run_dir,
+                      resume_command=resume_command)
+    result = trainer.fit(resume=resume)
     return trainer.ema_model, result
 
 

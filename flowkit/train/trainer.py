@@ -78,6 +78,7 @@ class TrainResult:
         run_dir: the run folder, or None.
         interrupted: stopped by SIGINT/SIGTERM (resumable).
         metrics: mean metrics of the last logging interval.
+        stop_signal: the signal number that stopped it (None when not interrupted).
     """
 
     steps: int
@@ -89,6 +90,7 @@ class TrainResult:
     run_dir: Optional[Path] = None
     interrupted: bool = False
     metrics: dict[str, float] = field(default_factory=dict)
+    stop_signal: Optional[int] = None
 
 
 class Trainer:
@@ -342,6 +344,7 @@ class Trainer:
             run_dir=self.run_dir,
             interrupted=interrupted,
             metrics=last_metrics,
+            stop_signal=self._stop_signal if interrupted else None,
         )
 
     def _train_step(self, batch: Any) -> tuple[float, dict[str, float], bool]:

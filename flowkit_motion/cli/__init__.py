@@ -14,7 +14,6 @@ import pkgutil
 import sys
 from typing import Optional, Sequence
 
-from flowkit_motion.errors import RunInterrupted
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
         "VQ-VAE step takes 470 ms with 1 thread and 880 ms with 2 (measured), and far longer "
         "when another process shares the cores",
     )
+    parser.add_argument("--debug", action="store_true",
+                        help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -34,7 +35,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def invocation(argv: Sequence[str]) -> list[str]:
+    """The command line that reruns ``argv`` (arguments after the program name) as typed:
+    ``flowkit-motion ...`` for the console script, else ``python -m flowkit_motion ...``."""
+    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    head = ["flowkit-motion"] if prog == "flowkit-motion" else [sys.executable, "-m", "flowkit_motion"]
+    return head + list(argv)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``flowkit-motion``; returns the exit code (see flowkit.cli_errors)."""
+    from flowkit.cli_errors import guarded
+
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -42,16 +55,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     if args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
-    import torch
+    args.invocation = invocation(argv)
 
-    torch.set_num_threads(args.threads)
-    try:
+    def command() -> int:
+        import torch
+
+        torch.set_num_threads(args.threads)
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError, RunInterrupted) as exc:
-        # user errors: one clear line, no traceback
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"flowkit-motion {args.command}: error: {msg}", file=sys.stderr)
-        return 2
+
+    return guarded(f"flowkit-motion {args.command}", command, debug=args.debug)
 
 
 if __name__ == "__main__":

@@ -30,10 +30,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--stage1-from", default=None, metavar="RUN",
                    help="reuse the trained VQ-VAE of another run (shared latent space for baselines)")
     p.add_argument("--out", required=True, help="run folder to create")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    again.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run in --out from its last checkpoints (same settings)")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], default=None, help="override the training device")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_progress_arguments(p)
     p.set_defaults(func=run)
+
+
+def add_progress_arguments(p: argparse.ArgumentParser) -> None:
+    """``--progress`` / ``--no-progress``; neither: bars only when stderr is a terminal."""
+    bars = p.add_mutually_exclusive_group()
+    bars.add_argument("--progress", dest="progress", action="store_const", const=True, default=None,
+                      help="progress bars even when stderr is not a terminal")
+    bars.add_argument("--no-progress", dest="progress", action="store_const", const=False,
+                      help="no progress bars (default when stderr is not a terminal)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
         overrides.insert(0, f"data.root={json.dumps(args.data_root)}")
     cfg = load_config(args.config, profile=args.profile, overrides=overrides, data=args.data, cond=args.cond)
     run_dir = train_run(
-        cfg, args.out, stage1_from=args.stage1_from, progress=not args.no_progress,
-        device=args.device, overwrite=args.overwrite,
+        cfg, args.out, stage1_from=args.stage1_from, progress=args.progress,
+        device=args.device, overwrite=args.overwrite, resume=args.resume,
+        command=getattr(args, "invocation", None),
     )
     print(f"run written to {run_dir}")
     print(f"  sample with: flowkit-motion sample --run {run_dir} --n 100 --out {run_dir}/samples.npz")

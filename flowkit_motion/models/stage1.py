@@ -16,6 +16,7 @@ Example (about 4 minutes on 2 idle cores)::
 """
 from __future__ import annotations
 
+import io
 import math
 import os
 import time
@@ -26,7 +27,7 @@ from typing import Any, Optional, Union
 import numpy as np
 import torch
 
-from flowkit.fileio import atomic_path
+from flowkit.fileio import atomic_write_bytes
 
 from flowkit.checks import check_positive_int
 
@@ -185,8 +186,9 @@ def save_vqvae(model: MotionVQVAE, path: Union[str, os.PathLike], **extra: Any) 
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": dict(model.config),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **extra,
     }
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    buf = io.BytesIO()  # serialise first: a full disk then fails in a plain write naming the file
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
@@ -256,6 +258,7 @@ def train_vqvae(
     seed: int = 0,
     resume: bool = False,
     train_options: Optional[dict[str, Any]] = None,
+    resume_command: Optional[str] = None,
     **model_overrides: Any,
 ) -> Stage1Result:
     """Train the stage-1 VQ-VAE of a profile and measure it.
@@ -273,6 +276,7 @@ def train_vqvae(
         seed: seed of the crops, the initialisation and the Trainer.
         resume: continue the Trainer's newest checkpoint in ``run_dir``.
         train_options: extra :class:`flowkit.train.TrainConfig` fields (e.g. ``progress``).
+        resume_command: the command printed after SIGINT/SIGTERM (default: the Trainer's).
         **model_overrides: MotionVQVAE options replacing the profile's.
 
     Returns:
@@ -291,7 +295,7 @@ def train_vqvae(
     if max_steps is not None or epochs is not None:
         changes.update(max_steps=max_steps, epochs=epochs)
     cfg = train_config(prof, k, **changes)
-    trainer = Trainer(model, vqvae_objective, pool, cfg, run_dir=run_dir)
+    trainer = Trainer(model, vqvae_objective, pool, cfg, run_dir=run_dir, resume_command=resume_command)
     t0 = time.perf_counter()
     result = trainer.fit(resume=resume)
     wall = time.perf_counter() - t0
@@ -305,6 +309,6 @@ def train_vqvae(
         metrics.update({f"test_{k_}": v for k_, v in evaluate_reconstruction(model, eval_windows(test, frames)).items()})
     out_dir = Path(run_dir) if run_dir is not None else None
     ckpt = None
-    if out_dir is not None:
+    if out_dir is not None and not result.interrupted:  # a half-trained model must not look finished
         ckpt = save_vqvae(model, out_dir / "vqvae.pt", profile=profile, metrics=metrics)
     return Stage1Result(model=model, metrics=metrics, run_dir=out_dir, checkpoint=ckpt, train_result=result)
