@@ -101,6 +101,7 @@ def _run_list(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of the ``flowkit`` command."""
     parser = argparse.ArgumentParser(prog="flowkit", description="flowkit: flow-matching components chosen by name.")
+    parser.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     p_list = sub.add_parser("list", help="list registered couplers, drifts, samplers (and objectives) and broken plug-ins")
@@ -123,10 +124,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         argv: arguments without the program name (default: ``sys.argv[1:]``).
 
     Returns:
-        Process exit code.
+        Process exit code: 0, 1 (runtime failure), 2 (bad argument), 130/143 (interrupted).
     """
+    from flowkit.cli_errors import guarded
+
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    return guarded(f"flowkit {args.command}", lambda: args.func(args), debug=args.debug)
 
 
 if __name__ == "__main__":

@@ -4,9 +4,9 @@ Exit codes (shared by ``flowkit``, ``flowkit-motion`` and ``benchmarks/run_ablat
 
 ====  =================================================================================
 0     success
-1     runtime failure: a missing, corrupt or locked file, disk full, an unavailable
-      device, a broken plug-in, a diverged training
-2     usage: a bad argument or config value (the message names it)
+1     runtime failure: a corrupt or locked file, disk full, an unavailable device, a
+      broken plug-in, a diverged training
+2     usage: a bad argument or config value, a missing input file (the message names it)
 130   interrupted by SIGINT after checkpointing (resume with the printed command)
 143   interrupted by SIGTERM after checkpointing (resume with the printed command)
 ====  =================================================================================
@@ -24,12 +24,14 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import signal
 import sys
+import threading
 import traceback
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterator, Optional
 
 MAX_MESSAGE = 400
 
@@ -48,6 +50,35 @@ class Interrupted(RuntimeError):
     def __init__(self, message: str, signum: int = signal.SIGINT) -> None:
         super().__init__(message)
         self.signum = int(signum)
+
+
+@contextlib.contextmanager
+def signals_raise(message: Callable[[int], str], exc_type: type = Interrupted) -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM raise ``exc_type(message(signum), signum)``.
+
+    Code that checkpoints on a signal itself (the Trainer) installs its own handlers
+    inside the block and restores these after; elsewhere a signal becomes an exception
+    that unwinds through ``finally`` blocks and atomic writes (nothing half-written)
+    and is reported as one line by :func:`guarded`, instead of a traceback or a silent
+    exit. Outside the main thread (where handlers cannot be set) it does nothing.
+
+    Args:
+        message: text of the exception for a signal number.
+        exc_type: an :class:`Interrupted` subclass.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise exc_type(message(signum), signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def debug_enabled(flag: bool = False) -> bool:
@@ -96,7 +127,7 @@ def describe(exc: BaseException) -> tuple[str, int]:
     if isinstance(exc, FileNotFoundError):
         msg = str(exc) if exc.filename is None or str(exc.filename) in str(exc.args[0] if exc.args else "") \
             else f"{exc.filename}: {exc.strerror}"
-        return one_line(msg), 1
+        return one_line(msg), 2
     if isinstance(exc, (ValueError, TypeError)):
         return one_line(exc), 2
     if isinstance(exc, (RuntimeError, ImportError)):
@@ -133,4 +164,7 @@ def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
         return code
 
 
-__all__ = ["EXPECTED", "Interrupted", "MAX_MESSAGE", "UsageError", "debug_enabled", "describe", "guarded", "one_line"]
+__all__ = [
+    "EXPECTED", "Interrupted", "MAX_MESSAGE", "UsageError", "debug_enabled", "describe", "guarded", "one_line",
+    "signals_raise",
+]

@@ -327,14 +327,14 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     from flowkit_motion.integrity import verify_run_file
 
     dev = _device(device)
-    verify_run_file(run_dir, meta, STAGE1_FILE, "stage-1 weights")
+    verify_run_file(run_dir, meta, STAGE1_FILE, "stage-1 checkpoint")
     vqvae = load_vqvae(run_dir / STAGE1_FILE, dev)
-    path = verify_run_file(run_dir, meta, STAGE2_FILE, "stage-2 weights")
+    path = verify_run_file(run_dir, meta, STAGE2_FILE, "stage-2 checkpoint")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
         latent_shape = tuple(state["latent_shape"])
     except Exception as exc:  # a truncated or foreign file of a run without checksums
-        raise ValueError(f"stage-2 weights {path} are not readable ({type(exc).__name__}: {exc})") from exc
+        raise ValueError(f"stage-2 checkpoint {path} is not readable ({type(exc).__name__}: {exc})") from exc
     if tuple(meta["latent_shape"]) != latent_shape:
         raise ValueError(f"run {run_dir}: meta.json latent shape {meta['latent_shape']} != checkpoint {latent_shape}")
     num_classes = state["num_classes"]

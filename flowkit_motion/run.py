@@ -26,7 +26,6 @@ import shlex
 import shutil
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
@@ -230,14 +229,14 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     phase["name"] = "stage 1"
     t0 = time.perf_counter()
     if "stage1" in stages:
-        verify_run_file(out, meta, STAGE1_FILE, "stage-1 weights")
+        verify_run_file(out, meta, STAGE1_FILE, "stage-1 checkpoint")
         vqvae = load_vqvae(out / STAGE1_FILE)
         log("stage 1: finished earlier; reusing its VQ-VAE")
     elif source_run is not None:
         (out / "stage1").mkdir(parents=True, exist_ok=True)
         with atomic_path(out / STAGE1_FILE) as tmp:
             shutil.copy2(source_run / STAGE1_FILE, tmp)
-        verify_run_file(out, read_meta_file(source_run), STAGE1_FILE, "stage-1 weights")
+        verify_run_file(out, read_meta_file(source_run), STAGE1_FILE, "stage-1 checkpoint")
         vqvae = load_vqvae(out / STAGE1_FILE)
         if vqvae.num_joints != clips.skeleton.num_joints:
             raise ConfigError(f"--stage1-from {source_run}: VQ-VAE has {vqvae.num_joints} joints, data has "
@@ -277,7 +276,7 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     phase["name"] = "stage 2"
     t0 = time.perf_counter()
     if "stage2" in stages:
-        verify_run_file(out, meta, STAGE2_FILE, "stage-2 weights")
+        verify_run_file(out, meta, STAGE2_FILE, "stage-2 checkpoint")
         log("stage 2: finished earlier")
     else:
         log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
@@ -339,7 +338,7 @@ def finished_stage1(run_dir: Path) -> Path:
     if not done:
         raise ValueError(f"--stage1-from {run_dir}: its stage 1 did not finish (no finished stage 1 in "
                          f"{META_NAME}); resume that run first")
-    return verify_run_file(run_dir, meta, STAGE1_FILE, "stage-1 weights")
+    return verify_run_file(run_dir, meta, STAGE1_FILE, "stage-1 checkpoint")
 
 
 class _Hints:
@@ -425,22 +424,16 @@ def _same_config(cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path) ->
 def _interrupts_raise(out: Path, hints: _Hints) -> Iterator[dict[str, str]]:
     """Outside the Trainer (which checkpoints on a signal itself), SIGINT/SIGTERM stop the
     run with :class:`RunInterrupted` naming the phase, instead of a traceback or a silent exit."""
+    from flowkit.cli_errors import signals_raise
+
     phase = {"name": "preparing"}
-    if threading.current_thread() is not threading.main_thread():
-        yield phase
-        return
 
-    def handler(signum: int, frame: Any) -> None:
-        name = signal.Signals(signum).name
-        raise RunInterrupted(f"{name} during {phase['name']}; {out} is incomplete (finished stages are kept); "
-                             f"resume with: {hints.resume}", signum)
+    def message(signum: int) -> str:
+        return (f"{signal.Signals(signum).name} during {phase['name']}; {out} is incomplete (finished stages are "
+                f"kept); resume with: {hints.resume}")
 
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with signals_raise(message, RunInterrupted):
         yield phase
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
 
 
 def _stop_if_interrupted(result: Any, stage: str, out: Path, resume_command: Optional[str] = None) -> None:

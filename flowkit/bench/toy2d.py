@@ -468,7 +468,22 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if args.tasks:
         cfg.tasks = list(args.tasks)
     cfg.couplers = args.couplers
-    return cfg.check()
+    try:
+        cfg.check()
+    except ValueError as exc:  # name the command-line option, not the field
+        msg = str(exc)
+        field_name = msg.split(" ", 1)[0]
+        if field_name in Config.__dataclass_fields__:
+            msg = f"--{field_name.replace('_', '-')}{msg[len(field_name):]}"
+        raise ValueError(msg) from None
+    import flowkit.couplers
+
+    for name in list(cfg.couplers or []) + [cfg.dsdfm_coupler]:
+        try:
+            flowkit.couplers.get(name)
+        except KeyError as exc:
+            raise ValueError(f"--couplers/--dsdfm-coupler: {exc.args[0] if exc.args else exc}") from None
+    return cfg
 
 
 def run_from_args(args: argparse.Namespace) -> int:

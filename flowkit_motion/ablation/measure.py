@@ -54,10 +54,12 @@ class Trainings:
         device: "cpu" / "cuda" for both stages.
         progress: trainer progress bars.
         log: message sink.
+        command: the command line that reruns the ablation (shown in resume hints).
     """
 
     def __init__(self, out: Path, profile: AblationProfile, clips: Any, device: str, progress: bool,
-                 log: Callable[[str], None]) -> None:
+                 log: Callable[[str], None], command: Optional[list[str]] = None) -> None:
+        self.command = command
         self.out = Path(out)
         self.profile = profile
         self.clips = clips
@@ -93,15 +95,14 @@ class Trainings:
         return self.out / "runs" / f"{t.id}-{self.digest(t)}"
 
     def is_complete(self, t: Training) -> bool:
-        meta = self.folder(t) / "meta.json"
-        if not meta.is_file():
-            return False
-        import json
+        from flowkit_motion.integrity import read_meta_file
 
-        data = json.loads(meta.read_text())
-        # train_run writes complete = true even when the trainer stopped on SIGINT/SIGTERM
-        # (TrainResult.interrupted); such a run is half-trained and must be trained again
-        return bool(data.get("complete")) and not data.get("stage2", {}).get("interrupted", False)
+        try:
+            data = read_meta_file(self.folder(t))
+        except ValueError:
+            return False  # unreadable: resumed (and rewritten) by ensure
+        # runs of older versions wrote complete = true even after an interrupt
+        return bool(data and data.get("complete") is True) and not data.get("stage2", {}).get("interrupted", False)
 
     def ensure(self, t: Training) -> Path:
         """The complete run folder of ``t`` (training it, and the base run first, if needed)."""
@@ -115,14 +116,23 @@ class Trainings:
         if t.id != BASE_TRAINING:
             stage1_from = self.ensure(TRAININGS[BASE_TRAINING])
         self.log(f"[train] {t.id} ({t.label}) -> {folder}")
-        # an interrupted earlier attempt left a partial folder: train it again from scratch
+        # an interrupted earlier attempt continues from its checkpoints (train_run raises
+        # RunInterrupted on SIGINT/SIGTERM: finished rows are kept, the rerun resumes this one)
+        interrupted_old = self._old_complete(folder)
         train_run(self.config(t), folder, stage1_from=stage1_from, progress=self.progress, device=self.device,
-                  overwrite=folder.exists(), clips=self.clips, log=lambda m: self.log(f"  {m}"))
-        if not self.is_complete(t):
-            # the trainer caught a SIGINT/SIGTERM and returned early: stop the whole run here
-            # (finished rows are kept; the rerun retrains this one) instead of measuring it
-            raise KeyboardInterrupt(f"training {t.id} was interrupted; rerun the same command to continue")
+                  resume=folder.exists() and not interrupted_old, overwrite=interrupted_old, clips=self.clips,
+                  log=lambda m: self.log(f"  {m}"), command=self.command)
         return folder
+
+    @staticmethod
+    def _old_complete(folder: Path) -> bool:
+        """A folder an older version marked complete although it was interrupted: retrain it."""
+        from flowkit_motion.integrity import read_meta_file
+
+        try:
+            return bool((read_meta_file(folder) or {}).get("complete"))
+        except ValueError:
+            return False
 
 
 def _sync(device: torch.device) -> None:

@@ -49,7 +49,14 @@ def parser() -> argparse.ArgumentParser:
                    help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", dest="progress", action="store_const", const=False, default=None,
+                   help="no progress bars (default: bars only when stderr is a terminal)")
+    p.add_argument("--progress", dest="progress", action="store_const", const=True,
+                   help="progress bars even when stderr is not a terminal")
+    p.add_argument("--resume", action="store_true",
+                   help="accepted for symmetry with 'flowkit-motion train': finished rows and interrupted "
+                        "trainings always continue")
+    p.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's choice); 1 avoids spin-waiting on a shared machine")
@@ -65,8 +72,12 @@ def run_ablation(
     progress: bool = True,
     force: bool = False,
     log: Callable[[str], None] = print,
+    command: Optional[list[str]] = None,
 ) -> dict[str, Any]:
     """Run (or resume) the selected rows and rewrite the report.
+
+    ``command`` (the command line that reruns this ablation) is what an interrupted
+    training prints as its resume command.
 
     Args:
         profile_name: key of :data:`flowkit_motion.ablation.spec.PROFILES`.
@@ -101,7 +112,7 @@ def run_ablation(
     clips = load_clips(load_config("dsdfm", profile=profile.config_profile))
     if profile.clips_per_label is not None:
         clips = stratified_subset(clips, profile.clips_per_label, profile.seed)
-    trainer = Trainings(out, profile, clips, dev, progress, log)
+    trainer = Trainings(out, profile, clips, dev, progress, log, command=command)
     digests = {r.id: plan_digest(r, trainer.digest(trainings[r.training]), profile) for r in rows}
     todo = [r for r in chosen if force or store.get(r.id, digests[r.id]) is None]
     skipped = [r.id for r in chosen if r not in todo]
@@ -212,23 +223,43 @@ def write_report(out: Path, profile_name: str, digests: dict[str, str], order: S
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Command-line entry; returns the exit code (2 for bad arguments, with the reason on stderr)."""
+    from flowkit.cli_errors import guarded
+
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
+    script = sys.argv[0] if sys.argv and sys.argv[0].endswith(".py") else "benchmarks/run_ablation.py"
+    args.command = [sys.executable, script, *argv]
+    return guarded("run_ablation.py", lambda: _interruptible(args), debug=args.debug)
+
+
+def _interruptible(args: argparse.Namespace) -> int:
+    import shlex
+    import signal
+
+    from flowkit.cli_errors import signals_raise
+
+    def message(signum: int) -> str:
+        return (f"{signal.Signals(signum).name}: finished rows are kept; continue with: "
+                f"{shlex.join(args.command)}")
+
+    with signals_raise(message):
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     samplers = [s for s in args.samplers.split(",")]
-    try:
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ValueError(f"--threads must be >= 1, got {args.threads}")
-            torch.set_num_threads(args.threads)
-        if args.list:
-            trainings, rows = build_plan(PROFILES[args.profile], samplers)
-            for r in select_rows(rows, args.only):
-                print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
-            return 0
-        summary = run_ablation(args.profile, Path(args.out), args.only, samplers, args.device,
-                               progress=not args.no_progress, force=args.force)
-    except ValueError as exc:
-        print(f"run_ablation.py: error: {exc}", file=sys.stderr)
-        return 2
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    if args.list:
+        trainings, rows = build_plan(PROFILES[args.profile], samplers)
+        for r in select_rows(rows, args.only):
+            print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
+        return 0
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    summary = run_ablation(args.profile, Path(args.out), args.only, samplers, args.device,
+                           progress=progress, force=args.force, command=args.command)
     print(f"computed {len(summary['computed'])}, reused {len(summary['reused'])}, skipped {len(summary['skipped'])} rows")
     for f in summary["files"]:
         print(f"wrote {f}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -41,8 +42,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=10, help="metric repeats for the 95%% intervals (default 10)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from flowkit_motion.cli.train import add_progress_arguments
+
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
+    again.add_argument("--resume", action="store_true", help="continue an interrupted demo run in --out")
+    add_progress_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -50,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     summary = run_demo(
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
-        overwrite=args.overwrite, progress=not args.no_progress, repeats=args.repeats,
+        overwrite=args.overwrite, progress=args.progress, repeats=args.repeats, resume=args.resume,
+        command=getattr(args, "invocation", None),
     )
     return 0 if summary.get("ok") else 1
 
@@ -66,9 +72,11 @@ def run_demo(
     evaluate: bool = True,
     overrides: Optional[list[str]] = None,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: Optional[bool] = None,
     repeats: int = 10,
     log: Callable[[str], None] = print,
+    resume: bool = False,
+    command: Optional[list[str]] = None,
 ) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary also written to ``out/summary.json``.
 
@@ -81,8 +89,10 @@ def run_demo(
         evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
         repeats: metric repeats (95% intervals over them).
         overwrite: replace ``out/run`` if it exists.
-        progress: progress bars.
+        progress: progress bars (None: only when stderr is a terminal).
         log: where progress lines go.
+        resume: continue an interrupted ``out/run`` from its checkpoints.
+        command: the command line of this demo (printed as the resume command).
     """
     import json as _json
 
@@ -106,14 +116,15 @@ def run_demo(
     log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
 
     t0 = time.perf_counter()
-    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, log=lambda m: log(f"[demo] {m}"))
+    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, resume=resume,
+                        log=lambda m: log(f"[demo] {m}"), command=command)
     times["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     pipe = load(run_dir)
     n_actions = len(pipe.label_names) if pipe.conditional else 1
     n = n_per_action * n_actions
-    samples = pipe.sample(n, seed=0, progress=progress)
+    samples = pipe.sample(n, seed=0, progress=sys.stderr.isatty() if progress is None else progress)
     samples_path = pipe.save(samples, out / "samples.npz")
     times["sample_s"] = time.perf_counter() - t0
     log(f"[demo] {n} motions sampled with {pipe.describe_sampler()} in {times['sample_s']:.1f} s -> {samples_path}")

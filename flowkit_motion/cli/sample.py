@@ -8,6 +8,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -33,7 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from flowkit_motion.cli.train import add_progress_arguments
+
+    add_progress_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -66,12 +69,18 @@ def parse_label(text):
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.pipeline import load
 
+    from flowkit.devices import resolve_device
+
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
-    pipe = load(args.run, device=args.device)
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    device = resolve_device(args.device, "--device")
+    pipe = load(args.run, device=device)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
     samples = pipe.sample(
         args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-        batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
+        batch_size=args.batch_size, progress=progress, snap=args.snap,
     )
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")

@@ -165,7 +165,7 @@ def test_empty_dataset_is_refused_before_anything_is_written(train_clips, tmp_pa
 
 
 def test_existing_run_folder_is_not_overwritten_silently(tiny_run):
-    with pytest.raises(ValueError, match="exists and is not empty; pass --overwrite"):
+    with pytest.raises(ValueError, match="holds a complete run; replace it with: .*overwrite=True"):
         train_run(load_config("dsdfm", profile="tiny"), tiny_run, log=lambda m: None)
 
 
