@@ -153,6 +153,13 @@ def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
     Returns:
         The exit code.
     """
+    import warnings
+
+    def show(message: Any, category: type, filename: str, lineno: int, file: Any = None, line: Any = None) -> None:
+        print(f"{prog}: warning: {one_line(message)}", file=sys.stderr, flush=True)
+
+    old_show = warnings.showwarning
+    warnings.showwarning = show  # one line each, like the errors (the traceback-style form has two)
     try:
         return int(fn() or 0)
     except expected as exc:
@@ -162,6 +169,8 @@ def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
         kind = "interrupted" if code >= 128 else "error"
         print(f"{prog}: {kind}: {msg}", file=sys.stderr, flush=True)
         return code
+    finally:
+        warnings.showwarning = old_show
 
 
 __all__ = [

@@ -33,6 +33,24 @@ def _message(exc: BaseException) -> str:
     return exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
 
 
+def _each_key(build: Any, options: Mapping[str, Any], where: str) -> list[str]:
+    """Problems of ``build(options)``, one per bad key: a config class stops at its first
+    bad field, so each key is also tried alone to name every bad one at once."""
+    try:
+        build(dict(options))
+        return []
+    except (ValueError, TypeError) as exc:
+        first = _message(exc)
+    found = []
+    for key, value in options.items():
+        try:
+            build({key: value})
+        except (ValueError, TypeError) as exc:
+            found.append(_message(exc))
+    found = found or [first]
+    return [f"{where} {m[len(where):].lstrip(': ')}" if m.startswith(where) else f"{where} {m}" for m in found]
+
+
 def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_classes: Optional[int] = None) -> list[str]:
     """Every value problem of ``cfg``, one string per problem naming its section.
 
@@ -73,18 +91,12 @@ def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_class
             changes = dict(seed=data["seed"], **options)
             if args.get("max_steps") is not None or args.get("epochs") is not None:
                 changes.update(max_steps=args.get("max_steps"), epochs=args.get("epochs"))
-            try:
-                stage1_train_config(prof, k, **changes)
-            except (ValueError, TypeError) as exc:
-                found.append(f"[stage1.train] {_message(exc)}")
+            found += _each_key(lambda opts: stage1_train_config(prof, k, **opts), changes, "[stage1.train]")
     wpc = s2.get("windows_per_clip")
     if isinstance(wpc, bool) or not isinstance(wpc, int) or wpc < 1:
         found.append(f"stage2.windows_per_clip must be a positive integer, got {wpc!r}")
-    try:
-        train_config(cfg, progress=False)
-    except (ValueError, TypeError) as exc:
-        msg = _message(exc)
-        found.append(msg if msg.startswith("[stage2.train]") else f"[stage2.train] {msg}")
+    s2_train = {**s2["train"], "progress": False}
+    found += _each_key(lambda opts: train_config({"stage2": {"train": opts}}), s2_train, "[stage2.train]")
     # "auto" options are measured on the latents later: any number of the right type checks the rest
     filled = copy.deepcopy(dict(cfg))
     for sec in ("objective", "sampler"):
