@@ -33,7 +33,7 @@ import threading
 import traceback
 from typing import Any, Callable, Iterator, Optional
 
-MAX_MESSAGE = 400
+MAX_MESSAGE = 1200  # two full command lines (a resume hint) fit; a dumped tensor does not
 
 
 class UsageError(ValueError):

@@ -179,6 +179,13 @@ def train_run(
     preflight(cfg)
     if device is not None:
         resolve_device(device, "--device")
+    token, rank = _launch_token()
+    if rank > 0:  # under torchrun: rank 0 owns the folder; this rank follows it
+        if clips is None:
+            clips = load_clips(cfg)
+        with _interrupts_raise(out, hints) as phase:
+            return _train(cfg, out, clips, {}, source_run, progress, device, resume, lambda m: None, hints, phase,
+                          {}, token=token, rank=rank)
     check_unlocked(out)
     state = _folder_state(out, overwrite, resume, hints)
     if state == "complete" and resume:
@@ -206,8 +213,10 @@ def train_run(
                 log(f"resuming {out} (finished stages: {', '.join(meta['stages']) or 'none'})")
             elif resume:
                 log(f"nothing to resume in {out}: starting the run")
+            if token is not None:
+                meta["launch"] = token  # the ranks of this launch wait for stage 1 of this one
             return _train(cfg, out, clips, meta, source_run, progress, device, resuming, log, hints, phase,
-                          {"data_s": data_s})
+                          {"data_s": data_s}, token=token, rank=rank)
     except BaseException:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # nothing was written: leave no empty folder behind
@@ -216,19 +225,25 @@ def train_run(
 
 def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], source_run: Optional[Path],
            progress: Optional[bool], device: Optional[str], resuming: bool, log: Callable[[str], None],
-           hints: "_Hints", phase: dict[str, str], times: dict[str, float]) -> Path:
+           hints: "_Hints", phase: dict[str, str], times: dict[str, float], token: Optional[str] = None,
+           rank: int = 0) -> Path:
     from flowkit.devices import resolve_device
 
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
-    if not resuming:
-        save_config(cfg, out / RESOLVED_NAME)  # early, so a crashed run is identifiable
-    write_progress(out, meta)
+    follower = rank > 0
+    if follower:
+        phase["name"] = "waiting for rank 0 to finish stage 1"
+        meta = _wait_for_stage1(out, token)
+    else:
+        if not resuming:
+            save_config(cfg, out / RESOLVED_NAME)  # early, so a crashed run is identifiable
+        write_progress(out, meta)
     stages = meta["stages"]
 
     # -- stage 1 --------------------------------------------------------------------------
     phase["name"] = "stage 1"
     t0 = time.perf_counter()
-    if "stage1" in stages:
+    if "stage1" in stages or follower:
         verify_run_file(out, meta, STAGE1_FILE, "stage-1 checkpoint")
         vqvae = load_vqvae(out / STAGE1_FILE)
         log("stage 1: finished earlier; reusing its VQ-VAE")
@@ -249,11 +264,15 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     else:
         log(f"stage 1: training the VQ-VAE (profile {cfg['stage1']['profile']!r})")
         test = load_clips(cfg, split="test") if cfg["stage1"]["evaluate"] else None
-        vqvae, summary = train_stage1(cfg, clips, out / "stage1", progress, device, log, test=test,
-                                      resume=resuming, resume_command=hints.resume)
+        # under torchrun rank 0 trains the VQ-VAE alone (DDP would not average its EMA
+        # codebook); the other ranks wait for it, then all ranks train stage 2 together
+        with _one_process():
+            vqvae, summary = train_stage1(cfg, clips, out / "stage1", progress, device, log, test=test,
+                                          resume=resuming, resume_command=hints.resume)
         stages["stage1"] = _jsonable(summary)
-    record_file(meta, out, STAGE1_FILE)
-    write_progress(out, meta)
+    if not follower:
+        record_file(meta, out, STAGE1_FILE)
+        write_progress(out, meta)
     times["stage1_s"] = time.perf_counter() - t0
     dev = resolve_device(device if device not in (None, "auto") else "auto")
     vqvae = vqvae.to(dev).eval()
@@ -268,7 +287,8 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
-    save_config(cfg, out / RESOLVED_NAME)
+    if not follower:
+        save_config(cfg, out / RESOLVED_NAME)
     times["latents_s"] = time.perf_counter() - t0
     num_classes = num_classes_for(cfg, clips.label_names)
 
@@ -284,6 +304,8 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / "stage2",
                                      progress=progress, device=device, resume=resuming, resume_command=hints.resume)
         _stop_if_interrupted(result, "stage 2", out, hints.resume)
+        if follower:
+            return out  # rank 0 saves the weights and marks the run complete
         model = model.cpu()
         buf = io.BytesIO()  # serialise first: a full disk then fails in a plain write naming the file
         torch.save({"state_dict": model.state_dict(), "latent_shape": list(zn.shape[1:]), "num_classes": num_classes,
@@ -293,6 +315,8 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         record_file(meta, out, STAGE2_FILE)
         write_progress(out, meta)
     times["stage2_s"] = time.perf_counter() - t0
+    if follower:
+        return out
 
     phase["name"] = "writing meta.json"
     final = {
@@ -320,6 +344,41 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     write_progress(out, final)  # "complete" last, after every stage's files and digests
     log(f"stage 2 done in {times['stage2_s']:.1f} s; run complete: {out}")
     return out
+
+
+def _launch_token() -> tuple[Optional[str], int]:
+    """(an id shared by the ranks of this torchrun launch, this rank); (None, 0) alone."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return None, 0
+    parts = [os.environ.get(k, "") for k in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT",
+                                             "TORCHELASTIC_RESTART_COUNT")]
+    return "-".join(parts), int(os.environ.get("RANK", "0"))
+
+
+@contextlib.contextmanager
+def _one_process() -> Iterator[None]:
+    """Hide torchrun's WORLD_SIZE so that the Trainer inside trains in this process alone."""
+    saved = os.environ.get("WORLD_SIZE")
+    if saved is not None:
+        os.environ["WORLD_SIZE"] = "1"
+    try:
+        yield
+    finally:
+        if saved is not None:
+            os.environ["WORLD_SIZE"] = saved
+
+
+def _wait_for_stage1(out: Path, token: Optional[str], poll_s: float = 0.5) -> dict[str, Any]:
+    """The run's meta once rank 0 of this launch recorded a finished stage 1 (torchrun
+    stops this rank when rank 0 fails, so waiting needs no timeout)."""
+    while True:
+        try:
+            meta = read_meta_file(out)
+        except ValueError:
+            meta = None  # being replaced right now
+        if meta and meta.get("launch") == token and "stage1" in (meta.get("stages") or {}):
+            return meta
+        time.sleep(poll_s)
 
 
 def finished_stage1(run_dir: Path) -> Path:

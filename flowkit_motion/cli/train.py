@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         device=args.device, overwrite=args.overwrite, resume=args.resume,
         command=getattr(args, "invocation", None),
     )
+    if os.environ.get("RANK", "0") != "0":
+        return 0  # under torchrun rank 0 reports
     print(f"run written to {run_dir}")
     print(f"  sample with: flowkit-motion sample --run {run_dir} --n 100 --out {run_dir}/samples.npz")
     return 0

@@ -309,6 +309,6 @@ def train_vqvae(
         metrics.update({f"test_{k_}": v for k_, v in evaluate_reconstruction(model, eval_windows(test, frames)).items()})
     out_dir = Path(run_dir) if run_dir is not None else None
     ckpt = None
-    if out_dir is not None and not result.interrupted:  # a half-trained model must not look finished
+    if out_dir is not None and not result.interrupted and trainer.is_main:  # never a half-trained model
         ckpt = save_vqvae(model, out_dir / "vqvae.pt", profile=profile, metrics=metrics)
     return Stage1Result(model=model, metrics=metrics, run_dir=out_dir, checkpoint=ckpt, train_result=result)

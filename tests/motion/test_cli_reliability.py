@@ -160,7 +160,7 @@ def test_broken_plugin_sampler_is_one_line(tmp_path):
 def test_long_messages_are_cut_with_a_count():
     from flowkit.cli_errors import one_line
 
-    text = one_line("x" * 1000)
+    text = one_line("x" * 1000, limit=400)
     assert len(text) < 500 and "600 more characters" in text
 
 
