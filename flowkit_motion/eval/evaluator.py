@@ -29,6 +29,8 @@ from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 import numpy as np
 import torch
 
+from flowkit.checksum import sha256_file
+
 from flowkit.fileio import atomic_path
 from flowkit_motion.eval.model import FEATURE_DIM, ActionRecognizer
 
@@ -67,14 +69,6 @@ def state_checksum(state: Mapping[str, torch.Tensor]) -> str:
         t = state[name].detach().cpu().contiguous()
         h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
         h.update(t.numpy().tobytes())
-    return h.hexdigest()
-
-
-def file_sha256(path: Union[str, os.PathLike]) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
     return h.hexdigest()
 
 
@@ -300,7 +294,7 @@ def load_humanact12(path: Union[str, os.PathLike, None] = None, verify: bool = T
     if not path.is_file():
         raise FileNotFoundError(f"HumanAct12 evaluator checkpoint {path} does not exist")
     if verify:
-        digest = file_sha256(path)
+        digest = sha256_file(path)
         if digest != HUMANACT12_SHA256:
             raise ValueError(f"{path}: SHA-256 {digest[:16]}... is not the published checkpoint's {HUMANACT12_SHA256[:16]}...")
     try:

@@ -308,3 +308,42 @@ def test_disk_full_is_one_line_naming_the_file(reference, tmp_path):
         one_error_line(proc, 1, "disk full", str(full / "run"))
     finally:
         subprocess.run(["umount", str(full)], capture_output=True, timeout=30)
+
+
+def _torchrun(*args: str) -> list[str]:
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+            "-m", "flowkit_motion", *args]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch without distributed")
+def test_torchrun_two_ranks_train_resume_and_match_the_vqvae(reference, tmp_path):
+    run = tmp_path / "ddp"
+    args = [*TINY, "--out", str(run)]
+    env = _env(OMP_NUM_THREADS="1")
+    for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
+        env.pop(k, None)
+    proc = subprocess.Popen(_torchrun(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=ROOT)
+    for line in proc.stdout:  # rank 0 alone prints
+        if "stage 2:" in line:
+            time.sleep(0.5)
+            proc.send_signal(signal.SIGTERM)  # torchrun forwards it to both ranks
+            break
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode != 0
+    assert json.loads((run / "meta.json").read_text())["complete"] is False
+    done = subprocess.run(_torchrun(*args, "--resume"), capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.count("run written to") == 1  # one rank reports
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["complete"] is True
+    # stage 1 is trained by rank 0 alone: the very weights of one process
+    a, b = _weights(reference / "stage1" / "vqvae.pt"), _weights(run / "stage1" / "vqvae.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # stage 2 is DDP over 2 ranks, each coupling its half batch with its own noise (docs/training.md):
+    # a close, not an identical, model; it loads and samples
+    import flowkit_motion
+
+    x = flowkit_motion.load(run, device="cpu").sample(8, seed=0).positions
+    assert x.shape[0] == 8 and np.isfinite(x).all()
