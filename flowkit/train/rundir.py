@@ -73,8 +73,11 @@ class RunLog:
 
     def write(self, record: dict[str, Any]) -> None:
         clean = {k: (v if not isinstance(v, float) or math.isfinite(v) else str(v)) for k, v in record.items()}
-        self._file.write(json.dumps(clean) + "\n")
-        self._file.flush()
+        try:
+            self._file.write(json.dumps(clean) + "\n")
+            self._file.flush()
+        except OSError as exc:  # e.g. a full disk: say which file
+            raise type(exc)(exc.errno, exc.strerror or str(exc), str(self.path)) from exc
         if self._tb is not None:
             step = int(record["step"])
             for k, v in record.items():

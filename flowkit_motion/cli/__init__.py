@@ -38,8 +38,15 @@ def build_parser() -> argparse.ArgumentParser:
 def invocation(argv: Sequence[str]) -> list[str]:
     """The command line that reruns ``argv`` (arguments after the program name) as typed:
     ``flowkit-motion ...`` for the console script, else ``python -m flowkit_motion ...``."""
-    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    head = ["flowkit-motion"] if prog == "flowkit-motion" else [sys.executable, "-m", "flowkit_motion"]
+    import shutil
+
+    script = sys.argv[0] if sys.argv and sys.argv[0] else ""
+    if os.path.basename(script) == "flowkit-motion":
+        on_path = shutil.which("flowkit-motion")
+        same = on_path is not None and os.path.realpath(on_path) == os.path.realpath(script)
+        head = ["flowkit-motion" if same else os.path.abspath(script)]  # a venv not on PATH: its full path
+    else:
+        head = [sys.executable, "-m", "flowkit_motion"]
     return head + list(argv)
 
 

@@ -347,3 +347,35 @@ def test_torchrun_two_ranks_train_resume_and_match_the_vqvae(reference, tmp_path
 
     x = flowkit_motion.load(run, device="cpu").sample(8, seed=0).positions
     assert x.shape[0] == 8 and np.isfinite(x).all()
+
+
+@pytest.mark.slow
+def test_demo_resumes_after_sigterm(tmp_path):
+    out = tmp_path / "demo"
+    args = ["demo", "--quick", "--no-eval", "--out", str(out)]
+    first = _signal_at(args, "stage 2:", signal.SIGTERM, 0.3)
+    assert first.returncode in (143, 0) and "Traceback" not in first.stderr, first.stderr[-3000:]
+    if first.returncode == 143:
+        hint = first.stderr.strip().splitlines()[-1].split("resume with: ", 1)[1]
+        assert hint.endswith("--resume") and " demo " in hint
+    done = motion(*args, "--resume")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads((out / "run" / "meta.json").read_text())["complete"] is True
+    assert (out / "samples.npz").is_file()
+
+
+@pytest.mark.slow
+def test_run_ablation_sigterm_is_one_line(tmp_path):
+    proc = subprocess.Popen([sys.executable, "benchmarks/run_ablation.py", "--profile", "tiny", "--only", "t3-dsdfm-s10",
+                             "--out", str(tmp_path / "a"), "--threads", "1"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    time.sleep(6.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    if proc.returncode == 0:
+        pytest.skip("the ablation finished before the signal")
+    assert proc.returncode == 143, err[-3000:]
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("run_ablation.py: interrupted: ") and "benchmarks/run_ablation.py" in last, last
+    assert "continue with: " in last or "resume with: " in last, last
