@@ -181,10 +181,12 @@ def train_run(
         resolve_device(device, "--device")
     token, rank = _launch_token()
     if rank > 0:  # under torchrun: rank 0 owns the folder; this rank follows it
-        if clips is None:
-            clips = load_clips(cfg)
         with _interrupts_raise(out, hints) as phase:
-            return _train(cfg, out, clips, {}, source_run, progress, device, resume, lambda m: None, hints, phase,
+            if resume and (read_meta_file(out) or {}).get("complete") is True:
+                return out  # rank 0 finds nothing to resume either
+            phase["name"] = "loading data"
+            clips = load_clips(cfg) if clips is None else clips
+            return _train(cfg, out, clips, {}, source_run, False, device, resume, lambda m: None, hints, phase,
                           {}, token=token, rank=rank)
     check_unlocked(out)
     state = _folder_state(out, overwrite, resume, hints)
@@ -192,10 +194,12 @@ def train_run(
         log(f"run {out} is already complete; nothing to resume")
         return out
     t0 = time.perf_counter()
-    if clips is None:
-        clips = load_clips(cfg)
-    elif len(clips) == 0:
-        raise ValueError("clips is empty: nothing to train on")
+    with _interrupts_raise(out, hints) as phase:
+        phase["name"] = "loading data"
+        if clips is None:
+            clips = load_clips(cfg)
+        elif len(clips) == 0:
+            raise ValueError("clips is empty: nothing to train on")
     data_s = time.perf_counter() - t0
     created = not out.exists()
     try:
