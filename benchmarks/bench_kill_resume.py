@@ -44,29 +44,30 @@ def killed_run(out: Path, kills: int, span: tuple[float, float], seed: int, extr
     rng = random.Random(seed)
     log = []
     attempt = 0
+    logs = out.parent / f"{out.name}-logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
     while True:
         resume = attempt > 0
-        proc = subprocess.Popen(train_command(out, resume, extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
-        if len(log) < kills:
-            delay = rng.uniform(*span)
+        stdout_path, stderr_path = logs / f"attempt-{attempt}.out", logs / f"attempt-{attempt}.err"
+        with open(stdout_path, "w") as fo, open(stderr_path, "w") as fe:
+            proc = subprocess.Popen(train_command(out, resume, extra), stdout=fo, stderr=fe, text=True, env=env)
+            delay = rng.uniform(*span) if len(log) < kills else None
             try:
                 proc.wait(timeout=delay)
             except subprocess.TimeoutExpired:
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
                 meta = _read_json(out / "meta.json") or {}
-                log.append({"after_s": round(delay, 2), "finished_stages": sorted((meta.get("stages") or {}))})
+                lines = [x for x in stdout_path.read_text().splitlines() if x.strip()]
+                log.append({"after_s": round(delay, 2), "finished_stages": sorted((meta.get("stages") or {})),
+                            "last_line": lines[-1][:100] if lines else "(nothing printed yet)"})
                 attempt += 1
                 continue
-            stdout, stderr = proc.communicate()
-            if proc.returncode != 0:
-                raise SystemExit(f"attempt {attempt} failed (rc {proc.returncode}): {stderr.strip()[-2000:]}")
-            log.append({"after_s": round(delay, 2), "finished_before_kill": True})
-            return log
-        stdout, stderr = proc.communicate()
         if proc.returncode != 0:
-            raise SystemExit(f"final resume failed (rc {proc.returncode}): {stderr.strip()[-2000:]}")
+            raise SystemExit(f"attempt {attempt} failed (rc {proc.returncode}): {stderr_path.read_text()[-2000:]}")
+        if delay is not None:
+            log.append({"after_s": round(delay, 2), "finished_before_kill": True})
         return log
 
 

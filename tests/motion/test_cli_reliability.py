@@ -102,6 +102,11 @@ def test_device_errors_are_one_line(tmp_path):
         assert not (tmp_path / "r").exists()
 
 
+def test_sample_batch_size_zero_is_named(tmp_path):
+    one_error_line(motion("sample", "--run", str(tmp_path), "--batch-size", "0", "--out", str(tmp_path / "s.npz")),
+                   2, "--batch-size must be >= 1, got 0")
+
+
 def test_debug_shows_the_traceback(tmp_path):
     args = ("sample", "--run", str(tmp_path), "--device", "tpu", "--out", str(tmp_path / "s.npz"))
     assert "Traceback" in motion("--debug", *args).stderr
