@@ -40,6 +40,28 @@ class UsageError(ValueError):
     """A bad command-line argument or config value (exit 2)."""
 
 
+class DeviceUnavailableError(RuntimeError):
+    """A valid device name whose hardware this machine lacks (exit 1, not a usage error)."""
+
+
+def command_device(name: Optional[str]) -> Any:
+    """:func:`flowkit.devices.resolve_device` for a command line: an unknown name stays a
+    ``ValueError`` (exit 2), a device this machine lacks becomes :class:`DeviceUnavailableError`.
+
+    Example:
+        >>> command_device("cpu")
+        device(type='cpu')
+    """
+    from flowkit.devices import resolve_device
+
+    try:
+        return resolve_device(name)
+    except ValueError as exc:
+        if "is not available" in str(exc):
+            raise DeviceUnavailableError(str(exc)) from None
+        raise
+
+
 class Interrupted(RuntimeError):
     """Stopped by a signal after saving what resumption needs.
 
@@ -174,6 +196,6 @@ def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
 
 
 __all__ = [
-    "EXPECTED", "Interrupted", "MAX_MESSAGE", "UsageError", "debug_enabled", "describe", "guarded", "one_line",
-    "signals_raise",
+    "DeviceUnavailableError", "EXPECTED", "Interrupted", "MAX_MESSAGE", "UsageError", "command_device",
+    "debug_enabled", "describe", "guarded", "one_line", "signals_raise",
 ]

@@ -1,55 +1,77 @@
-"""Device names given on a command line, checked before any work starts.
+"""Choosing the torch device: one rule for every command and API that takes ``device``.
+
+``None`` and ``"auto"`` mean CUDA when it is available, else the CPU; any other name
+(``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"mps"``) must exist and be usable here, otherwise
+:func:`resolve_device` raises a one-line ``ValueError`` naming it.
 
 Example:
     >>> resolve_device("cpu")
     device(type='cpu')
-    >>> resolve_device("tpu")
+    >>> resolve_device("gpu")
     Traceback (most recent call last):
     ...
-    ValueError: --device: unknown device 'tpu'; use cpu, cuda, cuda:N or auto
+    ValueError: device 'gpu' is unknown; use 'auto', 'cpu', 'cuda', 'cuda:N' or 'mps'
 """
 from __future__ import annotations
 
-import re
-from typing import Optional
+from typing import Optional, Union
 
 import torch
 
-_NAME = re.compile(r"^(cpu|auto|cuda(:\d+)?)$")
+DeviceLike = Union[None, str, torch.device]
 
 
-class DeviceUnavailableError(RuntimeError):
-    """A valid device name whose hardware is not present (exit 1 on the command line)."""
-
-
-def resolve_device(spec: Optional[str], arg: str = "--device") -> torch.device:
-    """The torch device of ``spec`` ("cpu", "cuda", "cuda:N", "auto" or None = auto).
+def resolve_device(name: DeviceLike = None) -> torch.device:
+    """The torch device for ``name``.
 
     Args:
-        spec: the device name.
-        arg: the argument name used in messages.
+        name: ``None`` / ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"``,
+            ``"cuda:N"``, ``"mps"`` or a ``torch.device``.
 
     Returns:
-        A ``torch.device``; "auto" and None give cuda when available, else cpu.
+        A ``torch.device`` that exists on this machine.
 
     Raises:
-        ValueError: an unknown device name.
-        DeviceUnavailableError: cuda asked for without a usable GPU, or an index beyond
-            the GPUs present.
+        ValueError: an unknown name, or a device that this machine does not have.
+
+    Example:
+        >>> resolve_device("auto").type in ("cpu", "cuda")
+        True
     """
-    if spec is None or spec == "auto":
+    if name is None or (isinstance(name, str) and name.strip().lower() == "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    text = str(spec).strip().lower()
-    if not _NAME.match(text):
-        raise ValueError(f"{arg}: unknown device {spec!r}; use cpu, cuda, cuda:N or auto")
-    if text.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise DeviceUnavailableError(f"{arg} {spec}: CUDA is not available on this machine "
-                                         "(no GPU or a CPU-only torch); use --device cpu or auto")
-        index = int(text.split(":")[1]) if ":" in text else 0
-        if index >= torch.cuda.device_count():
-            raise DeviceUnavailableError(f"{arg} {spec}: this machine has {torch.cuda.device_count()} GPU(s)")
-    return torch.device(text)
+    try:
+        device = torch.device(name.strip().lower() if isinstance(name, str) else name)
+    except (RuntimeError, TypeError):
+        device = None
+    if device is None or device.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device {str(name)!r} is unknown; use 'auto', 'cpu', 'cuda', 'cuda:N' or 'mps'")
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(f"device {str(name)!r} is not available: torch sees no CUDA device here")
+        if device.index is not None and device.index >= count:
+            raise ValueError(f"device {str(name)!r} is not available: torch sees {count} CUDA device(s)")
+    if device.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ValueError(f"device {str(name)!r} is not available: no MPS backend here")
+    return device
 
 
-__all__ = ["DeviceUnavailableError", "resolve_device"]
+def device_option(name: DeviceLike) -> Optional[str]:
+    """``name`` checked by :func:`resolve_device`, as the string a config field stores (None stays None).
+
+    For options forwarded to a config that resolves the device later (``TrainConfig.device``):
+    a bad name fails here, before any work starts.
+
+    Example:
+        >>> device_option("cpu"), device_option(None)
+        ('cpu', None)
+    """
+    if name is None:
+        return None
+    if isinstance(name, str) and name.strip().lower() == "auto":
+        return "auto"
+    return str(resolve_device(name))
+
+
+__all__ = ["DeviceLike", "device_option", "resolve_device"]

@@ -67,7 +67,7 @@ def read_meta(run_dir: Path) -> dict[str, Any]:
 def _device(device: Optional[Union[str, torch.device]]) -> torch.device:
     from flowkit.devices import resolve_device
 
-    return device if isinstance(device, torch.device) else resolve_device(device, "device")
+    return resolve_device(device)
 
 
 class MotionPipeline:

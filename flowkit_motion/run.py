@@ -160,7 +160,7 @@ def train_run(
         RunLockedError: another process writes ``out``.
         RunInterrupted: SIGINT/SIGTERM; checkpoints are saved and the message says how to resume.
     """
-    from flowkit.devices import resolve_device
+    from flowkit.cli_errors import command_device
     from flowkit.train.lock import RunLock, check_unlocked
     from flowkit_motion.preflight import preflight
 
@@ -178,7 +178,7 @@ def train_run(
         cfg["stage1"] = copy.deepcopy(source_cfg["stage1"])  # the run records the VQ-VAE it really uses
     preflight(cfg)
     if device is not None:
-        resolve_device(device, "--device")
+        command_device(device)
     token, rank = _launch_token()
     if rank > 0:  # under torchrun: rank 0 owns the folder; this rank follows it
         with _interrupts_raise(out, hints) as phase:
@@ -278,7 +278,7 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         record_file(meta, out, STAGE1_FILE)
         write_progress(out, meta)
     times["stage1_s"] = time.perf_counter() - t0
-    dev = resolve_device(device if device not in (None, "auto") else "auto")
+    dev = resolve_device(device)
     vqvae = vqvae.to(dev).eval()
 
     # -- latents --------------------------------------------------------------------------

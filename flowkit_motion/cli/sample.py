@@ -69,13 +69,13 @@ def parse_label(text):
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.pipeline import load
 
-    from flowkit.devices import resolve_device
+    from flowkit.cli_errors import command_device
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
-    device = resolve_device(args.device, "--device")
+    device = command_device(args.device)
     pipe = load(args.run, device=device)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     samples = pipe.sample(

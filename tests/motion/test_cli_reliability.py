@@ -92,13 +92,14 @@ def test_live_lock_refuses_a_second_writer_and_a_dead_one_is_taken_over(tmp_path
 # -- errors -----------------------------------------------------------------------------------
 def test_device_errors_are_one_line(tmp_path):
     one_error_line(motion("sample", "--run", str(tmp_path), "--device", "tpu", "--out", str(tmp_path / "s.npz")),
-                   2, "--device", "tpu")
+                   2, "error: device 'tpu' is unknown")
     usage = motion(*TINY, "--out", str(tmp_path / "r"), "--device", "tpu")  # argparse: usage + one error line
     assert usage.returncode == 2 and "argument --device: invalid choice: 'tpu'" in usage.stderr.splitlines()[-1]
     if not torch.cuda.is_available():
         one_error_line(motion("sample", "--run", str(tmp_path), "--device", "cuda", "--out", str(tmp_path / "s.npz")),
-                       1, "--device cuda", "CUDA is not available")
-        one_error_line(motion(*TINY, "--out", str(tmp_path / "r"), "--device", "cuda"), 1, "CUDA is not available")
+                       1, "device 'cuda' is not available")
+        one_error_line(motion(*TINY, "--out", str(tmp_path / "r"), "--device", "cuda"), 1,
+                       "device 'cuda' is not available")
         assert not (tmp_path / "r").exists()
 
 
