@@ -3,7 +3,9 @@ and compare the result with an uninterrupted run, bit for bit.
 
     python benchmarks/bench_kill_resume.py --kills 10 --out /tmp/kill-resume
 
-Compares the stage-1 VQ-VAE weights, the stage-2 EMA weights and ``sample(8, seed=0)``
+Kills cycle through three phases (a random moment after the start, after the data is
+loaded, after stage 2 starts), so every phase is hit whatever the machine's speed; each
+attempt's output is kept in ``--out/killed-logs``. Compares the stage-1 VQ-VAE weights, the stage-2 EMA weights and ``sample(8, seed=0)``
 of both runs (``torch.equal``: exact). Prints one JSON object (also written to
 ``--out/result.json``); exit 0 when everything is identical, 1 otherwise.
 """
@@ -17,6 +19,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -39,35 +42,57 @@ def run_to_end(out: Path, extra: Sequence[str] = ()) -> float:
     return time.perf_counter() - t0
 
 
-def killed_run(out: Path, kills: int, span: tuple[float, float], seed: int, extra: Sequence[str] = ()) -> list[dict]:
-    """Start, SIGKILL after a random delay, resume; ``kills`` times, then resume to the end."""
+# where a kill lands: a random moment after a line the run prints (None: after the start).
+# Cycling through them puts kills into every phase whatever the machine's speed:
+# start-up and data loading, stage 1 (or extraction when stage 1 is done), stage 2.
+PHASES = ((None, 0.5, 12.0), ("data:", 0.0, 1.5), ("stage 2:", 0.0, 3.0))
+
+
+def killed_run(out: Path, kills: int, seed: int, extra: Sequence[str] = ()) -> list[dict]:
+    """Start, SIGKILL at a random moment of a phase, resume; ``kills`` times, then resume to the end."""
     rng = random.Random(seed)
-    log = []
-    attempt = 0
+    log: list[dict] = []
     logs = out.parent / f"{out.name}-logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    attempt = 0
     while True:
-        resume = attempt > 0
-        stdout_path, stderr_path = logs / f"attempt-{attempt}.out", logs / f"attempt-{attempt}.err"
-        with open(stdout_path, "w") as fo, open(stderr_path, "w") as fe:
-            proc = subprocess.Popen(train_command(out, resume, extra), stdout=fo, stderr=fe, text=True, env=env)
-            delay = rng.uniform(*span) if len(log) < kills else None
-            try:
-                proc.wait(timeout=delay)
-            except subprocess.TimeoutExpired:
-                proc.send_signal(signal.SIGKILL)
+        phase = PHASES[attempt % len(PHASES)] if len(log) < kills else None
+        with open(logs / f"attempt-{attempt}.err", "w") as fe:
+            proc = subprocess.Popen(train_command(out, attempt > 0, extra), stdout=subprocess.PIPE, stderr=fe,
+                                    text=True, env=env)
+            lines: list[str] = []
+            reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+            reader.start()
+            killed = False
+            if phase is not None:
+                marker, low, high = phase
+                while proc.poll() is None and marker is not None and not any(marker in x for x in lines):
+                    time.sleep(0.05)
+                delay = rng.uniform(low, high)
+                try:
+                    proc.wait(timeout=delay)
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(signal.SIGKILL)
+                    proc.wait()
+                    killed = True
+            else:
                 proc.wait()
-                meta = _read_json(out / "meta.json") or {}
-                lines = [x for x in stdout_path.read_text().splitlines() if x.strip()]
-                log.append({"after_s": round(delay, 2), "finished_stages": sorted((meta.get("stages") or {})),
-                            "last_line": lines[-1][:100] if lines else "(nothing printed yet)"})
-                attempt += 1
-                continue
+            reader.join(timeout=10)
+        (logs / f"attempt-{attempt}.out").write_text("".join(lines))
+        if killed:
+            meta = _read_json(out / "meta.json") or {}
+            printed = [x.strip() for x in lines if x.strip()]
+            log.append({"phase": phase[0] or "start", "after_s": round(delay, 2),
+                        "finished_stages": sorted(meta.get("stages") or {}),
+                        "last_line": printed[-1][:100] if printed else "(nothing printed yet)"})
+            attempt += 1
+            continue
         if proc.returncode != 0:
-            raise SystemExit(f"attempt {attempt} failed (rc {proc.returncode}): {stderr_path.read_text()[-2000:]}")
-        if delay is not None:
-            log.append({"after_s": round(delay, 2), "finished_before_kill": True})
+            err = (logs / f"attempt-{attempt}.err").read_text()
+            raise SystemExit(f"attempt {attempt} failed (rc {proc.returncode}): {err[-2000:]}")
+        if phase is not None:
+            log.append({"phase": phase[0] or "start", "finished_before_kill": True})
         return log
 
 
@@ -111,8 +136,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         shutil.rmtree(work)
     work.mkdir(parents=True)
     ref_s = run_to_end(work / "reference")
-    # kills spread over the whole run: data loading, stage 1, latent extraction, stage 2
-    log = killed_run(work / "killed", args.kills, (0.5, 0.6 * ref_s), args.seed)
+    log = killed_run(work / "killed", args.kills, args.seed)
     result = {"kills": sum(1 for e in log if not e.get("finished_before_kill")), "reference_s": round(ref_s, 1),
               "attempts": log, **compare(work / "reference", work / "killed")}
     result["identical"] = result["vqvae_equal"] and result["stage2_ema_equal"] and result["samples_equal"]
