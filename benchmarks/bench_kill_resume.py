@@ -28,7 +28,9 @@ import torch
 
 
 def train_command(out: Path, resume: bool, extra: Sequence[str] = ()) -> list[str]:
+    # frequent checkpoints (same math) so that kills also land between checkpoints of a stage
     cmd = [sys.executable, "-m", "flowkit_motion", "train", "--config", "dsdfm", "--profile", "tiny",
+           "--set", "stage1.train.checkpoint_every=3", "--set", "stage2.train.checkpoint_every=20",
            "--out", str(out), "--no-progress", *extra]
     return cmd + (["--resume"] if resume else [])
 
