@@ -15,6 +15,7 @@ Example::
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -33,9 +34,11 @@ def run_demo(
     evaluate: bool = True,
     overrides: Optional[list[str]] = None,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: Optional[bool] = None,
     repeats: int = 10,
     log: Callable[[str], None] = print,
+    resume: bool = False,
+    command: Optional[list[str]] = None,
 ) -> dict[str, Any]:
     """Run the demo into ``out``; returns the summary also written to ``out/summary.json``.
 
@@ -48,8 +51,10 @@ def run_demo(
         evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
         repeats: metric repeats (95% intervals over them).
         overwrite: replace ``out/run`` if it exists.
-        progress: progress bars.
+        progress: progress bars (None: only when stderr is a terminal).
         log: where progress lines go.
+        resume: continue an interrupted ``out/run`` from its checkpoints.
+        command: the command line of this demo (printed as the resume command).
     """
     from flowkit_motion.method import rundir
     from flowkit_motion.method.config import load_config
@@ -72,14 +77,15 @@ def run_demo(
     log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
 
     t0 = time.perf_counter()
-    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, log=lambda m: log(f"[demo] {m}"))
+    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, resume=resume,
+                        log=lambda m: log(f"[demo] {m}"), command=command)
     times["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     pipe = load(run_dir)
     n_actions = len(pipe.label_names) if pipe.conditional else 1
     n = n_per_action * n_actions
-    samples = pipe.sample(n, seed=0, progress=progress)
+    samples = pipe.sample(n, seed=0, progress=sys.stderr.isatty() if progress is None else progress)
     samples_path = pipe.save(samples, out / "samples.npz")
     times["sample_s"] = time.perf_counter() - t0
     log(f"[demo] {n} motions sampled with {pipe.describe_sampler()} in {times['sample_s']:.1f} s -> {samples_path}")

@@ -32,8 +32,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=10, help="metric repeats for the 95%% intervals (default 10)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from flowkit_motion.cli.train import add_progress_arguments
+
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
+    again.add_argument("--resume", action="store_true", help="continue an interrupted demo run in --out")
+    add_progress_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -43,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_demo(
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
-        overwrite=args.overwrite, progress=not args.no_progress, repeats=args.repeats,
+        overwrite=args.overwrite, progress=args.progress, repeats=args.repeats, resume=args.resume,
+        command=getattr(args, "invocation", None),
     )
     return 0 if summary.get("ok") else 1

@@ -308,7 +308,9 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     dev = resolve_device(device)
     config = rundir.read_run_config(run_dir)
     meta = rundir.read_meta(run_dir)
+    rundir.verify_checksum(run_dir, meta, rundir.STAGE1_FILE, "stage-1 checkpoint")
     vqvae = rundir.load_stage1(run_dir, dev)
+    rundir.verify_checksum(run_dir, meta, rundir.STAGE2_FILE, "stage-2 checkpoint")
     state = rundir.load_stage2(run_dir)
     latent_shape = tuple(state["latent_shape"])
     if tuple(meta["latent_shape"]) != latent_shape:

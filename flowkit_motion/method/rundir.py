@@ -3,8 +3,11 @@
 A run folder written by :func:`flowkit_motion.method.train.train_run`::
 
     RUN/config.toml        the resolved method config (profile, overrides, "auto" values filled in)
-    RUN/meta.json          labels, skeleton, shapes, wall times, final losses, the settings each
-                           stage's trainer ran with; "complete": true once both stages finished
+    RUN/meta.json          written when the run starts ("complete": false), updated as each stage
+                           finishes (stages.<name>, checksums.<file>: SHA-256 of its weights);
+                           labels, skeleton, shapes, wall times, final losses, the settings each
+                           stage's trainer ran with; "complete": true last, once both stages finished
+    RUN/.lock              while a process writes the run (flowkit.train.lock.RunLock)
     RUN/stage1/vqvae.pt    the VQ-VAE
     RUN/stage1/...         stage-1 trainer checkpoints and metrics
     RUN/stage2/model.pt    EMA weights of the stage-2 network + latent normalisation
@@ -14,6 +17,8 @@ flowkit's Trainer writes its own ``config.toml`` (a ``TrainConfig``, another sch
 stage folder; :func:`fold_trainer_config` moves it into ``meta.json`` once the stage is done,
 so a finished run holds one config. Folders written before that (three ``config.toml`` files,
 ``stage1.profile`` instead of ``stage1.preset``) still load: only ``RUN/config.toml`` is read.
+Loading verifies each weight file against its recorded digest; runs written before digests
+were recorded load with a note.
 
 Example:
     >>> import tempfile, pathlib
@@ -24,9 +29,11 @@ Example:
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
@@ -51,21 +58,62 @@ def is_run(folder: PathLike) -> bool:
     return (folder / CONFIG_FILE).is_file() or (folder / META_FILE).is_file()
 
 
-def prepare(out: PathLike, overwrite: bool) -> Path:
-    """Create the run folder ``out`` (empty), replacing an old run only with ``overwrite``.
+def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: str, overwrite_command: str) -> str:
+    """What ``out`` holds: "absent" (missing or empty), "complete" or "incomplete".
+
+    Args:
+        out: the run folder.
+        overwrite / resume: what the caller was asked to do with an existing run.
+        resume_command / overwrite_command: the commands quoted when the flags do not
+            allow going on.
 
     Raises:
-        ValueError: ``out`` is not empty and ``overwrite`` is False, or it is not a run folder.
+        ValueError: ``out`` is a file or a foreign folder, or holds a run that neither flag
+            allows touching (the message quotes the commands that do).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> folder_state(pathlib.Path(tempfile.mkdtemp()) / "new", False, False, "R", "O")
+        'absent'
     """
+    from flowkit.train.lock import LOCK_NAME
+
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ValueError(f"run folder {out} exists and is not empty; pass --overwrite or choose another --out")
-        if not is_run(out):
-            raise ValueError(f"refusing to overwrite {out}: it is not a flowkit_motion run folder")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    if not out.exists():
+        return "absent"
+    if not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if not [p for p in out.iterdir() if p.name != LOCK_NAME]:
+        return "absent"
+    if not is_run(out):
+        raise ValueError(f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder; "
+                         "choose another --out")
+    try:
+        meta = read_meta_or_none(out)
+    except ValueError:
+        meta = None  # unreadable: an unfinished run (a resume rewrites it)
+    if meta is not None and meta.get("complete") is True:
+        if not (overwrite or resume):
+            raise ValueError(f"run folder {out} holds a complete run; replace it with: {overwrite_command} "
+                             "(or choose another --out)")
+        return "complete"
+    if not (overwrite or resume):
+        raise ValueError(f"run folder {out} holds an unfinished run (finished stages: {finished_stages(meta)}); "
+                         f"continue it with: {resume_command} or start it over with: {overwrite_command}")
+    return "incomplete"
+
+
+def clear(out: PathLike) -> None:
+    """Empty the run folder ``out``, keeping the lock of the process writing it."""
+    from flowkit.train.lock import LOCK_NAME
+
+    for p in Path(out).iterdir():
+        if p.name == LOCK_NAME:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def write_config(run_dir: PathLike, cfg: Mapping[str, Any]) -> Path:
@@ -95,6 +143,31 @@ def write_meta(run_dir: PathLike, meta: Mapping[str, Any]) -> Path:
     return atomic_write_json(Path(run_dir) / META_FILE, dict(meta))
 
 
+def read_meta_or_none(run_dir: PathLike) -> Optional[dict[str, Any]]:
+    """The run's ``meta.json`` as a dict, or None when there is none (yet).
+
+    Raises:
+        ValueError: the file is not JSON or not a JSON object (message names the file and line).
+    """
+    path = Path(run_dir) / META_FILE
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not a text file ({exc.reason})") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from exc
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def finished_stages(meta: Optional[Mapping[str, Any]]) -> str:
+    """The stages ``meta`` records as finished, as text ("stage1", "none", ...)."""
+    return ", ".join((meta or {}).get("stages") or {}) or "none"
+
+
 def read_meta(run_dir: PathLike, complete: bool = True) -> dict[str, Any]:
     """The run's ``meta.json``.
 
@@ -103,15 +176,70 @@ def read_meta(run_dir: PathLike, complete: bool = True) -> dict[str, Any]:
         complete: refuse a run whose training did not finish.
 
     Raises:
-        FileNotFoundError: no meta.json; ValueError: an incomplete run (with ``complete``).
+        FileNotFoundError: no meta.json.
+        ValueError: unreadable meta.json (file and line named); an incomplete run (with ``complete``).
     """
-    path = Path(run_dir) / META_FILE
-    if not path.is_file():
+    meta = read_meta_or_none(run_dir)
+    if meta is None:
         raise FileNotFoundError(f"{run_dir} is not a complete flowkit_motion run: {META_FILE} is missing")
-    meta = json.loads(path.read_text())
-    if complete and not meta.get("complete"):
-        raise ValueError(f"run {run_dir} is incomplete (training did not finish); train it again")
+    if complete and meta.get("complete") is not True:
+        raise ValueError(f"run {run_dir} is incomplete (finished stages: {finished_stages(meta)}); continue its "
+                         "training with flowkit-motion train ... --resume")
     return meta
+
+
+def record_checksum(meta: dict[str, Any], run_dir: PathLike, rel: PathLike) -> str:
+    """Store the SHA-256 of ``run_dir/rel`` in ``meta["checksums"]``; returns it."""
+    from flowkit.checksum import sha256_file
+
+    digest = sha256_file(Path(run_dir) / rel)
+    meta.setdefault("checksums", {})[Path(rel).as_posix()] = digest
+    return digest
+
+
+_NOTED: set[str] = set()
+
+
+def verify_checksum(run_dir: PathLike, meta: Optional[Mapping[str, Any]], rel: PathLike, what: str) -> Path:
+    """Check ``run_dir/rel`` against the digest recorded in ``meta`` (a note once per run when none is).
+
+    Raises:
+        ChecksumError: the file differs from the recorded digest (message names it).
+        FileNotFoundError: the file is missing.
+    """
+    from flowkit.checksum import verify_file
+
+    path = Path(run_dir) / rel
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {path} is missing")
+    digest = ((meta or {}).get("checksums") or {}).get(Path(rel).as_posix())
+    if digest is None:
+        key = str(Path(run_dir).resolve())
+        if key not in _NOTED:
+            _NOTED.add(key)
+            print(f"flowkit_motion: note: run {run_dir} records no checksums (written by an older version); "
+                  "its weight files are loaded unverified", file=sys.stderr)
+        return path
+    return verify_file(path, digest, what)
+
+
+def finished_stage1(run_dir: PathLike) -> Path:
+    """The VQ-VAE file of ``run_dir`` after checking that its stage 1 finished (and its digest).
+
+    Raises:
+        FileNotFoundError: no VQ-VAE file.
+        ValueError: stage 1 of that run did not finish.
+        ChecksumError: the file differs from its recorded digest.
+    """
+    run_dir = Path(run_dir)
+    meta = read_meta_or_none(run_dir)
+    if not (run_dir / STAGE1_FILE).is_file():
+        raise FileNotFoundError(f"--stage1-from {run_dir}: {STAGE1_FILE} is missing")
+    done = meta is not None and (meta.get("complete") is True or "stage1" in (meta.get("stages") or {}))
+    if not done:
+        raise ValueError(f"--stage1-from {run_dir}: its stage 1 did not finish (no finished stage 1 in "
+                         f"{META_FILE}); resume that run first")
+    return verify_checksum(run_dir, meta, STAGE1_FILE, "stage-1 checkpoint")
 
 
 def fold_trainer_config(stage_dir: PathLike) -> dict[str, Any]:
@@ -147,12 +275,16 @@ def copy_stage1(source_run: PathLike, run_dir: PathLike) -> Path:
     Raises:
         FileNotFoundError: ``source_run`` has no VQ-VAE.
     """
+    from flowkit.fileio import atomic_path
+
     source = Path(source_run) / STAGE1_FILE
     if not source.is_file():
         raise FileNotFoundError(f"--stage1-from {source_run}: {STAGE1_FILE} is missing")
     target = Path(run_dir) / STAGE1_FILE
     target.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(source, target)
+    with atomic_path(target) as tmp:
+        shutil.copy2(source, tmp)
+    verify_checksum(run_dir, read_meta_or_none(source_run), STAGE1_FILE, "stage-1 checkpoint")
     return target
 
 
@@ -160,14 +292,14 @@ def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: O
                 stats: Mapping[str, Any]) -> Path:
     """Write the stage-2 network (CPU weights), its latent shape, class count and latent statistics."""
     import torch
-    from flowkit.fileio import atomic_path
+    from flowkit.fileio import atomic_write_bytes
 
     path = Path(run_dir) / STAGE2_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save({"state_dict": model.state_dict(), "latent_shape": list(latent_shape), "num_classes": num_classes,
-                    "stats": dict(stats)}, tmp)
-    return path
+    buf = io.BytesIO()  # serialise first: a full disk then fails in a plain write naming the file
+    torch.save({"state_dict": model.state_dict(), "latent_shape": list(latent_shape), "num_classes": num_classes,
+                "stats": dict(stats)}, buf)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_stage2(run_dir: PathLike) -> dict[str, Any]:
@@ -175,17 +307,24 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: the checkpoint is missing (message names it).
+        ValueError: the file is not a readable stage-2 checkpoint.
     """
     import torch
 
     path = Path(run_dir) / STAGE2_FILE
     if not path.is_file():
         raise FileNotFoundError(f"stage-2 checkpoint {path} is missing (was stage 2 trained?)")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        tuple(state["latent_shape"])
+    except Exception as exc:  # a truncated or foreign file of a run without checksums
+        raise ValueError(f"stage-2 checkpoint {path} is not readable ({type(exc).__name__}: {exc})") from exc
+    return state
 
 
 __all__ = [
     "CONFIG_FILE", "META_FILE", "STAGE1_DIR", "STAGE1_FILE", "STAGE2_DIR", "STAGE2_FILE", "TRAINER_CONFIG_FILE",
-    "copy_stage1", "fold_trainer_config", "is_run", "load_stage1", "load_stage2", "prepare", "read_meta",
-    "read_run_config", "save_stage2", "write_config", "write_meta",
+    "clear", "copy_stage1", "finished_stage1", "finished_stages", "fold_trainer_config", "folder_state", "is_run",
+    "load_stage1", "load_stage2", "read_meta", "read_meta_or_none", "read_run_config", "record_checksum",
+    "save_stage2", "verify_checksum", "write_config", "write_meta",
 ]

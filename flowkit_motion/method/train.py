@@ -4,6 +4,13 @@
 stage 1 trains the VQ-VAE (or copies one with ``stage1_from``), stage 2 extracts latents
 and trains the flow on them, and ``meta.json`` is marked complete last.
 
+The whole config is checked before anything is written
+(:mod:`flowkit_motion.method.preflight`); the folder is locked while one process writes it
+(:class:`flowkit.train.lock.RunLock`); each finished stage is recorded in ``meta.json`` with
+the SHA-256 of its weights, so an interrupted run continues with ``resume=True`` from its
+finished stages and last checkpoints. Under torchrun rank 0 owns the folder and trains the
+VQ-VAE alone; the other ranks wait for it, then every rank trains stage 2 with DDP.
+
 Example:
     >>> from flowkit_motion.method.config import load_config
     >>> from flowkit_motion.method.train import train_run
@@ -12,12 +19,16 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 import platform
+import shlex
+import signal
+import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -100,27 +111,43 @@ def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
     return {"configured": batch, "used": used}
 
 
-def train_stage1(
-    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: bool, device: Optional[str], log: Callable[[str], None],
-    test: Any = None,
-) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with :func:`flowkit_motion.vqvae.train.train_vqvae`.
+def stage1_arguments(cfg: Mapping[str, Any], progress: Optional[bool],
+                     device: Optional[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``[stage1.train]`` split into train_vqvae's own arguments and TrainConfig fields.
 
-    Writes the VQ-VAE checkpoint into ``folder``; returns (model in eval mode, measured numbers).
+    Example:
+        >>> stage1_arguments({"stage1": {"train": {"max_steps": 5, "lr": 0.001}}}, False, None)
+        ({'max_steps': 5}, {'lr': 0.001, 'progress': False})
     """
-    from flowkit_motion.vqvae.train import train_vqvae
-
     s1 = cfg["stage1"]
     args = {k: v for k, v in s1["train"].items() if k in STAGE1_ARGS}
     train_options = {k: v for k, v in s1["train"].items() if k not in STAGE1_ARGS}
     train_options["progress"] = progress
     if device is not None:
         train_options["device"] = device
+    return args, train_options
+
+
+def train_stage1(
+    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: Optional[bool], device: Optional[str],
+    log: Callable[[str], None], test: Any = None, resume: bool = False, resume_command: Optional[str] = None,
+) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with :func:`flowkit_motion.vqvae.train.train_vqvae`.
+
+    Writes the VQ-VAE checkpoint into ``folder``; returns (model in eval mode, measured numbers).
+
+    Raises:
+        RunInterrupted: SIGINT/SIGTERM stopped the training (its checkpoint is saved).
+    """
+    from flowkit_motion.vqvae.train import train_vqvae
+
+    s1 = cfg["stage1"]
+    args, train_options = stage1_arguments(cfg, progress, device)
     result = train_vqvae(
         clips, s1["preset"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
-        train_options=train_options, **args, **s1["model"],
+        train_options=train_options, resume=resume, resume_command=resume_command, **args, **s1["model"],
     )
-    _stop_if_interrupted(result.train_result, "stage 1", folder.parent)
+    _stop_if_interrupted(result.train_result, "stage 1", folder.parent, resume_command)
     metrics = dict(result.metrics)
     if "test_mpjpe_mm" in metrics:
         log(f"stage 1: test MPJPE {metrics['test_mpjpe_mm']:.1f} mm after {int(metrics.get('steps', 0))} steps")
@@ -132,74 +159,153 @@ def train_run(
     out: str | os.PathLike,
     *,
     stage1_from: Optional[str | os.PathLike] = None,
-    progress: bool = True,
+    progress: Optional[bool] = None,
     device: Optional[str] = None,
     overwrite: bool = False,
+    resume: bool = False,
     clips: Any = None,
     log: Callable[[str], None] = print,
+    command: Optional[Sequence[str]] = None,
 ) -> Path:
     """Train both stages of ``cfg`` into the run folder ``out``.
 
+    The whole config is checked first (nothing is written when a value is bad); the
+    folder is locked while this process writes it; ``meta.json`` records each finished
+    stage with the SHA-256 of its weights and says ``"complete": true`` only at the end.
+
     Args:
         cfg: a resolved config from :func:`flowkit_motion.method.config.load_config`.
-        out: run folder to create.
+        out: run folder to create (or to continue with ``resume``).
         stage1_from: run folder whose VQ-VAE is reused (copied) instead of training one,
             so several stage-2 methods share one latent space.
-        progress: progress bars.
+        progress: progress bars (None: only when stderr is a terminal).
         device: "cpu", "cuda" or "auto" for both stages (default: the configs'); see
             :func:`flowkit.devices.resolve_device`.
         overwrite: replace an existing run folder.
+        resume: continue an interrupted run from its finished stages and last checkpoints.
         clips: train on these :class:`flowkit_motion.data.MotionClips` instead of loading
             ``data.name`` / ``data.split`` (e.g. a subset; the run records their count).
         log: where progress lines go.
+        command: the command line that runs this training (for the printed resume and
+            overwrite commands), e.g. ``["flowkit-motion", "train", "--out", "R"]``.
 
     Returns:
         The run folder.
 
     Raises:
-        ValueError: empty dataset, existing folder, incompatible ``stage1_from``.
+        ConfigError: bad config values (all named) or a resume with other settings.
+        ValueError: empty dataset, existing folder, incompatible or unfinished ``stage1_from``.
         FileNotFoundError: ``stage1_from`` is not a run.
+        RunLockedError: another process writes ``out``.
+        RunInterrupted: SIGINT/SIGTERM; checkpoints are saved and the message says how to resume.
     """
+    from flowkit.cli_errors import command_device
+    from flowkit.train.lock import RunLock, check_unlocked
+    from flowkit_motion.method.preflight import preflight
+
+    if overwrite and resume:
+        raise ValueError("--resume continues a run and --overwrite replaces it: pass only one")
     cfg = copy.deepcopy(dict(cfg))
     out = Path(out)
-    device = device_option(device)
+    hints = _Hints(command, out)
     source_run = None
     if stage1_from is not None:
         source_run = Path(stage1_from)
         source_cfg = rundir.read_run_config(source_run)
-        if not (source_run / rundir.STAGE1_FILE).is_file():
-            raise FileNotFoundError(f"--stage1-from {source_run}: {rundir.STAGE1_FILE} is missing")
+        rundir.finished_stage1(source_run)
         stage1_compatible(cfg, source_cfg, source_run)
         cfg["stage1"] = copy.deepcopy(source_cfg["stage1"])  # the run records the VQ-VAE it really uses
-    times: dict[str, float] = {}
+    preflight(cfg)
+    if device is not None:
+        command_device(device)
+    device = device_option(device)
+    token, rank = _launch_token()
+    if rank > 0:  # under torchrun: rank 0 owns the folder; this rank follows it
+        with _interrupts_raise(out, hints) as phase:
+            if resume and (rundir.read_meta_or_none(out) or {}).get("complete") is True:
+                return out  # rank 0 finds nothing to resume either
+            phase["name"] = "loading data"
+            clips = load_clips(cfg) if clips is None else clips
+            return _train(cfg, out, clips, {}, source_run, False, device, resume, lambda m: None, hints, phase,
+                          {}, token=token, rank=rank)
+    check_unlocked(out)
+    state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
+    if state == "complete" and resume:
+        log(f"run {out} is already complete; nothing to resume")
+        return out
     t0 = time.perf_counter()
-    if clips is None:
-        clips = load_clips(cfg)
-    elif len(clips) == 0:
-        raise ValueError("clips is empty: nothing to train on")
-    times["data_s"] = time.perf_counter() - t0
-    rundir.prepare(out, overwrite)  # only after the inputs are known to be usable
+    with _interrupts_raise(out, hints) as phase:
+        phase["name"] = "loading data"
+        if clips is None:
+            clips = load_clips(cfg)
+        elif len(clips) == 0:
+            raise ValueError("clips is empty: nothing to train on")
+    data_s = time.perf_counter() - t0
+    created = not out.exists()
+    try:
+        with RunLock(out), _interrupts_raise(out, hints) as phase:
+            # again, now that this process holds the lock
+            state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
+            resuming = resume and state == "incomplete"
+            if overwrite and state != "absent":
+                rundir.clear(out)
+            meta: dict[str, Any] = {"complete": False, "stages": {}, "checksums": {}}
+            if resuming:
+                previous = rundir.read_meta_or_none(out) or {}
+                _same_config(cfg, rundir.read_run_config(out), out, previous.get("batch_size_lowered") or {})
+                meta["batch_size_lowered"] = dict(previous.get("batch_size_lowered") or {})
+                meta["stages"] = dict(previous.get("stages") or {})
+                meta["checksums"] = dict(previous.get("checksums") or {})
+                log(f"resuming {out} (finished stages: {rundir.finished_stages(meta)})")
+            elif resume:
+                log(f"nothing to resume in {out}: starting the run")
+            if token is not None:
+                meta["launch"] = token  # the ranks of this launch wait for stage 1 of this one
+            return _train(cfg, out, clips, meta, source_run, progress, device, resuming, log, hints, phase,
+                          {"data_s": data_s}, token=token, rank=rank)
+    except BaseException:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # nothing was written: leave no empty folder behind
+        raise
+
+
+def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], source_run: Optional[Path],
+           progress: Optional[bool], device: Optional[str], resuming: bool, log: Callable[[str], None],
+           hints: "_Hints", phase: dict[str, str], times: dict[str, float], token: Optional[str] = None,
+           rank: int = 0) -> Path:
+    """Both stages into the locked folder ``out`` (rank 0), or stage 2 alongside it (rank > 0)."""
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
     skipped = [{"file": str(f), "reason": str(why)} for f, why in getattr(clips, "skipped", [])]
     for item in skipped:
         log(f"data: skipped {item['file']}: {item['reason']}")
-    rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
+    follower = rank > 0
+    if follower:
+        phase["name"] = "waiting for rank 0 to finish stage 1"
+        meta = _wait_for_stage1(out, token)
+    else:
+        if not resuming:
+            rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
+        rundir.write_meta(out, meta)
+    stages = meta["stages"]
+    batch_notes: dict[str, dict[str, int]] = dict(meta.get("batch_size_lowered") or {})
 
     # -- stage 1 --------------------------------------------------------------------------
+    phase["name"] = "stage 1"
     t0 = time.perf_counter()
-    stage1_summary: dict[str, Any] = {}
-    batch_notes: dict[str, dict[str, int]] = {}
-    if source_run is not None:
+    if "stage1" in stages or follower:
+        rundir.verify_checksum(out, meta, rundir.STAGE1_FILE, "stage-1 checkpoint")
+        vqvae = rundir.load_stage1(out)
+        log("stage 1: finished earlier; reusing its VQ-VAE")
+    elif source_run is not None:
         rundir.copy_stage1(source_run, out)
         vqvae = rundir.load_stage1(out)
         if vqvae.num_joints != clips.skeleton.num_joints:
             raise ConfigError(f"--stage1-from {source_run}: VQ-VAE has {vqvae.num_joints} joints, data has "
                               f"{clips.skeleton.num_joints}")
-        try:
-            stage1_summary = dict(rundir.read_meta(source_run).get("stage1", {}))
-        except (FileNotFoundError, ValueError):
-            stage1_summary = {}
-        stage1_summary["copied_from"] = str(source_run.resolve())
+        source_meta = rundir.read_meta_or_none(source_run) or {}
+        summary = dict(source_meta.get("stage1") or (source_meta.get("stages") or {}).get("stage1") or {})
+        summary["copied_from"] = str(source_run.resolve())
+        stages["stage1"] = _jsonable(summary)
         log(f"stage 1: reusing the VQ-VAE of {source_run}")
     else:
         log(f"stage 1: training the VQ-VAE (preset {cfg['stage1']['preset']!r})")
@@ -207,45 +313,77 @@ def train_run(
 
         preset = get_preset(cfg["stage1"]["preset"])
         per_clip = cfg["stage1"]["train"].get("windows_per_clip") or preset.windows_per_clip
-        lowered = fit_batch_to_data(cfg, "stage1", len(clips) * int(per_clip), preset.batch_size, log)
+        # stage 1 trains in rank 0 alone, so its batch is not split over torchrun's processes
+        with _one_process():
+            lowered = fit_batch_to_data(cfg, "stage1", len(clips) * int(per_clip), preset.batch_size, log)
         if lowered:
             batch_notes["stage1"] = lowered
+            meta["batch_size_lowered"] = batch_notes  # so a resume knows the lowered size is the run's own
             rundir.write_config(out, cfg)
-        test = None
-        if cfg["stage1"]["evaluate"]:
-            test = load_clips(cfg, split="test")
-        vqvae, stage1_summary = train_stage1(cfg, clips, out / rundir.STAGE1_DIR, progress, device, log, test=test)
-        stage1_summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE1_DIR)
+            rundir.write_meta(out, meta)
+        test = load_clips(cfg, split="test") if cfg["stage1"]["evaluate"] else None
+        # under torchrun rank 0 trains the VQ-VAE alone (DDP would not average its EMA
+        # codebook); the other ranks wait for it, then all ranks train stage 2 together
+        with _one_process():
+            vqvae, summary = train_stage1(cfg, clips, out / rundir.STAGE1_DIR, progress, device, log, test=test,
+                                          resume=resuming, resume_command=hints.resume)
+        summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE1_DIR)
+        stages["stage1"] = _jsonable(summary)
+    if not follower:
+        rundir.record_checksum(meta, out, rundir.STAGE1_FILE)
+        rundir.write_meta(out, meta)
     times["stage1_s"] = time.perf_counter() - t0
     dev = resolve_device(device)
     vqvae = vqvae.to(dev).eval()
 
-    # -- stage 2 --------------------------------------------------------------------------
+    # -- latents --------------------------------------------------------------------------
+    phase["name"] = "latent extraction"
     t0 = time.perf_counter()
     s2 = cfg["stage2"]
     x, y = training_windows(clips, cfg["data"]["window"], s2["windows_per_clip"], cfg["data"]["seed"])
-    z = extract_latents(vqvae, x, s2["latent"], progress=progress)
+    show = sys.stderr.isatty() if progress is None else progress
+    z = extract_latents(vqvae, x, s2["latent"], progress=show and not follower)
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
-    lowered = fit_batch_to_data(cfg, "stage2", int(zn.shape[0]), train_config(cfg).batch_size, log)
+    lowered = fit_batch_to_data(cfg, "stage2", int(zn.shape[0]), train_config(cfg).batch_size,
+                                log if not follower else (lambda m: None))
     if lowered:
         batch_notes["stage2"] = lowered
-    rundir.write_config(out, cfg)
+    if not follower:
+        rundir.write_config(out, cfg)
+        if lowered:
+            meta["batch_size_lowered"] = batch_notes
+            rundir.write_meta(out, meta)
     times["latents_s"] = time.perf_counter() - t0
-    log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
-        f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
     num_classes = num_classes_for(cfg, clips.label_names)
-    t0 = time.perf_counter()
-    model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / rundir.STAGE2_DIR,
-                                 progress=progress, device=device)
-    times["stage2_s"] = time.perf_counter() - t0
-    _stop_if_interrupted(result, "stage 2", out)
-    rundir.save_stage2(out, model.cpu(), zn.shape[1:], num_classes, stats.state_dict())
-    stage2_summary = _result_summary(result)
-    stage2_summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE2_DIR)
 
-    meta = {
+    # -- stage 2 --------------------------------------------------------------------------
+    phase["name"] = "stage 2"
+    t0 = time.perf_counter()
+    if "stage2" in stages:
+        rundir.verify_checksum(out, meta, rundir.STAGE2_FILE, "stage-2 checkpoint")
+        log("stage 2: finished earlier")
+    else:
+        log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
+            f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
+        model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / rundir.STAGE2_DIR,
+                                     progress=progress, device=device, resume=resuming, resume_command=hints.resume)
+        _stop_if_interrupted(result, "stage 2", out, hints.resume)
+        if follower:
+            return out  # rank 0 saves the weights and marks the run complete
+        rundir.save_stage2(out, model.cpu(), zn.shape[1:], num_classes, stats.state_dict())
+        summary = _result_summary(result)
+        summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE2_DIR)
+        stages["stage2"] = _jsonable(summary)
+        rundir.record_checksum(meta, out, rundir.STAGE2_FILE)
+        rundir.write_meta(out, meta)
+    times["stage2_s"] = time.perf_counter() - t0
+    if follower:
+        return out
+
+    phase["name"] = "writing meta.json"
+    final = {
         "complete": True,
         "method": cfg["method"]["name"],
         "profile": cfg["method"]["profile"],
@@ -259,25 +397,127 @@ def train_run(
         "num_train_latents": int(zn.shape[0]),
         "skipped_files": skipped,  # every file of the source left out, with its reason
         "batch_size_lowered": batch_notes,  # stage -> {configured, used} when the data was smaller
-        "stage1": _jsonable(stage1_summary),
-        "stage2": _jsonable(stage2_summary),
+        "stage1": stages["stage1"],
+        "stage2": stages["stage2"],
+        "stages": stages,
+        "checksums": meta["checksums"],
         "times": {k: round(v, 2) for k, v in times.items()},
         "device": str(dev),
         "torch": torch.__version__,
         "python": platform.python_version(),
         "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    rundir.write_meta(out, meta)
+    if "launch" in meta:
+        final["launch"] = meta["launch"]
+    rundir.write_meta(out, final)  # "complete" last, after every stage's files and digests
     log(f"stage 2 done in {times['stage2_s']:.1f} s; run complete: {out}")
     return out
 
 
-def _stop_if_interrupted(result: Any, stage: str, out: Path) -> None:
+def _launch_token() -> tuple[Optional[str], int]:
+    """(an id shared by the ranks of this torchrun launch, this rank); (None, 0) alone."""
+    if int(os.environ.get("WORLD_SIZE", "1") or 1) <= 1:
+        return None, 0
+    parts = [os.environ.get(k, "") for k in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT",
+                                             "TORCHELASTIC_RESTART_COUNT")]
+    return "-".join(parts), int(os.environ.get("RANK", "0"))
+
+
+@contextlib.contextmanager
+def _one_process() -> Iterator[None]:
+    """Hide torchrun's WORLD_SIZE so that the Trainer inside trains in this process alone."""
+    saved = os.environ.get("WORLD_SIZE")
+    if saved is not None:
+        os.environ["WORLD_SIZE"] = "1"
+    try:
+        yield
+    finally:
+        if saved is not None:
+            os.environ["WORLD_SIZE"] = saved
+
+
+def _wait_for_stage1(out: Path, token: Optional[str], poll_s: float = 0.5) -> dict[str, Any]:
+    """The run's meta once rank 0 of this launch recorded a finished stage 1 (torchrun
+    stops this rank when rank 0 fails, so waiting needs no timeout)."""
+    while True:
+        try:
+            meta = rundir.read_meta_or_none(out)
+        except ValueError:
+            meta = None  # being replaced right now
+        if meta and meta.get("launch") == token and "stage1" in (meta.get("stages") or {}):
+            return meta
+        time.sleep(poll_s)
+
+
+class _Hints:
+    """The two commands an unfinished run allows (resume / overwrite), as text."""
+
+    def __init__(self, command: Optional[Sequence[str]], out: Path) -> None:
+        self.command = list(command) if command else None
+        self.out = out
+        self.resume = self._with("--resume")
+        self.overwrite = self._with("--overwrite")
+
+    def _with(self, flag: str) -> str:
+        if self.command is None:
+            return f"train_run(cfg, {str(self.out)!r}, {flag[2:]}=True)"
+        kept = [a for a in self.command if a not in ("--resume", "--overwrite")]
+        return shlex.join(kept + [flag])
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            flat[f"{prefix}{k}"] = v
+    return flat
+
+
+def _same_config(cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path,
+                 lowered: Mapping[str, Mapping[str, int]]) -> None:
+    """Refuse to resume with settings other than the run's (every differing key named).
+
+    ``"auto"`` values were resolved in the run, and a batch size the run lowered to fit its
+    data (``lowered``: meta's ``batch_size_lowered``) is the configured one.
+    """
+    now, then = _flatten(cfg), _flatten(saved)
+    for stage, note in lowered.items():
+        key = f"{stage}.train.batch_size"
+        if then.get(key) == note.get("used"):
+            then[key] = note.get("configured") if key in now else None
+    diff = [f"{k} (run {then.get(k)!r}, now {now.get(k)!r})" for k in sorted(set(now) | set(then))
+            if now.get(k) != then.get(k) and now.get(k) != "auto"]
+    if diff:
+        raise ConfigError(f"--resume: {out} was trained with other settings: {', '.join(diff)}; resume with the "
+                          "run's settings or start over with --overwrite")
+
+
+@contextlib.contextmanager
+def _interrupts_raise(out: Path, hints: _Hints) -> Iterator[dict[str, str]]:
+    """Outside the Trainer (which checkpoints on a signal itself), SIGINT/SIGTERM stop the
+    run with :class:`RunInterrupted` naming the phase, instead of a traceback or a silent exit."""
+    from flowkit.cli_errors import signals_raise
+
+    phase = {"name": "preparing"}
+
+    def message(signum: int) -> str:
+        return (f"{signal.Signals(signum).name} during {phase['name']}; {out} is incomplete (finished stages are "
+                f"kept); resume with: {hints.resume}")
+
+    with signals_raise(message, RunInterrupted):
+        yield phase
+
+
+def _stop_if_interrupted(result: Any, stage: str, out: Path, resume_command: Optional[str] = None) -> None:
     """A signal-stopped stage must not be recorded as a finished run."""
     if getattr(result, "interrupted", False):
+        signum = getattr(result, "stop_signal", None) or signal.SIGINT
+        hint = resume_command or f"train_run(cfg, {str(out)!r}, resume=True)"
         raise RunInterrupted(
-            f"{stage} was interrupted at step {getattr(result, 'steps', '?')}; {out} is incomplete "
-            "(train again with --overwrite)"
+            f"{stage} was interrupted at step {getattr(result, 'steps', '?')} (checkpoint saved); {out} is "
+            f"incomplete; resume with: {hint}", signum
         )
 
 
@@ -310,4 +550,4 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-__all__ = ["fit_batch_to_data", "load_clips", "stage1_compatible", "train_run", "train_stage1"]
+__all__ = ["fit_batch_to_data", "load_clips", "stage1_arguments", "stage1_compatible", "train_run", "train_stage1"]
