@@ -84,6 +84,23 @@ def test_batches_larger_than_a_small_dataset_are_lowered_and_recorded(train_clip
     cfg = read_run_config(out)
     assert cfg["stage1"]["train"]["batch_size"] == 6 and cfg["stage2"]["train"]["batch_size"] == 12
     assert meta["stage1"]["trainer"]["batch_size"] == 6 and meta["stage2"]["trainer"]["batch_size"] == 12
+    assert sorted(meta["checksums"]) == ["stage1/vqvae.pt", "stage2/model.pt"]
+    # unfinished after stage 1: a resume with the configured sizes continues (the lowered ones
+    # are the run's own), one with another setting is refused naming the key
+    meta["complete"] = False
+    del meta["stages"]["stage2"]
+    (out / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match=r"stage2\.train\.lr \(run [0-9.e-]+, now 0\.5\)"):
+        train_run(load_config("dsdfm", profile="tiny", overrides=["stage2.train.lr=0.5"]), out, clips=few,
+                  progress=False, device="cpu", resume=True, log=lambda m: None)
+    lines.clear()
+    train_run(load_config("dsdfm", profile="tiny"), out, clips=few, progress=False, device="cpu", resume=True,
+              log=lines.append)
+    assert "resuming " + str(out) + " (finished stages: stage1)" in lines
+    assert "stage 1: finished earlier; reusing its VQ-VAE" in lines
+    again = json.loads((out / "meta.json").read_text())
+    assert again["complete"] is True and again["batch_size_lowered"] == meta["batch_size_lowered"]
+    assert again["checksums"]["stage1/vqvae.pt"] == meta["checksums"]["stage1/vqvae.pt"]
     # data larger than a batch: the configured sizes are used as they are
     big = json.loads((tiny_run / "meta.json").read_text())
     assert big["batch_size_lowered"] == {} and big["skipped_files"] == []
