@@ -158,6 +158,11 @@ class MotionVQVAE(nn.Module):
         heads: attention heads (paper: 8).
         ff_mult: feed-forward multiplier of the Transformer layers.
         hidden: width of the GRUs and temporal convolutions.
+        spatial: the per-frame encoder: "transformer" (J joint tokens through the joint
+            Transformer, summarised by ``pool``; the paper's) or "mlp" (the frame's J * 3
+            normalised coordinates through Linear -> GELU -> Linear, as in T2M-GPT's
+            per-frame input layer; ``d_model``, ``layers``, ``heads``, ``pool`` then only
+            matter to a "transformer" decoder head).
         temporal: the temporal model of encoder and decoder: "gru" (the paper's GRU over
             the T frames), "gru-latent" (the GRU runs over the L = T / downsample latent
             steps instead: ``downsample`` times fewer sequential steps) or "conv" (dilated
@@ -205,6 +210,7 @@ class MotionVQVAE(nn.Module):
         heads: int = 8,
         ff_mult: int = 2,
         hidden: int = 256,
+        spatial: Literal["transformer", "mlp"] = "transformer",
         temporal: Literal["gru", "gru-latent", "conv"] = "gru",
         conv_depth: int = 3,
         gru_layers: int = 1,
@@ -242,6 +248,9 @@ class MotionVQVAE(nn.Module):
         if temporal not in ("gru", "gru-latent", "conv"):
             raise ValueError(f"temporal must be 'gru', 'gru-latent' or 'conv', got {temporal!r}")
         self.temporal = temporal
+        if spatial not in ("transformer", "mlp"):
+            raise ValueError(f"spatial must be 'transformer' or 'mlp', got {spatial!r}")
+        self.spatial_encoder = spatial
         check_positive_int(conv_depth, "conv_depth")
         if pool not in ("mean", "cls", "flatten"):
             raise ValueError(f"pool must be 'mean', 'cls' or 'flatten', got {pool!r}")
@@ -273,11 +282,15 @@ class MotionVQVAE(nn.Module):
         self.register_buffer("pos_scale", torch.tensor(1.0))
 
         # --- encoder
-        self.joint_in = nn.Linear(3, d_model)
-        self.spatial = JointTransformer(J, d_model, layers, heads, ff_mult, dropout)
-        if pool == "cls":
-            self.cls = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
-        summary = J * d_model if pool == "flatten" else d_model
+        if spatial == "transformer":
+            self.joint_in = nn.Linear(3, d_model)
+            self.spatial = JointTransformer(J, d_model, layers, heads, ff_mult, dropout)
+            if pool == "cls":
+                self.cls = nn.Parameter(torch.randn(1, 1, d_model) * 0.02)
+            summary = J * d_model if pool == "flatten" else d_model
+        else:
+            self.frame_in = nn.Linear(J * 3, hidden)
+            summary = hidden
         self.frame_proj = nn.Linear(summary, hidden)
         self.enc_temporal = self._temporal_model(hidden, gru_layers, bidirectional, conv_depth)
         steps = int(math.log2(downsample))
@@ -361,12 +374,15 @@ class MotionVQVAE(nn.Module):
         self._check_positions(x, "x")
         B, T, J, _ = x.shape
         xn = (self.to_features(x) - self.pos_mean) / self.pos_std
-        tok = self.joint_in(xn.reshape(B * T, J, 3))  # one Transformer batch of B*T frames
-        if self.pool == "cls":
-            h = self.spatial(tok, extra=self.cls.expand(B * T, 1, -1))[:, -1]
+        if self.spatial_encoder == "mlp":
+            h = self.act(self.frame_in(xn.reshape(B * T, J * 3)))
         else:
-            h = self.spatial(tok)
-            h = h.mean(1) if self.pool == "mean" else h.reshape(B * T, J * self.d_model)
+            tok = self.joint_in(xn.reshape(B * T, J, 3))  # one Transformer batch of B*T frames
+            if self.pool == "cls":
+                h = self.spatial(tok, extra=self.cls.expand(B * T, 1, -1))[:, -1]
+            else:
+                h = self.spatial(tok)
+                h = h.mean(1) if self.pool == "mean" else h.reshape(B * T, J * self.d_model)
         h = self.act(self.frame_proj(h)).reshape(B, T, self.hidden).transpose(1, 2)  # (B, hidden, T)
         if self.temporal != "gru-latent":
             h = self.enc_temporal(h)
@@ -457,8 +473,12 @@ class MotionVQVAE(nn.Module):
         def count(mods: list[Optional[nn.Module]]) -> int:
             return sum(p.numel() for m in mods if m is not None for p in m.parameters())
 
-        enc = [self.joint_in, self.spatial, self.frame_proj, self.enc_temporal, self.down, self.to_code]
-        enc_n = count(enc) + (self.cls.numel() if self.pool == "cls" else 0)
+        if self.spatial_encoder == "mlp":
+            enc = [self.frame_in]
+        else:
+            enc = [self.joint_in, self.spatial]
+        enc += [self.frame_proj, self.enc_temporal, self.down, self.to_code]
+        enc_n = count(enc) + (self.cls.numel() if self.spatial_encoder == "transformer" and self.pool == "cls" else 0)
         dec = [self.from_code, self.up, self.dec_temporal]
         dec += [self.head] if self.decoder_head == "mlp" else [self.head_in, self.head_spatial, self.head_out]
         code_n = self.quantizer.codebook.numel()
