@@ -95,7 +95,7 @@ PAPER = VQVAEPreset(
 CPU_QUICK = VQVAEPreset(
     name="cpu-quick",
     model=dict(
-        spatial="mlp", d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, temporal="conv", conv_depth=3,
+        d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, temporal="conv", conv_depth=3,
         pool="flatten", downsample=4, num_codes=512, code_dim=64, beta=0.25, ema=True, decay=0.9,
         reset_dead=True, reset_threshold=0.1, init_from_data=True, decoder_head="mlp",
         decoder_layers=1, dropout=0.0, reduction="mean", recon_space="root_relative",

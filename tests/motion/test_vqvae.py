@@ -185,6 +185,47 @@ def test_temporal_models(test_windows, temporal, gru_steps):
     assert counts["total"] == sum(p.numel() for p in model.parameters()) + model.quantizer.codebook.numel()
 
 
+def test_mlp_frame_encoder_matches_a_hand_computed_reference(test_windows):
+    """spatial="mlp": each frame's normalised root-relative coordinates -> GELU(Linear(J*3, hidden))."""
+    torch.manual_seed(0)
+    model = MotionVQVAE(num_joints=21, frames=60, temporal="conv", spatial="mlp", **TINY)
+    model.set_normalization(test_windows)
+    assert not hasattr(model, "joint_in") and not hasattr(model, "spatial")
+    seen = []
+    model.frame_proj.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].detach()))
+    x = test_windows[:3]
+    x_hat, out = model(x)
+    w = x.numpy().astype(np.float64)
+    feats = w - w[:, :, :1]
+    feats[:, :, 0] = w[:, :, 0]
+    norm = (feats - model.pos_mean.numpy()) / model.pos_std.numpy()
+    pre = norm.reshape(3 * 60, 21 * 3) @ model.frame_in.weight.detach().numpy().T.astype(np.float64)
+    pre = pre + model.frame_in.bias.detach().numpy()
+    ref = 0.5 * pre * (1.0 + np.vectorize(__import__("math").erf)(pre / np.sqrt(2.0)))  # exact GELU
+    assert np.allclose(seen[0].numpy(), ref, atol=1e-4)
+    out.loss.backward()
+    assert model.frame_in.weight.grad.abs().sum() > 0 and x_hat.shape == x.shape
+    counts = model.num_parameters()
+    assert counts["total"] == sum(p.numel() for p in model.parameters()) + model.quantizer.codebook.numel()
+    fast = build_vqvae("cpu-quick", 21, 60, spatial="mlp")
+    assert sum(p.numel() for p in fast.frame_in.parameters()) == 21 * 3 * 128 + 128  # Linear(J * 3, hidden)
+
+
+def test_checkpoints_from_before_the_spatial_option_load_as_transformer(test_windows, tmp_path):
+    """A file without ``spatial`` in its config (all files written before it) is a joint-Transformer model."""
+    torch.manual_seed(0)
+    model = build_vqvae("cpu-quick", 21, 60, spatial="transformer").eval()
+    model.set_normalization(test_windows)
+    state = torch.load(save_vqvae(model, tmp_path / "new.pt"), weights_only=True)
+    assert "spatial.encoder.layers.0.self_attn.in_proj_weight" in state["state_dict"]
+    config = {k: v for k, v in state["config"].items() if k != "spatial"}
+    torch.save({**state, "config": config}, tmp_path / "old.pt")
+    old = load_vqvae(tmp_path / "old.pt")
+    x = test_windows[:2]
+    assert old.spatial_encoder == "transformer"
+    assert torch.allclose(old.reconstruct(x), model.reconstruct(x), atol=1e-6)
+
+
 def test_conv_temporal_stack_sees_27_frames():
     """Dilations 1, 3, 9 with kernel 3: an output frame depends on inputs within 13 frames."""
     from flowkit_motion.vqvae.model import DilatedResidualStack
@@ -330,6 +371,8 @@ def test_bad_input_names_the_argument():
         MotionVQVAE(num_joints=21, frames=60, d_model=30, heads=4)
     with pytest.raises(ValueError, match="temporal must be"):
         MotionVQVAE(num_joints=21, frames=60, temporal="lstm")
+    with pytest.raises(ValueError, match="spatial must be"):
+        MotionVQVAE(num_joints=21, frames=60, spatial="gcn")
     with pytest.raises(ValueError, match="windows"):
         model.set_normalization(np.zeros((3, 60, 19, 3)))
 
