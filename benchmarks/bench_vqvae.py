@@ -55,7 +55,7 @@ def timed(fn: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
-def main() -> None:
+def main(argv: Optional[list[str]] = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--profiles", nargs="+", default=["cpu-quick", "paper"])
     ap.add_argument("--repeats", type=int, default=5)
@@ -67,7 +67,7 @@ def main() -> None:
                     help="per-frame encoders to compare (default: each profile's own)")
     ap.add_argument("--joints", type=int, default=21)
     ap.add_argument("--frames", type=int, default=60)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     _print_header()
