@@ -20,26 +20,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
 
-from bench_data import _print_header
+from bench_data import _median_time, _print_header
 
 FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "motion" / "fixtures" / "run-0dda51c-tiny"
 
 
 def median_s(fn: Callable[[], Any], repeats: int) -> float:
     fn()  # warm-up: allocations, first-call dispatch
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return _median_time(fn, repeats)
 
 
 def untrained_parts(profile: str, config: str = "dsdfm") -> dict[str, Any]:
