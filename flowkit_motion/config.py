@@ -75,7 +75,7 @@ SCHEMA: dict[str, Any] = {
         "name": str,  # dataset name for flowkit_motion.data.load_dataset
         "root": str,  # "" = the loader's default location
         "window": int,  # frames per training / generated sequence
-        "cond": Choice("action", "none"),
+        "cond": Choice("action", "action+style", "style", "none"),  # the drift's condition factors
         "split": str,  # split used for training both stages
         "seed": int,
     },
@@ -90,6 +90,7 @@ SCHEMA: dict[str, Any] = {
         "snap_to_codebook": bool,  # quantise generated latents before decoding
         "normalize": Choice("channel", "token", "none"),
         "windows_per_clip": int,  # random windows per training clip for latent extraction
+        "cond_dropout": float,  # probability of training a row's condition as the null class (guidance)
         "coupler": REGISTRY,
         "drift": REGISTRY,
         "objective": REGISTRY,
@@ -360,6 +361,9 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
             raise ConfigError(f"config has no [{required}] section")
     body = {k: v for k, v in cfg.items()}
     _check_fixed(body, SCHEMA, ())
+    p_drop = cfg["stage2"].get("cond_dropout", 0.0)
+    if not 0.0 <= p_drop < 1.0:
+        raise ConfigError(f"config key 'stage2.cond_dropout' must be a probability in [0, 1), got {p_drop!r}")
     for (s, sec), group in REGISTRY_GROUPS.items():
         section = cfg[s].get(sec)
         where = f"{s}.{sec}"
@@ -520,7 +524,7 @@ def load_config(
         profile: ``[profile.<name>]`` to apply (``None``: the base settings = paper).
         overrides: ``"key.path=value"`` strings, applied in order after the profile.
         data: dataset name (sets ``data.name``).
-        cond: ``"action"`` or ``"none"`` (sets ``data.cond``).
+        cond: ``"action"``, ``"action+style"``, ``"style"`` or ``"none"`` (sets ``data.cond``).
         deep: check registry/open-section options against their callables.
 
     Returns:

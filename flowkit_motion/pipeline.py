@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from flowkit_motion.config import read_run_config
-from flowkit_motion.stage2 import LatentStats, build_model, sample_latents, sampler_for
+from flowkit_motion.stage2 import LatentStats, build_model, cond_factors, sample_latents, sampler_for
 
 LabelArg = Union[None, int, str, Sequence[Union[int, str]], np.ndarray, torch.Tensor]
 META_NAME = "meta.json"
@@ -68,7 +68,11 @@ class MotionPipeline:
         run_dir: the run folder.
         config: resolved config (dict) the run was trained with.
         label_names: action names (index = label).
-        conditional: True when the run was trained with ``data.cond = "action"``.
+        style_names: style names (empty when the dataset has none).
+        factors: the condition factors of ``data.cond``: ``()``, ``("action",)``,
+            ``("style",)`` or ``("action", "style")``.
+        conditional: True when the run was trained with a condition (``data.cond != "none"``).
+        num_classes: the drift's class count(s) (int, tuple or None).
         skeleton: :class:`flowkit_motion.data.Skeleton` of the motions.
         fps: frame rate of the motions.
         vqvae, model: the stage-1 VQ-VAE and the stage-2 EMA network (eval mode).
@@ -76,7 +80,7 @@ class MotionPipeline:
     """
 
     def __init__(self, run_dir: Path, config: dict[str, Any], meta: dict[str, Any], vqvae: nn.Module,
-                 model: nn.Module, stats: LatentStats, device: torch.device) -> None:
+                 model: nn.Module, stats: LatentStats, device: torch.device, num_classes: Any = None) -> None:
         from flowkit_motion.data import get_skeleton
 
         self.run_dir = Path(run_dir)
@@ -87,7 +91,10 @@ class MotionPipeline:
         self.stats = stats
         self.device = device
         self.label_names: list[str] = list(meta["label_names"])
-        self.conditional = config["data"]["cond"] == "action"
+        self.style_names: list[str] = list(meta.get("style_names", []))
+        self.factors = cond_factors(config)
+        self.conditional = bool(self.factors)
+        self.num_classes = num_classes
         self.skeleton = get_skeleton(meta["skeleton"])
         self.fps = float(meta["fps"])
         self.latent_shape = tuple(meta["latent_shape"])
@@ -107,43 +114,88 @@ class MotionPipeline:
         Raises:
             ValueError: unknown name or index out of range (lists the valid actions).
         """
-        valid = ", ".join(f"{i}={n}" for i, n in enumerate(self.label_names))
-        if isinstance(label, (bool, np.bool_)):
-            raise ValueError(f"label must be an action name or index, got {label!r}; valid: {valid}")
-        if isinstance(label, (int, np.integer)):
-            if not 0 <= int(label) < len(self.label_names):
-                raise ValueError(f"label index {int(label)} is out of range; valid: {valid}")
-            return int(label)
-        if isinstance(label, str):
-            if label in self.label_names:
-                return self.label_names.index(label)
-            import difflib
+        return _name_index(label, self.label_names, "label", "action")
 
-            close = difflib.get_close_matches(label, self.label_names, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"unknown label {label!r}{hint}; valid labels: {', '.join(self.label_names)}")
-        raise ValueError(f"label must be an action name or index, got {type(label).__name__}; valid: {valid}")
+    def style_index(self, style: Union[int, str]) -> int:
+        """Index of one style given by name or index.
 
-    def labels_for(self, n: int, label: LabelArg = None) -> Optional[torch.Tensor]:
-        """Per-sample labels (n,) for a request, or None for an unconditional run.
-
-        ``label=None`` on a conditional run gives every action equally often (in order,
-        cycling), because the drift was trained with labels only (its null class is untrained).
+        Raises:
+            ValueError: unknown name or index out of range (lists the valid styles).
         """
-        if not self.conditional:
-            if label is not None:
-                raise ValueError(
-                    f"run {self.run_dir} was trained unconditionally (data.cond = 'none'); sample it with label=None"
-                )
+        return _name_index(style, self.style_names, "style", "style")
+
+    def labels_for(self, n: int, label: LabelArg = None, style: LabelArg = None) -> Optional[torch.Tensor]:
+        """The per-sample condition for a request, or None for an unconditional run.
+
+        Returns (n,) action (or style) indices for a one-factor run and (n, 2) rows
+        (action, style) for an ``action+style`` run. A factor left as None is spread
+        evenly (in order, cycling; with both None every (action, style) pair in turn),
+        so an evaluation covers every class.
+
+        Raises:
+            ValueError: a label or style the run was not trained with (valid values listed).
+        """
+        cond = self.config["data"]["cond"]
+        if label is not None and not self.factors:
+            raise ValueError(f"label: run {self.run_dir} was trained unconditionally (data.cond = 'none'); "
+                             "sample it with label=None")
+        if label is not None and "action" not in self.factors:
+            raise ValueError(f"label: run {self.run_dir} was trained without action labels (data.cond = {cond!r}); "
+                             "sample it with label=None")
+        if style is not None and "style" not in self.factors:
+            valid = "none (sample it with style=None)"
+            raise ValueError(f"style: run {self.run_dir} was trained without styles (data.cond = {cond!r}); "
+                             f"valid styles: {valid}")
+        if not self.factors:
             return None
-        if label is None:
-            return torch.arange(n) % len(self.label_names)
-        if isinstance(label, (str, int, np.integer)) and not isinstance(label, bool):
-            return torch.full((n,), self.label_index(label), dtype=torch.long)
-        items = label.tolist() if isinstance(label, (np.ndarray, torch.Tensor)) else list(label)
-        if len(items) != n:
-            raise ValueError(f"label: got {len(items)} labels for n={n} samples")
-        return torch.tensor([self.label_index(v) for v in items], dtype=torch.long)
+        cols = []
+        spread = 1
+        for factor in self.factors:
+            names, value = (self.label_names, label) if factor == "action" else (self.style_names, style)
+            if value is None:
+                cols.append((torch.arange(n) // spread) % len(names))
+                spread *= len(names)
+                continue
+            index = self.label_index if factor == "action" else self.style_index
+            if isinstance(value, (str, int, np.integer)) and not isinstance(value, bool):
+                cols.append(torch.full((n,), index(value), dtype=torch.long))
+                continue
+            items = value.tolist() if isinstance(value, (np.ndarray, torch.Tensor)) else list(value)
+            if len(items) != n:
+                arg = "label" if factor == "action" else "style"
+                raise ValueError(f"{arg}: got {len(items)} {arg}s for n={n} samples")
+            cols.append(torch.tensor([index(v) for v in items], dtype=torch.long))
+        return cols[0] if len(cols) == 1 else torch.stack(cols, dim=1)
+
+    def split_condition(self, cond: Optional[torch.Tensor], n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(actions (n,), styles (n,)) int64 of a condition from :meth:`labels_for`; -1 = none."""
+        actions, styles = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
+        if cond is not None:
+            cols = cond.reshape(n, -1).numpy().astype(np.int64)
+            for k, factor in enumerate(self.factors):
+                (actions if factor == "action" else styles)[:] = cols[:, k]
+        return actions, styles
+
+    def guided_model(self, guidance: Optional[float]) -> nn.Module:
+        """The stage-2 network with classifier-free guidance ``w`` (None or 1: the network itself).
+
+        Raises:
+            ValueError: a non-finite or negative scale, or guidance on an unconditional run.
+        """
+        if guidance is None:
+            return self.model
+        from flowkit.guidance import GuidedModel, check_guidance_scale
+
+        w = check_guidance_scale(guidance)
+        if not self.conditional:
+            raise ValueError(f"guidance: run {self.run_dir} is unconditional (data.cond = 'none'); "
+                             "guidance needs a conditional run (valid: omit it)")
+        if self.config["stage2"].get("cond_dropout", 0.0) <= 0 and w != 1.0:
+            import warnings
+
+            warnings.warn(f"run {self.run_dir} was trained without stage2.cond_dropout: its null class is "
+                          "untrained, so guidance mixes in an untrained output", stacklevel=3)
+        return GuidedModel(self.model, w, self.num_classes)
 
     # -- latents <-> motions -------------------------------------------------------------
     def check_motions(self, x: Any, name: str = "motions") -> torch.Tensor:
@@ -196,8 +248,10 @@ class MotionPipeline:
         generator: Optional[torch.Generator] = None,
         batch_size: int = 512,
         progress: bool = False,
+        style: LabelArg = None,
+        guidance: Optional[float] = None,
     ) -> tuple[torch.Tensor, Optional[torch.Tensor], int]:
-        """Normalised latents (n, L, D), their labels (or None) and the model evaluations used.
+        """Normalised latents (n, L, D), their condition (or None) and the model evaluations used.
 
         The noise z1 is the first thing drawn from the seeded generator, so two samplers
         called with the same seed start from the same z1 (e.g. DivSDE vs DerODE alone,
@@ -205,11 +259,12 @@ class MotionPipeline:
         """
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        labels = self.labels_for(n, label)
+        labels = self.labels_for(n, label, style)
+        model = self.guided_model(guidance)
         built, _ = sampler_for(self.config, sampler)
         if generator is None and seed is not None:
             generator = torch.Generator().manual_seed(int(seed))
-        z, nfe = sample_latents(self.model, built, n, self.latent_shape, labels, generator=generator,
+        z, nfe = sample_latents(model, built, n, self.latent_shape, labels, generator=generator,
                                 batch_size=batch_size, device=self.device, progress=progress)
         return z, labels, nfe
 
@@ -224,6 +279,8 @@ class MotionPipeline:
         batch_size: int = 512,
         progress: bool = False,
         snap: Optional[bool] = None,
+        style: LabelArg = None,
+        guidance: Optional[float] = None,
     ) -> Any:
         """Generate ``n`` motions.
 
@@ -239,14 +296,22 @@ class MotionPipeline:
             progress: tqdm bar over batches.
             snap: quantise the generated latents to the VQ-VAE codebook before decoding
                 (None: the run's ``stage2.snap_to_codebook``).
+            style: style name or index, a sequence of them, or None (runs trained with
+                ``data.cond = "action+style"`` or ``"style"``; None: every style in turn).
+            guidance: classifier-free guidance scale w >= 0 (None or 1: plain conditional
+                sampling; w > 1 strengthens the condition, 0 ignores it). The null row
+                drops every factor, so guidance is with respect to action and style
+                together.
 
         Returns:
             :class:`flowkit_motion.data.MotionSamples` with positions (n, window, J, 3),
-            labels (n,) (-1 for unconditional runs), label names, skeleton and fps.
+            labels (n,) (-1 where the run has no actions), styles (n,) (-1 where none),
+            label and style names, skeleton and fps.
 
         Raises:
-            ValueError: unknown label (valid ones listed), label on an unconditional run,
-                or a sampler that does not fit the objective.
+            ValueError: unknown label or style (valid ones listed), a label / style / guidance
+                the run was not trained for, a bad guidance scale, or a sampler that does
+                not fit the objective.
 
         Example:
             >>> pipe = load("runs/dsdfm")               # doctest: +SKIP
@@ -255,19 +320,23 @@ class MotionPipeline:
         """
         from flowkit_motion.data import MotionSamples
 
-        z, labels, nfe = self.sample_latents(n, label, sampler, seed, generator, batch_size, progress)
+        z, labels, nfe = self.sample_latents(n, label, sampler, seed, generator, batch_size, progress,
+                                             style=style, guidance=guidance)
         positions = self.decode(z, snap=snap, batch_size=batch_size)
-        ys = np.full(n, -1, dtype=np.int64) if labels is None else labels.numpy().astype(np.int64)
+        ys, styles = self.split_condition(labels, n)
         self.last_nfe = nfe
+        with_styles = "style" in self.factors
         return MotionSamples(positions=positions, labels=ys, label_names=list(self.label_names),
-                             skeleton=self.skeleton, fps=self.fps)
+                             skeleton=self.skeleton, fps=self.fps, styles=styles if with_styles else None,
+                             style_names=list(self.style_names) if with_styles else [])
 
     # -- output ------------------------------------------------------------------------------
     def save(self, samples: Any, path: Union[str, os.PathLike]) -> Path:
         """Write samples as a sample file (:func:`flowkit_motion.data.save_samples`)."""
         from flowkit_motion.data import save_samples
 
-        return save_samples(path, samples.positions, samples.labels, samples.label_names, samples.skeleton, samples.fps)
+        return save_samples(path, samples.positions, samples.labels, samples.label_names, samples.skeleton, samples.fps,
+                            styles=samples.styles, style_names=samples.style_names)
 
     def write_bvh(self, samples: Any, folder: Union[str, os.PathLike]) -> list[Path]:
         """One BVH file per motion, named ``<index>_<label>.bvh``."""
@@ -291,6 +360,26 @@ class MotionPipeline:
         _, section = sampler_for(self.config, overrides)
         opts = ", ".join(f"{k}={v}" for k, v in section.items() if k != "name")
         return f"{section['name']}({opts})"
+
+
+def _name_index(value: Union[int, str], names: list[str], arg: str, what: str) -> int:
+    """Index of ``value`` (a name or an index) in ``names``; ValueError naming ``arg`` and the valid values."""
+    valid = ", ".join(f"{i}={n}" for i, n in enumerate(names))
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{arg} must be a {what} name or index, got {value!r}; valid: {valid}")
+    if isinstance(value, (int, np.integer)):
+        if not 0 <= int(value) < len(names):
+            raise ValueError(f"{arg} index {int(value)} is out of range; valid: {valid}")
+        return int(value)
+    if isinstance(value, str):
+        if value in names:
+            return names.index(value)
+        import difflib
+
+        close = difflib.get_close_matches(value, names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown {arg} {value!r}{hint}; valid {arg}s: {', '.join(names)}")
+    raise ValueError(f"{arg} must be a {what} name or index, got {type(value).__name__}; valid: {valid}")
 
 
 def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.device]] = None) -> MotionPipeline:
@@ -329,7 +418,8 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     model.load_state_dict(state["state_dict"])
     model.to(dev).eval()
     stats = LatentStats.from_state_dict(state["stats"])
-    return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev)
+    num_classes = tuple(num_classes) if isinstance(num_classes, (list, tuple)) else num_classes
+    return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev, num_classes=num_classes)
 
 
 __all__ = ["MotionPipeline", "load", "load_vqvae", "read_meta"]

@@ -34,10 +34,12 @@ from flowkit_motion.config import ConfigError, RESOLVED_NAME, read_run_config, s
 from flowkit_motion.pipeline import META_NAME, STAGE1_FILE, STAGE2_FILE, load_vqvae, read_meta
 from flowkit_motion.stage2 import (
     LatentStats,
+    condition_labels,
     extract_latents,
     num_classes_for,
     resolve_auto_options,
     train_stage2,
+    training_styles,
     training_windows,
 )
 
@@ -159,6 +161,7 @@ def train_run(
     elif len(clips) == 0:
         raise ValueError("clips is empty: nothing to train on")
     times["data_s"] = time.perf_counter() - t0
+    num_classes_for(cfg, clips.label_names, list(getattr(clips, "style_names", []) or []))  # styles exist?
     _prepare_out(out, overwrite)  # only after the inputs are known to be usable
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
     save_config(cfg, out / RESOLVED_NAME)  # early, so a crashed run is identifiable
@@ -201,9 +204,11 @@ def train_run(
     times["latents_s"] = time.perf_counter() - t0
     log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
         f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
-    num_classes = num_classes_for(cfg, clips.label_names)
+    style_names = list(getattr(clips, "style_names", []) or [])
+    num_classes = num_classes_for(cfg, clips.label_names, style_names)
+    cond = condition_labels(cfg, y, training_styles(clips, s2["windows_per_clip"]) if style_names else None)
     t0 = time.perf_counter()
-    model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / "stage2",
+    model, result = train_stage2(cfg, zn, cond, num_classes, run_dir=out / "stage2",
                                  progress=progress, device=device)
     times["stage2_s"] = time.perf_counter() - t0
     _stop_if_interrupted(result, "stage 2", out)
@@ -218,6 +223,7 @@ def train_run(
         "profile": cfg["method"]["profile"],
         "dataset": cfg["data"]["name"],
         "label_names": list(clips.label_names),
+        "style_names": style_names,
         "skeleton": clips.skeleton.name,
         "num_joints": clips.skeleton.num_joints,
         "fps": float(clips.fps),

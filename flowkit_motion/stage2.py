@@ -79,6 +79,8 @@ class LatentStats:
 def training_windows(clips: Any, window: int, windows_per_clip: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``windows_per_clip`` random ``window``-frame windows of every clip, with labels.
 
+    Window ``k * N + i`` comes from clip ``i`` (see :func:`training_styles`).
+
     Returns:
         ``(x (N * windows_per_clip, window, J, 3) float32, labels (N * windows_per_clip,))``.
 
@@ -96,6 +98,11 @@ def training_windows(clips: Any, window: int, windows_per_clip: int, seed: int) 
         xs.append(x)
         ys.append(np.asarray(y))
     return np.concatenate(xs), np.concatenate(ys).astype(np.int64)
+
+
+def training_styles(clips: Any, windows_per_clip: int) -> np.ndarray:
+    """Style labels of the windows :func:`training_windows` returns (same order; -1 = none)."""
+    return np.tile(np.asarray(clips.styles, dtype=np.int64), windows_per_clip)
 
 
 @torch.no_grad()
@@ -171,7 +178,7 @@ def resolve_auto_options(cfg: dict[str, Any], z_normalized: torch.Tensor) -> dic
 
 
 # -- building the parts ----------------------------------------------------------------
-def build_drift(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Optional[int]) -> nn.Module:
+def build_drift(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Any) -> nn.Module:
     """The ``[stage2.drift]`` network for latents of shape (L, D), class-conditioned if ``num_classes``."""
     import flowkit.drifts
 
@@ -198,7 +205,7 @@ class FlatDrift(nn.Module):
         return self.net(z.reshape(z.shape[0], -1), t, cond).reshape(z.shape)
 
 
-def build_model(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Optional[int]) -> nn.Module:
+def build_model(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Any) -> nn.Module:
     """:func:`build_drift`, wrapped by :class:`FlatDrift` when the drift works on vectors."""
     net = build_drift(cfg, latent_shape, num_classes)
     return FlatDrift(net, latent_shape) if cfg["stage2"]["drift"]["name"] == "mlp" else net
@@ -221,9 +228,51 @@ def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
         raise ConfigError(f"[stage2.{what}] {exc}") from exc
 
 
-def num_classes_for(cfg: Mapping[str, Any], label_names: list[str]) -> Optional[int]:
-    """Class count of the drift: the number of actions when conditional, else None."""
-    return len(label_names) if cfg["data"]["cond"] == "action" else None
+COND_FACTORS = {"none": (), "action": ("action",), "style": ("style",), "action+style": ("action", "style")}
+
+
+def cond_factors(cfg: Mapping[str, Any]) -> tuple[str, ...]:
+    """The categorical factors the drift is conditioned on, in ``cond`` column order."""
+    return COND_FACTORS[cfg["data"]["cond"]]
+
+
+def num_classes_for(cfg: Mapping[str, Any], label_names: list[str],
+                    style_names: Optional[list[str]] = None) -> Optional[int | tuple[int, ...]]:
+    """Class count(s) of the drift for ``data.cond``.
+
+    One factor gives an int (``cond`` (B,); the layout of every earlier run), two give a
+    tuple ``(actions, styles)`` (``cond`` (B, 2)); ``"none"`` gives None.
+
+    Raises:
+        ValueError: styles are asked for but the dataset has none.
+    """
+    factors = cond_factors(cfg)
+    if "style" in factors and not style_names:
+        raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs style labels, but dataset "
+                         f"{cfg['data']['name']!r} has none (use data.cond = 'action' or 'none')")
+    counts = [len(label_names) if f == "action" else len(style_names or []) for f in factors]
+    if not counts:
+        return None
+    return counts[0] if len(counts) == 1 else tuple(counts)
+
+
+def condition_labels(cfg: Mapping[str, Any], actions: Any, styles: Any = None) -> Optional[torch.Tensor]:
+    """The ``cond`` tensor for ``data.cond``: (N,) for one factor, (N, 2) for action+style, or None."""
+    factors = cond_factors(cfg)
+    if not factors:
+        return None
+    cols = {"action": actions, "style": styles}
+    if any(cols[f] is None for f in factors):
+        raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs {' and '.join(factors)} labels")
+    parts = [torch.as_tensor(np.asarray(cols[f]), dtype=torch.long) for f in factors]
+    return parts[0] if len(parts) == 1 else torch.stack(parts, dim=1)
+
+
+def cond_dropout(cfg: Mapping[str, Any]) -> float:
+    """``stage2.cond_dropout`` of a conditional run (0 for unconditional runs and runs written before the key)."""
+    if not cond_factors(cfg):
+        return 0.0
+    return float(cfg["stage2"].get("cond_dropout", 0.0))
 
 
 # -- training --------------------------------------------------------------------------------
@@ -246,7 +295,7 @@ def train_stage2(
     cfg: Mapping[str, Any],
     z: torch.Tensor,
     labels: Optional[torch.Tensor],
-    num_classes: Optional[int],
+    num_classes: Any,
     run_dir: Optional[str | Path] = None,
     progress: Optional[bool] = None,
     device: Optional[str] = None,
@@ -256,9 +305,10 @@ def train_stage2(
     Args:
         cfg: resolved config (``"auto"`` options already resolved).
         z: normalised training latents (N, L, D).
-        labels: (N,) action labels, used (label-aware coupling + class-conditioned drift)
-            when ``data.cond == "action"``; ignored otherwise.
-        num_classes: number of actions for a conditional drift, or None.
+        labels: the condition of every latent (:func:`condition_labels`: (N,) or (N, K)),
+            used for label-aware coupling and the class-conditioned drift when
+            ``data.cond`` is not ``"none"``; ignored otherwise.
+        num_classes: the drift's class count(s) (:func:`num_classes_for`), or None.
         run_dir: folder for the trainer's checkpoints and logs.
         progress: tqdm bar (None: only on a terminal).
         device: "cpu" / "cuda" / "auto" override of ``stage2.train.device``.
@@ -271,11 +321,17 @@ def train_stage2(
 
     if z.dim() != 3 or z.shape[0] == 0:
         raise ValueError(f"stage-2 latents must be a non-empty (N, L, D) tensor, got {tuple(z.shape)}")
-    conditional = cfg["data"]["cond"] == "action"
+    conditional = bool(cond_factors(cfg))
     if conditional and labels is None:
-        raise ValueError("data.cond = 'action' needs labels for the latents")
+        raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs labels for the latents")
     model = build_model(cfg, (z.shape[1], z.shape[2]), num_classes if conditional else None)
     objective = build_part(cfg, "objective")
+    p_drop = cond_dropout(cfg)
+    if p_drop > 0:
+        from flowkit.guidance import CondDropout
+
+        # the null class is trained here, so guidance and "no style" sampling have a target
+        objective = CondDropout(objective, p_drop, num_classes)
     coupler = build_part(cfg, "coupler")
     # plain tensors: the trainer indexes them directly (and can ship them to its
     # coupling worker processes cheaply)
@@ -349,17 +405,22 @@ def sample_latents(
 
 
 __all__ = [
+    "COND_FACTORS",
     "FlatDrift",
     "LatentStats",
     "build_drift",
     "build_model",
     "build_part",
+    "cond_dropout",
+    "cond_factors",
+    "condition_labels",
     "extract_latents",
     "max_pairwise_distance",
     "num_classes_for",
     "resolve_auto_options",
     "sample_latents",
     "sampler_for",
+    "training_styles",
     "train_config",
     "train_stage2",
     "training_windows",

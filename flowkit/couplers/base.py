@@ -56,8 +56,9 @@ class Coupler(abc.ABC):
         Args:
             z0: data batch (B, ...).
             z1: noise batch, same shape as ``z0``.
-            y0: optional labels (B,) of ``z0``; when given, rows are paired only within
-                the same label (conditional OT) and the labels are returned too.
+            y0: optional labels (B,) of ``z0``, or (B, K) label rows for K factors; when
+                given, rows are paired only within the same label (the same whole row:
+                conditional OT) and the labels are returned too.
             generator: random source for couplers that draw (``random``).
 
         Returns:
@@ -76,15 +77,20 @@ class Coupler(abc.ABC):
         if y0 is None:
             perm = self._checked_assign(a, b, generator)
             return z0, z1[perm]
-        if not isinstance(y0, torch.Tensor) or y0.dim() != 1:
-            raise ValueError(f"y0 must be a 1-D tensor of labels, got {type(y0).__name__} {getattr(y0, 'shape', '')}")
+        if not isinstance(y0, torch.Tensor) or y0.dim() not in (1, 2):
+            raise ValueError(
+                f"y0 must be a 1-D tensor of labels or a 2-D (B, K) tensor of label rows, got "
+                f"{type(y0).__name__} {tuple(getattr(y0, 'shape', ()))}"
+            )
         check_same_batch(z0, y0, "z0", "y0")
+        # several label columns (e.g. action and style): rows pair only within equal rows
+        groups = y0 if y0.dim() == 1 else torch.unique(y0, dim=0, return_inverse=True)[1]
         perm = torch.empty(n, dtype=torch.long, device=z0.device)
         # z1 is label-free noise, so any split of its rows into groups of the right sizes
         # is as good as another; take them in order so the result is deterministic.
         start = 0
-        for label in torch.unique(y0):
-            rows = (y0 == label).nonzero(as_tuple=True)[0]
+        for label in torch.unique(groups):
+            rows = (groups == label).nonzero(as_tuple=True)[0]
             cols = torch.arange(start, start + rows.numel(), device=z0.device)
             start += rows.numel()
             local = self._checked_assign(a[rows], b[cols], generator)

@@ -8,31 +8,32 @@ with t, e.g. random-coupling flow matching).
 """
 from __future__ import annotations
 
-from typing import Literal, Optional
+from typing import Any, Literal, Optional, Union
 
 import torch
 from torch import nn
 
 from flowkit.checks import check_positive_int, check_tensor
 from flowkit.drifts._registry import register
-from flowkit.drifts.base import ClassEmbedding, SinusoidalTimeEmbedding, check_drift_inputs
+from flowkit.drifts.base import ClassEmbedding, NumClasses, SinusoidalTimeEmbedding, check_drift_inputs, normalize_num_classes
 
 _ACTIVATIONS = {"silu": nn.SiLU, "gelu": nn.GELU, "relu": nn.ReLU, "tanh": nn.Tanh}
 
 
 class ConditionEmbedding(nn.Module):
-    """(t (B,), cond (B,) | None) -> (B, out_dim): time embedding plus class embedding.
+    """(t (B,), cond (B,) / (B, K) | None) -> (B, out_dim): time embedding plus class embedding.
 
     Shared by the ``mlp`` and ``transformer`` drifts.
 
     Args:
         time_dim: width of the sinusoidal features (even).
         out_dim: width of the returned vector.
-        num_classes: number of classes, or None for an unconditional model. Label
-            ``num_classes`` is the null class (classifier-free guidance).
+        num_classes: number of classes, a tuple of class counts (one per categorical
+            factor), or None for an unconditional model. Label ``num_classes`` (per
+            factor: its count) is the null class (classifier-free guidance).
     """
 
-    def __init__(self, time_dim: int, out_dim: int, num_classes: Optional[int] = None) -> None:
+    def __init__(self, time_dim: int, out_dim: int, num_classes: Optional[NumClasses] = None) -> None:
         super().__init__()
         self.time = nn.Sequential(
             SinusoidalTimeEmbedding(time_dim), nn.Linear(time_dim, out_dim), nn.SiLU(), nn.Linear(out_dim, out_dim)
@@ -49,9 +50,9 @@ class ConditionEmbedding(nn.Module):
         return emb + self.classes(cond, t.shape[0], t.device)
 
 
-def check_num_classes(num_classes: Optional[int]) -> Optional[int]:
-    """None, or a positive int (raises ValueError naming ``num_classes``)."""
-    return None if num_classes is None else check_positive_int(num_classes, "num_classes")
+def check_num_classes(num_classes: Any) -> Optional[NumClasses]:
+    """None, a positive int or a tuple of positive ints (raises ValueError naming ``num_classes``)."""
+    return normalize_num_classes(num_classes)
 
 
 @register("mlp")
@@ -63,8 +64,9 @@ class MLPDrift(nn.Module):
         hidden: width of the hidden layers.
         depth: number of hidden layers (>= 1).
         time_dim: width of the sinusoidal time features (even, >= 2).
-        num_classes: classes for conditioning, or None; label ``num_classes`` (or
-            ``cond=None``) is the null class.
+        num_classes: classes for conditioning: an int (``cond`` (B,)), a tuple of class
+            counts for several factors (``cond`` (B, K), e.g. action and style), or None;
+            label ``num_classes`` (per factor: its count; or ``cond=None``) is the null class.
         activation: "silu", "gelu", "relu" or "tanh".
 
     Example:
@@ -80,7 +82,7 @@ class MLPDrift(nn.Module):
         hidden: int = 256,
         depth: int = 3,
         time_dim: int = 64,
-        num_classes: Optional[int] = None,
+        num_classes: Union[int, tuple, list, None] = None,
         activation: Literal["silu", "gelu", "relu", "tanh"] = "silu",
     ) -> None:
         super().__init__()
@@ -107,7 +109,7 @@ class MLPDrift(nn.Module):
         Args:
             z: (B, dim) states.
             t: (B,) times in [0, 1].
-            cond: (B,) integer labels in [0, num_classes] or None.
+            cond: (B,) integer labels in [0, num_classes], (B, K) for K factors, or None.
 
         Returns:
             (B, dim) drift.

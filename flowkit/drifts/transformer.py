@@ -17,7 +17,7 @@ untrained model equal their input noise (easy to recognise in tests and logs).
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Union
 
 import torch
 import torch.nn.functional as F
@@ -79,8 +79,9 @@ class TransformerDrift(nn.Module):
         width: model width.
         depth: number of blocks.
         heads: attention heads (``width % heads == 0``).
-        num_classes: classes for conditioning, or None; label ``num_classes`` (or
-            ``cond=None``) is the null class for classifier-free guidance.
+        num_classes: classes for conditioning: an int (``cond`` (B,)), a tuple of class
+            counts for several factors (``cond`` (B, K)), or None; label ``num_classes``
+            (per factor: its count; or ``cond=None``) is the null class for guidance.
         dropout: dropout probability in [0, 1) (attention weights and MLPs).
         mlp_ratio: MLP hidden width / width.
 
@@ -98,7 +99,7 @@ class TransformerDrift(nn.Module):
         width: int = 256,
         depth: int = 4,
         heads: int = 4,
-        num_classes: Optional[int] = None,
+        num_classes: Union[int, tuple, list, None] = None,
         dropout: float = 0.0,
         mlp_ratio: float = 4.0,
     ) -> None:
@@ -132,7 +133,7 @@ class TransformerDrift(nn.Module):
         Args:
             z: (B, seq_len, dim) token states.
             t: (B,) times in [0, 1].
-            cond: (B,) integer labels in [0, num_classes] or None.
+            cond: (B,) integer labels in [0, num_classes], (B, K) for K factors, or None.
 
         Returns:
             (B, seq_len, dim) drift.

@@ -4,6 +4,7 @@ Example::
 
     flowkit-motion sample --run runs/dsdfm --n 1000 --out samples.npz
     flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
+    flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
 """
 from __future__ import annotations
 
@@ -21,6 +22,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, default=100, help="number of motions")
     p.add_argument("--label", default=None,
                    help="action name or index (conditional runs; default: equally many of every action)")
+    p.add_argument("--style", default=None,
+                   help="style name or index (runs trained with data.cond = 'action+style' or 'style'; "
+                        "default: every style in turn)")
+    p.add_argument("--guidance", type=float, default=None, metavar="W",
+                   help="classifier-free guidance scale w >= 0 (1 = plain conditional sampling, the default; "
+                        "> 1 strengthens the action/style; conditional runs only)")
     p.add_argument("--sampler", default=None, help="sampler name (default: the run's), e.g. divsde, euler, vp_sde")
     p.add_argument("--steps", type=int, default=None, help="sampler steps")
     p.add_argument("--eta", type=float, default=None, help="DivSDE diversity strength")
@@ -68,11 +75,24 @@ def run(args: argparse.Namespace) -> int:
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
+    if args.guidance is not None:
+        from flowkit.guidance import check_guidance_scale
+
+        check_guidance_scale(args.guidance, "--guidance")
     pipe = load(args.run, device=args.device)
-    samples = pipe.sample(
-        args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-        batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
-    )
+    try:
+        samples = pipe.sample(
+            args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
+            batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
+            style=parse_label(args.style), guidance=args.guidance,
+        )
+    except ValueError as exc:
+        # the pipeline names Python arguments; on the command line they are options
+        msg = str(exc)
+        for word in ("label", "style", "guidance"):
+            if msg.startswith(word + ":") or msg.startswith(word + " "):
+                msg = "--" + msg
+        raise ValueError(msg) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.bvh:

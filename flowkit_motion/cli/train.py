@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default=None, help="dataset name (default: the config's data.name)")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)")
-    p.add_argument("--cond", choices=["action", "none"], default=None, help="action-conditional or unconditional")
+    p.add_argument("--cond", choices=["action", "action+style", "style", "none"], default=None,
+                   help="condition factors of the drift (default: the config's data.cond)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set stage2.sampler.eta=0.5 (repeatable)")
     p.add_argument("--stage1-from", default=None, metavar="RUN",

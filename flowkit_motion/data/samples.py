@@ -6,12 +6,14 @@ Fields (format version 1):
 - ``label_names``: (C,) unicode class names (may be empty);
 - ``skeleton``: 0-d unicode, a name known to :func:`get_skeleton`;
 - ``fps``: 0-d float64;
-- ``format_version``: 0-d int64 (= 1).
+- ``format_version``: 0-d int64 (= 1);
+- optional ``styles``: (N,) int64 style index, -1 = none, with ``style_names`` (S,)
+  (written only when the motions carry styles; files without them still load).
 """
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List, Optional, Sequence, Union
 
@@ -31,7 +33,8 @@ class MotionSamples:
     """Motions loaded from a sample file.
 
     Attributes: positions (N, T, J, 3) float32; labels (N,) int64 (-1 none);
-    label_names list of str; skeleton (Skeleton); fps float; path (source or None).
+    label_names list of str; skeleton (Skeleton); fps float; path (source or None);
+    styles (N,) int64 (-1 none) or None when the motions carry no styles; style_names.
     """
 
     positions: np.ndarray
@@ -40,6 +43,8 @@ class MotionSamples:
     skeleton: Skeleton
     fps: float
     path: Optional[Path] = None
+    styles: Optional[np.ndarray] = None
+    style_names: List[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
@@ -48,6 +53,13 @@ class MotionSamples:
         """Name of sample i's label ('' when it has none)."""
         y = int(self.labels[i])
         return self.label_names[y] if 0 <= y < len(self.label_names) else ""
+
+    def style_name(self, i: int) -> str:
+        """Name of sample i's style ('' when it has none)."""
+        if self.styles is None:
+            return ""
+        y = int(self.styles[i])
+        return self.style_names[y] if 0 <= y < len(self.style_names) else ""
 
 
 def _as_numpy(x, name: str) -> np.ndarray:
@@ -91,14 +103,27 @@ def _validate(positions, labels, label_names, skeleton, fps, where: str):
     return pos.astype(np.float32), lab, names, skel, f
 
 
+def _validate_styles(styles, style_names, n: int, where: str):
+    if styles is None:
+        return None, []
+    st = _as_numpy(styles, "styles").astype(np.int64)
+    names = [str(v) for v in style_names]
+    if st.shape != (n,):
+        raise ValueError(f"{where}styles: expected shape ({n},), got {tuple(st.shape)}")
+    if st.size and (st.min() < -1 or st.max() >= len(names)):
+        raise ValueError(f"{where}styles: values must be -1 or in [0, {len(names)}), got [{st.min()}, {st.max()}]")
+    return st, names
+
+
 def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: Sequence[str],
-                 skeleton: Union[str, Skeleton], fps: float) -> Path:
+                 skeleton: Union[str, Skeleton], fps: float, styles=None, style_names: Sequence[str] = ()) -> Path:
     """Write a sample file atomically (temp file + os.replace).
 
     Args:
         path: output ``.npz``; positions: (N, T, J, 3) metres (numpy or torch);
         labels: (N,) ints, -1 = none; label_names: class names; skeleton: name or Skeleton;
-        fps: frame rate.
+        fps: frame rate; styles: optional (N,) style indices (-1 = none) into
+        style_names.
     Returns:
         the path written.
 
@@ -106,13 +131,15 @@ def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: 
         >>> save_samples("gen.npz", x, y, ds.label_names, "bandai-namco-2", 20)  # doctest: +SKIP
     """
     pos, lab, names, skel, f = _validate(positions, labels, label_names, skeleton, fps, "")
+    st, st_names = _validate_styles(styles, style_names, pos.shape[0], "")
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"path: sample files end in .npz, got {path}")
+    extra = {} if st is None else {"styles": st, "style_names": np.asarray(st_names, dtype=np.str_)}
     return atomic_save_npz(
         path, positions=pos, labels=lab, label_names=np.asarray(names, dtype=np.str_),
         skeleton=np.asarray(skel.name), fps=np.asarray(f, dtype=np.float64),
-        format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64),
+        format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64), **extra,
     )
 
 
@@ -142,4 +169,7 @@ def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
         data["positions"], data["labels"], data["label_names"].tolist(), str(data["skeleton"]),
         float(data["fps"]), f"{path}: ",
     )
-    return MotionSamples(positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path)
+    st, st_names = _validate_styles(data.get("styles"), data["style_names"].tolist() if "style_names" in data else [],
+                                    pos.shape[0], f"{path}: ")
+    return MotionSamples(positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path,
+                         styles=st, style_names=st_names)

@@ -292,7 +292,7 @@ def test_bad_input_names_the_argument(name):
     with pytest.raises(ValueError, match="y0"):
         c.pair(z, z.clone(), y0=torch.zeros(7, dtype=torch.long))
     with pytest.raises(ValueError, match="y0"):
-        c.pair(z, z.clone(), y0=torch.zeros(8, 1, dtype=torch.long))
+        c.pair(z, z.clone(), y0=torch.zeros(8, 1, 1, dtype=torch.long))
 
 
 def test_option_values_are_checked():
