@@ -239,6 +239,23 @@ class MotionPipeline:
             out.append(self.vqvae.decode(zz).float().cpu())
         return torch.cat(out).numpy()
 
+    @torch.no_grad()
+    def reconstruct(self, x: Any, snap: Optional[bool] = None, batch_size: int = 512) -> np.ndarray:
+        """Stage 1 alone: ``decode(encode(x))`` of real motions (N, window, J, 3), in metres.
+
+        The latent is the one stage 2 models (``stage2.latent``); with ``snap`` (default:
+        the run's ``stage2.snap_to_codebook``) it is quantised before decoding, as a
+        generated latent would be. The evaluation's ``Reconstruction`` row.
+        """
+        return self.decode(self.encode(x), snap=snap, batch_size=batch_size)
+
+    def describe_reconstruction(self, snap: Optional[bool] = None) -> str:
+        """One line saying what :meth:`reconstruct` does for this run."""
+        s2 = self.config["stage2"]
+        snap = s2["snap_to_codebook"] if snap is None else snap
+        return (f"the run's VQ-VAE, decode(encode(x)) on latent {s2['latent']!r}, "
+                f"{'snapped to the codebook' if snap else 'not snapped to the codebook'} (snap={str(bool(snap)).lower()})")
+
     def sample_latents(
         self,
         n: int,

@@ -166,7 +166,8 @@ def measure_row(
     Returns:
         A dict with ``sampler`` (the options actually used), ``timing``, ``nfe``,
         ``metrics`` (generated: metric -> mean/interval/values), ``real`` (the protocol's
-        Real row), ``mode``, ``displacement`` (when asked), ``train`` (training summary).
+        Real row), ``reconstruction`` (its Reconstruction row: the run's VQ-VAE on the
+        same test windows, with the row's snap setting), ``mode``, ``displacement`` (when asked), ``train`` (training summary).
     """
     from flowkit_motion.data import MotionSamples
     from flowkit_motion.eval import evaluate_samples
@@ -223,10 +224,13 @@ def measure_row(
     t0 = time.perf_counter()
     res = evaluate_samples(samples, data=pipe.config["data"]["name"], n=n, repeats=profile.repeats, seed=profile.seed,
                            evaluator=evaluator, name=row.id, diversity_pairs=profile.diversity_pairs,
-                           multimodality_pairs=profile.multimodality_pairs, kid_subsets=profile.kid_subsets)
+                           multimodality_pairs=profile.multimodality_pairs, kid_subsets=profile.kid_subsets,
+                           reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
+                           reconstruct_note=pipe.describe_reconstruction(snap))
     out: dict[str, Any] = {
         "sampler": section, "snap": snap, "nfe_per_batch": statistics.median(nfes), "timing": timing,
         "metrics": res["rows"][row.id], "real": res["rows"]["Real"], "mode": res["mode"],
+        "reconstruction": res["rows"].get("Reconstruction"),
         "eval": {"n": n, "repeats": profile.repeats, "evaluator": res["evaluator"], "notes": res["notes"],
                  "seconds": time.perf_counter() - t0},
         "train": _train_summary(pipe),

@@ -97,6 +97,14 @@ def _real_line(rows: Sequence[Mapping[str, Any]], cols: Sequence[str]) -> Option
     return None
 
 
+def _reconstruction_line(rows: Sequence[Mapping[str, Any]], cols: Sequence[str]) -> Optional[list[str]]:
+    for r in rows:
+        if r.get("reconstruction"):
+            snap = "snapped" if r.get("snap") else "not snapped"
+            return [f"Reconstruction (VQ-VAE, {snap})"] + [_fmt(r["reconstruction"].get(c)) for c in cols]
+    return None
+
+
 # ---------------------------------------------------------------------------- tables
 def table3(rows: Sequence[Mapping[str, Any]]) -> str:
     t3 = _group(rows, "table3")
@@ -194,6 +202,9 @@ def metric_table(rows: Sequence[Mapping[str, Any]], cols: Sequence[str], extra: 
         if line:
             line += ["—"] * len(extra) + ([ref.get("real", "—")] if ref is not None else [])
             lines.append(line)
+        line = _reconstruction_line(rows, cols)
+        if line:
+            lines.append(line + ["—"] * len(extra) + (["—"] if ref is not None else []))
     for r in rows:
         cells = [r["label"]] + [_fmt(_metric(r, c)) for c in cols] + [fn(r) for _, fn in extra]
         if ref is not None:

@@ -132,7 +132,7 @@ def run_demo(
     metrics: dict[str, Any] = {}
     if evaluate:
         t0 = time.perf_counter()
-        metrics = _evaluate(samples_path, out, cfg, quick, repeats, log)
+        metrics = _evaluate(samples_path, out, cfg, quick, repeats, log, pipe)
         times["eval_s"] = time.perf_counter() - t0
         if metrics and not quick:
             log(f"[demo] metrics -> {out / 'metrics.md'} and {out / 'metrics.json'}")
@@ -193,8 +193,9 @@ def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Opt
 
 
 def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int,
-              log: Callable[[str], None]) -> dict[str, Any]:
-    """The paper's metrics (H6's ``evaluate_samples``) of the demo's samples.
+              log: Callable[[str], None], pipe: Any = None) -> dict[str, Any]:
+    """The paper's metrics (``evaluate_samples``) of the demo's samples, with a Reconstruction
+    row from ``pipe``'s VQ-VAE when given.
 
     ``quick`` runs have too few samples for FID/diversity (n >= 200 pairs): they report the
     evaluator's accuracy on them only, and only when the evaluator is already cached
@@ -219,8 +220,9 @@ def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: in
         acc = float(np.mean(pred == samples.labels))
         log(f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f} (chance {1 / len(samples.label_names):.3f})")
         return {"accuracy": acc, "n": len(samples)}
+    recon = {} if pipe is None else dict(reconstruct=pipe.reconstruct, reconstruct_note=pipe.describe_reconstruction())
     result = evaluate_samples(samples, data, n=len(samples), repeats=repeats, name=cfg["method"]["name"],
-                              log=lambda m: log(f"[demo] {m}"))
+                              log=lambda m: log(f"[demo] {m}"), **recon)
     write_result(result, out / "metrics.json", out / "metrics.md")
     log("[demo] metrics (mean ± 95% interval over repeats):\n" + to_markdown(result))
     return result

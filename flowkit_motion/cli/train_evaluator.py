@@ -16,6 +16,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default="bandai-namco-2", help="dataset (default: bandai-namco-2)")
     p.add_argument("--root", default=None, help="dataset location (default: the shared data folder)")
     p.add_argument("--out", default=None, help="evaluator file (default: the cache path load_evaluator looks in)")
+    p.add_argument("--target", choices=["action", "style"], default="action",
+                   help="what the recogniser learns: the clips' actions (the evaluator of FID/accuracy) or their "
+                        "styles (style accuracy of style-conditioned samples)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs (default: the recipe's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--force", action="store_true", help="retrain even when a cached evaluator exists")
@@ -28,17 +31,17 @@ def run(args: argparse.Namespace) -> int:
     from flowkit_motion.eval.registry import cached_path
     from flowkit_motion.eval.train import TrainEvaluatorConfig, train_evaluator
 
-    target = Path(args.out) if args.out else cached_path(args.data)
+    target = Path(args.out) if args.out else cached_path(args.data, args.target)
     if target.is_file() and not args.force and args.out is None:
         ev = MotionEvaluator.load(target)
         acc = ev.meta.get("test_accuracy")
         print(f"cached evaluator {target} (test accuracy {acc:.3f}); pass --force to retrain")
         return 0
     cfg = TrainEvaluatorConfig(seed=args.seed, **({"epochs": args.epochs} if args.epochs is not None else {}))
-    ev, report = train_evaluator(args.data, cfg, root=args.root, log=print)
+    ev, report = train_evaluator(args.data, cfg, root=args.root, log=print, target=args.target)
     ev.save(target)
     print(f"saved {target} (weights sha256 {ev.checksum[:16]})")
-    print(f"test-split accuracy: {report['test_accuracy']:.3f} on {report['test_clips']} real held-out clips "
+    print(f"{args.target} test-split accuracy: {report['test_accuracy']:.3f} on {report['test_clips']} real held-out clips "
           f"(trained on {report['train_clips']}, {report['seconds']:.0f} s)")
     for name, acc in report["per_class_test_accuracy"].items():
         print(f"  {name:<22} {acc:.3f}")

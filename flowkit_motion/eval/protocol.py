@@ -11,6 +11,10 @@ Per repeat r (seed + r):
 3. Rows. Generated: FID(G, ref), KID(G, ref), precision / recall (ref vs G), diversity(G),
    and for labelled G accuracy (labels vs the evaluator's argmax) and multimodality(G).
    Real: the same with the test windows in place of G (the paper's Table 2 "Real" row).
+   Reconstruction (when a ``reconstruct`` function is given, e.g. a run's VQ-VAE
+   decode(encode(x))): the Real row's very test windows passed through it, scored with the
+   same random draws as the Real row: what stage 1 alone can reach, the bound a stage-2
+   model's Generated row is compared against.
    KID of a set whose class counts were fixed to the reference's (the Real row; labelled G)
    uses the label-stratified unbiased estimator (:func:`flowkit.metrics.stratified_mmd2`):
    the plain one is biased negative for label-matched sets.
@@ -36,7 +40,8 @@ from flowkit_motion.eval.evaluator import MotionEvaluator
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
 CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality")
 TITLES = {"fid": "FID ↓", "kid": "KID ↓", "precision": "Precision ↑", "recall": "Recall ↑",
-          "diversity": "Diversity →", "accuracy": "Accuracy ↑", "multimodality": "Multimodality →"}
+          "diversity": "Diversity →", "accuracy": "Accuracy ↑", "multimodality": "Multimodality →",
+          "style_accuracy": "Style acc. ↑"}
 POOL_VERSION = 1
 GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
 
@@ -85,6 +90,37 @@ def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, se
 
 
 _MEMORY: dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+
+def reconstructed_pool(evs: list[MotionEvaluator], clips: Any, per_clip: int, seed: int,
+                       reconstruct: Callable[[np.ndarray], np.ndarray],
+                       batch_size: int = 512) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Features and logits of :func:`real_pool`'s windows (same seed, same order) after ``reconstruct``.
+
+    Args:
+        evs: evaluators to score the reconstructions with (the first one's length is used).
+        clips: the clips the pool was drawn from.
+        per_clip, seed: as given to :func:`real_pool`.
+        reconstruct: (N, T, J, 3) motions -> (N, T, J, 3) motions (e.g. a VQ-VAE round trip).
+        batch_size: windows per ``reconstruct`` call.
+
+    Returns:
+        One ``(features, logits)`` per evaluator, row-aligned with ``real_pool(ev, clips, ...,
+        per_clip, seed)``.
+    """
+    rng = np.random.default_rng(seed)
+    out: list[tuple[list[torch.Tensor], list[torch.Tensor]]] = [([], []) for _ in evs]
+    for _ in range(per_clip):
+        x, _ = clips.windows(evs[0].length, mode="random", rng=rng)
+        for s in range(0, len(x), batch_size):
+            xr = np.asarray(reconstruct(x[s : s + batch_size]), dtype=np.float32)
+            if xr.shape != x[s : s + batch_size].shape:
+                raise ValueError(f"reconstruct returned shape {xr.shape} for windows of shape {x[s : s + batch_size].shape}")
+            for ev, (feats, logits) in zip(evs, out):
+                f, lg = ev.features_and_logits(xr)
+                feats.append(f)
+                logits.append(lg)
+    return [(torch.cat(f), torch.cat(lg)) for f, lg in out]
 
 
 def _remember(key: str, value: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> None:
@@ -143,9 +179,11 @@ def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Gene
 # -------------------------------------------------------------------- metrics of one set
 def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Optional[torch.Tensor],
                  ref: torch.Tensor, g: torch.Generator, opts: dict[str, Any],
-                 matched: Optional[tuple[torch.Tensor, torch.Tensor]] = None) -> dict[str, float]:
+                 matched: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+                 style: Optional[tuple[torch.Tensor, torch.Tensor]] = None) -> dict[str, float]:
     """Metrics of one set against the reference. ``matched``: (labels, ref labels) when the
-    set's class counts were fixed to the reference's (then KID uses the stratified estimator)."""
+    set's class counts were fixed to the reference's (then KID uses the stratified estimator).
+    ``style``: (style-evaluator logits, style labels) of the set, for its style accuracy."""
     p, r = M.precision_recall(ref, feats, k=opts["k"])
     m = min(len(feats), len(ref), 1000)
     if matched is not None and len(feats) == len(ref) == m \
@@ -162,6 +200,8 @@ def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Op
     if labels is not None:
         out["accuracy"] = M.accuracy(logits, labels)
         out["multimodality"] = M.multimodality(feats, labels, num_pairs=opts["multimodality_pairs"], generator=g)
+    if style is not None:
+        out["style_accuracy"] = M.accuracy(style[0], style[1])
     return out
 
 
@@ -182,6 +222,9 @@ def evaluate_samples(
     k: int = 3,
     use_cache: bool = True,
     log: Optional[Callable[[str], None]] = None,
+    reconstruct: Optional[Callable[[np.ndarray], np.ndarray]] = None,
+    reconstruct_note: str = "",
+    style_evaluator: Optional[MotionEvaluator] = None,
 ) -> dict[str, Any]:
     """Evaluate generated motions with the paper's metrics (see the module docstring).
 
@@ -200,11 +243,18 @@ def evaluate_samples(
         kid_subsets: KID subsets; k: precision/recall neighbour rank.
         use_cache: cache real-window features under cache_dir()/eval-features.
         log: progress lines.
+        reconstruct: optional motions -> motions function (a run's VQ-VAE round trip,
+            :meth:`flowkit_motion.pipeline.MotionPipeline.reconstruct`); adds the
+            ``Reconstruction`` row.
+        reconstruct_note: what ``reconstruct`` is (added to the notes).
+        style_evaluator: the style recogniser for samples that carry styles (default:
+            ``load_evaluator(data, target="style")``, trained once if missing); adds the
+            ``style_accuracy`` column (every row: the real windows' own styles).
 
     Returns:
         {"data", "evaluator", "mode" ("conditional" | "unconditional"), "n", "repeats",
         "seed", "metrics" (column order), "rows": {"Real": {metric: {"mean", "interval",
-        "repeats", "values"}}, name: {...}}, "notes": [...]}.
+        "repeats", "values"}}, ["Reconstruction": {...}], name: {...}}, "notes": [...]}.
 
     Example:
         >>> res = evaluate_samples("samples.npz", n=600, repeats=20)   # doctest: +SKIP
@@ -221,8 +271,8 @@ def evaluate_samples(
                    ("diversity_pairs", diversity_pairs), ("multimodality_pairs", multimodality_pairs),
                    ("kid_subsets", kid_subsets), ("k", k)):
         check_positive_int(v, arg)
-    if name == "Real":
-        raise ValueError("name: 'Real' is the real-data row; choose another row name")
+    if name in ("Real", "Reconstruction"):
+        raise ValueError(f"name: {name!r} is a real-data row; choose another row name")
     if data is None:
         data = BY_SKELETON.get(samples.skeleton.name)
         if data is None:
@@ -238,6 +288,14 @@ def evaluate_samples(
     labels_all = torch.from_numpy(np.asarray(samples.labels, dtype=np.int64))
     conditional = bool((labels_all >= 0).all())
     metric_names = CONDITIONAL if conditional else UNCONDITIONAL
+    styled = samples.styles is not None and len(samples.styles) > 0 and bool((np.asarray(samples.styles) >= 0).all())
+    if styled:
+        style_ev = style_evaluator or load_evaluator(data, root=root, log=log or print, target="style")
+        if list(samples.style_names) != style_ev.label_names:
+            raise ValueError(f"samples: style names {list(samples.style_names)} differ from the style evaluator's "
+                             f"{style_ev.label_names}")
+        styles_all = torch.from_numpy(np.asarray(samples.styles, dtype=np.int64))
+        metric_names = metric_names + ("style_accuracy",)
     notes: list[str] = []
     if n > 1000:
         notes.append(f"n={n} > 1000: KID averages {kid_subsets} random subsets of 1000 with the plain estimator "
@@ -254,6 +312,21 @@ def evaluate_samples(
     tr_f, _, tr_y = real_pool(ev, train, "train", windows_per_clip, seed, use_cache)
     te_f, te_l, te_y = real_pool(ev, test, "test", windows_per_clip, seed + 1, use_cache)
     C = ev.num_classes
+    gen_style = te_style = rec_style = None
+    if styled:
+        gen_style = style_ev.logits(samples.positions)
+        te_style = real_pool(style_ev, test, "test", windows_per_clip, seed + 1, use_cache)[1]
+        te_s = torch.from_numpy(np.tile(np.asarray(test.styles, dtype=np.int64), windows_per_clip))
+    rec_f = rec_l = None
+    if reconstruct is not None:
+        if log:
+            log(f"[evaluate] reconstructing the {len(te_f)} test windows{': ' + reconstruct_note if reconstruct_note else ''}")
+        pools = reconstructed_pool([ev, style_ev] if styled else [ev], test, windows_per_clip, seed + 1, reconstruct)
+        rec_f, rec_l = pools[0]
+        if styled:
+            rec_style = pools[1][1]
+        notes.append("Reconstruction: the Real row's test windows through "
+                     + (reconstruct_note or "the given reconstruction"))
 
     if conditional:
         counts_all = _stratified_counts(torch.bincount(labels_all, minlength=C), n)
@@ -261,7 +334,7 @@ def evaluate_samples(
         if too_few:
             raise ValueError(f"samples: classes {too_few} have fewer than multimodality_pairs={multimodality_pairs} "
                              "motions; multimodality needs that many per class")
-    rows_gen, rows_real = [], []
+    rows_gen, rows_real, rows_rec = [], [], []
     for r in range(repeats):
         # two streams: g draws the real sets and the Real row's randomness, g_gen the generated
         # subset and its metrics; so for a given seed and label histogram every method is
@@ -276,18 +349,31 @@ def evaluate_samples(
             counts = torch.bincount(tr_y[torch.randint(0, len(tr_y), (n,), generator=g)], minlength=C)
         ref_idx = _draw_matched(tr_y, counts, g, "train pool", notes)
         real_idx = _draw_matched(te_y, counts, g, "test pool", notes)
+        if rec_f is not None:  # the Real row's random draws, replayed on the reconstructed windows
+            g_rec = torch.Generator()
+            g_rec.set_state(g.get_state())
+            rows_rec.append(_set_metrics(rec_f[real_idx], rec_l[real_idx], te_y[real_idx] if conditional else None,
+                                         tr_f[ref_idx], g_rec, opts, matched=(te_y[real_idx], tr_y[ref_idx]),
+                                         style=(rec_style[real_idx], te_s[real_idx]) if styled else None))
         # the test set always has the reference's class counts; a labelled generated set too
         rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
-                                      tr_f[ref_idx], g, opts, matched=(te_y[real_idx], tr_y[ref_idx])))
+                                      tr_f[ref_idx], g, opts, matched=(te_y[real_idx], tr_y[ref_idx]),
+                                      style=(te_style[real_idx], te_s[real_idx]) if styled else None))
         gl = labels_all[pick] if conditional else None
         rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, opts,
-                                     matched=(gl, tr_y[ref_idx]) if conditional else None))
+                                     matched=(gl, tr_y[ref_idx]) if conditional else None,
+                                     style=(gen_style[pick], styles_all[pick]) if styled else None))
     summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731
+    rows = {"Real": summarise(rows_real)}
+    if rows_rec:
+        rows["Reconstruction"] = summarise(rows_rec)
+    rows[name] = summarise(rows_gen)
+    extra = {"style_evaluator": style_ev.describe()} if styled else {}
     return {
+        **extra,
         "data": data, "evaluator": ev.describe(), "mode": "conditional" if conditional else "unconditional",
         "samples": str(samples.path) if samples.path else None, "num_samples": total, "n": n, "repeats": repeats,
-        "seed": seed, "metrics": list(metric_names), "rows": {"Real": summarise(rows_real), name: summarise(rows_gen)},
-        "notes": notes,
+        "seed": seed, "metrics": list(metric_names), "rows": rows, "notes": notes,
     }
 
 
@@ -311,6 +397,9 @@ def to_markdown(result: dict[str, Any]) -> str:
     cap = (f"\n{result['mode']} evaluation on {result['data']}: n = {result['n']} per set, R = {result['repeats']} "
            f"repeats, mean ± 1.96·std/√R; evaluator {result['evaluator'].get('name')} "
            f"({result['evaluator'].get('checksum')}).")
+    if result.get("style_evaluator"):
+        cap += (f" Style accuracy: style evaluator {result['style_evaluator'].get('name')} "
+                f"({result['style_evaluator'].get('checksum')}).")
     notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
     return "\n".join(lines) + "\n" + cap + notes + "\n"
 

@@ -10,6 +10,9 @@ trained with an older recipe are not reused):
 - Adam (lr 3e-3, batch 128, 16 epochs) with a one-cycle learning-rate schedule, gradient
   clipping at norm 1, one torch thread;
 - test-split accuracy on the centred ("eval") window of every REAL held-out clip.
+
+``target="style"`` trains the same recipe on the clips' style labels (Bandai-Namco-2's 7
+styles) instead of their actions: the style evaluator.
 """
 from __future__ import annotations
 
@@ -30,6 +33,19 @@ from flowkit_motion.eval.model import ActionRecognizer
 RECIPE_VERSION = 1
 WINDOW = 60
 TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz"}
+TARGETS = ("action", "style")
+
+
+def check_target(target: str) -> str:
+    """``"action"`` or ``"style"`` (ValueError naming ``target`` otherwise)."""
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
+    return target
+
+
+def clip_targets(clips: Any, target: str, actions: np.ndarray) -> np.ndarray:
+    """Per-window class labels of ``clips.windows(...)`` (one window per clip, in clip order)."""
+    return actions if target == "action" else np.asarray(clips.styles, dtype=np.int64)
 
 
 @dataclass
@@ -78,6 +94,7 @@ def train_evaluator(
     config: Optional[TrainEvaluatorConfig] = None,
     root: Any = None,
     log: Optional[Callable[[str], None]] = None,
+    target: str = "action",
 ) -> tuple[MotionEvaluator, dict[str, Any]]:
     """Train an evaluator on ``data``'s train split; measure accuracy on its test split.
 
@@ -86,6 +103,7 @@ def train_evaluator(
         config: training options.
         root: dataset location (default: the shared data folder).
         log: called with one progress line per epoch.
+        target: "action" (the action evaluator) or "style" (recognise the clips' styles).
 
     Returns:
         (evaluator, report) with report keys test_accuracy, test_clips, train_clips,
@@ -98,6 +116,7 @@ def train_evaluator(
     from flowkit_motion.data import load_dataset
 
     cfg = config or TrainEvaluatorConfig()
+    check_target(target)
     version = data_version(data)
     preprocess = TRAINABLE[data]
     t_start = time.perf_counter()
@@ -106,17 +125,21 @@ def train_evaluator(
     try:
         train = load_dataset(data, split="train", root=root)
         test = load_dataset(data, split="test", root=root)
-        if list(train.label_names) != list(test.label_names):
-            raise ValueError(f"{data}: train and test splits disagree on label names")
+        names = list(train.label_names) if target == "action" else list(train.style_names)
+        other = list(test.label_names) if target == "action" else list(test.style_names)
+        if not names:
+            raise ValueError(f"target: dataset {data!r} has no {target} labels")
+        if names != other:
+            raise ValueError(f"{data}: train and test splits disagree on {target} names")
         torch.manual_seed(cfg.seed)
-        model = ActionRecognizer(train.skeleton.num_joints * 3, train.num_classes)
-        ev = MotionEvaluator(model, name=data, skeleton=train.skeleton.name, fps=train.fps, length=WINDOW,
-                             label_names=train.label_names, preprocess=preprocess)
+        model = ActionRecognizer(train.skeleton.num_joints * 3, len(names))
+        ev = MotionEvaluator(model, name=data if target == "action" else f"{data}-style", skeleton=train.skeleton.name,
+                             fps=train.fps, length=WINDOW, label_names=names, preprocess=preprocess)
         x_ref, _ = train.windows(WINDOW, mode="eval")
         ref = ev.prepare(x_ref)
         mean, std = ref.mean((0, 1)), ref.std((0, 1)).clamp_min(1e-3)
         x_test, y_test = test.windows(WINDOW, mode="eval")
-        y_test_t = torch.from_numpy(y_test)
+        y_test_t = torch.from_numpy(clip_targets(test, target, y_test))
 
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         steps_per_epoch = -(-len(train) // cfg.batch_size)
@@ -128,7 +151,7 @@ def train_evaluator(
         for epoch in range(cfg.epochs):
             xw, yw = train.windows(WINDOW, mode="random", rng=rng)
             x = (ev.prepare(xw) - mean) / std
-            y = torch.from_numpy(yw)
+            y = torch.from_numpy(clip_targets(train, target, yw))
             perm = torch.randperm(len(y), generator=gen)
             model.train()
             loss_sum, correct = 0.0, 0
@@ -153,7 +176,7 @@ def train_evaluator(
         logits = ev.logits(x_test)
         acc = float((logits.argmax(1) == y_test_t).double().mean())
         per_class = {}
-        for c, name in enumerate(train.label_names):
+        for c, name in enumerate(names):
             m = y_test_t == c
             per_class[name] = float((logits.argmax(1)[m] == c).double().mean()) if m.any() else float("nan")
     finally:
@@ -161,5 +184,7 @@ def train_evaluator(
     seconds = time.perf_counter() - t_start
     report = {"test_accuracy": acc, "test_clips": int(len(test)), "train_clips": int(len(train)),
               "per_class_test_accuracy": per_class, "seconds": seconds, "history": history, "config": asdict(cfg)}
-    ev.meta = {"data": version, "version": f"{data}-recipe{RECIPE_VERSION}", "test_accuracy": acc, "train": report}
+    report["target"] = target
+    ev.meta = {"data": version, "version": f"{data}-recipe{RECIPE_VERSION}", "test_accuracy": acc, "train": report,
+               "target": target}
     return ev, report

@@ -92,6 +92,7 @@ def test_tables_json_and_plots_are_written(tiny):
     for title in ("Table 3 analogue", "Table 2 analogue", "DivSDE eta"):
         assert title in md
     assert "paper, HumanAct12 (reference only)" in md and "| Real (test split) |" in md
+    assert "| Reconstruction (VQ-VAE, not snapped) |" in md
     res = json.loads((out / "results-tiny.json").read_text())
     assert [r["id"] for r in res["rows"]] == IDS
     for r in res["rows"]:
@@ -101,6 +102,7 @@ def test_tables_json_and_plots_are_written(tiny):
         assert r["timing"]["repeats"] == PROFILES["tiny"].n // PROFILES["tiny"].batch
         assert r["timing"]["inference_s"] > 0 and r["train"]["stage2_train_s"] > 0
         assert set(r["metrics"]) >= {"fid", "accuracy", "diversity", "multimodality"}
+        assert set(r["reconstruction"]) == set(r["real"])  # stage 1 alone, on the Real row's windows
     for name in ("fid_vs_steps.png", "fid_vs_time.png", "diversity_vs_eta.png"):
         assert (out / "plots-tiny" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
