@@ -50,6 +50,32 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[str] = None) -> "Mot
     return _load(run_dir, device=device)
 
 
+def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str] = None) -> "MotionPipeline":
+    """Load a pretrained model shipped in the package (or a folder written by ``pack-pretrained``).
+
+    Every file's sha256 is checked against the folder's manifest first.
+
+    Args:
+        name_or_path: a shipped name (``flowkit_motion.pretrained.available_pretrained()``) or a folder.
+        device: "cpu", "cuda" or None (cuda when available).
+
+    Returns:
+        A :class:`flowkit_motion.pipeline.MotionPipeline` with ``model_card`` set.
+
+    Raises:
+        ValueError: unknown name (valid ones listed) or a checksum mismatch (file named).
+
+    Example:
+        >>> import flowkit_motion                                   # doctest: +SKIP
+        >>> pipe = flowkit_motion.load_pretrained("dsdfm-bandai")    # doctest: +SKIP
+        >>> pipe.sample(16, label="walk").positions.shape           # doctest: +SKIP
+        (16, 60, 21, 3)
+    """
+    from flowkit_motion.pretrained import load_pretrained as _load_pretrained
+
+    return _load_pretrained(name_or_path, device=device)
+
+
 def train_run(cfg: Any, out: Union[str, os.PathLike], **options: Any) -> Any:
     """Train both stages of a resolved config into ``out`` (see :func:`flowkit_motion.run.train_run`)."""
     from flowkit_motion.run import train_run as _train_run
@@ -57,4 +83,4 @@ def train_run(cfg: Any, out: Union[str, os.PathLike], **options: Any) -> Any:
     return _train_run(cfg, out, **options)
 
 
-__all__ = ["ConfigError", "available_configs", "load", "load_config", "train_run"]
+__all__ = ["ConfigError", "available_configs", "load", "load_config", "load_pretrained", "train_run"]

@@ -95,6 +95,7 @@ class MotionPipeline:
         self.factors = cond_factors(config)
         self.conditional = bool(self.factors)
         self.num_classes = num_classes
+        self.model_card: Optional[dict[str, Any]] = None  # set for pretrained models
         self.skeleton = get_skeleton(meta["skeleton"])
         self.fps = float(meta["fps"])
         self.latent_shape = tuple(meta["latent_shape"])

@@ -27,3 +27,14 @@ def shared_data() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"real data folder {DATA} is absent (CI has it)")
     return DATA
+
+
+@pytest.fixture(scope="session")
+def motion_cli() -> list[str]:
+    """The installed ``flowkit-motion`` script (or its entry point run by this interpreter), for subprocesses."""
+    import sys
+
+    script = Path(sys.executable).with_name("flowkit-motion")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "import sys; from flowkit_motion.cli import main; sys.exit(main())"]

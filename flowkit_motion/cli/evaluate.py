@@ -16,6 +16,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--samples", help="sample file (.npz from save_samples / flowkit-motion sample)")
     src.add_argument("--run", help="trained run folder: sample --n motions from it first")
+    src.add_argument("--pretrained", metavar="NAME",
+                     help="pretrained model (shipped name or packed folder): sample --n motions with its recommended "
+                          "settings and evaluate them with the evaluators shipped with it")
     p.add_argument("--data", default=None, help="dataset / evaluator (default: from the samples' skeleton)")
     p.add_argument("--root", default=None, help="dataset location")
     p.add_argument("--n", type=int, default=1000, help="motions per set and repeat (default 1000)")
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from flowkit_motion.eval.protocol import evaluate_samples, to_markdown, write_result
 
     import flowkit_motion
-    from flowkit_motion.cli.sample import parse_label
+    from flowkit_motion.cli.sample import as_option_error, parse_label
 
     if args.guidance is not None:
         from flowkit.guidance import check_guidance_scale
@@ -68,19 +71,35 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.reconstruct_from:
             raise ValueError("--reconstruct-from applies to --samples; with --run the run's own VQ-VAE is used")
-        run_dir = Path(args.run)
-        pipe = flowkit_motion.load(run_dir)
+        if args.pretrained:
+            from flowkit_motion.pretrained import pretrained_evaluators, resolve_pretrained
+
+            try:
+                run_dir = resolve_pretrained(args.pretrained)
+                pipe = flowkit_motion.load_pretrained(run_dir)
+            except ValueError as exc:
+                raise as_option_error(exc) from None
+            rec = pipe.model_card.get("recommended_sampling", {})
+            if args.guidance is None and pipe.conditional:
+                args.guidance = rec.get("guidance")
+            if args.snap is None:
+                args.snap = rec.get("snap")
+            shipped_action, shipped_style = pretrained_evaluators(run_dir)
+            args.evaluator = args.evaluator or shipped_action
+            args.style_evaluator = args.style_evaluator or shipped_style
+        else:
+            run_dir = Path(args.run)
+            pipe = flowkit_motion.load(run_dir)
         print(f"[evaluate] sampling {args.n} motions from {run_dir} ({pipe.describe_sampler()})")
         try:
             samples = pipe.sample(args.n, label=parse_label(args.label), seed=args.seed, style=parse_label(args.style),
                                   guidance=args.guidance, snap=args.snap)
         except ValueError as exc:
-            msg = str(exc)
-            raise ValueError("--" + msg if msg.split(" ")[0].rstrip(":") in ("label", "style", "guidance") else msg) from None
-        default_out = run_dir / "eval" / "metrics"
+            raise as_option_error(exc) from None
+        default_out = (Path(f"{run_dir.name}.eval") / "metrics") if args.pretrained else run_dir / "eval" / "metrics"
         name = args.name or run_dir.name
-    evaluator = MotionEvaluator.load(args.evaluator) if args.evaluator else None
-    style_evaluator = MotionEvaluator.load(args.style_evaluator) if args.style_evaluator else None
+    load_ev = lambda e: e if isinstance(e, MotionEvaluator) or e is None else MotionEvaluator.load(e)  # noqa: E731
+    evaluator, style_evaluator = load_ev(args.evaluator), load_ev(args.style_evaluator)
     recon = {}
     if pipe is not None:
         recon = dict(reconstruct=lambda x: pipe.reconstruct(x, snap=args.snap),

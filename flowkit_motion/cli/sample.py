@@ -5,6 +5,7 @@ Example::
     flowkit-motion sample --run runs/dsdfm --n 1000 --out samples.npz
     flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
     flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
+    flowkit-motion sample --pretrained dsdfm-bandai --n 16 --label walk --out walk.npz
 """
 from __future__ import annotations
 
@@ -18,7 +19,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="generate motions from a trained run",
         description="Sample motions from a run folder written by 'flowkit-motion train'.",
     )
-    p.add_argument("--run", required=True, help="run folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--run", help="run folder")
+    src.add_argument("--pretrained", metavar="NAME",
+                     help="a pretrained model shipped in the package (or a packed folder); its recommended "
+                          "guidance and snap settings are the defaults")
     p.add_argument("--n", type=int, default=100, help="number of motions")
     p.add_argument("--label", default=None,
                    help="action name or index (conditional runs; default: equally many of every action)")
@@ -70,6 +75,16 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
+OPTION_WORDS = ("label", "style", "guidance", "pretrained")
+
+
+def as_option_error(exc: ValueError) -> ValueError:
+    """The pipeline's message with its Python argument name written as the command-line option."""
+    msg = str(exc)
+    first = msg.split(" ")[0].rstrip(":")
+    return ValueError("--" + msg if first in OPTION_WORDS else msg)
+
+
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.pipeline import load
 
@@ -79,20 +94,27 @@ def run(args: argparse.Namespace) -> int:
         from flowkit.guidance import check_guidance_scale
 
         check_guidance_scale(args.guidance, "--guidance")
-    pipe = load(args.run, device=args.device)
+    guidance, snap = args.guidance, args.snap
+    if args.pretrained:
+        from flowkit_motion.pretrained import load_pretrained
+
+        try:
+            pipe = load_pretrained(args.pretrained, device=args.device)
+        except ValueError as exc:
+            raise as_option_error(exc) from None
+        rec = pipe.model_card.get("recommended_sampling", {})
+        guidance = rec.get("guidance") if guidance is None and pipe.conditional else guidance
+        snap = rec.get("snap") if snap is None else snap
+    else:
+        pipe = load(args.run, device=args.device)
     try:
         samples = pipe.sample(
             args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-            batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
-            style=parse_label(args.style), guidance=args.guidance,
+            batch_size=args.batch_size, progress=not args.no_progress, snap=snap,
+            style=parse_label(args.style), guidance=guidance,
         )
     except ValueError as exc:
-        # the pipeline names Python arguments; on the command line they are options
-        msg = str(exc)
-        for word in ("label", "style", "guidance"):
-            if msg.startswith(word + ":") or msg.startswith(word + " "):
-                msg = "--" + msg
-        raise ValueError(msg) from None
+        raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.bvh:

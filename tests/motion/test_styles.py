@@ -6,8 +6,6 @@ split: one conditioned on action and style, one on action only, one unconditiona
 from __future__ import annotations
 
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,36 +88,28 @@ def test_cond_dropout_is_a_checked_config_key():
         load_config("dsdfm", profile="tiny", cond="mood")
 
 
-def cli_command() -> list[str]:
-    """The installed ``flowkit-motion`` script (or its entry point run by this interpreter)."""
-    script = Path(sys.executable).with_name("flowkit-motion")
-    if script.is_file():
-        return [str(script)]
-    return [sys.executable, "-c", "import sys; from flowkit_motion.cli import main; sys.exit(main())"]
+def _cli(cmd: list[str], *args: str) -> subprocess.Popen:
+    return subprocess.Popen([*cmd, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _cli(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([*cli_command(), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def test_style_round_trip_and_bad_input_through_the_cli(runs, tmp_path, clips):
+def test_style_round_trip_and_bad_input_through_the_cli(runs, tmp_path, clips, motion_cli):
     from flowkit_motion.data import load_samples
 
     good = tmp_path / "elderly.npz"
     bad_out = {k: tmp_path / f"{k}.npz" for k in ("guided_none", "style_action", "nan", "neg", "unknown")}
     # the processes run side by side: each pays the interpreter start once
     procs = {
-        "good": _cli("sample", "--run", str(runs["action+style"]), "--n", "3", "--label", "walk", "--style",
+        "good": _cli(motion_cli, "sample", "--run", str(runs["action+style"]), "--n", "3", "--label", "walk", "--style",
                      "elderly", "--guidance", "2", "--steps", "3", "--no-progress", "--out", str(good)),
-        "guided_none": _cli("sample", "--run", str(runs["none"]), "--n", "2", "--guidance", "2",
+        "guided_none": _cli(motion_cli, "sample", "--run", str(runs["none"]), "--n", "2", "--guidance", "2",
                             "--out", str(bad_out["guided_none"])),
-        "style_action": _cli("sample", "--run", str(runs["action"]), "--n", "2", "--style", "elderly",
+        "style_action": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--style", "elderly",
                              "--out", str(bad_out["style_action"])),
-        "nan": _cli("sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "nan",
+        "nan": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "nan",
                     "--out", str(bad_out["nan"])),
-        "neg": _cli("sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "-1",
+        "neg": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "-1",
                     "--out", str(bad_out["neg"])),
-        "unknown": _cli("sample", "--run", str(runs["action+style"]), "--n", "2", "--style", "sleepy",
+        "unknown": _cli(motion_cli, "sample", "--run", str(runs["action+style"]), "--n", "2", "--style", "sleepy",
                         "--out", str(bad_out["unknown"])),
     }
     done = {k: (p.wait(timeout=300), *p.communicate()) for k, p in procs.items()}
