@@ -218,7 +218,7 @@ def measure_row(
         "inference_s_all": total,
     }
     positions = np.concatenate(xs)
-    ys = np.full(n, -1, dtype=np.int64) if labels is None else labels.numpy().astype(np.int64)
+    ys, _ = pipe.split_condition(labels, n)
     samples = MotionSamples(positions=positions, labels=ys, label_names=list(pipe.label_names), skeleton=pipe.skeleton,
                             fps=pipe.fps)
     t0 = time.perf_counter()
