@@ -29,7 +29,6 @@ Example:
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -39,6 +38,8 @@ from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
 import torch
+
+from flowkit_motion.eval.evaluator import file_sha256 as sha256_of
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 FORMAT = "flowkit-motion-pretrained"
@@ -59,15 +60,6 @@ non-commercial use only, with attribution to Bandai Namco Research Inc.
 
 The flowkit source code is licensed separately (see the project's licence).
 """
-
-
-def sha256_of(path: Union[str, os.PathLike]) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def available_pretrained() -> list[str]:
