@@ -149,6 +149,30 @@ def test_train_evaluator_command_then_evaluate_real_clips(shared_data, tmp_path,
     assert rows["Generated"]["accuracy"]["mean"] >= 0.90 and rows["Real"]["accuracy"]["mean"] >= 0.85
 
 
+@pytest.mark.slow
+def test_style_evaluator_recognises_the_styles_of_real_clips(shared_data, tmp_path, capsys):
+    """The same recipe on style labels; real held-out clips carrying their styles score >= 0.9."""
+    from flowkit_motion.data import load_samples
+
+    ev_file = tmp_path / "style.pt"
+    assert main(["train-evaluator", "--target", "style", "--out", str(ev_file)]) == 0
+    out = capsys.readouterr().out
+    assert float(out.split("style test-split accuracy: ")[1].split()[0]) >= 0.90
+    test = load_dataset("bandai-namco-2", split="test")
+    x, y = test.windows(60, mode="eval")
+    path = save_samples(tmp_path / "real.npz", x, y, test.label_names, "bandai-namco-2", 20.0,
+                        styles=test.styles, style_names=test.style_names)
+    assert load_samples(path).style_names == list(test.style_names)
+    untrained = tmp_path / "action.pt"
+    torch.manual_seed(0)
+    MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton="bandai-namco-2", fps=20.0, length=60,
+                    label_names=test.label_names, preprocess="facing-z,root-xyz").save(untrained)
+    assert main(["evaluate", "--samples", str(path), "--evaluator", str(untrained), "--style-evaluator",
+                 str(ev_file), "--n", str(len(y)), "--repeats", "2", "--out", str(tmp_path / "r")]) == 0
+    rows = json.loads((tmp_path / "r.json").read_text())["rows"]
+    assert rows["Generated"]["style_accuracy"]["mean"] >= 0.90 and rows["Real"]["style_accuracy"]["mean"] >= 0.85
+
+
 # -- the Reconstruction row and the style-accuracy column ------------------------------
 def test_identity_reconstruction_reproduces_the_real_row_and_noise_degrades_it(real_samples, evaluator):
     samples = real_samples
