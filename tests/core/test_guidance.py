@@ -138,7 +138,9 @@ def test_drop_condition_rows_and_factors():
         CondDropout(lambda m, b, g: 0, 0.1, None)
 
 
-def _real_labels(shared_data):
+@pytest.fixture(scope="module")
+def real_labels(shared_data):
+    """Root trajectories of real Bandai-Namco-2 clips with their (action, style) rows."""
     from flowkit_motion.data import load_dataset
 
     clips = load_dataset("bandai-namco-2", split="train")
@@ -147,9 +149,9 @@ def _real_labels(shared_data):
     return z0, torch.stack([torch.as_tensor(y), torch.as_tensor(clips.styles)], dim=1), clips
 
 
-def test_dropout_rate_measured_on_the_trainer_batch_stream(shared_data):
+def test_dropout_rate_measured_on_the_trainer_batch_stream(real_labels):
     """The Trainer's objective sees each factor dropped at rate p, reproducibly per seed."""
-    z0, cond, clips = _real_labels(shared_data)
+    z0, cond, clips = real_labels
     num_classes = (len(clips.label_names), len(clips.style_names))
     p = 0.2
 
@@ -182,6 +184,35 @@ def test_dropout_rate_measured_on_the_trainer_batch_stream(shared_data):
     kept = stacked[(stacked != null).all(1)]
     real = set(map(tuple, cond.tolist()))
     assert set(map(tuple, kept.tolist())) <= real
+
+
+def test_condition_dropout_resumes_bitwise(real_labels, tmp_path):
+    """Stopped after 6 steps and resumed to 12: the same drops and the same weights as 12 in one go."""
+    z0, cond, clips = real_labels
+    num_classes = (len(clips.label_names), len(clips.style_names))
+
+    def train(run_dir, max_steps, resume=False):
+        seen: list[torch.Tensor] = []
+
+        def recorder(model, batch, generator):
+            seen.append(batch.cond.clone())
+            return flowkit.objectives.build("derode")(model, batch, generator)
+
+        torch.manual_seed(0)
+        net = flowkit.drifts.build("mlp", dim=z0.shape[1], hidden=16, depth=1, num_classes=num_classes)
+        cfg = TrainConfig(max_steps=max_steps, batch_size=64, device="cpu", progress=False, seed=3, checkpoint_every=3)
+        trainer = Trainer(net, CondDropout(recorder, 0.3, num_classes), (z0.float(), cond), cfg,
+                          coupler=flowkit.couplers.build("exact_ot"), run_dir=run_dir)
+        trainer.fit(resume=resume)
+        return trainer, seen
+
+    whole, seen_whole = train(tmp_path / "whole", 12)
+    train(tmp_path / "split", 6)
+    resumed, seen_resumed = train(tmp_path / "split", 12, resume=True)
+    assert len(seen_resumed) == 6
+    assert all(torch.equal(a, b) for a, b in zip(seen_whole[6:], seen_resumed))
+    for a, b in zip(whole.model.state_dict().values(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b)
 
 
 @pytest.mark.parametrize("name", ["random", "exact_ot", "ctransform_ot"])
