@@ -157,3 +157,17 @@ def test_packing_refuses_a_folder_over_the_limit_and_writes_nothing(setup):
     with pytest.raises(ValueError, match="metrics: .* was measured with evaluator"):
         pack_pretrained(setup["run"], "wrong-evaluator", out, evaluator=setup["evaluators"]["style"].with_name(
             "style.pt"), style_evaluator=setup["evaluators"]["style"], metrics=setup["metrics"])
+
+
+def test_samples_with_reconstruct_from_match_evaluating_the_run(setup, tmp_path):
+    """sample + evaluate --samples --reconstruct-from RUN gives the rows evaluate --run gave."""
+    samples = tmp_path / "s.npz"
+    assert cli_main(["sample", "--run", str(setup["run"]), "--n", "210", "--seed", "0", "--no-progress",
+                     "--out", str(samples)]) == 0
+    prefix = tmp_path / "e"
+    assert cli_main(["evaluate", "--samples", str(samples), "--reconstruct-from", str(setup["run"]), "--n", "210",
+                     "--repeats", "2", "--evaluator", str(setup["evaluators"]["action"]), "--style-evaluator",
+                     str(setup["evaluators"]["style"]), "--name", "run", "--out", str(prefix)]) == 0
+    again = json.loads(prefix.with_name("e.json").read_text())["rows"]
+    assert again == json.loads(setup["metrics"].read_text())["rows"]
+    assert cli_main(["evaluate", "--samples", str(samples), "--guidance", "2", "--out", str(prefix)]) == 2
