@@ -14,6 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default="bandai-namco-2", help="dataset (default: bandai-namco-2)")
     p.add_argument("--root", default=None, help="dataset location (default: the shared data folder)")
     p.add_argument("--out", default=None, help="evaluator file (default: the cache path load_evaluator looks in)")
+    p.add_argument("--target", choices=["action", "style"], default="action",
+                   help="what the recogniser learns: the clips' actions (the evaluator of FID/accuracy) or their "
+                        "styles (style accuracy of style-conditioned samples)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs (default: the recipe's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--force", action="store_true", help="retrain even when a cached evaluator exists")
@@ -24,16 +27,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.eval.train import train_and_save_evaluator
 
-    ev, report, target = train_and_save_evaluator(
-        args.data, args.out, epochs=args.epochs, seed=args.seed, force=args.force, root=args.root,
-        report_path=args.report, log=print,
+    ev, report, path = train_and_save_evaluator(
+        args.data, args.out, epochs=args.epochs, seed=args.seed, target=args.target, force=args.force,
+        root=args.root, report_path=args.report, log=print,
     )
     if report is None:
         acc = ev.meta.get("test_accuracy")
-        print(f"cached evaluator {target} (test accuracy {acc:.3f}); pass --force to retrain")
+        print(f"cached evaluator {path} (test accuracy {acc:.3f}); pass --force to retrain")
         return 0
-    print(f"saved {target} (weights sha256 {ev.checksum[:16]})")
-    print(f"test-split accuracy: {report['test_accuracy']:.3f} on {report['test_clips']} real held-out clips "
+    print(f"saved {path} (weights sha256 {ev.checksum[:16]})")
+    print(f"{args.target} test-split accuracy: {report['test_accuracy']:.3f} on {report['test_clips']} real held-out clips "
           f"(trained on {report['train_clips']}, {report['seconds']:.0f} s)")
     for name, acc in report["per_class_test_accuracy"].items():
         print(f"  {name:<22} {acc:.3f}")

@@ -27,8 +27,14 @@ from flowkit_motion.data.skeletons import skeleton_ref as _skeleton_ref
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
-from flowkit_motion.method.latents import LatentStats, extract_latents, resolve_auto_options, training_windows
-from flowkit_motion.method.stage2 import num_classes_for, train_stage2
+from flowkit_motion.method.latents import (
+    LatentStats,
+    extract_latents,
+    resolve_auto_options,
+    training_styles,
+    training_windows,
+)
+from flowkit_motion.method.stage2 import condition_labels, num_classes_for, train_stage2
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
@@ -138,6 +144,7 @@ def train_run(
     elif len(clips) == 0:
         raise ValueError("clips is empty: nothing to train on")
     times["data_s"] = time.perf_counter() - t0
+    num_classes_for(cfg, clips.label_names, list(getattr(clips, "style_names", []) or []))  # styles exist?
     rundir.prepare(out, overwrite)  # only after the inputs are known to be usable
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
     rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
@@ -180,9 +187,11 @@ def train_run(
     times["latents_s"] = time.perf_counter() - t0
     log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
         f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
-    num_classes = num_classes_for(cfg, clips.label_names)
+    style_names = list(getattr(clips, "style_names", []) or [])
+    num_classes = num_classes_for(cfg, clips.label_names, style_names)
+    cond = condition_labels(cfg, y, training_styles(clips, s2["windows_per_clip"]) if style_names else None)
     t0 = time.perf_counter()
-    model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / rundir.STAGE2_DIR,
+    model, result = train_stage2(cfg, zn, cond, num_classes, run_dir=out / rundir.STAGE2_DIR,
                                  progress=progress, device=device)
     times["stage2_s"] = time.perf_counter() - t0
     _stop_if_interrupted(result, "stage 2", out)
@@ -196,6 +205,7 @@ def train_run(
         "profile": cfg["method"]["profile"],
         "dataset": cfg["data"]["name"],
         "label_names": list(clips.label_names),
+        "style_names": style_names,
         "skeleton": _skeleton_ref(clips.skeleton),  # a name, or the full description of a custom skeleton
         "num_joints": clips.skeleton.num_joints,
         "fps": float(clips.fps),
