@@ -121,7 +121,16 @@ def num_classes_for(cfg: Mapping[str, Any], label_names: list[str],
 
 
 def condition_labels(cfg: Mapping[str, Any], actions: Any, styles: Any = None) -> Optional[torch.Tensor]:
-    """The ``cond`` tensor for ``data.cond``: (N,) for one factor, (N, 2) for action+style, or None."""
+    """The ``cond`` tensor for ``data.cond``: (N,) for one factor, (N, 2) for action+style, or None.
+
+    Raises:
+        ValueError: a factor's labels are missing, or some are -1 (no label).
+
+    Example:
+        >>> cfg = {"data": {"cond": "action+style", "name": "x"}}
+        >>> condition_labels(cfg, [0, 2], [1, 1]).tolist()
+        [[0, 1], [2, 1]]
+    """
     factors = cond_factors(cfg)
     if not factors:
         return None
@@ -129,6 +138,11 @@ def condition_labels(cfg: Mapping[str, Any], actions: Any, styles: Any = None) -
     if any(cols[f] is None for f in factors):
         raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs {' and '.join(factors)} labels")
     parts = [torch.as_tensor(np.asarray(cols[f]), dtype=torch.long) for f in factors]
+    for factor, part in zip(factors, parts):
+        if part.numel() and int(part.min()) < 0:  # -1 = "none": the drift has no class for it
+            missing = int((part < 0).sum())
+            raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs a {factor} for every clip, but {missing} of "
+                             f"{part.numel()} have none (label them, or use a data.cond without {factor!r})")
     return parts[0] if len(parts) == 1 else torch.stack(parts, dim=1)
 
 

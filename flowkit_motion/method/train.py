@@ -144,7 +144,10 @@ def train_run(
     elif len(clips) == 0:
         raise ValueError("clips is empty: nothing to train on")
     times["data_s"] = time.perf_counter() - t0
-    num_classes_for(cfg, clips.label_names, list(getattr(clips, "style_names", []) or []))  # styles exist?
+    # the condition is checked on the clips before anything is trained or written
+    styled = bool(getattr(clips, "style_names", None))
+    num_classes_for(cfg, clips.label_names, list(clips.style_names) if styled else [])
+    condition_labels(cfg, clips.labels, clips.styles if styled else None)
     rundir.prepare(out, overwrite)  # only after the inputs are known to be usable
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
     rundir.write_config(out, cfg)  # early, so a crashed run is identifiable

@@ -88,6 +88,16 @@ def test_cond_dropout_is_a_checked_config_key():
         load_config("dsdfm", profile="tiny", cond="mood")
 
 
+def test_clips_without_a_style_are_refused_before_anything_is_written(clips, tmp_path):
+    """A style run needs a style on every clip: a -1 (none) has no class in the drift."""
+    unstyled = clips.subset(list(range(len(clips))))
+    unstyled.styles[::5] = -1
+    with pytest.raises(ValueError, match=rf"needs a style for every clip, but {len(range(0, len(clips), 5))} of "
+                                         rf"{len(clips)} have none"):
+        _train(unstyled, tmp_path / "run", "action+style")
+    assert not (tmp_path / "run").exists()
+
+
 def _cli(cmd: list[str], *args: str) -> subprocess.Popen:
     return subprocess.Popen([*cmd, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
