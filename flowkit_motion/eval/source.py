@@ -91,7 +91,8 @@ def evaluate_source(
         given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
         for opt, value in given.items():
             if value is not None:
-                raise ValueError(f"{opt}: applies to run (sampling); the samples in {samples} are already drawn")
+                raise ValueError(f"{opt}: applies only when sampling a run or a pretrained model; the samples in "
+                                 f"{samples} are already drawn")
         motions = load_samples(samples)
         default_out = Path(samples).with_suffix("")
         default_out = default_out.with_name(default_out.name + ".eval")
@@ -102,7 +103,7 @@ def evaluate_source(
             pipe = load(reconstruct_from)
     else:
         if reconstruct_from is not None:
-            raise ValueError("reconstruct_from: applies to samples; a run is reconstructed with its own VQ-VAE")
+            raise ValueError("reconstruct_from: applies to a sample file; a run is reconstructed with its own VQ-VAE")
         if pretrained is not None:
             from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators, recommended_sampling
 

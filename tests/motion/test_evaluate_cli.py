@@ -234,3 +234,23 @@ def test_pipeline_reconstruction_is_decode_of_encode(shared_data, tmp_path):
     np.testing.assert_allclose(pipe.reconstruct(x, snap=True), snapped, atol=1e-5)
     assert not np.allclose(by_hand, snapped, atol=1e-4)
     assert "snap=false" in pipe.describe_reconstruction() and "snap=true" in pipe.describe_reconstruction(True)
+
+
+def test_options_that_do_not_fit_the_source_are_one_line_errors(tmp_path, capsys):
+    """Checked before any file is read: the sampling options need a run, --reconstruct-from a sample file."""
+    from flowkit_motion.eval.source import evaluate_source
+
+    missing = str(tmp_path / "none.npz")
+    for args, pattern in (
+        (["--samples", missing, "--guidance", "2"], "--guidance: applies only when sampling a run"),
+        (["--samples", missing, "--style", "elderly"], "--style: applies only when sampling a run"),
+        (["--samples", missing, "--no-snap"], "--snap: applies only when sampling a run"),
+        (["--run", str(tmp_path), "--reconstruct-from", str(tmp_path)], "--reconstruct-from: applies to a sample file"),
+        (["--run", str(tmp_path), "--guidance", "-1"], "--guidance must be a finite number >= 0"),
+    ):
+        assert main(["evaluate", *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and pattern in err[0], err
+    with pytest.raises(ValueError, match="exactly one of samples"):
+        evaluate_source(missing, str(tmp_path))
+    assert list(tmp_path.iterdir()) == []
