@@ -35,6 +35,7 @@ _API = {
     "available_configs": "flowkit_motion.method.config",
     "load_config": "flowkit_motion.method.config",
     "load": "flowkit_motion.method.pipeline",
+    "load_pretrained": "flowkit_motion.pretrained",
     "train_run": "flowkit_motion.method.train",
 }
 
@@ -51,4 +52,4 @@ def __dir__() -> list:
     return sorted(list(globals()) + list(_API))
 
 
-__all__ = ["ConfigError", "available_configs", "load", "load_config", "train_run"]
+__all__ = ["ConfigError", "available_configs", "load", "load_config", "load_pretrained", "train_run"]

@@ -4,6 +4,8 @@ Example::
 
     flowkit-motion sample --run runs/dsdfm --n 1000 --out samples.npz
     flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
+    flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
+    flowkit-motion sample --pretrained dsdfm-bandai --n 16 --label walk --out walk.npz
 """
 from __future__ import annotations
 
@@ -17,10 +19,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="generate motions from a trained run",
         description="Sample motions from a run folder written by 'flowkit-motion train'.",
     )
-    p.add_argument("--run", required=True, help="run folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--run", help="run folder")
+    src.add_argument("--pretrained", metavar="NAME",
+                     help="a pretrained model shipped in the package (or a packed folder); its recommended "
+                          "guidance and snap settings are the defaults")
     p.add_argument("--n", type=int, default=100, help="number of motions")
     p.add_argument("--label", default=None,
                    help="action name or index (conditional runs; default: equally many of every action)")
+    p.add_argument("--style", default=None,
+                   help="style name or index (runs trained with data.cond = 'action+style' or 'style'; "
+                        "default: every style in turn)")
+    p.add_argument("--guidance", type=float, default=None, metavar="W",
+                   help="classifier-free guidance scale w >= 0 (1 = plain conditional sampling, the default; "
+                        "> 1 strengthens the action/style; conditional runs only)")
     p.add_argument("--sampler", default=None, help="sampler name (default: the run's), e.g. divsde, euler, vp_sde")
     p.add_argument("--steps", type=int, default=None, help="sampler steps")
     p.add_argument("--eta", type=float, default=None, help="DivSDE diversity strength")
@@ -63,16 +75,52 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
+OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from")
+
+
+def as_option_error(exc: ValueError) -> ValueError:
+    """The pipeline's message with its Python argument name written as the command-line option.
+
+    Example:
+        >>> str(as_option_error(ValueError("reconstruct_from: applies to samples")))
+        '--reconstruct-from: applies to samples'
+    """
+    msg = str(exc)
+    first, sep, rest = msg.partition(" ")
+    word = first.rstrip(":")
+    if word not in OPTION_WORDS:
+        return ValueError(msg)
+    return ValueError("--" + word.replace("_", "-") + first[len(word):] + sep + rest)
+
+
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.method.pipeline import load
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
-    pipe = load(args.run, device=args.device)
-    samples = pipe.sample(
-        args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-        batch_size=args.batch_size, progress=not args.no_progress, snap=args.snap,
-    )
+    if args.guidance is not None:
+        from flowkit.guidance import check_guidance_scale
+
+        check_guidance_scale(args.guidance, "--guidance")
+    guidance, snap = args.guidance, args.snap
+    if args.pretrained:
+        from flowkit_motion.pretrained import load_pretrained, recommended_sampling
+
+        try:
+            pipe = load_pretrained(args.pretrained, device=args.device)
+        except ValueError as exc:
+            raise as_option_error(exc) from None
+        guidance, snap = recommended_sampling(pipe, guidance, snap)
+    else:
+        pipe = load(args.run, device=args.device)
+    try:
+        samples = pipe.sample(
+            args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
+            batch_size=args.batch_size, progress=not args.no_progress, snap=snap,
+            style=parse_label(args.style), guidance=guidance,
+        )
+    except ValueError as exc:
+        raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.bvh:

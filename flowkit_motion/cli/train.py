@@ -28,7 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--label-pattern", default=None, metavar="REGEX",
                    help="bvh-folder: labels from file names, groups (?P<label>...) [(?P<style>...)]")
     p.add_argument("--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)")
-    p.add_argument("--cond", choices=["action", "none"], default=None, help="action-conditional or unconditional")
+    p.add_argument("--cond", choices=["action", "action+style", "style", "none"], default=None,
+                   help="condition factors of the drift (default: the config's data.cond)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set stage2.sampler.eta=0.5 (repeatable)")
     p.add_argument("--stage1-from", default=None, metavar="RUN",

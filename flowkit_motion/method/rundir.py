@@ -156,9 +156,9 @@ def copy_stage1(source_run: PathLike, run_dir: PathLike) -> Path:
     return target
 
 
-def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: Optional[int],
+def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: Any,
                 stats: Mapping[str, Any]) -> Path:
-    """Write the stage-2 network (CPU weights), its latent shape, class count and latent statistics."""
+    """Write the stage-2 network (CPU weights), its latent shape, class count(s) and latent statistics."""
     import torch
     from flowkit.fileio import atomic_path
 
