@@ -252,8 +252,12 @@ class ViewerApp:
         n = len(samples.positions)
         labels = [samples.label_name(i) if hasattr(samples, "label_name") else "" for i in range(n)]
         style_name = getattr(samples, "style_name", None)
-        styles = [style_name(i) for i in range(n)] if callable(style_name) else (
-            [req["style"]] * n if req["style"] is not None else None)
+        if self.styles is None:  # a run without styles: no style column, not a column of blanks
+            styles = None
+        elif callable(style_name):
+            styles = [style_name(i) for i in range(n)]
+        else:
+            styles = [req["style"]] * n if req["style"] is not None else None
         meta = {"labels": labels, "styles": styles, "seed": req["seed"], "nfe": nfe, "elapsed_s": elapsed,
                 "sampler": describe(req["sampler"]) if callable(describe) else req["sampler"]["name"],
                 "fps": float(samples.fps), "guidance": req["guidance"]}

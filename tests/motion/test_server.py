@@ -52,7 +52,9 @@ def test_info_describes_the_run(server, pipe):
     status, body, _ = _get(url + "/api/info")
     info = json.loads(body)
     assert status == 200 and info["labels"] == pipe.label_names and info["conditional"] is True
-    assert info["styles"] is None and info["supports_guidance"] is False
+    # an action-only run trained with condition dropout (the configs' default): guidance, no styles
+    assert pipe.config["stage2"]["cond_dropout"] > 0
+    assert info["styles"] is None and info["supports_guidance"] is True
     names = [s["name"] for s in info["samplers"]]
     assert names[0] == pipe.config["stage2"]["sampler"]["name"] and "euler" in names
     assert "vp_sde" not in names and "ve_sde" not in names  # score samplers cannot run a velocity model
@@ -113,7 +115,7 @@ BAD = [
     ({"n": 2, "label": 3.5}, "label: expected an action name"),
     ({"n": 2, "label": 99}, "label: expected 0 <= label <= 9"),
     ({"n": 2, "style": "elderly"}, "this run has no styles"),
-    ({"n": 2, "guidance": 2.0}, "does not support guidance"),
+    ({"n": 2, "guidance": -1.0}, "guidance: expected 0 <="),
     ({"n": 2, "seed": -1}, "seed: expected 0 <="),
     ({"n": 2, "seed": "zero"}, "seed: expected an integer"),
     ({"n": 2, "speed": 1}, "unknown key(s) speed"),
@@ -165,7 +167,9 @@ def test_styles_and_guidance_are_offered_and_checked_when_the_pipeline_has_them(
 
     pipe = flowkit_motion.load(run_dir, device="cpu")
     plain = ViewerApp(pipe)
-    assert plain.styles is None and plain.supports_guidance is False and plain.info()["default_guidance"] is None
+    assert plain.styles is None and plain.supports_guidance is True  # action-only, trained with condition dropout
+    pipe.supports_guidance = False  # what a run trained without dropout reports
+    assert ViewerApp(pipe).info()["default_guidance"] is None
     # a pipeline trained with styles and condition dropout names them (the attributes of its contract)
     pipe.styles, pipe.supports_guidance = ["elderly", "youthful"], True
     app = ViewerApp(pipe, max_n=8)
