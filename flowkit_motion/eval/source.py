@@ -5,6 +5,7 @@ Example::
     from flowkit_motion.eval.source import evaluate_source
     result, paths = evaluate_source(samples="samples.npz", n=1000, repeats=20)
     result, paths = evaluate_source(run="runs/dsdfm", n=1000)     # samples the run first
+    result, paths = evaluate_source(pretrained="dsdfm-bandai", n=1000)
 """
 from __future__ import annotations
 
@@ -19,63 +20,119 @@ def evaluate_source(
     samples: Optional[PathLike] = None,
     run: Optional[PathLike] = None,
     *,
+    pretrained: Optional[PathLike] = None,
     data: Optional[str] = None,
     root: Optional[str] = None,
     n: int = 1000,
     repeats: int = 20,
     seed: int = 0,
-    evaluator: Optional[PathLike] = None,
+    evaluator: Any = None,
+    style_evaluator: Any = None,
     label: Any = None,
+    style: Any = None,
+    guidance: Optional[float] = None,
+    snap: Optional[bool] = None,
+    reconstruct_from: Optional[PathLike] = None,
     name: Optional[str] = None,
     out: Optional[PathLike] = None,
     log: Callable[[str], None] = print,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
+    A run (or pretrained model) also gets the Reconstruction row: the Real row's test
+    windows through its own VQ-VAE; a sample file gets it with ``reconstruct_from``.
+
     Args:
-        samples: a sample file (exactly one of ``samples`` / ``run``).
+        samples: a sample file (exactly one of ``samples`` / ``run`` / ``pretrained``).
         run: a trained run folder; ``n`` motions are sampled from it with ``seed``.
+        pretrained: a pretrained model (shipped name or packed folder): sampled with its
+            recommended guidance and snap settings and evaluated with the evaluators
+            shipped with it (unless ``evaluator`` / ``style_evaluator`` are given).
         data: dataset / evaluator name (default: from the samples' skeleton).
         root: dataset location.
         n, repeats, seed: motions per set and repeat, repeats, seed
             (:func:`flowkit_motion.eval.evaluate_samples`).
-        evaluator: an evaluator file (default: the cached one, trained if missing).
-        label: with ``run``: the action of every sample (default: every action equally often).
+        evaluator: an evaluator file or :class:`MotionEvaluator` (default: the cached one,
+            trained if missing).
+        style_evaluator: the same for the style-accuracy column of samples that carry styles.
+        label, style: with a run: the action / style of every sample (default: every one
+            equally often).
+        guidance: with a run: classifier-free guidance scale (default: plain conditional sampling).
+        snap: with a run: snap generated and reconstructed latents to the codebook
+            (default: the run's setting).
+        reconstruct_from: with ``samples``: the run whose VQ-VAE gives the Reconstruction row.
         name: row name (default: "Generated", or the run folder's name).
         out: output prefix; writes ``PREFIX.json`` and ``PREFIX.md`` (default:
-            ``<samples>.eval`` next to the sample file, or ``RUN/eval/metrics``).
+            ``<samples>.eval`` next to the sample file, ``RUN/eval/metrics``, or
+            ``<model>.eval/metrics`` in the working folder for a pretrained model).
         log: progress lines.
 
     Returns:
         ``(result, [json path, markdown path])``.
 
     Raises:
-        ValueError: neither or both of ``samples`` and ``run``.
+        ValueError: not exactly one source, a sampling option given with ``samples``,
+            ``reconstruct_from`` given with a run, or a bad label / style / guidance
+            (the message starts with the argument's name).
     """
     from flowkit_motion.eval.evaluator import MotionEvaluator
     from flowkit_motion.eval.protocol import evaluate_samples, write_result
 
-    if (samples is None) == (run is None):
-        raise ValueError("evaluate: give exactly one of samples (a sample file) or run (a run folder)")
+    if sum(x is not None for x in (samples, run, pretrained)) != 1:
+        raise ValueError("evaluate: give exactly one of samples (a sample file), run (a run folder) or pretrained")
+    if guidance is not None:
+        from flowkit.guidance import check_guidance_scale
+
+        check_guidance_scale(guidance, "guidance")
+    pipe = None
     if samples is not None:
         from flowkit_motion.data import load_samples
 
+        given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
+        for opt, value in given.items():
+            if value is not None:
+                raise ValueError(f"{opt}: applies only when sampling a run or a pretrained model; the samples in "
+                                 f"{samples} are already drawn")
         motions = load_samples(samples)
         default_out = Path(samples).with_suffix("")
         default_out = default_out.with_name(default_out.name + ".eval")
         name = name or "Generated"
-    else:
-        from flowkit_motion.method.pipeline import load
+        if reconstruct_from is not None:
+            from flowkit_motion.method.pipeline import load
 
-        run_dir = Path(run)
-        pipe = load(run_dir)
+            pipe = load(reconstruct_from)
+    else:
+        if reconstruct_from is not None:
+            raise ValueError("reconstruct_from: applies to a sample file; a run is reconstructed with its own VQ-VAE")
+        if pretrained is not None:
+            from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators, recommended_sampling
+
+            pipe = load_pretrained(pretrained)
+            run_dir = pipe.run_dir
+            guidance, snap = recommended_sampling(pipe, guidance, snap)
+            shipped_action, shipped_style = pretrained_evaluators(run_dir)
+            evaluator = evaluator or shipped_action
+            style_evaluator = style_evaluator or shipped_style
+            default_out = Path(f"{run_dir.name}.eval") / "metrics"
+        else:
+            from flowkit_motion.method.pipeline import load
+
+            run_dir = Path(run)
+            pipe = load(run_dir)
+            default_out = run_dir / "eval" / "metrics"
         log(f"[evaluate] sampling {n} motions from {run_dir} ({pipe.describe_sampler()})")
-        motions = pipe.sample(n, label=label, seed=seed)
-        default_out = run_dir / "eval" / "metrics"
+        motions = pipe.sample(n, label=label, seed=seed, style=style, guidance=guidance, snap=snap)
         name = name or run_dir.name
-    ev = MotionEvaluator.load(evaluator) if evaluator else None
-    result = evaluate_samples(motions, data=data, n=n, repeats=repeats, seed=seed, evaluator=ev, root=root,
-                              name=name, log=log)
+
+    def as_evaluator(e: Any) -> Optional[MotionEvaluator]:
+        return e if e is None or isinstance(e, MotionEvaluator) else MotionEvaluator.load(e)
+
+    recon: dict[str, Any] = {}
+    if pipe is not None:
+        recon = dict(reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
+                     reconstruct_note=pipe.describe_reconstruction(snap))
+    result = evaluate_samples(motions, data=data, n=n, repeats=repeats, seed=seed, evaluator=as_evaluator(evaluator),
+                              root=root, name=name, log=log, style_evaluator=as_evaluator(style_evaluator), **recon)
     prefix = Path(out) if out else default_out
     paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
     return result, [Path(p) for p in paths]

@@ -73,6 +73,8 @@ class LatentStats:
 def training_windows(clips: Any, window: int, windows_per_clip: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``windows_per_clip`` random ``window``-frame windows of every clip, with labels.
 
+    Window ``k * N + i`` comes from clip ``i`` (see :func:`training_styles`).
+
     Returns:
         ``(x (N * windows_per_clip, window, J, 3) float32, labels (N * windows_per_clip,))``.
 
@@ -90,6 +92,11 @@ def training_windows(clips: Any, window: int, windows_per_clip: int, seed: int) 
         xs.append(x)
         ys.append(np.asarray(y))
     return np.concatenate(xs), np.concatenate(ys).astype(np.int64)
+
+
+def training_styles(clips: Any, windows_per_clip: int) -> np.ndarray:
+    """Style labels of the windows :func:`training_windows` returns (same order; -1 = none)."""
+    return np.tile(np.asarray(clips.styles, dtype=np.int64), windows_per_clip)
 
 
 @torch.no_grad()
@@ -164,4 +171,5 @@ def resolve_auto_options(cfg: dict[str, Any], z_normalized: torch.Tensor) -> dic
     return cfg
 
 
-__all__ = ["LatentStats", "extract_latents", "max_pairwise_distance", "resolve_auto_options", "training_windows"]
+__all__ = ["LatentStats", "extract_latents", "max_pairwise_distance", "resolve_auto_options", "training_styles",
+           "training_windows"]

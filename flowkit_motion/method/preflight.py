@@ -62,7 +62,7 @@ def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_class
     Returns:
         The problems found (empty when the config can train).
     """
-    from flowkit_motion.method.stage2 import build_model, build_part, sampler_for, train_config
+    from flowkit_motion.method.stage2 import build_model, build_part, cond_factors, sampler_for, train_config
     from flowkit_motion.method.train import stage1_arguments
     from flowkit_motion.vqvae.presets import build_vqvae, get_preset
     from flowkit_motion.vqvae.train import preset_train_config
@@ -102,7 +102,10 @@ def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_class
     for sec in ("objective", "sampler"):
         if filled["stage2"][sec].get("sigma_max") == "auto":
             filled["stage2"][sec]["sigma_max"] = 50.0
-    classes = (num_classes or _PLACEHOLDER_CLASSES) if data["cond"] == "action" else None
+    factors = cond_factors(cfg)
+    classes: Any = None
+    if factors:
+        classes = num_classes or (_PLACEHOLDER_CLASSES if len(factors) == 1 else (_PLACEHOLDER_CLASSES,) * len(factors))
     if latent_shape is not None:
         try:
             with torch.device("meta"):

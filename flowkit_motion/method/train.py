@@ -38,8 +38,14 @@ from flowkit_motion.data.skeletons import skeleton_ref as _skeleton_ref
 from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
-from flowkit_motion.method.latents import LatentStats, extract_latents, resolve_auto_options, training_windows
-from flowkit_motion.method.stage2 import num_classes_for, train_config, train_stage2
+from flowkit_motion.method.latents import (
+    LatentStats,
+    extract_latents,
+    resolve_auto_options,
+    training_styles,
+    training_windows,
+)
+from flowkit_motion.method.stage2 import condition_labels, num_classes_for, train_config, train_stage2
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
@@ -240,6 +246,10 @@ def train_run(
             clips = load_clips(cfg)
         elif len(clips) == 0:
             raise ValueError("clips is empty: nothing to train on")
+        # the condition is checked on the clips before anything is trained or written
+        styled = bool(getattr(clips, "style_names", None))
+        num_classes_for(cfg, clips.label_names, list(clips.style_names) if styled else [])
+        condition_labels(cfg, clips.labels, clips.styles if styled else None)
     data_s = time.perf_counter() - t0
     created = not out.exists()
     try:
@@ -356,7 +366,9 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
             meta["batch_size_lowered"] = batch_notes
             rundir.write_meta(out, meta)
     times["latents_s"] = time.perf_counter() - t0
-    num_classes = num_classes_for(cfg, clips.label_names)
+    style_names = list(getattr(clips, "style_names", []) or [])
+    num_classes = num_classes_for(cfg, clips.label_names, style_names)
+    cond = condition_labels(cfg, y, training_styles(clips, s2["windows_per_clip"]) if style_names else None)
 
     # -- stage 2 --------------------------------------------------------------------------
     phase["name"] = "stage 2"
@@ -367,7 +379,7 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     else:
         log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
             f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
-        model, result = train_stage2(cfg, zn, torch.as_tensor(y), num_classes, run_dir=out / rundir.STAGE2_DIR,
+        model, result = train_stage2(cfg, zn, cond, num_classes, run_dir=out / rundir.STAGE2_DIR,
                                      progress=progress, device=device, resume=resuming, resume_command=hints.resume)
         _stop_if_interrupted(result, "stage 2", out, hints.resume)
         if follower:
@@ -389,6 +401,7 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         "profile": cfg["method"]["profile"],
         "dataset": cfg["data"]["name"],
         "label_names": list(clips.label_names),
+        "style_names": style_names,
         "skeleton": _skeleton_ref(clips.skeleton),  # a name, or the full description of a custom skeleton
         "num_joints": clips.skeleton.num_joints,
         "fps": float(clips.fps),
