@@ -76,6 +76,9 @@ def test_packed_folder_contents_checksums_and_size(packed, setup):
             "evaluators/style.pt", "LICENCE", "model_card.json"} <= set(manifest["files"])
     for rel, entry in manifest["files"].items():
         assert hashlib.sha256((packed / rel).read_bytes()).hexdigest() == entry["sha256"]
+    # the run's own record names the digests of the packed (half-precision) weights, which load verifies
+    recorded = json.loads((packed / "meta.json").read_text())["checksums"]
+    assert recorded == {rel: manifest["files"][rel]["sha256"] for rel in ("stage1/vqvae.pt", "stage2/model.pt")}
     total = sum((packed / f).stat().st_size for f in files)
     assert total <= MAX_BYTES and manifest["total_bytes"] == total - (packed / "manifest.json").stat().st_size
     for rel in ("stage1/vqvae.pt", "stage2/model.pt"):
