@@ -49,6 +49,7 @@ DEPRECATED_TASKS = {f"{src}->{dst}": name for name, (src, dst) in TASKS.items()}
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
+PREFETCH_MODES = ("inline", "thread", "process")
 
 
 def coupler_options(cfg: "Config", name: str) -> dict[str, Any]:
@@ -80,6 +81,7 @@ class Config:
     dsdfm_coupler: str = "exact_ot"
     ctransform_max_iter: int = 30
     torchcfm: bool = True
+    prefetch: str = "process"  # how training batches are built: inline, thread or process
     straight_steps: int = 100
     gap_batches: int = 10
     plot_points: int = 300
@@ -88,6 +90,8 @@ class Config:
         for name in ("ctransform_max_iter", "seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
+        if self.prefetch not in PREFETCH_MODES:
+            raise ValueError(f"prefetch must be one of {', '.join(PREFETCH_MODES)}, got {self.prefetch!r}")
         self.tasks = [task_name(task) for task in self.tasks]
         return self
 
@@ -142,8 +146,49 @@ def make_model(cfg: Config, seed: int) -> torch.nn.Module:
     return drifts.build("mlp", dim=2, hidden=cfg.hidden, depth=cfg.depth)
 
 
+class ToyStream:
+    """The training batches of one run: step k's ``(z0, z1)``, paired by ``coupler`` if given.
+
+    Step k draws from its own generator, seeded from ``(seed, k)``, so a batch does not
+    depend on where it is built: inline, in a thread or in a worker process (the
+    ``build(epoch, index)`` / ``steps_per_epoch`` interface of
+    :func:`flowkit.train.data.stream_batches`), and the flowkit and torchcfm rows of a
+    seed see the same data.
+
+    Args:
+        task: a name in :data:`TASKS`.
+        batch: points per batch.
+        seed: the run's seed.
+        steps: batches per "epoch" (the run's length; later batches continue the stream).
+        coupler: a built coupler, or ``None`` to return the draws unpaired.
+
+    Example:
+        >>> s = ToyStream("8gaussians-to-moons", batch=4, seed=0, steps=10)
+        >>> z0, z1 = s.build(0, 3)
+        >>> z0.shape, bool((s.build(0, 3)[1] == z1).all())
+        (torch.Size([4, 2]), True)
+    """
+
+    def __init__(self, task: str, batch: int, seed: int, steps: int, coupler: Any = None) -> None:
+        self.task, self.batch, self.seed, self.coupler = task, batch, seed, coupler
+        self.steps_per_epoch = steps
+
+    def build(self, epoch: int, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        from flowkit.train.data import NOISE, derive_seed, seeded_generator
+
+        gen = seeded_generator(derive_seed(self.seed, NOISE, epoch, index))
+        z0, z1 = draw(self.task, self.batch, gen)
+        if self.coupler is not None:
+            z0, z1 = self.coupler.pair(z0, z1, generator=gen)
+        return z0, z1
+
+
 def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: int) -> tuple[torch.nn.Module, dict[str, float]]:
-    """Lean Adam loop: draw, couple, derode loss, step. Returns (model, timing + final loss)."""
+    """Lean Adam loop: couple (in the ``cfg.prefetch`` builder), derode loss, step.
+
+    Returns:
+        ``(model, timing + final loss)``.
+    """
     from flowkit import couplers, objectives
 
     model = make_model(cfg, seed)
@@ -151,32 +196,42 @@ def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: 
     objective = objectives.build("derode", lambda_cl=lambda_cl)
 
     def loss_of(z0: torch.Tensor, z1: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, float]:
-        z0, z1 = pairing.pair(z0, z1, generator=gen)
         out = objective(model, Batch(z0, z1), generator=gen)
         return out.loss, out.metrics["drift"] if "drift" in out.metrics else float(out.loss.detach())
 
-    return model, _adam_loop(model, task, cfg, seed, loss_of)
+    return model, _adam_loop(model, ToyStream(task, cfg.batch, seed, cfg.steps, pairing), cfg, seed, loss_of)
 
 
 def _adam_loop(
     model: torch.nn.Module,
-    task: str,
+    stream: ToyStream,
     cfg: Config,
     seed: int,
     loss_of: Callable[[torch.Tensor, torch.Tensor, torch.Generator], tuple[torch.Tensor, float]],
 ) -> dict[str, float]:
-    """``cfg.steps`` Adam steps on ``loss_of(z0, z1, gen)`` over one seeded data stream; timing + final loss."""
+    """``cfg.steps`` Adam steps on ``loss_of(z0, z1, gen)`` over ``stream``; timing + final loss.
+
+    The batches are built ``cfg.prefetch``: with ``"process"`` one worker process draws and
+    couples the next batches while this process trains, so the coupling leaves the
+    critical path (a thread cannot do that for exact_ot: scipy's solver holds the GIL).
+    """
+    from flowkit.train.data import Position, stream_batches
+    from flowkit.train.trainer import _close as close_stream
+
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    gen = torch.Generator().manual_seed(seed + 1)
+    gen = torch.Generator().manual_seed(seed + 1)  # the objective's draws (times t)
     losses: list[float] = []
     wall, cpu = time.perf_counter(), time.process_time()
-    for _ in range(cfg.steps):
-        z0, z1 = draw(task, cfg.batch, gen)
-        loss, value = loss_of(z0, z1, gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        losses.append(value)
+    batches = stream_batches(stream, Position(), cfg.prefetch, workers=1, seed=seed)
+    try:
+        for _, (z0, z1) in zip(range(cfg.steps), batches):
+            loss, value = loss_of(z0, z1, gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(value)
+    finally:
+        close_stream(batches)  # stops the worker now, not when the loader is collected
     timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
     timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])
     return timing
@@ -211,7 +266,7 @@ def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, 
         loss = (model(xt, 1.0 - t) + ut).pow(2).mean()
         return loss, float(loss.detach())
 
-    return model, _adam_loop(model, task, cfg, seed, loss_of)
+    return model, _adam_loop(model, ToyStream(task, cfg.batch, seed, cfg.steps), cfg, seed, loss_of)
 
 
 # -- evaluation ---------------------------------------------------------------------------
@@ -482,6 +537,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})")
     parser.add_argument("--ctransform-max-iter", type=int, default=d.ctransform_max_iter, help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})")
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
+    parser.add_argument("--prefetch", choices=PREFETCH_MODES, default=d.prefetch,
+                        help=f"where training batches are drawn and coupled (default {d.prefetch}: one worker process, "
+                             "off the training step's critical path)")
 
 
 def _task_arg(name: str) -> str:
@@ -505,7 +563,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
             base[key] = value
     cfg = Config(
         seed=args.seed, seeds=args.seeds, threads=args.threads, ctransform_max_iter=args.ctransform_max_iter, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
-        torchcfm=not args.no_torchcfm, **base,
+        torchcfm=not args.no_torchcfm, prefetch=args.prefetch, **base,
     )
     if args.tasks:
         cfg.tasks = list(args.tasks)

@@ -61,12 +61,37 @@ def pairing_cost(a: torch.Tensor, b: torch.Tensor, perm: torch.Tensor) -> float:
     return float((diff * diff).sum())
 
 
+def reduce_costs(cost: np.ndarray) -> np.ndarray:
+    """Subtract each row's minimum, then each column's minimum, in place; returns ``cost``.
+
+    Row and column constants do not change which permutation is optimal, so this is a free
+    warm start for scipy's shortest-augmenting-path solver, which starts from zero duals:
+    the reduced matrix has a zero in every row and column, and the solver's searches end
+    sooner. Measured on one CPU thread (scipy 1.17, N = 1024, ms before -> after):
+    D = 16 squared distances 100 -> 48, 2-D 8gaussians -> moons 347 -> 296,
+    N(0, I) -> 8gaussians 511 -> 326; D = 64 / 960 gains 55 -> 38 / 45 -> 32
+    (docs/performance.md). Reducing columns first is not better on every family.
+
+    Example:
+        >>> reduce_costs(np.array([[3.0, 1.0], [4.0, 6.0]])).tolist()
+        [[2.0, 0.0], [0.0, 2.0]]
+    """
+    cost -= cost.min(1, keepdims=True)
+    cost -= cost.min(0, keepdims=True)
+    return cost
+
+
 def solve_assignment(gain: torch.Tensor) -> torch.Tensor:
-    """Permutation maximising ``sum_i gain[i, p(i)]`` (exact; scipy, float64 on the CPU)."""
+    """Permutation maximising ``sum_i gain[i, p(i)]`` (exact; scipy, float64 on the CPU).
+
+    Example:
+        >>> solve_assignment(torch.tensor([[1.0, 5.0], [2.0, 3.0]])).tolist()
+        [1, 0]
+    """
     # minimise the negated gain: scipy's maximize=True makes its own negated copy, and
     # the float64 copy made here is needed anyway (measured 39 vs 44 ms at N = 1024).
     # (The full distance matrix is 3x slower to solve than the centred gain: 135 ms.)
-    g = gain.detach().to(device="cpu", dtype=torch.float64).neg().numpy()
+    g = reduce_costs(gain.detach().to(device="cpu", dtype=torch.float64).neg().numpy())
     rows, cols = linear_sum_assignment(g)
     # rows come back as 0..N-1 in order for a square matrix; scatter anyway to not rely on it
     perm = np.empty(g.shape[0], dtype=np.int64)
