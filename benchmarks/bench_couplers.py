@@ -1,12 +1,20 @@
 """Time the OT couplers against torchcfm's OTPlanSampler("exact") and report ctransform's gap.
 
 Usage:
-    python benchmarks/bench_couplers.py                      # B in 128..1024, D in 64, 7680
-    python benchmarks/bench_couplers.py --sizes 128,256 --dims 64 --repeats 3 --json out.json
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_couplers.py --threads 1 --clock cpu   # busy machine
+    python benchmarks/bench_couplers.py                      # every family, B 256..1024
+    python benchmarks/bench_couplers.py --families gauss --sizes 128,256 --dims 64 --repeats 3 --json out.json
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_couplers.py --threads 1   # busy machine
 
-Prints a Markdown table of median wall-clock milliseconds (``--repeats`` timed calls after
-one warm-up call, the same float32 batch each time). torchcfm and POT are optional: when
+Batch families (``--families``): ``gauss`` N(0, I) on both sides at every ``--dims``;
+``8gaussians-to-moons`` and ``normal-to-8gaussians`` the 2-D toy tasks (D = 2 only);
+``motion`` windows of real Bandai-Namco-2 joint positions (consecutive 20 fps frames,
+21 joints x 3, flattened, cut to D columns and standardised per column) against N(0, I)
+noise, at every ``--dims`` > 2 (needs the data in ../shared/data; skipped otherwise).
+
+flowkit and torchcfm are timed INTERLEAVED (A B A B ..., ``--repeats`` pairs after one
+warm-up call each, the same float32 batch each time), so load changes on a shared
+machine hit both alike; the table has the median process-CPU and wall milliseconds of
+each and their ratios. torchcfm and POT are optional: when
 ``torchcfm.optimal_transport`` cannot be imported its columns read "n/a" and the script
 says so. torchcfm's sampler draws pairs *with replacement* from the plan (its default), so
 its output is not a permutation; it is timed as users call it.
@@ -19,13 +27,16 @@ gives up (the relative gap alone looks tiny in high D, where every pair costs ~2
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 from typing import Callable, Optional
 
 import torch
@@ -46,6 +57,7 @@ def _ints(text: str) -> list[int]:
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 _clock = time.perf_counter
+FAMILIES = ("gauss", "8gaussians-to-moons", "normal-to-8gaussians", "motion")
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
@@ -58,6 +70,21 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
     return statistics.median(times)
 
 
+def interleaved_ms(fns: list[Callable[[], object]], repeats: int) -> list[dict[str, float]]:
+    """Median CPU and wall ms of each function, timed in turn A B A B ... after one warm-up each."""
+    for fn in fns:
+        fn()
+    cpu: list[list[float]] = [[] for _ in fns]
+    wall: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            c, w = time.process_time(), time.perf_counter()
+            fn()
+            cpu[k].append((time.process_time() - c) * 1e3)
+            wall[k].append((time.perf_counter() - w) * 1e3)
+    return [{"cpu": statistics.median(c), "wall": statistics.median(w)} for c, w in zip(cpu, wall)]
+
+
 def load_torchcfm() -> tuple[Optional[type], str]:
     try:
         import torchcfm
@@ -67,35 +94,87 @@ def load_torchcfm() -> tuple[Optional[type], str]:
     return OTPlanSampler, f"torchcfm {getattr(torchcfm, '__version__', '?')}"
 
 
-def run(sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int, solver: str) -> tuple[list[dict], str]:
+_MOTION: list = []
+
+
+def motion_frames() -> Optional[torch.Tensor]:
+    """All Bandai-Namco-2 frames as one (F, 63) float32 tensor, or None without the data."""
+    if not _MOTION:
+        try:
+            from flowkit_motion.data.bandai import load_bandai
+
+            clips = load_bandai("all")
+            _MOTION.append(torch.cat([torch.as_tensor(p).reshape(p.shape[0], -1) for p in clips.positions]).float())
+        except Exception as exc:  # no data here: the family is skipped, and the reason printed
+            print(f"# motion family skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
+            _MOTION.append(None)
+    return _MOTION[0]
+
+
+def family_batch(family: str, b: int, d: int, g: torch.Generator) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
+    """(z0, z1) of ``family`` with B = b, D = d, or None where the family has no such cell."""
+    if family == "gauss":
+        return torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
+    if family in ("8gaussians-to-moons", "normal-to-8gaussians"):
+        if d != 2:
+            return None
+        from flowkit.bench.toy2d import draw
+
+        return draw(family, b, g)
+    frames = motion_frames() if d > 2 else None
+    if frames is None:
+        return None
+    span = -(-d // frames.shape[1])  # frames per window
+    starts = torch.randint(0, frames.shape[0] - span, (b,), generator=g)
+    z0 = torch.stack([frames[s : s + span].reshape(-1)[:d] for s in starts.tolist()])
+    z0 = (z0 - z0.mean(0)) / z0.std(0).clamp_min(1e-6)
+    return z0, torch.randn(b, d, generator=g)
+
+
+def run(
+    sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int, solver: str,
+    families: tuple[str, ...] = ("gauss",), ctransform: bool = True,
+) -> tuple[list[dict], str]:
     sampler_cls, cfm_note = load_torchcfm()
     exact = flowkit.couplers.build("exact_ot")
     ctrans = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, solver=solver)
     ctrans_gap = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, report_gap=True, solver=solver)
     rows = []
-    for d in dims:
-        for b in sizes:
-            g = torch.Generator().manual_seed(seed)
-            z0 = torch.randn(b, d, generator=g)
-            z1 = torch.randn(b, d, generator=g)
-            row: dict = {"B": b, "D": d}
-            row["exact_ms"] = median_ms(lambda: exact.pair(z0, z1), repeats)
-            if sampler_cls is not None:
-                cfm = sampler_cls(method="exact")
-                row["torchcfm_ms"] = median_ms(lambda: cfm.sample_plan(z0, z1), repeats)
-                row["ratio"] = row["exact_ms"] / row["torchcfm_ms"]
-            row["ctransform_ms"] = median_ms(lambda: ctrans.pair(z0, z1), repeats)
-            _, z1p = ctrans_gap.pair(z0, z1)
-            identity = pairing_cost(z0, z1, torch.arange(b))
-            opt = ctrans_gap.last_exact_cost
-            row["gap"] = ctrans_gap.last_gap
-            row["lost"] = (ctrans_gap.last_cost - opt) / (identity - opt) if identity > opt else 0.0
-            row["conflicts"] = ctrans_gap.last_conflicts
-            row["iterations"] = ctrans_gap.last_iterations
-            is_perm = sorted(torch.cdist(z1p, z1).argmin(1).tolist()) == list(range(b))
-            row["permutation"] = is_perm
-            rows.append(row)
-            print(f"# done B={b} D={d}", file=sys.stderr, flush=True)
+    for family in families:
+        for d in dims:
+            for b in sizes:
+                g = torch.Generator().manual_seed(seed)
+                batch = family_batch(family, b, d, g)
+                if batch is None:
+                    continue
+                z0, z1 = batch
+                row: dict = {"family": family, "B": b, "D": d}
+                fns: list[Callable[[], object]] = [lambda: exact.pair(z0, z1)]
+                if sampler_cls is not None:
+                    cfm = sampler_cls(method="exact")
+                    fns.append(lambda: cfm.sample_plan(z0, z1))
+                times = interleaved_ms(fns, repeats)
+                row["exact_cpu_ms"], row["exact_ms"] = times[0]["cpu"], times[0]["wall"]
+                if sampler_cls is not None:
+                    row["torchcfm_cpu_ms"], row["torchcfm_ms"] = times[1]["cpu"], times[1]["wall"]
+                    row["ratio_cpu"] = row["exact_cpu_ms"] / row["torchcfm_cpu_ms"]
+                    row["ratio"] = row["exact_ms"] / row["torchcfm_ms"]
+                if not ctransform:
+                    rows.append(row)
+                    print(f"# done {family} B={b} D={d}", file=sys.stderr, flush=True)
+                    continue
+                row["ctransform_ms"] = median_ms(lambda: ctrans.pair(z0, z1), repeats)
+                _, z1p = ctrans_gap.pair(z0, z1)
+                identity = pairing_cost(z0, z1, torch.arange(b))
+                opt = ctrans_gap.last_exact_cost
+                row["gap"] = ctrans_gap.last_gap
+                row["lost"] = (ctrans_gap.last_cost - opt) / (identity - opt) if identity > opt else 0.0
+                row["conflicts"] = ctrans_gap.last_conflicts
+                row["iterations"] = ctrans_gap.last_iterations
+                is_perm = sorted(torch.cdist(z1p, z1).argmin(1).tolist()) == list(range(b))
+                row["permutation"] = is_perm
+                rows.append(row)
+                print(f"# done {family} B={b} D={d}", file=sys.stderr, flush=True)
     return rows, cfm_note
 
 
@@ -104,30 +183,52 @@ def table(rows: list[dict]) -> str:
         return "n/a" if x is None else format(x, fmt)
 
     lines = [
-        "| B | D | exact_ot ms | torchcfm ms | ratio | ctransform ms | gap | lost | conflicts | iters | perm |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
+        "| family | B | D | exact_ot CPU ms | torchcfm CPU ms | ratio CPU | exact_ot wall ms | torchcfm wall ms | ratio wall "
+        "| ctransform ms | gap | lost | conflicts | iters | perm |",
+        "|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['B']} | {r['D']} | {f(r['exact_ms'], '.1f')} | {f(r.get('torchcfm_ms'), '.1f')} | "
-            f"{f(r.get('ratio'), '.2f')} | {f(r['ctransform_ms'], '.1f')} | {f(r['gap'], '.2e')} | "
-            f"{f(r['lost'], '.2e')} | {r['conflicts']} | {r['iterations']} | {'yes' if r['permutation'] else 'NO'} |"
+            f"| {r.get('family', 'gauss')} | {r['B']} | {r['D']} | {f(r.get('exact_cpu_ms'), '.1f')} | {f(r.get('torchcfm_cpu_ms'), '.1f')} | "
+            f"{f(r.get('ratio_cpu'), '.2f')} | {f(r['exact_ms'], '.1f')} | {f(r.get('torchcfm_ms'), '.1f')} | "
+            f"{f(r.get('ratio'), '.2f')} | {f(r.get('ctransform_ms'), '.1f')} | {f(r.get('gap'), '.2e')} | "
+            f"{f(r.get('lost'), '.2e')} | {r.get('conflicts', 'n/a')} | {r.get('iterations', 'n/a')} | "
+            f"{ {True: 'yes', False: 'NO', None: 'n/a'}[r.get('permutation')] } |"
         )
     return "\n".join(lines)
 
 
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+def _families(text: str) -> tuple[str, ...]:
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    bad = [n for n in names if n not in FAMILIES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"families must be among {', '.join(FAMILIES)}, got {text!r}")
+    return names
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", type=_ints, default=[128, 256, 512, 1024], help="batch sizes B")
-    p.add_argument("--dims", type=_ints, default=[64, 7680], help="flattened dims D")
+    p.add_argument("--sizes", type=_ints, default=[256, 512, 1024], help="batch sizes B")
+    p.add_argument("--dims", type=_ints, default=[2, 16, 64, 960, 7680], help="flattened dims D")
+    p.add_argument("--families", type=_families, default=FAMILIES, help=f"batch families, comma-separated: {', '.join(FAMILIES)}")
     p.add_argument("--repeats", type=int, default=5, help="timed calls per cell (median reported)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=500, help="ctransform_ot max_iter")
     p.add_argument("--solver", choices=["torch", "scipy"], default="torch", help="ctransform_ot solver")
+    p.add_argument("--no-ctransform", action="store_true", help="time exact_ot and torchcfm only (no ctransform columns)")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: leave torch's)")
     p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
-                   help="wall (default) or cpu = process CPU time: on a shared machine, with --threads 1 "
-                        "and OPENBLAS_NUM_THREADS=1, a contention-robust proxy for single-core wall time")
+                   help="clock of the ctransform column: wall (default) or cpu = process CPU time (the "
+                        "exact_ot and torchcfm columns report both)")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = p.parse_args(argv)
     global _clock
@@ -139,8 +240,13 @@ def main(argv: Optional[list[str]] = None) -> int:
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
 
-    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver)
+    start_load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver, args.families, not args.no_ctransform)
     env = {
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": _commit(),
+        "machine": f"{platform.machine()} {platform.processor() or platform.system()}",
+        "loadavg_at_start": start_load,
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
@@ -152,10 +258,11 @@ def main(argv: Optional[list[str]] = None) -> int:
         "ctransform_solver": args.solver,
         "openblas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
-    print(f"{cfm_note}. torch {env['torch']} ({env['torch_threads']} threads), {env['cpus']} CPUs, "
-          f"load average at end {env['loadavg_at_end']}; "
-          f"OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver {args.solver}; {args.clock} clock, "
-          f"median of {args.repeats} after 1 warm-up, float32 N(0, I) batches.\n")
+    print(f"{env['date']}, commit {env['commit']}, {env['machine']}, {env['cpus']} CPUs, load average "
+          f"{env['loadavg_at_start']} at start, {env['loadavg_at_end']} at end. {cfm_note}. torch {env['torch']} "
+          f"({env['torch_threads']} threads), OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver "
+          f"{args.solver}, {args.clock} clock; exact_ot and torchcfm interleaved, medians of {args.repeats} pairs "
+          f"after 1 warm-up each, float32 batches.\n")
     print(table(rows))
     if args.json:
         out = os.path.abspath(args.json)

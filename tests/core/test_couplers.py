@@ -325,3 +325,62 @@ def test_registry():
         flowkit.couplers.build("exact_ott")
     assert "did you mean 'exact_ot'" in str(err.value)
     assert "ctransform_ot" in str(err.value)  # lists the available names
+
+
+# -- exact_ot on structured batches (the reduced-cost solve) ----------------------------
+def _toy_batch(task: str, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    from flowkit.bench.toy2d import draw
+
+    return draw(task, n, torch.Generator().manual_seed(seed))
+
+
+def _lsa_optimum(c: np.ndarray) -> float:
+    from scipy.optimize import linear_sum_assignment
+
+    r, k = linear_sum_assignment(c)  # the unreduced float64 distances: an independent solve
+    return float(c[r, k].sum())
+
+
+@pytest.mark.parametrize("task", ["8gaussians-to-moons", "normal-to-8gaussians"])
+@pytest.mark.parametrize("n", [64, 300])
+def test_exact_is_optimal_on_clustered_toy_batches(task, n):
+    for seed in range(2):
+        z0, z1 = _toy_batch(task, n, seed)
+        p = ExactOT().assign(z0, z1)
+        c = cost_matrix(z0, z1)
+        assert sorted(p.tolist()) == list(range(n))
+        assert c[np.arange(n), p.numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-9)
+
+
+@pytest.mark.parametrize("d", [2, 16, 64, 960])
+def test_exact_is_optimal_on_gaussian_batches_at_every_form(d):
+    z0, z1 = data(200, (d,), dtype=torch.float32, seed=4)
+    p = ExactOT().assign(z0, z1)
+    c = cost_matrix(z0, z1)
+    assert c[np.arange(200), p.numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-7)  # float32 matmul
+
+
+def test_exact_is_optimal_on_real_motion_frames(shared_data):
+    from flowkit_motion.data import read_bvh
+
+    bvh = sorted((shared_data / "bandai-namco-1-sample" / "data").glob("*.bvh"))[:2]
+    frames = torch.cat([torch.as_tensor(np.asarray(read_bvh(f).positions, dtype=np.float64)).flatten(1) for f in bvh])
+    g = torch.Generator().manual_seed(5)
+    z0 = frames[torch.randperm(frames.shape[0], generator=g)[:128]]  # real poses (cm), D = joints x 3
+    z1 = z0.mean(0) + z0.std(0) * torch.randn(z0.shape, generator=g, dtype=z0.dtype)
+    p = ExactOT().assign(z0, z1)
+    c = cost_matrix(z0, z1)
+    assert c[np.arange(128), p.numpy()].sum() == pytest.approx(lp_optimum(c).fun, rel=1e-9)
+
+
+def test_reduce_costs_keeps_the_optimal_permutation_and_zeroes_every_line():
+    from scipy.optimize import linear_sum_assignment
+
+    from flowkit.couplers.exact import reduce_costs
+
+    rng = np.random.default_rng(0)
+    c = rng.gamma(0.5, size=(40, 40)) * 100
+    r = reduce_costs(c.copy())
+    assert (r.min(0) == 0).all() and (r.min(1) == 0).all() and (r >= 0).all()
+    _, k = linear_sum_assignment(r)
+    assert c[np.arange(40), k].sum() == pytest.approx(_lsa_optimum(c), rel=1e-12)

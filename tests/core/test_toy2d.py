@@ -10,6 +10,7 @@ import math
 import pytest
 import torch
 
+import flowkit
 from flowkit.bench import toy2d
 from flowkit.bench.data2d import sample_8gaussians, sample_moons, sample_normal
 from flowkit.bench.flowmetrics import straightness, wasserstein2
@@ -151,3 +152,37 @@ def test_cli_quick_run_with_every_coupler_and_torchcfm(tmp_path, capsys):
     ok, _ = toy2d.torchcfm_available()
     assert ("torchcfm-exact-ot" in methods) == ok
     assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("mode", ["thread", "process"])
+def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(mode):
+    from flowkit.train.data import Position, stream_batches
+    from flowkit.train.trainer import _close
+
+    exact = flowkit.couplers.build("exact_ot")
+    stream = toy2d.ToyStream("8gaussians-to-moons", batch=32, seed=3, steps=4, coupler=exact)
+    inline = [stream.build(i // 4, i % 4) for i in range(6)]  # runs past one "epoch" of 4 steps
+    it = stream_batches(stream, Position(), mode, workers=1, seed=3)
+    try:
+        built = [next(it) for _ in range(6)]
+    finally:
+        _close(it)
+    for (a0, a1), (b0, b1) in zip(inline, built):
+        assert torch.equal(a0, b0) and torch.equal(a1, b1)
+    raw0, raw1 = toy2d.ToyStream("8gaussians-to-moons", batch=32, seed=3, steps=4).build(0, 1)
+    assert torch.equal(raw0, inline[1][0])
+    assert float((raw0 - inline[1][1]).pow(2).sum()) < float((raw0 - raw1).pow(2).sum())  # paired, not the draw order
+    assert not torch.equal(inline[0][0], inline[1][0])  # each step draws afresh
+
+
+def test_toy2d_prefetch_option_is_checked_and_inline_gives_the_same_training():
+    with pytest.raises(ValueError, match="prefetch must be one of inline, thread, process, got 'fork'"):
+        toy2d.Config(prefetch="fork").check()
+    cfg = toy2d.Config(**{**toy2d.QUICK, "steps": 20}).check()
+    losses = {}
+    for mode in ("inline", "process"):
+        cfg.prefetch = mode
+        model, timing = toy2d.train_flowkit("8gaussians-to-moons", "exact_ot", 0.0, cfg, seed=0)
+        losses[mode] = (timing["final_loss"], [p.detach().clone() for p in model.parameters()])
+    assert losses["inline"][0] == losses["process"][0]
+    assert all(torch.equal(a, b) for a, b in zip(losses["inline"][1], losses["process"][1]))
