@@ -122,6 +122,15 @@ class ExactOT(Coupler):
         self.precision = check_precision(precision)
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        if z0.shape[1] == 1:
+            # On a line the sorted pairing is optimal for the squared (any convex) cost:
+            # O(N log N), exact, no matrix.
+            dtype = compute_dtype(z0, self.precision)
+            order0 = torch.argsort(z0[:, 0].to(dtype), stable=True)
+            order1 = torch.argsort(z1[:, 0].to(dtype), stable=True)
+            perm = torch.empty_like(order0)
+            perm[order0] = order1
+            return perm
         gain = centered_inner(z0, z1, self.precision)
         if z0.shape[1] > DISTANCE_FORM_MAX_DIM:
             return solve_assignment(gain)

@@ -384,3 +384,14 @@ def test_reduce_costs_keeps_the_optimal_permutation_and_zeroes_every_line():
     assert (r.min(0) == 0).all() and (r.min(1) == 0).all() and (r >= 0).all()
     _, k = linear_sum_assignment(r)
     assert c[np.arange(40), k].sum() == pytest.approx(_lsa_optimum(c), rel=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_exact_sorts_one_dimensional_batches_optimally(dtype):
+    g = torch.Generator().manual_seed(6)
+    z0 = torch.cat([torch.randn(150, 1, generator=g), torch.zeros(20, 1)]).to(dtype)  # ties too
+    z1 = (torch.rand(170, 1, generator=g) * 4 - 1).to(dtype)
+    p = ExactOT().assign(z0, z1)
+    c = cost_matrix(z0, z1)
+    assert sorted(p.tolist()) == list(range(170))
+    assert c[np.arange(170), p.numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-12)
