@@ -12,6 +12,11 @@ the row isolates the consistency term) and, when torchcfm is
 installed, torchcfm's ``ExactOptimalTransportConditionalFlowMatcher`` training the SAME
 network with the same data stream, steps, batch, optimiser and seed.
 
+Training batches come from :class:`ToyStream` (each step's draw seeded from the seed and
+the step) and are drawn and coupled, by default, in one worker process while the main
+process trains on the previous batch (``--prefetch process``; ``inline`` couples inside
+the step), so the coupling is off the step's critical path when a second core is free.
+
 Reported per row: exact W2 to held-out target samples after sampling with every flow
 sampler (1- and 10-step Euler, dopri5 at rtol 1e-5 with its NFE, the stochastic
 samplers on the Gaussian-source task, plug-in samplers with their defaults), the
