@@ -13,9 +13,9 @@ installed, torchcfm's ``ExactOptimalTransportConditionalFlowMatcher`` training t
 network with the same data stream, steps, batch, optimiser and seed.
 
 Training batches come from :class:`ToyStream` (each step's draw seeded from the seed and
-the step) and are drawn and coupled, by default, in one worker process while the main
-process trains on the previous batch (``--prefetch process``; ``inline`` couples inside
-the step), so the coupling is off the step's critical path when a second core is free.
+the step); ``--prefetch process`` draws and couples them in one worker process while the
+main process trains on the previous batch, which takes the coupling off the step's
+critical path when a core is free (the default, ``inline``, couples inside the step).
 
 Reported per row: exact W2 to held-out target samples after sampling with every flow
 sampler (1- and 10-step Euler, dopri5 at rtol 1e-5 with its NFE, the stochastic
@@ -86,7 +86,9 @@ class Config:
     dsdfm_coupler: str = "exact_ot"
     ctransform_max_iter: int = 30
     torchcfm: bool = True
-    prefetch: str = "process"  # how training batches are built: inline, thread or process
+    # where training batches are built: inline, thread or process. inline by default:
+    # on a shared 2-core box a worker process made the exact-OT row slower (docs/performance.md)
+    prefetch: str = "inline"
     straight_steps: int = 100
     gap_batches: int = 10
     plot_points: int = 300
@@ -543,8 +545,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ctransform-max-iter", type=int, default=d.ctransform_max_iter, help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})")
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
     parser.add_argument("--prefetch", choices=PREFETCH_MODES, default=d.prefetch,
-                        help=f"where training batches are drawn and coupled (default {d.prefetch}: one worker process, "
-                             "off the training step's critical path)")
+                        help=f"where training batches are drawn and coupled (default {d.prefetch}); process: one worker "
+                             "process, off the training step's critical path when a core is free")
 
 
 def _task_arg(name: str) -> str:
