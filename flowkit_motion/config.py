@@ -91,6 +91,7 @@ SCHEMA: dict[str, Any] = {
         "normalize": Choice("channel", "token", "none"),
         "windows_per_clip": int,  # random windows per training clip for latent extraction
         "cond_dropout": float,  # probability of training a row's condition as the null class (guidance)
+        "guidance": float,  # classifier-free guidance scale sampling uses by default (1 = plain conditional)
         "coupler": REGISTRY,
         "drift": REGISTRY,
         "objective": REGISTRY,
@@ -364,6 +365,12 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
     p_drop = cfg["stage2"].get("cond_dropout", 0.0)
     if not 0.0 <= p_drop < 1.0:
         raise ConfigError(f"config key 'stage2.cond_dropout' must be a probability in [0, 1), got {p_drop!r}")
+    w = cfg["stage2"].get("guidance", 1.0)
+    if not 0.0 <= w < float("inf"):
+        raise ConfigError(f"config key 'stage2.guidance' must be a finite number >= 0, got {w!r}")
+    if w != 1.0 and cfg["data"].get("cond") == "none":
+        raise ConfigError("config key 'stage2.guidance' needs a conditional run (data.cond = 'none' has no condition "
+                          "to guide; valid: 1.0)")
     for (s, sec), group in REGISTRY_GROUPS.items():
         section = cfg[s].get(sec)
         where = f"{s}.{sec}"

@@ -178,13 +178,18 @@ class MotionPipeline:
         return actions, styles
 
     def guided_model(self, guidance: Optional[float]) -> nn.Module:
-        """The stage-2 network with classifier-free guidance ``w`` (None or 1: the network itself).
+        """The stage-2 network with classifier-free guidance ``w``.
+
+        ``None`` takes the run's ``stage2.guidance`` (1 when the config has none); ``w = 1``
+        is the network itself.
 
         Raises:
             ValueError: a non-finite or negative scale, or guidance on an unconditional run.
         """
         if guidance is None:
-            return self.model
+            guidance = self.config["stage2"].get("guidance", 1.0)
+            if guidance == 1.0:
+                return self.model
         from flowkit.guidance import GuidedModel, check_guidance_scale
 
         w = check_guidance_scale(guidance)
@@ -316,8 +321,9 @@ class MotionPipeline:
                 (None: the run's ``stage2.snap_to_codebook``).
             style: style name or index, a sequence of them, or None (runs trained with
                 ``data.cond = "action+style"`` or ``"style"``; None: every style in turn).
-            guidance: classifier-free guidance scale w >= 0 (None or 1: plain conditional
-                sampling; w > 1 strengthens the condition, 0 ignores it). The null row
+            guidance: classifier-free guidance scale w >= 0 (None: the run's
+                ``stage2.guidance``, 1 = plain conditional sampling when the config sets
+                none; w > 1 strengthens the condition, 0 ignores it). The null row
                 drops every factor, so guidance is with respect to action and style
                 together.
 

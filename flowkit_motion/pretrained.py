@@ -210,8 +210,8 @@ def pack_pretrained(
             style-conditioned; required then).
         metrics: an ``evaluate`` JSON of this run, copied into the model card; its
             evaluator checksums must be the given evaluators'.
-        guidance, snap: recommended sampling settings for the model card (defaults: 1.0
-            and the run's ``stage2.snap_to_codebook``).
+        guidance, snap: recommended sampling settings for the model card (defaults: the
+            run's ``stage2.guidance``, 1.0 when unset, and its ``stage2.snap_to_codebook``).
         overwrite: replace an existing folder of that name.
         max_bytes: size limit of the folder (10 MB).
 
@@ -293,7 +293,7 @@ def pack_pretrained(
             "fp16_max_abs_difference_m": fp16,
             "recommended_sampling": {
                 "sampler": dict(s2["sampler"]),
-                "guidance": 1.0 if guidance is None else float(guidance),
+                "guidance": float(s2.get("guidance", 1.0) if guidance is None else guidance),
                 "snap": bool(s2["snap_to_codebook"] if snap is None else snap),
             },
             "metrics": summary,

@@ -1,9 +1,11 @@
 """``flowkit-motion demo``: DSDFM end to end on Bandai-Namco-2 in minutes on a laptop CPU.
 
-Trains the ``cpu-quick`` profile of the ``dsdfm`` config (both stages), samples every
-action, evaluates the samples with the action-recognition metrics, renders a GIF grid and
-writes BVH files, printing where everything is. ``--quick`` is a seconds-scale smoke run
-(tiny models, few steps; its motions are not meant to look good).
+Trains the ``demo`` profile of the ``dsdfm-quality`` config (both stages; a config without
+a ``demo`` profile trains its ``cpu-quick`` one), samples every action, evaluates the
+samples with the action-recognition metrics, renders a GIF grid and writes BVH files,
+printing where everything is, and prints the shipped pretrained model's measured numbers
+beside the demo's own. ``--quick`` is a seconds-scale smoke run (tiny models, few steps;
+its motions are not meant to look good).
 
 Example::
 
@@ -23,17 +25,21 @@ from flowkit.fileio import atomic_write_json
 # stops after a handful of steps. Kept here (not in dsdfm.toml) because it is a property
 # of the demo, not of the method.
 QUICK_OVERRIDES: list[str] = []
+# the pretrained model whose model-card numbers the demo prints beside its own
+PRETRAINED_NAME = "bandai-namco-2"
+DEFAULT_CONFIG = "dsdfm-quality"
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "demo",
-        help="train DSDFM (cpu-quick) on Bandai-Namco-2, sample, evaluate, render (about 10 min on 2 cores)",
-        description="Train the cpu-quick DSDFM on Bandai-Namco-2, sample every action, evaluate, render a GIF grid "
-        "and write BVH files.",
+        help="train DSDFM (demo profile) on Bandai-Namco-2, sample, evaluate, render (about 10 min on 2 cores)",
+        description="Train the demo profile of DSDFM on Bandai-Namco-2, sample every action, evaluate, render a "
+        "GIF grid and write BVH files; prints the shipped pretrained model's numbers beside the demo's.",
     )
     p.add_argument("--out", default="flowkit-demo", help="output folder (default: ./flowkit-demo)")
     p.add_argument("--quick", action="store_true", help="seconds-scale smoke run (tiny models; for tests)")
-    p.add_argument("--config", default="dsdfm", help="method config (default: dsdfm)")
+    p.add_argument("--config", default=DEFAULT_CONFIG,
+                   help=f"method config (default: {DEFAULT_CONFIG}; its demo profile, else cpu-quick)")
     p.add_argument("--cond", choices=["action", "none"], default="action", help="action-conditional (default) or not")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--n-per-action", type=int, default=None, help="samples per action (default 60; 2 with --quick)")
@@ -59,7 +65,7 @@ def run_demo(
     out: Path,
     *,
     quick: bool = False,
-    config: str = "dsdfm",
+    config: str = DEFAULT_CONFIG,
     cond: str = "action",
     data_root: Optional[str] = None,
     n_per_action: Optional[int] = None,
@@ -75,7 +81,8 @@ def run_demo(
     Args:
         out: output folder (run folder ``out/run``, samples, GIF, BVH, metrics).
         quick: tiny profile, a few training steps, 2 samples per action, metrics only if
-            the evaluator is already cached.
+            the evaluator is already cached. Otherwise the config's ``demo`` profile
+            (``cpu-quick`` for a config without one).
         config / cond / data_root / overrides: as for ``flowkit-motion train``.
         n_per_action: samples per action (default 60, or 2 with ``quick``).
         evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
@@ -86,7 +93,7 @@ def run_demo(
     """
     import json as _json
 
-    from flowkit_motion.config import load_config
+    from flowkit_motion.config import load_config, profiles_of
     from flowkit_motion.pipeline import load
     from flowkit_motion.run import train_run
 
@@ -96,7 +103,7 @@ def run_demo(
     if data_root is not None:
         sets.insert(0, f"data.root={_json.dumps(str(data_root))}")
     sets += list(overrides or [])
-    profile = "tiny" if quick else "cpu-quick"
+    profile = "tiny" if quick else ("demo" if "demo" in profiles_of(config) else "cpu-quick")
     cfg = load_config(config, profile=profile, overrides=sets, cond=cond)
     n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
     if n_per_action < 1:
@@ -136,6 +143,9 @@ def run_demo(
         times["eval_s"] = time.perf_counter() - t0
         if metrics and not quick:
             log(f"[demo] metrics -> {out / 'metrics.md'} and {out / 'metrics.json'}")
+            table = pretrained_comparison(metrics, cfg["method"]["name"])
+            if table:
+                log(table)
     times["total_s"] = time.perf_counter() - t_start
     meta = json.loads((run_dir / "meta.json").read_text())
     summary = {
@@ -158,6 +168,52 @@ def run_demo(
         f"--out {out / 'more.npz'}" if pipe.conditional else
         f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --out {out / 'more.npz'}")
     return summary
+
+
+COMPARED = (("fid", "FID"), ("accuracy", "Accuracy"), ("diversity", "Diversity"),
+            ("multimodality", "Multimod."), ("style_accuracy", "Style acc."))
+
+
+def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAINED_NAME) -> str:
+    """The demo's metrics beside those in the shipped pretrained model's card, as Markdown.
+
+    Args:
+        metrics: the demo's ``evaluate_samples`` result.
+        row: the demo's row name in ``metrics["rows"]``.
+        name: the shipped pretrained model (or its folder).
+
+    Returns:
+        A table with the demo's row, the pretrained model's generated row and its Real row,
+        or "" when no such model ships or its card has no metrics.
+
+    Example:
+        >>> pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model")
+        ''
+    """
+    from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
+
+    try:
+        card = json.loads((resolve_pretrained(name) / MODEL_CARD).read_text())
+    except ValueError:
+        return ""
+    rows = (card.get("metrics") or {}).get("rows") or {}
+    generated = [k for k in rows if k not in ("Real", "Reconstruction")]
+    if not generated or row not in metrics.get("rows", {}):
+        return ""
+    rec = card.get("recommended_sampling", {})
+    sampler = rec.get("sampler", {})
+    how = ", ".join([sampler.get("name", "?")] + [f"{k} {v}" for k, v in sampler.items() if k != "name"]
+                    + [f"guidance {rec.get('guidance', 1.0):g}"])
+    lines = [f"[demo] this demo beside the shipped pretrained model {card.get('name', name)!r} "
+             f"(its model card: {how}; n = {card['metrics'].get('n')}, R = {card['metrics'].get('repeats')}):",
+             "| set | " + " | ".join(label for _, label in COMPARED) + " |",
+             "| --- |" + " --- |" * len(COMPARED)]
+    for title, values in ((f"this demo ({row})", metrics["rows"][row]),
+                          (f"pretrained {card.get('name', name)}", rows[generated[0]]),
+                          ("Real (pretrained card)", rows.get("Real", {}))):
+        cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in COMPARED]
+        lines.append(f"| {title} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> list[int]:

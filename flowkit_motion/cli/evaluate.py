@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "for unconditional runs)")
     p.add_argument("--style", default=None, help="with --run: style for all samples (runs trained with styles)")
     p.add_argument("--guidance", type=float, default=None, metavar="W",
-                   help="with --run: classifier-free guidance scale (default: plain conditional sampling)")
+                   help="with --run: classifier-free guidance scale (default: the run's stage2.guidance, 1 when unset)")
     p.add_argument("--snap", action=argparse.BooleanOptionalAction, default=None,
                    help="with --run: snap generated and reconstructed latents to the codebook (default: the run's)")
     p.add_argument("--reconstruct-from", default=None, metavar="RUN",

@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="style name or index (runs trained with data.cond = 'action+style' or 'style'; "
                         "default: every style in turn)")
     p.add_argument("--guidance", type=float, default=None, metavar="W",
-                   help="classifier-free guidance scale w >= 0 (1 = plain conditional sampling, the default; "
+                   help="classifier-free guidance scale w >= 0 (default: the run's stage2.guidance, 1 = plain conditional "
+                        "sampling when unset; "
                         "> 1 strengthens the action/style; conditional runs only)")
     p.add_argument("--sampler", default=None, help="sampler name (default: the run's), e.g. divsde, euler, vp_sde")
     p.add_argument("--steps", type=int, default=None, help="sampler steps")

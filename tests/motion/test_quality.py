@@ -1,0 +1,103 @@
+"""The quality recipe: its config, the run-level guidance default, and the demo's comparison table.
+
+A tiny-profile run of ``dsdfm-quality`` (seconds) on a stratified subset of the real
+Bandai-Namco-2 train split, trained with condition dropout.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from flowkit_motion.config import ConfigError, load_config, profiles_of
+from flowkit_motion.pipeline import load
+from flowkit_motion.run import train_run
+
+
+@pytest.fixture(scope="module")
+def clips(shared_data):
+    from flowkit_motion.data import load_dataset
+
+    train = load_dataset("bandai-namco-2", split="train")
+    rng = np.random.default_rng(1)
+    index = []
+    for a in range(len(train.label_names)):
+        rows = np.nonzero(train.labels == a)[0]
+        index += rng.choice(rows, size=6, replace=False).tolist()
+    return train.subset(sorted(index))
+
+
+@pytest.fixture(scope="module")
+def guided_run(clips, tmp_path_factory):
+    cfg = load_config("dsdfm-quality", profile="tiny", overrides=["stage2.guidance=2.5"])
+    out = tmp_path_factory.mktemp("quality") / "run"
+    train_run(cfg, out, clips=clips, progress=False, device="cpu", log=lambda m: None)
+    return out
+
+
+def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
+    assert {"quality", "demo", "cpu-quick", "tiny", "paper"} <= set(profiles_of("dsdfm-quality"))
+    dsdfm = load_config("dsdfm", profile="cpu-quick")
+    for profile in ("quality", "demo", "tiny", "cpu-quick", "paper", None):
+        cfg = load_config("dsdfm-quality", profile=profile)
+        assert cfg["method"]["name"] == "dsdfm-quality"
+        # the paper's objective and coupler: what changes is conditioning, schedule and sampler
+        assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
+        assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
+        assert cfg["stage2"]["sampler"]["name"] == "euler" and cfg["stage2"]["sampler"]["steps"] <= 10
+        assert cfg["stage2"]["cond_dropout"] > 0
+    quality = load_config("dsdfm-quality", profile="quality")
+    assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
+    assert quality["stage2"]["drift"]["width"] > dsdfm["stage2"]["drift"]["width"]
+    demo = load_config("dsdfm-quality", profile="demo")
+    # the demo keeps cpu-quick's network and epochs: its 10-minute budget is stage 1's plus this
+    assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
+    assert demo["stage2"]["train"]["epochs"] == dsdfm["stage2"]["train"]["epochs"]
+
+
+def test_guidance_config_key_is_checked():
+    assert load_config("dsdfm", profile="tiny", overrides=["stage2.guidance=2"])["stage2"]["guidance"] == 2
+    with pytest.raises(ConfigError, match=r"'stage2.guidance' must be a finite number >= 0, got -1.0"):
+        load_config("dsdfm", profile="tiny", overrides=["stage2.guidance=-1.0"])
+    with pytest.raises(ConfigError, match=r"'stage2.guidance' needs a conditional run"):
+        load_config("dsdfm", profile="tiny", cond="none", overrides=["stage2.guidance=2.0"])
+    with pytest.raises(ConfigError, match=r"stage2.guidance"):
+        load_config("dsdfm", profile="tiny", overrides=['stage2.guidance="strong"'])
+
+
+def test_sampling_defaults_to_the_runs_guidance(guided_run):
+    pipe = load(guided_run, device="cpu")
+    assert pipe.config["stage2"]["guidance"] == 2.5
+    default = pipe.sample_latents(8, "walk", {"steps": 3}, style="active")[0]
+    explicit = pipe.sample_latents(8, "walk", {"steps": 3}, style="active", guidance=2.5)[0]
+    plain = pipe.sample_latents(8, "walk", {"steps": 3}, style="active", guidance=1.0)[0]
+    assert torch.equal(default, explicit)
+    assert not torch.equal(default, plain)
+    # the guided drift is the independent formula v_null + w (v_cond - v_null)
+    z, t = torch.randn(4, *pipe.latent_shape), torch.full((4,), 0.7)
+    cond = pipe.labels_for(4, "walk", "active")
+    with torch.no_grad():
+        v_cond = pipe.model(z, t, cond)
+        v_null = pipe.model(z, t, None)
+        guided = pipe.guided_model(None)(z, t, cond)
+    assert torch.allclose(guided, v_null + 2.5 * (v_cond - v_null), atol=1e-5)
+
+
+def test_demo_table_sets_the_demo_beside_the_pretrained_card():
+    from flowkit_motion.cli.demo import PRETRAINED_NAME, pretrained_comparison
+    from flowkit_motion.pretrained import MODEL_CARD, available_pretrained, resolve_pretrained
+
+    assert pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model") == ""
+    if PRETRAINED_NAME not in available_pretrained():
+        pytest.skip(f"the pretrained model {PRETRAINED_NAME} is not shipped in this checkout")
+    card = json.loads((resolve_pretrained(PRETRAINED_NAME) / MODEL_CARD).read_text())
+    rows = card["metrics"]["rows"]
+    gen = next(k for k in rows if k not in ("Real", "Reconstruction"))
+    mine = {"rows": {"demo-run": {"fid": {"mean": 9.876}, "accuracy": {"mean": 0.123}}}}
+    table = pretrained_comparison(mine, "demo-run").splitlines()
+    assert "9.876" in table[3] and "0.123" in table[3] and table[3].count(" - ") == 3
+    assert f"{rows[gen]['fid']['mean']:.3f}" in table[4]
+    assert f"{rows['Real']['accuracy']['mean']:.3f}" in table[5]
+    assert pretrained_comparison(mine, "another-row") == ""
