@@ -132,7 +132,9 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
 
     Returns:
         The pipeline; ``pipe.model_card`` holds the model card (recommended sampling
-        settings under ``"recommended_sampling"``).
+        settings under ``"recommended_sampling"``). The recommended guidance and snap
+        setting are the pipeline's defaults, so ``pipe.sample(n)`` samples as the card's
+        numbers were measured.
 
     Raises:
         ValueError: unknown name (valid ones listed) or a file whose checksum does not match.
@@ -143,6 +145,11 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
     verify_pretrained(folder)
     pipe = load(folder, device=device)
     pipe.model_card = json.loads((folder / MODEL_CARD).read_text())
+    rec = pipe.model_card.get("recommended_sampling", {})
+    if pipe.conditional and "guidance" in rec:
+        pipe.config["stage2"]["guidance"] = float(rec["guidance"])
+    if "snap" in rec:
+        pipe.config["stage2"]["snap_to_codebook"] = bool(rec["snap"])
     return pipe
 
 

@@ -101,3 +101,29 @@ def test_demo_table_sets_the_demo_beside_the_pretrained_card():
     assert f"{rows[gen]['fid']['mean']:.3f}" in table[4]
     assert f"{rows['Real']['accuracy']['mean']:.3f}" in table[5]
     assert pretrained_comparison(mine, "another-row") == ""
+
+
+def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run, clips, tmp_path):
+    from flowkit_motion.eval import ActionRecognizer, MotionEvaluator
+    from flowkit_motion.pretrained import load_pretrained, pack_pretrained
+
+    torch.manual_seed(0)  # untrained evaluators: packing does not depend on their quality
+    evs = {}
+    for what, names in (("action", clips.label_names), ("style", clips.style_names)):
+        ev = MotionEvaluator(ActionRecognizer(63, len(names)), name=f"bandai-namco-2-{what}", skeleton="bandai-namco-2",
+                             fps=20.0, length=60, label_names=names, preprocess="facing-z,root-xyz")
+        evs[what] = ev.save(tmp_path / f"{what}.pt")
+    folder = pack_pretrained(guided_run, "guided", tmp_path / "models", evaluator=evs["action"],
+                             style_evaluator=evs["style"], guidance=3.0, snap=True)
+    pipe = load_pretrained(folder, device="cpu")
+    assert pipe.model_card["recommended_sampling"]["guidance"] == 3.0
+    assert pipe.config["stage2"]["guidance"] == 3.0 and pipe.config["stage2"]["snap_to_codebook"] is True
+    default = pipe.sample(4, "walk", style="active", sampler={"steps": 2})
+    card = pipe.sample(4, "walk", style="active", sampler={"steps": 2}, guidance=3.0, snap=True)
+    plain = pipe.sample(4, "walk", style="active", sampler={"steps": 2}, guidance=1.0, snap=False)
+    assert np.array_equal(default.positions, card.positions)
+    assert not np.array_equal(default.positions, plain.positions)
+    # without a recommendation the card carries the run's own stage2.guidance
+    folder = pack_pretrained(guided_run, "run-default", tmp_path / "models", evaluator=evs["action"],
+                             style_evaluator=evs["style"])
+    assert load_pretrained(folder, device="cpu").model_card["recommended_sampling"]["guidance"] == 2.5
