@@ -50,7 +50,7 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
-    assert quality["stage2"]["drift"]["width"] > dsdfm["stage2"]["drift"]["width"]
+    assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     # the demo keeps cpu-quick's network and epochs: its 10-minute budget is stage 1's plus this
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
