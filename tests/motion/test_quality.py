@@ -21,12 +21,7 @@ def clips(shared_data):
     from flowkit_motion.data import load_dataset
 
     train = load_dataset("bandai-namco-2", split="train")
-    rng = np.random.default_rng(1)
-    index = []
-    for a in range(len(train.label_names)):
-        rows = np.nonzero(train.labels == a)[0]
-        index += rng.choice(rows, size=6, replace=False).tolist()
-    return train.subset(sorted(index))
+    return train.subset(list(range(0, len(train), 40)))
 
 
 @pytest.fixture(scope="module")
