@@ -101,8 +101,10 @@ def test_load_pretrained_samples_like_the_float32_run(packed, setup):
     pipe = load_pretrained(packed, device="cpu")
     assert pipe.model_card["name"] == "tiny-styles" and pipe.num_classes == (10, 7)
     run = load(setup["run"], device="cpu")
+    # the packer measures float16 at the run's own guidance (1); the loaded model's default is the card's 1.5
+    assert pipe.config["stage2"]["guidance"] == 1.5
     a = run.sample(16, seed=0, sampler={"steps": 10})
-    b = pipe.sample(16, seed=0, sampler={"steps": 10})
+    b = pipe.sample(16, seed=0, sampler={"steps": 10}, guidance=1.0)
     diff = float(np.abs(a.positions - b.positions).max())
     assert diff == pytest.approx(pipe.model_card["fp16_max_abs_difference_m"])  # the card's own measurement
     assert torch.equal(pipe.sample_latents(2, "walk", {"steps": 2}, style="elderly")[1], torch.tensor([[0, 1]] * 2))
