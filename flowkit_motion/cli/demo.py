@@ -183,8 +183,8 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
         name: the shipped pretrained model (or its folder).
 
     Returns:
-        A table with the demo's row, the pretrained model's generated row and its Real row,
-        or "" when no such model ships or its card has no metrics.
+        A table with the demo's row, the pretrained model's generated row and its Real and
+        Reconstruction rows, or "" when no such model ships or its card has no metrics.
 
     Example:
         >>> pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model")
@@ -210,7 +210,8 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
              "| --- |" + " --- |" * len(COMPARED)]
     for title, values in ((f"this demo ({row})", metrics["rows"][row]),
                           (f"pretrained {card.get('name', name)}", rows[generated[0]]),
-                          ("Real (pretrained card)", rows.get("Real", {}))):
+                          ("Real (pretrained card)", rows.get("Real", {})),
+                          ("Reconstruction (pretrained card)", rows.get("Reconstruction", {}))):
         cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in COMPARED]
         lines.append(f"| {title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -95,6 +95,7 @@ def test_demo_table_sets_the_demo_beside_the_pretrained_card():
     assert "9.876" in table[3] and "0.123" in table[3] and table[3].count(" - ") == 3
     assert f"{rows[gen]['fid']['mean']:.3f}" in table[4]
     assert f"{rows['Real']['accuracy']['mean']:.3f}" in table[5]
+    assert f"{rows['Reconstruction']['fid']['mean']:.3f}" in table[6]
     assert pretrained_comparison(mine, "another-row") == ""
 
 
