@@ -41,12 +41,14 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
         assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
         assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
-        assert cfg["stage2"]["sampler"]["name"] == "euler" and cfg["stage2"]["sampler"]["steps"] <= 10
+        if profile not in ("demo", "tiny"):  # tiny keeps the parent's 10 smoke-test steps
+            assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5} and cfg["stage2"]["guidance"] == 3.0
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
+    assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
     # the demo keeps cpu-quick's network and epochs: its 10-minute budget is stage 1's plus this
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
     assert demo["stage2"]["train"]["epochs"] == dsdfm["stage2"]["train"]["epochs"]
