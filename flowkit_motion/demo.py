@@ -1,10 +1,11 @@
 """DSDFM end to end on Bandai-Namco-2: train a run, sample every action, evaluate, render, export.
 
-This is what ``flowkit-motion demo`` runs: the ``cpu-quick`` profile of a method config
-(both stages), then every action sampled, the samples scored with the action-recognition
-metrics, a GIF grid rendered and one BVH file per action written. ``quick=True`` uses the
-config's ``tiny`` profile instead: a seconds-scale smoke run whose motions are not meant to
-look good.
+This is what ``flowkit-motion demo`` runs: the ``demo`` profile of the ``dsdfm-quality``
+config (a config without a ``demo`` profile trains its ``cpu-quick`` one; both stages), then
+every action sampled, the samples scored with the action-recognition metrics, a GIF grid
+rendered, one BVH file per action written, and the shipped pretrained model's measured
+numbers printed beside the demo's own. ``quick=True`` uses the config's ``tiny`` profile
+instead: a seconds-scale smoke run whose motions are not meant to look good.
 
 Example::
 
@@ -22,12 +23,16 @@ from typing import Any, Callable, Optional
 
 from flowkit.fileio import atomic_write_json
 
+# the pretrained model whose model-card numbers the demo prints beside its own
+PRETRAINED_NAME = "bandai-namco-2"
+DEFAULT_CONFIG = "dsdfm-quality"
+
 
 def run_demo(
     out: Path,
     *,
     quick: bool = False,
-    config: str = "dsdfm",
+    config: str = DEFAULT_CONFIG,
     cond: str = "action",
     data_root: Optional[str] = None,
     n_per_action: Optional[int] = None,
@@ -57,7 +62,7 @@ def run_demo(
         command: the command line of this demo (printed as the resume command).
     """
     from flowkit_motion.method import rundir
-    from flowkit_motion.method.config import load_config
+    from flowkit_motion.method.config import load_config, profiles_of
     from flowkit_motion.method.pipeline import load
     from flowkit_motion.method.train import train_run
 
@@ -67,7 +72,7 @@ def run_demo(
     if data_root is not None:
         sets.insert(0, f"data.root={json.dumps(str(data_root))}")
     sets += list(overrides or [])
-    profile = "tiny" if quick else "cpu-quick"
+    profile = "tiny" if quick else ("demo" if "demo" in profiles_of(config) else "cpu-quick")
     cfg = load_config(config, profile=profile, overrides=sets, cond=cond)
     n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
     if n_per_action < 1:
@@ -108,6 +113,9 @@ def run_demo(
         times["eval_s"] = time.perf_counter() - t0
         if metrics and not quick:
             log(f"[demo] metrics -> {out / 'metrics.md'} and {out / 'metrics.json'}")
+            table = pretrained_comparison(metrics, cfg["method"]["name"])
+            if table:
+                log(table)
     times["total_s"] = time.perf_counter() - t_start
     meta = rundir.read_meta(run_dir)
     summary = {
@@ -200,4 +208,119 @@ def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: in
     return result
 
 
-__all__ = ["run_demo"]
+__all__ = ["DEFAULT_CONFIG", "PRETRAINED_NAME", "pretrained_comparison", "run_demo"]
+
+
+_COMPARED = (("fid", "FID"), ("accuracy", "Accuracy"), ("diversity", "Diversity"),
+            ("multimodality", "Multimod."), ("style_accuracy", "Style acc."))
+
+
+def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAINED_NAME) -> str:
+    """The demo's metrics beside those in the shipped pretrained model's card, as Markdown.
+
+    Args:
+        metrics: the demo's ``evaluate_samples`` result.
+        row: the demo's row name in ``metrics["rows"]``.
+        name: the shipped pretrained model (or its folder).
+
+    Returns:
+        A table with the demo's row, the pretrained model's generated row and its Real and
+        Reconstruction rows, or "" when no such model ships or its card has no metrics.
+
+    Example:
+        >>> pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model")
+        ''
+    """
+    from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
+
+    try:
+        card = json.loads((resolve_pretrained(name) / MODEL_CARD).read_text())
+    except ValueError:
+        return ""
+    rows = (card.get("metrics") or {}).get("rows") or {}
+    generated = [k for k in rows if k not in ("Real", "Reconstruction")]
+    if not generated or row not in metrics.get("rows", {}):
+        return ""
+    rec = card.get("recommended_sampling", {})
+    sampler = rec.get("sampler", {})
+    how = ", ".join([sampler.get("name", "?")] + [f"{k} {v}" for k, v in sampler.items() if k != "name"]
+                    + [f"guidance {rec.get('guidance', 1.0):g}"])
+    lines = [f"[demo] this demo beside the shipped pretrained model {card.get('name', name)!r} "
+             f"(its model card: {how}; n = {card['metrics'].get('n')}, R = {card['metrics'].get('repeats')}):",
+             "| set | " + " | ".join(label for _, label in _COMPARED) + " |",
+             "| --- |" + " --- |" * len(_COMPARED)]
+    for title, values in ((f"this demo ({row})", metrics["rows"][row]),
+                          (f"pretrained {card.get('name', name)}", rows[generated[0]]),
+                          ("Real (pretrained card)", rows.get("Real", {})),
+                          ("Reconstruction (pretrained card)", rows.get("Reconstruction", {}))):
+        cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in _COMPARED]
+        lines.append(f"| {title} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> list[int]:
+    import numpy as np
+
+    labels = np.asarray(labels)
+    if labels.size and labels.max() < 0:
+        return list(range(min(len(labels), max(n_actions, 4))))
+    picked = []
+    for c in range(n_actions):
+        picked += [int(i) for i in np.nonzero(labels == c)[0][:per_label]]
+    return picked
+
+
+def _subset(samples: Any, index: list[int]) -> Any:
+    from flowkit_motion.data import MotionSamples
+
+    return MotionSamples(positions=samples.positions[index], labels=samples.labels[index],
+                         label_names=list(samples.label_names), skeleton=samples.skeleton, fps=samples.fps)
+
+
+def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Optional[Path]:
+    try:
+        from flowkit_motion.render import render_gif
+    except ImportError:
+        return None
+    motions = [samples.positions[i] for i in index]
+    titles = [samples.label_name(i) or f"sample {i}" for i in index]
+    if quick:  # a handful of frames keeps the smoke run in seconds
+        motions = [m[::10] for m in motions]
+    result = render_gif(motions, samples.skeleton, path, titles=titles, fps=samples.fps if not quick else 2)
+    return Path(result) if result is not None else path
+
+
+def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int,
+              log: Callable[[str], None], pipe: Any = None) -> dict[str, Any]:
+    """The paper's metrics (``evaluate_samples``) of the demo's samples, with a Reconstruction
+    row from ``pipe``'s VQ-VAE when given.
+
+    ``quick`` runs have too few samples for FID/diversity (n >= 200 pairs): they report the
+    evaluator's accuracy on them only, and only when the evaluator is already cached
+    (training it takes minutes).
+    """
+    import numpy as np
+
+    from flowkit_motion.data import load_samples
+    from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
+
+    data = cfg["data"]["name"]
+    samples = load_samples(samples_path)
+    if quick:
+        try:
+            ev = load_evaluator(data, train_if_missing=False, log=None)
+        except FileNotFoundError:
+            log("[demo] metrics skipped (--quick and no cached evaluator)")
+            return {}
+        if (samples.labels < 0).any():
+            return {}
+        pred = ev.logits(samples.positions).argmax(1).numpy()
+        acc = float(np.mean(pred == samples.labels))
+        log(f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f} (chance {1 / len(samples.label_names):.3f})")
+        return {"accuracy": acc, "n": len(samples)}
+    recon = {} if pipe is None else dict(reconstruct=pipe.reconstruct, reconstruct_note=pipe.describe_reconstruction())
+    result = evaluate_samples(samples, data, n=len(samples), repeats=repeats, name=cfg["method"]["name"],
+                              log=lambda m: log(f"[demo] {m}"), **recon)
+    write_result(result, out / "metrics.json", out / "metrics.md")
+    log("[demo] metrics (mean ± 95% interval over repeats):\n" + to_markdown(result))
+    return result

@@ -129,7 +129,9 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
 
     Returns:
         The pipeline; ``pipe.model_card`` holds the model card (recommended sampling
-        settings under ``"recommended_sampling"``).
+        settings under ``"recommended_sampling"``). The recommended guidance and snap
+        setting are the pipeline's defaults, so ``pipe.sample(n)`` samples as the card's
+        numbers were measured.
 
     Raises:
         ValueError: unknown name (valid ones listed) or a file whose checksum does not match.
@@ -140,6 +142,11 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
     verify_pretrained(folder)
     pipe = load(folder, device=device)
     pipe.model_card = json.loads((folder / MODEL_CARD).read_text())
+    rec = pipe.model_card.get("recommended_sampling", {})
+    if pipe.conditional and "guidance" in rec:
+        pipe.config["stage2"]["guidance"] = float(rec["guidance"])
+    if "snap" in rec:
+        pipe.config["stage2"]["snap_to_codebook"] = bool(rec["snap"])
     return pipe
 
 
@@ -227,8 +234,8 @@ def pack_pretrained(
             style-conditioned; required then).
         metrics: an ``evaluate`` JSON of this run, copied into the model card; its
             evaluator checksums must be the given evaluators'.
-        guidance, snap: recommended sampling settings for the model card (defaults: 1.0
-            and the run's ``stage2.snap_to_codebook``).
+        guidance, snap: recommended sampling settings for the model card (defaults: the
+            run's ``stage2.guidance``, 1.0 when unset, and its ``stage2.snap_to_codebook``).
         overwrite: replace an existing folder of that name.
         max_bytes: size limit of the folder (10 MB).
         log: gets one line naming the folder, its size and what float16 cost.
@@ -311,7 +318,7 @@ def pack_pretrained(
             "fp16_max_abs_difference_m": fp16,
             "recommended_sampling": {
                 "sampler": dict(s2["sampler"]),
-                "guidance": 1.0 if guidance is None else float(guidance),
+                "guidance": float(s2.get("guidance", 1.0) if guidance is None else guidance),
                 "snap": bool(s2["snap_to_codebook"] if snap is None else snap),
             },
             "metrics": summary,

@@ -1,9 +1,10 @@
 """``flowkit-motion demo``: DSDFM end to end on Bandai-Namco-2 in minutes on a laptop CPU.
 
-Parses the arguments of :func:`flowkit_motion.demo.run_demo`: trains the ``cpu-quick``
-profile of the ``dsdfm`` config (both stages), samples every action, evaluates the
-samples, renders a GIF grid and writes BVH files. ``--quick`` trains the config's ``tiny``
-profile instead (seconds; its motions are not meant to look good).
+Parses the arguments of :func:`flowkit_motion.demo.run_demo`: trains the ``demo`` profile of
+the ``dsdfm-quality`` config (both stages), samples every action, evaluates the samples,
+renders a GIF grid, writes BVH files and prints the shipped pretrained model's numbers
+beside the demo's. ``--quick`` trains the config's ``tiny`` profile instead (seconds; its
+motions are not meant to look good).
 
 Example::
 
@@ -18,13 +19,16 @@ from pathlib import Path
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "demo",
-        help="train DSDFM (cpu-quick) on Bandai-Namco-2, sample, evaluate, render (about 10 min on 2 cores)",
-        description="Train the cpu-quick DSDFM on Bandai-Namco-2, sample every action, evaluate, render a GIF grid "
-        "and write BVH files.",
+        help="train DSDFM (demo profile) on Bandai-Namco-2, sample, evaluate, render (about 10 min on 2 cores)",
+        description="Train the demo profile of DSDFM on Bandai-Namco-2, sample every action, evaluate, render a "
+        "GIF grid and write BVH files; prints the shipped pretrained model's numbers beside the demo's.",
     )
     p.add_argument("--out", default="flowkit-demo", help="output folder (default: ./flowkit-demo)")
     p.add_argument("--quick", action="store_true", help="the config's tiny profile: a seconds-scale smoke run (for tests)")
-    p.add_argument("--config", default="dsdfm", help="method config (default: dsdfm)")
+    from flowkit_motion.demo import DEFAULT_CONFIG
+
+    p.add_argument("--config", default=DEFAULT_CONFIG,
+                   help=f"method config (default: {DEFAULT_CONFIG}; its demo profile, else cpu-quick)")
     p.add_argument("--cond", choices=["action", "none"], default="action", help="action-conditional (default) or not")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--n-per-action", type=int, default=None, help="samples per action (default 60; 2 with --quick)")
