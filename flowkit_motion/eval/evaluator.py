@@ -214,7 +214,9 @@ class MotionEvaluator:
             "arch": {"input_size": self.model.input_size, "num_classes": self.model.num_classes,
                      "hidden_size": self.model.recurrent.hidden_size, "num_layers": self.model.recurrent.num_layers},
             "skeleton": self.skeleton.name, "fps": self.fps, "length": self.length,
-            "label_names": list(self.label_names), "preprocess": self.preprocess, "meta": _plain(self.meta),
+            "label_names": list(self.label_names), "preprocess": self.preprocess,
+            # "file" is where this copy was loaded from: set again on load, never stored (no machine paths in files)
+            "meta": _plain({k: v for k, v in self.meta.items() if k != "file"}),
             "state_dict": state, "checksum": state_checksum(state),
         }
 
