@@ -83,7 +83,7 @@ def test_sampling_defaults_to_the_runs_guidance(guided_run):
 
 
 def test_demo_table_sets_the_demo_beside_the_pretrained_card():
-    from flowkit_motion.cli.demo import PRETRAINED_NAME, pretrained_comparison
+    from flowkit_motion.demo import PRETRAINED_NAME, pretrained_comparison
     from flowkit_motion.pretrained import MODEL_CARD, available_pretrained, resolve_pretrained
 
     assert pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model") == ""
