@@ -3,7 +3,7 @@
 Is coupling off the critical path? For each workload, coupler and prefetch mode the
 script trains a few steps with the real Trainer and times the interval between
 consecutive objective calls (one optimizer step, including waiting for the batch),
-median over steps and then over repeats. Goal from the issue: with prefetching,
+median over steps and then over repeats. Goal: with prefetching,
 exact_ot costs at most 1.05x the step time of random.
 
 Workloads:
