@@ -183,12 +183,10 @@ def test_styles_and_guidance_are_offered_and_checked_when_the_pipeline_has_them(
             app.parse(json.dumps(body).encode())
 
 
-def test_pretrained_without_a_loader_is_a_one_line_error(capsys):
-    if hasattr(flowkit_motion, "load_pretrained"):
-        pytest.skip("flowkit_motion.load_pretrained exists: --pretrained is served")
+def test_unknown_pretrained_name_is_a_one_line_error(capsys):
     assert cli_main(["serve", "--pretrained", "dsdfm-bandai"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "--pretrained dsdfm-bandai" in err and len(err.splitlines()) == 1
+    assert "dsdfm-bandai" in err and "bandai-namco-2" in err and len(err.splitlines()) == 1
 
 
 def test_ctrl_c_stops_cleanly(server):
