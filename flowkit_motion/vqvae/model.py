@@ -124,7 +124,8 @@ class VQVAEOutput:
     """Loss terms of one forward pass (all tensors are scalars).
 
     Attributes:
-        loss: recon + codebook + beta * commit (what the optimiser minimises).
+        loss: recon + velocity_weight * velocity + codebook + beta * commit (what the optimiser
+            minimises).
         recon: per-joint Euclidean error term, in units of ``pos_scale`` (see ``losses``).
         codebook: ||zq - sg(z)||^2 (mean over latent elements; constant when EMA is on).
         commit: ||sg(zq) - z||^2 (mean over latent elements).
@@ -133,6 +134,8 @@ class VQVAEOutput:
         used_codes: distinct codes in the batch.
         reset_codes: dead codes reset in this call.
         codes: (B, L) code indices.
+        velocity: frame-to-frame velocity error term (zero unless ``velocity_weight`` > 0),
+            unweighted, in units of ``pos_scale``.
     """
 
     loss: torch.Tensor
@@ -144,6 +147,7 @@ class VQVAEOutput:
     used_codes: int
     reset_codes: int
     codes: torch.Tensor
+    velocity: Optional[torch.Tensor] = None
 
 
 # ---------------------------------------------------------------------------- model
@@ -191,6 +195,10 @@ class MotionVQVAE(nn.Module):
             "positions" (paper eq. 3 literally) or "root_relative" (the root joint's
             position error plus every other joint's error relative to the root, so pose
             errors are not drowned by root-trajectory errors; needs ``root_relative``).
+        velocity_weight: weight of a velocity term, the per-joint Euclidean error of
+            frame-to-frame differences in the same space as the reconstruction error
+            (T2M-GPT's velocity loss; 0 = off, eq. 3 alone). It penalises the smoothing of
+            fast, small movements that position errors barely see.
 
     Example:
         >>> m = MotionVQVAE(num_joints=21, frames=8, d_model=16, layers=1, heads=2, hidden=32,
@@ -232,6 +240,7 @@ class MotionVQVAE(nn.Module):
         root_joint: int = 0,
         root_relative: bool = True,
         recon_space: Literal["positions", "root_relative"] = "positions",
+        velocity_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.num_joints = check_positive_int(num_joints, "num_joints")
@@ -271,6 +280,7 @@ class MotionVQVAE(nn.Module):
         if recon_space == "root_relative" and not root_relative:
             raise ValueError("recon_space='root_relative' needs root_relative=True")
         self.recon_space = recon_space
+        self.velocity_weight = check_nonnegative(velocity_weight, "velocity_weight")
         self.d_model = d_model
         self.code_dim = check_positive_int(code_dim, "code_dim")
         self.config: dict[str, Any] = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -443,22 +453,30 @@ class MotionVQVAE(nn.Module):
         """
         err = torch.linalg.vector_norm(x_hat - x, dim=-1)  # (B, T, J) metres
         if self.recon_space == "root_relative":
-            recon = torch.linalg.vector_norm(self.to_features(x_hat) - self.to_features(x), dim=-1) / self.pos_scale
+            y_hat, y = self.to_features(x_hat), self.to_features(x)
         else:
-            recon = err / self.pos_scale
+            y_hat, y = x_hat, x
+        recon = (err if y is x else torch.linalg.vector_norm(y_hat - y, dim=-1)) / self.pos_scale
+        velocity = None
+        if self.velocity_weight > 0:
+            velocity = torch.linalg.vector_norm(y_hat.diff(dim=1) - y.diff(dim=1), dim=-1) / self.pos_scale
         codebook, commit = stats.codebook_loss, stats.commit_loss
         if self.reduction == "mean":
             recon = recon.mean()
+            velocity = None if velocity is None else velocity.mean()
         else:
             B = x.shape[0]
             n_latent = codes.numel() * self.code_dim / B
             recon = recon.sum() / B
+            velocity = None if velocity is None else velocity.sum() / B
             codebook, commit = codebook * n_latent, commit * n_latent
         vq = commit * self.beta + (0.0 if self.quantizer.ema else codebook)
+        loss = recon + vq if velocity is None else recon + self.velocity_weight * velocity + vq
         return VQVAEOutput(
-            loss=recon + vq, recon=recon, codebook=codebook.detach(), commit=commit,
+            loss=loss, recon=recon, codebook=codebook.detach(), commit=commit,
             mpjpe_m=err.detach().mean(), perplexity=stats.perplexity, used_codes=stats.used_codes,
             reset_codes=stats.reset_codes, codes=codes,
+            velocity=None if velocity is None else velocity.detach(),
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, VQVAEOutput]:
@@ -524,6 +542,8 @@ def vqvae_objective(model: MotionVQVAE, batch: Any, generator: Optional[torch.Ge
         "perplexity": float(out.perplexity), "used_codes": float(out.used_codes),
         "reset_codes": float(out.reset_codes),
     }
+    if out.velocity is not None:
+        metrics["velocity"] = float(out.velocity)
     return LossOutput(out.loss, metrics)
 
 

@@ -125,3 +125,28 @@ def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run,
     folder = pack_pretrained(guided_run, "run-default", tmp_path / "models", evaluator=evs["action"],
                              style_evaluator=evs["style"])
     assert load_pretrained(folder, device="cpu").model_card["recommended_sampling"]["guidance"] == 2.5
+
+
+@pytest.mark.slow
+def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data):
+    """benchmarks/style_ceiling.py on the shipped model: real windows keep their style, the
+    VQ-VAE round trip is scored on the same windows and every diagnostic row is printed."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "style_ceiling.py"
+    proc = subprocess.run([sys.executable, str(script), "--pretrained", "bandai-namco-2", "--per-clip", "1"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = {}
+    for line in proc.stdout.splitlines():
+        parts = line.rsplit(None, 3)
+        try:
+            rows[parts[0].strip()] = tuple(float(v) for v in parts[1:])
+        except ValueError:  # the header lines
+            pass
+    assert len(rows) == 8, proc.stdout
+    assert rows["Real"][0] == 0.0 and rows["Real"][2] > 0.9  # (MPJPE, action acc., style acc.)
+    assert rows["VQ-VAE round trip"][0] > 5.0
+    assert rows["real, 5-frame moving average"][0] < rows["VQ-VAE round trip"][0]

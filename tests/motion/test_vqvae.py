@@ -414,3 +414,33 @@ def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     assert (tmp_path / "run" / "vqvae.pt").is_file()
     again = load_vqvae(tmp_path / "run")
     assert evaluate_reconstruction(again, x_test)["mpjpe_mm"] == pytest.approx(after, rel=1e-5)
+
+
+def test_velocity_term_matches_numpy(test_windows):
+    """The velocity term against a numpy computation on real windows; off by default."""
+    x = test_windows[:3]
+    outs = {}
+    for name, opts in {"plain": {}, "weighted": dict(velocity_weight=0.5)}.items():
+        torch.manual_seed(2)  # same weights, so the same reconstruction
+        model = MotionVQVAE(num_joints=21, frames=60, recon_space="root_relative", **TINY, **opts)
+        model.set_normalization(test_windows)
+        model.eval()
+        with torch.no_grad():
+            outs[name] = model(x)
+    (x_hat, plain), (x_hat_w, weighted) = outs["plain"], outs["weighted"]
+    assert torch.equal(x_hat, x_hat_w)
+    assert plain.velocity is None
+    a, b = x_hat.numpy(), x.numpy()
+    fa, fb = a - a[:, :, :1], b - b[:, :, :1]
+    fa[:, :, 0], fb[:, :, 0] = a[:, :, 0], b[:, :, 0]
+    scale = float(model.pos_scale)
+    recon = np.linalg.norm(fa - fb, axis=-1).mean() / scale
+    vel = np.linalg.norm(np.diff(fa, axis=1) - np.diff(fb, axis=1), axis=-1).mean() / scale
+    assert torch.equal(plain.recon, weighted.recon)
+    assert float(weighted.recon) == pytest.approx(recon, rel=1e-5)
+    assert float(weighted.velocity) == pytest.approx(vel, rel=1e-5)
+    vq = float(plain.loss - plain.recon)
+    assert float(weighted.loss) == pytest.approx(recon + 0.5 * vel + vq, rel=1e-5)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="velocity_weight"):
+            MotionVQVAE(num_joints=21, frames=60, velocity_weight=bad, **TINY)
