@@ -5,15 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 
 
 def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", default=None, help="dataset loader for a PATH (default: guessed)")
-    p.add_argument("--on-error", choices=["raise", "skip"], default="raise", help="bad files: fail or skip (listed)")
-    p.add_argument("--strict", action="store_true",
+    add_loader_arguments(p)
+
+
+def add_loader_arguments(p: argparse.ArgumentParser) -> None:
+    """The dataset loader options of a command (``--on-error``, ``--strict``, and the
+    bvh-folder ones); each defaults to None, i.e. the loader's (or a run's) own setting."""
+    p.add_argument("--on-error", choices=["raise", "skip"], default=None,
+                   help="bad files: fail (default) or skip (listed)")
+    p.add_argument("--strict", action="store_true", default=None,
                    help="refuse BVH files whose Frames: header disagrees with their data lines (default: read and warn)")
     p.add_argument("--label-pattern", default=None, metavar="REGEX",
                    help="bvh-folder: labels from file names, named groups (?P<label>...) and (?P<style>...)")
@@ -62,17 +69,24 @@ def _guess(path: Path) -> str:
     return "bandai-namco-1" if "Motiondataset-1" in path.name else "bandai-namco-2"
 
 
-def _loader_options(name: str, args: argparse.Namespace) -> Dict:
-    """The command line's loader options that apply to dataset ``name``."""
-    opts: Dict = {"on_error": getattr(args, "on_error", "raise")}
-    if name.startswith("bandai-namco") or name == "bvh-folder":
-        opts["strict"] = bool(getattr(args, "strict", False))
+def loader_options(name: Optional[str], args: argparse.Namespace) -> Dict:
+    """The loader options given on the command line (:func:`add_loader_arguments`) that
+    apply to dataset ``name`` (None: not known yet, nothing is checked).
+
+    Raises:
+        ValueError: a bvh-folder option given for another dataset (names the flag).
+    """
+    opts: Dict = {}
+    if getattr(args, "on_error", None) is not None:
+        opts["on_error"] = args.on_error
+    if getattr(args, "strict", None) and (name is None or name.startswith("bandai-namco") or name == "bvh-folder"):
+        opts["strict"] = True
     folder_only = {"label_pattern": "--label-pattern", "scale": "--scale", "up": "--up", "fps": "--fps"}
     for key, flag in folder_only.items():
         v = getattr(args, key, None)
         if v is None:
             continue
-        if name != "bvh-folder":
+        if name is not None and name != "bvh-folder":
             raise ValueError(f"{flag}: applies to dataset 'bvh-folder' only, not {name!r}")
         opts[key] = v
     return opts
@@ -155,9 +169,9 @@ def run_info(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         path = Path(args.target)
         is_samples = path.suffix == ".npz" and path.is_file()
-        opts = {} if is_samples else _loader_options(_resolve(args.target, args.dataset)[0], args)
+        opts = {} if is_samples else loader_options(_resolve(args.target, args.dataset)[0], args)
         opts.pop("on_error", None)
-        info = collect_info(args.target, args.dataset, args.on_error, **opts)
+        info = collect_info(args.target, args.dataset, args.on_error or "raise", **opts)
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -207,7 +221,7 @@ def run_split(args: argparse.Namespace) -> int:
         root = Path(args.root)
     if not 0 < args.test_fraction < 1:
         raise ValueError(f"--test-fraction: expected a number in (0, 1), got {args.test_fraction}")
-    clips = load_dataset(name, split="all", root=root, **_loader_options(name, args))
+    clips = load_dataset(name, split="all", root=root, **loader_options(name, args))
     by_style = name in RELEASES and RELEASES[name].split_by_style
     rep = split_report(clips.names, np.maximum(clips.labels, 0), clips.label_names or ["(none)"],
                        clips.styles if by_style else None, args.test_fraction, args.seed)

@@ -5,6 +5,8 @@ import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from flowkit_motion.cli.data import add_loader_arguments
+
     p = subparsers.add_parser(
         "evaluate",
         help="FID, KID, precision, recall, diversity (+ accuracy, multimodality) with 95%% intervals",
@@ -18,12 +20,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src.add_argument("--pretrained", metavar="NAME",
                      help="pretrained model (shipped name or packed folder): sample --n motions with its recommended "
                           "settings and evaluate them with the evaluators shipped with it")
-    p.add_argument("--data", default=None, help="dataset / evaluator (default: from the samples' skeleton)")
-    p.add_argument("--data-root", "--root", dest="root", default=None, help="folder holding the dataset")
+    p.add_argument("--data", default=None,
+                   help="dataset / evaluator (default: a run's own dataset, else from the samples' skeleton)")
+    p.add_argument("--data-root", "--root", dest="root", default=None,
+                   help="folder holding the dataset (default: a run's own data.root)")
+    add_loader_arguments(p)
     p.add_argument("--n", type=int, default=1000, help="motions per set and repeat (default 1000)")
     p.add_argument("--repeats", type=int, default=20, help="repeats R (default 20)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--evaluator", default=None, help="evaluator file (default: the cached one, trained if missing)")
+    p.add_argument("--evaluator", default=None,
+                   help="evaluator file (default: the cached one of the dataset, its root and label options; "
+                        "trained if missing)")
     p.add_argument("--style-evaluator", default=None,
                    help="style evaluator file for samples that carry styles (default: the cached one, trained if "
                         "missing: flowkit-motion train-evaluator --target style)")
@@ -45,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.cli.data import loader_options
     from flowkit_motion.cli.sample import as_option_error, parse_label
     from flowkit_motion.eval.protocol import to_markdown
     from flowkit_motion.eval.source import evaluate_source
@@ -55,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
             repeats=args.repeats, seed=args.seed, evaluator=args.evaluator, style_evaluator=args.style_evaluator,
             label=parse_label(args.label), style=parse_label(args.style), guidance=args.guidance, snap=args.snap,
             reconstruct_from=args.reconstruct_from, name=args.name, out=args.out,
+            data_options=loader_options(args.data, args),
         )
     except ValueError as exc:
         raise as_option_error(exc) from None

@@ -1,19 +1,30 @@
-"""``flowkit-motion train-evaluator``: train the action-recognition evaluator and cache it."""
+"""``flowkit-motion train-evaluator``: train the action-recognition evaluator and cache it.
+
+Example::
+
+    flowkit-motion train-evaluator --data bandai-namco-2
+    flowkit-motion train-evaluator --data bvh-folder --data-root my_capture --label-pattern '^(?P<label>[a-z]+)_'
+"""
 from __future__ import annotations
 
 import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from flowkit_motion.cli.data import add_loader_arguments
+
     p = subparsers.add_parser(
         "train-evaluator",
         help="train the GRU action-recognition evaluator on a dataset's train split (about 1-2 min on 2 cores)",
         description="Train Action2Motion's recogniser on the train split, save it (versioned, with checksum) "
                     "into the cache and report accuracy on the real test clips.",
     )
-    p.add_argument("--data", default="bandai-namco-2", help="dataset: bandai-namco-2 (default) or bandai-namco-1")
+    p.add_argument("--data", default="bandai-namco-2",
+                   help="dataset: bandai-namco-2 (default), bandai-namco-1, or bvh-folder (any folder of labelled "
+                        "BVH files: --data-root DIR, labels from a sidecar, per-file JSON or --label-pattern)")
     p.add_argument("--data-root", "--root", dest="root", default=None,
-                   help="folder holding the dataset (default: the shared data folder)")
+                   help="folder holding the dataset (default: the shared data folder; required for bvh-folder)")
+    add_loader_arguments(p)
     p.add_argument("--out", default=None, help="evaluator file (default: the cache path load_evaluator looks in)")
     p.add_argument("--target", choices=["action", "style"], default="action",
                    help="what the recogniser learns: the clips' actions (the evaluator of FID/accuracy) or their "
@@ -26,11 +37,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.cli.data import loader_options
     from flowkit_motion.eval.train import train_and_save_evaluator
 
     ev, report, path = train_and_save_evaluator(
         args.data, args.out, epochs=args.epochs, seed=args.seed, target=args.target, force=args.force,
-        root=args.root, report_path=args.report, log=print,
+        root=args.root, report_path=args.report, log=print, data_options=loader_options(args.data, args),
     )
     if report is None:
         acc = ev.meta.get("test_accuracy")

@@ -50,6 +50,16 @@ class Skeleton:
         except ValueError:
             raise ValueError(f"joint: {joint!r} is not in skeleton {self.name!r}") from None
 
+    def same_joints(self, other: "Skeleton") -> bool:
+        """Whether ``other`` has the same joints (names, in order) and parents: positions of
+        one can be read as positions of the other, whatever the names, chains or rest offsets.
+
+        Example:
+            >>> get_skeleton("smpl-24").same_joints(get_skeleton("humanml3d-22"))
+            False
+        """
+        return self.joint_names == other.joint_names and self.parents == other.parents
+
     def bones(self) -> List[Tuple[int, int]]:
         """(parent, child) pairs."""
         return [(p, j) for j, p in enumerate(self.parents) if p >= 0]

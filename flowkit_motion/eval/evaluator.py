@@ -16,7 +16,11 @@ data windows are) get exactly the same features.
 Files (``torch.save`` of plain dicts, loaded with ``weights_only=True``) carry the
 weights, the architecture, label names, skeleton / fps / length / preprocessing, the data
 and preprocessing versions the evaluator was trained on, and a SHA-256 of the weights
-that is checked on load.
+that is checked on load. The skeleton is stored twice: its name (``"skeleton"``) and its
+full description (``"skeleton_description"``, :meth:`flowkit_motion.data.Skeleton.to_dict`),
+so an evaluator of a skeleton no registry knows (a ``bvh-folder`` dataset's) rebuilds it
+on load; files written before the description was stored hold the name only and load
+through the skeleton registry.
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ import torch
 from flowkit.checksum import sha256_file
 
 from flowkit.fileio import atomic_path
+from flowkit_motion.data.skeletons import get_skeleton
 from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
 
 FILE_FORMAT = "flowkit-motion-evaluator"
@@ -78,7 +83,8 @@ class MotionEvaluator:
     Args:
         model: the network (input size J * 3).
         name: evaluator name ("bandai-namco-2", "humanact12").
-        skeleton: skeleton name the motions must use.
+        skeleton: the skeleton the motions must use: a registered name, a
+            :meth:`~flowkit_motion.data.Skeleton.to_dict` description or a Skeleton.
         fps: frame rate the motions must have.
         length: frames per motion.
         label_names: the C action names, in logit order.
@@ -91,17 +97,15 @@ class MotionEvaluator:
         torch.Size([2, 30])
     """
 
-    def __init__(self, model: ActionRecognizer, *, name: str, skeleton: str, fps: float, length: int,
+    def __init__(self, model: ActionRecognizer, *, name: str, skeleton: Any, fps: float, length: int,
                  label_names: Sequence[str], preprocess: str, meta: Optional[Mapping[str, Any]] = None) -> None:
         if preprocess not in PREPROCESSINGS:
             raise ValueError(f"preprocess must be one of {PREPROCESSINGS}, got {preprocess!r}")
         if len(label_names) != model.num_classes:
             raise ValueError(f"label_names has {len(label_names)} names but the model has {model.num_classes} classes")
-        from flowkit_motion.data import get_skeleton
-
         self.skeleton = get_skeleton(skeleton)
         if self.skeleton.num_joints * 3 != model.input_size:
-            raise ValueError(f"skeleton {skeleton!r} has {self.skeleton.num_joints} joints but the model expects "
+            raise ValueError(f"skeleton {self.skeleton.name!r} has {self.skeleton.num_joints} joints but the model expects "
                              f"{model.input_size // 3}")
         self.model = model.eval()
         self.name = name
@@ -150,11 +154,24 @@ class MotionEvaluator:
             raise ValueError(f"{name} contain NaN or inf in {int(bad.sum())} motion(s), e.g. index {int(np.argmax(bad))}")
         return x.astype(np.float32, copy=False)
 
+    def check_skeleton(self, skeleton: Any, where: str) -> None:
+        """Require ``skeleton`` to have this evaluator's joints and parents (ValueError naming both).
+
+        Args:
+            skeleton: a Skeleton (of samples, a run or a dataset).
+            where: what it belongs to, the start of the message.
+        """
+        if not skeleton.same_joints(self.skeleton):
+            same_name = skeleton.name == self.skeleton.name
+            raise ValueError(f"{where}: skeleton {skeleton.name!r} but the {self.name} evaluator needs "
+                             f"{self.skeleton.name!r}"
+                             + (f" ({skeleton.num_joints} joints, the evaluator's {self.skeleton.num_joints})"
+                                if not same_name or skeleton.num_joints != self.skeleton.num_joints
+                                else " (same name, other joints or parents)"))
+
     def check_samples(self, samples: Any, where: str = "samples") -> None:
         """Require a MotionSamples' skeleton, fps, length and label names to fit this evaluator."""
-        if samples.skeleton.name != self.skeleton.name:
-            raise ValueError(f"{where}: skeleton {samples.skeleton.name!r} but the {self.name} evaluator needs "
-                             f"{self.skeleton.name!r}")
+        self.check_skeleton(samples.skeleton, where)
         if abs(float(samples.fps) - self.fps) > 1e-6:
             raise ValueError(f"{where}: {samples.fps:g} fps but the {self.name} evaluator needs {self.fps:g} fps "
                              "(resample first; nothing is resampled silently)")
@@ -213,7 +230,8 @@ class MotionEvaluator:
             "format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION, "name": self.name,
             "arch": {"input_size": self.model.input_size, "num_classes": self.model.num_classes,
                      "hidden_size": self.model.recurrent.hidden_size, "num_layers": self.model.recurrent.num_layers},
-            "skeleton": self.skeleton.name, "fps": self.fps, "length": self.length,
+            "skeleton": self.skeleton.name, "skeleton_description": self.skeleton.to_dict(),
+            "fps": self.fps, "length": self.length,
             "label_names": list(self.label_names), "preprocess": self.preprocess,
             # "file" is where this copy was loaded from: set again on load, never stored (no machine paths in files)
             "meta": _plain({k: v for k, v in self.meta.items() if k != "file"}),
@@ -248,7 +266,14 @@ class MotionEvaluator:
         model.load_state_dict(state)
         meta = dict(d.get("meta") or {})
         meta["file"] = str(path)
-        return cls(model, name=d["name"], skeleton=d["skeleton"], fps=d["fps"], length=d["length"],
+        skeleton = d.get("skeleton_description") or d["skeleton"]  # files of older versions: the name only
+        try:
+            skeleton = get_skeleton(skeleton)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+        if skeleton.name != d["skeleton"]:
+            raise ValueError(f"{path}: skeleton description {skeleton.name!r} and name {d['skeleton']!r} disagree")
+        return cls(model, name=d["name"], skeleton=skeleton, fps=d["fps"], length=d["length"],
                    label_names=d["label_names"], preprocess=d["preprocess"], meta=meta)
 
     def describe(self) -> dict[str, Any]:

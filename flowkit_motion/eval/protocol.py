@@ -225,6 +225,7 @@ def evaluate_samples(
     reconstruct: Optional[Callable[[np.ndarray], np.ndarray]] = None,
     reconstruct_note: str = "",
     style_evaluator: Optional[MotionEvaluator] = None,
+    data_options: Optional[dict[str, Any]] = None,
 ) -> dict[str, Any]:
     """Evaluate generated motions with the paper's metrics (see the module docstring).
 
@@ -250,6 +251,8 @@ def evaluate_samples(
         style_evaluator: the style recogniser for samples that carry styles (default:
             ``load_evaluator(data, target="style")``, trained once if missing); adds the
             ``style_accuracy`` column (every row: the real windows' own styles).
+        data_options: loader options of ``data`` (a bvh-folder's ``label_pattern``, ...):
+            how the real clips are read and which cached evaluator is theirs.
 
     Returns:
         {"data", "evaluator", "mode" ("conditional" | "unconditional"), "n", "repeats",
@@ -261,6 +264,7 @@ def evaluate_samples(
         >>> print(to_markdown(res))                                      # doctest: +SKIP
     """
     from flowkit_motion.data import MotionSamples, load_dataset, load_samples
+    from flowkit_motion.data.datasets import dataset_options
     from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
 
     if isinstance(samples, (str, os.PathLike)):
@@ -277,9 +281,10 @@ def evaluate_samples(
         data = BY_SKELETON.get(samples.skeleton.name)
         if data is None:
             raise ValueError(f"samples: no evaluator for skeleton {samples.skeleton.name!r}; pass data= "
-                             f"(known: {sorted(set(BY_SKELETON.values()))})")
+                             f"(known: {sorted(set(BY_SKELETON.values()))}; a folder's: data='bvh-folder' and root)")
+    opts = dataset_options({**(data_options or {}), "name": data})  # an option data's loader lacks: an error
     # training a missing evaluator takes a minute or two: say so even when the caller passed no log
-    ev = evaluator or load_evaluator(data, root=root, log=log or print)
+    ev = evaluator or load_evaluator(data, root=root, log=log or print, data_options=opts)
     ev.check_samples(samples, str(samples.path) if samples.path else "samples")
     total = len(samples)
     if total < n:
@@ -290,7 +295,8 @@ def evaluate_samples(
     metric_names = CONDITIONAL if conditional else UNCONDITIONAL
     styled = samples.styles is not None and len(samples.styles) > 0 and bool((np.asarray(samples.styles) >= 0).all())
     if styled:
-        style_ev = style_evaluator or load_evaluator(data, root=root, log=log or print, target="style")
+        style_ev = style_evaluator or load_evaluator(data, root=root, log=log or print, target="style",
+                                                     data_options=opts)
         if list(samples.style_names) != style_ev.label_names:
             raise ValueError(f"samples: style names {list(samples.style_names)} differ from the style evaluator's "
                              f"{style_ev.label_names}")
@@ -302,11 +308,13 @@ def evaluate_samples(
                      "(the label-stratified one needs the full sets)")
     if n < diversity_pairs:
         raise ValueError(f"n={n} is fewer than diversity_pairs={diversity_pairs} (each pair needs a distinct first sample)")
-    opts = dict(k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs, multimodality_pairs=multimodality_pairs)
+    metric_opts = dict(k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs,
+                       multimodality_pairs=multimodality_pairs)
 
     gen_f, gen_l = ev.features_and_logits(samples.positions)
-    train = load_dataset(data, split="train", root=root)
-    test = load_dataset(data, split="test", root=root)
+    train = load_dataset(data, split="train", root=root, **opts)
+    ev.check_skeleton(train.skeleton, f"data {data} ({train.source})")
+    test = load_dataset(data, split="test", root=root, **opts)
     if log:
         log(f"[evaluate] {total} samples; real pools: {len(train)} train / {len(test)} test clips x {windows_per_clip}")
     tr_f, _, tr_y = real_pool(ev, train, "train", windows_per_clip, seed, use_cache)
@@ -353,14 +361,14 @@ def evaluate_samples(
             g_rec = torch.Generator()
             g_rec.set_state(g.get_state())
             rows_rec.append(_set_metrics(rec_f[real_idx], rec_l[real_idx], te_y[real_idx] if conditional else None,
-                                         tr_f[ref_idx], g_rec, opts, matched=(te_y[real_idx], tr_y[ref_idx]),
+                                         tr_f[ref_idx], g_rec, metric_opts, matched=(te_y[real_idx], tr_y[ref_idx]),
                                          style=(rec_style[real_idx], te_s[real_idx]) if styled else None))
         # the test set always has the reference's class counts; a labelled generated set too
         rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
-                                      tr_f[ref_idx], g, opts, matched=(te_y[real_idx], tr_y[ref_idx]),
+                                      tr_f[ref_idx], g, metric_opts, matched=(te_y[real_idx], tr_y[ref_idx]),
                                       style=(te_style[real_idx], te_s[real_idx]) if styled else None))
         gl = labels_all[pick] if conditional else None
-        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, opts,
+        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, metric_opts,
                                      matched=(gl, tr_y[ref_idx]) if conditional else None,
                                      style=(gen_style[pick], styles_all[pick]) if styled else None))
     summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731

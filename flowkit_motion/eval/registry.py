@@ -1,9 +1,11 @@
 """``load_evaluator(name)``: the evaluator for a dataset, from the cache or trained once."""
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Mapping, Optional, Union
 
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.train import (
@@ -15,26 +17,64 @@ from flowkit_motion.eval.train import (
     train_evaluator,
 )
 
-EVALUATOR_NAMES = ("bandai-namco-2", "bandai-namco-1", "humanact12")
+EVALUATOR_NAMES = ("bandai-namco-2", "bandai-namco-1", "bvh-folder", "humanact12")
 # skeleton name -> evaluator name, for sample files that do not say which dataset they model
 BY_SKELETON = {"bandai-namco-2": "bandai-namco-2", "smpl-24": "humanact12"}
 
 
-def cached_path(data: str, target: str = "action") -> Path:
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _other_root(data: str, root: Any) -> Optional[str]:
+    """The resolved ``root`` of a Bandai release when it is not the loader's default location, else None."""
+    if root is None:
+        return None
+    from flowkit_motion.data import bandai
+
+    resolved = Path(root).expanduser().resolve()
+    return None if resolved == bandai.default_root(bandai.RELEASES[data]).expanduser().resolve() else str(resolved)
+
+
+def cached_path(data: str, target: str = "action", root: Any = None,
+                data_options: Optional[Mapping[str, Any]] = None) -> Path:
     """Where the trained evaluator for ``data`` lives: cache_dir()/evaluators/<versioned name>.pt.
 
-    ``target="style"`` names the style evaluator (``<data>-style-...``).
-
     The name carries the recipe version, the dataset's preprocessing version and a hash of
-    its split file, so a change to any of them trains a new evaluator instead of reusing
-    a stale one.
+    its split, so a change to any of them trains a new evaluator instead of reusing a
+    stale one, and the data root: a Bandai release read from anywhere but its default
+    location gets ``-root<hash of the resolved folder>`` (the default location keeps the
+    name it always had); a ``bvh-folder`` evaluator is keyed by the resolved folder, its
+    label and parse options (:func:`flowkit_motion.eval.train.folder_key_options`) and its
+    split with labels (:func:`flowkit_motion.eval.train.split_digest`, so the folder is read).
+
+    Args:
+        data: a trainable dataset ("bandai-namco-2", "bandai-namco-1", "bvh-folder").
+        target: "action", or "style" for the style evaluator (``<data>-style-...``).
+        root: the dataset's location (None: the loader's default; required for bvh-folder).
+        data_options: loader options (bvh-folder: ``label_pattern``, ``scale``, ``up``, ``fps``, ...).
+
+    Returns:
+        the path (the file may not exist yet).
+
+    Example:
+        >>> cached_path("bandai-namco-2").name == cached_path("bandai-namco-2", root=None).name
+        True
     """
     from flowkit_motion.data import cache_dir
 
-    v = data_version(data)
     stem = data if check_target(target) == "action" else f"{data}-style"
-    return (cache_dir() / "evaluators" /
-            f"{stem}-recipe{RECIPE_VERSION}-data{v['preprocess_version']}-split{v['split_sha256'][:12]}.pt")
+    v = data_version(data, root, data_options)
+    folder = cache_dir() / "evaluators"
+    if data == "bvh-folder":
+        key = json.dumps({"root": str(Path(root).expanduser().resolve()), "options": v["options"],
+                          "split": v["split_sha256"]}, sort_keys=True)
+        return folder / f"{stem}-recipe{RECIPE_VERSION}-parse{v['parse_version']}-{_digest(key)[:16]}.pt"
+    name = f"{stem}-recipe{RECIPE_VERSION}-data{v['preprocess_version']}-split{v['split_sha256'][:12]}"
+    other = _other_root(data, root)
+    if other is not None:
+        name += f"-root{_digest(other)[:12]}"
+    return folder / f"{name}.pt"
 
 
 def load_evaluator(
@@ -44,18 +84,21 @@ def load_evaluator(
     root: Any = None,
     log: Optional[Callable[[str], None]] = print,
     target: str = "action",
+    data_options: Optional[Mapping[str, Any]] = None,
 ) -> MotionEvaluator:
     """The motion evaluator for a dataset.
 
     Args:
-        name: "bandai-namco-2" or "bandai-namco-1" (trained on its train split, cached) or "humanact12"
-            (the pretrained Action2Motion checkpoint from the shared data folder).
+        name: "bandai-namco-2", "bandai-namco-1" or "bvh-folder" (trained on its train split,
+            cached per :func:`cached_path`) or "humanact12" (the pretrained Action2Motion
+            checkpoint from the shared data folder).
         path: explicit evaluator file (a trained one, or the HumanAct12 checkpoint).
         train_if_missing: train and cache the evaluator when no cached file exists
             (about 2 minutes on 2 cores); otherwise raise FileNotFoundError.
         root: dataset location for training.
         log: progress lines (None: quiet).
-        target: "action", or "style" for the style evaluator (Bandai-Namco-2 only).
+        target: "action", or "style" for the style evaluator (datasets with style labels).
+        data_options: loader options (a bvh-folder's ``label_pattern``, ...).
 
     Returns:
         A :class:`MotionEvaluator`.
@@ -74,15 +117,17 @@ def load_evaluator(
         raise ValueError(f"evaluator: unknown name {name!r}; known: {', '.join(EVALUATOR_NAMES)}")
     if path is not None:
         return MotionEvaluator.load(path)
-    file = cached_path(name, target)
+    file = cached_path(name, target, root=root, data_options=data_options)
     if file.is_file():
         return MotionEvaluator.load(file)
     if not train_if_missing:
+        where = f" --data-root {root}" if root is not None else ""
         raise FileNotFoundError(f"no trained {name} {target} evaluator at {file}; run `flowkit-motion "
-                                f"train-evaluator --data {name} --target {target}`")
+                                f"train-evaluator --data {name}{where} --target {target}`")
     if log:
         log(f"[evaluator] no cached {name} {target} evaluator; training one (cached at {file})")
-    ev, report = train_evaluator(name, TrainEvaluatorConfig(), root=root, log=log, target=target)
+    ev, report = train_evaluator(name, TrainEvaluatorConfig(), root=root, log=log, target=target,
+                                 data_options=data_options)
     ev.save(file)
     if log:
         log(f"[evaluator] {target} test-split accuracy {report['test_accuracy']:.3f} on {report['test_clips']} real "

@@ -36,6 +36,7 @@ def evaluate_source(
     name: Optional[str] = None,
     out: Optional[PathLike] = None,
     log: Callable[[str], None] = print,
+    data_options: Optional[dict[str, Any]] = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -48,8 +49,9 @@ def evaluate_source(
         pretrained: a pretrained model (shipped name or packed folder): sampled with its
             recommended guidance and snap settings and evaluated with the evaluators
             shipped with it (unless ``evaluator`` / ``style_evaluator`` are given).
-        data: dataset / evaluator name (default: from the samples' skeleton).
-        root: dataset location.
+        data: dataset / evaluator name (default: a run's own ``data.name``, else from the
+            samples' skeleton).
+        root: dataset location (default: a run's own ``data.root`` when ``data`` is its dataset).
         n, repeats, seed: motions per set and repeat, repeats, seed
             (:func:`flowkit_motion.eval.evaluate_samples`).
         evaluator: an evaluator file or :class:`MotionEvaluator` (default: the cached one,
@@ -66,14 +68,17 @@ def evaluate_source(
             ``<samples>.eval`` next to the sample file, ``RUN/eval/metrics``, or
             ``<model>.eval/metrics`` in the working folder for a pretrained model).
         log: progress lines.
+        data_options: loader options of the dataset (a bvh-folder's ``label_pattern``, ...);
+            with a run they update the run's own ``[data]`` options.
 
     Returns:
         ``(result, [json path, markdown path])``.
 
     Raises:
         ValueError: not exactly one source, a sampling option given with ``samples``,
-            ``reconstruct_from`` given with a run, or a bad label / style / guidance
-            (the message starts with the argument's name).
+            ``reconstruct_from`` given with a run, a bad label / style / guidance
+            (the message starts with the argument's name), or an evaluator whose skeleton
+            is not the run's (checked before sampling; the message names both).
     """
     from flowkit_motion.eval.evaluator import MotionEvaluator
     from flowkit_motion.eval.protocol import evaluate_samples, write_result
@@ -117,9 +122,16 @@ def evaluate_source(
         else:
             from flowkit_motion.method.pipeline import load
 
+            from flowkit_motion.eval.registry import load_evaluator
+
             run_dir = Path(run)
             pipe = load(run_dir)
             default_out = run_dir / "eval" / "metrics"
+            data, root, data_options = run_dataset(pipe.config["data"], data, root, data_options)
+            # the evaluator first: a missing one is trained now, and a wrong skeleton fails before sampling
+            evaluator = (MotionEvaluator.load(evaluator) if isinstance(evaluator, (str, os.PathLike)) else evaluator) \
+                or load_evaluator(data, root=root, log=log, data_options=data_options)
+            evaluator.check_skeleton(pipe.skeleton, f"run {run_dir}")
         log(f"[evaluate] sampling {n} motions from {run_dir} ({pipe.describe_sampler()})")
         motions = pipe.sample(n, label=label, seed=seed, style=style, guidance=guidance, snap=snap)
         name = name or run_dir.name
@@ -132,10 +144,36 @@ def evaluate_source(
         recon = dict(reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
                      reconstruct_note=pipe.describe_reconstruction(snap))
     result = evaluate_samples(motions, data=data, n=n, repeats=repeats, seed=seed, evaluator=as_evaluator(evaluator),
-                              root=root, name=name, log=log, style_evaluator=as_evaluator(style_evaluator), **recon)
+                              root=root, name=name, log=log, style_evaluator=as_evaluator(style_evaluator),
+                              data_options=data_options, **recon)
     prefix = Path(out) if out else default_out
     paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
     return result, [Path(p) for p in paths]
 
 
-__all__ = ["evaluate_source"]
+def run_dataset(section: dict[str, Any], data: Optional[str], root: Optional[PathLike],
+                data_options: Optional[dict[str, Any]]) -> tuple[str, Optional[PathLike], dict[str, Any]]:
+    """The dataset a run is evaluated on: its own ``[data]`` section, unless ``data`` names another.
+
+    Args:
+        section: the run config's ``data`` section.
+        data, root, data_options: what the caller asked for (None: the run's own).
+
+    Returns:
+        ``(dataset name, root or None, loader options)``.
+
+    Example:
+        >>> run_dataset({"name": "bvh-folder", "root": "mine", "label_pattern": "(?P<label>.+)_"}, None, None, None)
+        ('bvh-folder', 'mine', {'label_pattern': '(?P<label>.+)_'})
+        >>> run_dataset({"name": "bvh-folder", "root": "mine"}, "bandai-namco-2", None, None)
+        ('bandai-namco-2', None, {})
+    """
+    from flowkit_motion.data.datasets import dataset_options
+
+    if data is not None and data != section["name"]:
+        return data, root, dict(data_options or {})
+    own = dict(dataset_options(section), **(data_options or {}))
+    return section["name"], root if root is not None else (section.get("root") or None), own
+
+
+__all__ = ["evaluate_source", "run_dataset"]

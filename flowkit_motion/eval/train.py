@@ -13,14 +13,20 @@ trained with an older recipe are not reused):
 
 ``target="style"`` trains the same recipe on the clips' style labels (Bandai-Namco-2's 7
 styles) instead of their actions: the style evaluator.
+
+``bvh-folder`` (any folder of BVH files with labels) trains on the folder's own skeleton
+and its deterministic split; its preprocessing turns clips to face +Z only when the
+skeleton's facing joints were found (``Skeleton.facing``), else it subtracts the root only.
 """
 from __future__ import annotations
 
 import hashlib
+import inspect
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 import torch
@@ -32,8 +38,12 @@ from flowkit_motion.eval.model import ActionRecognizer
 
 RECIPE_VERSION = 1
 WINDOW = 60
-# datasets on the Bandai skeleton (dataset-1 is read onto dataset-2's 21 joints), each with a committed split
-TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz", "bandai-namco-1": "facing-z,root-xyz"}
+# datasets on the Bandai skeleton (dataset-1 is read onto dataset-2's 21 joints), each with a committed split;
+# bvh-folder: the preprocessing depends on the folder's skeleton (None here, see preprocess_for)
+TRAINABLE = {"bandai-namco-2": "facing-z,root-xyz", "bandai-namco-1": "facing-z,root-xyz", "bvh-folder": None}
+# bvh-folder loader options that change the clips or their labels (on_error / strict only decide which files
+# are read, which the split digest records)
+FOLDER_KEY_OPTIONS = ("label_pattern", "scale", "up", "fps")
 TARGETS = ("action", "style")
 
 
@@ -70,10 +80,76 @@ class TrainEvaluatorConfig:
             raise ValueError(f"seed must be an int, got {self.seed!r}")
 
 
-def data_version(data: str) -> dict[str, Any]:
-    """What the trained evaluator depends on: dataset preprocessing version and split file."""
+def preprocess_for(data: str, skeleton: Any) -> str:
+    """The evaluator preprocessing of dataset ``data`` on ``skeleton`` (:data:`PREPROCESSINGS`).
+
+    Example:
+        >>> from flowkit_motion.data import skeleton_from_hierarchy
+        >>> preprocess_for("bvh-folder", skeleton_from_hierarchy(["Hips", "Spine"], [-1, 0]))
+        'root-xyz'
+    """
+    if TRAINABLE.get(data):
+        return TRAINABLE[data]
+    return "facing-z,root-xyz" if tuple(skeleton.facing) != (0, 0, 0, 0) else "root-xyz"
+
+
+def folder_key_options(data_options: Optional[Mapping[str, Any]] = None) -> dict[str, Any]:
+    """The bvh-folder loader options an evaluator depends on, with the loader's defaults filled in.
+
+    Example:
+        >>> folder_key_options({"label_pattern": "(?P<label>.+)", "on_error": "skip"})
+        {'label_pattern': '(?P<label>.+)', 'scale': 0.01, 'up': 'y', 'fps': 20.0}
+    """
+    from flowkit_motion.data.folder import load_bvh_folder
+
+    params = inspect.signature(load_bvh_folder).parameters
+    opts = dict(data_options or {})
+    out: dict[str, Any] = {}
+    for key in FOLDER_KEY_OPTIONS:
+        v = opts.get(key, params[key].default)
+        if key in ("scale", "fps") and v is not None:
+            v = float(v)
+        if key == "label_pattern" and not v:
+            v = None  # "" = no pattern, as in a config
+        out[key] = v
+    return out
+
+
+def split_digest(train: Any, test: Any) -> str:
+    """SHA-256 of the clip names with their label and style names of both splits."""
+    def rows(clips: Any) -> list[list[Optional[str]]]:
+        def name(names: list[str], i: int) -> Optional[str]:
+            return names[i] if i >= 0 else None
+        return [[n, name(clips.label_names, int(y)), name(clips.style_names, int(s))]
+                for n, y, s in zip(clips.names, clips.labels, clips.styles)]
+    text = json.dumps({"train": rows(train), "test": rows(test)}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def data_version(data: str, root: Any = None, data_options: Optional[Mapping[str, Any]] = None,
+                 clips: Optional[tuple[Any, Any]] = None) -> dict[str, Any]:
+    """What the trained evaluator depends on: dataset preprocessing version and split.
+
+    Args:
+        data: a :data:`TRAINABLE` dataset name.
+        root, data_options: where and how the dataset is read (bvh-folder: its folder and
+            loader options; loaded to digest its split unless ``clips`` is given).
+        clips: the (train, test) clips when already loaded.
+
+    Returns:
+        a JSON-ready dict (Bandai releases: the split file's SHA-256; bvh-folder: the
+        parse version, :func:`folder_key_options` and :func:`split_digest`).
+    """
     if data not in TRAINABLE:
         raise ValueError(f"data: no trainable evaluator for {data!r}; trainable: {sorted(TRAINABLE)}")
+    if data == "bvh-folder":
+        from flowkit_motion.data import folder, load_dataset
+
+        train, test = clips or (load_dataset(data, split=sp, root=root, **dict(data_options or {}))
+                                for sp in ("train", "test"))
+        return {"dataset": data, "parse_version": int(folder.PARSE_VERSION), "fps": float(train.fps),
+                "options": folder_key_options(data_options), "split_sha256": split_digest(train, test),
+                "recipe_version": RECIPE_VERSION, "window": WINDOW}
     from flowkit_motion.data import bandai
 
     split = Path(bandai.RELEASES[data].split_file)
@@ -96,19 +172,27 @@ def train_evaluator(
     root: Any = None,
     log: Optional[Callable[[str], None]] = None,
     target: str = "action",
+    data_options: Optional[Mapping[str, Any]] = None,
 ) -> tuple[MotionEvaluator, dict[str, Any]]:
     """Train an evaluator on ``data``'s train split; measure accuracy on its test split.
 
     Args:
-        data: dataset name, one of :data:`TRAINABLE` ("bandai-namco-2", "bandai-namco-1").
+        data: dataset name, one of :data:`TRAINABLE` ("bandai-namco-2", "bandai-namco-1",
+            "bvh-folder": any folder of labelled BVH files, given as ``root``).
         config: training options.
         root: dataset location (default: the shared data folder).
         log: called with one progress line per epoch.
         target: "action" (the action evaluator) or "style" (recognise the clips' styles).
+        data_options: loader options (:func:`flowkit_motion.data.datasets.dataset_options`,
+            e.g. ``label_pattern`` of a bvh-folder).
 
     Returns:
         (evaluator, report) with report keys test_accuracy, test_clips, train_clips,
         seconds, per-epoch history and the config.
+
+    Raises:
+        ValueError: ``data`` is not trainable, or the dataset has no labels of ``target``
+            (an unlabelled bvh-folder: an evaluator needs labels).
 
     Example:
         >>> ev, report = train_evaluator("bandai-namco-2")   # doctest: +SKIP
@@ -118,23 +202,28 @@ def train_evaluator(
 
     cfg = config or TrainEvaluatorConfig()
     check_target(target)
-    version = data_version(data)
-    preprocess = TRAINABLE[data]
+    if data not in TRAINABLE:
+        data_version(data)  # the error naming the trainable datasets
     t_start = time.perf_counter()
     old_threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        train = load_dataset(data, split="train", root=root)
-        test = load_dataset(data, split="test", root=root)
+        train = load_dataset(data, split="train", root=root, **dict(data_options or {}))
         names = list(train.label_names) if target == "action" else list(train.style_names)
-        other = list(test.label_names) if target == "action" else list(test.style_names)
         if not names:
+            if data == "bvh-folder" and target == "action":
+                raise ValueError(f"bvh-folder {train.source}: no labels, and an evaluator needs labels (a labels.csv "
+                                 "or labels.json in the folder, per-file JSON, or --label-pattern REGEX)")
             raise ValueError(f"target: dataset {data!r} has no {target} labels")
+        test = load_dataset(data, split="test", root=root, **dict(data_options or {}))
+        other = list(test.label_names) if target == "action" else list(test.style_names)
         if names != other:
             raise ValueError(f"{data}: train and test splits disagree on {target} names")
+        version = data_version(data, root, data_options, clips=(train, test))
+        preprocess = preprocess_for(data, train.skeleton)
         torch.manual_seed(cfg.seed)
         model = ActionRecognizer(train.skeleton.num_joints * 3, len(names))
-        ev = MotionEvaluator(model, name=data if target == "action" else f"{data}-style", skeleton=train.skeleton.name,
+        ev = MotionEvaluator(model, name=data if target == "action" else f"{data}-style", skeleton=train.skeleton,
                              fps=train.fps, length=WINDOW, label_names=names, preprocess=preprocess)
         x_ref, _ = train.windows(WINDOW, mode="eval")
         ref = ev.prepare(x_ref)
@@ -202,6 +291,7 @@ def train_and_save_evaluator(
     root: Any = None,
     report_path: Optional[Any] = None,
     log: Optional[Callable[[str], None]] = None,
+    data_options: Optional[Mapping[str, Any]] = None,
 ) -> tuple[MotionEvaluator, Optional[dict[str, Any]], Path]:
     """Train the action (or style) evaluator of ``data`` and save it (``flowkit-motion train-evaluator``).
 
@@ -216,6 +306,8 @@ def train_and_save_evaluator(
         root: dataset location.
         report_path: also write the training report here as JSON.
         log: progress lines.
+        data_options: loader options (a bvh-folder's ``label_pattern``, ...); part of the
+            cache key of a bvh-folder evaluator.
 
     Returns:
         ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
@@ -223,11 +315,11 @@ def train_and_save_evaluator(
     from flowkit.fileio import atomic_write_json
     from flowkit_motion.eval.registry import cached_path
 
-    path = Path(out) if out else cached_path(data, target)
+    path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
     if path.is_file() and not force and out is None:
         return MotionEvaluator.load(path), None, path
     cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
-    ev, report = train_evaluator(data, cfg, root=root, log=log, target=target)
+    ev, report = train_evaluator(data, cfg, root=root, log=log, target=target, data_options=data_options)
     ev.save(path)
     if report_path:
         atomic_write_json(report_path, report)
