@@ -5,7 +5,9 @@ On the dataset-1 sample (22 real clips, 18 in the train split), with the tiny pr
 ``sample``, ``evaluate``, ``render``, ``export-bvh`` and ``view``, each in its own process.
 The exported BVH files must have the hierarchy of the source: the BVH files themselves for
 the folder run, the registered Bandai skeleton (dataset-1 is read onto its 21 joints) for
-the ``bandai-namco-1`` run.
+the ``bandai-namco-1`` run. The folder gets its own evaluator (``train-evaluator --data
+bvh-folder``), which ``evaluate --run`` of the folder run finds in the cache by the run's
+root and label options; the 21-joint evaluator is refused for it before any sampling.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from flowkit_motion.data import get_skeleton, load_samples, read_bvh
 
@@ -30,13 +33,14 @@ pytestmark = [
 ]
 
 
-def cli(*args: str, cwd: Path) -> str:
-    """Run ``flowkit-motion ARGS`` in a fresh process; its output, or the failure with it."""
+def cli(*args: str, cwd: Path, expect: int = 0) -> str:
+    """Run ``flowkit-motion ARGS`` in a fresh process; its output, or the failure with it
+    when the exit code is not ``expect``."""
     env = {**os.environ, "FLOWKIT_CACHE": str(cwd / "cache"), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-m", "flowkit_motion", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=600)
     out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, f"flowkit-motion {' '.join(args)} exited {proc.returncode}:\n{out}"
+    assert proc.returncode == expect, f"flowkit-motion {' '.join(args)} exited {proc.returncode}:\n{out}"
     return out
 
 
@@ -108,3 +112,23 @@ def test_bandai1_and_bvh_folder_end_to_end(tmp_path):
     cli("render", "mine-run/s.npz", "--out", "mine-run/grid.png", "--max", "2", "--frames", "2", cwd=tmp_path)
     cli("view", "mine-run/s.npz", "--out", "mine-run/view.html", cwd=tmp_path)
     assert (tmp_path / "mine-run" / "view.html").stat().st_size > 0
+
+    # -- the folder's own evaluator (22 joints, the pattern's labels), cached by root + label options
+    log = cli("train-evaluator", "--data", "bvh-folder", "--data-root", "mine", "--label-pattern", PATTERN,
+              "--on-error", "skip", "--epochs", "2", cwd=tmp_path)
+    saved = Path(next(line.split()[1] for line in log.splitlines() if line.startswith("saved ")))
+    assert saved.parent == tmp_path / "cache" / "evaluators" and saved.name.startswith("bvh-folder-recipe1-")
+    folder_ev = torch.load(saved, weights_only=True)
+    assert folder_ev["skeleton_description"]["joint_names"] == src_names
+    # the 21-joint evaluator of the bandai-namco-1 run does not fit: one line naming both, before sampling
+    err = cli("evaluate", "--run", "mine-run", "--evaluator", "ev.pt", "--label", "walk", "--n", "200",
+              "--repeats", "2", cwd=tmp_path, expect=2)
+    assert err.strip() == (f"flowkit-motion evaluate: error: run mine-run: skeleton {meta['skeleton']['name']!r} "
+                           "but the bandai-namco-1 evaluator needs 'bandai-namco-2' (22 joints, the evaluator's 21)")
+    # no --data, --data-root or --evaluator: the run's own data section leads to the folder's evaluator
+    log = cli("evaluate", "--run", "mine-run", "--label", "walk", "--n", "200", "--repeats", "2", cwd=tmp_path)
+    assert "conditional evaluation on bvh-folder" in log and "training one" not in log
+    result = json.loads((tmp_path / "mine-run" / "eval" / "metrics.json").read_text())
+    assert result["data"] == "bvh-folder" and result["evaluator"]["name"] == "bvh-folder"
+    assert result["evaluator"]["file"] == str(saved) and set(result["rows"]) == {"Real", "Reconstruction", "mine-run"}
+    assert all(np.isfinite(result["rows"][row]["fid"]["mean"]) for row in result["rows"])
