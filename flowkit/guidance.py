@@ -36,6 +36,7 @@ import torch
 from torch import nn
 
 from flowkit.drifts.base import NumClasses, normalize_num_classes, null_condition
+from flowkit.rng import draw
 from flowkit.types import Batch
 
 
@@ -75,7 +76,7 @@ def drop_condition(cond: torch.Tensor, p: float, num_classes: NumClasses,
     if null.shape != cond.shape:
         raise ValueError(f"cond has shape {tuple(cond.shape)} but num_classes={num_classes} needs {tuple(null.shape)}")
     device = generator.device if generator is not None else cond.device
-    coin = torch.rand(cond.shape, generator=generator, device=device).to(cond.device) < p
+    coin = draw(torch.rand, cond.shape, generator, device=device).to(cond.device) < p
     return torch.where(coin, null, cond.long())
 
 

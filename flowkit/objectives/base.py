@@ -13,6 +13,7 @@ from typing import Callable, Optional, Union
 import torch
 
 from flowkit.checks import check_same_batch, check_same_shape, check_tensor, check_times
+from flowkit.rng import draw
 from flowkit.types import Batch
 
 TimeSampler = Callable[[int, Optional[torch.Generator], torch.device, torch.dtype], torch.Tensor]
@@ -28,7 +29,7 @@ def draw_uniform(
 ) -> torch.Tensor:
     """``n`` times from U[low, high], drawn on the generator's device, returned on ``device``."""
     gen_device = generator.device if generator is not None else device
-    u = torch.rand(n, generator=generator, device=gen_device, dtype=dtype).to(device)
+    u = draw(torch.rand, (n,), generator, device=gen_device, dtype=dtype).to(device)
     return low + (high - low) * u
 
 
@@ -37,7 +38,7 @@ def draw_logit_normal(
 ) -> torch.Tensor:
     """``n`` times sigmoid(N(0, 1)) (Esser et al. 2024), which favours mid-path times."""
     gen_device = generator.device if generator is not None else device
-    return torch.sigmoid(torch.randn(n, generator=generator, device=gen_device, dtype=dtype)).to(device)
+    return torch.sigmoid(draw(torch.randn, (n,), generator, device=gen_device, dtype=dtype)).to(device)
 
 
 TIME_SAMPLERS: dict[str, TimeSampler] = {"uniform": draw_uniform, "logit_normal": draw_logit_normal}

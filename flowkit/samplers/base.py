@@ -36,6 +36,7 @@ from typing import Any, Callable, ClassVar, Iterator, Optional, Union
 import torch
 
 from flowkit.checks import check_positive_int, check_same_batch, check_tensor
+from flowkit.rng import draw
 from flowkit.types import DriftModel, SampleResult
 
 Callback = Callable[[dict[str, Any]], None]
@@ -257,5 +258,5 @@ class Sampler:
 def randn_like(x: torch.Tensor, generator: Optional[torch.Generator]) -> torch.Tensor:
     """Gaussian noise like ``x`` drawn from ``generator`` (which may live on CPU)."""
     if generator is None or generator.device == x.device:
-        return torch.randn(x.shape, dtype=x.dtype, device=x.device, generator=generator)
-    return torch.randn(x.shape, dtype=x.dtype, generator=generator).to(x.device)
+        return draw(torch.randn, x.shape, generator, dtype=x.dtype, device=x.device)
+    return draw(torch.randn, x.shape, generator, dtype=x.dtype).to(x.device)

@@ -1,15 +1,18 @@
 """The data path of the trainer: seeded, resumable, sharded batches, coupled off the critical path.
 
-Every batch is a pure function of ``(seed, epoch, batch index, rank)``: the epoch's order
-is a permutation seeded by (seed, epoch), the noise z1 of a batch is drawn from a
-generator seeded by (seed, epoch, index, rank). So the data-order position of a run is
-just ``(epoch, index)``, a resumed run rebuilds exactly the batches it would have seen,
-and batches can be built ahead of time — in a thread or in worker processes — without
-any shared random state.
+Every batch is a pure function of ``(seed, epoch, batch index)`` and the rank's slice:
+the epoch's order is a permutation seeded by (seed, epoch), the noise z1 of a batch is
+drawn from a generator seeded by (seed, epoch, index). So the data-order position of a
+run is just ``(epoch, index)``, a resumed run rebuilds exactly the batches it would have
+seen, and batches can be built ahead of time — in a thread or in worker processes —
+without any shared random state.
 
 Under DDP the GLOBAL batch ``index`` is the same on every rank; rank r takes the r-th
-contiguous slice of it. The union of the ranks' batches is the single-process batch, so
-a run can be resumed with another world size (same global ``batch_size``).
+contiguous slice of it (``torch.tensor_split`` order). With a coupler every rank draws
+the whole global batch's noise with the one-process seed, couples the whole batch and
+keeps its slice, so the union of the ranks' coupled batches IS the single-process
+batch: N ranks train what one process trains, and a run can be resumed with another
+world size (same global ``batch_size``).
 """
 from __future__ import annotations
 
@@ -126,12 +129,15 @@ class BatchSource:
         assert self._order is not None
         return self._order
 
-    def indices(self, epoch: int, index: int) -> torch.Tensor:
-        """Dataset rows of this rank's part of global batch ``index`` of ``epoch``."""
+    def global_indices(self, epoch: int, index: int) -> torch.Tensor:
+        """Dataset rows of the whole global batch ``index`` of ``epoch`` (every rank's)."""
         if not 0 <= index < self.steps_per_epoch:
             raise IndexError(f"batch index {index} outside 0..{self.steps_per_epoch - 1}")
-        rows = self.order(epoch)[index * self.batch_size : (index + 1) * self.batch_size]
-        return torch.tensor_split(rows, self.world_size)[self.rank]
+        return self.order(epoch)[index * self.batch_size : (index + 1) * self.batch_size]
+
+    def indices(self, epoch: int, index: int) -> torch.Tensor:
+        """Dataset rows of this rank's part of global batch ``index`` of ``epoch``."""
+        return torch.tensor_split(self.global_indices(epoch, index), self.world_size)[self.rank]
 
     def gather(self, idx: torch.Tensor) -> Any:
         if self.tensors is not None:
@@ -141,11 +147,41 @@ class BatchSource:
 
     def build(self, epoch: int, index: int) -> Any:
         """The batch the step at position (epoch, index) trains on, for this rank."""
-        items = self.gather(self.indices(epoch, index))
         if self.coupler is None:
-            return items
-        g = seeded_generator(derive_seed(self.seed, NOISE, epoch, index, self.rank))
-        return couple(self.coupler, items, g)
+            return self.gather(self.indices(epoch, index))
+        # Every rank couples the WHOLE global batch (rows, labels, the one-process noise
+        # seed) and keeps its slice. The coupling is repeated on each rank instead of
+        # being done once and scattered: it needs no communication, keeps the prefetch
+        # threads and worker processes free of collectives, and every rank computes the
+        # same pairing from the same inputs, so the ranks cannot disagree.
+        items = self.gather(self.global_indices(epoch, index))
+        g = seeded_generator(noise_seed(self.seed, epoch, index))
+        return rank_rows(couple(self.coupler, items, g), self.rank, self.world_size)
+
+
+def noise_seed(seed: int, epoch: int, index: int) -> int:
+    """The seed of global batch ``index`` of ``epoch``'s noise z1, the same on every rank.
+
+    The trailing key 0 is the one a single process has always used, so its batches stay
+    bitwise what they were.
+    """
+    return derive_seed(seed, NOISE, epoch, index, 0)
+
+
+def rank_rows(batch: Batch, rank: int, world_size: int) -> Batch:
+    """Rank ``rank``'s contiguous slice (``torch.tensor_split`` order) of a global ``batch``.
+
+    Example:
+        >>> b = rank_rows(Batch(torch.arange(5.), torch.zeros(5), torch.arange(5)), 1, 2)
+        >>> b.z0.tolist(), b.cond.tolist()
+        ([3.0, 4.0], [3, 4])
+    """
+    if world_size == 1:
+        return batch
+    def part(x: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+        return None if x is None else torch.tensor_split(x, world_size)[rank]
+
+    return Batch(part(batch.z0), part(batch.z1), part(batch.cond))
 
 
 def couple(coupler: Any, items: Any, generator: torch.Generator) -> Batch:
@@ -291,6 +327,7 @@ def iterable_batches(data: Any, start: Position, coupler: Any, seed: int, rank: 
                 index += 1
                 continue
             if coupler is not None:
+                # the ranks' batches of a plain iterable are their own: coupled per rank
                 g = seeded_generator(derive_seed(seed, NOISE, epoch, index, rank))
                 item = couple(coupler, item, g)
             yield Position(epoch, index), item

@@ -1,9 +1,10 @@
 """The training engine: one loop for the VQ-VAE, the latent drift and every baseline.
 
 What it promises (each has a test in tests/train):
-- deterministic: batches, noise and objective draws are functions of (seed, step,
-  rank); a run killed at any moment and resumed ends with bitwise the same weights as
-  an uninterrupted run on CPU;
+- deterministic: batches, noise and objective draws are functions of (seed, step);
+  under ``torchrun`` every rank draws the one-process numbers of its rows, so N ranks
+  train the one-process model to float rounding; a run killed at any moment and
+  resumed ends with bitwise the same weights as an uninterrupted run on CPU;
 - checkpoints are atomic, checksummed, loaded with ``weights_only=True``; a corrupt one
   is reported and skipped for the previous one; one from another model or config is
   refused naming the differences;
@@ -39,6 +40,7 @@ from flowkit.train.checkpoint import (
     save_checkpoint,
 )
 from flowkit.fileio import fsync_dir
+from flowkit.rng import RankGenerator
 from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig
 from flowkit.train.data import (
     OBJECTIVE,
@@ -220,7 +222,12 @@ class Trainer:
         self._best: Optional[dict[str, Any]] = None
         self._last_ckpt: Optional[Path] = None
         self._stop_signal: Optional[int] = None
-        self._objective_gen = torch.Generator(device=self.device)
+        # under DDP the objective's per-row draws come from the one-process stream (see
+        # flowkit.rng), so N ranks train the model one process trains
+        self._objective_gen = (
+            RankGenerator(self.device, self.rank, self.world_size) if self.world_size > 1
+            else torch.Generator(device=self.device)
+        )
 
     # -- public helpers -------------------------------------------------------------
     @property
@@ -362,7 +369,7 @@ class Trainer:
             for g, base in zip(self.optimizer.param_groups, self._base_lrs):
                 g["lr"] = base * factor
         self._wrapped.train()
-        self._objective_gen.manual_seed(derive_seed(cfg.seed, OBJECTIVE, self.step, self.rank))
+        self._seed_objective_generator(self.step)
         if self._amp_dtype is not None:
             with torch.autocast(device_type="cuda", dtype=self._amp_dtype):
                 out = self.objective(self._wrapped, batch, self._objective_gen)
@@ -398,6 +405,15 @@ class Trainer:
         self._ema.update(self.model, self.step)
         metrics["loss"] = loss_value
         return loss_value, metrics, stop
+
+    def _seed_objective_generator(self, step: int) -> None:
+        seed = derive_seed(self.config.seed, OBJECTIVE, step, 0)
+        if isinstance(self._objective_gen, RankGenerator):
+            self._objective_gen.global_stream.manual_seed(seed)
+            # the rank's own stream (direct torch.rand calls of an objective) gets a key of
+            # its own: rank 0's must not repeat the global stream's numbers
+            seed = derive_seed(self.config.seed, OBJECTIVE, step, self.rank, self.world_size)
+        self._objective_gen.manual_seed(seed)
 
     def _raise_nonfinite(self, what: str, value: float) -> None:
         last = self._last_ckpt if self._last_ckpt is not None else "none written yet"

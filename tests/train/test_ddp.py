@@ -1,5 +1,6 @@
 """The trainer under `torchrun --nproc_per_node=2` (gloo on CPU): matches one process with
-the same global batch, converges with per-rank coupling, resumes across world sizes."""
+the same global batch (also with exact-OT coupling and random objective draws), resumes
+across world sizes."""
 from __future__ import annotations
 
 import json
@@ -52,9 +53,32 @@ def test_two_ranks_match_one_process_and_resume_across_world_sizes(tmp_path):
     assert _max_diff(_weights(single), _weights(mixed)) < 1e-5
 
 
-def test_two_ranks_converge_with_per_rank_coupling(tmp_path):
+@pytest.mark.parametrize("workers", [0, 1])
+def test_exact_ot_and_random_draws_match_one_process(tmp_path, workers):
+    # exact OT within labels over the global batch, t and t' from the objective's
+    # generator, condition-dropout coins: every rank must see the one-process numbers of
+    # its rows (and the coupling worker process must build the same batches)
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    _run(single, 1, "--objective", "ot", "--workers", str(workers))
+    _run(ddp, 2, "--objective", "ot", "--workers", str(workers))
+    assert _max_diff(_weights(single), _weights(ddp)) < 1e-5
+
+
+def test_denoising_score_matching_noise_matches_one_process(tmp_path):
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    _run(single, 1, "--objective", "dsm")
+    _run(ddp, 2, "--objective", "dsm", "--steps", "20")
+    _run(ddp, 2, "--objective", "dsm", "--resume")
+    assert _max_diff(_weights(single), _weights(ddp)) < 1e-5
+
+
+def test_two_ranks_converge_with_direct_draws(tmp_path):
+    # an objective drawing t with torch.rand itself gets each rank's own stream: the ranks'
+    # draws differ (no rank repeats another's rows) and DDP still trains
     ddp = tmp_path / "ddp"
     _run(ddp, 2, "--objective", "fm", "--steps", "150")
+    first_draws = [torch.load(ddp / f"draws-{rank}.pt") for rank in range(2)]
+    assert not torch.equal(*first_draws)
     lines = [json.loads(x) for x in (ddp / "metrics.jsonl").read_text().splitlines()]
     first = sum(r["loss"] for r in lines[:10]) / 10
     last = sum(r["loss"] for r in lines[-10:]) / 10
