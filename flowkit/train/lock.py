@@ -1,12 +1,20 @@
 """One writer per run folder: a lock file naming the host and process that holds it.
 
 ``RunLock(folder)`` creates ``folder/.lock`` with ``O_CREAT | O_EXCL`` (atomic on POSIX
-file systems), holding JSON ``{"host", "pid", "started", "command"}``. A second process
-asking for the same folder is refused with :class:`RunLockedError`, whose message names
-the holder. A lock left by a dead process on this host (SIGKILL, power loss of a
-container that kept the disk) is detected by ``kill(pid, 0)`` and taken over with a
-message; a lock from another host is never taken over, because its pid cannot be checked
-from here.
+file systems), holding JSON ``{"host", "pid", "started", "command", "proc_start",
+"boot_id"}``. A second process asking for the same folder is refused with
+:class:`RunLockedError`, whose message names the holder. A lock left by a dead process
+on this host (SIGKILL, power loss of a container that kept the disk) is detected and
+taken over with a message; a lock from another host is never taken over, because its
+pid cannot be checked from here.
+
+A pid alone does not identify a process: after the holder died the system may give its
+pid to an unrelated process, and ``kill(pid, 0)`` would then report the lock live
+forever. So the lock also records the holder's start time (on Linux field 22 of
+``/proc/PID/stat``, clock ticks since boot) and the boot id
+(``/proc/sys/kernel/random/boot_id``); a recorded pid whose process started at another
+time, or a lock written before the last boot, counts as dead. Where ``/proc`` is
+missing (macOS) both are recorded as null and the pid check alone decides.
 
 Example:
     >>> import tempfile, pathlib
@@ -43,6 +51,51 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True  # exists, owned by someone else
     return True
+
+
+def process_start(pid: int) -> Optional[int]:
+    """When process ``pid`` started, in clock ticks since boot (Linux); None when unknown.
+
+    Example:
+        >>> process_start(os.getpid()) == process_start(os.getpid())
+        True
+    """
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    # field 2 (the command name) may hold spaces and ")": count the fields after its last ")"
+    fields = text[text.rfind(")") + 1:].split()
+    try:
+        return int(fields[19])  # fields[0] is field 3, so field 22 is fields[19]
+    except (IndexError, ValueError):
+        return None
+
+
+def boot_id() -> Optional[str]:
+    """This boot's id (Linux ``/proc/sys/kernel/random/boot_id``); None when unknown."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text(encoding="utf-8").strip() or None
+    except OSError:
+        return None
+
+
+def _why_dead(info: dict[str, Any]) -> Optional[str]:
+    """Why the holder recorded in ``info`` (on this host) is no longer running; None when it is."""
+    pid = info.get("pid")
+    if not isinstance(pid, int):
+        return "which died while writing the lock"
+    recorded_boot, now_boot = info.get("boot_id"), boot_id()
+    if recorded_boot and now_boot and recorded_boot != now_boot:
+        return "which ran before this machine rebooted"
+    if not _alive(pid):
+        return "which is no longer running"
+    recorded_start = info.get("proc_start")
+    if isinstance(recorded_start, int):
+        now_start = process_start(pid)
+        if now_start is not None and now_start != recorded_start:
+            return f"which is no longer running; pid {pid} now belongs to another process"
+    return None
 
 
 def read_lock(folder: Union[str, os.PathLike]) -> Optional[dict[str, Any]]:
@@ -84,7 +137,7 @@ def check_unlocked(folder: Union[str, os.PathLike]) -> None:
     if info is None:
         return
     pid = info.get("pid")
-    if isinstance(pid, int) and (info.get("host") != platform.node() or _alive(pid)) and pid != os.getpid():
+    if isinstance(pid, int) and pid != os.getpid() and (info.get("host") != platform.node() or _why_dead(info) is None):
         raise RunLockedError(f"run folder {folder} is being written by {describe(info)}; "
                              "wait for it to finish or stop it first")
 
@@ -108,7 +161,8 @@ class RunLock:
 
     def _info(self) -> dict[str, Any]:
         return {"host": platform.node(), "pid": os.getpid(),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "command": list(sys.argv)}
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "command": list(sys.argv),
+                "proc_start": process_start(os.getpid()), "boot_id": boot_id()}
 
     def _create(self) -> bool:
         try:
@@ -134,11 +188,11 @@ class RunLock:
             same_host = info.get("host") == platform.node()
             if pid == os.getpid() and same_host:
                 raise RunLockedError(f"run folder {self.folder} is already locked by this process")
-            if isinstance(pid, int) and (not same_host or _alive(pid)):
+            why = _why_dead(info) if same_host or not isinstance(pid, int) else None
+            if why is None:
                 raise RunLockedError(f"run folder {self.folder} is being written by {describe(info)}; "
                                      "wait for it to finish or stop it first")
-            self.log(f"flowkit: taking over the stale lock of {self.folder} (held by {describe(info)}, "
-                     "which is no longer running)")
+            self.log(f"flowkit: taking over the stale lock of {self.folder} (held by {describe(info)}, {why})")
             try:
                 self.path.unlink()
             except FileNotFoundError:
@@ -164,4 +218,5 @@ class RunLock:
         self.release()
 
 
-__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "check_unlocked", "describe", "read_lock"]
+__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "boot_id", "check_unlocked", "describe", "process_start",
+           "read_lock"]
