@@ -3,7 +3,8 @@
 Training: :class:`CondDropout` wraps any flowkit objective and replaces each row's
 condition by its null index with probability ``p`` before the objective sees the batch.
 The coin flips come from the generator the objective is called with (the trainer's
-seeded per-step generator), so a resumed run draws the same flips bitwise.
+seeded per-step generator), so a resumed run draws the same flips bitwise, and under
+``torchrun`` each rank flips the one-process coins of its rows (:func:`flowkit.rng.draw`).
 With several categorical factors (``cond`` of shape (B, K), e.g. action and style) every
 factor is dropped on its own coin, so the network learns every partly-null condition too.
 

@@ -46,6 +46,11 @@ class RankGenerator(torch.Generator):
     Attributes:
         global_stream: a plain ``torch.Generator`` to seed with the seed one process
             uses; every rank seeds it alike and so draws the same global numbers.
+        sliced: True (default) while the batch in use is this rank's equal slice of a
+            global batch. Set it False for a batch of the rank's own (data that is
+            not one global batch, or slices of unequal length): :func:`draw` then
+            draws from the rank's own stream, since the one-process rows are not
+            defined and equal global draws would repeat rows across ranks.
     """
 
     def __new__(cls, device: Union[str, torch.device], rank: int, world_size: int) -> "RankGenerator":
@@ -58,6 +63,7 @@ class RankGenerator(torch.Generator):
         self.rank = int(rank)
         self.world_size = int(world_size)
         self.global_stream = torch.Generator(device=device)
+        self.sliced = True
 
 
 def draw(fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optional[torch.Generator],
@@ -69,8 +75,8 @@ def draw(fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optio
             ``torch.randn``, ...).
         shape: this rank's shape; its first dimension counts the rank's rows.
         generator: a :class:`RankGenerator` (draw the global batch's numbers from its
-            ``global_stream``, keep rows ``rank*n .. (rank+1)*n``), a plain generator or
-            None (the plain draw).
+            ``global_stream``, keep rows ``rank*n .. (rank+1)*n``; its own stream when
+            ``sliced`` is False), a plain generator or None (the plain draw).
         **kwargs: passed to ``fn`` (``device``, ``dtype``).
 
     Returns:
@@ -82,7 +88,7 @@ def draw(fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optio
         torch.Size([3])
     """
     shape = tuple(int(s) for s in shape)
-    if not isinstance(generator, RankGenerator):
+    if not isinstance(generator, RankGenerator) or not generator.sliced:
         return fn(shape, generator=generator, **kwargs)
     if not shape:
         return fn(shape, generator=generator.global_stream, **kwargs)

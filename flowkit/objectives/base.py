@@ -5,6 +5,9 @@ Losses are MEANS over all elements (batch and feature dims), so a loss value doe
 scale with the latent size; the paper's ||.||^2 is a sum over features, which multiplies
 every term by the same D and so changes only the effective learning rate, never the
 relative weight of two terms.
+
+The draw helpers go through :func:`flowkit.rng.draw`, so under ``torchrun`` they return
+this rank's rows of the one-process draw (see :mod:`flowkit.objectives`).
 """
 from __future__ import annotations
 

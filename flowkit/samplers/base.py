@@ -256,7 +256,11 @@ class Sampler:
 
 
 def randn_like(x: torch.Tensor, generator: Optional[torch.Generator]) -> torch.Tensor:
-    """Gaussian noise like ``x`` drawn from ``generator`` (which may live on CPU)."""
+    """Gaussian noise like ``x`` drawn from ``generator`` (which may live on CPU).
+
+    With a :class:`flowkit.rng.RankGenerator` these are this rank's rows of the
+    one-process draw (:func:`flowkit.rng.draw`).
+    """
     if generator is None or generator.device == x.device:
         return draw(torch.randn, x.shape, generator, dtype=x.dtype, device=x.device)
     return draw(torch.randn, x.shape, generator, dtype=x.dtype).to(x.device)

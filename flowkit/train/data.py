@@ -135,6 +135,10 @@ class BatchSource:
             raise IndexError(f"batch index {index} outside 0..{self.steps_per_epoch - 1}")
         return self.order(epoch)[index * self.batch_size : (index + 1) * self.batch_size]
 
+    def equal_slices(self, index: int) -> bool:
+        """Whether every rank's part of global batch ``index`` has the same number of rows."""
+        return min(self.batch_size, self.n - index * self.batch_size) % self.world_size == 0
+
     def indices(self, epoch: int, index: int) -> torch.Tensor:
         """Dataset rows of this rank's part of global batch ``index`` of ``epoch``."""
         return torch.tensor_split(self.global_indices(epoch, index), self.world_size)[self.rank]

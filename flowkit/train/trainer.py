@@ -370,6 +370,9 @@ class Trainer:
                 g["lr"] = base * factor
         self._wrapped.train()
         self._seed_objective_generator(self.step)
+        if isinstance(self._objective_gen, RankGenerator):
+            # a plain iterable's batches are each rank's own; so are unequal slices
+            self._objective_gen.sliced = self._source is not None and self._source.equal_slices(self.position.index)
         if self._amp_dtype is not None:
             with torch.autocast(device_type="cuda", dtype=self._amp_dtype):
                 out = self.objective(self._wrapped, batch, self._objective_gen)

@@ -323,7 +323,7 @@ def _torchrun(*args: str) -> list[str]:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch without distributed")
-def test_torchrun_two_ranks_train_resume_and_match_the_vqvae(reference, tmp_path):
+def test_torchrun_two_ranks_train_resume_and_match_one_process(reference, tmp_path):
     run = tmp_path / "ddp"
     args = [*TINY, "--out", str(run)]
     env = _env(OMP_NUM_THREADS="1")
@@ -347,12 +347,24 @@ def test_torchrun_two_ranks_train_resume_and_match_the_vqvae(reference, tmp_path
     # stage 1 is trained by rank 0 alone: the very weights of one process
     a, b = _weights(reference / "stage1" / "vqvae.pt"), _weights(run / "stage1" / "vqvae.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
-    # stage 2 is DDP over 2 ranks, each coupling its half batch with its own noise (docs/training.md):
-    # a close, not an identical, model; it loads and samples
+    # stage 2 is DDP over 2 ranks that couple the global batch and draw the one-process
+    # numbers of their rows (docs/training.md): the one-process model to float rounding
+    a, b = _weights(reference / "stage2" / "model.pt"), _weights(run / "stage2" / "model.pt")
+    assert a.keys() == b.keys()
+    width = a["blocks.0.qkv.bias"].shape[0] // 3
+    for k in a:
+        diff = (a[k] - b[k]).abs()
+        if k.endswith(".qkv.bias"):
+            # the key bias adds one constant to all of a query's attention scores, which the
+            # softmax removes: its true gradient is 0 and Adam turns the rounding noise of
+            # that 0 into steps of lr size; it changes no output (the samples below)
+            diff = torch.cat([diff[:width], diff[2 * width:]])
+        assert float(diff.max()) < 1e-5, (k, float(diff.max()))
     import flowkit_motion
 
-    x = flowkit_motion.load(run, device="cpu").sample(8, seed=0).positions
-    assert x.shape[0] == 8 and np.isfinite(x).all()
+    xa = flowkit_motion.load(reference, device="cpu").sample(8, seed=0).positions
+    xb = flowkit_motion.load(run, device="cpu").sample(8, seed=0).positions
+    assert float(np.abs(xa - xb).max()) < 1e-5
 
 
 @pytest.mark.slow
