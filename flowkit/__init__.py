@@ -25,7 +25,8 @@ from flowkit.types import Batch, LossOutput, SampleResult
 
 __version__ = "0.1.0"
 
-_SUBMODULES = ("couplers", "drifts", "fit", "metrics", "objectives", "options", "samplers", "sde", "tomlio", "train")
+_SUBMODULES = ("couplers", "drifts", "fit", "metrics", "objectives", "options", "rng", "samplers", "sde", "tomlio",
+               "train")
 
 __all__ = ["Batch", "LossOutput", "PluginError", "Registry", "SampleResult", "__version__", *_SUBMODULES]
 
