@@ -3,7 +3,8 @@
 Training: :class:`CondDropout` wraps any flowkit objective and replaces each row's
 condition by its null index with probability ``p`` before the objective sees the batch.
 The coin flips come from the generator the objective is called with (the trainer's
-seeded per-step generator), so a resumed run draws the same flips bitwise.
+seeded per-step generator), so a resumed run draws the same flips bitwise, and under
+``torchrun`` each rank flips the one-process coins of its rows (:func:`flowkit.rng.draw`).
 With several categorical factors (``cond`` of shape (B, K), e.g. action and style) every
 factor is dropped on its own coin, so the network learns every partly-null condition too.
 
@@ -36,6 +37,7 @@ import torch
 from torch import nn
 
 from flowkit.drifts.base import NumClasses, normalize_num_classes, null_condition
+from flowkit.rng import draw
 from flowkit.types import Batch
 
 
@@ -75,7 +77,7 @@ def drop_condition(cond: torch.Tensor, p: float, num_classes: NumClasses,
     if null.shape != cond.shape:
         raise ValueError(f"cond has shape {tuple(cond.shape)} but num_classes={num_classes} needs {tuple(null.shape)}")
     device = generator.device if generator is not None else cond.device
-    coin = torch.rand(cond.shape, generator=generator, device=device).to(cond.device) < p
+    coin = draw(torch.rand, cond.shape, generator, device=device).to(cond.device) < p
     return torch.where(coin, null, cond.long())
 
 
