@@ -11,9 +11,22 @@ matrix only by row and column constants (same optimal permutation) but removes t
 large common offset that would otherwise swamp float32 dot products: with data at
 mean 1e3 a float32 ``a @ b.T`` loses every significant digit of the part that decides
 the assignment (tests/core/test_couplers.py measures both).
+
+Warm start across batches. Training batches are i.i.d. draws from the same two
+distributions, so the Kantorovich potentials of one batch predict those of the next.
+After its first solve at a batch shape, ``exact_ot`` keeps that batch's noise points and
+their exact dual potentials (a *reference*); for each later batch it estimates the row
+potentials by a c-transform against the reference, subtracts them (and then the column
+minima) from the cost matrix and hands the solver that matrix. Row and column constants
+never change which permutation is optimal, so the result is still the exact optimum; only
+the solver's work shrinks (about 2x on clustered 2-D and real-motion batches, see
+docs/performance.md). Where the estimate looks worse than the plain row-then-column
+reduction (Gaussian 2-D batches), the plain reduction is used, and after a few such
+batches the estimate is not computed any more for that shape.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal, Optional
 
 import numpy as np
@@ -27,6 +40,20 @@ Precision = Literal["auto", "float32", "float64"]
 
 # Up to this many dimensions exact_ot solves on squared distances, above it on the gain.
 DISTANCE_FORM_MAX_DIM = 16
+# Warm start only from this batch size (below it a solve takes about a millisecond) and up
+# to this dimension (above it the c-transform's extra matmul costs about what it saves:
+# D = 7680, N = 1024 spends half its time in the cost matmul already).
+WARM_START_MIN_SIZE = 128
+WARM_START_MAX_DIM = 1024
+# The warm start is taken when its reduced matrix has fewer than this fraction of the
+# cold reduction's conflicts (rows whose cheapest column is another row's cheapest): a
+# cheap predictor of the solver's work (at N = 1024, conflicts cold / warm: Gaussian 2-D
+# 350 / 451, 8gaussians -> moons 914 / 416, motion D = 64 806 / 383).
+WARM_START_CONFLICT_RATIO = 0.7
+# After this many batches in a row where the cold reduction looked better, stop estimating.
+WARM_START_PATIENCE = 8
+# References kept, one per (batch size, dimension): label groups of several sizes each get one.
+WARM_START_SHAPES = 8
 _PRECISIONS = ("auto", "float32", "float64")
 
 
@@ -43,16 +70,22 @@ def compute_dtype(x: torch.Tensor, precision: str) -> torch.dtype:
     return torch.float32
 
 
+def centred(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    """``a - mean a`` and ``b - mean b`` in the dtype :func:`compute_dtype` picks."""
+    dtype = compute_dtype(a, precision)
+    a = a.to(dtype)
+    b = b.to(dtype)
+    return a - a.mean(0), b - b.mean(0)
+
+
 def centered_inner(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> torch.Tensor:
     """``(a - mean a) @ (b - mean b)^T`` on the input device in the chosen precision.
 
     Maximising ``sum_i G[i, p(i)]`` over permutations ``p`` with this ``G`` is the same
     problem as minimising the squared-Euclidean pairing cost.
     """
-    dtype = compute_dtype(a, precision)
-    a = a.to(dtype)
-    b = b.to(dtype)
-    return (a - a.mean(0)) @ (b - b.mean(0)).T
+    a, b = centred(a, b, precision)
+    return a @ b.T
 
 
 def pairing_cost(a: torch.Tensor, b: torch.Tensor, perm: torch.Tensor) -> float:
@@ -76,9 +109,77 @@ def reduce_costs(cost: np.ndarray) -> np.ndarray:
         >>> reduce_costs(np.array([[3.0, 1.0], [4.0, 6.0]])).tolist()
         [[2.0, 0.0], [0.0, 2.0]]
     """
-    cost -= cost.min(1, keepdims=True)
-    cost -= cost.min(0, keepdims=True)
-    return cost
+    return reduce_lines(cost)[0]
+
+
+def reduce_lines(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`reduce_costs` that also returns what it subtracted: ``(cost, rows, cols)``.
+
+    Afterwards ``cost_before[i, j] == cost[i, j] + rows[i] + cols[j]``.
+
+    Example:
+        >>> c, r, k = reduce_lines(np.array([[3.0, 1.0], [4.0, 6.0]]))
+        >>> r.tolist(), k.tolist()
+        ([1.0, 4.0], [0.0, 0.0])
+    """
+    rows = cost.min(1)
+    cost -= rows[:, None]
+    cols = cost.min(0)
+    cost -= cols[None, :]
+    return cost, rows, cols
+
+
+def conflicts(reduced: np.ndarray) -> int:
+    """Rows whose cheapest column is also the cheapest of an earlier row.
+
+    Zero means the row minima already form the optimal assignment; the more conflicts,
+    the more augmenting paths the solver has to search.
+
+    Example:
+        >>> conflicts(np.array([[0.0, 1.0], [0.0, 2.0]]))
+        1
+    """
+    return reduced.shape[0] - np.unique(reduced.argmin(1)).size
+
+
+def assignment_duals(cost: np.ndarray, perm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dual potentials of an optimal assignment: ``u[i] + v[j] <= cost[i, j]``, with
+    equality on every pair ``(i, perm[i])``.
+
+    Complementary slackness turns the search into shortest paths: ``v[j] <= v[perm[i]] +
+    cost[i, j] - cost[i, perm[i]]`` for all ``i, j``, and ``u[i] = cost[i, perm[i]] -
+    v[perm[i]]``. Bellman-Ford relaxations over the whole matrix (one vectorised pass
+    each, at most N passes, each O(N^2)) find the largest ``v <= 0`` that satisfies them.
+
+    Args:
+        cost: (N, N) float64 cost matrix.
+        perm: (N,) integer array, an optimal assignment of ``cost`` (row i to column perm[i]).
+
+    Returns:
+        ``(u, v)``, float64 arrays of length N; ``u.sum() + v.sum()`` equals the optimal cost
+        (strong duality) up to rounding.
+
+    Raises:
+        ValueError: ``perm`` is not an optimal assignment (a negative cycle remains).
+
+    Example:
+        >>> u, v = assignment_duals(np.array([[1.0, 5.0], [2.0, 3.0]]), np.array([0, 1]))
+        >>> u.tolist(), v.tolist(), float(u.sum() + v.sum())
+        ([2.0, 3.0], [-1.0, 0.0], 4.0)
+    """
+    n = cost.shape[0]
+    tight = cost[np.arange(n), perm]
+    step = cost - tight[:, None]  # the edge perm[i] -> j of the residual graph
+    # rounding can leave cycles of weight -1e-16 that would never settle exactly
+    tol = 1e-13 * max(1.0, float(np.abs(tight).max()))
+    v = np.zeros(n)
+    for _ in range(n + 1):
+        relaxed = np.minimum(v, (step + v[perm][:, None]).min(0))
+        settled = float((v - relaxed).max()) <= tol
+        v = relaxed
+        if settled:
+            return tight - v[perm], v
+    raise ValueError("perm is not an optimal assignment of cost: a negative cycle remains after N relaxations")
 
 
 def solve_assignment(gain: torch.Tensor) -> torch.Tensor:
@@ -92,11 +193,75 @@ def solve_assignment(gain: torch.Tensor) -> torch.Tensor:
     # the float64 copy made here is needed anyway (measured 39 vs 44 ms at N = 1024).
     # (The full distance matrix is 3x slower to solve than the centred gain: 135 ms.)
     g = reduce_costs(gain.detach().to(device="cpu", dtype=torch.float64).neg().numpy())
-    rows, cols = linear_sum_assignment(g)
+    return torch.from_numpy(_solve_reduced(g))
+
+
+def _solve_reduced(cost: np.ndarray) -> np.ndarray:
+    rows, cols = linear_sum_assignment(cost)
     # rows come back as 0..N-1 in order for a square matrix; scatter anyway to not rely on it
-    perm = np.empty(g.shape[0], dtype=np.int64)
+    perm = np.empty(cost.shape[0], dtype=np.int64)
     perm[rows] = cols
-    return torch.from_numpy(perm)
+    return perm
+
+
+def _shape_key(a: torch.Tensor) -> tuple:
+    return (*a.shape, a.dtype, str(a.device))
+
+
+def _row_classes(x: torch.Tensor) -> Optional[np.ndarray]:
+    """Class id per row (equal ids: identical rows), or None when all rows differ."""
+    rows = np.ascontiguousarray((x.detach().to("cpu") + 0.0).numpy())  # + 0.0: -0.0 == 0.0
+    keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, ids = np.unique(keys, return_inverse=True)
+    return ids.ravel() if ids.max() + 1 < len(ids) else None
+
+
+def canonical_ties(perm: np.ndarray, z0: torch.Tensor, z1: torch.Tensor) -> np.ndarray:
+    """The same pairing with identical rows' partners handed out in index order.
+
+    Where ``z0`` (or ``z1``) holds identical rows, swapping their partners gives another
+    optimal assignment of the same cost, and which one a solver returns depends on its
+    start. This picks one by the indices alone: rows of one class of identical ``z0`` rows
+    take the needed classes of ``z1`` rows in increasing order, and within each class of
+    identical ``z1`` rows the columns go to the receiving rows in increasing order.
+
+    Args:
+        perm: (N,) assignment, row i to column perm[i].
+        z0, z1: the (N, D) batches it pairs.
+
+    Returns:
+        A new (N,) assignment with the same pairs of values.
+
+    Example:
+        >>> z0 = torch.tensor([[0.0], [0.0], [5.0]]); z1 = torch.tensor([[1.0], [0.0], [6.0]])
+        >>> canonical_ties(np.array([0, 1, 2]), z0, z1).tolist(), canonical_ties(np.array([1, 0, 2]), z0, z1).tolist()
+        ([0, 1, 2], [0, 1, 2])
+    """
+    k, l = _row_classes(z0), _row_classes(z1)
+    if k is None and l is None:
+        return perm
+    n = perm.shape[0]
+    index = np.arange(n)
+    k = index if k is None else k
+    l = index if l is None else l
+    # which class of z1 each row gets: within a z0 class, classes ascending by row index
+    wanted = l[perm]
+    got = np.empty(n, dtype=l.dtype)
+    got[np.lexsort((index, k))] = wanted[np.lexsort((wanted, k))]
+    # which column of that class: ascending columns to ascending receiving rows
+    out = np.empty(n, dtype=perm.dtype)
+    out[np.lexsort((index, got))] = np.lexsort((index, l))
+    return out
+
+
+@dataclass
+class _Reference:
+    """Noise points of an earlier batch (centred) and their exact column potentials for the
+    cost ``-<x, y>`` (the gain's negation), plus how often in a row the cold start won."""
+
+    points: torch.Tensor
+    potentials: torch.Tensor
+    cold_wins: int = 0
 
 
 @register("exact_ot")
@@ -109,6 +274,11 @@ class ExactOT(Coupler):
             error of the cost stays at float32 epsilon; the assignment solver always
             runs in float64). ``"float64"`` forces float64 (about 1.7x slower matmul
             at D = 7680 on CPU), ``"float32"`` forces float32.
+        warm_start: start the solver from dual potentials estimated from an earlier
+            batch of the same shape (module docstring). The pairing stays exactly
+            optimal; it can differ from the cold start's only where two pairings have
+            the same cost to rounding (not seen on continuous data: docs/performance.md).
+            ``False`` makes every call independent of earlier ones.
 
     Example:
         >>> import torch, flowkit
@@ -118,8 +288,12 @@ class ExactOT(Coupler):
         [1.0, 9.0]
     """
 
-    def __init__(self, precision: Precision = "auto") -> None:
+    def __init__(self, precision: Precision = "auto", warm_start: bool = True) -> None:
         self.precision = check_precision(precision)
+        if not isinstance(warm_start, bool):
+            raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+        self.warm_start = warm_start
+        self._references: dict[tuple, _Reference] = {}
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if z0.shape[1] == 1:
@@ -131,15 +305,61 @@ class ExactOT(Coupler):
             perm = torch.empty_like(order0)
             perm[order0] = order1
             return perm
-        gain = centered_inner(z0, z1, self.precision)
-        if z0.shape[1] > DISTANCE_FORM_MAX_DIM:
-            return solve_assignment(gain)
-        # Low dimension: hand the solver the (centred) squared distances instead. Same
-        # optimal permutation (they differ from -2 * gain by row and column constants),
-        # but scipy's solver finishes 3-4x sooner on them at D <= 8 and later at D >= 64
-        # (CPU ms, N = 256 / 1024: D = 2: 2.6 / 91 vs 8.0 / 411 for the gain; D = 64:
-        # 3.2 / 98 vs 2.0 / 54; docs/couplers.md).
-        a = z0.to(gain.dtype) - z0.to(gain.dtype).mean(0)
-        b = z1.to(gain.dtype) - z1.to(gain.dtype).mean(0)
-        dist = (a * a).sum(1, keepdim=True) + (b * b).sum(1)[None] - 2.0 * gain
-        return solve_assignment(dist.neg_())
+        a, b = centred(z0, z1, self.precision)
+        gain = a @ b.T
+        n, d = a.shape
+        if d > DISTANCE_FORM_MAX_DIM:
+            cost = gain.neg_()
+        else:
+            # Low dimension: hand the solver the (centred) squared distances instead. Same
+            # optimal permutation (they differ from -2 * gain by row and column constants),
+            # but scipy's solver finishes 3-4x sooner on them at D <= 8 and later at D >= 64
+            # (CPU ms, N = 256 / 1024: D = 2: 2.6 / 91 vs 8.0 / 411 for the gain; D = 64:
+            # 3.2 / 98 vs 2.0 / 54; docs/couplers.md).
+            cost = (a * a).sum(1, keepdim=True) + (b * b).sum(1)[None] - 2.0 * gain
+        # the float64 copy is needed anyway: the solver runs in float64 on the host
+        perm = self._solve(cost.detach().to(device="cpu", dtype=torch.float64).numpy(), a, b)
+        return torch.from_numpy(canonical_ties(perm, z0, z1))
+
+    def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+        n, d = a.shape
+        if not (self.warm_start and n >= WARM_START_MIN_SIZE and d <= WARM_START_MAX_DIM):
+            return _solve_reduced(reduce_costs(cost))
+        ref = self._references.get(_shape_key(a))
+        if ref is None:
+            return self._solve_and_keep(cost, a, b)
+        if ref.cold_wins >= WARM_START_PATIENCE:
+            return _solve_reduced(reduce_costs(cost))
+        warm = cost - self._row_potentials(ref, a)[:, None]
+        # columns first: a row reduction now would replace the estimate by the row minima
+        warm = reduce_costs(np.subtract(warm, warm.min(0, keepdims=True), out=warm))
+        cold = reduce_costs(cost)
+        if conflicts(warm) < WARM_START_CONFLICT_RATIO * conflicts(cold):
+            ref.cold_wins = 0
+            return _solve_reduced(warm)
+        ref.cold_wins += 1
+        return _solve_reduced(cold)
+
+    def _row_potentials(self, ref: _Reference, a: torch.Tensor) -> np.ndarray:
+        """Row potentials of this batch's solver matrix, by a c-transform against ``ref``."""
+        # u(x) = min_j -<x, y_j> - v_j, the c-transform for the cost -<x, y>
+        u = (a @ ref.points.T).neg_().sub_(ref.potentials.to(a.dtype)[None]).amin(1)
+        u = u.detach().to(device="cpu", dtype=torch.float64).numpy()
+        if a.shape[1] > DISTANCE_FORM_MAX_DIM:
+            return u
+        # the distance form is 2 * (-<a, b>) + |a|^2 + |b|^2: its potentials scale and shift alike
+        return 2.0 * u + (a * a).sum(1).detach().to(device="cpu", dtype=torch.float64).numpy()
+
+    def _solve_and_keep(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+        """Cold solve, then keep this batch's noise side and its exact potentials as the reference."""
+        reduced, _, cols = reduce_lines(cost)
+        perm = _solve_reduced(reduced)
+        # reduced potentials plus the subtracted column minima: potentials of ``cost``
+        _, v = assignment_duals(reduced, perm)
+        v = torch.from_numpy(v + cols)
+        if a.shape[1] <= DISTANCE_FORM_MAX_DIM:
+            v = (v - (b * b).sum(1).detach().to(device="cpu", dtype=torch.float64)) / 2.0
+        if len(self._references) >= WARM_START_SHAPES:
+            self._references.pop(next(iter(self._references)))
+        self._references[_shape_key(a)] = _Reference(b.detach(), v.to(b.device))
+        return perm
