@@ -9,7 +9,16 @@ Batch families (``--families``): ``gauss`` N(0, I) on both sides at every ``--di
 ``8gaussians-to-moons`` and ``normal-to-8gaussians`` the 2-D toy tasks (D = 2 only);
 ``motion`` windows of real Bandai-Namco-2 joint positions (consecutive 20 fps frames,
 21 joints x 3, flattened, cut to D columns and standardised per column) against N(0, I)
-noise, at every ``--dims`` > 2 (needs the data in ../shared/data; skipped otherwise).
+noise, at every ``--dims`` > 2 (needs the data in ../shared/data; skipped otherwise);
+``latents`` the shipped pretrained model's normalised VQ-VAE latents (15 x 64 = 960
+dims, as its DerODE stage trained on them) of one random 60-frame window per real
+Bandai-Namco-2 training clip, drawn without replacement, against N(0, I) noise (D = 960
+only; encoding the ~2300 windows takes about a minute).
+
+exact_ot warm-starts from the potentials of an earlier batch of the same shape (see
+``flowkit/couplers/exact.py``), so before the timed calls each cell feeds a fresh
+coupler ``--stream`` independent batches of the same family, as training would; the
+timed calls then solve a batch the coupler has not seen. TorchCFM keeps no state.
 
 flowkit and torchcfm are timed INTERLEAVED (A B A B ..., ``--repeats`` pairs after one
 warm-up call each, the same float32 batch each time), so load changes on a shared
@@ -57,7 +66,7 @@ def _ints(text: str) -> list[int]:
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 _clock = time.perf_counter
-FAMILIES = ("gauss", "8gaussians-to-moons", "normal-to-8gaussians", "motion")
+FAMILIES = ("gauss", "8gaussians-to-moons", "normal-to-8gaussians", "motion", "latents")
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
@@ -111,8 +120,32 @@ def motion_frames() -> Optional[torch.Tensor]:
     return _MOTION[0]
 
 
+_LATENTS: list = []
+
+
+def motion_latents() -> Optional[torch.Tensor]:
+    """(clips, 960) normalised latents of the pretrained model, one window per training clip."""
+    if not _LATENTS:
+        try:
+            import flowkit_motion
+            from flowkit_motion.data import load_dataset
+
+            pipe = flowkit_motion.load_pretrained("bandai-namco-2", device="cpu")
+            x, _ = load_dataset("bandai-namco-2", split="train").windows(pipe.window, mode="random", rng=0)
+            _LATENTS.append(torch.cat([pipe.encode(x[s : s + 256]).flatten(1) for s in range(0, len(x), 256)]).float())
+        except Exception as exc:  # no data or no model here: the family is skipped, and the reason printed
+            print(f"# latents family skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
+            _LATENTS.append(None)
+    return _LATENTS[0]
+
+
 def family_batch(family: str, b: int, d: int, g: torch.Generator) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
     """(z0, z1) of ``family`` with B = b, D = d, or None where the family has no such cell."""
+    if family == "latents":
+        z = motion_latents() if d == 960 else None
+        if z is None or b > z.shape[0]:
+            return None
+        return z[torch.randperm(z.shape[0], generator=g)[:b]], torch.randn(b, d, generator=g)
     if family == "gauss":
         return torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
     if family in ("8gaussians-to-moons", "normal-to-8gaussians"):
@@ -133,10 +166,9 @@ def family_batch(family: str, b: int, d: int, g: torch.Generator) -> Optional[tu
 
 def run(
     sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int, solver: str,
-    families: tuple[str, ...] = ("gauss",), ctransform: bool = True,
+    families: tuple[str, ...] = ("gauss",), ctransform: bool = True, stream: int = 10,
 ) -> tuple[list[dict], str]:
     sampler_cls, cfm_note = load_torchcfm()
-    exact = flowkit.couplers.build("exact_ot")
     ctrans = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, solver=solver)
     ctrans_gap = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, report_gap=True, solver=solver)
     rows = []
@@ -149,6 +181,9 @@ def run(
                     continue
                 z0, z1 = batch
                 row: dict = {"family": family, "B": b, "D": d}
+                exact = flowkit.couplers.build("exact_ot")
+                for k in range(stream):  # earlier batches of a training stream: the warm start's reference
+                    exact.pair(*family_batch(family, b, d, torch.Generator().manual_seed(seed + 1 + k)))
                 fns: list[Callable[[], object]] = [lambda: exact.pair(z0, z1)]
                 if sampler_cls is not None:
                     cfm = sampler_cls(method="exact")
@@ -222,6 +257,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument("--families", type=_families, default=FAMILIES, help=f"batch families, comma-separated: {', '.join(FAMILIES)}")
     p.add_argument("--repeats", type=int, default=5, help="timed calls per cell (median reported)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--stream", type=int, default=10,
+                   help="independent batches exact_ot sees before the timed ones (its warm start learns from them)")
     p.add_argument("--max-iter", type=int, default=500, help="ctransform_ot max_iter")
     p.add_argument("--solver", choices=["torch", "scipy"], default="torch", help="ctransform_ot solver")
     p.add_argument("--no-ctransform", action="store_true", help="time exact_ot and torchcfm only (no ctransform columns)")
@@ -239,9 +276,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         torch.set_num_threads(args.threads)
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.stream < 0:
+        p.error(f"--stream must be >= 0, got {args.stream}")
 
     start_load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver, args.families, not args.no_ctransform)
+    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver, args.families,
+                     not args.no_ctransform, args.stream)
     env = {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "commit": _commit(),
@@ -254,6 +294,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         "loadavg_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "torchcfm": cfm_note,
         "repeats": args.repeats,
+        "stream": args.stream,
         "clock": args.clock,
         "ctransform_solver": args.solver,
         "openblas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
@@ -262,7 +303,7 @@ def main(argv: Optional[list[str]] = None) -> int:
           f"{env['loadavg_at_start']} at start, {env['loadavg_at_end']} at end. {cfm_note}. torch {env['torch']} "
           f"({env['torch_threads']} threads), OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver "
           f"{args.solver}, {args.clock} clock; exact_ot and torchcfm interleaved, medians of {args.repeats} pairs "
-          f"after 1 warm-up each, float32 batches.\n")
+          f"after 1 warm-up each, float32 batches; exact_ot saw {args.stream} earlier batches per cell.\n")
     print(table(rows))
     if args.json:
         out = os.path.abspath(args.json)

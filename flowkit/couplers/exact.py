@@ -41,10 +41,11 @@ Precision = Literal["auto", "float32", "float64"]
 # Up to this many dimensions exact_ot solves on squared distances, above it on the gain.
 DISTANCE_FORM_MAX_DIM = 16
 # Warm start only from this batch size (below it a solve takes about a millisecond) and up
-# to this dimension (above it the c-transform's extra matmul costs about what it saves:
-# D = 7680, N = 1024 spends half its time in the cost matmul already).
+# to this dimension: at D = 960 it measured no faster (real-motion windows and pretrained
+# latents, N = 256: 8.5 vs 6.8 ms, N = 1024: 175 vs 173 ms; the c-transform adds a matmul
+# the width of the data), at D <= 64 about 2x faster on clustered batches.
 WARM_START_MIN_SIZE = 128
-WARM_START_MAX_DIM = 1024
+WARM_START_MAX_DIM = 64
 # The warm start is taken when its reduced matrix has fewer than this fraction of the
 # cold reduction's conflicts (rows whose cheapest column is another row's cheapest): a
 # cheap predictor of the solver's work (at N = 1024, conflicts cold / warm: Gaussian 2-D

@@ -395,3 +395,118 @@ def test_exact_sorts_one_dimensional_batches_optimally(dtype):
     c = cost_matrix(z0, z1)
     assert sorted(p.tolist()) == list(range(170))
     assert c[np.arange(170), p.numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-12)
+
+
+# -- exact_ot's warm start across batches ------------------------------------------------
+def _pot_optimum(c: np.ndarray) -> float:
+    ot = pytest.importorskip("ot")
+    w = np.full(c.shape[0], 1.0 / c.shape[0])
+    return float(ot.emd2(w, w, c)) * c.shape[0]  # POT's network simplex: an independent solver
+
+
+def _stream(family: str, n: int, d: int, seed: int, count: int):
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(count):
+        if family == "gauss":
+            yield torch.randn(n, d, generator=g), torch.randn(n, d, generator=g)
+        else:
+            from flowkit.bench.toy2d import draw
+
+            yield draw(family, n, g)
+
+
+@pytest.mark.parametrize("family,d", [("8gaussians-to-moons", 2), ("normal-to-8gaussians", 2), ("gauss", 2), ("gauss", 16), ("gauss", 64)])
+def test_warm_started_exact_ot_stays_optimal_across_a_stream(family, d):
+    warm, cold = ExactOT(), ExactOT(warm_start=False)
+    for z0, z1 in _stream(family, 200, d, seed=11, count=4):
+        p = warm.assign(z0, z1)
+        c = cost_matrix(z0, z1)
+        assert sorted(p.tolist()) == list(range(200))
+        got = c[np.arange(200), p.numpy()].sum()
+        assert got == pytest.approx(_lsa_optimum(c), rel=1e-9)
+        assert got == pytest.approx(_pot_optimum(c), rel=1e-9)
+        # the optimum of continuous data is unique: the warm start does not change the pairing
+        assert torch.equal(p, cold.assign(z0, z1))
+
+
+def test_warm_start_is_taken_on_clustered_batches_and_dropped_where_it_does_not_help():
+    from flowkit.couplers.exact import WARM_START_PATIENCE, conflicts, reduce_costs
+
+    clustered = ExactOT()
+    batches = list(_stream("normal-to-8gaussians", 300, 2, seed=2, count=3))
+    clustered.assign(*batches[0])
+    (ref,) = clustered._references.values()  # one reference for the one batch shape
+    z0, z1 = batches[1]
+    a, b = z0 - z0.mean(0), z1 - z1.mean(0)
+    cost = torch.cdist(a.double(), b.double()).pow(2).numpy()
+    warm = cost - clustered._row_potentials(ref, a)[:, None]
+    warm = reduce_costs(warm - warm.min(0, keepdims=True))
+    assert conflicts(warm) < 0.7 * conflicts(reduce_costs(cost.copy()))  # the estimate is informative
+    clustered.assign(*batches[2])
+    assert ref.cold_wins == 0
+
+    gaussian = ExactOT()
+    for z0, z1 in _stream("gauss", 300, 2, seed=3, count=WARM_START_PATIENCE + 2):
+        gaussian.assign(z0, z1)
+    (ref,) = gaussian._references.values()
+    assert ref.cold_wins == WARM_START_PATIENCE  # stopped estimating after that many
+
+
+def test_warm_start_on_real_motion_frames_stays_optimal(shared_data):
+    from flowkit_motion.data import read_bvh
+
+    bvh = sorted((shared_data / "bandai-namco-1-sample" / "data").glob("*.bvh"))[:2]
+    frames = torch.cat([torch.as_tensor(np.asarray(read_bvh(f).positions, dtype=np.float32)).flatten(1) for f in bvh])
+    frames = frames[:, :16]  # the distance form, where the warm start runs
+    g = torch.Generator().manual_seed(8)
+    warm, cold = ExactOT(), ExactOT(warm_start=False)
+    for _ in range(3):
+        z0 = frames[torch.randperm(frames.shape[0], generator=g)[:200]]
+        z1 = z0.mean(0) + z0.std(0) * torch.randn(z0.shape, generator=g)
+        p = warm.assign(z0, z1)
+        c = cost_matrix(z0, z1)
+        assert c[np.arange(200), p.numpy()].sum() == pytest.approx(_pot_optimum(c), rel=1e-7)
+        assert torch.equal(p, cold.assign(z0, z1))
+    assert len(warm._references) == 1
+
+
+def test_assignment_duals_are_feasible_tight_and_strongly_dual():
+    from scipy.optimize import linear_sum_assignment
+
+    from flowkit.couplers.exact import assignment_duals
+
+    rng = np.random.default_rng(4)
+    for c in (rng.gamma(0.5, size=(60, 60)) * 10, cost_matrix(*data(60, (2,), seed=9))):
+        r, k = linear_sum_assignment(c)
+        u, v = assignment_duals(c, k)
+        assert (u[:, None] + v[None] - c).max() <= 1e-9  # feasible
+        np.testing.assert_allclose(u + v[k], c[r, k], rtol=0, atol=1e-9)  # tight on the assignment
+        assert u.sum() + v.sum() == pytest.approx(lp_optimum(c).fun, rel=1e-9)  # = the LP optimum
+    with pytest.raises(ValueError, match="not an optimal assignment"):
+        assignment_duals(np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([1, 0]))
+
+
+def test_identical_rows_get_partners_in_index_order_whatever_the_start():
+    from flowkit.couplers.exact import canonical_ties
+
+    g = torch.Generator().manual_seed(12)
+    z0 = torch.randn(6, 2, generator=g)
+    z0[3] = z0[0]
+    z0[5] = z0[0]  # three identical data rows
+    z1 = torch.randn(6, 2, generator=g)
+    z1[4] = z1[1]  # two identical noise rows
+    c = cost_matrix(z0, z1)
+    perms = np.array(list(itertools.permutations(range(6))))
+    costs = c[np.arange(6), perms].sum(1)
+    optimal = perms[np.isclose(costs, costs.min(), rtol=1e-12, atol=0)]
+    assert len(optimal) > 1  # the ties are real
+    canon = {tuple(canonical_ties(p.copy(), z0, z1).tolist()) for p in optimal}
+    assert len(canon) == 1
+    (p,) = canon
+    assert c[np.arange(6), list(p)].sum() == pytest.approx(costs.min(), rel=1e-12)
+    assert tuple(ExactOT().assign(z0, z1).tolist()) == p
+
+
+def test_warm_start_option_is_checked():
+    with pytest.raises(ValueError, match="warm_start"):
+        flowkit.couplers.build("exact_ot", warm_start="yes")

@@ -50,3 +50,24 @@ def test_exact_ot_batches_are_optimal_within_labels_and_derode_learns():
         z0_hat = z1 - trainer.ema_model(z1, torch.ones(512), y)
     assert float(z0_hat[:, 0].mean()) < -2.0, z0_hat.mean(0)
     assert np.isfinite(result.final_loss)
+
+
+def test_exact_ot_warm_start_lost_on_resume_still_gives_the_same_training(tmp_path):
+    from flowkit.bench.toy2d import draw
+
+    from helpers import fm_objective, same_weights, tiny_model
+
+    # batches of 256 clustered 2-D points: exact_ot warm-starts from the first batch it sees
+    x = draw("normal-to-8gaussians", 2048, torch.Generator().manual_seed(3))[0]  # the 8 clusters
+    straight = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
+                       coupler=flowkit.couplers.build("exact_ot"), run_dir=tmp_path / "straight")
+    straight.fit()
+    Trainer(tiny_model(), fm_objective, x, cfg(max_steps=3, batch_size=256, checkpoint_every=3),
+            coupler=flowkit.couplers.build("exact_ot"), run_dir=tmp_path / "resumed").fit()
+    # a new process after a kill: the coupler starts without a reference again
+    fresh = flowkit.couplers.build("exact_ot")
+    resumed = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
+                      coupler=fresh, run_dir=tmp_path / "resumed")
+    resumed.fit(resume=True)
+    assert len(fresh._references) == 1 and next(iter(fresh._references.values())).cold_wins == 0  # it warm-started
+    assert same_weights(resumed.model, straight.model)
