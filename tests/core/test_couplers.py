@@ -507,6 +507,29 @@ def test_identical_rows_get_partners_in_index_order_whatever_the_start():
     assert tuple(ExactOT().assign(z0, z1).tolist()) == p
 
 
+def test_only_truly_identical_rows_count_as_ties():
+    from flowkit.couplers.exact import canonical_ties
+
+    z1 = torch.tensor([[0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0], [5.0, 5.0, 5.0, 5.0]])
+    # rows 0 and 1 agree in columns 0, 2 and 3 but not in column 1: not a tie
+    z0 = torch.tensor([[0.0, 9.0, 0.0, 0.0], [0.0, -9.0, 0.0, 0.0], [5.0, 5.0, 5.0, 5.0]])
+    assert canonical_ties(np.array([1, 0, 2]), z0, z1).tolist() == [1, 0, 2]
+    # -0.0 and 0.0 are the same point
+    z0 = torch.tensor([[-0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [5.0, 5.0, 5.0, 5.0]])
+    assert canonical_ties(np.array([1, 0, 2]), z0, z1).tolist() == [0, 1, 2]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_warm_start_on_cuda_keeps_its_reference_there_and_stays_optimal():
+    warm = ExactOT()
+    for z0, z1 in _stream("normal-to-8gaussians", 200, 2, seed=13, count=3):
+        p = warm.assign(z0.cuda(), z1.cuda())
+        c = cost_matrix(z0, z1)
+        assert c[np.arange(200), p.cpu().numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-9)
+    (ref,) = warm._references.values()
+    assert ref.points.is_cuda and ref.potentials.is_cuda and ref.cold_wins == 0
+
+
 def test_warm_start_option_is_checked():
     with pytest.raises(ValueError, match="warm_start"):
         flowkit.couplers.build("exact_ot", warm_start="yes")
