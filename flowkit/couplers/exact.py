@@ -48,9 +48,11 @@ WARM_START_MIN_SIZE = 128
 WARM_START_MAX_DIM = 64
 # The warm start is taken when its reduced matrix has fewer than this fraction of the
 # cold reduction's conflicts (rows whose cheapest column is another row's cheapest): a
-# cheap predictor of the solver's work (at N = 1024, conflicts cold / warm: Gaussian 2-D
-# 350 / 451, 8gaussians -> moons 914 / 416, motion D = 64 806 / 383).
-WARM_START_CONFLICT_RATIO = 0.7
+# cheap predictor of the solver's work. Measured per batch (conflict ratio -> solve time
+# ratio, warm / cold): N = 1024 clustered 2-D and pose windows 0.44-0.53 -> 0.30-0.49,
+# Gaussian 0.90-1.30 -> 1.00-1.41; N = 256 8gaussians -> moons 0.66-0.96 -> 0.62-1.07,
+# Gaussian D = 16 / 64 0.81-1.15 -> 1.10-1.65.
+WARM_START_CONFLICT_RATIO = 0.8
 # After this many batches in a row where the cold reduction looked better, stop estimating.
 WARM_START_PATIENCE = 8
 # References kept, one per (batch size, dimension): label groups of several sizes each get one.
