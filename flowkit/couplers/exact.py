@@ -173,8 +173,8 @@ def assignment_duals(cost: np.ndarray, perm: np.ndarray) -> tuple[np.ndarray, np
     n = cost.shape[0]
     tight = cost[np.arange(n), perm]
     step = cost - tight[:, None]  # the edge perm[i] -> j of the residual graph
-    # rounding can leave cycles of weight -1e-16 that would never settle exactly
-    tol = 1e-13 * max(1.0, float(np.abs(tight).max()))
+    # rounding can leave cycles of a few ulps of the costs' size that would never settle
+    tol = 1e-12 * max(1.0, float(np.abs(cost).max()))
     v = np.zeros(n)
     for _ in range(n + 1):
         relaxed = np.minimum(v, (step + v[perm][:, None]).min(0))
@@ -374,12 +374,17 @@ class ExactOT(Coupler):
         """Cold solve, then keep this batch's noise side and its exact potentials as the reference."""
         reduced, _, cols = reduce_lines(cost)
         perm = _solve_reduced(reduced)
+        try:
+            _, v = assignment_duals(reduced, perm)
+            usable = True
+        except ValueError:  # rounding beyond the tolerance: keep the shape on the cold start
+            v, usable = np.zeros(len(perm)), False
         # reduced potentials plus the subtracted column minima: potentials of ``cost``
-        _, v = assignment_duals(reduced, perm)
         v = torch.from_numpy(v + cols)
         if a.shape[1] <= DISTANCE_FORM_MAX_DIM:
             v = (v - (b * b).sum(1).detach().to(device="cpu", dtype=torch.float64)) / 2.0
         if len(self._references) >= WARM_START_SHAPES:
             self._references.pop(next(iter(self._references)))
-        self._references[_shape_key(a)] = _Reference(b.detach(), v.to(b.device))
+        ref = _Reference(b.detach(), v.to(b.device), cold_wins=0 if usable else WARM_START_PATIENCE)
+        self._references[_shape_key(a)] = ref
         return perm
