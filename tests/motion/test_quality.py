@@ -45,7 +45,9 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
             assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5} and cfg["stage2"]["guidance"] == 3.0
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
-    assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
+    assert quality["data"]["cond"] == "action+style"
+    # the same VQ-VAE, trained 3x longer (it keeps more of the style)
+    assert quality["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
