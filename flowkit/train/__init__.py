@@ -21,10 +21,12 @@ from flowkit.train.checkpoint import (
 )
 from flowkit.train.config import TrainConfig
 from flowkit.train.ema import EMA
+from flowkit.train.hooks import EMASnapshots, load_snapshots
 from flowkit.train.trainer import CheckpointMismatchError, NonFiniteLossError, Trainer, TrainResult
 
 __all__ = [
     "EMA",
+    "EMASnapshots",
     "CheckpointError",
     "CheckpointMismatchError",
     "NonFiniteLossError",
@@ -33,6 +35,7 @@ __all__ = [
     "Trainer",
     "latest_valid_checkpoint",
     "list_checkpoints",
+    "load_snapshots",
     "load_checkpoint",
     "load_model_weights",
     "save_checkpoint",

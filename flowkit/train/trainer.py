@@ -24,7 +24,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -80,6 +80,10 @@ class TrainResult:
         interrupted: stopped by SIGINT/SIGTERM (resumable).
         metrics: mean metrics of the last logging interval.
         stop_signal: the signal number that stopped it (None when not interrupted).
+        train_seconds: the training clock at the end (see :attr:`Trainer.train_seconds`):
+            seconds of training, counted over resumptions, without the time spent in
+            ``hooks``.
+        hook_seconds: seconds this ``fit`` call spent in ``hooks`` (not in ``train_seconds``).
     """
 
     steps: int
@@ -92,6 +96,11 @@ class TrainResult:
     interrupted: bool = False
     metrics: dict[str, float] = field(default_factory=dict)
     stop_signal: Optional[int] = None
+    train_seconds: float = 0.0
+    hook_seconds: float = 0.0
+
+
+Hook = Callable[["Trainer"], None]
 
 
 class Trainer:
@@ -119,6 +128,11 @@ class Trainer:
             checkpoint on rank 0 (its metrics can be the ``best_metric``).
         resume_command: the command line printed after an interrupt (default: this
             process's command line with ``--resume`` appended).
+        hooks: callables ``hook(trainer)`` run on rank 0 after every optimizer step (after
+            that step's logging and checkpoint), e.g.
+            :class:`flowkit.train.hooks.EMASnapshots`. The training clock
+            :attr:`train_seconds` stops while they run, so a hook may evaluate, sample or
+            write files without inflating the measured training time.
 
     Example:
         >>> import torch
@@ -142,6 +156,7 @@ class Trainer:
         scheduler: Any = None,
         evaluate: Optional[Callable[["Trainer"], dict[str, float]]] = None,
         resume_command: Optional[str] = None,
+        hooks: Sequence[Hook] = (),
     ) -> None:
         if config is None:
             config = TrainConfig()
@@ -156,6 +171,10 @@ class Trainer:
         self.coupler = coupler
         self.evaluate = evaluate
         self.resume_command = resume_command
+        self.hooks = tuple(hooks)
+        for i, hook in enumerate(self.hooks):
+            if not callable(hook):
+                raise TypeError(f"hooks[{i}] must be callable(trainer), got {type(hook).__name__}")
         self.run_dir = Path(run_dir) if run_dir is not None else None
 
         if config.device == "auto":
@@ -221,12 +240,29 @@ class Trainer:
         self._last_ckpt: Optional[Path] = None
         self._stop_signal: Optional[int] = None
         self._objective_gen = torch.Generator(device=self.device)
+        # the training clock: seconds before this fit call (restored from a checkpoint),
+        # the start of this call's clock, and the hook time to leave out of it
+        self._train_s_before = 0.0
+        self._clock_start: Optional[float] = None
+        self._hook_s = 0.0
 
     # -- public helpers -------------------------------------------------------------
     @property
     def ema_model(self) -> torch.nn.Module:
         """The EMA weights in a copy of the model (eval mode): use it for sampling."""
         return self._ema.model
+
+    @property
+    def train_seconds(self) -> float:
+        """Seconds spent training so far: over every ``fit`` call of this run (a resumed run
+        continues the clock of its checkpoint), leaving out the time spent in ``hooks``.
+
+        Everything else counts: steps, coupling, logging, checkpoints (and a resumed run's
+        steps after its last checkpoint are counted again, as they are trained again).
+        """
+        if self._clock_start is None:
+            return self._train_s_before
+        return self._train_s_before + (time.perf_counter() - self._clock_start) - self._hook_s
 
     @property
     def checkpoint_dir(self) -> Optional[Path]:
@@ -270,6 +306,8 @@ class Trainer:
             )
         if not resumed:
             self._seed_globals(cfg.seed if self.rank == 0 else derive_seed(cfg.seed, 4, self.rank))
+            self._train_s_before = 0.0
+        self._clock_start, self._hook_s = t_start, 0.0
         log: Optional[RunLog] = None
         csv_log: Optional[MetricsCSV] = None
         if self.run_dir is not None and self.is_main:
@@ -323,6 +361,8 @@ class Trainer:
                 if stop or self.step == self.total_steps or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0):
                     self._checkpoint({k: float(np.mean(v)) for k, v in since_ckpt.items()})
                     since_ckpt = {}
+                if self.hooks and self.is_main:
+                    self._run_hooks()
                 if stop:
                     interrupted = True
                     self._print_resume_hint()
@@ -350,7 +390,17 @@ class Trainer:
             interrupted=interrupted,
             metrics=last_metrics,
             stop_signal=self._stop_signal if interrupted else None,
+            train_seconds=self.train_seconds,
+            hook_seconds=self._hook_s,
         )
+
+    def _run_hooks(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            for hook in self.hooks:
+                hook(self)
+        finally:
+            self._hook_s += time.perf_counter() - t0
 
     def _train_step(self, batch: Any) -> tuple[float, dict[str, float], bool]:
         cfg = self.config
@@ -468,6 +518,7 @@ class Trainer:
             "config": self.config.to_dict(),
             "model_signature": model_signature(self.model.state_dict()),
             "best": self._best,
+            "train_seconds": self.train_seconds,
             "versions": {"flowkit": getattr(flowkit, "__version__", None), "torch": str(torch.__version__)},
         }
 
@@ -500,6 +551,7 @@ class Trainer:
         self.step = int(state["step"])
         self.position = Position(int(state["position"]["epoch"]), int(state["position"]["index"]))
         self._best = state.get("best")
+        self._train_s_before = float(state.get("train_seconds", 0.0))  # absent in older checkpoints
         rng = state["rng"]
         if self.rank == 0 and int(state.get("world_size", 1)) == self.world_size:
             torch.set_rng_state(rng["torch"])

@@ -26,7 +26,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from flowkit_motion.ablation.spec import BASE_TRAINING, AblationScale, Row, Training
+from flowkit_motion.ablation.spec import BASE_TRAINING, TTQ_GROUP, AblationScale, Row, Training
 from flowkit_motion.ablation.state import config_hash
 
 
@@ -88,6 +88,8 @@ class Trainings:
                 parts["stage1_profile"] = get_preset(cfg["stage1"]["preset"]).to_dict()
             else:
                 parts["stage1"] = self.digest(TRAININGS[BASE_TRAINING])
+            if t.timed:
+                parts["snapshots_every_epochs"] = self.profile.ttq_every_epochs
             self._hashes[t.id] = config_hash(parts)
         return self._hashes[t.id]
 
@@ -119,9 +121,15 @@ class Trainings:
         # an interrupted earlier attempt continues from its checkpoints (train_run raises
         # RunInterrupted on SIGINT/SIGTERM: finished rows are kept, the rerun resumes this one)
         interrupted_old = self._old_complete(folder)
+        hooks = []
+        if t.timed:
+            from flowkit.train.hooks import EMASnapshots
+            from flowkit_motion.method.rundir import SNAPSHOTS_DIR
+
+            hooks.append(EMASnapshots(folder / SNAPSHOTS_DIR, every_epochs=self.profile.ttq_every_epochs))
         train_run(self.config(t), folder, stage1_from=stage1_from, progress=self.progress, device=self.device,
                   resume=folder.exists() and not interrupted_old, overwrite=interrupted_old, clips=self.clips,
-                  log=lambda m: self.log(f"  {m}"), command=self.command)
+                  log=lambda m: self.log(f"  {m}"), command=self.command, stage2_hooks=hooks)
         return folder
 
     @staticmethod
@@ -251,6 +259,72 @@ def measure_row(
 
 
 @torch.no_grad()
+def measure_curve(
+    pipe: Any,
+    row: Row,
+    profile: AblationScale,
+    evaluator: Any,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """FID of every EMA snapshot of a timed training against its stage-2 training seconds.
+
+    Each snapshot's weights are loaded into ``pipe``'s network; ``profile.ttq_n`` motions
+    (every action equally often) are sampled with the run's own sampler from the same
+    noise (one generator seeded with ``profile.seed``) and evaluated with ONE repeat of
+    the protocol against the same reference set (``seed``), so the points of all curves
+    differ only by the weights. All of it happens after training: the training clock
+    the snapshots carry never saw it.
+
+    Returns:
+        A dict with ``sampler`` (resolved options), ``snap``, ``nfe_per_batch``, ``curve``
+        (one entry per snapshot: ``step``, ``epoch``, ``train_s``, ``fid``, ``eval_s``),
+        ``eval`` (n, repeats, evaluator), ``train`` (training summary) and ``final_fid``.
+
+    Raises:
+        ValueError: the run has no snapshots (it was not trained as a timed training).
+    """
+    from flowkit.train.hooks import load_snapshots
+    from flowkit_motion.data import MotionSamples
+    from flowkit_motion.eval import evaluate_samples
+    from flowkit_motion.method.rundir import SNAPSHOTS_DIR
+    from flowkit_motion.method.stage2 import sampler_for
+
+    folder = Path(pipe.run_dir) / SNAPSHOTS_DIR
+    snapshots = load_snapshots(folder, weights=True)
+    if not snapshots:
+        raise ValueError(f"{folder}: no EMA snapshots; {row.training} must be trained with snapshots")
+    _, section = sampler_for(pipe.config, row.sampler or None)
+    n, B = profile.ttq_n, profile.batch
+    labels = pipe.labels_for(n, None)
+    ys, _ = pipe.split_condition(labels, n)
+    snap = pipe.config["stage2"]["snap_to_codebook"] if row.snap is None else row.snap
+    final = {k: v.clone() for k, v in pipe.model.state_dict().items()}
+    curve, nfes, ev_desc = [], [], None
+    try:
+        for s in snapshots:
+            t0 = time.perf_counter()
+            pipe.model.load_state_dict(s["ema"])
+            z, _, nfe = pipe.sample_latents(n, label=labels, sampler=row.sampler or None, seed=None,
+                                            generator=torch.Generator().manual_seed(profile.seed), batch_size=B)
+            samples = MotionSamples(positions=pipe.decode(z, snap=snap, batch_size=B), labels=ys,
+                                    label_names=list(pipe.label_names), skeleton=pipe.skeleton, fps=pipe.fps)
+            res = evaluate_samples(samples, data=pipe.config["data"]["name"], n=n, repeats=1, seed=profile.seed,
+                                   evaluator=evaluator, name=row.id, diversity_pairs=profile.diversity_pairs,
+                                   multimodality_pairs=profile.multimodality_pairs, kid_subsets=1)
+            fid = float(res["rows"][row.id]["fid"]["mean"])
+            ev_desc = res["evaluator"]
+            nfes.append(nfe / max(1, -(-n // B)))
+            curve.append({"step": s["step"], "epoch": s["epoch"], "train_s": s["train_seconds"], "fid": fid,
+                          "eval_s": time.perf_counter() - t0})
+            log(f"  [curve] {row.id}: step {s['step']} ({s['train_seconds']:.1f} s of training): FID {fid:.3f}")
+    finally:
+        pipe.model.load_state_dict(final)  # the pipe keeps the run's own (final) weights
+    return {"sampler": section, "snap": snap, "nfe_per_batch": statistics.median(nfes), "curve": curve,
+            "eval": {"n": n, "repeats": 1, "evaluator": ev_desc, "every_epochs": profile.ttq_every_epochs},
+            "train": _train_summary(pipe), "final_fid": curve[-1]["fid"]}
+
+
+@torch.no_grad()
 def displacement(pipe: Any, row: Row, profile: AblationScale, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
     """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
     from flowkit_motion.method.stage2 import sampler_for
@@ -294,11 +368,16 @@ def plan_digest(row: Row, training_digest: str, profile: AblationScale) -> str:
     p.pop("description", None)
     for k in ("table3_steps", "steps", "etas"):
         p.pop(k, None)  # these choose rows; a row's own steps/eta sit in its sampler
-    return config_hash({"training": training_digest, "sampler": row.sampler, "snap": row.snap,
-                        "displacement": row.displacement, "profile": p, "version": MEASURE_VERSION})
+    ttq = {k: p.pop(k) for k in ("ttq_n", "ttq_every_epochs")}  # only the curves depend on them
+    parts = {"training": training_digest, "sampler": row.sampler, "snap": row.snap,
+             "displacement": row.displacement, "profile": p, "version": MEASURE_VERSION}
+    if row.group == TTQ_GROUP:
+        parts.update(ttq, curve_version=CURVE_VERSION)
+    return config_hash(parts)
 
 
 MEASURE_VERSION = 2  # bump when measure_row changes what it computes (2: one generator per batch)
+CURVE_VERSION = 1  # bump when measure_curve changes what it computes
 
-__all__ = ["MEASURE_VERSION", "Trainings", "batch_generator", "displacement", "measure_row", "num_params", "plan_digest",
-           "stratified_subset"]
+__all__ = ["CURVE_VERSION", "MEASURE_VERSION", "Trainings", "batch_generator", "displacement", "measure_curve",
+           "measure_row", "num_params", "plan_digest", "stratified_subset"]

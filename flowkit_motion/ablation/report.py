@@ -243,6 +243,80 @@ def _time_cell(r: Mapping[str, Any]) -> str:
     return f"{r['timing']['inference_s']:.3f}"
 
 
+# ------------------------------------------------------------------ time to quality
+def time_to_reach(curve: Sequence[Mapping[str, Any]], threshold: float) -> Optional[float]:
+    """Training seconds of the first snapshot whose FID is at most ``threshold`` (None: never).
+
+    The answer is on the snapshot grid (the curve is not interpolated): a method is
+    credited with a threshold only once a snapshot it actually produced reaches it.
+
+    Args:
+        curve: ``{"train_s", "fid"}`` points in training order.
+        threshold: the FID to reach.
+
+    Returns:
+        The ``train_s`` of the first point with ``fid <= threshold``, or None.
+
+    Example:
+        >>> curve = [{"train_s": 10.0, "fid": 9.0}, {"train_s": 20.0, "fid": 4.0}, {"train_s": 30.0, "fid": 5.0}]
+        >>> time_to_reach(curve, 4.5), time_to_reach(curve, 3.0)
+        (20.0, None)
+    """
+    for point in curve:
+        fid = point["fid"]
+        if fid is not None and math.isfinite(fid) and fid <= threshold:
+            return float(point["train_s"])
+    return None
+
+
+def ttq_thresholds(rows: Sequence[Mapping[str, Any]], base: str = "vpsde") -> list[tuple[str, float]]:
+    """The shared FID thresholds: the final FID of ``base``'s curve and twice it (none without it).
+
+    Example:
+        >>> rows = [{"group": "time-to-quality", "params": {"method": "vpsde"}, "final_fid": 2.5}]
+        >>> ttq_thresholds(rows)
+        [('VPSDE final FID', 2.5), ('2 x VPSDE final FID', 5.0)]
+    """
+    for r in _group(rows, "time-to-quality"):
+        if r["params"].get("method") == base:
+            f = float(r["final_fid"])
+            return [(f"{base.upper()} final FID", f), (f"2 x {base.upper()} final FID", 2 * f)]
+    return []
+
+
+def ttq_table(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
+    """The time-to-quality table (Markdown) and its numbers (method -> threshold label -> seconds)."""
+    ttq = _group(rows, "time-to-quality")
+    if not ttq:
+        return "", {}
+    thresholds = ttq_thresholds(ttq)
+    head = ["Method", "sampler", "snapshots (every k epochs)", "final FID", "stage-2 training (s, clock)"]
+    head += [f"s to FID <= {v:.3f} ({name})" for name, v in thresholds]
+    head += [f"vs VPSDE ({name})" for name, _ in thresholds]
+    reached: dict[str, dict[str, Optional[float]]] = {
+        r["params"]["method"]: {name: time_to_reach(r["curve"], v) for name, v in thresholds} for r in ttq}
+    vp = reached.get("vpsde", {})
+    lines = []
+    for r in ttq:
+        m = r["params"]["method"]
+        sampler = ", ".join(f"{k} {v}" for k, v in r["sampler"].items() if k != "name")
+        cells = [r["label"], f"{r['sampler']['name']} ({sampler})" if sampler else r["sampler"]["name"],
+                 f"{len(r['curve'])} (k = {r['eval'].get('every_epochs')})", f"{r['final_fid']:.3f}",
+                 _num(r["curve"][-1]["train_s"], 1)]
+        cells += [_num(reached[m][name], 1) if reached[m][name] is not None else "not reached" for name, _ in thresholds]
+        for name, _ in thresholds:
+            mine, base = reached[m][name], vp.get(name)
+            cells.append(f"{mine / base:.2f}" if mine is not None and base else "—")
+        lines.append(cells)
+    n = ttq[0]["eval"]["n"]
+    text = _table(head, lines) + (
+        f"\nFID of every EMA snapshot on n = {n} generated motions (one repeat of the protocol, the same noise and "
+        "reference set for every snapshot), computed after training; the seconds are the stage-2 trainer's clock, "
+        "which stops while snapshots are written. A time is that of the first snapshot reaching the threshold (no "
+        "interpolation), so it is resolved to one snapshot interval.\n")
+    return text, {"thresholds": dict(thresholds), "seconds": reached}
+
+
 def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     """Every table of the finished rows, with a provenance header; returns (markdown, ratios)."""
     rows = list(rows)
@@ -254,14 +328,18 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         parts.append(f"- device: {dev}; commit: {commit}")
     if header.get("description"):
         parts.append(f"- profile: {header['description']}")
-    if rows:
-        ev = rows[0].get("eval", {})
+    measured = [r for r in rows if r.get("group") != "time-to-quality"]
+    if measured:
+        ev = measured[0].get("eval", {})
         parts.append(f"- evaluation: n = {ev.get('n')} per set, R = {ev.get('repeats')} repeats, mean ± 1.96·std/√R; "
-                     f"seed {rows[0]['provenance']['seed']}")
+                     f"seed {measured[0]['provenance']['seed']}")
     parts.append(f"- missing rows: {', '.join(header.get('missing', [])) or 'none'}\n")
     if header.get("stale"):
         parts.append(f"- of these, measured on an older training or code and not shown: {', '.join(header['stale'])}\n")
     ratio_text, ratio_values = ratios(rows)
+    ttq_text, ttq_values = ttq_table(rows)
+    if ttq_values:
+        ratio_values["time_to_quality"] = ttq_values
     sections = [
         ("Table 3 analogue: training and inference time vs FID", table3(rows)),
         ("The paper's efficiency claims, as ratios", ratio_text),
@@ -280,6 +358,7 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
                                         ("NFE", lambda r: _num(int(r["nfe_per_batch"]))), ("inference s", _time_cell),
                                         ("latent displacement std", _disp)], real=False)),
         ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
+        ("Time to quality: FID against stage-2 training seconds", ttq_text),
     ]
     for title, body in sections:
         if body:
@@ -289,7 +368,8 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
 
 # ---------------------------------------------------------------------------- plots
 def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
-    """fid_vs_steps.png, fid_vs_time.png, diversity_vs_eta.png (those with data); returns the paths."""
+    """fid_vs_steps.png, fid_vs_time.png, diversity_vs_eta.png, fid_vs_train_seconds.png (those with data); returns
+    the paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -365,7 +445,22 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
         ax2.legend(fontsize=7, loc="lower right")
         ax.set_title("Diversity vs eta")
         save(fig, "diversity_vs_eta.png")
+    ttq = _group(rows, "time-to-quality")
+    if ttq:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for r in ttq:
+            ax.plot([p["train_s"] for p in r["curve"]], [p["fid"] for p in r["curve"]], marker="o", ms=3,
+                    label=f"{r['label']} ({r['sampler']['name']})")
+        for (name, v), style in zip(ttq_thresholds(ttq), ("--", ":")):
+            ax.axhline(v, ls=style, lw=1, color="gray", label=name)
+        ax.set_yscale("log")
+        ax.set_xlabel("stage-2 training seconds (trainer clock, snapshots and FID excluded)")
+        ax.set_ylabel(f"FID (n = {ttq[0]['eval']['n']}, Bandai-Namco-2 evaluator)")
+        ax.set_title("FID vs training time")
+        ax.legend(fontsize=7)
+        save(fig, "fid_vs_train_seconds.png")
     return written
 
 
-__all__ = ["PAPER_T3", "PAPER_T4", "metric_table", "ratios", "table3", "tables_markdown", "write_plots"]
+__all__ = ["PAPER_T3", "PAPER_T4", "metric_table", "ratios", "table3", "tables_markdown", "time_to_reach", "ttq_table",
+           "ttq_thresholds", "write_plots"]

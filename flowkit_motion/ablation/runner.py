@@ -13,7 +13,8 @@ Outputs under ``--out`` (default ``out/ablation``)::
     runs/<training>-<hash>/     the stage-2 run folders (stage 1 in runs/dsdfm-*)
     results-<profile>.json      all finished rows of the profile + ratios
     tables-<profile>.md         the Markdown tables
-    plots-<profile>/*.png       FID vs steps, FID vs inference seconds, diversity vs eta
+    plots-<profile>/*.png       FID vs steps, FID vs inference seconds, diversity vs eta,
+                                FID vs stage-2 training seconds
 
 Example:
     >>> from flowkit_motion.ablation.runner import main
@@ -29,9 +30,9 @@ from typing import Any, Callable, Optional, Sequence
 
 import torch
 
-from flowkit_motion.ablation.measure import Trainings, measure_row, plan_digest, stratified_subset
+from flowkit_motion.ablation.measure import Trainings, measure_curve, measure_row, plan_digest, stratified_subset
 from flowkit_motion.ablation.report import tables_markdown, write_plots
-from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, build_plan, select_rows
+from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
 from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
 
 
@@ -44,8 +45,8 @@ def parser() -> argparse.ArgumentParser:
                         "--profile is the older spelling")
     p.add_argument("--out", default="out/ablation", help="output folder (default out/ablation)")
     p.add_argument("--only", default=None,
-                   help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent) "
-                        "or glob patterns (e.g. 't3-*-s100,eta')")
+                   help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent, "
+                        "time-to-quality) or glob patterns (e.g. 't3-*-s100,eta')")
     p.add_argument("--samplers", default=",".join(DEFAULT_SAMPLERS),
                    help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)")
     p.add_argument("--device", default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
@@ -130,8 +131,10 @@ def run_ablation(
     try:
         for row in bar:
             digest = digests[row.id]
-            same = None if force else (store.find_same_measurement(digest) or
-                                       _same_resolved(store, trainer, trainings[row.training], row, profile.name))
+            curve = row.group == TTQ_GROUP  # its own timed training: never the same as another row
+            same = None if force or curve else (store.find_same_measurement(digest) or
+                                                _same_resolved(store, trainer, trainings[row.training], row,
+                                                               profile.name))
             if same is not None:  # e.g. coupler-exact_ot is the same measurement as cond-dsdfm
                 store.put({**same, "id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
                            "reused_from": same["id"]})
@@ -150,16 +153,23 @@ def run_ablation(
                 pipes = {row.training: load(run_dir, device=dev)}  # keep one loaded model at a time
             pipe = pipes[row.training]
             log(f"[row] {row.id}: {row.training} with {pipe.describe_sampler(row.sampler or None)}")
-            result = measure_row(pipe, row, profile, evaluator, progress=progress)
+            if curve:
+                result = measure_curve(pipe, row, profile, evaluator, log=log)
+            else:
+                result = measure_row(pipe, row, profile, evaluator, progress=progress)
             record = {"id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
                       "training": row.training, "run_dir": str(run_dir), **result,
                       "provenance": provenance(pipe.device, profile.seed, profile.name, commit),
                       "wall_s": time.perf_counter() - t0}
             store.put(record)
             computed.append(row.id)
-            fid = result["metrics"]["fid"]["mean"]
-            log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
-                f"{record['wall_s']:.0f} s")
+            if curve:
+                log(f"[done] {row.id}: {len(result['curve'])} snapshots, final FID {result['final_fid']:.3f} "
+                    f"(n {profile.ttq_n}), {record['wall_s']:.0f} s")
+            else:
+                fid = result["metrics"]["fid"]["mean"]
+                log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
+                    f"{record['wall_s']:.0f} s")
     finally:
         files = write_report(out, scale, digests, [r.id for r in rows])
     return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],

@@ -8,7 +8,7 @@ same drift network size, epochs and seed (from the method config's profile).
 A *row* is one measurement: a training, a sampler (name + options), snap-to-codebook or
 not, and what to measure (timing, the evaluation protocol, the DivSDE displacement).
 Rows are grouped (``table3``, ``cond``, ``uncond``, ``coupler``, ``lambda``, ``eta``,
-``steps``, ``latent``) and selected with ``--only`` by id, group or glob pattern.
+``steps``, ``latent``, ``time-to-quality``) and selected with ``--only`` by id, group or glob pattern.
 
 Example:
     >>> from flowkit_motion.ablation.spec import build_plan, SCALES
@@ -41,6 +41,9 @@ class AblationScale:
         steps: sampler steps of the steps ablation.
         etas: DivSDE eta values.
         seed: evaluation / sampling seed.
+        ttq_n: motions per FID of the time-to-quality curves (one repeat, one generated set
+            per snapshot).
+        ttq_every_epochs: EMA snapshot interval (epochs) of the time-to-quality trainings.
     """
 
     name: str
@@ -57,6 +60,8 @@ class AblationScale:
     etas: tuple[float, ...] = (0.0, 0.1, 0.5, 1.0)
     seed: int = 0
     description: str = ""
+    ttq_n: int = 500
+    ttq_every_epochs: int = 3
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
@@ -70,6 +75,7 @@ SCALES: dict[str, AblationScale] = {
         AblationScale(
             name="tiny", config_profile="tiny", clips_per_label=12, n=200, repeats=2, batch=100, kid_subsets=5,
             diversity_pairs=100, multimodality_pairs=10, table3_steps=(10, 20, 50), steps=(1, 2, 10),
+            ttq_n=100, ttq_every_epochs=1,
             description="seconds-scale smoke test of the script (tiny models, 12 clips per action, n 200, R 2); "
                         "its numbers mean nothing",
         ),
@@ -84,7 +90,7 @@ SCALES: dict[str, AblationScale] = {
         AblationScale(
             name="paper", config_profile="paper", clips_per_label=None, n=2000, repeats=20, batch=500,
             kid_subsets=100, diversity_pairs=200, multimodality_pairs=20, table3_steps=(100, 500, 1000),
-            steps=(1, 2, 10, 100),
+            steps=(1, 2, 10, 100), ttq_every_epochs=25,
             description="the paper's hyperparameters (500 epochs, paper VQ-VAE), for a GPU; n 2000, R 20",
         ),
     )
@@ -101,6 +107,9 @@ class Training:
         overrides: ``key=value`` overrides on top of the profile.
         cond: "action" or "none".
         label: human-readable method name for tables.
+        timed: save EMA snapshots every ``ttq_every_epochs`` epochs of the scale
+            (:class:`flowkit.train.hooks.EMASnapshots`, off the training clock) for the
+            time-to-quality curves.
     """
 
     id: str
@@ -108,9 +117,13 @@ class Training:
     overrides: tuple[str, ...] = ()
     cond: str = "action"
     label: str = ""
+    timed: bool = False
 
 
 BASE_TRAINING = "dsdfm"
+# the methods of the time-to-quality group, in table order (VPSDE sets the FID thresholds)
+TTQ_METHODS = ("dsdfm", "ot-nocl", "fm-random", "vpsde", "vesde")
+TTQ_GROUP = "time-to-quality"
 
 
 def _trainings() -> dict[str, Training]:
@@ -130,6 +143,9 @@ def _trainings() -> dict[str, Training]:
     for name in ("dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"):
         t = out[name]
         out[f"{name}-uncond"] = Training(f"{name}-uncond", t.config, t.overrides, "none", t.label + ", unconditional")
+    for name in TTQ_METHODS:
+        t = out[name]
+        out[f"{name}-timed"] = Training(f"{name}-timed", t.config, t.overrides, t.cond, t.label, timed=True)
     return out
 
 
@@ -164,7 +180,7 @@ class Row:
     params: dict[str, Any] = field(default_factory=dict)
 
 
-GROUPS = ("table3", "cond", "uncond", "coupler", "lambda", "eta", "steps", "latent")
+GROUPS = ("table3", "cond", "uncond", "coupler", "lambda", "eta", "steps", "latent", TTQ_GROUP)
 DEFAULT_SAMPLERS = ("divsde", "euler")
 
 
@@ -262,6 +278,11 @@ def build_plan(profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLER
         for snap in (False, True):
             rows.append(Row(f"latent-{latent}{'-snap' if snap else ''}", "latent", tr, {}, f"{latent}, snap {snap}",
                             snap=snap, params={"latent": latent, "snap": snap}))
+    # FID against stage-2 training seconds: each method's own sampler, on EMA snapshots of its
+    # own timed training (same latents, network, epochs and seed as its plain training)
+    for method in TTQ_METHODS:
+        rows.append(Row(f"ttq-{method}", TTQ_GROUP, f"{method}-timed", {}, TRAININGS[method].label,
+                        params={"method": method}))
     ids = [r.id for r in rows]
     assert len(ids) == len(set(ids)), "row ids must be unique"
     needed = {r.training for r in rows}
@@ -291,7 +312,8 @@ def select_rows(rows: Sequence[Row], only: Optional[str]) -> list[Row]:
 
 
 __all__ = [
-    "AblationScale", "BASE_TRAINING", "GROUPS", "SCALES", "Row", "TRAININGS", "Training", "build_plan",
+    "AblationScale", "BASE_TRAINING", "GROUPS", "SCALES", "Row", "TRAININGS", "TTQ_GROUP", "TTQ_METHODS", "Training",
+    "build_plan",
     "check_samplers", "sampler_accepts", "select_rows",
 ]
 

@@ -48,6 +48,8 @@ STAGE1_DIR = "stage1"
 STAGE2_DIR = "stage2"
 STAGE1_FILE = Path(STAGE1_DIR) / CHECKPOINT_FILE
 STAGE2_FILE = Path(STAGE2_DIR) / "model.pt"
+# EMA snapshots taken during stage 2 (flowkit.train.hooks.EMASnapshots), when asked for
+SNAPSHOTS_DIR = Path(STAGE2_DIR) / "snapshots"
 # what flowkit's Trainer writes into the folder it trains in
 TRAINER_CONFIG_FILE = "config.toml"
 
@@ -323,7 +325,7 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
 
 
 __all__ = [
-    "CONFIG_FILE", "META_FILE", "STAGE1_DIR", "STAGE1_FILE", "STAGE2_DIR", "STAGE2_FILE", "TRAINER_CONFIG_FILE",
+    "CONFIG_FILE", "META_FILE", "STAGE1_DIR", "STAGE1_FILE", "SNAPSHOTS_DIR", "STAGE2_DIR", "STAGE2_FILE", "TRAINER_CONFIG_FILE",
     "clear", "copy_stage1", "finished_stage1", "finished_stages", "fold_trainer_config", "folder_state", "is_run",
     "load_stage1", "load_stage2", "read_meta", "read_meta_or_none", "read_run_config", "record_checksum",
     "save_stage2", "verify_checksum", "write_config", "write_meta",

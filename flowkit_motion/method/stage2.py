@@ -16,7 +16,7 @@ Example:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -179,6 +179,7 @@ def train_stage2(
     device: Optional[str] = None,
     resume: bool = False,
     resume_command: Optional[str] = None,
+    hooks: Sequence[Any] = (),
 ) -> tuple[nn.Module, Any]:
     """Train the stage-2 drift (or score) network on normalised latents.
 
@@ -194,6 +195,8 @@ def train_stage2(
         device: "cpu" / "cuda" / "auto" override of ``stage2.train.device``.
         resume: continue from the newest valid checkpoint in ``run_dir``.
         resume_command: the command printed after SIGINT/SIGTERM.
+        hooks: trainer hooks (``hook(trainer)`` after every step, off the training clock),
+            e.g. :class:`flowkit.train.hooks.EMASnapshots`.
 
     Returns:
         ``(ema_model, train_result)``: the EMA network (the one sampled from) and the
@@ -224,7 +227,7 @@ def train_stage2(
     # coupling worker processes cheaply)
     data = (z.float().contiguous(), labels.long().contiguous()) if conditional else z.float().contiguous()
     trainer = Trainer(model, objective, data, config=tcfg, coupler=coupler, run_dir=run_dir,
-                      resume_command=resume_command)
+                      resume_command=resume_command, hooks=hooks)
     result = trainer.fit(resume=resume)
     return trainer.ema_model, result
 

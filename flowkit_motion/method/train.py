@@ -172,6 +172,7 @@ def train_run(
     clips: Any = None,
     log: Callable[[str], None] = print,
     command: Optional[Sequence[str]] = None,
+    stage2_hooks: Sequence[Any] = (),
 ) -> Path:
     """Train both stages of ``cfg`` into the run folder ``out``.
 
@@ -194,6 +195,8 @@ def train_run(
         log: where progress lines go.
         command: the command line that runs this training (for the printed resume and
             overwrite commands), e.g. ``["flowkit-motion", "train", "--out", "R"]``.
+        stage2_hooks: hooks of the stage-2 trainer (``hook(trainer)`` after every step, off
+            its training clock), e.g. :class:`flowkit.train.hooks.EMASnapshots`.
 
     Returns:
         The run folder.
@@ -233,7 +236,7 @@ def train_run(
             phase["name"] = "loading data"
             clips = load_clips(cfg) if clips is None else clips
             return _train(cfg, out, clips, {}, source_run, False, device, resume, lambda m: None, hints, phase,
-                          {}, token=token, rank=rank)
+                          {}, token=token, rank=rank, hooks=stage2_hooks)
     check_unlocked(out)
     state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
     if state == "complete" and resume:
@@ -272,7 +275,7 @@ def train_run(
             if token is not None:
                 meta["launch"] = token  # the ranks of this launch wait for stage 1 of this one
             return _train(cfg, out, clips, meta, source_run, progress, device, resuming, log, hints, phase,
-                          {"data_s": data_s}, token=token, rank=rank)
+                          {"data_s": data_s}, token=token, rank=rank, hooks=stage2_hooks)
     except BaseException:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # nothing was written: leave no empty folder behind
@@ -282,7 +285,7 @@ def train_run(
 def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], source_run: Optional[Path],
            progress: Optional[bool], device: Optional[str], resuming: bool, log: Callable[[str], None],
            hints: "_Hints", phase: dict[str, str], times: dict[str, float], token: Optional[str] = None,
-           rank: int = 0) -> Path:
+           rank: int = 0, hooks: Sequence[Any] = ()) -> Path:
     """Both stages into the locked folder ``out`` (rank 0), or stage 2 alongside it (rank > 0)."""
     log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
     skipped = [{"file": str(f), "reason": str(why)} for f, why in getattr(clips, "skipped", [])]
@@ -380,7 +383,8 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
             f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
         model, result = train_stage2(cfg, zn, cond, num_classes, run_dir=out / rundir.STAGE2_DIR,
-                                     progress=progress, device=device, resume=resuming, resume_command=hints.resume)
+                                     progress=progress, device=device, resume=resuming, resume_command=hints.resume,
+                                     hooks=hooks)
         _stop_if_interrupted(result, "stage 2", out, hints.resume)
         if follower:
             return out  # rank 0 saves the weights and marks the run complete
