@@ -108,3 +108,15 @@ def test_every_epochs_needs_map_style_data(tmp_path):
                       hooks=[EMASnapshots(tmp_path, every_epochs=1)])
     with pytest.raises(ValueError, match="every_epochs needs map-style data"):
         trainer.fit()
+
+
+def test_snapshots_leave_the_training_bitwise_unchanged(tmp_path):
+    from helpers import same_weights
+
+    torch.manual_seed(0)
+    plain = torch.nn.Linear(3, 1)
+    torch.manual_seed(0)
+    snapped = torch.nn.Linear(3, 1)
+    Trainer(plain, _mse, _data(), _cfg()).fit()
+    Trainer(snapped, _mse, _data(), _cfg(), hooks=[EMASnapshots(tmp_path, every_steps=1)]).fit()
+    assert same_weights(plain, snapped)
