@@ -2,6 +2,7 @@
 
     python benchmarks/run_ablation.py --scale cpu-quick              # everything, <= 60 min on 2 idle cores
     python benchmarks/run_ablation.py --scale cpu-quick --only table3,eta
+    python benchmarks/run_ablation.py --scale cpu-quick --only time-to-quality   # FID vs training seconds
     python benchmarks/run_ablation.py --scale paper --device cuda    # the paper's sizes
     python benchmarks/run_ablation.py --list                         # row ids and groups
 
