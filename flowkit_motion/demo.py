@@ -33,7 +33,7 @@ def run_demo(
     *,
     quick: bool = False,
     config: str = DEFAULT_CONFIG,
-    cond: str = "action",
+    cond: Optional[str] = None,
     data_root: Optional[str] = None,
     n_per_action: Optional[int] = None,
     evaluate: bool = True,
@@ -51,7 +51,10 @@ def run_demo(
         out: output folder (run folder ``out/run``, samples, GIF, BVH, metrics).
         quick: the config's ``tiny`` profile, 2 samples per action, metrics only if the
             evaluator is already cached.
-        config / cond / data_root / overrides: as for ``flowkit-motion train``.
+        config / data_root / overrides: as for ``flowkit-motion train``.
+        cond: condition factors of the drift (``"action"``, ``"action+style"``, ``"style"``,
+            ``"none"``); None follows the config's ``data.cond`` (``"action+style"`` for
+            ``dsdfm-quality``).
         n_per_action: samples per action (default 60, or 2 with ``quick``).
         evaluate: compute the metrics (FID, accuracy, diversity, ...) against the test split.
         repeats: metric repeats (95% intervals over them).
@@ -62,24 +65,18 @@ def run_demo(
         command: the command line of this demo (printed as the resume command).
     """
     from flowkit_motion.method import rundir
-    from flowkit_motion.method.config import load_config, profiles_of
     from flowkit_motion.method.pipeline import load
     from flowkit_motion.method.train import train_run
 
     t_start = time.perf_counter()
     out = Path(out)
-    sets: list[str] = []
-    if data_root is not None:
-        sets.insert(0, f"data.root={json.dumps(str(data_root))}")
-    sets += list(overrides or [])
-    profile = "tiny" if quick else ("demo" if "demo" in profiles_of(config) else "cpu-quick")
-    cfg = load_config(config, profile=profile, overrides=sets, cond=cond)
+    cfg, profile = demo_config(config, quick=quick, cond=cond, data_root=data_root, overrides=overrides)
     n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
     if n_per_action < 1:
         raise ValueError(f"--n-per-action must be >= 1, got {n_per_action}")
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
-    log(f"[demo] {config} ({profile} profile, cond={cond}) -> {out.resolve()}")
+    log(f"[demo] {config} ({profile} profile, cond={cfg['data']['cond']}) -> {out.resolve()}")
 
     t0 = time.perf_counter()
     run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, resume=resume,
@@ -138,6 +135,47 @@ def run_demo(
         f"--out {out / 'more.npz'}" if pipe.conditional else
         f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --out {out / 'more.npz'}")
     return summary
+
+
+def demo_config(
+    config: str = DEFAULT_CONFIG,
+    *,
+    quick: bool = False,
+    cond: Optional[str] = None,
+    data_root: Optional[str] = None,
+    overrides: Optional[list[str]] = None,
+) -> tuple[dict[str, Any], str]:
+    """The resolved config the demo trains, and the name of its profile.
+
+    Args:
+        config: method config name or TOML path.
+        quick: the config's ``tiny`` profile instead of its ``demo`` one (``cpu-quick``
+            when it has no ``demo`` profile).
+        cond: condition factors; None keeps the config's own ``data.cond``.
+        data_root: folder holding the dataset (sets ``data.root``).
+        overrides: ``"key.path=value"`` strings, applied after the profile.
+
+    Returns:
+        (config dict, profile name).
+
+    Raises:
+        ConfigError: unknown config, key or value.
+
+    Example:
+        >>> cfg, profile = demo_config("dsdfm-quality")
+        >>> profile, cfg["data"]["cond"]
+        ('demo', 'action+style')
+        >>> demo_config("dsdfm-quality", cond="action")[0]["data"]["cond"]
+        'action'
+    """
+    from flowkit_motion.method.config import load_config, profiles_of
+
+    sets: list[str] = []
+    if data_root is not None:
+        sets.append(f"data.root={json.dumps(str(data_root))}")
+    sets += list(overrides or [])
+    profile = "tiny" if quick else ("demo" if "demo" in profiles_of(config) else "cpu-quick")
+    return load_config(config, profile=profile, overrides=sets, cond=cond), profile
 
 
 def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> list[int]:
@@ -208,7 +246,7 @@ def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: in
     return result
 
 
-__all__ = ["DEFAULT_CONFIG", "PRETRAINED_NAME", "pretrained_comparison", "run_demo"]
+__all__ = ["DEFAULT_CONFIG", "PRETRAINED_NAME", "demo_config", "pretrained_comparison", "run_demo"]
 
 
 _COMPARED = (("fid", "FID"), ("accuracy", "Accuracy"), ("diversity", "Diversity"),

@@ -29,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p.add_argument("--config", default=DEFAULT_CONFIG,
                    help=f"method config (default: {DEFAULT_CONFIG}; its demo profile, else cpu-quick)")
-    p.add_argument("--cond", choices=["action", "none"], default="action", help="action-conditional (default) or not")
+    p.add_argument("--cond", choices=["action", "action+style", "style", "none"], default=None,
+                   help="condition factors of the drift (default: the config's data.cond)")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--n-per-action", type=int, default=None, help="samples per action (default 60; 2 with --quick)")
     p.add_argument("--no-eval", action="store_true", help="skip the metrics")

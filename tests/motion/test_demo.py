@@ -23,6 +23,8 @@ def test_demo_quick_writes_every_artifact(shared_data, tmp_path, capsys):
     names = samples.label_names
     assert len(names) == 10 and np.bincount(samples.labels, minlength=10).tolist() == [2] * 10
     assert samples.positions.shape[1:] == (60, 21, 3)
+    # the config's action+style conditioning: every sample carries a style
+    assert len(samples.style_names) == 7 and (samples.styles >= 0).all()
     # one BVH per action, readable, 60 frames
     assert len(summary["bvh"]) == 10
     assert read_bvh(summary["bvh"][0]).positions.shape[0] == 60
@@ -41,3 +43,20 @@ def test_demo_rejects_bad_arguments(tmp_path, capsys):
     assert code == 2 and "unknown config key 'stage2.samplr.eta'" in capsys.readouterr().err
     code = cli_main(["demo", "--quick", "--out", str(tmp_path / "d"), "--n-per-action", "0"])
     assert code == 2 and "--n-per-action must be >= 1" in capsys.readouterr().err
+
+
+def test_demo_condition_follows_the_config_unless_given():
+    import tomllib
+
+    from flowkit_motion.cli import build_parser
+    from flowkit_motion.demo import demo_config
+    from flowkit_motion.method.config import config_path
+
+    args = build_parser().parse_args(["demo"])
+    with open(config_path(args.config), "rb") as fh:
+        written = tomllib.load(fh)["data"]["cond"]  # the config file itself, not its resolver
+    cfg, profile = demo_config(args.config, cond=args.cond)
+    assert profile == "demo" and cfg["data"]["cond"] == written == "action+style"
+    for given in ("action", "style"):
+        args = build_parser().parse_args(["demo", "--cond", given])
+        assert demo_config(args.config, cond=args.cond)[0]["data"]["cond"] == given
