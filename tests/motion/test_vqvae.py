@@ -388,6 +388,23 @@ def test_train_vqvae_rejects_bad_data(tmp_path):
 
 # ---------------------------------------------------------------------------- training
 @pytest.mark.slow
+def test_stage1_training_is_reproducible_from_its_seed(bandai):
+    # a fresh train_vqvae call with the same seed must give the same VQ-VAE tensor for
+    # tensor: the window pool, the initialisation, the codebook and the batch order all
+    # come from the seed, so stage-1 numbers compare across runs and commits
+    train = bandai[0].subset(np.arange(0, len(bandai[0]), 20))
+
+    def trained(seed):
+        res = train_vqvae(train, "cpu-quick", max_steps=8, seed=seed,
+                          train_options=dict(progress=False, warmup_steps=2), **TINY)
+        return res.model.state_dict()
+
+    first, again, other = trained(0), trained(0), trained(1)
+    assert first.keys() == again.keys()
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert not all(torch.equal(first[k], other[k]) for k in first)
+
+
 def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     train, test = bandai
     small = dict(d_model=16, layers=1, heads=2, hidden=64, code_dim=32, num_codes=128)
@@ -414,20 +431,3 @@ def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     assert (tmp_path / "run" / "vqvae.pt").is_file()
     again = load_vqvae(tmp_path / "run")
     assert evaluate_reconstruction(again, x_test)["mpjpe_mm"] == pytest.approx(after, rel=1e-5)
-
-
-def test_stage1_training_is_reproducible_from_its_seed(bandai):
-    # a fresh train_vqvae call with the same seed must give the same VQ-VAE tensor for
-    # tensor: the window pool, the initialisation, the codebook and the batch order all
-    # come from the seed, so stage-1 numbers compare across runs and commits
-    train = bandai[0].subset(np.arange(0, len(bandai[0]), 20))
-
-    def trained(seed):
-        res = train_vqvae(train, "cpu-quick", max_steps=8, seed=seed,
-                          train_options=dict(progress=False, warmup_steps=2), **TINY)
-        return res.model.state_dict()
-
-    first, again, other = trained(0), trained(0), trained(1)
-    assert first.keys() == again.keys()
-    assert all(torch.equal(first[k], again[k]) for k in first)
-    assert not all(torch.equal(first[k], other[k]) for k in first)
