@@ -387,7 +387,6 @@ def test_train_vqvae_rejects_bad_data(tmp_path):
 
 
 # ---------------------------------------------------------------------------- training
-@pytest.mark.slow
 def test_stage1_training_is_reproducible_from_its_seed(bandai):
     # a fresh train_vqvae call with the same seed must give the same VQ-VAE tensor for
     # tensor: the window pool, the initialisation, the codebook and the batch order all
@@ -405,6 +404,7 @@ def test_stage1_training_is_reproducible_from_its_seed(bandai):
     assert not all(torch.equal(first[k], other[k]) for k in first)
 
 
+@pytest.mark.slow
 def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     train, test = bandai
     small = dict(d_model=16, layers=1, heads=2, hidden=64, code_dim=32, num_codes=128)
