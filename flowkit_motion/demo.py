@@ -131,9 +131,11 @@ def run_demo(
     }
     atomic_write_json(out / "summary.json", summary)
     log(f"[demo] done in {times['total_s']:.0f} s. Summary: {out / 'summary.json'}")
-    log(f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --label {pipe.label_names[0]} "
-        f"--out {out / 'more.npz'}" if pipe.conditional else
-        f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100 --out {out / 'more.npz'}")
+    factors = cfg["data"]["cond"]
+    pick = ([f"--label {pipe.label_names[0]}"] if "action" in factors else []) + (
+        [f"--style {pipe.style_names[0]}"] if "style" in factors and pipe.style_names else [])
+    log(" ".join([f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100", *pick,
+                  f"--out {out / 'more.npz'}"]))
     return summary
 
 
@@ -151,7 +153,8 @@ def demo_config(
         config: method config name or TOML path.
         quick: the config's ``tiny`` profile instead of its ``demo`` one (``cpu-quick``
             when it has no ``demo`` profile).
-        cond: condition factors; None keeps the config's own ``data.cond``.
+        cond: condition factors; None keeps the config's own ``data.cond``. ``"none"``
+            also sets ``stage2.guidance`` to 1 unless ``overrides`` set it.
         data_root: folder holding the dataset (sets ``data.root``).
         overrides: ``"key.path=value"`` strings, applied after the profile.
 
@@ -167,6 +170,8 @@ def demo_config(
         ('demo', 'action+style')
         >>> demo_config("dsdfm-quality", cond="action")[0]["data"]["cond"]
         'action'
+        >>> demo_config("dsdfm-quality", cond="none")[0]["stage2"]["guidance"]
+        1.0
     """
     from flowkit_motion.method.config import load_config, profiles_of
 
@@ -175,6 +180,8 @@ def demo_config(
         sets.append(f"data.root={json.dumps(str(data_root))}")
     sets += list(overrides or [])
     profile = "tiny" if quick else ("demo" if "demo" in profiles_of(config) else "cpu-quick")
+    if cond == "none" and not any(o.startswith("stage2.guidance=") for o in sets):
+        sets.insert(0, "stage2.guidance=1.0")  # an unconditional drift has nothing to guide
     return load_config(config, profile=profile, overrides=sets, cond=cond), profile
 
 
