@@ -33,9 +33,9 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "demo", "cpu-quick", "tiny", "paper"} <= set(profiles_of("dsdfm-quality"))
+    assert {"quality", "quality-style", "demo", "cpu-quick", "tiny", "paper"} <= set(profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
-    for profile in ("quality", "demo", "tiny", "cpu-quick", "paper", None):
+    for profile in ("quality", "quality-style", "demo", "tiny", "cpu-quick", "paper", None):
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
@@ -45,9 +45,11 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
             assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5} and cfg["stage2"]["guidance"] == 3.0
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
-    assert quality["data"]["cond"] == "action+style"
-    # the same VQ-VAE, trained 3x longer (it keeps more of the style)
-    assert quality["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
+    assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
+    # quality-style: the same recipe on the same VQ-VAE trained 3x longer (it keeps more style)
+    style = load_config("dsdfm-quality", profile="quality-style")
+    assert style["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
+    assert style["stage2"] == quality["stage2"]
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
