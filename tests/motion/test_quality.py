@@ -46,10 +46,12 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
-    # quality-style: the same recipe on the same VQ-VAE trained 3x longer (it keeps more style)
+    # quality-style (the shipped model): the VQ-VAE trained 3x longer (it keeps more style)
+    # and stage 2 twice as long on its latents; nothing else differs
     style = load_config("dsdfm-quality", profile="quality-style")
     assert style["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
-    assert style["stage2"] == quality["stage2"]
+    assert style["stage2"]["train"]["max_steps"] == 2 * quality["stage2"]["train"]["max_steps"]
+    assert {**style["stage2"], "train": None} == {**quality["stage2"], "train": None}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
