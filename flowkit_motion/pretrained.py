@@ -180,6 +180,38 @@ def pretrained_evaluators(name_or_path: Union[str, os.PathLike]) -> tuple[Any, O
             MotionEvaluator.load(style) if style.is_file() else None)
 
 
+def shipped_evaluator(target: str, version: Mapping[str, Any]) -> Optional[tuple[Path, Any]]:
+    """The evaluator a shipped pretrained model carries for this dataset version, if any.
+
+    A fresh installation then measures with the very weights the published numbers were
+    measured with, instead of training its own (minutes, and on another CPU not bit for
+    bit the same weights).
+
+    Args:
+        target: "action" or "style".
+        version: what the evaluator would be trained from now
+            (:func:`flowkit_motion.eval.train.data_version`: dataset, preprocessing,
+            split, recipe); only an evaluator whose model card records exactly this is used.
+
+    Returns:
+        (file, evaluator) with the pretrained folder's checksums verified, or None.
+    """
+    from flowkit_motion.eval.evaluator import MotionEvaluator
+
+    for name in available_pretrained():
+        folder = PRETRAINED_DIR / name
+        file = folder / EVALUATOR_FILES[target]
+        try:
+            card = json.loads((folder / MODEL_CARD).read_text())
+        except (OSError, json.JSONDecodeError):
+            continue  # not a usable pretrained folder; load_pretrained reports it when asked for
+        described = (card.get("evaluators") or {}).get(target) or {}
+        if file.is_file() and described.get("data") == dict(version):
+            verify_pretrained(folder)
+            return file, MotionEvaluator.load(file)
+    return None
+
+
 def _half(obj: Any) -> Any:
     """Floating tensors -> float16 (recursively through dicts); everything else unchanged."""
     if isinstance(obj, torch.Tensor):
@@ -357,5 +389,5 @@ def pack_pretrained(
 
 __all__ = [
     "MAX_BYTES", "PRETRAINED_DIR", "available_pretrained", "load_pretrained", "pack_pretrained",
-    "pretrained_evaluators", "recommended_sampling", "resolve_pretrained", "verify_pretrained",
+    "pretrained_evaluators", "recommended_sampling", "resolve_pretrained", "shipped_evaluator", "verify_pretrained",
 ]

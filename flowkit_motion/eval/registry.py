@@ -93,8 +93,12 @@ def load_evaluator(
             cached per :func:`cached_path`) or "humanact12" (the pretrained Action2Motion
             checkpoint from the shared data folder).
         path: explicit evaluator file (a trained one, or the HumanAct12 checkpoint).
-        train_if_missing: train and cache the evaluator when no cached file exists
-            (about 2 minutes on 2 cores); otherwise raise FileNotFoundError.
+        train_if_missing: train and cache the evaluator when neither a cached file nor a
+            shipped one exists (about 2 minutes on 2 cores); otherwise raise
+            FileNotFoundError. A Bandai release read from its default location uses the
+            evaluator shipped with a pretrained model when no cached file exists and the
+            shipped one was trained from the same data version
+            (:func:`flowkit_motion.pretrained.shipped_evaluator`).
         root: dataset location for training.
         log: progress lines (None: quiet).
         target: "action", or "style" for the style evaluator (datasets with style labels).
@@ -120,6 +124,15 @@ def load_evaluator(
     file = cached_path(name, target, root=root, data_options=data_options)
     if file.is_file():
         return MotionEvaluator.load(file)
+    if root is None and not data_options:
+        from flowkit_motion.pretrained import shipped_evaluator
+
+        found = shipped_evaluator(target, data_version(name))
+        if found is not None:
+            if log:
+                log(f"[evaluator] no cached {name} {target} evaluator; using the one shipped with the pretrained "
+                    f"model ({found[0]})")
+            return found[1]
     if not train_if_missing:
         where = f" --data-root {root}" if root is not None else ""
         raise FileNotFoundError(f"no trained {name} {target} evaluator at {file}; run `flowkit-motion "

@@ -82,12 +82,11 @@ def test_the_folder_skeleton_round_trips_through_the_evaluator_file(folders, tra
 
 
 def test_files_holding_only_a_skeleton_name_still_load(tmp_path):
-    shipped = MotionEvaluator.load(SHIPPED)  # written before descriptions were stored
-    assert "skeleton_description" not in torch.load(SHIPPED, weights_only=True)
+    shipped = MotionEvaluator.load(SHIPPED)
     assert shipped.skeleton == get_skeleton("bandai-namco-2")
     d = shipped.to_dict()
     assert d["skeleton_description"] == get_skeleton("bandai-namco-2").to_dict()
-    d.pop("skeleton_description")
+    d.pop("skeleton_description")  # what evaluator files written before descriptions were stored hold
     torch.save(d, tmp_path / "old.pt")
     assert MotionEvaluator.load(tmp_path / "old.pt").skeleton == shipped.skeleton
     d["skeleton"] = "bvh-22j-00000000"  # a folder's skeleton, but no description to rebuild it from

@@ -235,6 +235,18 @@ def test_stage1_from_shares_the_latent_space_and_checks_compatibility(tiny_run, 
         train_run(bad, tmp_path / "bad", clips=train_clips, stage1_from=tiny_run, log=lambda m: None)
 
 
+def test_stage1_from_trains_the_same_stage2_as_a_run_from_scratch(tiny_run, train_clips, tmp_path):
+    # what docs/quality.md's retraining recipe relies on: stage 2 is seeded by the config
+    # alone, so reusing a VQ-VAE with --stage1-from gives the weights the one-command run gives
+    out = tmp_path / "again"
+    train_run(load_config("dsdfm", profile="tiny"), out, clips=train_clips, stage1_from=tiny_run, progress=False,
+              device="cpu", log=lambda m: None)
+    fresh = torch.load(tiny_run / "stage2" / "model.pt", weights_only=True)["state_dict"]
+    reused = torch.load(out / "stage2" / "model.pt", weights_only=True)["state_dict"]
+    assert fresh.keys() == reused.keys() and len(fresh) > 10
+    assert all(torch.equal(fresh[k], reused[k]) for k in fresh)
+
+
 def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
     from flowkit_motion.data import load_samples
 

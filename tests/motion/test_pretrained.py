@@ -176,3 +176,24 @@ def test_samples_with_reconstruct_from_match_evaluating_the_run(setup, tmp_path)
     again = json.loads(prefix.with_name("e.json").read_text())["rows"]
     assert again == json.loads(setup["metrics"].read_text())["rows"]
     assert cli_main(["evaluate", "--samples", str(samples), "--guidance", "2", "--out", str(prefix)]) == 2
+
+
+def test_an_empty_cache_measures_with_the_shipped_evaluators(tmp_path, monkeypatch):
+    from flowkit_motion.eval import load_evaluator
+    from flowkit_motion.eval.train import data_version
+    from flowkit_motion.pretrained import pretrained_evaluators, shipped_evaluator
+
+    monkeypatch.setenv("FLOWKIT_CACHE", str(tmp_path / "cache"))
+    lines: list[str] = []
+    for target, shipped in zip(("action", "style"), pretrained_evaluators("bandai-namco-2")):
+        ev = load_evaluator("bandai-namco-2", train_if_missing=False, target=target, log=lines.append)
+        assert ev.checksum == shipped.checksum and ev.label_names == shipped.label_names
+    assert len(lines) == 2 and all("using the one shipped with the pretrained model" in line for line in lines)
+    assert not list(tmp_path.rglob("*.pt"))  # nothing trained, nothing copied
+    # only for the data version they were trained from: a new split or recipe trains its own
+    version = data_version("bandai-namco-2")
+    assert shipped_evaluator("action", version) is not None
+    assert shipped_evaluator("action", {**version, "recipe_version": version["recipe_version"] + 1}) is None
+    assert shipped_evaluator("style", {**version, "split_sha256": "0" * 64}) is None
+    with pytest.raises(FileNotFoundError, match="no trained bandai-namco-1 action evaluator"):
+        load_evaluator("bandai-namco-1", train_if_missing=False, log=None)
