@@ -54,7 +54,7 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert {**style["stage2"], "train": None} == {**quality["stage2"], "train": None}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
-    assert demo["stage1"] == {**dsdfm["stage1"], "model": {"spatial": "mlp"}}  # half the stage-1 step time
+    assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
     assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
     # the demo keeps cpu-quick's network and epochs: its 10-minute budget is stage 1's plus this
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
