@@ -33,16 +33,18 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "quality-style", "demo", "cpu-quick", "tiny", "paper"} <= set(profiles_of("dsdfm-quality"))
+    assert {"quality", "quality-style", "quality-mlp", "demo", "cpu-quick", "tiny", "paper"} <= set(
+        profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
-    for profile in ("quality", "quality-style", "demo", "tiny", "cpu-quick", "paper", None):
+    for profile in ("quality", "quality-style", "quality-mlp", "demo", "tiny", "cpu-quick", "paper", None):
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
         assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
         assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
         if profile not in ("demo", "tiny"):  # tiny keeps the parent's 10 smoke-test steps
-            assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5} and cfg["stage2"]["guidance"] == 3.0
+            assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5}
+            assert cfg["stage2"]["guidance"] == (2.5 if profile == "quality-mlp" else 3.0)
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
@@ -52,6 +54,11 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert style["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
     assert style["stage2"]["train"]["max_steps"] == 2 * quality["stage2"]["train"]["max_steps"]
     assert {**style["stage2"], "train": None} == {**quality["stage2"], "train": None}
+    # quality-mlp (the shipped model): quality-style's stage 2 on the per-frame MLP VQ-VAE,
+    # trained 6,000 steps in the time the Transformer one takes for 3,000
+    mlp = load_config("dsdfm-quality", profile="quality-mlp")
+    assert mlp["stage1"] == {**dsdfm["stage1"], "model": {"spatial": "mlp"}, "train": {"max_steps": 6000}}
+    assert {**mlp["stage2"], "guidance": None} == {**style["stage2"], "guidance": None}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
