@@ -15,7 +15,9 @@ network with the same data stream, steps, batch, optimiser and seed.
 Training batches come from :class:`ToyStream` (each step's draw seeded from the seed and
 the step); ``--prefetch process`` draws and couples them in one worker process while the
 main process trains on the previous batch, which takes the coupling off the step's
-critical path when a core is free (the default, ``inline``, couples inside the step).
+critical path when a core is free; ``inline`` couples inside the step; the default,
+``auto``, takes ``process`` when a core is free at the start of the run and ``inline``
+otherwise.
 
 Reported per row: exact W2 to held-out target samples after sampling with every flow
 sampler (1- and 10-step Euler, dopri5 at rtol 1e-5 with its NFE, the stochastic
@@ -54,7 +56,7 @@ DEPRECATED_TASKS = {f"{src}->{dst}": name for name, (src, dst) in TASKS.items()}
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
-PREFETCH_MODES = ("inline", "thread", "process")
+PREFETCH_MODES = ("auto", "inline", "thread", "process")
 
 
 def coupler_options(cfg: "Config", name: str) -> dict[str, Any]:
@@ -86,9 +88,10 @@ class Config:
     dsdfm_coupler: str = "exact_ot"
     ctransform_max_iter: int = 30
     torchcfm: bool = True
-    # where training batches are built: inline, thread or process. inline by default:
-    # on a shared 2-core box a worker process made the exact-OT row slower (docs/performance.md)
-    prefetch: str = "inline"
+    # where training batches are built: auto, inline, thread or process. auto takes process
+    # when a core is free for its worker (0.68x TorchCFM's wall on an idle 2-core box) and
+    # inline otherwise (there a worker made the exact-OT row slower: docs/performance.md)
+    prefetch: str = "auto"
     straight_steps: int = 100
     gap_batches: int = 10
     plot_points: int = 300
@@ -101,6 +104,24 @@ class Config:
             raise ValueError(f"prefetch must be one of {', '.join(PREFETCH_MODES)}, got {self.prefetch!r}")
         self.tasks = [task_name(task) for task in self.tasks]
         return self
+
+
+def resolve_prefetch(mode: str) -> tuple[str, str]:
+    """``(mode, why)``: ``auto`` becomes ``process`` when a core is free for the worker (at
+    least 2 usable cores and a 1-minute load average below cores - 0.5), else ``inline``.
+
+    Example:
+        >>> resolve_prefetch("inline")
+        ('inline', 'asked for')
+    """
+    if mode != "auto":
+        return mode, "asked for"
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float(cores)
+    chosen = "process" if cores >= 2 and load < cores - 0.5 else "inline"
+    return chosen, f"auto: {cores} usable cores, load average {load:.2f}"
 
 
 def task_name(name: str) -> str:
@@ -229,7 +250,7 @@ def _adam_loop(
     gen = torch.Generator().manual_seed(seed + 1)  # the objective's draws (times t)
     losses: list[float] = []
     wall, cpu = time.perf_counter(), time.process_time()
-    batches = stream_batches(stream, Position(), cfg.prefetch, workers=1, seed=seed)
+    batches = stream_batches(stream, Position(), resolve_prefetch(cfg.prefetch)[0], workers=1, seed=seed)
     try:
         for _, (z0, z1) in zip(range(cfg.steps), batches):
             loss, value = loss_of(z0, z1, gen)
@@ -367,6 +388,9 @@ def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = _log) -> list[d
     cfg.check()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.prefetch == "auto":  # once per run, so that every row of the table is built alike
+        cfg.prefetch, why = resolve_prefetch(cfg.prefetch)
+        log(f"prefetch: {cfg.prefetch} ({why})")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:

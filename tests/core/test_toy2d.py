@@ -176,8 +176,17 @@ def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(m
 
 
 def test_toy2d_prefetch_option_is_checked_and_inline_gives_the_same_training():
-    with pytest.raises(ValueError, match="prefetch must be one of inline, thread, process, got 'fork'"):
+    with pytest.raises(ValueError, match="prefetch must be one of auto, inline, thread, process, got 'fork'"):
         toy2d.Config(prefetch="fork").check()
+    # auto reads this machine: process with a free core, inline without one
+    import os
+
+    mode, why = toy2d.resolve_prefetch("auto")
+    cores, load = len(os.sched_getaffinity(0)), os.getloadavg()[0]
+    assert why.startswith(f"auto: {cores} usable cores")
+    if cores < 2 or abs(load - (cores - 0.5)) > 0.3:  # far from the threshold, the answer is certain
+        assert mode == ("process" if cores >= 2 and load < cores - 0.5 else "inline")
+    assert toy2d.resolve_prefetch("thread") == ("thread", "asked for")
     cfg = toy2d.Config(**{**toy2d.QUICK, "steps": 20}).check()
     losses = {}
     for mode in ("inline", "process"):

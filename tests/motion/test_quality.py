@@ -164,3 +164,22 @@ def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data)
     assert rows["Real"][0] == 0.0 and rows["Real"][2] > 0.9  # (MPJPE, action acc., style acc.)
     assert rows["VQ-VAE round trip"][0] > 5.0
     assert rows["real, 5-frame moving average"][0] < rows["VQ-VAE round trip"][0]
+
+
+def test_the_shipped_model_is_what_its_profile_resolves_to():
+    # docs/quality.md's retraining recipe: the packed config is the profile's, sampling
+    # defaults included, and the model card recommends what the config samples with
+    import json
+    import tomllib
+
+    from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
+
+    folder = resolve_pretrained("bandai-namco-2")
+    card = json.loads((folder / MODEL_CARD).read_text())
+    packed = tomllib.loads((folder / "config.toml").read_text())
+    profile = card["method"]["profile"]
+    assert profile == "quality-mlp" and packed == load_config("dsdfm-quality", profile=profile)
+    rec = card["recommended_sampling"]
+    assert rec == {"sampler": packed["stage2"]["sampler"], "guidance": packed["stage2"]["guidance"],
+                   "snap": packed["stage2"]["snap_to_codebook"]}
+    assert card["licence"].startswith("CC BY-NC 4.0")
