@@ -48,7 +48,7 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
-    # quality-style (the shipped model): the VQ-VAE trained 3x longer (it keeps more style)
+    # quality-style: the VQ-VAE trained 3x longer (it keeps more style)
     # and stage 2 twice as long on its latents; nothing else differs
     style = load_config("dsdfm-quality", profile="quality-style")
     assert style["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
