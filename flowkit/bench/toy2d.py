@@ -35,7 +35,7 @@ import math
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -389,8 +389,9 @@ def run(cfg: Config, out_dir: Path, log: Callable[[str], None] = _log) -> list[d
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.prefetch == "auto":  # once per run, so that every row of the table is built alike
-        cfg.prefetch, why = resolve_prefetch(cfg.prefetch)
-        log(f"prefetch: {cfg.prefetch} ({why})")
+        mode, why = resolve_prefetch(cfg.prefetch)
+        cfg = replace(cfg, prefetch=mode)  # the caller's Config keeps "auto"
+        log(f"prefetch: {mode} ({why})")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
