@@ -107,8 +107,9 @@ class Config:
 
 
 def resolve_prefetch(mode: str) -> tuple[str, str]:
-    """``(mode, why)``: ``auto`` becomes ``process`` when a core is free for the worker (at
-    least 2 usable cores and a 1-minute load average below cores - 0.5), else ``inline``.
+    """``(mode, why)``: ``auto`` becomes ``process`` when a core is free for the worker beside
+    the training process (at least 1.5 cores idle now, :func:`flowkit.cpus.idle_cores`),
+    else ``inline``.
 
     Example:
         >>> resolve_prefetch("inline")
@@ -116,12 +117,10 @@ def resolve_prefetch(mode: str) -> tuple[str, str]:
     """
     if mode != "auto":
         return mode, "asked for"
-    import os
+    from flowkit.cpus import idle_cores
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float(cores)
-    chosen = "process" if cores >= 2 and load < cores - 0.5 else "inline"
-    return chosen, f"auto: {cores} usable cores, load average {load:.2f}"
+    idle, why = idle_cores()
+    return ("process" if idle >= 1.5 else "inline"), f"auto: {why}"
 
 
 def task_name(name: str) -> str:

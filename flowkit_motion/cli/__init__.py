@@ -18,9 +18,10 @@ from typing import Optional, Sequence
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowkit-motion", description="Human-motion synthesis with flowkit (DSDFM).")
     parser.add_argument(
-        "--threads", type=int, default=int(os.environ.get("FLOWKIT_THREADS", "1")), metavar="N",
-        help="torch intra-op threads (default 1, or $FLOWKIT_THREADS): the models' matrix products are "
-        "small, so extra threads mostly spin-wait, and slow down badly when other processes share the cores",
+        "--threads", default=os.environ.get("FLOWKIT_THREADS"), metavar="N|auto",
+        help="torch intra-op threads, or 'auto' (the cores idle when the command starts). Default "
+        "$FLOWKIT_THREADS, else 'auto' for demo and 1 for the other commands: extra threads speed up "
+        "stage-1 training on idle cores but spin-wait, and slow down badly, when other processes share them",
     )
     parser.add_argument("--debug", action="store_true",
                         help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
@@ -58,13 +59,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    if args.threads < 1:
-        parser.error(f"--threads must be >= 1, got {args.threads}")
     args.invocation = invocation(argv)
 
     def command() -> int:
         import torch
+        from flowkit.cpus import resolve_threads
 
+        try:
+            args.threads, args.threads_why = resolve_threads(
+                args.threads if args.threads is not None else getattr(args, "default_threads", 1))
+        except ValueError as e:
+            named = "--threads" if "--threads" in argv or any(a.startswith("--threads=") for a in argv) else "$FLOWKIT_THREADS"
+            raise ValueError(f"{named}{str(e)[len('threads'):]}") from None
         torch.set_num_threads(args.threads)
         return int(args.func(args) or 0)
 

@@ -43,12 +43,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     again.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
     again.add_argument("--resume", action="store_true", help="continue an interrupted demo run in --out")
     add_progress_arguments(p)
-    p.set_defaults(func=run)
+    # the README's first command: use the idle cores (2 threads make stage 1 1.56x faster on
+    # 2 idle cores; docs/performance.md); --threads N or $FLOWKIT_THREADS pins it
+    p.set_defaults(func=run, default_threads="auto")
 
 
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.demo import run_demo
 
+    print(f"[demo] {args.threads} torch thread{'s' if args.threads > 1 else ''} "
+          f"({getattr(args, 'threads_why', 'asked for')})", flush=True)
     summary = run_demo(
         Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
         n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,

@@ -178,14 +178,21 @@ def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(m
 def test_toy2d_prefetch_option_is_checked_and_inline_gives_the_same_training():
     with pytest.raises(ValueError, match="prefetch must be one of auto, inline, thread, process, got 'fork'"):
         toy2d.Config(prefetch="fork").check()
-    # auto reads this machine: process with a free core, inline without one
+    # auto reads this machine: with every core spinning in another process it couples inline
     import os
+    import subprocess
+    import sys
+    import time
 
-    mode, why = toy2d.resolve_prefetch("auto")
-    cores, load = len(os.sched_getaffinity(0)), os.getloadavg()[0]
-    assert why.startswith(f"auto: {cores} usable cores")
-    if cores < 2 or abs(load - (cores - 0.5)) > 0.3:  # far from the threshold, the answer is certain
-        assert mode == ("process" if cores >= 2 and load < cores - 0.5 else "inline")
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(len(os.sched_getaffinity(0)))]
+    try:
+        time.sleep(0.5)
+        mode, why = toy2d.resolve_prefetch("auto")
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert mode == "inline" and why.startswith("auto: "), why
     assert toy2d.resolve_prefetch("thread") == ("thread", "asked for")
     cfg = toy2d.Config(**{**toy2d.QUICK, "steps": 20}).check()
     losses = {}

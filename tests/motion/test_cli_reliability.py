@@ -397,3 +397,11 @@ def test_run_ablation_sigterm_is_one_line(tmp_path):
     last = err.strip().splitlines()[-1]
     assert last.startswith("run_ablation.py: interrupted: ") and "benchmarks/run_ablation.py" in last, last
     assert "continue with: " in last or "resume with: " in last, last
+
+
+@pytest.mark.parametrize("args, env, needle", [(["--threads", "0"], {}, "--threads must be 'auto' or an integer >= 1, got '0'"),
+                                               ([], {"FLOWKIT_THREADS": "many"}, "$FLOWKIT_THREADS must be 'auto'")])
+def test_bad_thread_count_is_one_line(tmp_path, args, env, needle):
+    proc = motion(*args, "demo", "--quick", "--out", str(tmp_path / "d"), **env)
+    one_error_line(proc, 2, "flowkit-motion demo: error:", needle)
+    assert not (tmp_path / "d").exists()
