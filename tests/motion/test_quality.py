@@ -33,10 +33,10 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "quality-style", "quality-mlp", "demo", "cpu-quick", "tiny", "paper"} <= set(
+    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "demo", "cpu-quick", "tiny", "paper"} <= set(
         profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
-    for profile in ("quality", "quality-style", "quality-mlp", "demo", "tiny", "cpu-quick", "paper", None):
+    for profile in ("quality", "quality-style", "quality-mlp", "quality-deep", "demo", "tiny", "cpu-quick", "paper", None):
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
@@ -59,13 +59,18 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     mlp = load_config("dsdfm-quality", profile="quality-mlp")
     assert mlp["stage1"] == {**dsdfm["stage1"], "model": {"spatial": "mlp"}, "train": {"max_steps": 6000}}
     assert {**mlp["stage2"], "guidance": None} == {**style["stage2"], "guidance": None}
+    # quality-deep: quality-mlp with a third drift block
+    deep = load_config("dsdfm-quality", profile="quality-deep")
+    assert deep["stage1"] == mlp["stage1"] and deep["stage2"]["drift"] == {**mlp["stage2"]["drift"], "depth": 3}
+    assert {**deep["stage2"], "drift": None, "guidance": None} == {**mlp["stage2"], "drift": None, "guidance": None}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
     assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
-    # the demo keeps cpu-quick's network and epochs: its 10-minute budget is stage 1's plus this
+    # the demo keeps cpu-quick's network; its 2 threads pay for a third more epochs in its
+    # 10-minute budget
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
-    assert demo["stage2"]["train"]["epochs"] == dsdfm["stage2"]["train"]["epochs"]
+    assert demo["stage2"]["train"]["epochs"] == 40 > dsdfm["stage2"]["train"]["epochs"] == 30
 
 
 def test_guidance_config_key_is_checked():
@@ -178,7 +183,7 @@ def test_the_shipped_model_is_what_its_profile_resolves_to():
     card = json.loads((folder / MODEL_CARD).read_text())
     packed = tomllib.loads((folder / "config.toml").read_text())
     profile = card["method"]["profile"]
-    assert profile == "quality-mlp" and packed == load_config("dsdfm-quality", profile=profile)
+    assert profile == "quality-deep" and packed == load_config("dsdfm-quality", profile=profile)
     rec = card["recommended_sampling"]
     assert rec == {"sampler": packed["stage2"]["sampler"], "guidance": packed["stage2"]["guidance"],
                    "snap": packed["stage2"]["snap_to_codebook"]}
