@@ -72,9 +72,9 @@ def idle_cores(interval: float = 0.25) -> tuple[float, str]:
     return idle, f"{cores} usable cores, load average {load:.2f}"
 
 
-def resolve_threads(value: Union[int, str]) -> tuple[int, str]:
+def resolve_threads(value: Union[int, str], name: str = "threads") -> tuple[int, str]:
     """``(torch threads, why)`` for a ``--threads`` value: a positive int, or ``"auto"``
-    (the idle cores, rounded, at least 1).
+    (the idle cores, rounded, at least 1). ``name`` is what an error message calls the value.
 
     Raises:
         ValueError: a value that is neither ``"auto"`` nor an integer >= 1, named in the message.
@@ -91,5 +91,5 @@ def resolve_threads(value: Union[int, str]) -> tuple[int, str]:
     except (TypeError, ValueError):
         n = 0
     if n < 1 or (isinstance(value, float) and value != n):
-        raise ValueError(f"threads must be 'auto' or an integer >= 1, got {value!r}")
+        raise ValueError(f"{name} must be 'auto' or an integer >= 1, got {value!r}")
     return n, "asked for"

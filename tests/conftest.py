@@ -38,3 +38,23 @@ def motion_cli() -> list[str]:
     if script.is_file():
         return [str(script)]
     return [sys.executable, "-c", "import sys; from flowkit_motion.cli import main; sys.exit(main())"]
+
+
+@pytest.fixture
+def spinning_cores():
+    """``spin(n)``: n processes that each keep one core busy until the test ends (real load
+    for the 'auto' thread and prefetch rules)."""
+    import subprocess
+    import sys
+    import time
+
+    procs: list = []
+
+    def spin(n: int) -> None:
+        procs.extend(subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n))
+        time.sleep(0.5)
+
+    yield spin
+    for p in procs:
+        p.kill()
+        p.wait()

@@ -65,12 +65,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         import torch
         from flowkit.cpus import resolve_threads
 
-        try:
-            args.threads, args.threads_why = resolve_threads(
-                args.threads if args.threads is not None else getattr(args, "default_threads", 1))
-        except ValueError as e:
-            named = "--threads" if "--threads" in argv or any(a.startswith("--threads=") for a in argv) else "$FLOWKIT_THREADS"
-            raise ValueError(f"{named}{str(e)[len('threads'):]}") from None
+        typed = "--threads" in argv or any(a.startswith("--threads=") for a in argv)
+        args.threads, args.threads_why = resolve_threads(
+            args.threads if args.threads is not None else getattr(args, "default_threads", 1),
+            name="--threads" if typed else "$FLOWKIT_THREADS")
         torch.set_num_threads(args.threads)
         return int(args.func(args) or 0)
 

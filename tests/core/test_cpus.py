@@ -1,8 +1,4 @@
 """flowkit.cpus: the 'auto' thread rule against real busy processes, and its bad values."""
-import subprocess
-import sys
-import time
-
 import pytest
 
 from flowkit.cpus import idle_cores, resolve_threads, usable_cores
@@ -19,18 +15,12 @@ def test_bad_values_name_the_argument(value):
         resolve_threads(value)
 
 
-def test_auto_backs_off_when_every_core_is_busy():
+def test_auto_backs_off_when_every_core_is_busy(spinning_cores):
     # one spinning process per usable core (at most 4): nothing is idle, so auto takes 1 thread
     n = min(usable_cores(), 4)
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-    try:
-        time.sleep(0.5)
-        idle, why = idle_cores(0.5)
-        threads, _ = resolve_threads("auto")
-    finally:
-        for p in busy:
-            p.kill()
-            p.wait()
+    spinning_cores(n)
+    idle, why = idle_cores(0.5)
+    threads, _ = resolve_threads("auto")
     assert idle <= usable_cores() - 0.75 * n, why
     if usable_cores() <= 4:
         assert threads == 1, why

@@ -175,23 +175,14 @@ def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(m
     assert not torch.equal(inline[0][0], inline[1][0])  # each step draws afresh
 
 
-def test_toy2d_prefetch_option_is_checked_and_inline_gives_the_same_training():
+def test_toy2d_prefetch_option_is_checked_and_inline_gives_the_same_training(spinning_cores):
     with pytest.raises(ValueError, match="prefetch must be one of auto, inline, thread, process, got 'fork'"):
         toy2d.Config(prefetch="fork").check()
     # auto reads this machine: with every core spinning in another process it couples inline
     import os
-    import subprocess
-    import sys
-    import time
 
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(len(os.sched_getaffinity(0)))]
-    try:
-        time.sleep(0.5)
-        mode, why = toy2d.resolve_prefetch("auto")
-    finally:
-        for p in busy:
-            p.kill()
-            p.wait()
+    spinning_cores(len(os.sched_getaffinity(0)))
+    mode, why = toy2d.resolve_prefetch("auto")
     assert mode == "inline" and why.startswith("auto: "), why
     assert toy2d.resolve_prefetch("thread") == ("thread", "asked for")
     cfg = toy2d.Config(**{**toy2d.QUICK, "steps": 20}).check()
