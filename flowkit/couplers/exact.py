@@ -2,7 +2,10 @@
 
 With N points on each side and weights 1/N the optimal transport plan is a permutation
 (Birkhoff), so the OT problem is a linear assignment problem, solved exactly by scipy's
-Jonker-Volgenant-style ``linear_sum_assignment``.
+Jonker-Volgenant-style ``linear_sum_assignment``. Where numba is installed (the ``fast``
+extra) a compiled auction first finds near-optimal column prices
+(:mod:`flowkit.couplers.auction`); subtracting them changes the matrix by column and row
+constants only, and scipy then finishes on it 2-8x sooner than from zero duals.
 
 Cost matrix. ``sum_i ||a_i - b_p(i)||^2`` differs from ``-2 sum_i a_i . b_p(i)`` only by
 terms that do not depend on the permutation, so the solver gets ``-a' b'^T`` -- one
@@ -12,7 +15,7 @@ large common offset that would otherwise swamp float32 dot products: with data a
 mean 1e3 a float32 ``a @ b.T`` loses every significant digit of the part that decides
 the assignment (tests/core/test_couplers.py measures both).
 
-Warm start across batches. Training batches are i.i.d. draws from the same two
+Warm start across batches (the scipy solver without the auction). Training batches are i.i.d. draws from the same two
 distributions, so the Kantorovich potentials of one batch predict those of the next.
 After its first solve at a batch shape, ``exact_ot`` keeps that batch's noise points and
 their exact dual potentials (a *reference*); for each later batch it estimates the row
@@ -33,10 +36,12 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from flowkit.couplers import auction
 from flowkit.couplers._registry import register
 from flowkit.couplers.base import Coupler
 
 Precision = Literal["auto", "float32", "float64"]
+Solver = Literal["auto", "auction", "scipy"]
 
 # Up to this many dimensions exact_ot solves on squared distances, above it on the gain.
 DISTANCE_FORM_MAX_DIM = 16
@@ -58,6 +63,10 @@ WARM_START_PATIENCE = 8
 # References kept, one per (batch size, dimension): label groups of several sizes each get one.
 WARM_START_SHAPES = 8
 _PRECISIONS = ("auto", "float32", "float64")
+_SOLVERS = ("auto", "auction", "scipy")
+# From this batch size the auction's prices go first (below it scipy alone takes well
+# under a millisecond and the auction gains nothing).
+AUCTION_MIN_SIZE = 64
 
 
 def check_precision(precision: str) -> str:
@@ -294,11 +303,18 @@ class ExactOT(Coupler):
             error of the cost stays at float32 epsilon; the assignment solver always
             runs in float64). ``"float64"`` forces float64 (about 1.7x slower matmul
             at D = 7680 on CPU), ``"float32"`` forces float32.
-        warm_start: start the solver from dual potentials estimated from an earlier
-            batch of the same shape (module docstring). The pairing stays exactly
+        solver: how the exact assignment is found. ``"auction"``: column prices from a
+            compiled auction (:mod:`flowkit.couplers.auction`, needs numba: the ``fast``
+            extra) are subtracted first, then scipy finishes exactly; 2-8x faster than
+            scipy alone on clustered and low-dimensional batches (docs/performance.md).
+            ``"scipy"``: scipy alone, with the cross-batch ``warm_start``. ``"auto"``
+            (default): the auction where numba is installed and N >= 64, else scipy.
+        warm_start: with the scipy solver, start from dual potentials estimated from an
+            earlier batch of the same shape (module docstring). The pairing stays exactly
             optimal; it can differ from the cold start's only where two pairings have
             the same cost to rounding (not seen on continuous data: docs/performance.md).
-            ``False`` makes every call independent of earlier ones.
+            ``False`` makes every call independent of earlier ones (the auction keeps no
+            state either way).
 
     Example:
         >>> import torch, flowkit
@@ -308,10 +324,15 @@ class ExactOT(Coupler):
         [1.0, 9.0]
     """
 
-    def __init__(self, precision: Precision = "auto", warm_start: bool = True) -> None:
+    def __init__(self, precision: Precision = "auto", warm_start: bool = True, solver: Solver = "auto") -> None:
         self.precision = check_precision(precision)
         if not isinstance(warm_start, bool):
             raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+        if solver not in _SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(_SOLVERS)}, got {solver!r}")
+        if solver == "auction" and not auction.available():
+            raise ValueError("solver='auction' needs numba: pip install flowkit[fast] (valid without it: auto, scipy)")
+        self.solver = solver
         self.warm_start = warm_start
         self._references: dict[tuple, _Reference] = {}
 
@@ -343,6 +364,9 @@ class ExactOT(Coupler):
 
     def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         n, d = a.shape
+        if self.solver == "auction" or (self.solver == "auto" and n >= AUCTION_MIN_SIZE and auction.available()):
+            reduced = reduce_costs(cost)
+            return _solve_reduced(auction.reduce_by_prices(reduced, auction.column_prices(reduced)))
         if not (self.warm_start and n >= WARM_START_MIN_SIZE and d <= WARM_START_MAX_DIM):
             return _solve_reduced(reduce_costs(cost))
         ref = self._references.get(_shape_key(a))

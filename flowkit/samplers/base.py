@@ -30,6 +30,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Iterator, Optional, Union
 
@@ -92,17 +93,45 @@ class StepContext:
 RunOutput = tuple[torch.Tensor, Optional[list[torch.Tensor]], Optional[list[float]]]
 
 
-def time_grid(steps: int, t_end: float = 0.0) -> list[float]:
-    """``steps + 1`` equally spaced times from 1 down to ``t_end`` (exact end points).
+def time_grid(steps: int, t_end: float = 0.0, shift: float = 1.0) -> list[float]:
+    """``steps + 1`` times from 1 down to ``t_end`` (exact end points), optionally shifted.
+
+    ``shift`` maps each equally spaced time ``t`` to ``shift * t / (1 + (shift - 1) * t)``
+    (the time shift of Esser et al. 2024, diffusers' ``FlowMatchEulerDiscreteScheduler``):
+    ``shift > 1`` spends more of the steps near the noise end, ``shift < 1`` near the
+    data end, 1 is the uniform grid. Few-step sampling of a guided flow gains from
+    ``shift`` 2-4 (docs/quality.md).
+
+    Args:
+        steps: number of intervals (>= 1).
+        t_end: the last time (0 for flows; a small positive time for score SDEs).
+        shift: positive time-shift factor.
+
+    Returns:
+        The times, 1 first and ``t_end`` last.
 
     Example:
         >>> time_grid(4)
         [1.0, 0.75, 0.5, 0.25, 0.0]
+        >>> [round(t, 3) for t in time_grid(4, shift=3.0)]
+        [1.0, 0.9, 0.75, 0.5, 0.0]
     """
     check_positive_int(steps, "steps")
-    grid = [1.0 - (1.0 - t_end) * k / steps for k in range(steps + 1)]
-    grid[-1] = t_end  # no round-off at the data end
+    shift = check_shift(shift)
+    if shift == 1.0:
+        grid = [1.0 - (1.0 - t_end) * k / steps for k in range(steps + 1)]
+    else:
+        grid = [t_end + (1.0 - t_end) * shift * u / (1.0 + (shift - 1.0) * u)
+                for u in (1.0 - k / steps for k in range(steps + 1))]
+    grid[0], grid[-1] = 1.0, t_end  # no round-off at either end
     return grid
+
+
+def check_shift(shift: Any, name: str = "shift") -> float:
+    """A finite, positive time-shift factor as a float (ValueError naming ``name`` otherwise)."""
+    if isinstance(shift, bool) or not isinstance(shift, (int, float)) or not math.isfinite(shift) or shift <= 0:
+        raise ValueError(f"{name} must be a finite number > 0 (1 = equal steps), got {shift!r}")
+    return float(shift)
 
 
 @contextlib.contextmanager
@@ -122,8 +151,9 @@ def _progress_bar(enabled: bool, total: Optional[int]) -> Iterator[Any]:
 class Sampler:
     """Base class of all samplers.
 
-    A subclass writes :meth:`step`; the default :meth:`grid` is ``self.steps`` equal
-    steps from 1 to 0.
+    A subclass writes :meth:`step`; the default :meth:`grid` is ``self.steps`` steps
+    from 1 to 0, equal or shifted by ``self.shift`` where the sampler has one
+    (:func:`time_grid`).
 
     Class attributes (read by :mod:`flowkit.fit`):
         needs: "drift" (the model outputs a velocity) or "score" (grad log p_t).
@@ -137,8 +167,8 @@ class Sampler:
 
     # -- what a sampler writes ----------------------------------------------------------
     def grid(self) -> list[float]:
-        """The times of the run, from 1 down (default: ``time_grid(self.steps)``)."""
-        return time_grid(self.steps)  # type: ignore[attr-defined]
+        """The times of the run, from 1 down (default: ``time_grid(self.steps, shift=self.shift)``)."""
+        return time_grid(self.steps, shift=getattr(self, "shift", 1.0))  # type: ignore[attr-defined]
 
     def start(self, ctx: StepContext, z1: torch.Tensor) -> torch.Tensor:
         """The state at ``grid[0]`` for noise ``z1`` (default: ``z1``); may fill ``ctx.state``."""

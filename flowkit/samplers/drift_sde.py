@@ -47,7 +47,7 @@ import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import Sampler, StepContext, StepOutput, randn_like
+from flowkit.samplers.base import Sampler, StepContext, StepOutput, check_shift, randn_like
 
 
 @register("drift_sde")
@@ -57,11 +57,13 @@ class DriftSDESampler(Sampler):
     Args:
         steps: Euler-Maruyama steps from t = 1 to 0 (= model evaluations).
         eta: noise level, g(t)^2 = 2 eta^2 t (0 = Euler ODE sampler).
+        shift: time shift of the grid, as for ``euler``.
     """
 
-    def __init__(self, steps: int = 100, eta: float = 1.0) -> None:
+    def __init__(self, steps: int = 100, eta: float = 1.0, shift: float = 1.0) -> None:
         self.steps = check_positive_int(steps, "steps")
         self.eta = check_nonnegative(eta, "eta")
+        self.shift = check_shift(shift)
 
     def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
         h = t - t_next

@@ -1,6 +1,6 @@
 """Fixed-step Euler integration of dz/dt = v(z, t) from t = 1 (noise) down to t = 0 (data).
 
-    z_{t - h} = z_t - h v(z_t, t),   h = 1 / steps
+    z_{t - h} = z_t - h v(z_t, t),   h = 1 / steps (or the shifted grid's steps)
 
 The denoised estimate reported to a callback is z_t - t v(z_t, t) (the straight path's).
 
@@ -19,7 +19,7 @@ import torch
 
 from flowkit.checks import check_positive_int
 from flowkit.samplers._registry import register
-from flowkit.samplers.base import Sampler, StepContext, StepOutput
+from flowkit.samplers.base import Sampler, StepContext, StepOutput, check_shift
 
 
 @register("euler")
@@ -27,11 +27,14 @@ class EulerSampler(Sampler):
     """Fixed-step Euler ODE sampler.
 
     Args:
-        steps: number of equal steps from t = 1 to t = 0 (= model evaluations).
+        steps: number of steps from t = 1 to t = 0 (= model evaluations).
+        shift: time shift of the grid (:func:`flowkit.samplers.time_grid`): 1 = equal
+            steps, > 1 smaller steps near the noise end.
     """
 
-    def __init__(self, steps: int = 10) -> None:
+    def __init__(self, steps: int = 10, shift: float = 1.0) -> None:
         self.steps = check_positive_int(steps, "steps")
+        self.shift = check_shift(shift)
 
     def step(self, ctx: StepContext, z: torch.Tensor, t: float, t_next: float) -> StepOutput:
         v = ctx.model(z, t)

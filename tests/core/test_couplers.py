@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import torch
 from scipy.optimize import linprog
 
 import flowkit
+from flowkit.couplers import auction
 from flowkit.couplers.ctransform import CTransformOT, repair, semi_dual
 from flowkit.couplers.exact import ExactOT, pairing_cost, solve_assignment
 
@@ -415,24 +417,31 @@ def _stream(family: str, n: int, d: int, seed: int, count: int):
             yield draw(family, n, g)
 
 
-@pytest.mark.parametrize("family,d", [("8gaussians-to-moons", 2), ("normal-to-8gaussians", 2), ("gauss", 2), ("gauss", 16), ("gauss", 64)])
-def test_warm_started_exact_ot_stays_optimal_across_a_stream(family, d):
-    warm, cold = ExactOT(), ExactOT(warm_start=False)
+needs_numba = pytest.mark.skipif(not auction.available(), reason="needs numba (the fast extra)")
+
+
+@pytest.mark.parametrize("options", [pytest.param({"solver": "scipy"}, id="scipy-warm-start"),
+                                     pytest.param({"solver": "auction"}, id="auction", marks=needs_numba)])
+@pytest.mark.parametrize("family,d", [("8gaussians-to-moons", 2), ("normal-to-8gaussians", 2), ("gauss", 2),
+                                      ("gauss", 16), ("gauss", 64), ("gauss", 960)])
+def test_exact_ot_stays_optimal_across_a_stream(options, family, d):
+    solver, cold = ExactOT(**options), ExactOT(solver="scipy", warm_start=False)
+    rel = 1e-7 if d > 16 else 1e-9  # float32 matmul in the gain form
     for z0, z1 in _stream(family, 200, d, seed=11, count=4):
-        p = warm.assign(z0, z1)
+        p = solver.assign(z0, z1)
         c = cost_matrix(z0, z1)
         assert sorted(p.tolist()) == list(range(200))
         got = c[np.arange(200), p.numpy()].sum()
-        assert got == pytest.approx(_lsa_optimum(c), rel=1e-9)
-        assert got == pytest.approx(_pot_optimum(c), rel=1e-9)
-        # the optimum of continuous data is unique: the warm start does not change the pairing
+        assert got == pytest.approx(_lsa_optimum(c), rel=rel)
+        assert got == pytest.approx(_pot_optimum(c), rel=rel)
+        # the optimum of continuous data is unique: a warm start or prices change the work, not the pairing
         assert torch.equal(p, cold.assign(z0, z1))
 
 
 def test_warm_start_is_taken_on_clustered_batches_and_dropped_where_it_does_not_help():
     from flowkit.couplers.exact import WARM_START_PATIENCE, conflicts, reduce_costs
 
-    clustered = ExactOT()
+    clustered = ExactOT(solver="scipy")
     batches = list(_stream("normal-to-8gaussians", 300, 2, seed=2, count=3))
     clustered.assign(*batches[0])
     (ref,) = clustered._references.values()  # one reference for the one batch shape
@@ -445,7 +454,7 @@ def test_warm_start_is_taken_on_clustered_batches_and_dropped_where_it_does_not_
     clustered.assign(*batches[2])
     assert ref.cold_wins == 0
 
-    gaussian = ExactOT()
+    gaussian = ExactOT(solver="scipy")
     for z0, z1 in _stream("gauss", 300, 2, seed=3, count=WARM_START_PATIENCE + 2):
         gaussian.assign(z0, z1)
     (ref,) = gaussian._references.values()
@@ -459,7 +468,7 @@ def test_warm_start_on_real_motion_frames_stays_optimal(shared_data):
     frames = torch.cat([torch.as_tensor(np.asarray(read_bvh(f).positions, dtype=np.float32)).flatten(1) for f in bvh])
     frames = frames[:, :16]  # the distance form, where the warm start runs
     g = torch.Generator().manual_seed(8)
-    warm, cold = ExactOT(), ExactOT(warm_start=False)
+    warm, cold = ExactOT(solver="scipy"), ExactOT(solver="scipy", warm_start=False)
     for _ in range(3):
         z0 = frames[torch.randperm(frames.shape[0], generator=g)[:200]]
         z1 = z0.mean(0) + z0.std(0) * torch.randn(z0.shape, generator=g)
@@ -521,7 +530,7 @@ def test_only_truly_identical_rows_count_as_ties():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_warm_start_on_cuda_keeps_its_reference_there_and_stays_optimal():
-    warm = ExactOT()
+    warm = ExactOT(solver="scipy")
     for z0, z1 in _stream("normal-to-8gaussians", 200, 2, seed=13, count=3):
         p = warm.assign(z0.cuda(), z1.cuda())
         c = cost_matrix(z0, z1)
@@ -533,3 +542,54 @@ def test_warm_start_on_cuda_keeps_its_reference_there_and_stays_optimal():
 def test_warm_start_option_is_checked():
     with pytest.raises(ValueError, match="warm_start"):
         flowkit.couplers.build("exact_ot", warm_start="yes")
+
+
+# -- exact_ot's auction prices ------------------------------------------------------------
+@needs_numba
+def test_auction_solver_is_optimal_on_real_motion_frames_with_ties(shared_data):
+    from flowkit_motion.data import read_bvh
+
+    bvh = sorted((shared_data / "bandai-namco-1-sample" / "data").glob("*.bvh"))[:2]
+    frames = torch.cat([torch.as_tensor(np.asarray(read_bvh(f).positions, dtype=np.float64)).flatten(1) for f in bvh])
+    g = torch.Generator().manual_seed(9)
+    z0 = frames[torch.randperm(frames.shape[0], generator=g)[:150]]
+    z0 = torch.cat([z0, z0[:50]])  # 50 poses twice: ties the auction bids on in every phase
+    z1 = z0.mean(0) + z0.std(0) * torch.randn(z0.shape, generator=g, dtype=z0.dtype)
+    p = ExactOT(solver="auction").assign(z0, z1)
+    c = cost_matrix(z0, z1)
+    assert c[np.arange(200), p.numpy()].sum() == pytest.approx(lp_optimum(c).fun, rel=1e-9)
+    assert torch.equal(p, ExactOT(solver="scipy", warm_start=False).assign(z0, z1))  # canonical ties
+
+
+@needs_numba
+def test_auction_prices_are_epsilon_optimal_and_any_prices_stay_exact():
+    rng = np.random.default_rng(3)
+    c = rng.gamma(0.5, size=(120, 120)) * 10
+    prices = auction.column_prices(c)
+    # epsilon-complementary slackness of the last phase bounds the duality gap by N * eps
+    u = (c + prices[None]).min(1)
+    from scipy.optimize import linear_sum_assignment
+
+    r, k = linear_sum_assignment(c)
+    opt = c[r, k].sum()
+    dual = u.sum() - prices.sum()
+    assert dual <= opt + 1e-9
+    assert opt - dual <= 120 * auction.EPS_END * (c.max() - c.min()) + 1e-9
+    # a budget of one bid per row stops the auction early: still the exact optimum after scipy
+    early = auction.column_prices(c, bid_budget=1)
+    _, k2 = linear_sum_assignment(auction.reduce_by_prices(c, early))
+    assert c[np.arange(120), k2].sum() == pytest.approx(opt, rel=1e-12)
+    assert not auction.column_prices(np.full((5, 5), 2.0)).any()
+
+
+def test_solver_option_is_checked_and_names_the_extra(monkeypatch):
+    with pytest.raises(ValueError, match="option 'solver' must be one of 'auto', 'auction', 'scipy'"):
+        flowkit.couplers.build("exact_ot", solver="simplex")
+    monkeypatch.setitem(sys.modules, "numba", None)  # numba not importable
+    assert not auction.available()
+    with pytest.raises(ValueError, match=r"flowkit\[fast\]"):
+        flowkit.couplers.build("exact_ot", solver="auction")
+    z0, z1 = data(100, (2,), seed=7)
+    p = flowkit.couplers.build("exact_ot").assign(z0, z1)  # auto: scipy alone
+    c = cost_matrix(z0, z1)
+    assert c[np.arange(100), p.numpy()].sum() == pytest.approx(_lsa_optimum(c), rel=1e-12)

@@ -88,6 +88,40 @@ def test_euler_recovers_gaussian_and_records_trajectory():
     np.testing.assert_allclose(res.times.numpy(), np.linspace(1, 0, 51), atol=1e-7)
 
 
+@pytest.mark.parametrize("shift", [0.5, 3.0])
+def test_shifted_euler_follows_the_shifted_grid_and_converges(shift):
+    # the grid in closed form: t_k = s u / (1 + (s - 1) u), u = 1 - k / steps
+    sampler = flowkit.samplers.build("euler", steps=4, shift=shift)
+    u = np.linspace(1, 0, 5)
+    np.testing.assert_allclose(sampler.grid(), shift * u / (1 + (shift - 1) * u), rtol=0, atol=1e-15)
+    # each step is an Euler step over its own interval: v = a z + c t, as above
+    a, c = 0.7, 2.0
+    model = lambda z, t, cond=None: a * z + c * t[:, None]
+    z1 = noise(5, 3, dtype=torch.float64)
+    grid = sampler.grid()
+    ref = z1.numpy().copy()
+    for t, t_next in zip(grid[:-1], grid[1:]):
+        ref = ref - (t - t_next) * (a * ref + c * t)
+    np.testing.assert_allclose(sampler.sample(model, z1).numpy(), ref, rtol=1e-12)
+    # and it is still a consistent integrator: the exact solution of dz/dt = a z + c t
+    fine = flowkit.samplers.build("euler", steps=2000, shift=shift).sample(model, z1)
+    exact = flowkit.samplers.build("adaptive", rtol=1e-10, atol=1e-10).sample(model, z1)
+    np.testing.assert_allclose(fine.numpy(), exact.numpy(), rtol=0, atol=2e-3)  # first order: O(1/steps)
+
+
+def test_shift_one_is_the_equal_grid_bitwise_and_bad_shifts_name_the_argument():
+    from flowkit.samplers import time_grid
+
+    for steps, t_end in [(5, 0.0), (7, 1e-3), (100, 1e-5)]:
+        assert time_grid(steps, t_end, shift=1.0) == [1.0 - (1.0 - t_end) * k / steps for k in range(steps)] + [t_end]
+    for name in ("euler", "drift_sde"):
+        for bad in (0.0, -1.0, float("nan"), float("inf")):
+            with pytest.raises(ValueError, match="shift"):
+                flowkit.samplers.build(name, steps=5, shift=bad)
+    drift = flowkit.samplers.build("drift_sde", steps=6, eta=0.0, shift=2.0)
+    assert drift.grid() == time_grid(6, shift=2.0)
+
+
 # -- adaptive ---------------------------------------------------------------------------
 def test_adaptive_matches_analytic_solution_and_counts_nfe():
     # dz/dt = cos(t) z  ->  z(t) = z(1) exp(sin t - sin 1)
