@@ -335,6 +335,7 @@ class ExactOT(Coupler):
         self.solver = solver
         self.warm_start = warm_start
         self._references: dict[tuple, _Reference] = {}
+        self._workspace: Optional[tuple[tuple, torch.Tensor, torch.Tensor]] = None
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if z0.shape[1] == 1:
@@ -346,7 +347,7 @@ class ExactOT(Coupler):
             perm = torch.empty_like(order0)
             perm[order0] = order1
             return perm
-        a, b = centred(z0, z1, self.precision)
+        a, b = self._centred(z0, z1)
         gain = a @ b.T
         n, d = a.shape
         if d > DISTANCE_FORM_MAX_DIM:
@@ -361,6 +362,25 @@ class ExactOT(Coupler):
         # the float64 copy is needed anyway: the solver runs in float64 on the host
         perm = self._solve(cost.detach().to(device="cpu", dtype=torch.float64).numpy(), a, b)
         return torch.from_numpy(canonical_ties(perm, z0, z1))
+
+    def _centred(self, z0: torch.Tensor, z1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`centred` into buffers kept from the previous call of the same shape.
+
+        Fresh buffers of a wide batch cost more than the centring itself: the allocator
+        maps new pages for them on every call and the kernel faults each one in (B = 256,
+        D = 7680: 15.8 ms per call fresh, 2.6 ms into kept buffers; B = 1024: 60 vs 13 ms).
+        """
+        dtype = compute_dtype(z0, self.precision)
+        key = (tuple(z0.shape), tuple(z1.shape), dtype, z0.device)
+        if self._workspace is None or self._workspace[0] != key:
+            self._workspace = (key, torch.empty(z0.shape, dtype=dtype, device=z0.device),
+                               torch.empty(z1.shape, dtype=dtype, device=z0.device))
+        _, a, b = self._workspace
+        with torch.no_grad():
+            for src, out in ((z0, a), (z1, b)):
+                src = src.detach().to(dtype)
+                torch.sub(src, src.mean(0), out=out)
+        return a, b
 
     def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         n, d = a.shape
@@ -409,6 +429,7 @@ class ExactOT(Coupler):
             v = (v - (b * b).sum(1).detach().to(device="cpu", dtype=torch.float64)) / 2.0
         if len(self._references) >= WARM_START_SHAPES:
             self._references.pop(next(iter(self._references)))
-        ref = _Reference(b.detach(), v.to(b.device), cold_wins=0 if usable else WARM_START_PATIENCE)
+        # a copy: ``b`` is the workspace the next call centres into
+        ref = _Reference(b.clone(), v.to(b.device), cold_wins=0 if usable else WARM_START_PATIENCE)
         self._references[_shape_key(a)] = ref
         return perm
