@@ -15,6 +15,9 @@ dims, as its DerODE stage trained on them) of one random 60-frame window per rea
 Bandai-Namco-2 training clip, drawn without replacement, against N(0, I) noise (D = 960
 only; encoding the ~2300 windows takes about a minute).
 
+exact_ot's default solver (``solver="auto"``) subtracts a compiled auction's prices
+before scipy's solve where numba is installed; the column "scipy alone" times
+``solver="scipy"`` in the same interleaved loop (n/a without numba). With scipy alone
 exact_ot warm-starts from the potentials of an earlier batch of the same shape (see
 ``flowkit/couplers/exact.py``), so before the timed calls each cell feeds a fresh
 coupler ``--stream`` independent batches of the same family, as training would; the
@@ -51,6 +54,7 @@ from typing import Callable, Optional
 import torch
 
 import flowkit
+from flowkit.couplers import auction
 from flowkit.couplers.exact import pairing_cost
 
 
@@ -182,18 +186,27 @@ def run(
                 z0, z1 = batch
                 row: dict = {"family": family, "B": b, "D": d}
                 exact = flowkit.couplers.build("exact_ot")
+                # the scipy solver alone (with its warm start), where the default is the auction's prices
+                scipy_only = flowkit.couplers.build("exact_ot", solver="scipy") if auction.available() else None
                 for k in range(stream):  # earlier batches of a training stream: the warm start's reference
-                    exact.pair(*family_batch(family, b, d, torch.Generator().manual_seed(seed + 1 + k)))
+                    earlier = family_batch(family, b, d, torch.Generator().manual_seed(seed + 1 + k))
+                    for coupler in (exact, scipy_only):
+                        if coupler is not None:
+                            coupler.pair(*earlier)
                 fns: list[Callable[[], object]] = [lambda: exact.pair(z0, z1)]
                 if sampler_cls is not None:
                     cfm = sampler_cls(method="exact")
                     fns.append(lambda: cfm.sample_plan(z0, z1))
+                if scipy_only is not None:
+                    fns.append(lambda: scipy_only.pair(z0, z1))
                 times = interleaved_ms(fns, repeats)
                 row["exact_cpu_ms"], row["exact_ms"] = times[0]["cpu"], times[0]["wall"]
                 if sampler_cls is not None:
                     row["torchcfm_cpu_ms"], row["torchcfm_ms"] = times[1]["cpu"], times[1]["wall"]
                     row["ratio_cpu"] = row["exact_cpu_ms"] / row["torchcfm_cpu_ms"]
                     row["ratio"] = row["exact_ms"] / row["torchcfm_ms"]
+                if scipy_only is not None:
+                    row["scipy_cpu_ms"] = times[-1]["cpu"]
                 if not ctransform:
                     rows.append(row)
                     print(f"# done {family} B={b} D={d}", file=sys.stderr, flush=True)
@@ -219,14 +232,15 @@ def table(rows: list[dict]) -> str:
 
     lines = [
         "| family | B | D | exact_ot CPU ms | torchcfm CPU ms | ratio CPU | exact_ot wall ms | torchcfm wall ms | ratio wall "
-        "| ctransform ms | gap | lost | conflicts | iters | perm |",
-        "|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
+        "| scipy alone CPU ms | ctransform ms | gap | lost | conflicts | iters | perm |",
+        "|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r.get('family', 'gauss')} | {r['B']} | {r['D']} | {f(r.get('exact_cpu_ms'), '.1f')} | {f(r.get('torchcfm_cpu_ms'), '.1f')} | "
             f"{f(r.get('ratio_cpu'), '.2f')} | {f(r['exact_ms'], '.1f')} | {f(r.get('torchcfm_ms'), '.1f')} | "
-            f"{f(r.get('ratio'), '.2f')} | {f(r.get('ctransform_ms'), '.1f')} | {f(r.get('gap'), '.2e')} | "
+            f"{f(r.get('ratio'), '.2f')} | {f(r.get('scipy_cpu_ms'), '.1f')} | {f(r.get('ctransform_ms'), '.1f')} | "
+            f"{f(r.get('gap'), '.2e')} | "
             f"{f(r.get('lost'), '.2e')} | {r.get('conflicts', 'n/a')} | {r.get('iterations', 'n/a')} | "
             f"{ {True: 'yes', False: 'NO', None: 'n/a'}[r.get('permutation')] } |"
         )

@@ -305,8 +305,8 @@ class ExactOT(Coupler):
             at D = 7680 on CPU), ``"float32"`` forces float32.
         solver: how the exact assignment is found. ``"auction"``: column prices from a
             compiled auction (:mod:`flowkit.couplers.auction`, needs numba: the ``fast``
-            extra) are subtracted first, then scipy finishes exactly; 2-8x faster than
-            scipy alone on clustered and low-dimensional batches (docs/performance.md).
+            extra) are subtracted first, then scipy finishes exactly; 1.3-3.3x faster than
+            scipy alone on clustered and real-data batches (docs/performance.md).
             ``"scipy"``: scipy alone, with the cross-batch ``warm_start``. ``"auto"``
             (default): the auction where numba is installed and N >= 64, else scipy.
         warm_start: with the scipy solver, start from dual potentials estimated from an

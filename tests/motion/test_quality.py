@@ -43,8 +43,9 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
         assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
         if profile not in ("demo", "tiny"):  # tiny keeps the parent's 10 smoke-test steps
-            assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5}
-            assert cfg["stage2"]["guidance"] == (2.5 if profile == "quality-mlp" else 3.0)
+            shifted = {"shift": 4.0} if profile == "quality-deep" else {}  # its measured best grid
+            assert cfg["stage2"]["sampler"] == {"name": "euler", "steps": 5, **shifted}
+            assert cfg["stage2"]["guidance"] == (2.5 if profile in ("quality-mlp", "quality-deep") else 3.0)
         assert cfg["stage2"]["cond_dropout"] > 0
     quality = load_config("dsdfm-quality", profile="quality")
     assert quality["data"]["cond"] == "action+style" and quality["stage1"] == dsdfm["stage1"]
@@ -62,7 +63,8 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     # quality-deep: quality-mlp with a third drift block
     deep = load_config("dsdfm-quality", profile="quality-deep")
     assert deep["stage1"] == mlp["stage1"] and deep["stage2"]["drift"] == {**mlp["stage2"]["drift"], "depth": 3}
-    assert {**deep["stage2"], "drift": None, "guidance": None} == {**mlp["stage2"], "drift": None, "guidance": None}
+    assert {**deep["stage2"], "drift": None, "sampler": None} == {**mlp["stage2"], "drift": None, "sampler": None}
+    assert deep["stage2"]["sampler"] == {**mlp["stage2"]["sampler"], "shift": 4.0}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
