@@ -35,7 +35,7 @@ def cell(family: str, n: int, d: int, batches: int, seed: int) -> Optional[dict]
     first = family_batch(family, n, d, g)
     if first is None:
         return None
-    warm, cold = ExactOT(), ExactOT(warm_start=False)
+    warm, cold = ExactOT(solver="scipy"), ExactOT(solver="scipy", warm_start=False)  # the warm start is the scipy solver's
     warm.assign(*first)
     tw, tc, differ, ties, used = [], [], 0, 0, 0
     for _ in range(batches):

@@ -57,15 +57,16 @@ def test_exact_ot_warm_start_lost_on_resume_still_gives_the_same_training(tmp_pa
 
     from helpers import fm_objective, same_weights, tiny_model
 
-    # batches of 256 clustered 2-D points: exact_ot warm-starts from the first batch it sees
+    # batches of 256 clustered 2-D points: exact_ot's scipy solver warm-starts from the first
+    # batch it sees (the auction, the default where numba is installed, keeps no state)
     x = draw("normal-to-8gaussians", 2048, torch.Generator().manual_seed(3))[0]  # the 8 clusters
     straight = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
-                       coupler=flowkit.couplers.build("exact_ot"), run_dir=tmp_path / "straight")
+                       coupler=flowkit.couplers.build("exact_ot", solver="scipy"), run_dir=tmp_path / "straight")
     straight.fit()
     Trainer(tiny_model(), fm_objective, x, cfg(max_steps=3, batch_size=256, checkpoint_every=3),
-            coupler=flowkit.couplers.build("exact_ot"), run_dir=tmp_path / "resumed").fit()
+            coupler=flowkit.couplers.build("exact_ot", solver="scipy"), run_dir=tmp_path / "resumed").fit()
     # a new process after a kill: the coupler starts without a reference again
-    fresh = flowkit.couplers.build("exact_ot")
+    fresh = flowkit.couplers.build("exact_ot", solver="scipy")
     resumed = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
                       coupler=fresh, run_dir=tmp_path / "resumed")
     resumed.fit(resume=True)
