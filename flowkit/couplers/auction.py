@@ -16,9 +16,10 @@ alone. The kernel is compiled on first use and cached on disk (about a second on
 Example:
     >>> import numpy as np
     >>> from flowkit.couplers import auction
+    >>> from flowkit.couplers.exact import reduce_costs
     >>> cost = np.array([[4.0, 1.0, 3.0], [2.0, 0.0, 5.0], [3.0, 2.0, 2.0]])
     >>> prices = auction.column_prices(cost) if auction.available() else np.zeros(3)
-    >>> reduced = auction.reduce_by_prices(cost, prices)
+    >>> reduced = reduce_costs(cost + prices[None, :])   # what exact_ot hands scipy
     >>> bool((reduced >= 0).all()), reduced.shape
     (True, (3, 3))
 """
@@ -125,16 +126,4 @@ def column_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
     return price
 
 
-def reduce_by_prices(cost: np.ndarray, prices: np.ndarray) -> np.ndarray:
-    """``cost + prices`` per column, then each row's and each column's minimum subtracted.
-
-    A new non-negative matrix with a zero in every row and column and the same optimal
-    assignments as ``cost`` (only row and column constants differ).
-    """
-    reduced = cost + prices[None, :]
-    reduced -= reduced.min(1, keepdims=True)
-    reduced -= reduced.min(0, keepdims=True)
-    return reduced
-
-
-__all__ = ["available", "column_prices", "reduce_by_prices"]
+__all__ = ["available", "column_prices"]

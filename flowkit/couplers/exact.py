@@ -82,12 +82,21 @@ def compute_dtype(x: torch.Tensor, precision: str) -> torch.dtype:
     return torch.float32
 
 
-def centred(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
-    """``a - mean a`` and ``b - mean b`` in the dtype :func:`compute_dtype` picks."""
+def centred(
+    a: torch.Tensor, b: torch.Tensor, precision: str = "auto",
+    out: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``a - mean a`` and ``b - mean b`` in the dtype :func:`compute_dtype` picks.
+
+    ``out``: two tensors of those shapes and that dtype to write into (no gradient).
+    """
     dtype = compute_dtype(a, precision)
     a = a.to(dtype)
     b = b.to(dtype)
-    return a - a.mean(0), b - b.mean(0)
+    if out is None:
+        return a - a.mean(0), b - b.mean(0)
+    with torch.no_grad():
+        return torch.sub(a, a.mean(0), out=out[0]), torch.sub(b, b.mean(0), out=out[1])
 
 
 def centered_inner(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> torch.Tensor:
@@ -375,18 +384,13 @@ class ExactOT(Coupler):
         if self._workspace is None or self._workspace[0] != key:
             self._workspace = (key, torch.empty(z0.shape, dtype=dtype, device=z0.device),
                                torch.empty(z1.shape, dtype=dtype, device=z0.device))
-        _, a, b = self._workspace
-        with torch.no_grad():
-            for src, out in ((z0, a), (z1, b)):
-                src = src.detach().to(dtype)
-                torch.sub(src, src.mean(0), out=out)
-        return a, b
+        return centred(z0.detach(), z1.detach(), self.precision, out=self._workspace[1:])
 
     def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         n, d = a.shape
         if self.solver == "auction" or (self.solver == "auto" and n >= AUCTION_MIN_SIZE and auction.available()):
             reduced = reduce_costs(cost)
-            return _solve_reduced(auction.reduce_by_prices(reduced, auction.column_prices(reduced)))
+            return _solve_reduced(reduce_costs(reduced + auction.column_prices(reduced)[None, :]))
         if not (self.warm_start and n >= WARM_START_MIN_SIZE and d <= WARM_START_MAX_DIM):
             return _solve_reduced(reduce_costs(cost))
         ref = self._references.get(_shape_key(a))

@@ -570,6 +570,8 @@ def test_auction_prices_are_epsilon_optimal_and_any_prices_stay_exact():
     u = (c + prices[None]).min(1)
     from scipy.optimize import linear_sum_assignment
 
+    from flowkit.couplers.exact import reduce_costs
+
     r, k = linear_sum_assignment(c)
     opt = c[r, k].sum()
     dual = u.sum() - prices.sum()
@@ -577,7 +579,7 @@ def test_auction_prices_are_epsilon_optimal_and_any_prices_stay_exact():
     assert opt - dual <= 120 * auction.EPS_END * (c.max() - c.min()) + 1e-9
     # a budget of one bid per row stops the auction early: still the exact optimum after scipy
     early = auction.column_prices(c, bid_budget=1)
-    _, k2 = linear_sum_assignment(auction.reduce_by_prices(c, early))
+    _, k2 = linear_sum_assignment(reduce_costs(c + early[None, :]))
     assert c[np.arange(120), k2].sum() == pytest.approx(opt, rel=1e-12)
     assert not auction.column_prices(np.full((5, 5), 2.0)).any()
 
