@@ -238,8 +238,14 @@ def _row_classes(x: torch.Tensor) -> Optional[np.ndarray]:
     """Class id per row (equal ids: identical rows), or None when all rows differ."""
     x = x.detach()
     n, d = x.shape
-    # Identical rows agree in every column, so three columns sort out the candidates
-    # without copying the whole batch (42 ms at 1024 x 7680); + 0.0 makes -0.0 == 0.0.
+    # Identical rows agree in every column: when the first column holds no value twice
+    # (every continuous batch) there are none, and sorting one float column is 4-6x
+    # cheaper than the void-row unique below (B = 256 - 1024: 0.03-0.06 vs 0.13-0.35 ms).
+    first = np.sort(x[:, 0].to("cpu").numpy())
+    if (first[1:] != first[:-1]).all():
+        return None
+    # Three columns sort out the candidates without copying the whole batch (42 ms at
+    # 1024 x 7680); + 0.0 makes -0.0 and 0.0 the same bytes.
     probe = x[:, sorted({0, d // 2, d - 1})].to("cpu") + 0.0
     _, key, counts = np.unique(_void_rows(probe.numpy()), return_inverse=True, return_counts=True)
     candidates = np.flatnonzero(counts[key.ravel()] > 1)

@@ -7,10 +7,11 @@
     sampler.nfe   # model evaluations used
     sampler.sample(model, z1, callback=lambda s: print(s["i"], s["t"]), progress=True)
 
-Built-in: ``euler``, ``adaptive`` (torchdiffeq), ``divsde`` (DSDFM Algorithm 1),
-``vp_sde`` and ``ve_sde`` (reverse-SDE Euler-Maruyama or probability-flow ODE for score
-models). A new sampler subclasses :class:`Sampler` and writes one ``step`` (see
-:mod:`flowkit.samplers.base`); which objectives it fits is declared (see :mod:`flowkit.fit`).
+Built-in: ``euler``, ``dpmpp_2m`` (second-order multistep), ``adaptive`` (torchdiffeq),
+``divsde`` (DSDFM Algorithm 1), ``drift_sde``, ``vp_sde`` and ``ve_sde`` (reverse-SDE
+Euler-Maruyama or probability-flow ODE for score models). A new sampler subclasses
+:class:`Sampler` and writes one ``step`` (see :mod:`flowkit.samplers.base`); which
+objectives it fits is declared (see :mod:`flowkit.fit`).
 """
 from flowkit.samplers._registry import SAMPLERS, register
 from flowkit.samplers.base import CountingModel, Sampler, StepContext, time_grid
@@ -19,6 +20,6 @@ names = SAMPLERS.names
 build = SAMPLERS.build
 get = SAMPLERS.get
 
-from flowkit.samplers import euler, adaptive, divsde, drift_sde, reverse_sde  # noqa: E402,F401  (registers built-ins)
+from flowkit.samplers import euler, adaptive, divsde, dpm_solver, drift_sde, reverse_sde  # noqa: E402,F401  (registers built-ins)
 
 __all__ = ["CountingModel", "SAMPLERS", "Sampler", "StepContext", "build", "get", "names", "register", "time_grid"]

@@ -17,7 +17,7 @@ from flowkit.sde import VESDE, VPSDE, noise_to_score
 
 M = torch.tensor([1.0, -2.0])  # Gaussian data N(M, S^2 I) in 2-D
 S = 0.5
-ALL = ["euler", "adaptive", "divsde", "drift_sde", "vp_sde", "ve_sde"]
+ALL = ["euler", "dpmpp_2m", "adaptive", "divsde", "drift_sde", "vp_sde", "ve_sde"]
 STOCHASTIC = ["divsde", "drift_sde", "vp_sde", "ve_sde"]
 
 
@@ -120,6 +120,45 @@ def test_shift_one_is_the_equal_grid_bitwise_and_bad_shifts_name_the_argument():
                 flowkit.samplers.build(name, steps=5, shift=bad)
     drift = flowkit.samplers.build("drift_sde", steps=6, eta=0.0, shift=2.0)
     assert drift.grid() == time_grid(6, shift=2.0)
+
+
+# -- dpmpp_2m ---------------------------------------------------------------------------
+@pytest.mark.parametrize("shift", [1.0, 3.0])
+def test_dpmpp_2m_is_exact_on_straight_paths(shift):
+    # a point mass per row: v = (z - z0) / t, so every data estimate z - t v is z0 itself
+    target = torch.tensor([[2.0, -1.0], [0.5, 3.0]], dtype=torch.float64)
+    model = lambda z, t, cond=None: (z - target) / t[:, None]
+    seen = []
+    sampler = flowkit.samplers.build("dpmpp_2m", steps=4, shift=shift)
+    out = sampler.sample(model, noise(2, 2, dtype=torch.float64), callback=lambda s: seen.append(s["denoised"]))
+    np.testing.assert_allclose(out.numpy(), target.numpy(), rtol=0, atol=1e-12)
+    assert sampler.nfe == 4 and len(seen) == 4
+    for d in seen:  # the callback gets the data estimate z - t v of each step
+        np.testing.assert_allclose(d.numpy(), target.numpy(), rtol=0, atol=1e-12)
+
+
+def test_dpmpp_2m_beats_euler_at_equal_evaluations_on_an_exact_field():
+    # the exact Gaussian-to-Gaussian velocity; reference: dopri5 at tight tolerance. The
+    # steps next to t = 0 and 1 stay O(1) long in log-SNR whatever the step count, so the
+    # error does not fall by a clean 4x per halving; it is 5-10x below Euler's throughout.
+    z1 = noise(200, 2, dtype=torch.float64)
+    exact = flowkit.samplers.build("adaptive", rtol=1e-11, atol=1e-11).sample(gaussian_velocity, z1)
+
+    def error(name, steps):
+        out = flowkit.samplers.build(name, steps=steps).sample(gaussian_velocity, z1)
+        return float((out - exact).abs().max())
+
+    dpm = [error("dpmpp_2m", s) for s in (8, 16, 32, 64)]
+    euler = [error("euler", s) for s in (8, 16, 32, 64)]
+    assert all(d < e / 4 for d, e in zip(dpm, euler)), (dpm, euler)
+    assert all(a > b for a, b in zip(dpm, dpm[1:])), dpm
+    assert 1.7 < euler[0] / euler[1] < 2.3  # Euler: first order
+
+
+def test_dpmpp_2m_checks_its_arguments():
+    for bad in ({"steps": 0}, {"shift": 0.0}, {"shift": float("nan")}):
+        with pytest.raises(ValueError, match="steps|shift"):
+            flowkit.samplers.build("dpmpp_2m", **bad)
 
 
 # -- adaptive ---------------------------------------------------------------------------

@@ -33,13 +33,14 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "demo", "cpu-quick", "tiny", "paper"} <= set(
-        profiles_of("dsdfm-quality"))
+    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "quality-deep4", "demo", "cpu-quick", "tiny",
+            "paper"} <= set(profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
     for profile in ("quality", "quality-style", "quality-mlp", "quality-deep", "demo", "tiny", "cpu-quick", "paper", None):
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
+        # (quality-deep4, below, drops the consistency term)
         assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
         assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
         if profile not in ("demo", "tiny"):  # tiny keeps the parent's 10 smoke-test steps
@@ -55,7 +56,7 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert style["stage1"] == {**dsdfm["stage1"], "train": {"max_steps": 3000}}
     assert style["stage2"]["train"]["max_steps"] == 2 * quality["stage2"]["train"]["max_steps"]
     assert {**style["stage2"], "train": None} == {**quality["stage2"], "train": None}
-    # quality-mlp (the shipped model): quality-style's stage 2 on the per-frame MLP VQ-VAE,
+    # quality-mlp (the second shipped model): quality-style's stage 2 on the per-frame MLP VQ-VAE,
     # trained 6,000 steps in the time the Transformer one takes for 3,000
     mlp = load_config("dsdfm-quality", profile="quality-mlp")
     assert mlp["stage1"] == {**dsdfm["stage1"], "model": {"spatial": "mlp"}, "train": {"max_steps": 6000}}
@@ -65,10 +66,19 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert deep["stage1"] == mlp["stage1"] and deep["stage2"]["drift"] == {**mlp["stage2"]["drift"], "depth": 3}
     assert {**deep["stage2"], "drift": None, "sampler": None} == {**mlp["stage2"], "drift": None, "sampler": None}
     assert deep["stage2"]["sampler"] == {**mlp["stage2"]["sampler"], "shift": 4.0}
+    # quality-deep4 (the shipped model): a fourth block, lambda_cl 0, unguided DPM-Solver++(2M)
+    deep4 = load_config("dsdfm-quality", profile="quality-deep4")
+    assert deep4["stage1"] == deep["stage1"] and deep4["stage2"]["drift"] == {**deep["stage2"]["drift"], "depth": 4}
+    assert deep4["stage2"]["objective"] == {**dsdfm["stage2"]["objective"], "lambda_cl": 0.0}
+    assert deep4["stage2"]["sampler"] == {"name": "dpmpp_2m", "steps": 10, "shift": 8.0}
+    assert deep4["stage2"]["guidance"] == 1.0 and deep4["stage2"]["cond_dropout"] == deep["stage2"]["cond_dropout"]
+    assert ({**deep4["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None}
+            == {**deep["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None})
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
-    assert demo["stage2"]["sampler"] == {"name": "adaptive", "method": "midpoint", "step_size": 0.2}
+    assert demo["stage2"]["sampler"] == {"name": "dpmpp_2m", "steps": 10, "shift": 2.0}
+    assert demo["stage2"]["guidance"] == 2.5
     # the demo keeps cpu-quick's network; its 2 threads pay for a third more epochs in its
     # 10-minute budget
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
@@ -185,7 +195,7 @@ def test_the_shipped_model_is_what_its_profile_resolves_to():
     card = json.loads((folder / MODEL_CARD).read_text())
     packed = tomllib.loads((folder / "config.toml").read_text())
     profile = card["method"]["profile"]
-    assert profile == "quality-deep" and packed == load_config("dsdfm-quality", profile=profile)
+    assert profile == "quality-deep4" and packed == load_config("dsdfm-quality", profile=profile)
     rec = card["recommended_sampling"]
     assert rec == {"sampler": packed["stage2"]["sampler"], "guidance": packed["stage2"]["guidance"],
                    "snap": packed["stage2"]["snap_to_codebook"]}
