@@ -17,7 +17,7 @@ from flowkit.samplers.reverse_sde import ReverseSDESampler
 from flowkit.sde import VESDE, VPSDE
 
 ROOT = Path(__file__).resolve().parents[2]
-DRIFT_BUILTINS = ["adaptive", "divsde", "drift_sde", "euler"]
+DRIFT_BUILTINS = ["adaptive", "divsde", "dpmpp_2m", "drift_sde", "euler"]
 
 
 def test_builtin_declarations():
