@@ -24,16 +24,12 @@ from typing import Optional
 import torch
 
 from bench_data import _print_header
-from flowkit.samplers import Sampler, register
-from flowkit.samplers.base import check_shift
+from flowkit.samplers import register
+from flowkit.samplers.euler import EulerSampler
 
 
 @register("ab2")
-class AdamsBashforth2(Sampler):
-    def __init__(self, steps: int = 5, shift: float = 1.0) -> None:
-        self.steps = steps
-        self.shift = check_shift(shift)
-
+class AdamsBashforth2(EulerSampler):  # Euler's options and grid, its own update
     def step(self, ctx, z, t, t_next):
         v, h = ctx.model(z, t), t - t_next
         previous = ctx.state.get("previous")

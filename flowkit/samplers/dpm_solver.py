@@ -14,8 +14,9 @@ From t = 1 (lambda = -inf) that is the Euler step (for flows Euler is DDIM), and
 onto t = 0 returns ``x0`` (both first order, as in diffusers' and k-diffusion's versions).
 On a straight path (every ``x0`` estimate the same) it is exact, like Euler.
 
-Whether it beats Euler is a property of the model: on the guided motion drift of
-``bandai-namco-2`` it does not (docs/quality.md, "The time grid"); on the exact velocity of a
+Whether it beats Euler is a property of the model: on the ``bandai-namco-2`` motion drift
+it takes about 15% off Euler's FID at 10 unguided steps and gains nothing under guidance
+(docs/quality.md, "Sampling the shipped model"); on the exact velocity of a
 Gaussian-to-Gaussian flow its error is 5-10x below Euler's at 8-64 steps
 (tests/core/test_samplers.py). On an equal-time grid the steps next to t = 0 and t = 1 stay
 O(1) long in ``lambda``, so the error does not fall by a clean 4x per halving there.
