@@ -84,6 +84,10 @@ class TransformerDrift(nn.Module):
             (per factor: its count; or ``cond=None``) is the null class for guidance.
         dropout: dropout probability in [0, 1) (attention weights and MLPs).
         mlp_ratio: MLP hidden width / width.
+        patch: consecutive input tokens merged into one network token (DiT's patch size;
+            ``seq_len % patch == 0``). The network then runs on ``seq_len / patch`` tokens
+            of ``patch * dim`` values, so a latent sequence twice as long costs about what
+            the shorter one did.
 
     Example:
         >>> import torch, flowkit
@@ -102,6 +106,7 @@ class TransformerDrift(nn.Module):
         num_classes: Union[int, tuple, list, None] = None,
         dropout: float = 0.0,
         mlp_ratio: float = 4.0,
+        patch: int = 1,
     ) -> None:
         super().__init__()
         self.dim = check_positive_int(dim, "dim")
@@ -114,15 +119,18 @@ class TransformerDrift(nn.Module):
         if isinstance(dropout, bool) or not isinstance(dropout, (int, float)) or not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be a number in [0, 1), got {dropout!r}")
         check_positive(mlp_ratio, "mlp_ratio")
+        self.patch = check_positive_int(patch, "patch")
+        if seq_len % patch:
+            raise ValueError(f"seq_len ({seq_len}) must be divisible by patch ({patch})")
         self.num_classes = check_num_classes(num_classes)
-        self.inp = nn.Linear(dim, width)
-        self.pos = nn.Parameter(torch.zeros(1, seq_len, width))
+        self.inp = nn.Linear(patch * dim, width)
+        self.pos = nn.Parameter(torch.zeros(1, seq_len // patch, width))
         nn.init.normal_(self.pos, std=0.02)
         self.embed = ConditionEmbedding(min(256, 2 * ((width + 1) // 2)), width, self.num_classes)
         self.blocks = nn.ModuleList(AdaLNBlock(width, heads, mlp_ratio, float(dropout)) for _ in range(depth))
         self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
         self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
-        self.out = nn.Linear(width, dim)
+        self.out = nn.Linear(width, patch * dim)
         for layer in (self.final_ada[1], self.out):  # initial drift exactly 0 (see module doc)
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
@@ -141,8 +149,9 @@ class TransformerDrift(nn.Module):
         check_tensor(z, "z", min_dim=3, finite=False)
         check_drift_inputs(z, t, (self.seq_len, self.dim))
         c = self.embed(t, cond, z.dtype)
-        x = self.inp(z) + self.pos
+        b = z.shape[0]
+        x = self.inp(z.reshape(b, self.seq_len // self.patch, self.patch * self.dim)) + self.pos
         for block in self.blocks:
             x = block(x, c)
         shift, scale = self.final_ada(c).chunk(2, dim=-1)
-        return self.out(_modulate(self.norm(x), shift, scale))
+        return self.out(_modulate(self.norm(x), shift, scale)).reshape(b, self.seq_len, self.dim)

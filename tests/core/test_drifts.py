@@ -138,10 +138,27 @@ def test_option_values_checked():
         ("transformer", dict(dim=2, seq_len=0), "seq_len"),
         ("transformer", dict(dim=2, seq_len=3, dropout=1.0), "dropout"),
         ("transformer", dict(dim=2, seq_len=3, mlp_ratio=0.0), "mlp_ratio"),
+        ("transformer", dict(dim=2, seq_len=3, patch=2), "patch"),
+        ("transformer", dict(dim=2, seq_len=4, patch=0), "patch"),
     ]
     for name, opts, arg in cases:
         with pytest.raises(ValueError, match=arg):
             flowkit.drifts.build(name, **opts)
+
+
+def test_transformer_patch_is_the_same_network_on_merged_tokens():
+    # patch p on (B, L, D) must equal the unpatched network on (B, L/p, p*D) with the same weights
+    patched = _randomise(_transformer(dim=4, seq_len=6, patch=2, num_classes=3))
+    merged = _transformer(dim=8, seq_len=3, num_classes=3)
+    merged.load_state_dict(patched.state_dict())
+    z, t, y = torch.randn(5, 6, 4), torch.rand(5), torch.tensor([0, 1, 2, 3, 1])
+    out = patched(z, t, y)
+    assert out.shape == z.shape
+    ref = merged(z.reshape(5, 3, 8), t, y).reshape(5, 6, 4)
+    torch.testing.assert_close(out, ref, rtol=0, atol=0)
+    # and merging is not a no-op: token order inside a patch matters to the network
+    swapped = z.reshape(5, 3, 2, 4).flip(2).reshape(5, 6, 4)
+    assert not torch.allclose(patched(swapped, t, y).reshape(5, 3, 2, 4).flip(2).reshape(5, 6, 4), out)
 
 
 def test_transformer_starts_at_zero_drift_and_still_learns():
