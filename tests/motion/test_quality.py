@@ -33,7 +33,7 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "quality-deep4", "demo", "cpu-quick", "tiny",
+    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "quality-deep4", "quality-ds2", "demo", "cpu-quick", "tiny",
             "paper"} <= set(profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
     for profile in ("quality", "quality-style", "quality-mlp", "quality-deep", "demo", "tiny", "cpu-quick", "paper", None):
@@ -74,6 +74,11 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert deep4["stage2"]["guidance"] == 1.0 and deep4["stage2"]["cond_dropout"] == deep["stage2"]["cond_dropout"]
     assert ({**deep4["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None}
             == {**deep["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None})
+    # quality-ds2: quality-deep4 on the x2-downsampling VQ-VAE, the drift on pairs of latents
+    ds2 = load_config("dsdfm-quality", profile="quality-ds2")
+    assert ds2["stage1"] == {**deep4["stage1"], "model": {**deep4["stage1"]["model"], "downsample": 2}}
+    assert ds2["stage2"]["drift"] == {**deep4["stage2"]["drift"], "patch": 2}
+    assert {**ds2["stage2"], "drift": None} == {**deep4["stage2"], "drift": None}
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
     assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
