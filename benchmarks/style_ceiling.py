@@ -52,29 +52,38 @@ def variants(x: np.ndarray, vqvae: torch.nn.Module, root: int, seed: int) -> dic
     }
 
 
-def main(argv: Optional[list[str]] = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_source_arguments(ap: argparse.ArgumentParser) -> None:
+    """``--run`` / ``--pretrained`` (one of them), ``--seed`` and ``--threads``."""
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--run", help="a trained run folder")
     src.add_argument("--pretrained", help="a shipped pretrained model name")
-    ap.add_argument("--per-clip", type=int, default=3, help="random windows per test clip (default 3)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
-    a = ap.parse_args(argv)
+
+
+def load_source(a: argparse.Namespace) -> tuple:
+    """The pipeline of ``--run`` / ``--pretrained`` and its action and style evaluators
+    (the shipped ones of a pretrained model, else the cached bandai-namco-2 ones)."""
     torch.set_num_threads(a.threads)
     import flowkit_motion
-    from flowkit_motion.data import load_dataset
     from flowkit_motion.eval.registry import load_evaluator
 
     if a.pretrained:
         from flowkit_motion.pretrained import pretrained_evaluators
 
-        pipe = flowkit_motion.load_pretrained(a.pretrained)
-        action_ev, style_ev = pretrained_evaluators(a.pretrained)
-    else:
-        pipe = flowkit_motion.load(a.run)
-        action_ev = load_evaluator("bandai-namco-2", log=None)
-        style_ev = load_evaluator("bandai-namco-2", target="style", log=None)
+        return (flowkit_motion.load_pretrained(a.pretrained), *pretrained_evaluators(a.pretrained))
+    return (flowkit_motion.load(a.run), load_evaluator("bandai-namco-2", log=None),
+            load_evaluator("bandai-namco-2", target="style", log=None))
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_source_arguments(ap)
+    ap.add_argument("--per-clip", type=int, default=3, help="random windows per test clip (default 3)")
+    a = ap.parse_args(argv)
+    from flowkit_motion.data import load_dataset
+
+    pipe, action_ev, style_ev = load_source(a)
     test = load_dataset("bandai-namco-2", split="test")
     rng = np.random.default_rng(a.seed)
     windows = [test.windows(60, mode="random", rng=rng) for _ in range(a.per_clip)]

@@ -163,26 +163,44 @@ def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run,
     assert load_pretrained(folder, device="cpu").model_card["recommended_sampling"]["guidance"] == 2.5
 
 
-@pytest.mark.slow
-def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data):
-    """benchmarks/style_ceiling.py on the shipped model: real windows keep their style, the
-    VQ-VAE round trip is scored on the same windows and every diagnostic row is printed."""
+def _benchmark_rows(script: str, args: list[str], values: int) -> dict[str, tuple[float, ...]]:
+    """Run benchmarks/<script> and read its table: row name -> the last ``values`` numbers."""
     import subprocess
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "style_ceiling.py"
-    proc = subprocess.run([sys.executable, str(script), "--pretrained", "bandai-namco-2", "--per-clip", "1"],
-                          capture_output=True, text=True, timeout=600)
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / script
+    proc = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = {}
     for line in proc.stdout.splitlines():
-        parts = line.rsplit(None, 3)
+        parts = line.rsplit(None, values)
         try:
             rows[parts[0].strip()] = tuple(float(v) for v in parts[1:])
         except ValueError:  # the header lines
             pass
-    assert len(rows) == 8, proc.stdout
+    return rows
+
+
+@pytest.mark.slow
+def test_style_neighbours_benchmark_finds_real_windows_among_their_style(shared_data):
+    """benchmarks/style_neighbours.py on the shipped model: a real test window's nearest
+    training latent has its style (measured 0.967 with the defaults; a wrong search gives
+    about 1/7), and the generated row is scored on the same footing."""
+    rows = _benchmark_rows("style_neighbours.py", ["--pretrained", "bandai-namco-2", "--n", "200",
+                                                   "--train-per-clip", "1", "--test-per-clip", "1"], 4)
+    assert set(rows) == {"real test windows", "generated"}, rows
+    agree, dist, acc, nn_acc = rows["real test windows"]
+    assert agree > 0.9 and dist > 0 and acc > 0.7 and nn_acc > 0.7
+    assert all(0.0 <= v <= 1.0 for i, v in enumerate(rows["generated"]) if i != 1) and rows["generated"][1] > 0
+
+
+@pytest.mark.slow
+def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data):
+    """benchmarks/style_ceiling.py on the shipped model: real windows keep their style, the
+    VQ-VAE round trip is scored on the same windows and every diagnostic row is printed."""
+    rows = _benchmark_rows("style_ceiling.py", ["--pretrained", "bandai-namco-2", "--per-clip", "1"], 3)
+    assert len(rows) == 8, rows
     assert rows["Real"][0] == 0.0 and rows["Real"][2] > 0.9  # (MPJPE, action acc., style acc.)
     assert rows["VQ-VAE round trip"][0] > 5.0
     assert rows["real, 5-frame moving average"][0] < rows["VQ-VAE round trip"][0]
