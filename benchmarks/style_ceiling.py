@@ -52,6 +52,19 @@ def variants(x: np.ndarray, vqvae: torch.nn.Module, root: int, seed: int) -> dic
     }
 
 
+def split_latents(pipe, split: str, per_clip: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """Normalised latents of ``per_clip`` random windows of every bandai-namco-2 clip of
+    ``split``, with their actions and styles."""
+    from flowkit_motion.data import load_dataset
+
+    data = load_dataset("bandai-namco-2", split=split)
+    windows = [data.windows(60, mode="random", rng=rng) for _ in range(per_clip)]
+    x = np.concatenate([w[0] for w in windows])
+    with torch.no_grad():
+        z = torch.cat([pipe.encode(x[s : s + 512]) for s in range(0, len(x), 512)])
+    return z, np.concatenate([w[1] for w in windows]), np.tile(data.styles, per_clip)
+
+
 def add_source_arguments(ap: argparse.ArgumentParser) -> None:
     """``--run`` / ``--pretrained`` (one of them), ``--seed`` and ``--threads``."""
     src = ap.add_mutually_exclusive_group(required=True)
@@ -74,6 +87,15 @@ def load_source(a: argparse.Namespace) -> tuple:
         return (flowkit_motion.load_pretrained(a.pretrained), *pretrained_evaluators(a.pretrained))
     return (flowkit_motion.load(a.run), load_evaluator("bandai-namco-2", log=None),
             load_evaluator("bandai-namco-2", target="style", log=None))
+
+
+def styles_missing(pipe, a: argparse.Namespace) -> bool:
+    """True (after a one-line error naming the source) when the run has no style factor."""
+    if "style" in pipe.factors:
+        return False
+    print(f"error: --{'run' if a.run else 'pretrained'}: {a.run or a.pretrained} was trained without styles",
+          file=sys.stderr)
+    return True
 
 
 def main(argv: Optional[list[str]] = None) -> int:

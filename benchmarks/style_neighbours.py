@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from bench_data import _print_header
-from style_ceiling import add_source_arguments, load_source
+from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 
 
 def nearest(queries: torch.Tensor, keys: torch.Tensor, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
@@ -50,28 +50,17 @@ def main(argv: Optional[list[str]] = None) -> int:
     ap.add_argument("--train-per-clip", type=int, default=4, help="random windows per training clip (default 4)")
     ap.add_argument("--test-per-clip", type=int, default=2, help="random windows per test clip (default 2)")
     a = ap.parse_args(argv)
-    from flowkit_motion.data import load_dataset
-
     pipe, _, style_ev = load_source(a)
-    if "style" not in pipe.factors:
-        print(f"error: --{'run' if a.run else 'pretrained'}: {a.run or a.pretrained} was trained without styles",
-              file=sys.stderr)
+    if styles_missing(pipe, a):
         return 2
     rng = np.random.default_rng(a.seed)
-
-    def latents(split: str, per_clip: int) -> tuple[torch.Tensor, np.ndarray]:
-        data = load_dataset("bandai-namco-2", split=split)
-        x = np.concatenate([data.windows(60, mode="random", rng=rng)[0] for _ in range(per_clip)])
-        with torch.no_grad():
-            z = torch.cat([pipe.encode(x[s : s + 512]) for s in range(0, len(x), 512)])
-        return z, np.tile(data.styles, per_clip)
 
     def style_acc(z: torch.Tensor, styles: np.ndarray) -> float:
         with torch.no_grad():
             return float((style_ev.logits(pipe.decode(z)).argmax(1).numpy() == styles).mean())
 
-    z_train, s_train = latents("train", a.train_per_clip)
-    z_test, s_test = latents("test", a.test_per_clip)
+    z_train, _, s_train = split_latents(pipe, "train", a.train_per_clip, rng)
+    z_test, _, s_test = split_latents(pipe, "test", a.test_per_clip, rng)
     sampler = None if a.steps is None else {"steps": a.steps}
     with torch.no_grad():
         z_gen, cond, _ = pipe.sample_latents(a.n, sampler=sampler, seed=a.seed, guidance=a.guidance)

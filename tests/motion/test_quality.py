@@ -196,6 +196,22 @@ def test_style_neighbours_benchmark_finds_real_windows_among_their_style(shared_
 
 
 @pytest.mark.slow
+def test_style_latent_classifier_benchmark_guides_towards_the_asked_style(shared_data):
+    """benchmarks/style_latent_classifier.py on the shipped model: the latent classifier
+    separates real test latents' styles (measured 0.95 with these small settings; chance is
+    1/7), and classifier guidance moves generated latents towards the asked style by that
+    classifier (0.83 -> 0.93 measured; a wrong sign of the guidance term lowers it)."""
+    rows = _benchmark_rows("style_latent_classifier.py", ["--pretrained", "bandai-namco-2", "--n", "200",
+                                                          "--classifier-steps", "300", "--scales", "0,2",
+                                                          "--train-per-clip", "1", "--test-per-clip", "1"], 3)
+    real = rows["real test windows"]
+    unguided, guided = rows["generated, classifier guidance 0"], rows["generated, classifier guidance 2"]
+    assert real[0] > 0.8 and real[1] > 0.7, real
+    assert guided[0] > unguided[0] + 0.03, (unguided, guided)
+    assert all(0.0 <= v <= 1.0 for v in (*unguided, *guided))
+
+
+@pytest.mark.slow
 def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data):
     """benchmarks/style_ceiling.py on the shipped model: real windows keep their style, the
     VQ-VAE round trip is scored on the same windows and every diagnostic row is printed."""
