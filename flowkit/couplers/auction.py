@@ -42,7 +42,7 @@ EPS_FACTOR = 5.0
 # batches): a cap on its time where ties make bidding crawl, never on its correctness.
 BID_BUDGET = 200
 
-_kernel: Optional[Callable[..., Any]] = None
+_kernels: dict[str, Callable[..., Any]] = {}
 
 
 def available() -> bool:
@@ -53,13 +53,39 @@ def available() -> bool:
         return False
 
 
-def _compile() -> Callable[..., Any]:
-    global _kernel
-    if _kernel is None:
+def _compile(name: str = "auction") -> Callable[..., Any]:
+    if not _kernels:
         import numba
 
-        _kernel = numba.njit(cache=True, nogil=True)(_auction)
-    return _kernel
+        _kernels["auction"] = numba.njit(cache=True, nogil=True)(_auction)
+        _kernels["reduce"] = numba.njit(cache=True, nogil=True)(_reduce)
+    return _kernels[name]
+
+
+def _reduce(cost, price):  # pragma: no cover - runs compiled
+    """``cost + price[None]`` reduced by rows, then by columns, in place; returns its maximum.
+
+    numpy's ``reduce_costs`` makes four passes over the matrix (two minima, two
+    subtractions); here the row minimum and subtraction share a cached row and the column
+    minima are taken in the same pass, so the matrix is read three times.
+    """
+    n, m = cost.shape
+    col = np.full(m, np.inf)
+    for i in range(n):
+        low = np.inf
+        for j in range(m):
+            low = min(low, cost[i, j] + price[j])
+        for j in range(m):
+            v = (cost[i, j] + price[j]) - low
+            cost[i, j] = v
+            col[j] = min(col[j], v)
+    high = 0.0
+    for i in range(n):
+        for j in range(m):
+            v = cost[i, j] - col[j]
+            cost[i, j] = v
+            high = max(high, v)
+    return high
 
 
 def _auction(cost, eps, eps_end, factor, max_bids):  # pragma: no cover - runs compiled
@@ -120,10 +146,49 @@ def column_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
         raise ImportError("the auction needs numba: pip install flowkit[fast]")
     cost = np.ascontiguousarray(cost, dtype=np.float64)
     span = float(cost.max() - cost.min()) if cost.size else 0.0
+    return _prices(cost, span, bid_budget)
+
+
+def _prices(cost: np.ndarray, span: float, bid_budget: int) -> np.ndarray:
     if not span > 0:
         return np.zeros(cost.shape[0])
     price, _ = _compile()(cost, EPS_START * span, EPS_END * span, EPS_FACTOR, bid_budget * cost.shape[0])
     return price
 
 
-__all__ = ["available", "column_prices"]
+def reduce_by_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
+    """What ``exact_ot`` hands scipy: ``cost`` row- and column-reduced, the auction's column
+    prices added, and reduced again, all in place (compiled passes); returns ``cost``.
+
+    Every step adds row or column constants only, so the optimal assignment of the result
+    is that of the input.
+
+    Args:
+        cost: (N, N) C-contiguous float64 cost matrix, finite; overwritten.
+        bid_budget: bids per row over all phases before the auction stops early.
+
+    Raises:
+        ImportError: numba is not installed (``pip install flowkit[fast]``).
+        ValueError: ``cost`` is not a square C-contiguous float64 matrix.
+
+    Example:
+        >>> import numpy as np
+        >>> from flowkit.couplers import auction
+        >>> c = np.array([[4.0, 1.0], [2.0, 0.0]])
+        >>> r = auction.reduce_by_prices(c) if auction.available() else c
+        >>> bool((r >= 0).all() and (r == 0).any(0).all() and (r == 0).any(1).all())
+        True
+    """
+    if not available():
+        raise ImportError("the auction needs numba: pip install flowkit[fast]")
+    if (not isinstance(cost, np.ndarray) or cost.dtype != np.float64 or cost.ndim != 2
+            or cost.shape[0] != cost.shape[1] or not cost.flags.c_contiguous):
+        raise ValueError(f"cost must be a square C-contiguous float64 matrix, got {getattr(cost, 'dtype', type(cost))} "
+                         f"{getattr(cost, 'shape', '')}")
+    reduce = _compile("reduce")
+    span = reduce(cost, np.zeros(cost.shape[1]))
+    reduce(cost, _prices(cost, span, bid_budget))
+    return cost
+
+
+__all__ = ["available", "column_prices", "reduce_by_prices"]

@@ -351,6 +351,7 @@ class ExactOT(Coupler):
         self.warm_start = warm_start
         self._references: dict[tuple, _Reference] = {}
         self._workspace: Optional[tuple[tuple, torch.Tensor, torch.Tensor]] = None
+        self._costs: Optional[tuple[tuple, torch.Tensor, torch.Tensor]] = None
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if z0.shape[1] == 1:
@@ -363,19 +364,7 @@ class ExactOT(Coupler):
             perm[order0] = order1
             return perm
         a, b = self._centred(z0, z1)
-        gain = a @ b.T
-        n, d = a.shape
-        if d > DISTANCE_FORM_MAX_DIM:
-            cost = gain.neg_()
-        else:
-            # Low dimension: hand the solver the (centred) squared distances instead. Same
-            # optimal permutation (they differ from -2 * gain by row and column constants),
-            # but scipy's solver finishes 3-4x sooner on them at D <= 8 and later at D >= 64
-            # (CPU ms, N = 256 / 1024: D = 2: 2.6 / 91 vs 8.0 / 411 for the gain; D = 64:
-            # 3.2 / 98 vs 2.0 / 54; docs/couplers.md).
-            cost = (a * a).sum(1, keepdim=True) + (b * b).sum(1)[None] - 2.0 * gain
-        # the float64 copy is needed anyway: the solver runs in float64 on the host
-        perm = self._solve(cost.detach().to(device="cpu", dtype=torch.float64).numpy(), a, b)
+        perm = self._solve(self._cost_matrix(a, b), a, b)
         return torch.from_numpy(canonical_ties(perm, z0, z1))
 
     def _centred(self, z0: torch.Tensor, z1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -392,11 +381,38 @@ class ExactOT(Coupler):
                                torch.empty(z1.shape, dtype=dtype, device=z0.device))
         return centred(z0.detach(), z1.detach(), self.precision, out=self._workspace[1:])
 
+    def _cost_matrix(self, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+        """The solver's float64 (N, N) cost matrix of centred ``a``, ``b``, in a kept buffer.
+
+        High dimension: the negated gain ``-a b^T``. Low dimension: the (centred) squared
+        distances instead; same optimal permutation (they differ from -2 * gain by row and
+        column constants), but scipy's solver finishes 3-4x sooner on them at D <= 8 and
+        later at D >= 64 (CPU ms, N = 256 / 1024: D = 2: 2.6 / 91 vs 8.0 / 411 for the
+        gain; D = 64: 3.2 / 98 vs 2.0 / 54; docs/couplers.md). Built in place in buffers
+        kept from the previous call of the same size, like the centring: fresh (N, N)
+        matrices page-fault on every call (docs/performance.md). The solver may overwrite it.
+        """
+        n, d = a.shape
+        key = (n, a.dtype, a.device)
+        if self._costs is None or self._costs[0] != key:
+            gain = torch.empty((n, n), dtype=a.dtype, device=a.device)
+            host = gain if gain.dtype == torch.float64 and gain.device.type == "cpu" else torch.empty((n, n), dtype=torch.float64)
+            self._costs = (key, gain, host)
+        _, gain, host = self._costs
+        with torch.no_grad():
+            torch.mm(a, b.T, out=gain)
+            if d > DISTANCE_FORM_MAX_DIM:
+                gain.neg_()
+            else:
+                gain.mul_(-2.0).add_((a * a).sum(1, keepdim=True)).add_((b * b).sum(1)[None])
+            if host is not gain:
+                host.copy_(gain)
+        return host.numpy()
+
     def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         n, d = a.shape
         if self.solver == "auction" or (self.solver == "auto" and n >= AUCTION_MIN_SIZE and auction.available()):
-            reduced = reduce_costs(cost)
-            return _solve_reduced(reduce_costs(reduced + auction.column_prices(reduced)[None, :]))
+            return _solve_reduced(auction.reduce_by_prices(cost))
         if not (self.warm_start and n >= WARM_START_MIN_SIZE and d <= WARM_START_MAX_DIM):
             return _solve_reduced(reduce_costs(cost))
         ref = self._references.get(_shape_key(a))

@@ -584,6 +584,30 @@ def test_auction_prices_are_epsilon_optimal_and_any_prices_stay_exact():
     assert not auction.column_prices(np.full((5, 5), 2.0)).any()
 
 
+@needs_numba
+def test_compiled_reduction_with_prices_equals_the_numpy_steps():
+    """auction.reduce_by_prices (what exact_ot hands scipy) against numpy's reductions and
+    the prices computed on their own: the same matrix, and the same optimum after scipy."""
+    from scipy.optimize import linear_sum_assignment
+
+    from flowkit.couplers.exact import reduce_costs
+
+    rng = np.random.default_rng(5)
+    c = rng.normal(size=(150, 150)) ** 2 * 7.0 + rng.normal(size=(150, 1)) * 100.0
+    reduced = reduce_costs(c.copy())
+    expected = reduce_costs(reduced + auction.column_prices(reduced)[None, :])
+    got = auction.reduce_by_prices(c.copy())
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+    assert (got >= 0).all() and (got == 0).any(0).all() and (got == 0).any(1).all()
+    r, k = linear_sum_assignment(c)
+    _, k2 = linear_sum_assignment(got)
+    assert c[np.arange(150), k2].sum() == pytest.approx(c[r, k].sum(), rel=1e-12)
+    assert not auction.reduce_by_prices(np.full((4, 4), 3.0)).any()
+    for bad in (c.astype(np.float32), c[:, :100].copy(), np.asfortranarray(c)):
+        with pytest.raises(ValueError, match="square C-contiguous float64"):
+            auction.reduce_by_prices(bad)
+
+
 def test_solver_option_is_checked_and_names_the_extra(monkeypatch):
     with pytest.raises(ValueError, match="option 'solver' must be one of 'auto', 'auction', 'scipy'"):
         flowkit.couplers.build("exact_ot", solver="simplex")
