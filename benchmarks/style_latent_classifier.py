@@ -32,6 +32,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from flowkit.sde.base import expand_as_batch
+
 from bench_data import _print_header
 from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 
@@ -51,8 +53,10 @@ class NoisyLatentClassifier(nn.Module):
 
 
 def noisy(z0: torch.Tensor, t: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    tt = t.reshape(-1, *([1] * (z0.dim() - 1)))
-    return (1 - tt) * z0 + tt * torch.randn(z0.shape, generator=generator)
+    """z_t on the flow's path from ``z0`` to fresh N(0, I) noise."""
+    from flowkit.objectives.derode import interpolate
+
+    return interpolate(z0, torch.randn(z0.shape, generator=generator), t)
 
 
 def train_classifier(z: torch.Tensor, y: np.ndarray, steps: int, seed: int) -> NoisyLatentClassifier:
@@ -88,7 +92,7 @@ class ClassifierGuided(nn.Module):
             zz = z.detach().requires_grad_(True)
             logp = F.log_softmax(self.clf(zz, tt), 1).gather(1, cond[:, self.col : self.col + 1]).sum()
             (grad,) = torch.autograd.grad(logp, zz)
-        k = (tt / (1 - tt).clamp_min(1e-6)).clamp_max(self.cap).reshape(-1, *([1] * (z.dim() - 1)))
+        k = expand_as_batch((tt / (1 - tt).clamp_min(1e-6)).clamp_max(self.cap), z)
         return v - self.scale * k * grad
 
 
