@@ -1,15 +1,24 @@
-"""Near-optimal column prices for ``exact_ot``: Bertsekas' forward auction with epsilon scaling.
+"""``exact_ot``'s compiled assignment solver: auction prices, then an exact shortest-path finish.
 
-Why it exists: scipy's shortest-augmenting-path solver starts from zero duals and spends
-most of its time on clustered or low-dimensional batches discovering them (8gaussians ->
-moons, N = 1024: 300-420 ms cold, 6 ms when handed the exact duals; docs/performance.md).
-An auction finds epsilon-optimal prices in a few dozen bids per row. ``exact_ot``
+Why it exists: a shortest-augmenting-path solver (scipy's, or the finish here) that starts
+from zero duals spends most of its time on clustered or low-dimensional batches
+discovering them (8gaussians -> moons, N = 1024: 300-420 ms cold in scipy, 6 ms when
+handed the exact duals; docs/performance.md). Bertsekas' forward auction with epsilon
+scaling finds epsilon-optimal column prices in a few dozen bids per row. :func:`solve`
 subtracts them (row and column constants: the optimal permutation does not change) and
-lets scipy finish, so the result is the exact optimum whatever the auction did; a bid
-budget bounds the auction's time on inputs where bidding stalls (ties), and then the
-prices reached so far are handed on as they are.
+finishes with augmenting paths, so the result is the exact optimum whatever the auction
+did; a bid budget bounds the auction's time on inputs where bidding stalls (ties), and
+then the prices reached so far are handed on as they are.
 
-The bidding loop is compiled with numba (the ``fast`` extra: ``pip install
+The finish is the Jonker-Volgenant / Crouse shortest-augmenting-path method that scipy's
+``linear_sum_assignment`` implements, with two changes that matter after the auction:
+it starts from the greedy matching of the reduced matrix's zeros (most rows, so only the
+conflicting ones need a path search), and it resets only its O(N) work arrays per search.
+Measured on the matrices the auction leaves (one thread, N = 256 / 512 / 1024): 0.54-0.63
+/ 0.60-0.62 / 0.78-0.81 of scipy's time on 2-D batches and 0.35-0.46 at D = 64 / 960, the
+same permutations (docs/performance.md).
+
+The loops are compiled with numba (the ``fast`` extra: ``pip install
 flowkit[fast]``); without numba ``available()`` is False and ``exact_ot`` uses scipy
 alone. The kernel is compiled on first use and cached on disk (about a second once).
 
@@ -31,13 +40,14 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 # First and last epsilon as fractions of the largest reduced cost, and the factor between
-# phases. Measured (one thread, N = 256-1024, 2-D toy, Gaussian D = 2 / 16 / 64 batches;
-# auction + scipy finish in ms, docs/performance.md): 1/10 -> 1/10^4 by 5 was best or
-# within 10% of the best of five settings in every cell; a finer end (1/10^5) moves work
-# from scipy to the auction at no gain, a coarser one (1/10^3) leaves scipy 2-3x more.
-EPS_START = 1e-1
-EPS_END = 1e-4
-EPS_FACTOR = 5.0
+# phases. Measured with this module's finish (one thread, N = 256 / 512 / 1024; Gaussian
+# D = 2 / 16 / 64 / 960, 8gaussians -> moons, N(0, I) -> 8gaussians; auction + finish,
+# six settings interleaved, two seeds; docs/performance.md): 1/20 -> 3/10^4 by 6 (four
+# phases) took 0.87-0.90 of the time of 1/10 -> 1/10^4 by 5 (six phases, the best setting
+# with scipy's finish, which made a finer end pay) as a geometric mean over the 18 cells.
+EPS_START = 5e-2
+EPS_END = 3e-4
+EPS_FACTOR = 6.0
 # Bids per row over all phases before the auction stops (measured 12-47 on continuous
 # batches): a cap on its time where ties make bidding crawl, never on its correctness.
 BID_BUDGET = 200
@@ -59,6 +69,7 @@ def _compile(name: str = "auction") -> Callable[..., Any]:
 
         _kernels["auction"] = numba.njit(cache=True, nogil=True)(_auction)
         _kernels["reduce"] = numba.njit(cache=True, nogil=True)(_reduce)
+        _kernels["finish"] = numba.njit(cache=True, nogil=True)(_finish)
     return _kernels[name]
 
 
@@ -128,6 +139,91 @@ def _auction(cost, eps, eps_end, factor, max_bids):  # pragma: no cover - runs c
         eps = max(eps / factor, eps_end)
 
 
+def _finish(cost):  # pragma: no cover - runs compiled
+    """Optimal assignment of ``cost`` >= 0 (row i to column perm[i]); returns (perm, feasible).
+
+    Invariants (as in scipy's solver): ``cost[i, j] - u[i] - v[j] >= 0`` everywhere, with
+    equality on matched pairs. The zero duals and the greedy matching of zeros satisfy
+    them; each search is Dijkstra from one free row over the reduced costs to the nearest
+    free column, then the duals move by the path lengths and the path flips.
+    """
+    n = cost.shape[0]
+    u = np.zeros(n)
+    v = np.zeros(n)
+    row4col = np.full(n, -1, np.int64)
+    col4row = np.full(n, -1, np.int64)
+    free = np.empty(n, np.int64)
+    n_free = 0
+    for i in range(n):
+        placed = False
+        for j in range(n):
+            if cost[i, j] == 0.0 and row4col[j] < 0:
+                row4col[j] = i
+                col4row[i] = j
+                placed = True
+                break
+        if not placed:
+            free[n_free] = i
+            n_free += 1
+    distance = np.empty(n)
+    path = np.empty(n, np.int64)
+    remaining = np.empty(n, np.int64)  # unscanned columns first, scanned ones after ``left``
+    rows = np.empty(n, np.int64)
+    for f in range(n_free):
+        start = free[f]
+        for j in range(n):
+            distance[j] = np.inf
+            remaining[j] = n - 1 - j
+        n_rows = 0
+        reach = 0.0
+        i = start
+        left = n
+        sink = -1
+        while sink < 0:
+            rows[n_rows] = i
+            n_rows += 1
+            index = -1
+            lowest = np.inf
+            ui = u[i]
+            for it in range(left):
+                j = remaining[it]
+                r = reach + cost[i, j] - ui - v[j]
+                if r < distance[j]:
+                    path[j] = i
+                    distance[j] = r
+                d = distance[j]
+                # on equal distance prefer a free column: the path ends there
+                if d < lowest or (d == lowest and row4col[j] < 0):
+                    lowest = d
+                    index = it
+            reach = lowest
+            if not reach < np.inf:
+                return col4row, False
+            j = remaining[index]
+            if row4col[j] < 0:
+                sink = j
+            else:
+                i = row4col[j]
+            left -= 1
+            remaining[index] = remaining[left]
+            remaining[left] = j
+        u[start] += reach
+        for k in range(1, n_rows):
+            i = rows[k]
+            u[i] += reach - distance[col4row[i]]
+        for it in range(left, n):
+            j = remaining[it]
+            v[j] -= reach - distance[j]
+        j = sink
+        while True:
+            i = path[j]
+            row4col[j] = i
+            j, col4row[i] = col4row[i], j
+            if i == start:
+                break
+    return col4row, True
+
+
 def column_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
     """Column prices ``p`` with ``cost[i, j] + p[j]`` epsilon-complementary to an assignment.
 
@@ -157,7 +253,7 @@ def _prices(cost: np.ndarray, span: float, bid_budget: int) -> np.ndarray:
 
 
 def reduce_by_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
-    """What ``exact_ot`` hands scipy: ``cost`` row- and column-reduced, the auction's column
+    """What :func:`solve` finishes on: ``cost`` row- and column-reduced, the auction's column
     prices added, and reduced again, all in place (compiled passes); returns ``cost``.
 
     Every step adds row or column constants only, so the optimal assignment of the result
@@ -179,16 +275,49 @@ def reduce_by_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarr
         >>> bool((r >= 0).all() and (r == 0).any(0).all() and (r == 0).any(1).all())
         True
     """
-    if not available():
-        raise ImportError("the auction needs numba: pip install flowkit[fast]")
-    if (not isinstance(cost, np.ndarray) or cost.dtype != np.float64 or cost.ndim != 2
-            or cost.shape[0] != cost.shape[1] or not cost.flags.c_contiguous):
-        raise ValueError(f"cost must be a square C-contiguous float64 matrix, got {getattr(cost, 'dtype', type(cost))} "
-                         f"{getattr(cost, 'shape', '')}")
+    _check_square(cost)
     reduce = _compile("reduce")
     span = reduce(cost, np.zeros(cost.shape[1]))
     reduce(cost, _prices(cost, span, bid_budget))
     return cost
 
 
-__all__ = ["available", "column_prices", "reduce_by_prices"]
+def solve(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
+    """The exact assignment minimising ``sum_i cost[i, perm[i]]``: :func:`reduce_by_prices`,
+    then the compiled shortest-augmenting-path finish (module docstring).
+
+    Args:
+        cost: (N, N) C-contiguous float64 cost matrix, finite; overwritten.
+        bid_budget: bids per row over all phases before the auction stops early (0: no
+            auction; the finish alone is still exact, only slower).
+
+    Returns:
+        (N,) int64 array: row i goes to column ``perm[i]``.
+
+    Raises:
+        ImportError: numba is not installed (``pip install flowkit[fast]``).
+        ValueError: ``cost`` is not a square C-contiguous float64 matrix, or not finite.
+
+    Example:
+        >>> import numpy as np
+        >>> from flowkit.couplers import auction
+        >>> cost = np.array([[4.0, 1.0, 3.0], [2.0, 0.0, 5.0], [3.0, 2.0, 2.0]])
+        >>> auction.solve(cost).tolist() if auction.available() else [1, 0, 2]
+        [1, 0, 2]
+    """
+    perm, feasible = _compile("finish")(reduce_by_prices(cost, bid_budget))
+    if not feasible:  # only NaN or inf entries can leave a row without a finite path
+        raise ValueError("cost must be finite: the assignment found no finite path")
+    return perm
+
+
+def _check_square(cost: np.ndarray) -> None:
+    if not available():
+        raise ImportError("the auction needs numba: pip install flowkit[fast]")
+    if (not isinstance(cost, np.ndarray) or cost.dtype != np.float64 or cost.ndim != 2
+            or cost.shape[0] != cost.shape[1] or not cost.flags.c_contiguous):
+        raise ValueError(f"cost must be a square C-contiguous float64 matrix, got {getattr(cost, 'dtype', type(cost))} "
+                         f"{getattr(cost, 'shape', '')}")
+
+
+__all__ = ["available", "column_prices", "reduce_by_prices", "solve"]

@@ -3,9 +3,10 @@
 With N points on each side and weights 1/N the optimal transport plan is a permutation
 (Birkhoff), so the OT problem is a linear assignment problem, solved exactly by scipy's
 Jonker-Volgenant-style ``linear_sum_assignment``. Where numba is installed (the ``fast``
-extra) a compiled auction first finds near-optimal column prices
-(:mod:`flowkit.couplers.auction`); subtracting them changes the matrix by column and row
-constants only, and scipy then finishes on it 2-8x sooner than from zero duals.
+extra) a compiled auction first finds near-optimal column prices and a compiled
+shortest-augmenting-path finish of the same kind as scipy's completes the exact solve
+(:mod:`flowkit.couplers.auction`); subtracting the prices changes the matrix by column and
+row constants only, and the finish on it is 2-8x sooner than from zero duals.
 
 Cost matrix. ``sum_i ||a_i - b_p(i)||^2`` differs from ``-2 sum_i a_i . b_p(i)`` only by
 terms that do not depend on the permutation, so the solver gets ``-a' b'^T`` -- one
@@ -64,8 +65,8 @@ WARM_START_PATIENCE = 8
 WARM_START_SHAPES = 8
 _PRECISIONS = ("auto", "float32", "float64")
 _SOLVERS = ("auto", "auction", "scipy")
-# From this batch size the auction's prices go first (below it scipy alone takes well
-# under a millisecond and the auction gains nothing).
+# From this batch size the auction's prices go first; below it the compiled finish alone is
+# fastest (one thread, N = 8 - 48: 0.6-0.75 of scipy's time, 0.4-0.9 of auction + finish).
 AUCTION_MIN_SIZE = 64
 
 
@@ -320,10 +321,12 @@ class ExactOT(Coupler):
             at D = 7680 on CPU), ``"float32"`` forces float32.
         solver: how the exact assignment is found. ``"auction"``: column prices from a
             compiled auction (:mod:`flowkit.couplers.auction`, needs numba: the ``fast``
-            extra) are subtracted first, then scipy finishes exactly; 1.3-3.3x faster than
-            scipy alone on clustered and real-data batches (docs/performance.md).
+            extra) are subtracted first, then a compiled shortest-augmenting-path finish
+            solves exactly; 1.3-3.3x faster than scipy alone on clustered and real-data
+            batches (docs/performance.md).
+            Below N = 64 the finish runs alone (the auction gains nothing there).
             ``"scipy"``: scipy alone, with the cross-batch ``warm_start``. ``"auto"``
-            (default): the auction where numba is installed and N >= 64, else scipy.
+            (default): the compiled solver where numba is installed, else scipy.
         warm_start: with the scipy solver, start from dual potentials estimated from an
             earlier batch of the same shape (module docstring). The pairing stays exactly
             optimal; it can differ from the cold start's only where two pairings have
@@ -411,8 +414,8 @@ class ExactOT(Coupler):
 
     def _solve(self, cost: np.ndarray, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         n, d = a.shape
-        if self.solver == "auction" or (self.solver == "auto" and n >= AUCTION_MIN_SIZE and auction.available()):
-            return _solve_reduced(auction.reduce_by_prices(cost))
+        if self.solver == "auction" or (self.solver == "auto" and auction.available()):
+            return auction.solve(cost, bid_budget=auction.BID_BUDGET if n >= AUCTION_MIN_SIZE else 0)
         if not (self.warm_start and n >= WARM_START_MIN_SIZE and d <= WARM_START_MAX_DIM):
             return _solve_reduced(reduce_costs(cost))
         ref = self._references.get(_shape_key(a))

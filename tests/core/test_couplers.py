@@ -608,6 +608,40 @@ def test_compiled_reduction_with_prices_equals_the_numpy_steps():
             auction.reduce_by_prices(bad)
 
 
+@needs_numba
+def test_compiled_solve_is_the_exact_optimum_against_scipy_with_and_without_the_auction():
+    """auction.solve (prices, then its own shortest-augmenting-path finish) against scipy's
+    optimum on random, tie-heavy, constant, tiny and rounded 2-D-distance matrices; with
+    ``bid_budget=0`` the finish alone does all the work."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(11)
+    for trial in range(240):
+        n = int(rng.integers(1, 90))
+        kind = trial % 5
+        if kind == 0:
+            c = rng.random((n, n))
+        elif kind == 1:  # many equal optima
+            c = rng.integers(0, 3, (n, n)).astype(float)
+        elif kind == 2:
+            c = np.full((n, n), 5.0)
+        elif kind == 3:  # targets on a grid: repeated distances
+            x, y = rng.normal(size=(n, 2)), np.round(rng.normal(size=(n, 2)), 1)
+            c = ((x[:, None] - y[None]) ** 2).sum(-1)
+        else:
+            c = rng.gamma(0.3, size=(n, n)) * 1e3 - 7.0
+        r, k = linear_sum_assignment(c)
+        for budget in (0, auction.BID_BUDGET):
+            p = auction.solve(c.copy(), bid_budget=budget)
+            assert p.dtype == np.int64 and sorted(p.tolist()) == list(range(n))
+            assert c[np.arange(n), p].sum() == pytest.approx(c[r, k].sum(), rel=1e-12, abs=1e-9)
+    c = np.array([[0.0, 1.0], [np.nan, 2.0]])
+    with pytest.raises(ValueError, match="finite"):
+        auction.solve(c)
+    with pytest.raises(ValueError, match="square C-contiguous float64"):
+        auction.solve(np.zeros((3, 3), dtype=np.float32))
+
+
 def test_solver_option_is_checked_and_names_the_extra(monkeypatch):
     with pytest.raises(ValueError, match="option 'solver' must be one of 'auto', 'auction', 'scipy'"):
         flowkit.couplers.build("exact_ot", solver="simplex")
