@@ -20,7 +20,7 @@ same permutations (docs/performance.md).
 
 The loops are compiled with numba (the ``fast`` extra: ``pip install
 flowkit[fast]``); without numba ``available()`` is False and ``exact_ot`` uses scipy
-alone. The kernel is compiled on first use and cached on disk (about a second once).
+alone. The kernels are compiled on first use and cached on disk (a few seconds once).
 
 Example:
     >>> import numpy as np

@@ -322,7 +322,7 @@ class ExactOT(Coupler):
         solver: how the exact assignment is found. ``"auction"``: column prices from a
             compiled auction (:mod:`flowkit.couplers.auction`, needs numba: the ``fast``
             extra) are subtracted first, then a compiled shortest-augmenting-path finish
-            solves exactly; 1.3-3.3x faster than scipy alone on clustered and real-data
+            solves exactly; 1.2-3.8x faster than scipy alone on clustered and real-data
             batches (docs/performance.md).
             Below N = 64 the finish runs alone (the auction gains nothing there).
             ``"scipy"``: scipy alone, with the cross-batch ``warm_start``. ``"auto"``

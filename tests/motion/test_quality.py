@@ -40,8 +40,9 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
-        # (quality-deep4, below, drops the consistency term)
-        assert cfg["stage2"]["objective"] == dsdfm["stage2"]["objective"]
+        # (quality-deep4, below, and the demo drop the consistency term)
+        dropped = {"lambda_cl": 0.0} if profile == "demo" else {}
+        assert cfg["stage2"]["objective"] == {**dsdfm["stage2"]["objective"], **dropped}
         assert cfg["stage2"]["coupler"] == dsdfm["stage2"]["coupler"]
         if profile not in ("demo", "tiny"):  # tiny keeps the parent's 10 smoke-test steps
             shifted = {"shift": 4.0} if profile == "quality-deep" else {}  # its measured best grid
@@ -88,6 +89,8 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     # 10-minute budget
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
     assert demo["stage2"]["train"]["epochs"] == 40 > dsdfm["stage2"]["train"]["epochs"] == 30
+    # plain exact-OT flow matching, as the shipped model (J_CL measured no better there)
+    assert demo["stage2"]["objective"]["lambda_cl"] == 0.0 < dsdfm["stage2"]["objective"]["lambda_cl"]
 
 
 def test_guidance_config_key_is_checked():
