@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from flowkit.objectives.derode import interpolate
 from flowkit.sde.base import expand_as_batch
 
 from bench_data import _print_header
@@ -54,8 +55,6 @@ class NoisyLatentClassifier(nn.Module):
 
 def noisy(z0: torch.Tensor, t: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """z_t on the flow's path from ``z0`` to fresh N(0, I) noise."""
-    from flowkit.objectives.derode import interpolate
-
     return interpolate(z0, torch.randn(z0.shape, generator=generator), t)
 
 

@@ -275,10 +275,11 @@ def reduce_by_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarr
         >>> bool((r >= 0).all() and (r == 0).any(0).all() and (r == 0).any(1).all())
         True
     """
-    _check_square(cost)
+    _check_cost(cost)
     reduce = _compile("reduce")
     span = reduce(cost, np.zeros(cost.shape[1]))
-    reduce(cost, _prices(cost, span, bid_budget))
+    if bid_budget > 0 and span > 0:  # without bids the prices are zero: nothing to reduce again
+        reduce(cost, _prices(cost, span, bid_budget))
     return cost
 
 
@@ -311,7 +312,7 @@ def solve(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
     return perm
 
 
-def _check_square(cost: np.ndarray) -> None:
+def _check_cost(cost: np.ndarray) -> None:
     if not available():
         raise ImportError("the auction needs numba: pip install flowkit[fast]")
     if (not isinstance(cost, np.ndarray) or cost.dtype != np.float64 or cost.ndim != 2
