@@ -36,6 +36,7 @@ gap = (cost - OPT) / OPT; lost = (cost - OPT) / (cost of the identity pairing - 
 fraction of the cost reduction of exact OT over independent pairing that ctransform
 gives up (the relative gap alone looks tiny in high D, where every pair costs ~2D).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -169,8 +170,15 @@ def family_batch(family: str, b: int, d: int, g: torch.Generator) -> Optional[tu
 
 
 def run(
-    sizes: list[int], dims: list[int], repeats: int, seed: int, max_iter: int, solver: str,
-    families: tuple[str, ...] = ("gauss",), ctransform: bool = True, stream: int = 10,
+    sizes: list[int],
+    dims: list[int],
+    repeats: int,
+    seed: int,
+    max_iter: int,
+    solver: str,
+    families: tuple[str, ...] = ("gauss",),
+    ctransform: bool = True,
+    stream: int = 10,
 ) -> tuple[list[dict], str]:
     sampler_cls, cfm_note = load_torchcfm()
     ctrans = flowkit.couplers.build("ctransform_ot", max_iter=max_iter, solver=solver)
@@ -231,13 +239,15 @@ def table(rows: list[dict]) -> str:
         return "n/a" if x is None else format(x, fmt)
 
     lines = [
-        "| family | B | D | exact_ot CPU ms | torchcfm CPU ms | ratio CPU | exact_ot wall ms | torchcfm wall ms | ratio wall "
+        "| family | B | D | exact_ot CPU ms | torchcfm CPU ms | ratio CPU |"
+        " exact_ot wall ms | torchcfm wall ms | ratio wall "
         "| scipy alone CPU ms | ctransform ms | gap | lost | conflicts | iters | perm |",
         "|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r.get('family', 'gauss')} | {r['B']} | {r['D']} | {f(r.get('exact_cpu_ms'), '.1f')} | {f(r.get('torchcfm_cpu_ms'), '.1f')} | "
+            f"| {r.get('family', 'gauss')} | {r['B']} | {r['D']} | {f(r.get('exact_cpu_ms'), '.1f')} |"
+            f" {f(r.get('torchcfm_cpu_ms'), '.1f')} | "
             f"{f(r.get('ratio_cpu'), '.2f')} | {f(r['exact_ms'], '.1f')} | {f(r.get('torchcfm_ms'), '.1f')} | "
             f"{f(r.get('ratio'), '.2f')} | {f(r.get('scipy_cpu_ms'), '.1f')} | {f(r.get('ctransform_ms'), '.1f')} | "
             f"{f(r.get('gap'), '.2e')} | "
@@ -249,8 +259,13 @@ def table(rows: list[dict]) -> str:
 
 def _commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return out.stdout.strip() or "unknown"
@@ -268,18 +283,30 @@ def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--sizes", type=_ints, default=[256, 512, 1024], help="batch sizes B")
     p.add_argument("--dims", type=_ints, default=[2, 16, 64, 960, 7680], help="flattened dims D")
-    p.add_argument("--families", type=_families, default=FAMILIES, help=f"batch families, comma-separated: {', '.join(FAMILIES)}")
+    p.add_argument(
+        "--families", type=_families, default=FAMILIES, help=f"batch families, comma-separated: {', '.join(FAMILIES)}"
+    )
     p.add_argument("--repeats", type=int, default=5, help="timed calls per cell (median reported)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--stream", type=int, default=10,
-                   help="independent batches exact_ot sees before the timed ones (its warm start learns from them)")
+    p.add_argument(
+        "--stream",
+        type=int,
+        default=10,
+        help="independent batches exact_ot sees before the timed ones (its warm start learns from them)",
+    )
     p.add_argument("--max-iter", type=int, default=500, help="ctransform_ot max_iter")
     p.add_argument("--solver", choices=["torch", "scipy"], default="torch", help="ctransform_ot solver")
-    p.add_argument("--no-ctransform", action="store_true", help="time exact_ot and torchcfm only (no ctransform columns)")
+    p.add_argument(
+        "--no-ctransform", action="store_true", help="time exact_ot and torchcfm only (no ctransform columns)"
+    )
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: leave torch's)")
-    p.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
-                   help="clock of the ctransform column: wall (default) or cpu = process CPU time (the "
-                        "exact_ot and torchcfm columns report both)")
+    p.add_argument(
+        "--clock",
+        choices=sorted(CLOCKS),
+        default="wall",
+        help="clock of the ctransform column: wall (default) or cpu = process CPU time (the "
+        "exact_ot and torchcfm columns report both)",
+    )
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = p.parse_args(argv)
     global _clock
@@ -294,8 +321,17 @@ def main(argv: Optional[list[str]] = None) -> int:
         p.error(f"--stream must be >= 0, got {args.stream}")
 
     start_load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    rows, cfm_note = run(args.sizes, args.dims, args.repeats, args.seed, args.max_iter, args.solver, args.families,
-                     not args.no_ctransform, args.stream)
+    rows, cfm_note = run(
+        args.sizes,
+        args.dims,
+        args.repeats,
+        args.seed,
+        args.max_iter,
+        args.solver,
+        args.families,
+        not args.no_ctransform,
+        args.stream,
+    )
     env = {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "commit": _commit(),
@@ -313,11 +349,13 @@ def main(argv: Optional[list[str]] = None) -> int:
         "ctransform_solver": args.solver,
         "openblas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
-    print(f"{env['date']}, commit {env['commit']}, {env['machine']}, {env['cpus']} CPUs, load average "
-          f"{env['loadavg_at_start']} at start, {env['loadavg_at_end']} at end. {cfm_note}. torch {env['torch']} "
-          f"({env['torch_threads']} threads), OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver "
-          f"{args.solver}, {args.clock} clock; exact_ot and torchcfm interleaved, medians of {args.repeats} pairs "
-          f"after 1 warm-up each, float32 batches; exact_ot saw {args.stream} earlier batches per cell.\n")
+    print(
+        f"{env['date']}, commit {env['commit']}, {env['machine']}, {env['cpus']} CPUs, load average "
+        f"{env['loadavg_at_start']} at start, {env['loadavg_at_end']} at end. {cfm_note}. torch {env['torch']} "
+        f"({env['torch_threads']} threads), OPENBLAS_NUM_THREADS={env['openblas_threads_env']}; ctransform solver "
+        f"{args.solver}, {args.clock} clock; exact_ot and torchcfm interleaved, medians of {args.repeats} pairs "
+        f"after 1 warm-up each, float32 batches; exact_ot saw {args.stream} earlier batches per cell.\n"
+    )
     print(table(rows))
     if args.json:
         out = os.path.abspath(args.json)

@@ -9,6 +9,7 @@ Usage:
     python benchmarks/bench_data.py [--root PATH] [--repeats 3] [--workers 2] [--unpack] [--only folder]
 Prints a table of medians over the repeats, headed by date, commit, machine and load.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -85,14 +86,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         t_write = _median_time(
             lambda: [write_bvh(Path(d) / "x.bvh", m.positions[:, 1:], "bandai-namco-2", m.fps) for m in ms],
-            args.repeats) / len(ms)
+            args.repeats,
+        ) / len(ms)
         rows.append(("write_bvh per clip (rotations from positions)", t_write, "-"))
         clips = load_dataset("bandai-namco-2", split="test", root=root)
         x, y = clips.windows(60)
         idx = list(range(0, len(x), max(1, len(x) // 16)))[:16]
         titles = [clips.label_names[y[i]] for i in idx]
-        t_render = _median_time(lambda: render_gif(x[idx], clips.skeleton, Path(d) / "g.gif", titles=titles),
-                                args.repeats)
+        t_render = _median_time(
+            lambda: render_gif(x[idx], clips.skeleton, Path(d) / "g.gif", titles=titles), args.repeats
+        )
         rows.append(("render_gif 4x4 grid, 60 frames", t_render, "< 30 s"))
     _print_rows(rows, args.repeats)
     return 0
@@ -103,13 +106,20 @@ def _print_header() -> None:
     import subprocess
 
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}   commit {commit}   "
-          f"machine {platform.node()} ({os.cpu_count()} cores, {platform.machine()})   load {load} (1/5/15 min)")
+    print(
+        f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}   commit {commit}   "
+        f"machine {platform.node()} ({os.cpu_count()} cores, {platform.machine()})   load {load} (1/5/15 min)"
+    )
 
 
 def _print_rows(rows, repeats: int) -> None:
@@ -143,8 +153,9 @@ def _bench_bvh_folder(files, repeats: int, workers: int):
 
         try:
             t_parse = _median_time(fresh, repeats)
-            t_cached = _median_time(lambda: load_dataset("bvh-folder", split="train", root=src, label_pattern=pattern),
-                                    repeats * 2)
+            t_cached = _median_time(
+                lambda: load_dataset("bvh-folder", split="train", root=src, label_pattern=pattern), repeats * 2
+            )
         finally:
             if old is None:
                 os.environ.pop("FLOWKIT_CACHE", None)

@@ -5,10 +5,11 @@ and compare the result with an uninterrupted run, bit for bit.
 
 Kills cycle through three phases (a random moment after the start, after the data is
 loaded, after stage 2 starts), so every phase is hit whatever the machine's speed; each
-attempt's output is kept in ``--out/killed-logs``. Compares the stage-1 VQ-VAE weights, the stage-2 EMA weights and ``sample(8, seed=0)``
-of both runs (``torch.equal``: exact). Prints one JSON object (also written to
-``--out/result.json``); exit 0 when everything is identical, 1 otherwise.
+attempt's output is kept in ``--out/killed-logs``. Compares the stage-1 VQ-VAE weights, the
+stage-2 EMA weights and ``sample(8, seed=0)`` of both runs (``torch.equal``: exact). Prints
+one JSON object (also written to ``--out/result.json``); exit 0 when everything is identical, 1 otherwise.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,9 +30,24 @@ import torch
 
 def train_command(out: Path, resume: bool, extra: Sequence[str] = ()) -> list[str]:
     # frequent checkpoints (same math) so that kills also land between checkpoints of a stage
-    cmd = [sys.executable, "-m", "flowkit_motion", "train", "--config", "dsdfm", "--profile", "tiny",
-           "--set", "stage1.train.checkpoint_every=3", "--set", "stage2.train.checkpoint_every=20",
-           "--out", str(out), "--no-progress", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "flowkit_motion",
+        "train",
+        "--config",
+        "dsdfm",
+        "--profile",
+        "tiny",
+        "--set",
+        "stage1.train.checkpoint_every=3",
+        "--set",
+        "stage2.train.checkpoint_every=20",
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
     return cmd + (["--resume"] if resume else [])
 
 
@@ -61,8 +77,9 @@ def killed_run(out: Path, kills: int, seed: int, extra: Sequence[str] = ()) -> l
     while True:
         phase = PHASES[attempt % len(PHASES)] if len(log) < kills else None
         with open(logs / f"attempt-{attempt}.err", "w") as fe:
-            proc = subprocess.Popen(train_command(out, attempt > 0, extra), stdout=subprocess.PIPE, stderr=fe,
-                                    text=True, env=env)
+            proc = subprocess.Popen(
+                train_command(out, attempt > 0, extra), stdout=subprocess.PIPE, stderr=fe, text=True, env=env
+            )
             lines: list[str] = []
             reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
             reader.start()
@@ -85,9 +102,14 @@ def killed_run(out: Path, kills: int, seed: int, extra: Sequence[str] = ()) -> l
         if killed:
             meta = _read_json(out / "meta.json") or {}
             printed = [x.strip() for x in lines if x.strip()]
-            log.append({"phase": phase[0] or "start", "after_s": round(delay, 2),
-                        "finished_stages": sorted(meta.get("stages") or {}),
-                        "last_line": printed[-1][:100] if printed else "(nothing printed yet)"})
+            log.append(
+                {
+                    "phase": phase[0] or "start",
+                    "after_s": round(delay, 2),
+                    "finished_stages": sorted(meta.get("stages") or {}),
+                    "last_line": printed[-1][:100] if printed else "(nothing printed yet)",
+                }
+            )
             attempt += 1
             continue
         if proc.returncode != 0:
@@ -119,8 +141,12 @@ def compare(a: Path, b: Path) -> dict[str, Any]:
     s2 = same(weights(a / "stage2" / "model.pt"), weights(b / "stage2" / "model.pt"))
     xa = flowkit_motion.load(a, device="cpu").sample(8, seed=0).positions
     xb = flowkit_motion.load(b, device="cpu").sample(8, seed=0).positions
-    return {"vqvae_equal": s1, "stage2_ema_equal": s2, "samples_equal": bool((xa == xb).all()),
-            "samples_max_abs_diff": float(abs(xa - xb).max())}
+    return {
+        "vqvae_equal": s1,
+        "stage2_ema_equal": s2,
+        "samples_equal": bool((xa == xb).all()),
+        "samples_max_abs_diff": float(abs(xa - xb).max()),
+    }
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -139,8 +165,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     work.mkdir(parents=True)
     ref_s = run_to_end(work / "reference")
     log = killed_run(work / "killed", args.kills, args.seed)
-    result = {"kills": sum(1 for e in log if not e.get("finished_before_kill")), "reference_s": round(ref_s, 1),
-              "attempts": log, **compare(work / "reference", work / "killed")}
+    result = {
+        "kills": sum(1 for e in log if not e.get("finished_before_kill")),
+        "reference_s": round(ref_s, 1),
+        "attempts": log,
+        **compare(work / "reference", work / "killed"),
+    }
     result["identical"] = result["vqvae_equal"] and result["stage2_ema_equal"] and result["samples_equal"]
     (work / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

@@ -7,6 +7,7 @@ Targets (2 CPU cores):
 
 Each timing is the median of ``--runs`` runs. Run: python benchmarks/bench_metrics.py
 """
+
 from __future__ import annotations
 
 import argparse

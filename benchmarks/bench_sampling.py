@@ -16,6 +16,7 @@ Speed does not depend on the weights, so ``--untrained`` measures a profile's sh
 without a training run (the drift is built from the method config's profile, the
 VQ-VAE from its stage-1 preset).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,6 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
-
 from bench_data import _median_time, _print_header
 
 FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "motion" / "fixtures" / "run-0dda51c-tiny"
@@ -50,8 +50,15 @@ def untrained_parts(profile: str, config: str = "dsdfm") -> dict[str, Any]:
     num_classes = 10 if cfg["data"]["cond"] == "action" else None
     model = build_model(cfg, latent_shape, num_classes).eval()
     stats = LatentStats.fit(torch.randn(64, *latent_shape))
-    return {"config": cfg, "vqvae": vqvae, "model": model, "stats": stats, "latent_shape": latent_shape,
-            "num_classes": num_classes, "source": f"untrained {config} profile {profile}"}
+    return {
+        "config": cfg,
+        "vqvae": vqvae,
+        "model": model,
+        "stats": stats,
+        "latent_shape": latent_shape,
+        "num_classes": num_classes,
+        "source": f"untrained {config} profile {profile}",
+    }
 
 
 def run_parts(run_dir: Path) -> dict[str, Any]:
@@ -60,11 +67,20 @@ def run_parts(run_dir: Path) -> dict[str, Any]:
 
     pipe = flowkit_motion.load(run_dir, device="cpu")
     num_classes = len(pipe.label_names) if pipe.conditional else None
-    return {"config": pipe.config, "vqvae": pipe.vqvae, "model": pipe.model, "stats": pipe.stats,
-            "latent_shape": tuple(pipe.latent_shape), "num_classes": num_classes, "source": f"run {run_dir}"}
+    return {
+        "config": pipe.config,
+        "vqvae": pipe.vqvae,
+        "model": pipe.model,
+        "stats": pipe.stats,
+        "latent_shape": tuple(pipe.latent_shape),
+        "num_classes": num_classes,
+        "source": f"run {run_dir}",
+    }
 
 
-def measure(parts: dict[str, Any], n: int, samplers: list[Optional[dict[str, Any]]], repeats: int) -> list[dict[str, Any]]:
+def measure(
+    parts: dict[str, Any], n: int, samplers: list[Optional[dict[str, Any]]], repeats: int
+) -> list[dict[str, Any]]:
     """One row per sampler override (None: the run's own): drift s, decoder s, samples/s for ``n`` samples."""
     from flowkit_motion.method.stage2 import sample_latents, sampler_for
 
@@ -77,8 +93,9 @@ def measure(parts: dict[str, Any], n: int, samplers: list[Optional[dict[str, Any
         sampler, section = sampler_for(parts["config"], override)
 
         def drift() -> None:
-            z_holder["z"], z_holder["nfe"] = sample_latents(parts["model"], sampler, n, parts["latent_shape"], labels,
-                                                            generator=gen, batch_size=n)
+            z_holder["z"], z_holder["nfe"] = sample_latents(
+                parts["model"], sampler, n, parts["latent_shape"], labels, generator=gen, batch_size=n
+            )
 
         t_drift = median_s(drift, repeats)
 
@@ -87,8 +104,17 @@ def measure(parts: dict[str, Any], n: int, samplers: list[Optional[dict[str, Any
             vqvae.decode(stats.denormalize(z_holder["z"]))
 
         t_dec = median_s(decode, repeats)
-        rows.append({"sampler": section["name"], "steps": section.get("steps", 0), "nfe": int(z_holder["nfe"]), "n": n,
-                     "drift_s": t_drift, "decode_s": t_dec, "samples_per_s": n / (t_drift + t_dec)})
+        rows.append(
+            {
+                "sampler": section["name"],
+                "steps": section.get("steps", 0),
+                "nfe": int(z_holder["nfe"]),
+                "n": n,
+                "drift_s": t_drift,
+                "decode_s": t_dec,
+                "samples_per_s": n / (t_drift + t_dec),
+            }
+        )
     return rows
 
 
@@ -109,22 +135,33 @@ def main(argv: Optional[list[str]] = None) -> int:
     if args.run is not None and not args.run.is_dir():
         ap.error(f"--run: no run folder at {args.run}")
     torch.set_num_threads(args.threads)
-    parts = (run_parts(args.run) if args.run is not None
-             else untrained_parts(args.untrained) if args.untrained else run_parts(FIXTURE))
+    parts = (
+        run_parts(args.run)
+        if args.run is not None
+        else untrained_parts(args.untrained)
+        if args.untrained
+        else run_parts(FIXTURE)
+    )
     _print_header()
     vq_params = parts["vqvae"].num_parameters()["total"]
     drift_params = sum(p.numel() for p in parts["model"].parameters())
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {parts['source']}; "
-          f"latents {parts['latent_shape']}; VQ-VAE {vq_params:,} params, drift {drift_params:,}; "
-          f"{args.n} samples per call, median of {args.repeats}")
-    header = f"{'sampler':<8} {'steps':>5} {'NFE':>4} {'samples/s':>10} {'drift ms':>9} {'decoder ms':>10} {'drift %':>8} {'decoder %':>9}"
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads; {parts['source']}; "
+        f"latents {parts['latent_shape']}; VQ-VAE {vq_params:,} params, drift {drift_params:,}; "
+        f"{args.n} samples per call, median of {args.repeats}"
+    )
+    header = f"{'sampler':<8} {'steps':>5} {'NFE':>4} {'samples/s':>10}"
+    f" {'drift ms':>9} {'decoder ms':>10} {'drift %':>8} {'decoder %':>9}"
     print(header)
     print("-" * len(header))
     samplers = [{"name": args.sampler, "steps": k} for k in args.nfe] + [None]
     for r in measure(parts, args.n, samplers, args.repeats):
         total = r["drift_s"] + r["decode_s"]
-        print(f"{r['sampler']:<8} {r['steps']:>5} {r['nfe']:>4} {r['samples_per_s']:>10.1f} {1000 * r['drift_s']:>9.1f} "
-              f"{1000 * r['decode_s']:>10.1f} {100 * r['drift_s'] / total:>8.1f} {100 * r['decode_s'] / total:>9.1f}", flush=True)
+        print(
+            f"{r['sampler']:<8} {r['steps']:>5} {r['nfe']:>4} {r['samples_per_s']:>10.1f} {1000 * r['drift_s']:>9.1f} "
+            f"{1000 * r['decode_s']:>10.1f} {100 * r['drift_s'] / total:>8.1f} {100 * r['decode_s'] / total:>9.1f}",
+            flush=True,
+        )
     print(f"load at the end {', '.join(f'{x:.2f}' for x in os.getloadavg())} (1/5/15 min)")
     return 0
 

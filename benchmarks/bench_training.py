@@ -19,6 +19,7 @@ scipy's assignment solver holds the GIL), ``process`` (one DataLoader worker pro
     python benchmarks/bench_training.py --quick          # fewer steps, toy2d only
     python benchmarks/bench_training.py --device cuda --workloads latent
 """
+
 from __future__ import annotations
 
 import argparse
@@ -71,8 +72,15 @@ def time_steps(workload: str, coupler: str, mode: str, steps: int, warmup: int, 
         return loss(m, batch, g)
 
     cfg = TrainConfig(
-        max_steps=warmup + steps, batch_size=256, lr=1e-4, seed=seed, device=device, progress=False,
-        tensorboard=False, log_every=10**6, prefetch_coupling=mode != "inline",
+        max_steps=warmup + steps,
+        batch_size=256,
+        lr=1e-4,
+        seed=seed,
+        device=device,
+        progress=False,
+        tensorboard=False,
+        log_every=10**6,
+        prefetch_coupling=mode != "inline",
         coupling_workers=(int(mode[7:] or 1) if mode.startswith("process") else 0),
     )
     result = Trainer(model, timed, data, cfg, coupler=flowkit.couplers.build(coupler)).fit()
@@ -103,13 +111,19 @@ def main(argv: list[str]) -> int:
         print("flowkit.objectives is missing; nothing to benchmark", file=sys.stderr)
         return 1
     name = torch.cuda.get_device_name() if device == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
-    print(f"# bench_training: batch 256, {args.steps} timed steps after {args.warmup}, median of {args.repeats} repeats, device {name}")
+    print(
+        f"# bench_training: batch 256, {args.steps} timed steps after {args.warmup},"
+        f" median of {args.repeats} repeats, device {name}"
+    )
     print(f"{'workload':8} {'coupler':14} {'prefetch':8} {'ms/step':>9} {'steps/s':>8} {'x random':>9}")
     for workload in args.workloads.split(","):
         for mode in args.modes.split(","):
             base = None
             for coupler in args.couplers.split(","):
-                runs = [time_steps(workload, coupler, mode, args.steps, args.warmup, device, seed=r) for r in range(args.repeats)]
+                runs = [
+                    time_steps(workload, coupler, mode, args.steps, args.warmup, device, seed=r)
+                    for r in range(args.repeats)
+                ]
                 sec = statistics.median(runs)
                 if coupler == "random":
                     base = sec

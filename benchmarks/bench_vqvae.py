@@ -12,6 +12,7 @@ machine the CPU time of a one-thread process is the less contended number.
     python benchmarks/bench_vqvae.py --profiles cpu-quick --spatial transformer mlp --threads 1 --repeats 15
     python benchmarks/bench_vqvae.py --profiles cpu-quick --temporal gru gru-latent conv --threads 1
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,8 @@ import time
 from typing import Callable, Optional
 
 import torch
-
 from bench_data import _print_header
+
 from flowkit_motion.vqvae.presets import build_vqvae, get_preset
 
 
@@ -61,33 +62,49 @@ def main(argv: Optional[list[str]] = None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch", type=int, default=None, help="override every profile's batch size")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    ap.add_argument("--temporal", nargs="+", default=[None], choices=[None, "gru", "gru-latent", "conv"],
-                    help="temporal models to compare (default: each profile's own)")
-    ap.add_argument("--spatial", nargs="+", default=[None], choices=[None, "transformer", "mlp"],
-                    help="per-frame encoders to compare (default: each profile's own)")
+    ap.add_argument(
+        "--temporal",
+        nargs="+",
+        default=[None],
+        choices=[None, "gru", "gru-latent", "conv"],
+        help="temporal models to compare (default: each profile's own)",
+    )
+    ap.add_argument(
+        "--spatial",
+        nargs="+",
+        default=[None],
+        choices=[None, "transformer", "mlp"],
+        help="per-frame encoders to compare (default: each profile's own)",
+    )
     ap.add_argument("--joints", type=int, default=21)
     ap.add_argument("--frames", type=int, default=60)
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     _print_header()
-    print(f"torch {torch.__version__} (CPU capability {torch.backends.cpu.get_cpu_capability()}), "
-          f"{torch.get_num_threads()} threads, {args.frames} frames x {args.joints} joints, "
-          f"median of {args.repeats} interleaved steps")
+    print(
+        f"torch {torch.__version__} (CPU capability {torch.backends.cpu.get_cpu_capability()}), "
+        f"{torch.get_num_threads()} threads, {args.frames} frames x {args.joints} joints, "
+        f"median of {args.repeats} interleaved steps"
+    )
     variants = []
     for name, temporal, spatial in itertools.product(args.profiles, args.temporal, args.spatial):
         overrides = {k: v for k, v in (("temporal", temporal), ("spatial", spatial)) if v is not None}
         model_opts = {**get_preset(name).model, **overrides}
         v = prepare(name, args.batch, args.joints, args.frames, **overrides)
-        v.update(name=name, temporal=model_opts.get("temporal", "gru"), spatial=model_opts.get("spatial", "transformer"))
+        v.update(
+            name=name, temporal=model_opts.get("temporal", "gru"), spatial=model_opts.get("spatial", "transformer")
+        )
         variants.append(v)
     for _ in range(args.repeats):
         for v in variants:
             wall, cpu = timed(v["step"])
             v["walls"].append(wall)
             v["cpus"].append(cpu)
-    header = (f"{'profile':<10} {'temporal':<10} {'spatial':<11} {'batch':>5} {'train ms/step':>13} {'cpu ms/step':>11} "
-              f"{'enc+dec ms':>10} {'params':>10} {'encoder':>9} {'decoder':>9} {'codebook':>9}")
+    header = (
+        f"{'profile':<10} {'temporal':<10} {'spatial':<11} {'batch':>5} {'train ms/step':>13} {'cpu ms/step':>11} "
+        f"{'enc+dec ms':>10} {'params':>10} {'encoder':>9} {'decoder':>9} {'codebook':>9}"
+    )
     print(header)
     print("-" * len(header))
     for v in variants:
@@ -96,9 +113,12 @@ def main(argv: Optional[list[str]] = None) -> None:
             model.reconstruct(v["x"])
             infer = min(timed(lambda: model.reconstruct(v["x"]))[0] for _ in range(3))
         c = model.num_parameters()
-        print(f"{v['name']:<10} {v['temporal']:<10} {v['spatial']:<11} {v['batch']:>5} "
-              f"{1000 * statistics.median(v['walls']):>13.0f} {1000 * statistics.median(v['cpus']):>11.0f} "
-              f"{1000 * infer:>10.0f} {c['total']:>10,} {c['encoder']:>9,} {c['decoder']:>9,} {c['codebook']:>9,}", flush=True)
+        print(
+            f"{v['name']:<10} {v['temporal']:<10} {v['spatial']:<11} {v['batch']:>5} "
+            f"{1000 * statistics.median(v['walls']):>13.0f} {1000 * statistics.median(v['cpus']):>11.0f} "
+            f"{1000 * infer:>10.0f} {c['total']:>10,} {c['encoder']:>9,} {c['decoder']:>9,} {c['codebook']:>9,}",
+            flush=True,
+        )
     print(f"load at the end {', '.join(f'{x:.2f}' for x in os.getloadavg())} (1/5/15 min)")
 
 

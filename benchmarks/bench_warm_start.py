@@ -10,6 +10,7 @@ batches, timed in turn (warm, cold, warm, ...). Reported: median process-CPU ms 
 how many batches the warm start was used for, how many permutations differed and how
 many batches held identical rows (the ties that ``canonical_ties`` orders).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,10 @@ def cell(family: str, n: int, d: int, batches: int, seed: int) -> Optional[dict]
     first = family_batch(family, n, d, g)
     if first is None:
         return None
-    warm, cold = ExactOT(solver="scipy"), ExactOT(solver="scipy", warm_start=False)  # the warm start is the scipy solver's
+    warm, cold = (
+        ExactOT(solver="scipy"),
+        ExactOT(solver="scipy", warm_start=False),
+    )  # the warm start is the scipy solver's
     warm.assign(*first)
     tw, tc, differ, ties, used = [], [], 0, 0, 0
     for _ in range(batches):
@@ -51,8 +55,17 @@ def cell(family: str, n: int, d: int, batches: int, seed: int) -> Optional[dict]
         used += refs != [] and refs[0].cold_wins == 0 and before is not None
         differ += not torch.equal(pw, pc)
         ties += torch.unique(a, dim=0).shape[0] < n or torch.unique(b, dim=0).shape[0] < n
-    return {"family": family, "B": n, "D": d, "warm_ms": statistics.median(tw), "cold_ms": statistics.median(tc),
-            "warm_used": used, "batches": batches, "differ": differ, "identical_rows": ties}
+    return {
+        "family": family,
+        "B": n,
+        "D": d,
+        "warm_ms": statistics.median(tw),
+        "cold_ms": statistics.median(tc),
+        "warm_used": used,
+        "batches": batches,
+        "differ": differ,
+        "identical_rows": ties,
+    }
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -79,8 +92,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         for family, d in cells:
             r = cell(family, n, d, args.batches, args.seed)
             if r is not None:
-                print(f"| {family} | {n} | {d} | {r['warm_ms']:.1f} | {r['cold_ms']:.1f} | {r['warm_used']}/{r['batches']} "
-                      f"| {r['differ']} | {r['identical_rows']} |", flush=True)
+                print(
+                    f"| {family} | {n} | {d} | {r['warm_ms']:.1f} |"
+                    f" {r['cold_ms']:.1f} | {r['warm_used']}/{r['batches']} "
+                    f"| {r['differ']} | {r['identical_rows']} |",
+                    flush=True,
+                )
     print(f"\nload average {os.getloadavg()} at end")
     return 0
 

@@ -15,6 +15,7 @@ docs/quality.md:
 Each argument is ``sampler:shift:guidance`` (``--steps`` steps each, default 5); n = 1000
 motions, seed 0, the model's shipped evaluators (docs/quality.md has the table).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,8 @@ import sys
 from typing import Optional
 
 import torch
-
 from bench_data import _print_header
+
 from flowkit.samplers import register
 from flowkit.samplers.euler import EulerSampler
 
@@ -71,16 +72,23 @@ def main(argv: Optional[list[str]] = None) -> int:
     action_ev, style_ev = pretrained_evaluators(args.pretrained)
     _print_header()
     print(f"{args.pretrained}, {args.steps} steps, n = {args.n}, R = {args.repeats}, seed 0")
-    print(f"{'sampler':10s} {'shift':>5s} {'w':>4s} {'evals':>5s} {'FID':>7s} {'prec':>6s} {'recall':>6s} {'acc':>6s} {'style':>6s}")
+    print(
+        f"{'sampler':10s} {'shift':>5s} {'w':>4s} {'evals':>5s} {'FID':>7s}"
+        f" {'prec':>6s} {'recall':>6s} {'acc':>6s} {'style':>6s}"
+    )
     for name, shift, w in parsed:
         sampler = {"name": name, "steps": args.steps, "shift": shift}
         samples = pipe.sample(args.n, sampler=sampler, guidance=w, seed=0)
-        row = evaluate_samples(samples, n=args.n, repeats=args.repeats, seed=0, evaluator=action_ev,
-                               style_evaluator=style_ev, log=None)["rows"]["Generated"]
+        row = evaluate_samples(
+            samples, n=args.n, repeats=args.repeats, seed=0, evaluator=action_ev, style_evaluator=style_ev, log=None
+        )["rows"]["Generated"]
         evals = args.steps * (2 if w != 1.0 else 1)
         m = {k: row[k]["mean"] for k in ("fid", "precision", "recall", "accuracy", "style_accuracy")}
-        print(f"{name:10s} {shift:5.1f} {w:4.1f} {evals:5d} {m['fid']:7.4f} {m['precision']:6.3f} {m['recall']:6.3f} "
-              f"{m['accuracy']:6.3f} {m['style_accuracy']:6.3f}", flush=True)
+        print(
+            f"{name:10s} {shift:5.1f} {w:4.1f} {evals:5d} {m['fid']:7.4f} {m['precision']:6.3f} {m['recall']:6.3f} "
+            f"{m['accuracy']:6.3f} {m['style_accuracy']:6.3f}",
+            flush=True,
+        )
     return 0
 
 

@@ -10,6 +10,7 @@ A killed run continues where it stopped (one state file per finished row under
 --out/rows). Tables: --out/tables-<scale>.md; JSON: --out/results-<scale>.json;
 plots: --out/plots-<scale>/. (--profile is the older spelling of --scale.)
 """
+
 import sys
 
 from flowkit_motion.ablation.runner import main

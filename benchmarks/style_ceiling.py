@@ -12,6 +12,7 @@ temporal smoothing (a moving average, what an autoencoder's upsampling tends to 
 Uses the bandai-namco-2 action and style evaluators (the shipped ones with
 ``--pretrained``, else the cached ones), ``--per-clip`` random windows of every test clip.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,6 @@ from typing import Callable, Optional
 
 import numpy as np
 import torch
-
 from bench_data import _print_header
 
 
@@ -52,7 +52,9 @@ def variants(x: np.ndarray, vqvae: torch.nn.Module, root: int, seed: int) -> dic
     }
 
 
-def split_latents(pipe, split: str, per_clip: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+def split_latents(
+    pipe, split: str, per_clip: int, rng: np.random.Generator
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
     """Normalised latents of ``per_clip`` random windows of every bandai-namco-2 clip of
     ``split``, with their actions and styles."""
     from flowkit_motion.data import load_dataset
@@ -85,16 +87,21 @@ def load_source(a: argparse.Namespace) -> tuple:
         from flowkit_motion.pretrained import pretrained_evaluators
 
         return (flowkit_motion.load_pretrained(a.pretrained), *pretrained_evaluators(a.pretrained))
-    return (flowkit_motion.load(a.run), load_evaluator("bandai-namco-2", log=None),
-            load_evaluator("bandai-namco-2", target="style", log=None))
+    return (
+        flowkit_motion.load(a.run),
+        load_evaluator("bandai-namco-2", log=None),
+        load_evaluator("bandai-namco-2", target="style", log=None),
+    )
 
 
 def styles_missing(pipe, a: argparse.Namespace) -> bool:
     """True (after a one-line error naming the source) when the run has no style factor."""
     if "style" in pipe.factors:
         return False
-    print(f"error: --{'run' if a.run else 'pretrained'}: {a.run or a.pretrained} was trained without styles",
-          file=sys.stderr)
+    print(
+        f"error: --{'run' if a.run else 'pretrained'}: {a.run or a.pretrained} was trained without styles",
+        file=sys.stderr,
+    )
     return True
 
 

@@ -20,6 +20,7 @@ Uses the bandai-namco-2 action and style evaluators (the shipped ones with ``--p
 else the cached ones); the run's own sampler and guidance unless ``--guidance`` is given.
 Each guided step costs one extra classifier forward and backward pass.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,13 +31,12 @@ from typing import Optional
 import numpy as np
 import torch
 import torch.nn.functional as F
+from bench_data import _print_header
+from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 from torch import nn
 
 from flowkit.objectives.derode import interpolate
 from flowkit.sde.base import expand_as_batch
-
-from bench_data import _print_header
-from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 
 
 class NoisyLatentClassifier(nn.Module):
@@ -46,8 +46,14 @@ class NoisyLatentClassifier(nn.Module):
         super().__init__()
         self.time = nn.Sequential(nn.Linear(1, 64), nn.SiLU(), nn.Linear(64, hidden))
         self.inp = nn.Linear(size, hidden)
-        self.body = nn.Sequential(nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU(), nn.Linear(hidden, hidden),
-                                  nn.SiLU(), nn.Linear(hidden, classes))
+        self.body = nn.Sequential(
+            nn.SiLU(),
+            nn.Linear(hidden, hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, classes),
+        )
 
     def forward(self, z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return self.body(self.inp(z.flatten(1)) + self.time(t[:, None]))
@@ -128,33 +134,61 @@ def main(argv: Optional[list[str]] = None) -> int:
         with torch.no_grad():
             latent = float((clf(z, torch.zeros(len(z))).argmax(1).numpy() == styles).mean())
             x = pipe.decode(z)
-            return (latent, float((style_ev.logits(x).argmax(1).numpy() == styles).mean()),
-                    float((action_ev.logits(x).argmax(1).numpy() == actions).mean()))
+            return (
+                latent,
+                float((style_ev.logits(x).argmax(1).numpy() == styles).mean()),
+                float((action_ev.logits(x).argmax(1).numpy() == actions).mean()),
+            )
 
     _print_header()
     built, _ = sampler_for(pipe.config, None)
     cfg = pipe.config["stage2"].get("guidance", 1.0) if a.guidance is None else a.guidance
-    print(f"source {a.run or a.pretrained}, {pipe.describe_sampler()}, classifier-free guidance {cfg}; "
-          f"classifier: {len(z_train)} training latents, {a.classifier_steps} steps ({train_s:.0f} s); "
-          f"{len(z_test)} test latents, {a.n} generated")
+    print(
+        f"source {a.run or a.pretrained}, {pipe.describe_sampler()}, classifier-free guidance {cfg}; "
+        f"classifier: {len(z_train)} training latents, {a.classifier_steps} steps ({train_s:.0f} s); "
+        f"{len(z_test)} test latents, {a.n} generated"
+    )
     g = torch.Generator().manual_seed(a.seed + 1)
     with torch.no_grad():
-        by_t = [float((clf(noisy(z_test, torch.full((len(z_test),), t), g), torch.full((len(z_test),), t))
-                       .argmax(1).numpy() == s_test).mean()) for t in (0.3, 0.5, 0.7, 0.9)]
-    print("classifier accuracy on noisy real test latents, t = 0.3 / 0.5 / 0.7 / 0.9: "
-          + " / ".join(f"{v:.3f}" for v in by_t))
+        by_t = [
+            float(
+                (
+                    clf(noisy(z_test, torch.full((len(z_test),), t), g), torch.full((len(z_test),), t))
+                    .argmax(1)
+                    .numpy()
+                    == s_test
+                ).mean()
+            )
+            for t in (0.3, 0.5, 0.7, 0.9)
+        ]
+    print(
+        "classifier accuracy on noisy real test latents, t = 0.3 / 0.5 / 0.7 / 0.9: "
+        + " / ".join(f"{v:.3f}" for v in by_t)
+    )
     print(f"{'latents':34s} {'latent style acc.':>18s} {'decoded style acc.':>19s} {'decoded action acc.':>20s}")
-    print(f"{'real test windows':34s} " + " ".join(f"{v:>{w}.3f}" for v, w in zip(scores(z_test, a_test, s_test), (18, 19, 20))))
+    print(
+        f"{'real test windows':34s} "
+        + " ".join(f"{v:>{w}.3f}" for v, w in zip(scores(z_test, a_test, s_test), (18, 19, 20)))
+    )
     labels = pipe.labels_for(a.n)
     actions, styles = pipe.split_condition(labels, a.n)
     col = pipe.factors.index("style")
     for w in scales:
         model = ClassifierGuided(pipe.guided_model(a.guidance), clf, w, col, a.cap)
-        z, _ = sample_latents(model, built, a.n, pipe.latent_shape, labels,
-                              generator=torch.Generator().manual_seed(a.seed), device=pipe.device)
+        z, _ = sample_latents(
+            model,
+            built,
+            a.n,
+            pipe.latent_shape,
+            labels,
+            generator=torch.Generator().manual_seed(a.seed),
+            device=pipe.device,
+        )
         name = f"generated, classifier guidance {w:g}"
-        print(f"{name:34s} " + " ".join(f"{v:>{w_}.3f}" for v, w_ in zip(scores(z, actions, styles), (18, 19, 20))),
-              flush=True)
+        print(
+            f"{name:34s} " + " ".join(f"{v:>{w_}.3f}" for v, w_ in zip(scores(z, actions, styles), (18, 19, 20))),
+            flush=True,
+        )
     return 0
 
 

@@ -15,6 +15,7 @@ the decoder, lost the style).
 Uses the bandai-namco-2 style evaluator (the shipped one with ``--pretrained``, else the
 cached one); ``--train-per-clip`` / ``--test-per-clip`` random windows of every clip.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,7 +24,6 @@ from typing import Optional
 
 import numpy as np
 import torch
-
 from bench_data import _print_header
 from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 
@@ -67,15 +67,23 @@ def main(argv: Optional[list[str]] = None) -> int:
     s_gen = pipe.split_condition(cond, a.n)[1]
     train_flat = z_train.flatten(1)
     _print_header()
-    print(f"source {a.run or a.pretrained}, {pipe.describe_sampler(sampler)}, guidance "
-          f"{pipe.config['stage2'].get('guidance', 1.0) if a.guidance is None else a.guidance}; "
-          f"{len(z_train)} training latents, {len(z_test)} test latents, {a.n} generated")
-    print(f"{'latents':28s} {'NN style agreement':>19s} {'NN distance (median)':>21s} {'decoded style acc.':>19s} {'NN decoded style acc.':>22s}")
+    print(
+        f"source {a.run or a.pretrained}, {pipe.describe_sampler(sampler)}, guidance "
+        f"{pipe.config['stage2'].get('guidance', 1.0) if a.guidance is None else a.guidance}; "
+        f"{len(z_train)} training latents, {len(z_test)} test latents, {a.n} generated"
+    )
+    print(
+        f"{'latents':28s} {'NN style agreement':>19s} {'NN distance (median)':>21s}"
+        f" {'decoded style acc.':>19s} {'NN decoded style acc.':>22s}"
+    )
     for name, z, s in (("real test windows", z_test, s_test), ("generated", z_gen, s_gen)):
         idx, dist = nearest(z.flatten(1), train_flat)
         agree = float((s_train[idx] == s).mean())
         nn_acc = style_acc(z_train[torch.from_numpy(idx)], s)
-        print(f"{name:28s} {agree:19.3f} {float(np.median(dist)):21.2f} {style_acc(z, s):19.3f} {nn_acc:22.3f}", flush=True)
+        print(
+            f"{name:28s} {agree:19.3f} {float(np.median(dist)):21.2f} {style_acc(z, s):19.3f} {nn_acc:22.3f}",
+            flush=True,
+        )
     return 0
 
 

@@ -15,6 +15,7 @@ Example:
     >>> "euler" in flowkit.samplers.names() and "derode" in flowkit.objectives.names()
     True
 """
+
 from __future__ import annotations
 
 import importlib
@@ -25,8 +26,19 @@ from flowkit.types import Batch, LossOutput, SampleResult
 
 __version__ = "0.1.0"
 
-_SUBMODULES = ("couplers", "drifts", "fit", "metrics", "objectives", "options", "rng", "samplers", "sde", "tomlio",
-               "train")
+_SUBMODULES = (
+    "couplers",
+    "drifts",
+    "fit",
+    "metrics",
+    "objectives",
+    "options",
+    "rng",
+    "samplers",
+    "sde",
+    "tomlio",
+    "train",
+)
 
 __all__ = ["Batch", "LossOutput", "PluginError", "Registry", "SampleResult", "__version__", *_SUBMODULES]
 

@@ -3,6 +3,7 @@
 Silent broadcasting or NaN propagation in a generative model shows up hours later as a
 bad FID; these checks make it fail at the call that received the bad tensor.
 """
+
 from __future__ import annotations
 
 from typing import Any

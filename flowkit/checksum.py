@@ -18,6 +18,7 @@ Example:
     ...     print("is corrupt or was altered" in str(exc))
     True
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -66,8 +67,10 @@ def verify_file(path: Union[str, os.PathLike], expected: str, what: str = "file"
         raise ChecksumError(f"{what} {path} is missing")
     actual = sha256_file(path)
     if actual != expected:
-        raise ChecksumError(f"{what} {path} is corrupt or was altered: its SHA-256 {actual[:12]}... differs from "
-                            f"the recorded {str(expected)[:12]}... (size {path.stat().st_size} bytes)")
+        raise ChecksumError(
+            f"{what} {path} is corrupt or was altered: its SHA-256 {actual[:12]}... differs from "
+            f"the recorded {str(expected)[:12]}... (size {path.stat().st_size} bytes)"
+        )
     return path
 
 

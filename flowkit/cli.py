@@ -8,6 +8,7 @@
 
 ``main(argv)`` returns the exit code, so it can be called from Python and tests.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -104,14 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    p_list = sub.add_parser("list", help="list registered couplers, drifts, samplers (and objectives) and broken plug-ins")
+    p_list = sub.add_parser(
+        "list", help="list registered couplers, drifts, samplers (and objectives) and broken plug-ins"
+    )
     p_list.add_argument("--json", action="store_true", help="print JSON instead of text")
     p_list.add_argument("--strict", action="store_true", help="exit with status 1 when a plug-in is broken")
     p_list.set_defaults(func=_run_list)
 
     from flowkit.bench import toy2d  # imported here: only the parser is needed for `list`
 
-    p_toy = sub.add_parser("toy2d", help="run the 2-D toy benchmark (couplers x samplers)", description=toy2d.__doc__.split("\n\n")[0])
+    p_toy = sub.add_parser(
+        "toy2d", help="run the 2-D toy benchmark (couplers x samplers)", description=toy2d.__doc__.split("\n\n")[0]
+    )
     toy2d.add_arguments(p_toy)
     p_toy.set_defaults(func=toy2d.run_from_args)
     return parser

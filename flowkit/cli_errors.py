@@ -22,6 +22,7 @@ Example:
     2
     >>> sys.stderr = sys.__stderr__
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -147,8 +148,11 @@ def describe(exc: BaseException) -> tuple[str, int]:
     if isinstance(exc, KeyError) and exc.args:
         return one_line(exc.args[0]), 2
     if isinstance(exc, FileNotFoundError):
-        msg = str(exc) if exc.filename is None or str(exc.filename) in str(exc.args[0] if exc.args else "") \
+        msg = (
+            str(exc)
+            if exc.filename is None or str(exc.filename) in str(exc.args[0] if exc.args else "")
             else f"{exc.filename}: {exc.strerror}"
+        )
         return one_line(msg), 2
     if isinstance(exc, (ValueError, TypeError)):
         return one_line(exc), 2
@@ -162,8 +166,12 @@ def describe(exc: BaseException) -> tuple[str, int]:
 EXPECTED = (Exception, KeyboardInterrupt)
 
 
-def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
-            expected: tuple[type[BaseException], ...] = EXPECTED) -> int:
+def guarded(
+    prog: str,
+    fn: Callable[[], Optional[int]],
+    debug: bool = False,
+    expected: tuple[type[BaseException], ...] = EXPECTED,
+) -> int:
     """Run ``fn()`` and turn expected failures into one stderr line and an exit code.
 
     Args:
@@ -196,6 +204,15 @@ def guarded(prog: str, fn: Callable[[], Optional[int]], debug: bool = False,
 
 
 __all__ = [
-    "DeviceUnavailableError", "EXPECTED", "Interrupted", "MAX_MESSAGE", "UsageError", "command_device",
-    "debug_enabled", "describe", "guarded", "one_line", "signals_raise",
+    "DeviceUnavailableError",
+    "EXPECTED",
+    "Interrupted",
+    "MAX_MESSAGE",
+    "UsageError",
+    "command_device",
+    "debug_enabled",
+    "describe",
+    "guarded",
+    "one_line",
+    "signals_raise",
 ]

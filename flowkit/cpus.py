@@ -14,6 +14,7 @@ Example:
     >>> resolve_threads("auto")[0] >= 1
     True
 """
+
 from __future__ import annotations
 
 import os

@@ -12,6 +12,7 @@ Example:
     ...
     ValueError: device 'gpu' is unknown; use 'auto', 'cpu', 'cuda', 'cuda:N' or 'mps'
 """
+
 from __future__ import annotations
 
 from typing import Optional, Union

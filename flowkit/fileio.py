@@ -13,6 +13,7 @@ Example:
     >>> out.read_text()
     '| a |\\n'
 """
+
 from __future__ import annotations
 
 import contextlib

@@ -25,11 +25,12 @@ Example:
     ['ve_sde']
     >>> build_sampler("ve_sde", dsm, steps=100).sde is dsm.sde
     True
-    >>> check_fit(dsm, "euler")
+    >>> check_fit(dsm, "euler")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: sampler 'euler' integrates a drift, but objective 'dsm_ve' predicts a score under VESDE; samplers that fit: ve_sde
+    ValueError: sampler 'euler' integrates a drift, but objective 'dsm_ve' predicts a score under VESDE; ...
 """
+
 from __future__ import annotations
 
 from typing import Any, Optional
@@ -189,6 +190,8 @@ def build_sampler(name: str, objective: Any, **options: Any) -> Any:
     if pred[0] == SCORE:
         given = options.get("sde", pred[1])
         if given is not pred[1]:
-            raise ValueError(f"sampler {name!r}: sde option differs from objective {_objective_name(objective)!r}'s own SDE")
+            raise ValueError(
+                f"sampler {name!r}: sde option differs from objective {_objective_name(objective)!r}'s own SDE"
+            )
         options["sde"] = pred[1]
     return flowkit.samplers.build(name, **options)

@@ -28,6 +28,7 @@ Example:
     >>> torch.allclose(v, 2 * net(z, t, y) - net(z, t, None), atol=1e-6)
     True
 """
+
 from __future__ import annotations
 
 import math
@@ -49,13 +50,15 @@ def check_guidance_scale(scale: Any, name: str = "guidance") -> float:
         1.5
     """
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale < 0:
-        raise ValueError(f"{name} must be a finite number >= 0 (1 = plain conditional, 0 = unconditional), "
-                         f"got {scale!r}")
+        raise ValueError(
+            f"{name} must be a finite number >= 0 (1 = plain conditional, 0 = unconditional), got {scale!r}"
+        )
     return float(scale)
 
 
-def drop_condition(cond: torch.Tensor, p: float, num_classes: NumClasses,
-                   generator: Optional[torch.Generator] = None) -> torch.Tensor:
+def drop_condition(
+    cond: torch.Tensor, p: float, num_classes: NumClasses, generator: Optional[torch.Generator] = None
+) -> torch.Tensor:
     """Replace each entry of ``cond`` by its factor's null index with probability ``p``.
 
     Args:

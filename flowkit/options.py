@@ -37,6 +37,7 @@ Example:
     ...     print(err, "|", err.option)
     stage2.train: option 'epochs' must be int or None, got float 2.5 | epochs
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -46,7 +47,7 @@ import sys
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping, Optional, Union
+from typing import Any, Iterable, Mapping, Optional, Union
 
 __all__ = ["OptionError", "OptionSpec", "check_options", "check_value", "describe", "spec_from"]
 
@@ -319,4 +320,3 @@ def describe(annotation: Any) -> str:
             return f"a {origin.__name__} of {describe(args[0])}"
         return f"a {origin.__name__} of ({', '.join(describe(a) for a in args)})"
     return getattr(annotation, "__name__", str(annotation))
-

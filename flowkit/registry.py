@@ -21,6 +21,7 @@ Example:
     >>> reg.build("double", factor=3).factor
     3
 """
+
 from __future__ import annotations
 
 import difflib
@@ -93,8 +94,7 @@ class Registry:
                 if previous.factory is obj:
                     return obj  # re-import of the same module: harmless
                 raise ValueError(
-                    f"{self.kind} {name!r} is already registered (from {previous.source}); "
-                    "choose another name"
+                    f"{self.kind} {name!r} is already registered (from {previous.source}); choose another name"
                 )
             self._entries[name] = Entry(name, obj, self._loading_source or BUILTIN)
             return obj
@@ -165,8 +165,7 @@ class Registry:
         if name in self._broken:
             bad = self._broken[name]
             raise PluginError(
-                f"{self.kind} {name!r} from {bad.source} failed to load: "
-                f"{type(bad.error).__name__}: {bad.error}"
+                f"{self.kind} {name!r} from {bad.source} failed to load: {type(bad.error).__name__}: {bad.error}"
             ) from bad.error
         available = sorted(self._entries)
         close = difflib.get_close_matches(str(name), available, n=1)

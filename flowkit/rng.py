@@ -27,6 +27,7 @@ Example:
     >>> torch.equal(torch.cat(ranks), one)
     True
 """
+
 from __future__ import annotations
 
 from typing import Any, Callable, Optional, Sequence, Union
@@ -66,8 +67,9 @@ class RankGenerator(torch.Generator):
         self.sliced = True
 
 
-def draw(fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optional[torch.Generator],
-         **kwargs: Any) -> torch.Tensor:
+def draw(
+    fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optional[torch.Generator], **kwargs: Any
+) -> torch.Tensor:
     """``fn(shape, generator=generator, **kwargs)``, or this rank's rows of the global draw.
 
     Args:
@@ -94,7 +96,7 @@ def draw(fn: Callable[..., torch.Tensor], shape: Sequence[int], generator: Optio
         return fn(shape, generator=generator.global_stream, **kwargs)
     n = shape[0]
     full = fn((n * generator.world_size, *shape[1:]), generator=generator.global_stream, **kwargs)
-    return full[generator.rank * n:(generator.rank + 1) * n]
+    return full[generator.rank * n : (generator.rank + 1) * n]
 
 
 __all__ = ["RankGenerator", "draw"]

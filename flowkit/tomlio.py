@@ -25,6 +25,7 @@ Example:
     ...
     flowkit.options.OptionError: train.lr: nan cannot be written to TOML (NaN and infinities are refused)
 """
+
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
 """Dataclasses for what flows between couplers, objectives, samplers and the trainer."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -22,6 +22,7 @@ Example:
     >>> "dsdfm" in flowkit_motion.available_configs()
     True
 """
+
 from typing import Any
 
 from flowkit_motion import _aliases

@@ -13,6 +13,7 @@ Example:
     >>> LatentStats.__module__
     'flowkit_motion.method.latents'
 """
+
 from __future__ import annotations
 
 import importlib
@@ -103,8 +104,9 @@ class _AliasLoader(importlib.abc.Loader):
 class AliasFinder(importlib.abc.MetaPathFinder):
     """Finds the old names of :data:`MOVED` (installed once by ``flowkit_motion/__init__``)."""
 
-    def find_spec(self, fullname: str, path: Optional[Sequence[str]] = None,
-                  target: Optional[types.ModuleType] = None) -> Optional[importlib.machinery.ModuleSpec]:
+    def find_spec(
+        self, fullname: str, path: Optional[Sequence[str]] = None, target: Optional[types.ModuleType] = None
+    ) -> Optional[importlib.machinery.ModuleSpec]:
         if fullname not in MOVED:
             return None
         is_package = any(k.startswith(fullname + ".") for k in MOVED)
@@ -119,8 +121,9 @@ def renamed_attributes(module: str, names: dict[str, str]) -> Callable[[str], An
 
     def __getattr__(attr: str) -> Any:
         if attr in names:
-            warnings.warn(f"{module}.{attr} is deprecated; use {module}.{names[attr]}", DeprecationWarning,
-                          stacklevel=2)
+            warnings.warn(
+                f"{module}.{attr} is deprecated; use {module}.{names[attr]}", DeprecationWarning, stacklevel=2
+            )
             return getattr(sys.modules[module], names[attr])
         raise AttributeError(f"module {module!r} has no attribute {attr!r}")
 

@@ -13,6 +13,7 @@ Example::
     summary = run_demo("flowkit-demo")          # about 10 minutes on 2 CPU cores
     print(summary["metrics"])
 """
+
 from __future__ import annotations
 
 import json
@@ -79,8 +80,15 @@ def run_demo(
     log(f"[demo] {config} ({profile} profile, cond={cfg['data']['cond']}) -> {out.resolve()}")
 
     t0 = time.perf_counter()
-    run_dir = train_run(cfg, out / "run", progress=progress, overwrite=overwrite, resume=resume,
-                        log=lambda m: log(f"[demo] {m}"), command=command)
+    run_dir = train_run(
+        cfg,
+        out / "run",
+        progress=progress,
+        overwrite=overwrite,
+        resume=resume,
+        log=lambda m: log(f"[demo] {m}"),
+        command=command,
+    )
     times["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -133,9 +141,13 @@ def run_demo(
     log(f"[demo] done in {times['total_s']:.0f} s. Summary: {out / 'summary.json'}")
     factors = cfg["data"]["cond"]
     pick = ([f"--label {pipe.label_names[0]}"] if "action" in factors else []) + (
-        [f"--style {pipe.style_names[0]}"] if "style" in factors and pipe.style_names else [])
-    log(" ".join([f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100", *pick,
-                  f"--out {out / 'more.npz'}"]))
+        [f"--style {pipe.style_names[0]}"] if "style" in factors and pipe.style_names else []
+    )
+    log(
+        " ".join(
+            [f"[demo] sample more: flowkit-motion sample --run {run_dir} --n 100", *pick, f"--out {out / 'more.npz'}"]
+        )
+    )
     return summary
 
 
@@ -200,8 +212,13 @@ def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> lis
 def _subset(samples: Any, index: list[int]) -> Any:
     from flowkit_motion.data import MotionSamples
 
-    return MotionSamples(positions=samples.positions[index], labels=samples.labels[index],
-                         label_names=list(samples.label_names), skeleton=samples.skeleton, fps=samples.fps)
+    return MotionSamples(
+        positions=samples.positions[index],
+        labels=samples.labels[index],
+        label_names=list(samples.label_names),
+        skeleton=samples.skeleton,
+        fps=samples.fps,
+    )
 
 
 def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Optional[Path]:
@@ -217,8 +234,9 @@ def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Opt
     return Path(result) if result is not None else path
 
 
-def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int,
-              log: Callable[[str], None], pipe: Any = None) -> dict[str, Any]:
+def _evaluate(
+    samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: int, log: Callable[[str], None], pipe: Any = None
+) -> dict[str, Any]:
     """The paper's metrics (:func:`flowkit_motion.eval.evaluate_samples`) of the demo's samples,
     with a Reconstruction row from ``pipe``'s VQ-VAE when given.
 
@@ -243,11 +261,21 @@ def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: in
             return {}
         pred = ev.logits(samples.positions).argmax(1).numpy()
         acc = float(np.mean(pred == samples.labels))
-        log(f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f} (chance {1 / len(samples.label_names):.3f})")
+        log(
+            f"[demo] evaluator accuracy on the {len(samples)} samples: {acc:.3f}"
+            f" (chance {1 / len(samples.label_names):.3f})"
+        )
         return {"accuracy": acc, "n": len(samples)}
     recon = {} if pipe is None else dict(reconstruct=pipe.reconstruct, reconstruct_note=pipe.describe_reconstruction())
-    result = evaluate_samples(samples, data, n=len(samples), repeats=repeats, name=cfg["method"]["name"],
-                              log=lambda m: log(f"[demo] {m}"), **recon)
+    result = evaluate_samples(
+        samples,
+        data,
+        n=len(samples),
+        repeats=repeats,
+        name=cfg["method"]["name"],
+        log=lambda m: log(f"[demo] {m}"),
+        **recon,
+    )
     write_result(result, out / "metrics.json", out / "metrics.md")
     log("[demo] metrics (mean ± 95% interval over repeats):\n" + to_markdown(result))
     return result
@@ -256,8 +284,13 @@ def _evaluate(samples_path: Path, out: Path, cfg: dict, quick: bool, repeats: in
 __all__ = ["DEFAULT_CONFIG", "PRETRAINED_NAME", "demo_config", "pretrained_comparison", "run_demo"]
 
 
-_COMPARED = (("fid", "FID"), ("accuracy", "Accuracy"), ("diversity", "Diversity"),
-            ("multimodality", "Multimod."), ("style_accuracy", "Style acc."))
+_COMPARED = (
+    ("fid", "FID"),
+    ("accuracy", "Accuracy"),
+    ("diversity", "Diversity"),
+    ("multimodality", "Multimod."),
+    ("style_accuracy", "Style acc."),
+)
 
 
 def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAINED_NAME) -> str:
@@ -288,16 +321,23 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
         return ""
     rec = card.get("recommended_sampling", {})
     sampler = rec.get("sampler", {})
-    how = ", ".join([sampler.get("name", "?")] + [f"{k} {v}" for k, v in sampler.items() if k != "name"]
-                    + [f"guidance {rec.get('guidance', 1.0):g}"])
-    lines = [f"[demo] this demo beside the shipped pretrained model {card.get('name', name)!r} "
-             f"(its model card: {how}; n = {card['metrics'].get('n')}, R = {card['metrics'].get('repeats')}):",
-             "| set | " + " | ".join(label for _, label in _COMPARED) + " |",
-             "| --- |" + " --- |" * len(_COMPARED)]
-    for title, values in ((f"this demo ({row})", metrics["rows"][row]),
-                          (f"pretrained {card.get('name', name)}", rows[generated[0]]),
-                          ("Real (pretrained card)", rows.get("Real", {})),
-                          ("Reconstruction (pretrained card)", rows.get("Reconstruction", {}))):
+    how = ", ".join(
+        [sampler.get("name", "?")]
+        + [f"{k} {v}" for k, v in sampler.items() if k != "name"]
+        + [f"guidance {rec.get('guidance', 1.0):g}"]
+    )
+    lines = [
+        f"[demo] this demo beside the shipped pretrained model {card.get('name', name)!r} "
+        f"(its model card: {how}; n = {card['metrics'].get('n')}, R = {card['metrics'].get('repeats')}):",
+        "| set | " + " | ".join(label for _, label in _COMPARED) + " |",
+        "| --- |" + " --- |" * len(_COMPARED),
+    ]
+    for title, values in (
+        (f"this demo ({row})", metrics["rows"][row]),
+        (f"pretrained {card.get('name', name)}", rows[generated[0]]),
+        ("Real (pretrained card)", rows.get("Real", {})),
+        ("Reconstruction (pretrained card)", rows.get("Reconstruction", {})),
+    ):
         cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in _COMPARED]
         lines.append(f"| {title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -1,4 +1,5 @@
 """Exceptions of flowkit_motion that the CLI reports as one line (no traceback)."""
+
 from flowkit.cli_errors import Interrupted
 
 

@@ -28,6 +28,7 @@ Example:
     >>> pipe.sample(16, label="walk", style="elderly").positions.shape  # doctest: +SKIP
     (16, 60, 21, 3)
 """
+
 from __future__ import annotations
 
 import json
@@ -114,8 +115,10 @@ def verify_pretrained(folder: Union[str, os.PathLike]) -> dict[str, Any]:
             raise ValueError(f"{file}: listed in {MANIFEST} but missing")
         digest = sha256_file(file)
         if digest != entry["sha256"]:
-            raise ValueError(f"{file}: sha256 {digest[:16]}... does not match the manifest's {entry['sha256'][:16]}... "
-                             "(file corrupted or edited)")
+            raise ValueError(
+                f"{file}: sha256 {digest[:16]}... does not match the manifest's {entry['sha256'][:16]}... "
+                "(file corrupted or edited)"
+            )
     return manifest
 
 
@@ -150,8 +153,11 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
     return pipe
 
 
-def recommended_sampling(pipe: Any, guidance: Optional[float] = None, snap: Optional[bool] = None,
-                         ) -> tuple[Optional[float], Optional[bool]]:
+def recommended_sampling(
+    pipe: Any,
+    guidance: Optional[float] = None,
+    snap: Optional[bool] = None,
+) -> tuple[Optional[float], Optional[bool]]:
     """``(guidance, snap)``: the given values, or the model card's recommendation where None.
 
     A run without a model card, or an unconditional one (no guidance), keeps the values given.
@@ -176,8 +182,10 @@ def pretrained_evaluators(name_or_path: Union[str, os.PathLike]) -> tuple[Any, O
     folder = resolve_pretrained(name_or_path)
     verify_pretrained(folder)
     style = folder / EVALUATOR_FILES["style"]
-    return (MotionEvaluator.load(folder / EVALUATOR_FILES["action"]),
-            MotionEvaluator.load(style) if style.is_file() else None)
+    return (
+        MotionEvaluator.load(folder / EVALUATOR_FILES["action"]),
+        MotionEvaluator.load(style) if style.is_file() else None,
+    )
 
 
 def shipped_evaluator(target: str, version: Mapping[str, Any]) -> Optional[tuple[Path, Any]]:
@@ -223,12 +231,17 @@ def _half(obj: Any) -> Any:
 
 def _metrics_summary(result: Mapping[str, Any]) -> dict[str, Any]:
     """Rows of an ``evaluate`` JSON as metric -> {mean, interval} (values dropped)."""
-    rows = {name: {m: {"mean": v["mean"], "interval": v["interval"]} for m, v in row.items()}
-            for name, row in result["rows"].items()}
+    rows = {
+        name: {m: {"mean": v["mean"], "interval": v["interval"]} for m, v in row.items()}
+        for name, row in result["rows"].items()
+    }
     keep = ("data", "mode", "n", "repeats", "seed", "notes")
-    return {"rows": rows, **{k: result[k] for k in keep if k in result},
-            "evaluator_checksum": result.get("evaluator", {}).get("checksum"),
-            "style_evaluator_checksum": result.get("style_evaluator", {}).get("checksum")}
+    return {
+        "rows": rows,
+        **{k: result[k] for k in keep if k in result},
+        "evaluator_checksum": result.get("evaluator", {}).get("checksum"),
+        "style_evaluator_checksum": result.get("style_evaluator", {}).get("checksum"),
+    }
 
 
 def _fp16_difference(run: Path, packed: Path) -> float:
@@ -313,11 +326,15 @@ def pack_pretrained(
     if metrics is not None:
         result = json.loads(Path(metrics).read_text())
         summary = _metrics_summary(result)
-        for what, e, key in (("evaluator", ev, "evaluator_checksum"), ("style evaluator", style_ev,
-                                                                        "style_evaluator_checksum")):
+        for what, e, key in (
+            ("evaluator", ev, "evaluator_checksum"),
+            ("style evaluator", style_ev, "style_evaluator_checksum"),
+        ):
             if summary[key] and (e is None or e.checksum[:16] != summary[key]):
-                raise ValueError(f"metrics: {metrics} was measured with {what} {summary[key]}, not the given "
-                                 f"{e.checksum[:16] if e is not None else 'none'}")
+                raise ValueError(
+                    f"metrics: {metrics} was measured with {what} {summary[key]}, not the given "
+                    f"{e.checksum[:16] if e is not None else 'none'}"
+                )
 
     out_root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=out_root))
@@ -340,13 +357,18 @@ def pack_pretrained(
         s2 = pipe.config["stage2"]
         card = {
             "name": name,
-            "format": FORMAT, "format_version": FORMAT_VERSION,
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
             "licence": "CC BY-NC 4.0 (weights trained on data of Bandai Namco Research Inc.)",
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "source_run": run.name,
-            "method": pipe.config["method"], "dataset": data, "cond": pipe.config["data"]["cond"],
-            "label_names": pipe.label_names, "style_names": pipe.style_names,
-            "parameters": pipe.num_parameters(), "weights_dtype": "float16",
+            "method": pipe.config["method"],
+            "dataset": data,
+            "cond": pipe.config["data"]["cond"],
+            "label_names": pipe.label_names,
+            "style_names": pipe.style_names,
+            "parameters": pipe.num_parameters(),
+            "weights_dtype": "float16",
             "fp16_max_abs_difference_m": fp16,
             "recommended_sampling": {
                 "sampler": dict(s2["sampler"]),
@@ -367,11 +389,18 @@ def pack_pretrained(
         total = sum(e["bytes"] for e in entries.values())
         if total > max_bytes:
             biggest = max(entries, key=lambda k: entries[k]["bytes"])
-            raise ValueError(f"run: the packed model would take {total / 2**20:.2f} MiB, over the "
-                             f"{max_bytes / 2**20:.2f} MiB limit (largest file {biggest}, "
-                             f"{entries[biggest]['bytes'] / 2**20:.2f} MiB); nothing was written")
-        atomic_write_text(tmp / MANIFEST, json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION,
-                                                      "total_bytes": total, "files": entries}, indent=2) + "\n")
+            raise ValueError(
+                f"run: the packed model would take {total / 2**20:.2f} MiB, over the "
+                f"{max_bytes / 2**20:.2f} MiB limit (largest file {biggest}, "
+                f"{entries[biggest]['bytes'] / 2**20:.2f} MiB); nothing was written"
+            )
+        atomic_write_text(
+            tmp / MANIFEST,
+            json.dumps(
+                {"format": FORMAT, "format_version": FORMAT_VERSION, "total_bytes": total, "files": entries}, indent=2
+            )
+            + "\n",
+        )
         tmp.chmod(0o755)  # mkdtemp makes it private; installed package data must be readable
         for sub in SUBFOLDERS:
             (tmp / sub).chmod(0o755)
@@ -382,12 +411,22 @@ def pack_pretrained(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if log is not None:
-        log(f"packed {run} as {target} ({total / 2**20:.2f} MiB; float16 costs at most "
-            f"{fp16 * 1000:.3f} mm per joint on 16 samples)")
+        log(
+            f"packed {run} as {target} ({total / 2**20:.2f} MiB; float16 costs at most "
+            f"{fp16 * 1000:.3f} mm per joint on 16 samples)"
+        )
     return target
 
 
 __all__ = [
-    "MAX_BYTES", "PRETRAINED_DIR", "available_pretrained", "load_pretrained", "pack_pretrained",
-    "pretrained_evaluators", "recommended_sampling", "resolve_pretrained", "shipped_evaluator", "verify_pretrained",
+    "MAX_BYTES",
+    "PRETRAINED_DIR",
+    "available_pretrained",
+    "load_pretrained",
+    "pack_pretrained",
+    "pretrained_evaluators",
+    "recommended_sampling",
+    "resolve_pretrained",
+    "shipped_evaluator",
+    "verify_pretrained",
 ]

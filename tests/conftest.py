@@ -1,4 +1,5 @@
 """Shared fixtures: where the real data lives, and a cache folder outside the repository."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """flowkit.devices.resolve_device: the one rule that picks a torch device."""
+
 import pytest
 import torch
 

@@ -12,6 +12,7 @@ temporary folder, torch on one thread); each bash block runs with ``bash -euo pi
 in a temporary folder with this interpreter's ``bin`` first on PATH. ``$FLOWKIT_REPO``
 names the repository root for blocks that use its files.
 """
+
 from __future__ import annotations
 
 import json
@@ -78,8 +79,16 @@ def blocks(page: Path) -> list[Block]:
             raise ValueError(f"{_rel(page)}:{i}: malformed doc-test marker {lines[i - 1]!r}")
         if mark and mark.group(1) == "skip" and not (mark.group(2) or "").strip():
             raise ValueError(f"{_rel(page)}:{i}: 'doc-test: skip' needs a reason in parentheses")
-        out.append(Block(page, i + 2, m.group(1), "\n".join(lines[i + 1 : end]) + "\n",
-                         mark.group(1) if mark else None, mark.group(2) if mark else None))
+        out.append(
+            Block(
+                page,
+                i + 2,
+                m.group(1),
+                "\n".join(lines[i + 1 : end]) + "\n",
+                mark.group(1) if mark else None,
+                mark.group(2) if mark else None,
+            )
+        )
         i = end + 1
     return out
 
@@ -89,20 +98,38 @@ ALL = [b for page in PAGES for b in blocks(page)]
 
 def env() -> dict[str, str]:
     bin_dir = str(Path(sys.executable).parent)
-    return dict(os.environ, PATH=bin_dir + os.pathsep + os.environ.get("PATH", ""), FLOWKIT_REPO=str(ROOT),
-                OMP_NUM_THREADS="1", MPLBACKEND="Agg")
+    return dict(
+        os.environ,
+        PATH=bin_dir + os.pathsep + os.environ.get("PATH", ""),
+        FLOWKIT_REPO=str(ROOT),
+        OMP_NUM_THREADS="1",
+        MPLBACKEND="Agg",
+    )
 
 
 def run_python(page_blocks: list[Block], tmp_path: Path) -> None:
     payload = json.dumps([[str(b.page), b.line, b.code] for b in page_blocks])
-    proc = subprocess.run([sys.executable, "-c", RUNNER], input=payload, capture_output=True, text=True,
-                          cwd=tmp_path, env=env(), timeout=900)
+    proc = subprocess.run(
+        [sys.executable, "-c", RUNNER],
+        input=payload,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env(),
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-6000:]
 
 
 def run_bash(block: Block, tmp_path: Path, code: Optional[str] = None) -> None:
-    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", code or block.code], capture_output=True, text=True,
-                          cwd=tmp_path, env=env(), timeout=3600)
+    proc = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", code or block.code],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env(),
+        timeout=3600,
+    )
     assert proc.returncode == 0, f"{block.where}: bash block failed\n" + proc.stdout[-3000:] + proc.stderr[-6000:]
 
 
@@ -163,8 +190,10 @@ def test_every_runnable_fence_is_python_or_bash_or_marked(tmp_path):
     page.write_text("<!-- doc-test: sometimes -->\n```bash\necho\n```\n")
     with pytest.raises(ValueError, match="malformed doc-test marker"):
         blocks(page)
-    page.write_text("text\n<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --profile cpu-quick --out r\n```\n"
-                    "<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --out r\n```\n")
+    page.write_text(
+        "text\n<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --profile cpu-quick --out r\n```\n"
+        "<!-- doc-test: tiny -->\n```bash\nflowkit-motion train --out r\n```\n"
+    )
     tiny, bad = blocks(page)
     assert (tiny.mark, tiny.line) == ("tiny", 4) and slow_code(tiny) == "flowkit-motion train --profile tiny --out r\n"
     with pytest.raises(ValueError, match="must use --profile cpu-quick"):

@@ -10,6 +10,7 @@ Example:
     >>> sample_8gaussians(4, g).shape
     torch.Size([4, 2])
 """
+
 from __future__ import annotations
 
 import math
@@ -28,7 +29,9 @@ def sample_normal(n: int, generator: Optional[torch.Generator] = None) -> torch.
     return torch.randn(n, 2, generator=generator)
 
 
-def sample_8gaussians(n: int, generator: Optional[torch.Generator] = None, scale: float = 5.0, var: float = 0.1) -> torch.Tensor:
+def sample_8gaussians(
+    n: int, generator: Optional[torch.Generator] = None, scale: float = 5.0, var: float = 0.1
+) -> torch.Tensor:
     """n draws of an equal mixture of 8 Gaussians N(scale * (cos k pi/4, sin k pi/4), var I)."""
     check_positive_int(n, "n")
     angles = torch.arange(8, dtype=torch.float32) * (math.pi / 4)

@@ -6,6 +6,7 @@ Example:
     >>> round(wasserstein2(x, x + torch.tensor([3.0, 4.0])), 6)   # a translation by (3, 4)
     5.0
 """
+
 from __future__ import annotations
 
 from typing import Optional

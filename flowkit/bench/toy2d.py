@@ -27,6 +27,7 @@ to ``--out``: ``results.md``, ``results.json`` and ``trajectories_<method>.png``
 
 Run: ``flowkit toy2d`` (or ``python benchmarks/toy2d.py``); ``--quick`` for a smoke run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,11 +42,10 @@ from typing import Any, Callable, Optional
 
 import torch
 
-from flowkit.fileio import atomic_path, atomic_write_text
-
 from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.checks import check_positive, check_positive_int
+from flowkit.fileio import atomic_path, atomic_write_text
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
@@ -97,7 +97,19 @@ class Config:
     plot_points: int = 300
 
     def check(self) -> "Config":
-        for name in ("ctransform_max_iter", "seeds", "steps", "batch", "hidden", "depth", "n_eval", "threads", "straight_steps", "plot_points", "gap_batches"):
+        for name in (
+            "ctransform_max_iter",
+            "seeds",
+            "steps",
+            "batch",
+            "hidden",
+            "depth",
+            "n_eval",
+            "threads",
+            "straight_steps",
+            "plot_points",
+            "gap_batches",
+        ):
             check_positive_int(getattr(self, name), name)
         check_positive(self.lr, "lr")
         if self.prefetch not in PREFETCH_MODES:
@@ -210,7 +222,9 @@ class ToyStream:
         return z0, z1
 
 
-def train_flowkit(task: str, coupler: str, lambda_cl: float, cfg: Config, seed: int) -> tuple[torch.nn.Module, dict[str, float]]:
+def train_flowkit(
+    task: str, coupler: str, lambda_cl: float, cfg: Config, seed: int
+) -> tuple[torch.nn.Module, dict[str, float]]:
     """Lean Adam loop: couple (in the ``cfg.prefetch`` builder), derode loss, step.
 
     Returns:
@@ -370,7 +384,14 @@ def methods(cfg: Config) -> list[dict[str, Any]]:
     if cfg.dsdfm:
         rows.append({"method": "dsdfm", "coupler": cfg.dsdfm_coupler, "lambda_cl": 0.3, "impl": "flowkit"})
     if cfg.torchcfm:
-        rows.append({"method": "torchcfm-exact-ot", "coupler": "torchcfm OTPlanSampler('exact')", "lambda_cl": 0.0, "impl": "torchcfm"})
+        rows.append(
+            {
+                "method": "torchcfm-exact-ot",
+                "coupler": "torchcfm OTPlanSampler('exact')",
+                "lambda_cl": 0.0,
+                "impl": "torchcfm",
+            }
+        )
     return rows
 
 
@@ -411,7 +432,9 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
     floors: dict[str, float] = {}
     trajectories: dict[str, dict[str, torch.Tensor]] = {}
     specs = methods(cfg)
-    for task, seed, spec in ((t, sd, sp) for t in cfg.tasks for sd in range(cfg.seed, cfg.seed + cfg.seeds) for sp in specs):
+    for task, seed, spec in (
+        (t, sd, sp) for t in cfg.tasks for sd in range(cfg.seed, cfg.seed + cfg.seeds) for sp in specs
+    ):
         if task not in floors:
             data = eval_sets(task, cfg.n_eval, cfg.seed)
             floors[task] = wasserstein2(data["target2"], data["target"])
@@ -426,12 +449,15 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
         row = {"task": task, **spec, **timing, **metrics, "seed": seed}
         rows.append(row)
         if seed == cfg.seed:
-            trajectories.setdefault(spec["method"], {})[task] = traj[:: max(1, cfg.straight_steps // 20), : cfg.plot_points]
+            trajectories.setdefault(spec["method"], {})[task] = traj[
+                :: max(1, cfg.straight_steps // 20), : cfg.plot_points
+            ]
         # results so far, after every row: a long run that is stopped still leaves its table
         _write_report(cfg, floors, notes, rows, out_dir)
         s = metrics["samplers"]
         log(
-            f"{task:20s} {spec['method']:20s} seed {seed}  W2 euler-1 {s['euler-1']['w2']:.3f}  euler-10 {s['euler-10']['w2']:.3f}  "
+            f"{task:20s} {spec['method']:20s} seed {seed}  W2 euler-1 {s['euler-1']['w2']:.3f}"
+            f"  euler-10 {s['euler-10']['w2']:.3f}  "
             f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
             f"train {timing['train_s']:.1f}s"
         )
@@ -440,7 +466,9 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
     return rows
 
 
-def _write_report(cfg: Config, floors: dict[str, float], notes: list[str], rows: list[dict[str, Any]], out_dir: Path) -> None:
+def _write_report(
+    cfg: Config, floors: dict[str, float], notes: list[str], rows: list[dict[str, Any]], out_dir: Path
+) -> None:
     report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
     atomic_write_text(out_dir / "results.json", json.dumps(report, indent=2))
     atomic_write_text(out_dir / "results.md", markdown(report))
@@ -458,22 +486,40 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [
         "# flowkit 2-D toy benchmark",
         "",
-        f"steps {cfg['steps']}, batch {cfg['batch']}, Adam lr {cfg['lr']}, MLP hidden {cfg['hidden']} depth {cfg['depth']}, "
-        f"seeds {cfg['seed']}..{cfg['seed'] + cfg['seeds'] - 1}, {cfg['threads']} thread(s); W2 exact on {cfg['n_eval']} held-out points.",
+        f"steps {cfg['steps']}, batch {cfg['batch']}, Adam lr {cfg['lr']},"
+        f" MLP hidden {cfg['hidden']} depth {cfg['depth']}, "
+        f"seeds {cfg['seed']}..{cfg['seed'] + cfg['seeds'] - 1}, {cfg['threads']} thread(s);"
+        f" W2 exact on {cfg['n_eval']} held-out points.",
         "W2 floor (two independent target sets): " + ", ".join(f"{t} {v:.3f}" for t, v in report["w2_floor"].items()),
         "",
     ]
-    header = ["task", "method", "seed", "coupler", "λ_cl", "pair gap"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "straightness", "train s", "train CPU s"]
+    header = (
+        ["task", "method", "seed", "coupler", "λ_cl", "pair gap"]
+        + [f"W2 {l}" for l in labels]
+        + ["NFE dopri5", "straightness", "train s", "train CPU s"]
+    )
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for row in rows:
         gap = row.get("pair_gap")
-        cells = [row["task"], row["method"], str(row["seed"]), row["coupler"], f"{row['lambda_cl']:g}", "n/a" if gap is None else f"{100 * gap:.2f}%"]
+        cells = [
+            row["task"],
+            row["method"],
+            str(row["seed"]),
+            row["coupler"],
+            f"{row['lambda_cl']:g}",
+            "n/a" if gap is None else f"{100 * gap:.2f}%",
+        ]
         for label in labels:
             entry = row["samplers"].get(label)
             cells.append("n/a" if entry is None else f"{entry['w2']:.3f}")
         dopri = row["samplers"].get("dopri5")
-        cells += [str(dopri["nfe"]) if dopri else "n/a", f"{row['straightness']:.4f}", f"{row['train_s']:.1f}", f"{row['train_cpu_s']:.1f}"]
+        cells += [
+            str(dopri["nfe"]) if dopri else "n/a",
+            f"{row['straightness']:.4f}",
+            f"{row['train_s']:.1f}",
+            f"{row['train_cpu_s']:.1f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     if cfg["seeds"] > 1:
@@ -482,9 +528,13 @@ def markdown(report: dict[str, Any]) -> str:
         "pair gap: excess squared-Euclidean cost of the training coupler over exact OT on fresh batches. "
         f"ctransform_ot runs with max_iter={cfg['ctransform_max_iter']} here (library default 500)."
     )
-    lines.append("straightness: Liu et al.'s E||(z1 - z0) - v(z_t, t)||^2 along the learned ODE (Euler, "
-                 f"{cfg['straight_steps']} steps). Train times on a shared machine are indicative only.")
-    lines.append("n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run).")
+    lines.append(
+        "straightness: Liu et al.'s E||(z1 - z0) - v(z_t, t)||^2 along the learned ODE (Euler, "
+        f"{cfg['straight_steps']} steps). Train times on a shared machine are indicative only."
+    )
+    lines.append(
+        "n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run)."
+    )
     lines += [f"Note: {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"
 
@@ -508,7 +558,11 @@ def summary_lines(rows: list[dict[str, Any]], labels: list[str]) -> list[str]:
             vals = [r["samplers"][label]["w2"] for r in group if label in r["samplers"]]
             cells.append(_mean_std(vals) if vals else "n/a")
         nfe = [float(r["samplers"]["dopri5"]["nfe"]) for r in group if "dopri5" in r["samplers"]]
-        cells += [_mean_std(nfe) if nfe else "n/a", _mean_std([r["train_s"] for r in group]), _mean_std([r["train_cpu_s"] for r in group])]
+        cells += [
+            _mean_std(nfe) if nfe else "n/a",
+            _mean_std([r["train_s"] for r in group]),
+            _mean_std([r["train_cpu_s"] for r in group]),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]
 
@@ -551,26 +605,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``flowkit toy2d`` / ``benchmarks/toy2d.py``."""
     d = Config()
     parser.add_argument("--out", type=Path, default=Path("out/toy2d"), help="output folder (default ./out/toy2d)")
-    parser.add_argument("--quick", action="store_true", help="tiny smoke run (seconds): " + ", ".join(f"{k}={v}" for k, v in QUICK.items()))
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny smoke run (seconds): " + ", ".join(f"{k}={v}" for k, v in QUICK.items()),
+    )
     parser.add_argument("--steps", type=int, default=None, help=f"training steps per row (default {d.steps})")
     parser.add_argument("--batch", type=int, default=None, help=f"batch size (default {d.batch})")
     parser.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
     parser.add_argument("--hidden", type=int, default=None, help=f"MLP width (default {d.hidden})")
     parser.add_argument("--depth", type=int, default=None, help=f"MLP hidden layers (default {d.depth})")
-    parser.add_argument("--n-eval", type=int, default=None, dest="n_eval", help=f"held-out points for W2 (default {d.n_eval})")
+    parser.add_argument(
+        "--n-eval", type=int, default=None, dest="n_eval", help=f"held-out points for W2 (default {d.n_eval})"
+    )
     parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds to repeat every row with (default 1)")
-    parser.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)")
-    parser.add_argument("--tasks", nargs="+", default=None, type=_task_arg, metavar="TASK",
-                        help=f"tasks: {', '.join(TASKS)} (default: all)")
+    parser.add_argument(
+        "--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)"
+    )
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=None,
+        type=_task_arg,
+        metavar="TASK",
+        help=f"tasks: {', '.join(TASKS)} (default: all)",
+    )
     parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
     parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (lambda_cl=0.3)")
-    parser.add_argument("--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})")
-    parser.add_argument("--ctransform-max-iter", type=int, default=d.ctransform_max_iter, help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})")
+    parser.add_argument(
+        "--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})"
+    )
+    parser.add_argument(
+        "--ctransform-max-iter",
+        type=int,
+        default=d.ctransform_max_iter,
+        help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})",
+    )
     parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
-    parser.add_argument("--prefetch", choices=PREFETCH_MODES, default=d.prefetch,
-                        help=f"where training batches are drawn and coupled (default {d.prefetch}); process: one worker "
-                             "process, off the training step's critical path when a core is free")
+    parser.add_argument(
+        "--prefetch",
+        choices=PREFETCH_MODES,
+        default=d.prefetch,
+        help=f"where training batches are drawn and coupled (default {d.prefetch}); process: one worker "
+        "process, off the training step's critical path when a core is free",
+    )
 
 
 def _task_arg(name: str) -> str:
@@ -593,8 +672,15 @@ def config_from_args(args: argparse.Namespace) -> Config:
         if value is not None:
             base[key] = value
     cfg = Config(
-        seed=args.seed, seeds=args.seeds, threads=args.threads, ctransform_max_iter=args.ctransform_max_iter, dsdfm=not args.no_dsdfm, dsdfm_coupler=args.dsdfm_coupler,
-        torchcfm=not args.no_torchcfm, prefetch=args.prefetch, **base,
+        seed=args.seed,
+        seeds=args.seeds,
+        threads=args.threads,
+        ctransform_max_iter=args.ctransform_max_iter,
+        dsdfm=not args.no_dsdfm,
+        dsdfm_coupler=args.dsdfm_coupler,
+        torchcfm=not args.no_torchcfm,
+        prefetch=args.prefetch,
+        **base,
     )
     if args.tasks:
         cfg.tasks = list(args.tasks)
@@ -605,7 +691,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         msg = str(exc)
         field_name = msg.split(" ", 1)[0]
         if field_name in Config.__dataclass_fields__:
-            msg = f"--{field_name.replace('_', '-')}{msg[len(field_name):]}"
+            msg = f"--{field_name.replace('_', '-')}{msg[len(field_name) :]}"
         raise ValueError(msg) from None
     import flowkit.couplers
 

@@ -10,6 +10,7 @@ Choose one by name::
 Built-in: ``random`` (independent pairs), ``exact_ot`` (exact squared-Euclidean
 assignment), ``ctransform_ot`` (the DSDFM paper's c-transform semi-dual with L-BFGS).
 """
+
 from flowkit.couplers._registry import COUPLERS, register
 from flowkit.couplers.base import Coupler, squared_distances
 
@@ -17,6 +18,6 @@ names = COUPLERS.names
 build = COUPLERS.build
 get = COUPLERS.get
 
-from flowkit.couplers import random_pairing, exact, ctransform  # noqa: E402,F401  (registers built-ins)
+from flowkit.couplers import ctransform, exact, random_pairing  # noqa: E402,F401  (registers built-ins)
 
 __all__ = ["Coupler", "COUPLERS", "build", "get", "names", "register", "squared_distances"]

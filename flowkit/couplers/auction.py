@@ -32,10 +32,11 @@ Example:
     >>> bool((reduced >= 0).all()), reduced.shape
     (True, (3, 3))
 """
+
 from __future__ import annotations
 
 import importlib.util
-from typing import Any, Callable, Optional
+from typing import Any, Callable
 
 import numpy as np
 
@@ -315,10 +316,17 @@ def solve(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
 def _check_cost(cost: np.ndarray) -> None:
     if not available():
         raise ImportError("the auction needs numba: pip install flowkit[fast]")
-    if (not isinstance(cost, np.ndarray) or cost.dtype != np.float64 or cost.ndim != 2
-            or cost.shape[0] != cost.shape[1] or not cost.flags.c_contiguous):
-        raise ValueError(f"cost must be a square C-contiguous float64 matrix, got {getattr(cost, 'dtype', type(cost))} "
-                         f"{getattr(cost, 'shape', '')}")
+    if (
+        not isinstance(cost, np.ndarray)
+        or cost.dtype != np.float64
+        or cost.ndim != 2
+        or cost.shape[0] != cost.shape[1]
+        or not cost.flags.c_contiguous
+    ):
+        raise ValueError(
+            f"cost must be a square C-contiguous float64 matrix, got {getattr(cost, 'dtype', type(cost))} "
+            f"{getattr(cost, 'shape', '')}"
+        )
 
 
 __all__ = ["available", "column_prices", "reduce_by_prices", "solve"]

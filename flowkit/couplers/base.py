@@ -5,6 +5,7 @@ Subclasses implement one method, :meth:`Coupler.assign`, on flattened float64-sa
 matrices; this base class does the checks, the flattening, label-aware grouping and the
 re-ordering, so every coupler honours the contract the same way.
 """
+
 from __future__ import annotations
 
 import abc

@@ -20,14 +20,16 @@ permutation; its cost can exceed the optimum only through the rows that were kep
 Solver choice (option ``solver``): ``torch.optim.LBFGS`` with the strong-Wolfe line
 search (default), minimising -F with the analytic supergradient written into ``.grad``;
 or scipy's ``L-BFGS-B``. The cost matmul runs on the input device; the (N, N) matrix is
-then copied to the host once and F is evaluated in numpy on its transpose (one contiguous argmin per evaluation): 1.7 ms per evaluation at
-N = 1024 against 14 ms for the same reduction in torch on one CPU thread. scipy's
+then copied to the host once and F is evaluated in numpy on its transpose (one contiguous
+argmin per evaluation): 1.7 ms per evaluation at N = 1024 against 14 ms for the same
+reduction in torch on one CPU thread. scipy's
 ``L-BFGS-B`` gives the same quality and has less per-iteration overhead (CPU time
 9.5 vs 66 ms at N = 128, D = 64 with one BLAS thread), but with default BLAS threads on a
 busy machine (the usual case beside a training job) it stalls: 4-5x slower wall time on
 the shared 2-core box, e.g. N = 1024, D = 7680: 16.4 s vs 3.5 s. Hence the default.
 See docs/couplers.md for the measured gap, conflicts and timings.
 """
+
 from __future__ import annotations
 
 from typing import Literal, Optional

@@ -28,6 +28,7 @@ docs/performance.md). Where the estimate looks worse than the plain row-then-col
 reduction (Gaussian 2-D batches), the plain reduction is used, and after a few such
 batches the estimate is not computed any more for that shape.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -84,7 +85,9 @@ def compute_dtype(x: torch.Tensor, precision: str) -> torch.dtype:
 
 
 def centred(
-    a: torch.Tensor, b: torch.Tensor, precision: str = "auto",
+    a: torch.Tensor,
+    b: torch.Tensor,
+    precision: str = "auto",
     out: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``a - mean a`` and ``b - mean b`` in the dtype :func:`compute_dtype` picks.
@@ -252,8 +255,9 @@ def _row_classes(x: torch.Tensor) -> Optional[np.ndarray]:
     candidates = np.flatnonzero(counts[key.ravel()] > 1)
     if candidates.size == 0:
         return None
-    _, same = np.unique(_void_rows((x[torch.from_numpy(candidates).to(x.device)].to("cpu") + 0.0).numpy()),
-                        return_inverse=True)
+    _, same = np.unique(
+        _void_rows((x[torch.from_numpy(candidates).to(x.device)].to("cpu") + 0.0).numpy()), return_inverse=True
+    )
     ids = np.arange(n)
     ids[candidates] = n + same.ravel()
     _, ids = np.unique(ids, return_inverse=True)
@@ -380,8 +384,11 @@ class ExactOT(Coupler):
         dtype = compute_dtype(z0, self.precision)
         key = (tuple(z0.shape), tuple(z1.shape), dtype, z0.device)
         if self._workspace is None or self._workspace[0] != key:
-            self._workspace = (key, torch.empty(z0.shape, dtype=dtype, device=z0.device),
-                               torch.empty(z1.shape, dtype=dtype, device=z0.device))
+            self._workspace = (
+                key,
+                torch.empty(z0.shape, dtype=dtype, device=z0.device),
+                torch.empty(z1.shape, dtype=dtype, device=z0.device),
+            )
         return centred(z0.detach(), z1.detach(), self.precision, out=self._workspace[1:])
 
     def _cost_matrix(self, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
@@ -399,7 +406,11 @@ class ExactOT(Coupler):
         key = (n, a.dtype, a.device)
         if self._costs is None or self._costs[0] != key:
             gain = torch.empty((n, n), dtype=a.dtype, device=a.device)
-            host = gain if gain.dtype == torch.float64 and gain.device.type == "cpu" else torch.empty((n, n), dtype=torch.float64)
+            host = (
+                gain
+                if gain.dtype == torch.float64 and gain.device.type == "cpu"
+                else torch.empty((n, n), dtype=torch.float64)
+            )
             self._costs = (key, gain, host)
         _, gain, host = self._costs
         with torch.no_grad():

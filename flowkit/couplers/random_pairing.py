@@ -5,6 +5,7 @@ independent coupling; we still shuffle with a permutation drawn from ``generator
 that the pairing does not depend on the order in which ``z1`` happens to be stored
 (e.g. a noise bank re-used across steps) and so that a seeded run is reproducible.
 """
+
 from __future__ import annotations
 
 from typing import Optional

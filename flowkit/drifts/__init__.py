@@ -8,6 +8,7 @@
 Built-in: ``mlp`` (vectors (B, D)) and ``transformer`` (token sequences (B, L, D)), both
 with optional class conditioning and a null class for classifier-free guidance.
 """
+
 from flowkit.drifts._registry import DRIFTS, register
 
 names = DRIFTS.names

@@ -1,4 +1,5 @@
 """Shared pieces of drift networks: time embedding and class conditioning with a null class."""
+
 from __future__ import annotations
 
 import math
@@ -115,8 +116,9 @@ class ClassEmbedding(nn.Module):
             return self.table(cond.long())
         top = torch.tensor(self.num_classes, device=cond.device)
         if bool((cond < 0).any()) or bool((cond > top).any()):
-            raise ValueError(f"cond column k must lie in [0, num_classes[k]] (that index = null) with num_classes="
-                             f"{self.num_classes}")
+            raise ValueError(
+                f"cond column k must lie in [0, num_classes[k]] (that index = null) with num_classes={self.num_classes}"
+            )
         cond = cond.long()
         return sum(table(cond[:, k]) for k, table in enumerate(self.tables))
 

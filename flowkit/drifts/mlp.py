@@ -6,6 +6,7 @@ linear map, to the pre-activation of every hidden layer, so time reaches every l
 directly instead of only through the input (which matters for drifts that change a lot
 with t, e.g. random-coupling flow matching).
 """
+
 from __future__ import annotations
 
 from typing import Any, Literal, Optional, Union
@@ -15,7 +16,13 @@ from torch import nn
 
 from flowkit.checks import check_positive_int, check_tensor
 from flowkit.drifts._registry import register
-from flowkit.drifts.base import ClassEmbedding, NumClasses, SinusoidalTimeEmbedding, check_drift_inputs, normalize_num_classes
+from flowkit.drifts.base import (
+    ClassEmbedding,
+    NumClasses,
+    SinusoidalTimeEmbedding,
+    check_drift_inputs,
+    normalize_num_classes,
+)
 
 _ACTIVATIONS = {"silu": nn.SiLU, "gelu": nn.GELU, "relu": nn.ReLU, "tanh": nn.Tanh}
 

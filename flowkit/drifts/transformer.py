@@ -15,6 +15,7 @@ as the identity and the initial drift is exactly 0. Training then starts from th
 keeps the first updates of a deep network stable and makes one-step samples of an
 untrained model equal their input noise (easy to recognise in tests and logs).
 """
+
 from __future__ import annotations
 
 from typing import Optional, Union
@@ -52,7 +53,9 @@ class AdaLNBlock(nn.Module):
         self.proj = nn.Linear(width, width)
         self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
         hidden = max(1, int(round(width * mlp_ratio)))
-        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(approximate="tanh"), nn.Dropout(dropout), nn.Linear(hidden, width))
+        self.mlp = nn.Sequential(
+            nn.Linear(width, hidden), nn.GELU(approximate="tanh"), nn.Dropout(dropout), nn.Linear(hidden, width)
+        )
         self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
         # adaLN-Zero: gates (and shifts/scales) start at zero, so the block is the identity
         nn.init.zeros_(self.ada[1].weight)

@@ -9,6 +9,7 @@
 
 Definitions and the evaluation protocol: docs/metrics.md.
 """
+
 from flowkit.metrics.accuracy import accuracy, confusion_matrix
 from flowkit.metrics.diversity import diversity, multimodality
 from flowkit.metrics.fid import feature_stats, fid, frechet_distance, trace_sqrt_product
@@ -17,7 +18,20 @@ from flowkit.metrics.precision_recall import knn_radii, precision_recall
 from flowkit.metrics.repeats import Estimate, mean_interval, repeat
 
 __all__ = [
-    "Estimate", "accuracy", "confusion_matrix", "diversity", "feature_stats", "fid", "frechet_distance", "kid",
-    "knn_radii", "mean_interval", "multimodality", "polynomial_kernel", "precision_recall", "repeat", "stratified_mmd2",
+    "Estimate",
+    "accuracy",
+    "confusion_matrix",
+    "diversity",
+    "feature_stats",
+    "fid",
+    "frechet_distance",
+    "kid",
+    "knn_radii",
+    "mean_interval",
+    "multimodality",
+    "polynomial_kernel",
+    "precision_recall",
+    "repeat",
+    "stratified_mmd2",
     "trace_sqrt_product",
 ]

@@ -1,4 +1,5 @@
 """Input checks shared by the metric functions (each error names the argument)."""
+
 from __future__ import annotations
 
 from typing import Any, Optional

@@ -1,4 +1,5 @@
 """Classification accuracy of an action recogniser on (generated) motions."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -47,4 +48,6 @@ def confusion_matrix(predictions: Any, labels: Any, num_classes: int) -> torch.T
     pred = int_labels(pred, pred.shape[0], "predictions")
     if int(max(labels.max(), pred.max())) >= num_classes:
         raise ValueError(f"a class index is >= num_classes={num_classes}")
-    return torch.bincount(labels * num_classes + pred, minlength=num_classes * num_classes).view(num_classes, num_classes)
+    return torch.bincount(labels * num_classes + pred, minlength=num_classes * num_classes).view(
+        num_classes, num_classes
+    )

@@ -10,6 +10,7 @@ second uniformly among the other samples (of the same class for multimodality). 
 (distance 0), which biases the estimate down by about 1/N. Needing S_d distinct first
 members makes "too few samples" an error instead of a silently degenerate estimate.
 """
+
 from __future__ import annotations
 
 from typing import Any, Optional

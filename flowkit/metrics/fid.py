@@ -8,6 +8,7 @@ saturate). We only need its trace, and S1 S2 is similar to the symmetric PSD mat
 ``M = S1^(1/2) S2 S1^(1/2)``, so ``Tr((S1 S2)^(1/2)) = sum_i sqrt(lambda_i(M))``: two
 symmetric eigen-decompositions in float64, eigenvalues clamped at 0 (round-off only).
 """
+
 from __future__ import annotations
 
 from typing import Any

@@ -11,6 +11,7 @@ its subsets repeat rows and bias the estimate), and
 All kernel values are computed once; a subset's sums are quadratic forms of its 0/1
 indicator vector with the full kernel matrices, so the subsets cost one matrix product.
 """
+
 from __future__ import annotations
 
 from typing import Any, Optional

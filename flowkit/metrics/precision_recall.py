@@ -9,6 +9,7 @@ Vectorised: squared distances come from one matrix product per chunk of query ro
 (float64, so a point's distance to an identical copy is exactly ~0), never a Python loop
 over pairs (MDM's double loop is why it skips these metrics by default).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -32,22 +33,23 @@ def knn_radii(x: torch.Tensor, k: int = 3, chunk: int = 1024) -> torch.Tensor:
     sq = (x * x).sum(1)
     out = torch.empty(x.shape[0], dtype=torch.float64)
     for start in range(0, x.shape[0], chunk):
-        d = _sq_dists(x[start:start + chunk], x, sq)
+        d = _sq_dists(x[start : start + chunk], x, sq)
         # k+1 smallest includes the point itself at distance 0
-        out[start:start + chunk] = d.topk(k + 1, dim=1, largest=False).values[:, k]
+        out[start : start + chunk] = d.topk(k + 1, dim=1, largest=False).values[:, k]
     return out
 
 
-def _both_coverages(fake: torch.Tensor, real: torch.Tensor, r_fake: torch.Tensor, r_real: torch.Tensor,
-                    chunk: int) -> tuple[float, float]:
+def _both_coverages(
+    fake: torch.Tensor, real: torch.Tensor, r_fake: torch.Tensor, r_real: torch.Tensor, chunk: int
+) -> tuple[float, float]:
     """One pass over the fake-real distances gives both directions."""
     sq = (real * real).sum(1)
     fake_inside = 0
     real_covered = torch.zeros(real.shape[0], dtype=torch.bool)
     for start in range(0, fake.shape[0], chunk):
-        d = _sq_dists(fake[start:start + chunk], real, sq)
+        d = _sq_dists(fake[start : start + chunk], real, sq)
         fake_inside += int((d <= r_real[None, :]).any(1).sum())
-        real_covered |= (d <= r_fake[start:start + chunk, None]).any(0)
+        real_covered |= (d <= r_fake[start : start + chunk, None]).any(0)
     return fake_inside / fake.shape[0], float(real_covered.double().mean())
 
 

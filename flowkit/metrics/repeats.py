@@ -5,6 +5,7 @@ values. ACTOR reports 1.96 * variance / sqrt(R) (its ``conf_interval`` uses ``np
 which is not an interval of anything and shrinks as the metric's scale shrinks; MDM/T2M
 use the population std (ddof = 0), which is sqrt(R/(R-1)) ~ 2.6% narrower at R = 20.
 """
+
 from __future__ import annotations
 
 import math
@@ -54,7 +55,9 @@ def mean_interval(values: Sequence[float]) -> Estimate:
 Result = Union[float, Mapping[str, float]]
 
 
-def repeat(fn: Callable[[torch.Generator], Result], repeats: int = 20, seed: int = 0) -> Union[Estimate, dict[str, Estimate]]:
+def repeat(
+    fn: Callable[[torch.Generator], Result], repeats: int = 20, seed: int = 0
+) -> Union[Estimate, dict[str, Estimate]]:
     """Run ``fn(generator)`` ``repeats`` times with generators seeded seed, seed+1, ...
 
     Args:
@@ -80,6 +83,8 @@ def repeat(fn: Callable[[torch.Generator], Result], repeats: int = 20, seed: int
         keys = list(results[0].keys())
         for i, res in enumerate(results):
             if not isinstance(res, Mapping) or list(res.keys()) != keys:
-                raise ValueError(f"repeat {i} returned keys {list(res) if isinstance(res, Mapping) else res!r}, expected {keys}")
+                raise ValueError(
+                    f"repeat {i} returned keys {list(res) if isinstance(res, Mapping) else res!r}, expected {keys}"
+                )
         return {k: mean_interval([res[k] for res in results]) for k in keys}
     return mean_interval(results)  # type: ignore[arg-type]

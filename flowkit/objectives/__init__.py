@@ -18,6 +18,7 @@ global batch; ``draw`` then returns the rows of the one-process draw, so N ranks
 what one process trains. Direct ``torch.rand(..., generator=generator)`` calls draw
 from the rank's own stream: independent across ranks, not the one-process numbers.
 """
+
 from flowkit.objectives._registry import OBJECTIVES, register
 from flowkit.objectives.derode import DerODELoss, interpolate
 from flowkit.objectives.dsm import DenoisingScoreMatching, VEDenoisingScoreMatching, VPDenoisingScoreMatching

@@ -9,6 +9,7 @@ relative weight of two terms.
 The draw helpers go through :func:`flowkit.rng.draw`, so under ``torchrun`` they return
 this rank's rows of the one-process draw (see :mod:`flowkit.objectives`).
 """
+
 from __future__ import annotations
 
 from typing import Callable, Optional, Union
@@ -51,14 +52,18 @@ def resolve_time_sampler(time_sampler: Union[str, TimeSampler]) -> TimeSampler:
     """A name from :data:`TIME_SAMPLERS` or a callable ``(n, generator, device, dtype) -> (n,)``."""
     if isinstance(time_sampler, str):
         if time_sampler not in TIME_SAMPLERS:
-            raise ValueError(f"time_sampler must be one of {', '.join(TIME_SAMPLERS)} or a callable, got {time_sampler!r}")
+            raise ValueError(
+                f"time_sampler must be one of {', '.join(TIME_SAMPLERS)} or a callable, got {time_sampler!r}"
+            )
         return TIME_SAMPLERS[time_sampler]
     if callable(time_sampler):
         return time_sampler
     raise ValueError(f"time_sampler must be a name or a callable, got {type(time_sampler).__name__}")
 
 
-def check_batch(batch: Batch, need_z1: bool = True) -> tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+def check_batch(
+    batch: Batch, need_z1: bool = True
+) -> tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
     """Validate a :class:`Batch` (a bare tensor counts as ``Batch(z0, None)``); return (z0, z1, cond)."""
     if isinstance(batch, torch.Tensor):
         z0, z1, cond = batch, None, None
@@ -78,7 +83,9 @@ def check_batch(batch: Batch, need_z1: bool = True) -> tuple[torch.Tensor, Optio
     return z0, z1, cond
 
 
-def draw_times(sampler: TimeSampler, z: torch.Tensor, generator: Optional[torch.Generator], name: str = "t") -> torch.Tensor:
+def draw_times(
+    sampler: TimeSampler, z: torch.Tensor, generator: Optional[torch.Generator], name: str = "t"
+) -> torch.Tensor:
     """Per-sample times (B,) from ``sampler``, checked to lie in [0, 1]."""
     t = sampler(z.shape[0], generator, z.device, z.dtype)
     return check_times(t, z.shape[0], name)

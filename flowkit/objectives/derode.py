@@ -26,6 +26,7 @@ Example:
     >>> out.metrics["drift"], out.metrics["consistency"]
     (0.0, 0.0)
 """
+
 from __future__ import annotations
 
 from typing import Callable, Literal, Optional, Union
@@ -107,4 +108,5 @@ class DerODELoss:
         return LossOutput(total, {"drift": as_float(drift), "consistency": as_float(cons), "total": as_float(total)})
 
     def __repr__(self) -> str:
-        return f"DerODELoss(lambda_cl={self.lambda_cl}, consistency={self.consistency!r}, time_sampler={self.time_sampler!r})"
+        return f"DerODELoss(lambda_cl={self.lambda_cl}, consistency={self.consistency!r},"
+        f" time_sampler={self.time_sampler!r})"

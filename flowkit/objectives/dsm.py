@@ -26,6 +26,7 @@ Example:
     >>> sorted(out.metrics)
     ['dsm', 'total']
 """
+
 from __future__ import annotations
 
 from typing import Callable, Literal, Optional

@@ -13,6 +13,7 @@ Euler-Maruyama or probability-flow ODE for score models). A new sampler subclass
 :class:`Sampler` and writes one ``step`` (see :mod:`flowkit.samplers.base`); which
 objectives it fits is declared (see :mod:`flowkit.fit`).
 """
+
 from flowkit.samplers._registry import SAMPLERS, register
 from flowkit.samplers.base import CountingModel, Sampler, StepContext, time_grid
 
@@ -20,6 +21,6 @@ names = SAMPLERS.names
 build = SAMPLERS.build
 get = SAMPLERS.get
 
-from flowkit.samplers import euler, adaptive, divsde, dpm_solver, drift_sde, reverse_sde  # noqa: E402,F401  (registers built-ins)
+from flowkit.samplers import adaptive, divsde, dpm_solver, drift_sde, euler, reverse_sde  # noqa: E402,F401  (registers built-ins)
 
 __all__ = ["CountingModel", "SAMPLERS", "Sampler", "StepContext", "build", "get", "names", "register", "time_grid"]

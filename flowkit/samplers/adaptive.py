@@ -23,6 +23,7 @@ Example:
     >>> round(float(out), 4), sampler.nfe > 0
     (0.3679, True)
 """
+
 from __future__ import annotations
 
 from typing import Any, Optional
@@ -32,7 +33,6 @@ import torch
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
 from flowkit.samplers.base import Callback, RunOutput, Sampler, StepContext
-
 
 # torchdiffeq methods built on RKAdaptiveStepsizeODESolver (they accept step_t / jump_t)
 _RK_ADAPTIVE = {"dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun"}

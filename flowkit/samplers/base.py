@@ -23,10 +23,12 @@ Example:
     ...         h = t - t_next
     ...         return z - h * ctx.model(z - h / 2 * ctx.model(z, t), t - h / 2)
     >>> seen = []
-    >>> out = Midpoint().sample(lambda z, t, cond=None: -z, torch.ones(1, 1), callback=lambda s: seen.append(s["t_next"]))
+    >>> record = lambda state: seen.append(state["t_next"])
+    >>> out = Midpoint().sample(lambda z, t, cond=None: -z, torch.ones(1, 1), callback=record)
     >>> round(out.item(), 4), seen                     # (1 + h + h^2/2)^4 with h = 1/4
     (2.6949, [0.75, 0.5, 0.25, 0.0])
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -121,8 +123,10 @@ def time_grid(steps: int, t_end: float = 0.0, shift: float = 1.0) -> list[float]
     if shift == 1.0:
         grid = [1.0 - (1.0 - t_end) * k / steps for k in range(steps + 1)]
     else:
-        grid = [t_end + (1.0 - t_end) * shift * u / (1.0 + (shift - 1.0) * u)
-                for u in (1.0 - k / steps for k in range(steps + 1))]
+        grid = [
+            t_end + (1.0 - t_end) * shift * u / (1.0 + (shift - 1.0) * u)
+            for u in (1.0 - k / steps for k in range(steps + 1))
+        ]
     grid[0], grid[-1] = 1.0, t_end  # no round-off at either end
     return grid
 
@@ -238,7 +242,9 @@ class Sampler:
             raise TypeError(f"callback must be callable, got {type(callback).__name__}")
         owns_loop = type(self)._run is not Sampler._run
         if owns_loop and callback is not None:
-            raise ValueError(f"{type(self).__name__} overrides _run() and so cannot report steps to callback; write step() instead")
+            raise ValueError(
+                f"{type(self).__name__} overrides _run() and so cannot report steps to callback; write step() instead"
+            )
         counted = CountingModel(model, cond)
         with torch.no_grad(), _progress_bar(progress, self._steps_hint()) as bar:
             if owns_loop:
@@ -251,7 +257,9 @@ class Sampler:
         tt = torch.tensor(times, dtype=z1.dtype) if record and times else None
         return SampleResult(samples=samples, nfe=counted.calls, trajectory=traj, times=tt)
 
-    def _run(self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool) -> RunOutput:
+    def _run(
+        self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool
+    ) -> RunOutput:
         """Older extension point: a sampler overriding it owns its whole loop (no callback)."""
         return self.integrate(StepContext(model, generator), z1, record)
 

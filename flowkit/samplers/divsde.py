@@ -28,9 +28,11 @@ Example:
     >>> bool((out - 1.0).abs().max() < 1e-4), sampler.nfe
     (True, 1)
 """
+
 from __future__ import annotations
 
 import math
+
 import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int

@@ -28,6 +28,7 @@ Example:
     >>> sampler.sample(v, torch.zeros(2, 1)).flatten().tolist(), sampler.nfe
     ([2.0, 2.0], 3)
 """
+
 from __future__ import annotations
 
 import math

@@ -40,9 +40,11 @@ Example:
     >>> sampler.sample(v, torch.randn(8, 2), generator=torch.Generator().manual_seed(0)).shape
     torch.Size([8, 2])
 """
+
 from __future__ import annotations
 
 import math
+
 import torch
 
 from flowkit.checks import check_nonnegative, check_positive_int

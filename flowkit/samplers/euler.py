@@ -13,6 +13,7 @@ Example:
     >>> sampler.sample(v, torch.zeros(2, 1)).flatten().tolist(), sampler.nfe
     ([3.0, 3.0], 1)
 """
+
 from __future__ import annotations
 
 import torch

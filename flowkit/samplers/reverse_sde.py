@@ -26,6 +26,7 @@ Example:
     >>> bool(abs(float(x.std()) - 1.0) < 0.1), sampler.nfe
     (True, 200)
 """
+
 from __future__ import annotations
 
 import math
@@ -112,7 +113,9 @@ def _sde_of(cls: type, sde: Optional[SDE], given: dict[str, Optional[float]], de
         raise TypeError(f"sde must be a flowkit.sde.{cls.__name__}, got {type(sde).__name__}")
     for key, value in given.items():
         if value is not None and float(value) != float(getattr(sde, key)):
-            raise ValueError(f"{key}={value!r} contradicts the given sde's {key}={getattr(sde, key)!r}; pass one of them")
+            raise ValueError(
+                f"{key}={value!r} contradicts the given sde's {key}={getattr(sde, key)!r}; pass one of them"
+            )
     return sde
 
 
@@ -176,5 +179,7 @@ class VESDESampler(ReverseSDESampler):
         noise_last: bool = False,
         sde: Optional[VESDE] = None,
     ) -> None:
-        sde = _sde_of(VESDE, sde, {"sigma_min": sigma_min, "sigma_max": sigma_max}, {"sigma_min": 0.01, "sigma_max": 50.0})
+        sde = _sde_of(
+            VESDE, sde, {"sigma_min": sigma_min, "sigma_max": sigma_max}, {"sigma_min": 0.01, "sigma_max": 50.0}
+        )
         super().__init__(sde, steps, probability_flow, eps, noise_last)

@@ -10,6 +10,7 @@
 
 See docs/math.md for the formulas.
 """
+
 from flowkit.sde.base import SDE, ReverseSDE, expand_as_batch
 from flowkit.sde.divsde import DivSDE
 from flowkit.sde.score import NoiseToScore, noise_to_score

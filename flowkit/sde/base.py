@@ -22,6 +22,7 @@ Example:
     >>> mean.shape, std.shape
     (torch.Size([4, 2]), torch.Size([4]))
 """
+
 from __future__ import annotations
 
 import abc
@@ -117,7 +118,9 @@ class SDE(abc.ABC):
         return drift * dt, diffusion * math.sqrt(dt)
 
     def __repr__(self) -> str:
-        opts = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if isinstance(v, (int, float)) and not k.startswith("_"))
+        opts = ", ".join(
+            f"{k}={v!r}" for k, v in vars(self).items() if isinstance(v, (int, float)) and not k.startswith("_")
+        )
         return f"{type(self).__name__}({opts})"
 
     def reverse(self, score_fn: ScoreFn, probability_flow: bool = False) -> "ReverseSDE":

@@ -21,6 +21,7 @@ Example:
     >>> float(mean[0, 0]), round(float(std[0]), 4)
     (0.5, 0.05)
 """
+
 from __future__ import annotations
 
 import torch

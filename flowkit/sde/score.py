@@ -13,6 +13,7 @@ Example:
     >>> score(torch.randn(3, 2), torch.full((3,), 0.5)).shape
     torch.Size([3, 2])
 """
+
 from __future__ import annotations
 
 from typing import Optional

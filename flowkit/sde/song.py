@@ -23,6 +23,7 @@ Example:
     >>> z0 = torch.randn(100, 8)
     >>> sde = VESDE(sigma_min=0.01, sigma_max=suggest_sigma_max(z0))
 """
+
 from __future__ import annotations
 
 import math
@@ -51,7 +52,9 @@ class VPSDE(SDE):
         if self.beta_max / self.N >= 1.0:
             raise ValueError(f"N ({N}) must exceed beta_max ({beta_max}): the DDPM betas beta_max / N must be < 1")
         # DDPM betas for discretize(): beta_i = beta(t_i) / N on N equal steps.
-        self.discrete_betas = torch.linspace(self.beta_min / self.N, self.beta_max / self.N, self.N, dtype=torch.float64)
+        self.discrete_betas = torch.linspace(
+            self.beta_min / self.N, self.beta_max / self.N, self.N, dtype=torch.float64
+        )
 
     def beta(self, t: torch.Tensor) -> torch.Tensor:
         return self.beta_min + t * (self.beta_max - self.beta_min)

@@ -11,6 +11,7 @@
 
 See docs/training.md for the run folder, checkpoints, resumption and torchrun.
 """
+
 from flowkit.train.checkpoint import (
     CheckpointError,
     latest_valid_checkpoint,

@@ -10,6 +10,7 @@ Writing goes to a temporary file in the same folder, is flushed and fsynced, ren
 the final name and the folder is fsynced: a kill at any moment leaves either the old
 state or the new file, never half a file under a checkpoint name.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -88,7 +89,7 @@ def load_checkpoint(path: Union[str, os.PathLike], map_location: Union[str, torc
         data = path.read_bytes()
     except OSError as exc:
         raise CheckpointError(f"checkpoint {path} cannot be read: {exc}") from exc
-    if len(data) < _TRAILER_LEN or data[-_TRAILER_LEN : -65] != _TRAILER:
+    if len(data) < _TRAILER_LEN or data[-_TRAILER_LEN:-65] != _TRAILER:
         raise CheckpointError(f"checkpoint {path} is truncated or not a flowkit checkpoint (no checksum trailer)")
     payload, trailer = data[:-_TRAILER_LEN], data[-_TRAILER_LEN:]
     if _trailer(payload) != trailer:
@@ -162,9 +163,7 @@ def latest_valid_checkpoint(
     return None
 
 
-def load_model_weights(
-    path: Union[str, os.PathLike], model: torch.nn.Module, which: str = "ema"
-) -> torch.nn.Module:
+def load_model_weights(path: Union[str, os.PathLike], model: torch.nn.Module, which: str = "ema") -> torch.nn.Module:
     """Load the ``"ema"`` (default, used for sampling) or ``"model"`` weights of a
     checkpoint into ``model``.
 
@@ -215,9 +214,15 @@ def compare_state_dicts(saved: dict[str, Any], current: dict[str, Any]) -> str:
             shapes.append(f"{k} (checkpoint {a}, model {b})")
     parts = []
     if missing:
-        parts.append("keys missing from the checkpoint: " + ", ".join(missing[:20]) + (" ..." if len(missing) > 20 else ""))
+        parts.append(
+            "keys missing from the checkpoint: " + ", ".join(missing[:20]) + (" ..." if len(missing) > 20 else "")
+        )
     if unexpected:
-        parts.append("unexpected keys in the checkpoint: " + ", ".join(unexpected[:20]) + (" ..." if len(unexpected) > 20 else ""))
+        parts.append(
+            "unexpected keys in the checkpoint: "
+            + ", ".join(unexpected[:20])
+            + (" ..." if len(unexpected) > 20 else "")
+        )
     if shapes:
         parts.append("shape mismatch: " + ", ".join(shapes[:20]) + (" ..." if len(shapes) > 20 else ""))
     return "; ".join(parts)

@@ -5,6 +5,7 @@ the trainer writes into the run folder re-runs the same training. ``None`` means
 "not set" for every optional field; TOML has no null, so ``None`` fields are simply left
 out of a TOML file and come back as their default (which is ``None`` for all of them).
 """
+
 from __future__ import annotations
 
 import dataclasses

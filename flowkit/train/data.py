@@ -14,6 +14,7 @@ keeps its slice, so the union of the ranks' coupled batches IS the single-proces
 batch: N ranks train what one process trains, and a run can be resumed with another
 world size (same global ``batch_size``).
 """
+
 from __future__ import annotations
 
 import queue
@@ -87,7 +88,9 @@ class BatchSource:
         elif isinstance(data, (tuple, list)) and data and all(isinstance(t, torch.Tensor) for t in data):
             self.tensors = tuple(data)
         elif not (hasattr(data, "__getitem__") and hasattr(data, "__len__")):
-            raise TypeError(f"data must be a tensor, a tuple of tensors or a map-style Dataset, got {type(data).__name__}")
+            raise TypeError(
+                f"data must be a tensor, a tuple of tensors or a map-style Dataset, got {type(data).__name__}"
+            )
         if self.tensors is not None:
             n0 = self.tensors[0].shape[0]
             for i, t in enumerate(self.tensors):
@@ -182,6 +185,7 @@ def rank_rows(batch: Batch, rank: int, world_size: int) -> Batch:
     """
     if world_size == 1:
         return batch
+
     def part(x: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
         return None if x is None else torch.tensor_split(x, world_size)[rank]
 

@@ -1,4 +1,5 @@
 """torch.distributed plumbing: start the process group under torchrun, agree on flags."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """Exponential moving average of a model's weights (the weights used for sampling)."""
+
 from __future__ import annotations
 
 import copy

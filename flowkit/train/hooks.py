@@ -19,6 +19,7 @@ Example:
     >>> [(s["step"], s["epoch"]) for s in load_snapshots(folder)]
     [(8, 2.0), (16, 4.0)]
 """
+
 from __future__ import annotations
 
 import os
@@ -60,8 +61,9 @@ class EMASnapshots:
         ValueError: neither or both intervals given, or one that is not a positive integer.
     """
 
-    def __init__(self, folder: Union[str, os.PathLike], every_epochs: Optional[int] = None,
-                 every_steps: Optional[int] = None) -> None:
+    def __init__(
+        self, folder: Union[str, os.PathLike], every_epochs: Optional[int] = None, every_steps: Optional[int] = None
+    ) -> None:
         if (every_epochs is None) == (every_steps is None):
             raise ValueError("EMASnapshots: give exactly one of every_epochs and every_steps")
         for name, v in (("every_epochs", every_epochs), ("every_steps", every_steps)):
@@ -76,8 +78,10 @@ class EMASnapshots:
         if self.every_steps is not None:
             return self.every_steps
         if trainer.steps_per_epoch is None:
-            raise ValueError("EMASnapshots: every_epochs needs map-style data (the trainer cannot tell epochs of "
-                             "an iterable); use every_steps")
+            raise ValueError(
+                "EMASnapshots: every_epochs needs map-style data (the trainer cannot tell epochs of "
+                "an iterable); use every_steps"
+            )
         return self.every_epochs * trainer.steps_per_epoch
 
     def __call__(self, trainer: Any) -> None:
@@ -85,8 +89,12 @@ class EMASnapshots:
         if step % self.interval(trainer) and step != trainer.total_steps:
             return
         epochs = None if trainer.steps_per_epoch is None else step / trainer.steps_per_epoch
-        state = {"step": step, "epoch": epochs, "train_seconds": float(trainer.train_seconds),
-                 "ema": trainer.ema_model.state_dict()}
+        state = {
+            "step": step,
+            "epoch": epochs,
+            "train_seconds": float(trainer.train_seconds),
+            "ema": trainer.ema_model.state_dict(),
+        }
         self.folder.mkdir(parents=True, exist_ok=True)
         save_checkpoint(state, self.folder / snapshot_name(step))
 
@@ -117,8 +125,12 @@ def load_snapshots(folder: Union[str, os.PathLike], weights: bool = False) -> li
     out = []
     for _, path in snapshot_paths(folder):
         state = load_checkpoint(path)
-        item = {"step": int(state["step"]), "epoch": state["epoch"], "train_seconds": float(state["train_seconds"]),
-                "path": path}
+        item = {
+            "step": int(state["step"]),
+            "epoch": state["epoch"],
+            "train_seconds": float(state["train_seconds"]),
+            "path": path,
+        }
         if weights:
             item["ema"] = state["ema"]
         out.append(item)

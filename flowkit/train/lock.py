@@ -25,6 +25,7 @@ Example:
     >>> (d / ".lock").exists()
     False
 """
+
 from __future__ import annotations
 
 import errno
@@ -65,7 +66,7 @@ def process_start(pid: int) -> Optional[int]:
     except OSError:
         return None
     # field 2 (the command name) may hold spaces and ")": count the fields after its last ")"
-    fields = text[text.rfind(")") + 1:].split()
+    fields = text[text.rfind(")") + 1 :].split()
     try:
         return int(fields[19])  # fields[0] is field 3, so field 22 is fields[19]
     except (IndexError, ValueError):
@@ -138,8 +139,9 @@ def check_unlocked(folder: Union[str, os.PathLike]) -> None:
         return
     pid = info.get("pid")
     if isinstance(pid, int) and pid != os.getpid() and (info.get("host") != platform.node() or _why_dead(info) is None):
-        raise RunLockedError(f"run folder {folder} is being written by {describe(info)}; "
-                             "wait for it to finish or stop it first")
+        raise RunLockedError(
+            f"run folder {folder} is being written by {describe(info)}; wait for it to finish or stop it first"
+        )
 
 
 class RunLock:
@@ -160,9 +162,14 @@ class RunLock:
         self.held = False
 
     def _info(self) -> dict[str, Any]:
-        return {"host": platform.node(), "pid": os.getpid(),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "command": list(sys.argv),
-                "proc_start": process_start(os.getpid()), "boot_id": boot_id()}
+        return {
+            "host": platform.node(),
+            "pid": os.getpid(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "command": list(sys.argv),
+            "proc_start": process_start(os.getpid()),
+            "boot_id": boot_id(),
+        }
 
     def _create(self) -> bool:
         try:
@@ -190,8 +197,10 @@ class RunLock:
                 raise RunLockedError(f"run folder {self.folder} is already locked by this process")
             why = _why_dead(info) if same_host or not isinstance(pid, int) else None
             if why is None:
-                raise RunLockedError(f"run folder {self.folder} is being written by {describe(info)}; "
-                                     "wait for it to finish or stop it first")
+                raise RunLockedError(
+                    f"run folder {self.folder} is being written by {describe(info)}; "
+                    "wait for it to finish or stop it first"
+                )
             self.log(f"flowkit: taking over the stale lock of {self.folder} (held by {describe(info)}, {why})")
             try:
                 self.path.unlink()
@@ -218,5 +227,13 @@ class RunLock:
         self.release()
 
 
-__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "boot_id", "check_unlocked", "describe", "process_start",
-           "read_lock"]
+__all__ = [
+    "LOCK_NAME",
+    "RunLock",
+    "RunLockedError",
+    "boot_id",
+    "check_unlocked",
+    "describe",
+    "process_start",
+    "read_lock",
+]

@@ -21,6 +21,7 @@ Example:
     step,lr,loss
     1,0.001,0.5
 """
+
 from __future__ import annotations
 
 import csv
@@ -96,8 +97,11 @@ class MetricsCSV:
             if rows:
                 self.columns = rows[0]
                 step_col = self.columns.index("step") if "step" in self.columns else None
-                self._rows = [r for r in rows[1:] if len(r) == len(self.columns)
-                              and (step_col is None or _step(r[step_col]) <= last_step)]
+                self._rows = [
+                    r
+                    for r in rows[1:]
+                    if len(r) == len(self.columns) and (step_col is None or _step(r[step_col]) <= last_step)
+                ]
             rewritten = self._render()
             if rewritten != text:
                 atomic_write_text(self.path, rewritten)

@@ -10,6 +10,7 @@ Layout (rank 0 writes it)::
       tensorboard/       event files, when the tensorboard package is installed
       checkpoints/       ckpt-<step>.pt (last K), best.pt (hard link to the best one)
 """
+
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
 """Learning-rate factors of the built-in schedules (multiplied onto the base lr)."""
+
 from __future__ import annotations
 
 import math

@@ -12,6 +12,7 @@ What it promises (each has a test in tests/train):
 - SIGINT/SIGTERM finish the step, checkpoint, and print how to resume;
 - the same code runs under ``torchrun`` with DistributedDataParallel.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,6 +31,8 @@ from typing import Any, Callable, Optional, Sequence, Union
 import numpy as np
 import torch
 
+from flowkit.fileio import fsync_dir
+from flowkit.rng import RankGenerator
 from flowkit.train import distributed
 from flowkit.train.checkpoint import (
     checkpoint_name,
@@ -39,8 +42,6 @@ from flowkit.train.checkpoint import (
     model_signature,
     save_checkpoint,
 )
-from flowkit.fileio import fsync_dir
-from flowkit.rng import RankGenerator
 from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig
 from flowkit.train.data import (
     OBJECTIVE,
@@ -209,9 +210,7 @@ class Trainer:
                 self._amp_dtype = torch.bfloat16 if config.mixed_precision == "bf16" else torch.float16
             else:
                 warnings.warn("mixed_precision is applied on CUDA only; this CPU run stays in float32", stacklevel=2)
-        self._scaler = (
-            torch.amp.GradScaler("cuda") if self._amp_dtype is torch.float16 else None
-        )
+        self._scaler = torch.amp.GradScaler("cuda") if self._amp_dtype is torch.float16 else None
 
         # map-style data: the trainer owns order and sharding; else pass batches through
         self._source: Optional[BatchSource] = None
@@ -230,7 +229,8 @@ class Trainer:
         except TypeError:
             if not hasattr(data, "__iter__"):
                 raise TypeError(
-                    f"data must be a tensor, tuple of tensors, Dataset or iterable of batches, got {type(data).__name__}"
+                    f"data must be a tensor, tuple of tensors,"
+                    f" Dataset or iterable of batches, got {type(data).__name__}"
                 ) from None
             self._iterable = data
         self.steps_per_epoch = self._source.steps_per_epoch if self._source is not None else None
@@ -244,7 +244,8 @@ class Trainer:
         # under DDP the objective's per-row draws come from the one-process stream (see
         # flowkit.rng), so N ranks train the model one process trains
         self._objective_gen = (
-            RankGenerator(self.device, self.rank, self.world_size) if self.world_size > 1
+            RankGenerator(self.device, self.rank, self.world_size)
+            if self.world_size > 1
             else torch.Generator(device=self.device)
         )
         # the training clock: seconds before this fit call (restored from a checkpoint),
@@ -365,7 +366,11 @@ class Trainer:
                     interval, t_interval, steps_interval = {}, now, 0
                 if bar is not None:
                     bar.update(1)
-                if stop or self.step == self.total_steps or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0):
+                if (
+                    stop
+                    or self.step == self.total_steps
+                    or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0)
+                ):
                     self._checkpoint({k: float(np.mean(v)) for k, v in since_ckpt.items()})
                     since_ckpt = {}
                 if self.hooks and self.is_main:
@@ -613,9 +618,7 @@ class Trainer:
             new_best = False
             if cfg.best_metric is not None:
                 if cfg.best_metric not in metrics:
-                    raise ValueError(
-                        f"best_metric {cfg.best_metric!r} is not among the metrics {sorted(metrics)}"
-                    )
+                    raise ValueError(f"best_metric {cfg.best_metric!r} is not among the metrics {sorted(metrics)}")
                 value = metrics[cfg.best_metric]
                 if math.isfinite(value) and (
                     self._best is None

@@ -12,6 +12,7 @@ Example:
     >>> from flowkit_motion.ablation import run_ablation
     >>> run_ablation("tiny", "out/ablation-tiny", only="eta")   # doctest: +SKIP
 """
+
 from flowkit_motion.ablation.runner import main, run_ablation
 from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
 

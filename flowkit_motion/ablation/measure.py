@@ -15,6 +15,7 @@ Example:
     >>> # trainer = Trainings(out, profile, clips, device); run_dir = trainer.ensure(TRAININGS["dsdfm"])
     >>> # row = measure_row(pipe, spec, profile, evaluator)
 """
+
 from __future__ import annotations
 
 import math
@@ -57,8 +58,16 @@ class Trainings:
         command: the command line that reruns the ablation (shown in resume hints).
     """
 
-    def __init__(self, out: Path, profile: AblationScale, clips: Any, device: str, progress: bool,
-                 log: Callable[[str], None], command: Optional[list[str]] = None) -> None:
+    def __init__(
+        self,
+        out: Path,
+        profile: AblationScale,
+        clips: Any,
+        device: str,
+        progress: bool,
+        log: Callable[[str], None],
+        command: Optional[list[str]] = None,
+    ) -> None:
         self.command = command
         self.out = Path(out)
         self.profile = profile
@@ -78,8 +87,11 @@ class Trainings:
             from flowkit_motion.ablation.spec import TRAININGS
 
             cfg = self.config(t)
-            parts: dict[str, Any] = {"config": cfg, "clips_per_label": self.profile.clips_per_label,
-                                     "num_clips": len(self.clips)}
+            parts: dict[str, Any] = {
+                "config": cfg,
+                "clips_per_label": self.profile.clips_per_label,
+                "num_clips": len(self.clips),
+            }
             if t.id == BASE_TRAINING:
                 # the config names the VQ-VAE profile; its settings live in Python, so a changed
                 # profile (e.g. GRU -> convolutions) must change the hash too
@@ -127,9 +139,19 @@ class Trainings:
             from flowkit_motion.method.rundir import SNAPSHOTS_DIR
 
             hooks.append(EMASnapshots(folder / SNAPSHOTS_DIR, every_epochs=self.profile.ttq_every_epochs))
-        train_run(self.config(t), folder, stage1_from=stage1_from, progress=self.progress, device=self.device,
-                  resume=folder.exists() and not interrupted_old, overwrite=interrupted_old, clips=self.clips,
-                  log=lambda m: self.log(f"  {m}"), command=self.command, stage2_hooks=hooks)
+        train_run(
+            self.config(t),
+            folder,
+            stage1_from=stage1_from,
+            progress=self.progress,
+            device=self.device,
+            resume=folder.exists() and not interrupted_old,
+            overwrite=interrupted_old,
+            clips=self.clips,
+            log=lambda m: self.log(f"  {m}"),
+            command=self.command,
+            stage2_hooks=hooks,
+        )
         return folder
 
     @staticmethod
@@ -185,7 +207,8 @@ def measure_row(
         A dict with ``sampler`` (the options actually used), ``timing``, ``nfe``,
         ``metrics`` (generated: metric -> mean/interval/values), ``real`` (the protocol's
         Real row), ``reconstruction`` (its Reconstruction row: the run's VQ-VAE on the
-        same test windows, with the row's snap setting), ``mode``, ``displacement`` (when asked), ``train`` (training summary).
+        same test windows, with the row's snap setting), ``mode``, ``displacement`` (when asked),
+        ``train`` (training summary).
     """
     from flowkit_motion.data import MotionSamples
     from flowkit_motion.eval import evaluate_samples
@@ -200,11 +223,10 @@ def measure_row(
     device = pipe.device
 
     def batch(i: int, g: torch.Generator) -> tuple[np.ndarray, float, float, int]:
-        lab = None if labels is None else labels[i * B:(i + 1) * B]
+        lab = None if labels is None else labels[i * B : (i + 1) * B]
         _sync(device)
         t0 = time.perf_counter()
-        z, _, nfe = pipe.sample_latents(B, label=lab, sampler=row.sampler or None, seed=None, generator=g,
-                                        batch_size=B)
+        z, _, nfe = pipe.sample_latents(B, label=lab, sampler=row.sampler or None, seed=None, generator=g, batch_size=B)
         _sync(device)
         t1 = time.perf_counter()
         x = pipe.decode(z, snap=snap, batch_size=B)
@@ -230,27 +252,51 @@ def measure_row(
     total = [a + b for a, b in zip(sample_t, decode_t)]
     med = statistics.median(total)
     timing = {
-        "batch": B, "repeats": len(total), "warmup_batches": 1,
-        "inference_s": med, "samples_per_s": B / med if med > 0 else math.inf,
-        "sample_s": statistics.median(sample_t), "decode_s": statistics.median(decode_t),
+        "batch": B,
+        "repeats": len(total),
+        "warmup_batches": 1,
+        "inference_s": med,
+        "samples_per_s": B / med if med > 0 else math.inf,
+        "sample_s": statistics.median(sample_t),
+        "decode_s": statistics.median(decode_t),
         "inference_s_all": total,
     }
     positions = np.concatenate(xs)
     ys, _ = pipe.split_condition(labels, n)
-    samples = MotionSamples(positions=positions, labels=ys, label_names=list(pipe.label_names), skeleton=pipe.skeleton,
-                            fps=pipe.fps)
+    samples = MotionSamples(
+        positions=positions, labels=ys, label_names=list(pipe.label_names), skeleton=pipe.skeleton, fps=pipe.fps
+    )
     t0 = time.perf_counter()
-    res = evaluate_samples(samples, data=pipe.config["data"]["name"], n=n, repeats=profile.repeats, seed=profile.seed,
-                           evaluator=evaluator, name=row.id, diversity_pairs=profile.diversity_pairs,
-                           multimodality_pairs=profile.multimodality_pairs, kid_subsets=profile.kid_subsets,
-                           reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
-                           reconstruct_note=pipe.describe_reconstruction(snap))
+    res = evaluate_samples(
+        samples,
+        data=pipe.config["data"]["name"],
+        n=n,
+        repeats=profile.repeats,
+        seed=profile.seed,
+        evaluator=evaluator,
+        name=row.id,
+        diversity_pairs=profile.diversity_pairs,
+        multimodality_pairs=profile.multimodality_pairs,
+        kid_subsets=profile.kid_subsets,
+        reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
+        reconstruct_note=pipe.describe_reconstruction(snap),
+    )
     out: dict[str, Any] = {
-        "sampler": section, "snap": snap, "nfe_per_batch": statistics.median(nfes), "timing": timing,
-        "metrics": res["rows"][row.id], "real": res["rows"]["Real"], "mode": res["mode"],
+        "sampler": section,
+        "snap": snap,
+        "nfe_per_batch": statistics.median(nfes),
+        "timing": timing,
+        "metrics": res["rows"][row.id],
+        "real": res["rows"]["Real"],
+        "mode": res["mode"],
         "reconstruction": res["rows"].get("Reconstruction"),
-        "eval": {"n": n, "repeats": profile.repeats, "evaluator": res["evaluator"], "notes": res["notes"],
-                 "seconds": time.perf_counter() - t0},
+        "eval": {
+            "n": n,
+            "repeats": profile.repeats,
+            "evaluator": res["evaluator"],
+            "notes": res["notes"],
+            "seconds": time.perf_counter() - t0,
+        },
         "train": _train_summary(pipe),
     }
     if row.displacement:
@@ -304,28 +350,63 @@ def measure_curve(
         for s in snapshots:
             t0 = time.perf_counter()
             pipe.model.load_state_dict(s["ema"])
-            z, _, nfe = pipe.sample_latents(n, label=labels, sampler=row.sampler or None, seed=None,
-                                            generator=torch.Generator().manual_seed(profile.seed), batch_size=B)
-            samples = MotionSamples(positions=pipe.decode(z, snap=snap, batch_size=B), labels=ys,
-                                    label_names=list(pipe.label_names), skeleton=pipe.skeleton, fps=pipe.fps)
-            res = evaluate_samples(samples, data=pipe.config["data"]["name"], n=n, repeats=1, seed=profile.seed,
-                                   evaluator=evaluator, name=row.id, diversity_pairs=profile.diversity_pairs,
-                                   multimodality_pairs=profile.multimodality_pairs, kid_subsets=1)
+            z, _, nfe = pipe.sample_latents(
+                n,
+                label=labels,
+                sampler=row.sampler or None,
+                seed=None,
+                generator=torch.Generator().manual_seed(profile.seed),
+                batch_size=B,
+            )
+            samples = MotionSamples(
+                positions=pipe.decode(z, snap=snap, batch_size=B),
+                labels=ys,
+                label_names=list(pipe.label_names),
+                skeleton=pipe.skeleton,
+                fps=pipe.fps,
+            )
+            res = evaluate_samples(
+                samples,
+                data=pipe.config["data"]["name"],
+                n=n,
+                repeats=1,
+                seed=profile.seed,
+                evaluator=evaluator,
+                name=row.id,
+                diversity_pairs=profile.diversity_pairs,
+                multimodality_pairs=profile.multimodality_pairs,
+                kid_subsets=1,
+            )
             fid = float(res["rows"][row.id]["fid"]["mean"])
             ev_desc = res["evaluator"]
             nfes.append(nfe / max(1, -(-n // B)))
-            curve.append({"step": s["step"], "epoch": s["epoch"], "train_s": s["train_seconds"], "fid": fid,
-                          "eval_s": time.perf_counter() - t0})
+            curve.append(
+                {
+                    "step": s["step"],
+                    "epoch": s["epoch"],
+                    "train_s": s["train_seconds"],
+                    "fid": fid,
+                    "eval_s": time.perf_counter() - t0,
+                }
+            )
             log(f"  [curve] {row.id}: step {s['step']} ({s['train_seconds']:.1f} s of training): FID {fid:.3f}")
     finally:
         pipe.model.load_state_dict(final)  # the pipe keeps the run's own (final) weights
-    return {"sampler": section, "snap": snap, "nfe_per_batch": statistics.median(nfes), "curve": curve,
-            "eval": {"n": n, "repeats": 1, "evaluator": ev_desc, "every_epochs": profile.ttq_every_epochs},
-            "train": _train_summary(pipe), "final_fid": curve[-1]["fid"]}
+    return {
+        "sampler": section,
+        "snap": snap,
+        "nfe_per_batch": statistics.median(nfes),
+        "curve": curve,
+        "eval": {"n": n, "repeats": 1, "evaluator": ev_desc, "every_epochs": profile.ttq_every_epochs},
+        "train": _train_summary(pipe),
+        "final_fid": curve[-1]["fid"],
+    }
 
 
 @torch.no_grad()
-def displacement(pipe: Any, row: Row, profile: AblationScale, labels: Optional[torch.Tensor], snap: bool) -> dict[str, Any]:
+def displacement(
+    pipe: Any, row: Row, profile: AblationScale, labels: Optional[torch.Tensor], snap: bool
+) -> dict[str, Any]:
     """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
     from flowkit_motion.method.stage2 import sampler_for
 
@@ -347,8 +428,13 @@ def displacement(pipe: Any, row: Row, profile: AblationScale, labels: Optional[t
         n_steps, eta = int(section.get("steps", 100)), float(section.get("eta", 0.1))
         predicted = {10: 0.29, 100: 0.025, 1000: 0.0025}.get(n_steps)
         predicted = None if predicted is None else predicted * eta
-    return {"latent_std": float(d.std()), "latent_abs_max": float(d.abs().max()), "motion_m": motion,
-            "notes_prediction": predicted, "batch": B}
+    return {
+        "latent_std": float(d.std()),
+        "latent_abs_max": float(d.abs().max()),
+        "motion_m": motion,
+        "notes_prediction": predicted,
+        "batch": B,
+    }
 
 
 def batch_generator(seed: int, index: int) -> torch.Generator:
@@ -359,7 +445,9 @@ def batch_generator(seed: int, index: int) -> torch.Generator:
         >>> bool((a == torch.randn(3, generator=batch_generator(0, 2))).all())
         True
     """
-    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1))
+    return torch.Generator().manual_seed(
+        int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1)
+    )
 
 
 def plan_digest(row: Row, training_digest: str, profile: AblationScale) -> str:
@@ -369,8 +457,14 @@ def plan_digest(row: Row, training_digest: str, profile: AblationScale) -> str:
     for k in ("table3_steps", "steps", "etas"):
         p.pop(k, None)  # these choose rows; a row's own steps/eta sit in its sampler
     ttq = {k: p.pop(k) for k in ("ttq_n", "ttq_every_epochs")}  # only the curves depend on them
-    parts = {"training": training_digest, "sampler": row.sampler, "snap": row.snap,
-             "displacement": row.displacement, "profile": p, "version": MEASURE_VERSION}
+    parts = {
+        "training": training_digest,
+        "sampler": row.sampler,
+        "snap": row.snap,
+        "displacement": row.displacement,
+        "profile": p,
+        "version": MEASURE_VERSION,
+    }
     if row.group == TTQ_GROUP:
         parts.update(ttq, curve_version=CURVE_VERSION)
     return config_hash(parts)
@@ -379,5 +473,15 @@ def plan_digest(row: Row, training_digest: str, profile: AblationScale) -> str:
 MEASURE_VERSION = 2  # bump when measure_row changes what it computes (2: one generator per batch)
 CURVE_VERSION = 1  # bump when measure_curve changes what it computes
 
-__all__ = ["CURVE_VERSION", "MEASURE_VERSION", "Trainings", "batch_generator", "displacement", "measure_curve",
-           "measure_row", "num_params", "plan_digest", "stratified_subset"]
+__all__ = [
+    "CURVE_VERSION",
+    "MEASURE_VERSION",
+    "Trainings",
+    "batch_generator",
+    "displacement",
+    "measure_curve",
+    "measure_row",
+    "num_params",
+    "plan_digest",
+    "stratified_subset",
+]

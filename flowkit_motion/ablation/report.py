@@ -10,6 +10,7 @@ Example:
     >>> text.startswith("# ")
     True
 """
+
 from __future__ import annotations
 
 import math
@@ -125,8 +126,10 @@ def table3(rows: Sequence[Mapping[str, Any]]) -> str:
             if r is None:
                 cells.append("not run")
             else:
-                cells.append(f"{r['timing']['inference_s']:.3f} / {_fmt(_metric(r, 'fid'), 2)} "
-                             f"({r['timing']['samples_per_s']:.0f})")
+                cells.append(
+                    f"{r['timing']['inference_s']:.3f} / {_fmt(_metric(r, 'fid'), 2)} "
+                    f"({r['timing']['samples_per_s']:.0f})"
+                )
         ref = []
         for paper in (PAPER_T3, PAPER_T4):
             p = paper[method]
@@ -134,9 +137,11 @@ def table3(rows: Sequence[Mapping[str, Any]]) -> str:
         cells.append(" — ".join(ref))
         lines.append(cells)
     b = t3[0]["timing"]["batch"]
-    return (_table(head, lines) + f"\nAction-conditional models (labels balanced over the 10 actions); inference s = "
-            f"median wall time of one batch of {b} (stage-2 sampling + decoding), after one warm-up batch; "
-            "FID ± 95% interval over the protocol's repeats.\n")
+    return (
+        _table(head, lines) + f"\nAction-conditional models (labels balanced over the 10 actions); inference s = "
+        f"median wall time of one batch of {b} (stage-2 sampling + decoding), after one warm-up batch; "
+        "FID ± 95% interval over the protocol's repeats.\n"
+    )
 
 
 def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
@@ -154,8 +159,14 @@ def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
             p3 = PAPER_T3["dsdfm"]["train_min"] / PAPER_T3[base]["train_min"]
             p4 = PAPER_T4["dsdfm"]["train_min"] / PAPER_T4[base]["train_min"]
             out[f"train_dsdfm_over_{base}"] = v
-            lines.append([f"stage-2 training time DSDFM / {base.upper()} (same epochs)", f"{p3:.2f} (Tab. 3), {p4:.2f} (Tab. 4)",
-                          f"{v:.2f}", "yes" if v < 1 else "no"])
+            lines.append(
+                [
+                    f"stage-2 training time DSDFM / {base.upper()} (same epochs)",
+                    f"{p3:.2f} (Tab. 3), {p4:.2f} (Tab. 4)",
+                    f"{v:.2f}",
+                    "yes" if v < 1 else "no",
+                ]
+            )
     steps = sorted({r["params"]["steps"] for r in t3})
     for s in steps:
         d, v = by.get(f"t3-dsdfm-s{s}"), by.get(f"t3-vpsde-s{s}")
@@ -166,10 +177,18 @@ def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
             out[f"sampling_only_dsdfm_over_vpsde_s{s}"] = only
             paper = ""
             if s in PAPER_T3["dsdfm"]:
-                paper = (f"{PAPER_T3['dsdfm'][s][0] / PAPER_T3['vpsde'][s][0]:.2f} (Tab. 3), "
-                         f"{PAPER_T4['dsdfm'][s][0] / PAPER_T4['vpsde'][s][0]:.2f} (Tab. 4)")
-            lines.append([f"inference time DSDFM / VPSDE at {s} steps", paper or "—",
-                          f"{ratio:.3f} (stage-2 sampling alone: {only:.3f})", "yes" if ratio < 1 else "no"])
+                paper = (
+                    f"{PAPER_T3['dsdfm'][s][0] / PAPER_T3['vpsde'][s][0]:.2f} (Tab. 3), "
+                    f"{PAPER_T4['dsdfm'][s][0] / PAPER_T4['vpsde'][s][0]:.2f} (Tab. 4)"
+                )
+            lines.append(
+                [
+                    f"inference time DSDFM / VPSDE at {s} steps",
+                    paper or "—",
+                    f"{ratio:.3f} (stage-2 sampling alone: {only:.3f})",
+                    "yes" if ratio < 1 else "no",
+                ]
+            )
     one = by.get("cond-derode1")
     top = max(steps) if steps else None
     vp = by.get(f"t3-vpsde-s{top}") if top else None
@@ -178,18 +197,29 @@ def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
         sp_only = vp["timing"]["sample_s"] / one["timing"]["sample_s"]
         out["speedup_derode1_over_vpsde_max_steps"] = sp
         out["sampling_only_speedup_derode1_over_vpsde_max_steps"] = sp_only
-        lines.append([f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(_metric(one, 'fid'), 2)} vs "
-                      f"{_fmt(_metric(vp, 'fid'), 2)})", "not reported", f"{sp:.1f}x (stage-2 sampling alone: {sp_only:.0f}x)",
-                      "faster" + (" and FID no worse" if (_mean(one, "fid") or 0) <= (_mean(vp, "fid") or 0) else
-                                  ", but FID worse")])
+        lines.append(
+            [
+                f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(_metric(one, 'fid'), 2)} vs "
+                f"{_fmt(_metric(vp, 'fid'), 2)})",
+                "not reported",
+                f"{sp:.1f}x (stage-2 sampling alone: {sp_only:.0f}x)",
+                "faster"
+                + (" and FID no worse" if (_mean(one, "fid") or 0) <= (_mean(vp, "fid") or 0) else ", but FID worse"),
+            ]
+        )
     if not lines:
         return "", out
     text = _table(["Claim", "paper", "measured (sampling + decoding)", "DSDFM better?"], lines)
     return text, out
 
 
-def metric_table(rows: Sequence[Mapping[str, Any]], cols: Sequence[str], extra: Sequence[tuple[str, Any]] = (),
-                 ref: Optional[Mapping[str, str]] = None, real: bool = True) -> str:
+def metric_table(
+    rows: Sequence[Mapping[str, Any]],
+    cols: Sequence[str],
+    extra: Sequence[tuple[str, Any]] = (),
+    ref: Optional[Mapping[str, str]] = None,
+    real: bool = True,
+) -> str:
     if not rows:
         return ""
     head = ["Method"] + [c.capitalize() if c != "fid" and c != "kid" else c.upper() for c in cols]
@@ -294,16 +324,23 @@ def ttq_table(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
     head += [f"s to FID <= {v:.3f} ({name})" for name, v in thresholds]
     head += [f"vs VPSDE ({name})" for name, _ in thresholds]
     reached: dict[str, dict[str, Optional[float]]] = {
-        r["params"]["method"]: {name: time_to_reach(r["curve"], v) for name, v in thresholds} for r in ttq}
+        r["params"]["method"]: {name: time_to_reach(r["curve"], v) for name, v in thresholds} for r in ttq
+    }
     vp = reached.get("vpsde", {})
     lines = []
     for r in ttq:
         m = r["params"]["method"]
         sampler = ", ".join(f"{k} {v}" for k, v in r["sampler"].items() if k != "name")
-        cells = [r["label"], f"{r['sampler']['name']} ({sampler})" if sampler else r["sampler"]["name"],
-                 f"{len(r['curve'])} (k = {r['eval'].get('every_epochs')})", f"{r['final_fid']:.3f}",
-                 _num(r["curve"][-1]["train_s"], 1)]
-        cells += [_num(reached[m][name], 1) if reached[m][name] is not None else "not reached" for name, _ in thresholds]
+        cells = [
+            r["label"],
+            f"{r['sampler']['name']} ({sampler})" if sampler else r["sampler"]["name"],
+            f"{len(r['curve'])} (k = {r['eval'].get('every_epochs')})",
+            f"{r['final_fid']:.3f}",
+            _num(r["curve"][-1]["train_s"], 1),
+        ]
+        cells += [
+            _num(reached[m][name], 1) if reached[m][name] is not None else "not reached" for name, _ in thresholds
+        ]
         for name, _ in thresholds:
             mine, base = reached[m][name], vp.get(name)
             cells.append(f"{mine / base:.2f}" if mine is not None and base else "—")
@@ -313,7 +350,8 @@ def ttq_table(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
         f"\nFID of every EMA snapshot on n = {n} generated motions (one repeat of the protocol, the same noise and "
         "reference set for every snapshot), computed after training; the seconds are the stage-2 trainer's clock, "
         "which stops while snapshots are written. A time is that of the first snapshot reaching the threshold (no "
-        "interpolation), so it is resolved to one snapshot interval.\n")
+        "interpolation), so it is resolved to one snapshot interval.\n"
+    )
     return text, {"thresholds": dict(thresholds), "seconds": reached}
 
 
@@ -331,8 +369,10 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
     measured = [r for r in rows if r.get("group") != "time-to-quality"]
     if measured:
         ev = measured[0].get("eval", {})
-        parts.append(f"- evaluation: n = {ev.get('n')} per set, R = {ev.get('repeats')} repeats, mean ± 1.96·std/√R; "
-                     f"seed {measured[0]['provenance']['seed']}")
+        parts.append(
+            f"- evaluation: n = {ev.get('n')} per set, R = {ev.get('repeats')} repeats, mean ± 1.96·std/√R; "
+            f"seed {measured[0]['provenance']['seed']}"
+        )
     parts.append(f"- missing rows: {', '.join(header.get('missing', [])) or 'none'}\n")
     if header.get("stale"):
         parts.append(f"- of these, measured on an older training or code and not shown: {', '.join(header['stale'])}\n")
@@ -343,20 +383,44 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
     sections = [
         ("Table 3 analogue: training and inference time vs FID", table3(rows)),
         ("The paper's efficiency claims, as ratios", ratio_text),
-        ("Table 2 analogue: action-conditional", metric_table(_group(rows, "cond"), COND_COLS,
-                                                             [("#params", _params_cell)], PAPER_COND)),
-        ("Tables 1 and 5 analogue: unconditional", metric_table(_group(rows, "uncond"), UNCOND_COLS,
-                                                               [("#params", _params_cell)], PAPER_UNCOND)),
-        ("Coupler ablation (with stage-2 training cost)", metric_table(
-            _group(rows, "coupler"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False)),
-        ("lambda_cl ablation", metric_table(_group(rows, "lambda"), COND_COLS,
-                                            [("stage-2 training (s)", _train_s)], real=False)),
-        ("DivSDE eta (100 steps): diversity and the displacement over DerODE alone", metric_table(
-            _group(rows, "eta"), COND_COLS, [("latent displacement std", _disp), ("motion displacement (m)", _disp_m)])),
-        ("Sampler steps", metric_table(_group(rows, "steps"), COND_COLS,
-                                       [("steps", lambda r: _num(r["params"].get("steps"))),
-                                        ("NFE", lambda r: _num(int(r["nfe_per_batch"]))), ("inference s", _time_cell),
-                                        ("latent displacement std", _disp)], real=False)),
+        (
+            "Table 2 analogue: action-conditional",
+            metric_table(_group(rows, "cond"), COND_COLS, [("#params", _params_cell)], PAPER_COND),
+        ),
+        (
+            "Tables 1 and 5 analogue: unconditional",
+            metric_table(_group(rows, "uncond"), UNCOND_COLS, [("#params", _params_cell)], PAPER_UNCOND),
+        ),
+        (
+            "Coupler ablation (with stage-2 training cost)",
+            metric_table(_group(rows, "coupler"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
+        ),
+        (
+            "lambda_cl ablation",
+            metric_table(_group(rows, "lambda"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
+        ),
+        (
+            "DivSDE eta (100 steps): diversity and the displacement over DerODE alone",
+            metric_table(
+                _group(rows, "eta"),
+                COND_COLS,
+                [("latent displacement std", _disp), ("motion displacement (m)", _disp_m)],
+            ),
+        ),
+        (
+            "Sampler steps",
+            metric_table(
+                _group(rows, "steps"),
+                COND_COLS,
+                [
+                    ("steps", lambda r: _num(r["params"].get("steps"))),
+                    ("NFE", lambda r: _num(int(r["nfe_per_batch"]))),
+                    ("inference s", _time_cell),
+                    ("latent displacement std", _disp),
+                ],
+                real=False,
+            ),
+        ),
         ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
         ("Time to quality: FID against stage-2 training seconds", ttq_text),
     ]
@@ -418,7 +482,9 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
                 ax.annotate(str(r["params"]["steps"]), (x, y), fontsize=6)
         one = _by_id(rows).get("cond-derode1")
         if one:
-            ax.plot([one["timing"]["inference_s"]], [_mean(one, "fid")], marker="*", ms=12, ls="", label="DerODE 1 step")
+            ax.plot(
+                [one["timing"]["inference_s"]], [_mean(one, "fid")], marker="*", ms=12, ls="", label="DerODE 1 step"
+            )
         ax.set_xscale("log")
         ax.set_xlabel(f"inference seconds per batch of {next(iter(curves.values()))[0]['timing']['batch']}")
         ax.set_ylabel("FID")
@@ -431,8 +497,14 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
         xs = [r["params"]["eta"] for r in eta]
         for m, style in (("diversity", "o-"), ("multimodality", "s-")):
             if _metric(eta[0], m):
-                ax.errorbar(xs, [_mean(r, m) for r in eta], yerr=[_metric(r, m)["interval"] for r in eta], fmt=style,
-                            capsize=3, label=f"{m} (generated)")
+                ax.errorbar(
+                    xs,
+                    [_mean(r, m) for r in eta],
+                    yerr=[_metric(r, m)["interval"] for r in eta],
+                    fmt=style,
+                    capsize=3,
+                    label=f"{m} (generated)",
+                )
                 real = eta[0].get("real", {}).get(m)
                 if real:
                     ax.axhline(real["mean"], ls="--", lw=1, color="gray")
@@ -449,8 +521,13 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
     if ttq:
         fig, ax = plt.subplots(figsize=(6, 4))
         for r in ttq:
-            ax.plot([p["train_s"] for p in r["curve"]], [p["fid"] for p in r["curve"]], marker="o", ms=3,
-                    label=f"{r['label']} ({r['sampler']['name']})")
+            ax.plot(
+                [p["train_s"] for p in r["curve"]],
+                [p["fid"] for p in r["curve"]],
+                marker="o",
+                ms=3,
+                label=f"{r['label']} ({r['sampler']['name']})",
+            )
         for (name, v), style in zip(ttq_thresholds(ttq), ("--", ":")):
             ax.axhline(v, ls=style, lw=1, color="gray", label=name)
         ax.set_yscale("log")
@@ -462,5 +539,15 @@ def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
     return written
 
 
-__all__ = ["PAPER_T3", "PAPER_T4", "metric_table", "ratios", "table3", "tables_markdown", "time_to_reach", "ttq_table",
-           "ttq_thresholds", "write_plots"]
+__all__ = [
+    "PAPER_T3",
+    "PAPER_T4",
+    "metric_table",
+    "ratios",
+    "table3",
+    "tables_markdown",
+    "time_to_reach",
+    "ttq_table",
+    "ttq_thresholds",
+    "write_plots",
+]

@@ -20,6 +20,7 @@ Example:
     >>> from flowkit_motion.ablation.runner import main
     >>> main(["--profile", "tiny", "--list"])   # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,29 +40,60 @@ from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_wr
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="run_ablation.py",
-        description="DSDFM vs VPSDE/VESDE and the paper's open ablations on Bandai-Namco-2 (one shared latent space).")
-    p.add_argument("--scale", "--profile", dest="scale", default="cpu-quick", choices=sorted(SCALES),
-                   help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU); "
-                        "--profile is the older spelling")
+        description="DSDFM vs VPSDE/VESDE and the paper's open ablations on Bandai-Namco-2 (one shared latent space).",
+    )
+    p.add_argument(
+        "--scale",
+        "--profile",
+        dest="scale",
+        default="cpu-quick",
+        choices=sorted(SCALES),
+        help="tiny (test, seconds), cpu-quick (2 CPU cores, <= 60 min idle), paper (GPU); "
+        "--profile is the older spelling",
+    )
     p.add_argument("--out", default="out/ablation", help="output folder (default out/ablation)")
-    p.add_argument("--only", default=None,
-                   help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent, "
-                        "time-to-quality) or glob patterns (e.g. 't3-*-s100,eta')")
-    p.add_argument("--samplers", default=",".join(DEFAULT_SAMPLERS),
-                   help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)")
+    p.add_argument(
+        "--only",
+        default=None,
+        help="comma-separated row ids, groups (table3, cond, uncond, coupler, lambda, eta, steps, latent, "
+        "time-to-quality) or glob patterns (e.g. 't3-*-s100,eta')",
+    )
+    p.add_argument(
+        "--samplers",
+        default=",".join(DEFAULT_SAMPLERS),
+        help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)",
+    )
     p.add_argument("--device", default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
     p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
-    p.add_argument("--no-progress", dest="progress", action="store_const", const=False, default=None,
-                   help="no progress bars (default: bars only when stderr is a terminal)")
-    p.add_argument("--progress", dest="progress", action="store_const", const=True,
-                   help="progress bars even when stderr is not a terminal")
-    p.add_argument("--resume", action="store_true",
-                   help="accepted for symmetry with 'flowkit-motion train': finished rows and interrupted "
-                        "trainings always continue")
+    p.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_const",
+        const=False,
+        default=None,
+        help="no progress bars (default: bars only when stderr is a terminal)",
+    )
+    p.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_const",
+        const=True,
+        help="progress bars even when stderr is not a terminal",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="accepted for symmetry with 'flowkit-motion train': finished rows and interrupted "
+        "trainings always continue",
+    )
     p.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: torch's choice); 1 avoids spin-waiting on a shared machine")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads (default: torch's choice); 1 avoids spin-waiting on a shared machine",
+    )
     return p
 
 
@@ -132,12 +164,26 @@ def run_ablation(
         for row in bar:
             digest = digests[row.id]
             curve = row.group == TTQ_GROUP  # its own timed training: never the same as another row
-            same = None if force or curve else (store.find_same_measurement(digest) or
-                                                _same_resolved(store, trainer, trainings[row.training], row,
-                                                               profile.name))
+            same = (
+                None
+                if force or curve
+                else (
+                    store.find_same_measurement(digest)
+                    or _same_resolved(store, trainer, trainings[row.training], row, profile.name)
+                )
+            )
             if same is not None:  # e.g. coupler-exact_ot is the same measurement as cond-dsdfm
-                store.put({**same, "id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
-                           "reused_from": same["id"]})
+                store.put(
+                    {
+                        **same,
+                        "id": row.id,
+                        "group": row.group,
+                        "label": row.label,
+                        "params": row.params,
+                        "hash": digest,
+                        "reused_from": same["id"],
+                    }
+                )
                 reused.append(row.id)
                 log(f"[reuse] {row.id}: same measurement as {same['id']}")
                 continue
@@ -157,23 +203,40 @@ def run_ablation(
                 result = measure_curve(pipe, row, profile, evaluator, log=log)
             else:
                 result = measure_row(pipe, row, profile, evaluator, progress=progress)
-            record = {"id": row.id, "group": row.group, "label": row.label, "params": row.params, "hash": digest,
-                      "training": row.training, "run_dir": str(run_dir), **result,
-                      "provenance": provenance(pipe.device, profile.seed, profile.name, commit),
-                      "wall_s": time.perf_counter() - t0}
+            record = {
+                "id": row.id,
+                "group": row.group,
+                "label": row.label,
+                "params": row.params,
+                "hash": digest,
+                "training": row.training,
+                "run_dir": str(run_dir),
+                **result,
+                "provenance": provenance(pipe.device, profile.seed, profile.name, commit),
+                "wall_s": time.perf_counter() - t0,
+            }
             store.put(record)
             computed.append(row.id)
             if curve:
-                log(f"[done] {row.id}: {len(result['curve'])} snapshots, final FID {result['final_fid']:.3f} "
-                    f"(n {profile.ttq_n}), {record['wall_s']:.0f} s")
+                log(
+                    f"[done] {row.id}: {len(result['curve'])} snapshots, final FID {result['final_fid']:.3f} "
+                    f"(n {profile.ttq_n}), {record['wall_s']:.0f} s"
+                )
             else:
                 fid = result["metrics"]["fid"]["mean"]
-                log(f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
-                    f"{record['wall_s']:.0f} s")
+                log(
+                    f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
+                    f"{record['wall_s']:.0f} s"
+                )
     finally:
         files = write_report(out, scale, digests, [r.id for r in rows])
-    return {"computed": computed, "skipped": skipped, "reused": reused, "files": files["files"],
-            "ratios": files["ratios"]}
+    return {
+        "computed": computed,
+        "skipped": skipped,
+        "reused": reused,
+        "files": files["files"],
+        "ratios": files["ratios"],
+    }
 
 
 def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any, profile: str) -> Optional[dict]:
@@ -193,9 +256,13 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     _, section = sampler_for(cfg, row.sampler or None)
     snap = cfg["stage2"]["snap_to_codebook"] if row.snap is None else row.snap
     for r in store.all():
-        if (r.get("run_dir") == str(folder) and r.get("sampler") == section and r.get("snap") == snap
-                and r.get("provenance", {}).get("profile") == profile
-                and (not row.displacement or r.get("displacement"))):
+        if (
+            r.get("run_dir") == str(folder)
+            and r.get("sampler") == section
+            and r.get("snap") == snap
+            and r.get("provenance", {}).get("profile") == profile
+            and (not row.displacement or r.get("displacement"))
+        ):
             return r
     return None
 
@@ -222,12 +289,22 @@ def write_report(out: Path, scale: str, digests: dict[str, str], order: Sequence
     rows = sorted(latest.values(), key=lambda r: rank[r["id"]])
     missing = [rid for rid in order if rid not in latest]
     stale_ids = [rid for rid in order if rid in stale and rid not in latest]
-    md, ratio_values = tables_markdown(rows, {"profile": scale, "description": profile.description,
-                                              "missing": missing, "stale": stale_ids})
-    files = [atomic_write_text(out / f"tables-{scale}.md", md),
-             atomic_write_json(out / f"results-{scale}.json",
-                               {"profile": profile.to_dict(), "ratios": ratio_values, "missing": missing,
-                                "stale": stale_ids, "rows": rows})]
+    md, ratio_values = tables_markdown(
+        rows, {"profile": scale, "description": profile.description, "missing": missing, "stale": stale_ids}
+    )
+    files = [
+        atomic_write_text(out / f"tables-{scale}.md", md),
+        atomic_write_json(
+            out / f"results-{scale}.json",
+            {
+                "profile": profile.to_dict(),
+                "ratios": ratio_values,
+                "missing": missing,
+                "stale": stale_ids,
+                "rows": rows,
+            },
+        ),
+    ]
     files += write_plots(rows, out / f"plots-{scale}")
     return {"files": [str(f) for f in files], "ratios": ratio_values}
 
@@ -250,8 +327,7 @@ def _interruptible(args: argparse.Namespace) -> int:
     from flowkit.cli_errors import signals_raise
 
     def message(signum: int) -> str:
-        return (f"{signal.Signals(signum).name}: finished rows are kept; continue with: "
-                f"{shlex.join(args.command)}")
+        return f"{signal.Signals(signum).name}: finished rows are kept; continue with: {shlex.join(args.command)}"
 
     with signals_raise(message):
         return _main(args)
@@ -269,9 +345,19 @@ def _main(args: argparse.Namespace) -> int:
             print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
         return 0
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    summary = run_ablation(args.scale, Path(args.out), args.only, samplers, args.device,
-                           progress=progress, force=args.force, command=args.command)
-    print(f"computed {len(summary['computed'])}, reused {len(summary['reused'])}, skipped {len(summary['skipped'])} rows")
+    summary = run_ablation(
+        args.scale,
+        Path(args.out),
+        args.only,
+        samplers,
+        args.device,
+        progress=progress,
+        force=args.force,
+        command=args.command,
+    )
+    print(
+        f"computed {len(summary['computed'])}, reused {len(summary['reused'])}, skipped {len(summary['skipped'])} rows"
+    )
     for f in summary["files"]:
         print(f"wrote {f}")
     return 0

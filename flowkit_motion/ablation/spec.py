@@ -16,6 +16,7 @@ Example:
     >>> "t3-vpsde-s10" in {r.id for r in rows}
     True
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -73,24 +74,51 @@ SCALES: dict[str, AblationScale] = {
     p.name: p
     for p in (
         AblationScale(
-            name="tiny", config_profile="tiny", clips_per_label=12, n=200, repeats=2, batch=100, kid_subsets=5,
-            diversity_pairs=100, multimodality_pairs=10, table3_steps=(10, 20, 50), steps=(1, 2, 10),
-            ttq_n=100, ttq_every_epochs=1,
+            name="tiny",
+            config_profile="tiny",
+            clips_per_label=12,
+            n=200,
+            repeats=2,
+            batch=100,
+            kid_subsets=5,
+            diversity_pairs=100,
+            multimodality_pairs=10,
+            table3_steps=(10, 20, 50),
+            steps=(1, 2, 10),
+            ttq_n=100,
+            ttq_every_epochs=1,
             description="seconds-scale smoke test of the script (tiny models, 12 clips per action, n 200, R 2); "
-                        "its numbers mean nothing",
+            "its numbers mean nothing",
         ),
         AblationScale(
-            name="cpu-quick", config_profile="cpu-quick", clips_per_label=None, n=1000, repeats=10, batch=250,
-            kid_subsets=50, diversity_pairs=200, multimodality_pairs=20, table3_steps=(100, 500, 1000),
+            name="cpu-quick",
+            config_profile="cpu-quick",
+            clips_per_label=None,
+            n=1000,
+            repeats=10,
+            batch=250,
+            kid_subsets=50,
+            diversity_pairs=200,
+            multimodality_pairs=20,
+            table3_steps=(100, 500, 1000),
             steps=(1, 2, 10, 100),
             description="2 CPU cores: the cpu-quick method profile (VQ-VAE cpu-quick; transformer drift width 128, "
-                        "depth 2, 30 epochs), all training clips, n 1000 motions per row, R 10 repeats "
-                        "(paper: 20), KID 50 subsets, timing over 4 batches of 250 after one warm-up batch",
+            "depth 2, 30 epochs), all training clips, n 1000 motions per row, R 10 repeats "
+            "(paper: 20), KID 50 subsets, timing over 4 batches of 250 after one warm-up batch",
         ),
         AblationScale(
-            name="paper", config_profile="paper", clips_per_label=None, n=2000, repeats=20, batch=500,
-            kid_subsets=100, diversity_pairs=200, multimodality_pairs=20, table3_steps=(100, 500, 1000),
-            steps=(1, 2, 10, 100), ttq_every_epochs=25,
+            name="paper",
+            config_profile="paper",
+            clips_per_label=None,
+            n=2000,
+            repeats=20,
+            batch=500,
+            kid_subsets=100,
+            diversity_pairs=200,
+            multimodality_pairs=20,
+            table3_steps=(100, 500, 1000),
+            steps=(1, 2, 10, 100),
+            ttq_every_epochs=25,
             description="the paper's hyperparameters (500 epochs, paper VQ-VAE), for a GPU; n 2000, R 20",
         ),
     )
@@ -134,8 +162,9 @@ def _trainings() -> dict[str, Training]:
         Training("fm-random", "fm-random", label="FM, random coupling"),
         Training("ot-nocl", "ot-nocl", label="OT, no consistency (lambda_cl 0)"),
         Training("dsdfm-random", "dsdfm", ("stage2.coupler.name=random",), label="DSDFM, random coupler"),
-        Training("dsdfm-ctransform", "dsdfm", ("stage2.coupler.name=ctransform_ot",),
-                 label="DSDFM, c-transform OT coupler"),
+        Training(
+            "dsdfm-ctransform", "dsdfm", ("stage2.coupler.name=ctransform_ot",), label="DSDFM, c-transform OT coupler"
+        ),
         Training("dsdfm-lambda1", "dsdfm", ("stage2.objective.lambda_cl=1.0",), label="DSDFM, lambda_cl 1"),
         Training("dsdfm-zq", "dsdfm", ('stage2.latent="zq"',), label="DSDFM on zq"),
     ]
@@ -230,7 +259,9 @@ def check_samplers(names: Sequence[str]) -> list[str]:
     return out
 
 
-def build_plan(profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLERS) -> tuple[dict[str, Training], list[Row]]:
+def build_plan(
+    profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLERS
+) -> tuple[dict[str, Training], list[Row]]:
     """All trainings and rows of an ablation run.
 
     Args:
@@ -244,45 +275,107 @@ def build_plan(profile: AblationScale, samplers: Sequence[str] = DEFAULT_SAMPLER
     rows: list[Row] = []
     for method in ("dsdfm", "vpsde", "vesde"):
         for s in profile.table3_steps:
-            rows.append(Row(f"t3-{method}-s{s}", "table3", method, {"name": config_sampler(method), "steps": s},
-                            TRAININGS[method].label.split(" (")[0], params={"steps": s, "method": method}))
+            rows.append(
+                Row(
+                    f"t3-{method}-s{s}",
+                    "table3",
+                    method,
+                    {"name": config_sampler(method), "steps": s},
+                    TRAININGS[method].label.split(" (")[0],
+                    params={"steps": s, "method": method},
+                )
+            )
     derode1 = {"name": "euler", "steps": 1}
     for suffix, group in (("", "cond"), ("-uncond", "uncond")):
         for method in ("dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"):
-            rows.append(Row(f"{group}-{method}", group, method + suffix, {}, TRAININGS[method].label,
-                            params={"method": method}))
-        rows.append(Row(f"{group}-derode1", group, "dsdfm" + suffix, derode1, "DerODE alone (euler, 1 step)",
-                        params={"method": "derode1"}))
+            rows.append(
+                Row(f"{group}-{method}", group, method + suffix, {}, TRAININGS[method].label, params={"method": method})
+            )
+        rows.append(
+            Row(
+                f"{group}-derode1",
+                group,
+                "dsdfm" + suffix,
+                derode1,
+                "DerODE alone (euler, 1 step)",
+                params={"method": "derode1"},
+            )
+        )
     for coupler, tr in (("random", "dsdfm-random"), ("exact_ot", "dsdfm"), ("ctransform_ot", "dsdfm-ctransform")):
         rows.append(Row(f"coupler-{coupler}", "coupler", tr, {}, f"coupler {coupler}", params={"coupler": coupler}))
     for lam, tr in ((0.0, "ot-nocl"), (0.3, "dsdfm"), (1.0, "dsdfm-lambda1")):
         rows.append(Row(f"lambda-{lam:g}", "lambda", tr, {}, f"lambda_cl {lam:g}", params={"lambda_cl": lam}))
     for eta in profile.etas:
-        rows.append(Row(f"eta-{eta:g}", "eta", "dsdfm", {"name": "divsde", "steps": 100, "eta": eta},
-                        f"DivSDE eta {eta:g}", displacement=True, params={"eta": eta, "steps": 100}))
+        rows.append(
+            Row(
+                f"eta-{eta:g}",
+                "eta",
+                "dsdfm",
+                {"name": "divsde", "steps": 100, "eta": eta},
+                f"DivSDE eta {eta:g}",
+                displacement=True,
+                params={"eta": eta, "steps": 100},
+            )
+        )
     for name in samplers:
         training = SCORE_TRAININGS.get(name, "dsdfm")
         if sampler_accepts(name, "steps"):
             for s in profile.steps:
-                rows.append(Row(f"steps-{name}-s{s}", "steps", training, {"name": name, "steps": s}, name,
-                                displacement=name != "euler", params={"sampler": name, "steps": s}))
+                rows.append(
+                    Row(
+                        f"steps-{name}-s{s}",
+                        "steps",
+                        training,
+                        {"name": name, "steps": s},
+                        name,
+                        displacement=name != "euler",
+                        params={"sampler": name, "steps": s},
+                    )
+                )
         else:  # a plug-in without a steps option runs once at its defaults
-            rows.append(Row(f"steps-{name}", "steps", training, {"name": name}, name,
-                            displacement=True, params={"sampler": name, "steps": None}))
+            rows.append(
+                Row(
+                    f"steps-{name}",
+                    "steps",
+                    training,
+                    {"name": name},
+                    name,
+                    displacement=True,
+                    params={"sampler": name, "steps": None},
+                )
+            )
     # the flow-matching baseline samples with Euler at 100 steps (100 network evaluations vs
     # DivSDE's one): its own steps curve says what its FID costs in evaluations
     for s in profile.steps:
-        rows.append(Row(f"steps-fm-random-euler-s{s}", "steps", "fm-random", {"name": "euler", "steps": s},
-                        "euler on FM, random coupling", params={"sampler": "euler (FM, random coupling)", "steps": s}))
+        rows.append(
+            Row(
+                f"steps-fm-random-euler-s{s}",
+                "steps",
+                "fm-random",
+                {"name": "euler", "steps": s},
+                "euler on FM, random coupling",
+                params={"sampler": "euler (FM, random coupling)", "steps": s},
+            )
+        )
     for latent, tr in (("z", "dsdfm"), ("zq", "dsdfm-zq")):
         for snap in (False, True):
-            rows.append(Row(f"latent-{latent}{'-snap' if snap else ''}", "latent", tr, {}, f"{latent}, snap {snap}",
-                            snap=snap, params={"latent": latent, "snap": snap}))
+            rows.append(
+                Row(
+                    f"latent-{latent}{'-snap' if snap else ''}",
+                    "latent",
+                    tr,
+                    {},
+                    f"{latent}, snap {snap}",
+                    snap=snap,
+                    params={"latent": latent, "snap": snap},
+                )
+            )
     # FID against stage-2 training seconds: each method's own sampler, on EMA snapshots of its
     # own timed training (same latents, network, epochs and seed as its plain training)
     for method in TTQ_METHODS:
-        rows.append(Row(f"ttq-{method}", TTQ_GROUP, f"{method}-timed", {}, TRAININGS[method].label,
-                        params={"method": method}))
+        rows.append(
+            Row(f"ttq-{method}", TTQ_GROUP, f"{method}-timed", {}, TRAININGS[method].label, params={"method": method})
+        )
     ids = [r.id for r in rows]
     assert len(ids) == len(set(ids)), "row ids must be unique"
     needed = {r.training for r in rows}
@@ -304,17 +397,29 @@ def select_rows(rows: Sequence[Row], only: Optional[str]) -> list[Row]:
         hit = [r for r in rows if r.group == pat or r.id == pat or fnmatch.fnmatchcase(r.id, pat)]
         if not hit:
             sample = ", ".join(r.id for r in rows[:6])
-            raise ValueError(f"--only: {pat!r} matches no row; groups: {', '.join(GROUPS)}; ids like {sample}, ... "
-                             "(--list prints them all)")
+            raise ValueError(
+                f"--only: {pat!r} matches no row; groups: {', '.join(GROUPS)}; ids like {sample}, ... "
+                "(--list prints them all)"
+            )
         chosen.extend(r for r in hit if r not in chosen)
     order = {r.id: i for i, r in enumerate(rows)}
     return sorted(chosen, key=lambda r: order[r.id])
 
 
 __all__ = [
-    "AblationScale", "BASE_TRAINING", "GROUPS", "SCALES", "Row", "TRAININGS", "TTQ_GROUP", "TTQ_METHODS", "Training",
+    "AblationScale",
+    "BASE_TRAINING",
+    "GROUPS",
+    "SCALES",
+    "Row",
+    "TRAININGS",
+    "TTQ_GROUP",
+    "TTQ_METHODS",
+    "Training",
     "build_plan",
-    "check_samplers", "sampler_accepts", "select_rows",
+    "check_samplers",
+    "sampler_accepts",
+    "select_rows",
 ]
 
 from flowkit_motion._aliases import renamed_attributes  # noqa: E402

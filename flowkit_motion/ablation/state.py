@@ -11,6 +11,7 @@ Example:
     >>> len(h)
     12
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -22,9 +23,9 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
-from flowkit.fileio import atomic_write_json, atomic_write_text  # noqa: F401  (re-exported)
-
 import torch
+
+from flowkit.fileio import atomic_write_json, atomic_write_text  # noqa: F401  (re-exported)
 
 
 def config_hash(obj: Any) -> str:
@@ -88,8 +89,13 @@ def git_commit(root: Optional[Path] = None) -> str:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=20)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=20,
+        )
         return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -114,12 +120,24 @@ def provenance(device: torch.device, seed: int, profile: str, commit: str) -> di
     """What every row records about where it was measured."""
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {
-        "device": device_description(device), "commit": commit, "seed": seed, "profile": profile,
-        "torch": torch.__version__, "python": platform.python_version(), "host": platform.node(),
+        "device": device_description(device),
+        "commit": commit,
+        "seed": seed,
+        "profile": profile,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "host": platform.node(),
         "load_average_1min": None if load is None else round(load, 2),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
 
-__all__ = ["RowStore", "atomic_write_json", "atomic_write_text", "config_hash", "device_description", "git_commit",
-           "provenance"]
+__all__ = [
+    "RowStore",
+    "atomic_write_json",
+    "atomic_write_text",
+    "config_hash",
+    "device_description",
+    "git_commit",
+    "provenance",
+]

@@ -5,6 +5,7 @@ Each sub-command lives in its own module of this package and exposes
 with the parsed namespace and returns an exit code. Modules are found by name, so a new
 command is one new file.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,13 +19,14 @@ from typing import Optional, Sequence
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flowkit-motion", description="Human-motion synthesis with flowkit (DSDFM).")
     parser.add_argument(
-        "--threads", default=os.environ.get("FLOWKIT_THREADS"), metavar="N|auto",
+        "--threads",
+        default=os.environ.get("FLOWKIT_THREADS"),
+        metavar="N|auto",
         help="torch intra-op threads, or 'auto' (the cores idle when the command starts). Default "
         "$FLOWKIT_THREADS, else 'auto' for demo and 1 for the other commands: extra threads speed up "
         "stage-1 training on idle cores but spin-wait, and slow down badly, when other processes share them",
     )
-    parser.add_argument("--debug", action="store_true",
-                        help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
+    parser.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -63,12 +65,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     def command() -> int:
         import torch
+
         from flowkit.cpus import resolve_threads
 
         typed = "--threads" in argv or any(a.startswith("--threads=") for a in argv)
         args.threads, args.threads_why = resolve_threads(
             args.threads if args.threads is not None else getattr(args, "default_threads", 1),
-            name="--threads" if typed else "$FLOWKIT_THREADS")
+            name="--threads" if typed else "$FLOWKIT_THREADS",
+        )
         torch.set_num_threads(args.threads)
         return int(args.func(args) or 0)
 

@@ -1,5 +1,6 @@
 """``flowkit-motion data info PATH_OR_NAME``: what a dataset or sample file holds;
 ``flowkit-motion data split NAME --root PATH --out FILE``: write a stratified split file."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,12 +19,21 @@ def _add_source_options(p: argparse.ArgumentParser) -> None:
 def add_loader_arguments(p: argparse.ArgumentParser) -> None:
     """The dataset loader options of a command (``--on-error``, ``--strict``, and the
     bvh-folder ones); each defaults to None, i.e. the loader's (or a run's) own setting."""
-    p.add_argument("--on-error", choices=["raise", "skip"], default=None,
-                   help="bad files: fail (default) or skip (listed)")
-    p.add_argument("--strict", action="store_true", default=None,
-                   help="refuse BVH files whose Frames: header disagrees with their data lines (default: read and warn)")
-    p.add_argument("--label-pattern", default=None, metavar="REGEX",
-                   help="bvh-folder: labels from file names, named groups (?P<label>...) and (?P<style>...)")
+    p.add_argument(
+        "--on-error", choices=["raise", "skip"], default=None, help="bad files: fail (default) or skip (listed)"
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        default=None,
+        help="refuse BVH files whose Frames: header disagrees with their data lines (default: read and warn)",
+    )
+    p.add_argument(
+        "--label-pattern",
+        default=None,
+        metavar="REGEX",
+        help="bvh-folder: labels from file names, named groups (?P<label>...) and (?P<style>...)",
+    )
     p.add_argument("--scale", type=float, default=None, help="bvh-folder: length factor (default 0.01: cm -> m)")
     p.add_argument("--up", choices=["y", "z"], default=None, help="bvh-folder: the files' up axis (default y)")
     p.add_argument("--fps", type=float, default=None, help="bvh-folder: resample to this rate (default 20)")
@@ -33,9 +43,12 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("data", help="inspect motion datasets and sample files, write split files")
     sub = p.add_subparsers(dest="data_command", metavar="ACTION")
     info = sub.add_parser("info", help="clips, frames, fps, joints, per-class counts, split sizes")
-    info.add_argument("target", metavar="PATH_OR_NAME",
-                      help="dataset name (bandai-namco-2, bandai-namco-1), a data folder / archive, "
-                           "a folder of .bvh files, or a sample .npz")
+    info.add_argument(
+        "target",
+        metavar="PATH_OR_NAME",
+        help="dataset name (bandai-namco-2, bandai-namco-1), a data folder / archive, "
+        "a folder of .bvh files, or a sample .npz",
+    )
     _add_source_options(info)
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
     info.set_defaults(func=run_info)
@@ -127,19 +140,36 @@ def collect_info(target: str, dataset=None, on_error: str = "raise", **options) 
         for y in s.labels.tolist():
             k = s.label_names[y] if 0 <= y < len(s.label_names) else "(none)"
             counts[k] = counts.get(k, 0) + 1
-        return dict(kind="samples", path=str(path), clips=len(s), frames=int(s.positions.shape[0] * s.positions.shape[1]),
-                    frames_per_clip=int(s.positions.shape[1]), fps=s.fps, joints=s.skeleton.num_joints,
-                    skeleton=s.skeleton.name, class_counts=counts)
+        return dict(
+            kind="samples",
+            path=str(path),
+            clips=len(s),
+            frames=int(s.positions.shape[0] * s.positions.shape[1]),
+            frames_per_clip=int(s.positions.shape[1]),
+            fps=s.fps,
+            joints=s.skeleton.num_joints,
+            skeleton=s.skeleton.name,
+            class_counts=counts,
+        )
     name, root = _resolve(target, dataset)
     options = dict(options, on_error=on_error)
     clips = load_dataset(name, split="all", root=root, **options)
     lens = clips.lengths
-    out = dict(kind="dataset", dataset=name, source=clips.source, clips=len(clips), frames=int(lens.sum()),
-               fps=clips.fps, frames_min=int(lens.min()) if len(lens) else 0,
-               frames_median=float(np.median(lens)) if len(lens) else 0.0,
-               frames_max=int(lens.max()) if len(lens) else 0, joints=clips.skeleton.num_joints,
-               skeleton=clips.skeleton.name, class_counts=clips.class_counts(),
-               skipped=[{"file": f, "reason": r} for f, r in clips.skipped])
+    out = dict(
+        kind="dataset",
+        dataset=name,
+        source=clips.source,
+        clips=len(clips),
+        frames=int(lens.sum()),
+        fps=clips.fps,
+        frames_min=int(lens.min()) if len(lens) else 0,
+        frames_median=float(np.median(lens)) if len(lens) else 0.0,
+        frames_max=int(lens.max()) if len(lens) else 0,
+        joints=clips.skeleton.num_joints,
+        skeleton=clips.skeleton.name,
+        class_counts=clips.class_counts(),
+        skipped=[{"file": f, "reason": r} for f, r in clips.skipped],
+    )
     if clips.source_frames is not None:
         out.update(source_frames=int(np.sum(clips.source_frames)), source_fps=clips.source_fps)
     if clips.style_names:
@@ -176,12 +206,16 @@ def run_info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=1))
         return 0
     if info["kind"] == "samples":
-        print(f"sample file {info['path']}: {info['clips']} clips x {info['frames_per_clip']} frames, "
-              f"{info['fps']:g} fps, {info['joints']} joints ({info['skeleton']})")
+        print(
+            f"sample file {info['path']}: {info['clips']} clips x {info['frames_per_clip']} frames, "
+            f"{info['fps']:g} fps, {info['joints']} joints ({info['skeleton']})"
+        )
     else:
         print(f"dataset {info['dataset']} ({info['source']})")
-        print(f"  clips: {info['clips']}   frames: {info['frames']} at {info['fps']:g} fps "
-              f"(min {info['frames_min']}, median {info['frames_median']:g}, max {info['frames_max']})")
+        print(
+            f"  clips: {info['clips']}   frames: {info['frames']} at {info['fps']:g} fps "
+            f"(min {info['frames_min']}, median {info['frames_median']:g}, max {info['frames_max']})"
+        )
         if "source_frames" in info:
             print(f"  source frames: {info['source_frames']} at {info['source_fps']:g} fps")
         print(f"  joints: {info['joints']} ({info['skeleton']})")
@@ -223,18 +257,34 @@ def run_split(args: argparse.Namespace) -> int:
         raise ValueError(f"--test-fraction: expected a number in (0, 1), got {args.test_fraction}")
     clips = load_dataset(name, split="all", root=root, **loader_options(name, args))
     by_style = name in RELEASES and RELEASES[name].split_by_style
-    rep = split_report(clips.names, np.maximum(clips.labels, 0), clips.label_names or ["(none)"],
-                       clips.styles if by_style else None, args.test_fraction, args.seed)
+    rep = split_report(
+        clips.names,
+        np.maximum(clips.labels, 0),
+        clips.label_names or ["(none)"],
+        clips.styles if by_style else None,
+        args.test_fraction,
+        args.seed,
+    )
     cell = "(action, style) cell" if by_style else "action"
-    doc = dict(dataset=name, source=Path(clips.source).name,
-               method=f"per {cell}: sorted names, numpy default_rng({args.seed}) permutation, first "
-                      f"round({args.test_fraction:g} n) (>= 1 when n >= 2) to test",
-               command=f"flowkit-motion data split {name} --root <data> --out <file>",
-               seed=args.seed, test_fraction=args.test_fraction, num_train=len(rep["train"]),
-               num_test=len(rep["test"]), too_rare=rep["too_rare"], train=rep["train"], test=rep["test"])
+    doc = dict(
+        dataset=name,
+        source=Path(clips.source).name,
+        method=f"per {cell}: sorted names, numpy default_rng({args.seed}) permutation, first "
+        f"round({args.test_fraction:g} n) (>= 1 when n >= 2) to test",
+        command=f"flowkit-motion data split {name} --root <data> --out <file>",
+        seed=args.seed,
+        test_fraction=args.test_fraction,
+        num_train=len(rep["train"]),
+        num_test=len(rep["test"]),
+        too_rare=rep["too_rare"],
+        train=rep["train"],
+        test=rep["test"],
+    )
     atomic_write_json(args.out, doc)
-    print(f"split of {name} ({len(clips)} clips) written to {args.out}: train {len(rep['train'])}, "
-          f"test {len(rep['test'])}")
+    print(
+        f"split of {name} ({len(clips)} clips) written to {args.out}: train {len(rep['train'])}, "
+        f"test {len(rep['test'])}"
+    )
     if rep["too_rare"]:
         print(f"  too rare to split (train only): {', '.join(rep['too_rare'])}")
     return 0

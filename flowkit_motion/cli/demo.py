@@ -10,6 +10,7 @@ Example::
 
     flowkit-motion demo --out flowkit-demo
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,19 +25,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "GIF grid and write BVH files; prints the shipped pretrained model's numbers beside the demo's.",
     )
     p.add_argument("--out", default="flowkit-demo", help="output folder (default: ./flowkit-demo)")
-    p.add_argument("--quick", action="store_true", help="the config's tiny profile: a seconds-scale smoke run (for tests)")
+    p.add_argument(
+        "--quick", action="store_true", help="the config's tiny profile: a seconds-scale smoke run (for tests)"
+    )
     from flowkit_motion.demo import DEFAULT_CONFIG
 
-    p.add_argument("--config", default=DEFAULT_CONFIG,
-                   help=f"method config (default: {DEFAULT_CONFIG}; its demo profile, else cpu-quick)")
-    p.add_argument("--cond", choices=["action", "action+style", "style", "none"], default=None,
-                   help="condition factors of the drift (default: the config's data.cond)")
+    p.add_argument(
+        "--config",
+        default=DEFAULT_CONFIG,
+        help=f"method config (default: {DEFAULT_CONFIG}; its demo profile, else cpu-quick)",
+    )
+    p.add_argument(
+        "--cond",
+        choices=["action", "action+style", "style", "none"],
+        default=None,
+        help="condition factors of the drift (default: the config's data.cond)",
+    )
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
     p.add_argument("--n-per-action", type=int, default=None, help="samples per action (default 60; 2 with --quick)")
     p.add_argument("--no-eval", action="store_true", help="skip the metrics")
     p.add_argument("--repeats", type=int, default=10, help="metric repeats for the 95%% intervals (default 10)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override (repeatable)")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)"
+    )
     from flowkit_motion.cli.train import add_progress_arguments
 
     again = p.add_mutually_exclusive_group()
@@ -51,12 +62,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.demo import run_demo
 
-    print(f"[demo] {args.threads} torch thread{'s' if args.threads > 1 else ''} "
-          f"({getattr(args, 'threads_why', 'asked for')})", flush=True)
+    print(
+        f"[demo] {args.threads} torch thread{'s' if args.threads > 1 else ''} "
+        f"({getattr(args, 'threads_why', 'asked for')})",
+        flush=True,
+    )
     summary = run_demo(
-        Path(args.out), quick=args.quick, config=args.config, cond=args.cond, data_root=args.data_root,
-        n_per_action=args.n_per_action, evaluate=not args.no_eval, overrides=args.overrides,
-        overwrite=args.overwrite, progress=args.progress, repeats=args.repeats, resume=args.resume,
+        Path(args.out),
+        quick=args.quick,
+        config=args.config,
+        cond=args.cond,
+        data_root=args.data_root,
+        n_per_action=args.n_per_action,
+        evaluate=not args.no_eval,
+        overrides=args.overrides,
+        overwrite=args.overwrite,
+        progress=args.progress,
+        repeats=args.repeats,
+        resume=args.resume,
         command=getattr(args, "invocation", None),
     )
     return 0 if summary.get("ok") else 1

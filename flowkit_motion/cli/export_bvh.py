@@ -1,4 +1,5 @@
 """``flowkit-motion export-bvh FILE --out DIR``: one BVH per sample of a sample file."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """``flowkit-motion plot RUN``: losses and learning rate of both training stages as PNG."""
+
 from __future__ import annotations
 
 import argparse

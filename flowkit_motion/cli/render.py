@@ -1,4 +1,5 @@
 """``flowkit-motion render FILE --out OUT.gif``: stick figures of a sample file (or a BVH)."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,8 +19,12 @@ def __getattr__(name: str):
 def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a sample .npz (or a .bvh) to GIF / MP4 / filmstrip PNG")
     p.add_argument("file", metavar="FILE", help="sample .npz (see docs/motion-data.md) or .bvh")
-    p.add_argument("--out", required=True, help="output .gif, .mp4 (ffmpeg, or pip install 'flowkit[mp4]') or .png (filmstrip)")
-    p.add_argument("--format", choices=("gif", "mp4", "png"), default=None, help="output format (default: --out's suffix)")
+    p.add_argument(
+        "--out", required=True, help="output .gif, .mp4 (ffmpeg, or pip install 'flowkit[mp4]') or .png (filmstrip)"
+    )
+    p.add_argument(
+        "--format", choices=("gif", "mp4", "png"), default=None, help="output format (default: --out's suffix)"
+    )
     p.add_argument("--max", type=int, default=16, help="render at most this many samples (default 16)")
     p.add_argument("--cols", type=int, default=None, help="grid columns (default: square grid)")
     p.add_argument("--fps", type=float, default=None, help="playback rate (default: the file's)")

@@ -7,6 +7,7 @@ Example::
     flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
     flowkit-motion sample --pretrained dsdfm-bandai --n 16 --label walk --out walk.npz
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,26 +23,48 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--run", help="run folder")
-    src.add_argument("--pretrained", metavar="NAME",
-                     help="a pretrained model shipped in the package (or a packed folder); its recommended "
-                          "guidance and snap settings are the defaults")
+    src.add_argument(
+        "--pretrained",
+        metavar="NAME",
+        help="a pretrained model shipped in the package (or a packed folder); its recommended "
+        "guidance and snap settings are the defaults",
+    )
     p.add_argument("--n", type=int, default=100, help="number of motions")
-    p.add_argument("--label", default=None,
-                   help="action name or index (conditional runs; default: equally many of every action)")
-    p.add_argument("--style", default=None,
-                   help="style name or index (runs trained with data.cond = 'action+style' or 'style'; "
-                        "default: every style in turn)")
-    p.add_argument("--guidance", type=float, default=None, metavar="W",
-                   help="classifier-free guidance scale w >= 0 (default: the run's stage2.guidance, 1 = plain conditional "
-                        "sampling when unset; "
-                        "> 1 strengthens the action/style; conditional runs only)")
+    p.add_argument(
+        "--label", default=None, help="action name or index (conditional runs; default: equally many of every action)"
+    )
+    p.add_argument(
+        "--style",
+        default=None,
+        help="style name or index (runs trained with data.cond = 'action+style' or 'style'; "
+        "default: every style in turn)",
+    )
+    p.add_argument(
+        "--guidance",
+        type=float,
+        default=None,
+        metavar="W",
+        help="classifier-free guidance scale w >= 0 (default: the run's stage2.guidance, 1 = plain conditional "
+        "sampling when unset; "
+        "> 1 strengthens the action/style; conditional runs only)",
+    )
     p.add_argument("--sampler", default=None, help="sampler name (default: the run's), e.g. divsde, euler, vp_sde")
     p.add_argument("--steps", type=int, default=None, help="sampler steps")
     p.add_argument("--eta", type=float, default=None, help="DivSDE diversity strength")
-    p.add_argument("--set", dest="sampler_options", action="append", default=[], metavar="OPTION=VALUE",
-                   help="another sampler option, e.g. --set probability_flow=true (repeatable)")
-    p.add_argument("--snap", action=argparse.BooleanOptionalAction, default=None,
-                   help="quantise generated latents to the codebook before decoding (default: the run's setting)")
+    p.add_argument(
+        "--set",
+        dest="sampler_options",
+        action="append",
+        default=[],
+        metavar="OPTION=VALUE",
+        help="another sampler option, e.g. --set probability_flow=true (repeatable)",
+    )
+    p.add_argument(
+        "--snap",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="quantise generated latents to the codebook before decoding (default: the run's setting)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
@@ -94,13 +117,12 @@ def as_option_error(exc: ValueError) -> ValueError:
     word = first.rstrip(":")
     if word not in OPTION_WORDS:
         return ValueError(msg)
-    return ValueError("--" + word.replace("_", "-") + first[len(word):] + sep + rest)
+    return ValueError("--" + word.replace("_", "-") + first[len(word) :] + sep + rest)
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.method.pipeline import load
-
     from flowkit.cli_errors import command_device
+    from flowkit_motion.method.pipeline import load
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
@@ -124,9 +146,15 @@ def run(args: argparse.Namespace) -> int:
         pipe = load(args.run, device=device)
     try:
         samples = pipe.sample(
-            args.n, label=parse_label(args.label), sampler=sampler_overrides(args) or None, seed=args.seed,
-            batch_size=args.batch_size, progress=sys.stderr.isatty() if args.progress is None else args.progress, snap=snap,
-            style=parse_label(args.style), guidance=guidance,
+            args.n,
+            label=parse_label(args.label),
+            sampler=sampler_overrides(args) or None,
+            seed=args.seed,
+            batch_size=args.batch_size,
+            progress=sys.stderr.isatty() if args.progress is None else args.progress,
+            snap=snap,
+            style=parse_label(args.style),
+            guidance=guidance,
         )
     except ValueError as exc:
         raise as_option_error(exc) from None

@@ -4,6 +4,7 @@ Example::
 
     flowkit-motion serve --run runs/dsdfm            # then open http://127.0.0.1:8000
 """
+
 from __future__ import annotations
 
 import argparse
@@ -13,8 +14,10 @@ import sys
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "serve", help="web app: generate motions from a run and view them in the browser",
-        description="Serve the viewer page and its JSON API (see docs/viewer.md) for one trained run.")
+        "serve",
+        help="web app: generate motions from a run and view them in the browser",
+        description="Serve the viewer page and its JSON API (see docs/viewer.md) for one trained run.",
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--run", help="run folder written by 'flowkit-motion train'")
     src.add_argument("--pretrained", metavar="NAME", help="a pretrained pipeline by name")
@@ -34,14 +37,18 @@ def load_pipeline(args: argparse.Namespace):
     if args.pretrained is not None:
         load_pretrained = getattr(flowkit_motion, "load_pretrained", None)
         if load_pretrained is None:
-            raise ValueError(f"--pretrained {args.pretrained}: this flowkit_motion has no pretrained pipelines; use --run RUN")
+            raise ValueError(
+                f"--pretrained {args.pretrained}: this flowkit_motion has no pretrained pipelines; use --run RUN"
+            )
         import inspect
 
         try:
             takes_device = "device" in inspect.signature(load_pretrained).parameters
         except (TypeError, ValueError):
             takes_device = False
-        pipe = load_pretrained(args.pretrained, device=args.device) if takes_device else load_pretrained(args.pretrained)
+        pipe = (
+            load_pretrained(args.pretrained, device=args.device) if takes_device else load_pretrained(args.pretrained)
+        )
         return pipe, args.pretrained
     return flowkit_motion.load(args.run, device=args.device), str(args.run)
 

@@ -8,6 +8,7 @@ Example::
     flowkit-motion train --config dsdfm --profile tiny --data bvh-folder --data-root my_bvh \\
         --label-pattern '^(?P<label>[a-z]+)_' --set data.scale=0.01 --out runs/mine
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,20 +27,43 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default="dsdfm", help=f"config name ({', '.join(available_configs())}) or a .toml path")
     p.add_argument("--data", default=None, help="dataset name (default: the config's data.name)")
     p.add_argument("--data-root", default=None, help="folder holding the dataset (default: the loader's)")
-    p.add_argument("--label-pattern", default=None, metavar="REGEX",
-                   help="bvh-folder: labels from file names, groups (?P<label>...) [(?P<style>...)]")
-    p.add_argument("--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)")
-    p.add_argument("--cond", choices=["action", "action+style", "style", "none"], default=None,
-                   help="condition factors of the drift (default: the config's data.cond)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set stage2.sampler.eta=0.5 (repeatable)")
-    p.add_argument("--stage1-from", default=None, metavar="RUN",
-                   help="reuse the trained VQ-VAE of another run (shared latent space for baselines)")
+    p.add_argument(
+        "--label-pattern",
+        default=None,
+        metavar="REGEX",
+        help="bvh-folder: labels from file names, groups (?P<label>...) [(?P<style>...)]",
+    )
+    p.add_argument(
+        "--profile", default=None, help="profile of the config, e.g. cpu-quick or paper (default: base = paper)"
+    )
+    p.add_argument(
+        "--cond",
+        choices=["action", "action+style", "style", "none"],
+        default=None,
+        help="condition factors of the drift (default: the config's data.cond)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key, e.g. --set stage2.sampler.eta=0.5 (repeatable)",
+    )
+    p.add_argument(
+        "--stage1-from",
+        default=None,
+        metavar="RUN",
+        help="reuse the trained VQ-VAE of another run (shared latent space for baselines)",
+    )
     p.add_argument("--out", required=True, help="run folder to create")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
-    again.add_argument("--resume", action="store_true",
-                       help="continue an interrupted run in --out from its last checkpoints (same settings)")
+    again.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run in --out from its last checkpoints (same settings)",
+    )
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], default=None, help="override the training device")
     add_progress_arguments(p)
     p.set_defaults(func=run)
@@ -48,10 +72,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def add_progress_arguments(p: argparse.ArgumentParser) -> None:
     """``--progress`` / ``--no-progress``; neither: bars only when stderr is a terminal."""
     bars = p.add_mutually_exclusive_group()
-    bars.add_argument("--progress", dest="progress", action="store_const", const=True, default=None,
-                      help="progress bars even when stderr is not a terminal")
-    bars.add_argument("--no-progress", dest="progress", action="store_const", const=False,
-                      help="no progress bars (default when stderr is not a terminal)")
+    bars.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_const",
+        const=True,
+        default=None,
+        help="progress bars even when stderr is not a terminal",
+    )
+    bars.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_const",
+        const=False,
+        help="no progress bars (default when stderr is not a terminal)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,8 +100,13 @@ def run(args: argparse.Namespace) -> int:
         overrides.insert(0, f"data.label_pattern={json.dumps(args.label_pattern)}")
     cfg = load_config(args.config, profile=args.profile, overrides=overrides, data=args.data, cond=args.cond)
     run_dir = train_run(
-        cfg, args.out, stage1_from=args.stage1_from, progress=args.progress,
-        device=args.device, overwrite=args.overwrite, resume=args.resume,
+        cfg,
+        args.out,
+        stage1_from=args.stage1_from,
+        progress=args.progress,
+        device=args.device,
+        overwrite=args.overwrite,
+        resume=args.resume,
         command=getattr(args, "invocation", None),
     )
     if os.environ.get("RANK", "0") != "0":

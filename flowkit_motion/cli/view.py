@@ -7,6 +7,7 @@ Example::
 
     flowkit-motion view samples.npz --compare bandai-namco-2:test --n 16 --out page.html
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,15 +19,26 @@ import numpy as np
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "view", help="write a self-contained HTML page of animated 3D skeletons",
-        description="Write one HTML file (no network access needed) with an orbitable 3D view of each motion.")
-    p.add_argument("inputs", nargs="+", metavar="INPUT",
-                   help="sample .npz, .bvh file(s), a dataset split such as bandai-namco-2:test, or a run folder")
+        "view",
+        help="write a self-contained HTML page of animated 3D skeletons",
+        description="Write one HTML file (no network access needed) with an orbitable 3D view of each motion.",
+    )
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="sample .npz, .bvh file(s), a dataset split such as bandai-namco-2:test, or a run folder",
+    )
     p.add_argument("--out", required=True, help="output .html")
-    p.add_argument("--compare", default=None, metavar="INPUT",
-                   help="real motions shown beside INPUT (a sample .npz, .bvh or dataset split)")
-    p.add_argument("--n", type=int, default=None,
-                   help="motions per group (default: all of a file, 16 of a dataset split or run)")
+    p.add_argument(
+        "--compare",
+        default=None,
+        metavar="INPUT",
+        help="real motions shown beside INPUT (a sample .npz, .bvh or dataset split)",
+    )
+    p.add_argument(
+        "--n", type=int, default=None, help="motions per group (default: all of a file, 16 of a dataset split or run)"
+    )
     p.add_argument("--label", default=None, help="only this action (name or index)")
     p.add_argument("--seed", type=int, default=0, help="which dataset clips / which samples of a run")
     p.add_argument("--title", default=None, help="page title")
@@ -56,7 +68,9 @@ def _spread(index: np.ndarray, n: Optional[int], default: Optional[int], seed: i
     return np.sort(np.random.default_rng(seed).choice(index, size=n, replace=False))
 
 
-def load_group(spec: List[str], args: argparse.Namespace) -> Tuple[List[np.ndarray], List[Dict[str, Any]], Any, float, list]:
+def load_group(
+    spec: List[str], args: argparse.Namespace
+) -> Tuple[List[np.ndarray], List[Dict[str, Any]], Any, float, list]:
     """(motions, captions, skeleton, fps, plots) of one INPUT (or of several .bvh files)."""
     first = spec[0]
     path = Path(first)
@@ -144,8 +158,15 @@ def _run_group(path: Path, args):
     s = pipe.sample(n, label=parse_label(args.label), seed=args.seed)
     sampler = pipe.describe_sampler()
     style_name = getattr(s, "style_name", None)  # pipelines trained with styles name each motion's
-    captions = [{"index": i, "label": s.label_name(i), "sampler": sampler,
-                 **({"style": style_name(i)} if callable(style_name) else {})} for i in range(n)]
+    captions = [
+        {
+            "index": i,
+            "label": s.label_name(i),
+            "sampler": sampler,
+            **({"style": style_name(i)} if callable(style_name) else {}),
+        }
+        for i in range(n)
+    ]
     return list(s.positions), captions, s.skeleton, s.fps, plot_images(path)
 
 
@@ -169,8 +190,10 @@ def run(args: argparse.Namespace) -> int:
             from flowkit_motion.data.clips import resample_linear
 
             real = [resample_linear(m, rfps, fps) for m in real]
-        groups = [Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
-                  Group(f"real: {args.compare}", real, rcap)]
+        groups = [
+            Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
+            Group(f"real: {args.compare}", real, rcap),
+        ]
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
     write_page(out, groups, skel, fps, title=title, plots=plots)
     total = sum(len(g.motions) for g in groups)

@@ -8,6 +8,7 @@ Public API (see docs/motion-data.md):
     save_samples(path, positions, labels, label_names, skeleton, fps); load_samples(path)
     cache_dir()
 """
+
 from flowkit_motion.data.bvh import Motion, parse_bvh, positions_to_rotations, read_bvh, write_bvh
 from flowkit_motion.data.cache import cache_dir
 from flowkit_motion.data.clips import MotionClips, canonicalize_facing, resample_linear
@@ -16,8 +17,23 @@ from flowkit_motion.data.samples import MotionSamples, load_samples, save_sample
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton, skeleton_from_hierarchy, skeleton_names
 
 __all__ = [
-    "Motion", "read_bvh", "parse_bvh", "write_bvh", "positions_to_rotations", "cache_dir",
-    "MotionClips", "canonicalize_facing", "resample_linear", "load_dataset", "dataset_names",
-    "register_dataset", "MotionSamples", "load_samples", "save_samples", "Skeleton",
-    "get_skeleton", "skeleton_names", "skeleton_from_hierarchy",
+    "Motion",
+    "read_bvh",
+    "parse_bvh",
+    "write_bvh",
+    "positions_to_rotations",
+    "cache_dir",
+    "MotionClips",
+    "canonicalize_facing",
+    "resample_linear",
+    "load_dataset",
+    "dataset_names",
+    "register_dataset",
+    "MotionSamples",
+    "load_samples",
+    "save_samples",
+    "Skeleton",
+    "get_skeleton",
+    "skeleton_names",
+    "skeleton_from_hierarchy",
 ]

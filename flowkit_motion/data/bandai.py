@@ -18,6 +18,7 @@ translation, then FK (bones stay rigid; interpolating positions would shorten fa
 by up to 13 mm) -> float32. The parsed arrays are cached in one ``.npz`` keyed
 by a fingerprint of the source (file names, sizes and mtimes) and PREPROCESS_VERSION.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -41,8 +42,21 @@ from flowkit_motion.data.clips import MotionClips
 from flowkit_motion.data.parallel import map_jobs
 from flowkit_motion.data.skeletons import get_skeleton
 
-__all__ = ["PREPROCESS_VERSION", "NAME", "load_bandai", "load_bandai1", "resolve_source", "parse_folder",
-           "make_split", "SPLIT_FILE", "default_root", "Release", "BANDAI_1", "BANDAI_2", "split_report"]
+__all__ = [
+    "PREPROCESS_VERSION",
+    "NAME",
+    "load_bandai",
+    "load_bandai1",
+    "resolve_source",
+    "parse_folder",
+    "make_split",
+    "SPLIT_FILE",
+    "default_root",
+    "Release",
+    "BANDAI_1",
+    "BANDAI_2",
+    "split_report",
+]
 
 PREPROCESS_VERSION = 3
 TARGET_FPS = 20.0
@@ -70,10 +84,21 @@ class Release:
     fallback_dirs: Tuple[str, ...] = ()
 
 
-BANDAI_2 = Release("bandai-namco-2", "Bandai-Namco-Research-Motiondataset-2", "dataset-2_",
-                   _SPLITS / "bandai_namco_2.json", split_by_style=True)
-BANDAI_1 = Release("bandai-namco-1", "Bandai-Namco-Research-Motiondataset-1", "dataset-1_",
-                   _SPLITS / "bandai_namco_1.json", split_by_style=False, fallback_dirs=("bandai-namco-1-sample",))
+BANDAI_2 = Release(
+    "bandai-namco-2",
+    "Bandai-Namco-Research-Motiondataset-2",
+    "dataset-2_",
+    _SPLITS / "bandai_namco_2.json",
+    split_by_style=True,
+)
+BANDAI_1 = Release(
+    "bandai-namco-1",
+    "Bandai-Namco-Research-Motiondataset-1",
+    "dataset-1_",
+    _SPLITS / "bandai_namco_1.json",
+    split_by_style=False,
+    fallback_dirs=("bandai-namco-1-sample",),
+)
 RELEASES = {r.name: r for r in (BANDAI_1, BANDAI_2)}
 NAME = BANDAI_2.name
 ARCHIVE_DIRNAME = BANDAI_2.archive_dirname
@@ -187,7 +212,7 @@ def _read_labels(path: Path, prefix: str) -> List[str]:
     for line in path.read_text(encoding="utf-8").splitlines():
         s = line.strip()
         if s:
-            out.append(s[len(prefix):] if s.startswith(prefix) else s)
+            out.append(s[len(prefix) :] if s.startswith(prefix) else s)
     if not out:
         raise ValueError(f"{path}: no labels")
     return out
@@ -214,8 +239,10 @@ def _parse_one(args: Tuple[str, int, int, bool]) -> Tuple[str, Optional[np.ndarr
         drop = m.joint_names[0] == "joint_Root"
         got = tuple(m.joint_names[1:] if drop else m.joint_names)
         if got != names:
-            raise ValueError(f"{p}: joints [{brief_list(got, 'joints')}] differ from the Bandai-Namco skeleton "
-                             f"[{brief_list(names, 'joints')}]")
+            raise ValueError(
+                f"{p}: joints [{brief_list(got, 'joints')}] differ from the Bandai-Namco skeleton "
+                f"[{brief_list(names, 'joints')}]"
+            )
         # joint-space resampling keeps bones rigid (see resample_motion)
         x = resample_motion(m, TARGET_FPS).positions
         x = (x[:, 1:] if drop else x).astype(np.float32)
@@ -224,8 +251,9 @@ def _parse_one(args: Tuple[str, int, int, bool]) -> Tuple[str, Optional[np.ndarr
         return p.stem, None, -1, -1, 0, str(exc)
 
 
-def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2, release: Release = BANDAI_2,
-                 strict: bool = False):
+def parse_folder(
+    folder: Path, on_error: str = "raise", workers: int = 2, release: Release = BANDAI_2, strict: bool = False
+):
     """Parse every clip of a Bandai-Namco folder (see module docstring).
 
     Args:
@@ -260,9 +288,17 @@ def parse_folder(folder: Path, on_error: str = "raise", workers: int = 2, releas
     if skipped and on_error == "raise":
         lines = "\n".join(f"  {f}: {r}" for f, r in skipped)
         raise ValueError(f"{folder}: {len(skipped)} bad file(s) (on_error='skip' to leave them out):\n{lines}")
-    return dict(names=names, positions=pos, contents=np.array(cs, np.int64), styles=np.array(ss, np.int64),
-                content_names=contents, style_names=styles, skipped=skipped,
-                frames30=np.array(n30, np.int64), warnings=notes)
+    return dict(
+        names=names,
+        positions=pos,
+        contents=np.array(cs, np.int64),
+        styles=np.array(ss, np.int64),
+        content_names=contents,
+        style_names=styles,
+        skipped=skipped,
+        frames30=np.array(n30, np.int64),
+        warnings=notes,
+    )
 
 
 def _cache_path(key: str, on_error: str, release: Release = BANDAI_2, strict: bool = False) -> Path:
@@ -271,8 +307,9 @@ def _cache_path(key: str, on_error: str, release: Release = BANDAI_2, strict: bo
     return cache_dir() / release.name / f"parsed-v{PREPROCESS_VERSION}-{h}.npz"
 
 
-def _load_all(root, on_error: str, workers: int, use_cache: bool, release: Release = BANDAI_2,
-              strict: bool = False) -> Dict:
+def _load_all(
+    root, on_error: str, workers: int, use_cache: bool, release: Release = BANDAI_2, strict: bool = False
+) -> Dict:
     folder, archive = _locate(root, release)
     key = _archive_key(archive) if archive is not None else _folder_key(folder)
     cpath = _cache_path(key, on_error, release, strict)
@@ -284,30 +321,48 @@ def _load_all(root, on_error: str, workers: int, use_cache: bool, release: Relea
                 flat, lens = z["positions"], z["lengths"]
                 meta = json.loads(str(z["meta"]))
             bounds = np.cumsum(lens)[:-1]
-            return dict(names=meta["names"], positions=np.split(flat, bounds), contents=np.asarray(meta["contents"]),
-                        styles=np.asarray(meta["styles"]), content_names=meta["content_names"],
-                        style_names=meta["style_names"], skipped=[tuple(s) for s in meta["skipped"]],
-                        frames30=np.asarray(meta["frames30"], np.int64), warnings=meta.get("warnings", []),
-                        source=str(folder or archive), cache=str(cpath))
+            return dict(
+                names=meta["names"],
+                positions=np.split(flat, bounds),
+                contents=np.asarray(meta["contents"]),
+                styles=np.asarray(meta["styles"]),
+                content_names=meta["content_names"],
+                style_names=meta["style_names"],
+                skipped=[tuple(s) for s in meta["skipped"]],
+                frames30=np.asarray(meta["frames30"], np.int64),
+                warnings=meta.get("warnings", []),
+                source=str(folder or archive),
+                cache=str(cpath),
+            )
         except (OSError, ValueError, KeyError) as exc:
-            warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing")
+            warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
             if folder is None:
                 folder = _unpack(archive, release)
     d = parse_folder(folder, on_error=on_error, workers=workers, release=release, strict=strict)
     lens = np.array([p.shape[0] for p in d["positions"]], np.int64)
-    meta = dict(names=d["names"], contents=d["contents"].tolist(), styles=d["styles"].tolist(),
-                content_names=d["content_names"], style_names=d["style_names"], skipped=d["skipped"],
-                frames30=d["frames30"].tolist(), preprocess_version=PREPROCESS_VERSION, source_key=key,
-                warnings=d["warnings"])
+    meta = dict(
+        names=d["names"],
+        contents=d["contents"].tolist(),
+        styles=d["styles"].tolist(),
+        content_names=d["content_names"],
+        style_names=d["style_names"],
+        skipped=d["skipped"],
+        frames30=d["frames30"].tolist(),
+        preprocess_version=PREPROCESS_VERSION,
+        source_key=key,
+        warnings=d["warnings"],
+    )
     if use_cache and d["positions"]:
-        atomic_save_npz(cpath, positions=np.concatenate(d["positions"]), lengths=lens,
-                        meta=np.asarray(json.dumps(meta)))
+        atomic_save_npz(
+            cpath, positions=np.concatenate(d["positions"]), lengths=lens, meta=np.asarray(json.dumps(meta))
+        )
     d.update(source=str(folder), cache=str(cpath) if use_cache else "")
     return d
 
 
-def make_split(names: Sequence[str], contents: Sequence[int], styles: Sequence[int],
-               test_fraction: float = 0.2, seed: int = 0) -> Dict[str, List[str]]:
+def make_split(
+    names: Sequence[str], contents: Sequence[int], styles: Sequence[int], test_fraction: float = 0.2, seed: int = 0
+) -> Dict[str, List[str]]:
     """Deterministic split stratified by (action, style).
 
     Each (content, style) cell's names are sorted, shuffled with one numpy Generator
@@ -330,8 +385,14 @@ def make_split(names: Sequence[str], contents: Sequence[int], styles: Sequence[i
     return {"train": sorted(train), "test": sorted(test)}
 
 
-def split_report(names: Sequence[str], labels: Sequence[int], label_names: Sequence[str],
-                 styles: Optional[Sequence[int]] = None, test_fraction: float = 0.2, seed: int = 0) -> Dict:
+def split_report(
+    names: Sequence[str],
+    labels: Sequence[int],
+    label_names: Sequence[str],
+    styles: Optional[Sequence[int]] = None,
+    test_fraction: float = 0.2,
+    seed: int = 0,
+) -> Dict:
     """:func:`make_split` plus what it could not stratify: the split-file contents.
 
     Stratified by (action, style) when ``styles`` is given, else by action. Every action
@@ -366,9 +427,16 @@ def _read_split(path: Path = SPLIT_FILE) -> Dict[str, List[str]]:
         raise ValueError(f"{path}: not a split file ({type(exc).__name__}: {exc})") from None
 
 
-def load_bandai(split: str = "all", root=None, on_error: str = "raise", workers: int = 2,
-                use_cache: bool = True, strict: bool = False, split_file=None,
-                release: Release = BANDAI_2) -> MotionClips:
+def load_bandai(
+    split: str = "all",
+    root=None,
+    on_error: str = "raise",
+    workers: int = 2,
+    use_cache: bool = True,
+    strict: bool = False,
+    split_file=None,
+    release: Release = BANDAI_2,
+) -> MotionClips:
     """Bandai-Namco clips of one split (20 fps, metres, 21 joints).
 
     Args:
@@ -395,12 +463,27 @@ def load_bandai(split: str = "all", root=None, on_error: str = "raise", workers:
     for msg in d["warnings"]:
         warnings.warn(msg, stacklevel=2)
     if d["skipped"]:
-        warnings.warn(f"{release.name}: skipped {len(d['skipped'])} file(s): " +
-                      "; ".join(f"{f}: {r}" for f, r in d["skipped"]), stacklevel=2)
-    clips = MotionClips(positions=list(d["positions"]), labels=d["contents"], label_names=list(d["content_names"]),
-                        names=list(d["names"]), fps=TARGET_FPS, skeleton=get_skeleton(NAME), styles=d["styles"],
-                        style_names=list(d["style_names"]), dataset=release.name, split="all", skipped=d["skipped"],
-                        source=d["source"], cache_file=d["cache"], source_frames=d["frames30"], source_fps=30.0)
+        warnings.warn(
+            f"{release.name}: skipped {len(d['skipped'])} file(s): " + "; ".join(f"{f}: {r}" for f, r in d["skipped"]),
+            stacklevel=2,
+        )
+    clips = MotionClips(
+        positions=list(d["positions"]),
+        labels=d["contents"],
+        label_names=list(d["content_names"]),
+        names=list(d["names"]),
+        fps=TARGET_FPS,
+        skeleton=get_skeleton(NAME),
+        styles=d["styles"],
+        style_names=list(d["style_names"]),
+        dataset=release.name,
+        split="all",
+        skipped=d["skipped"],
+        source=d["source"],
+        cache_file=d["cache"],
+        source_frames=d["frames30"],
+        source_fps=30.0,
+    )
     if split == "all":
         return clips
     path = Path(split_file) if split_file else release.split_file
@@ -410,14 +493,24 @@ def load_bandai(split: str = "all", root=None, on_error: str = "raise", workers:
     known = set(sp["train"]) | set(sp["test"])
     unknown = [n for n in clips.names if n not in known]
     if unknown:
-        warnings.warn(f"{release.name}: {len(unknown)} clip(s) are in no split of {path.name} "
-                      f"(e.g. {unknown[:3]}); they appear only in split='all' (write a split for this "
-                      f"source with 'flowkit-motion data split {release.name} --root ...')", stacklevel=2)
+        warnings.warn(
+            f"{release.name}: {len(unknown)} clip(s) are in no split of {path.name} "
+            f"(e.g. {unknown[:3]}); they appear only in split='all' (write a split for this "
+            f"source with 'flowkit-motion data split {release.name} --root ...')",
+            stacklevel=2,
+        )
     return clips.subset(index, split=split)
 
 
-def load_bandai1(split: str = "all", root=None, on_error: str = "raise", workers: int = 2,
-                 use_cache: bool = True, strict: bool = False, split_file=None) -> MotionClips:
+def load_bandai1(
+    split: str = "all",
+    root=None,
+    on_error: str = "raise",
+    workers: int = 2,
+    use_cache: bool = True,
+    strict: bool = False,
+    split_file=None,
+) -> MotionClips:
     """Bandai-Namco-Research-Motiondataset-1 clips (see :func:`load_bandai`).
 
     Same skeleton, rate and preprocessing as dataset-2; label names lose their
@@ -430,5 +523,13 @@ def load_bandai1(split: str = "all", root=None, on_error: str = "raise", workers
         >>> load_bandai1().label_names[:3]  # doctest: +SKIP
         ['walk', 'run', 'dash']
     """
-    return load_bandai(split=split, root=root, on_error=on_error, workers=workers, use_cache=use_cache,
-                       strict=strict, split_file=split_file, release=BANDAI_1)
+    return load_bandai(
+        split=split,
+        root=root,
+        on_error=on_error,
+        workers=workers,
+        use_cache=use_cache,
+        strict=strict,
+        split_file=split_file,
+        release=BANDAI_1,
+    )

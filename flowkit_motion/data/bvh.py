@@ -16,6 +16,7 @@ Semantics (documented in docs/motion-data.md):
 - ``scale`` multiplies every length in the file; the default 0.01 turns centimetres
   (Bandai-Namco, most mocap BVH) into metres.
 """
+
 from __future__ import annotations
 
 import io
@@ -31,15 +32,33 @@ import numpy as np
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.rotations import euler_to_matrix, kabsch, matrix_to_euler, minimal_rotation
 
-__all__ = ["Motion", "read_bvh", "parse_bvh", "write_bvh", "positions_to_rotations", "forward_kinematics",
-           "resample_motion", "brief_list"]
+__all__ = [
+    "Motion",
+    "read_bvh",
+    "parse_bvh",
+    "write_bvh",
+    "positions_to_rotations",
+    "forward_kinematics",
+    "resample_motion",
+    "brief_list",
+]
 
 _CHANNELS = {
-    "xposition": ("pos", 0), "yposition": ("pos", 1), "zposition": ("pos", 2),
-    "xrotation": ("rot", "X"), "yrotation": ("rot", "Y"), "zrotation": ("rot", "Z"),
+    "xposition": ("pos", 0),
+    "yposition": ("pos", 1),
+    "zposition": ("pos", 2),
+    "xrotation": ("rot", "X"),
+    "yrotation": ("rot", "Y"),
+    "zrotation": ("rot", "Z"),
 }
-_CANON = {"xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
-          "xrotation": "Xrotation", "yrotation": "Yrotation", "zrotation": "Zrotation"}
+_CANON = {
+    "xposition": "Xposition",
+    "yposition": "Yposition",
+    "zposition": "Zposition",
+    "xrotation": "Xrotation",
+    "yrotation": "Yrotation",
+    "zrotation": "Zrotation",
+}
 
 
 @dataclass
@@ -120,8 +139,13 @@ class Motion:
 
         par = [int(p) for p in self.parents]
         chains = tuple((p, j) for j, p in enumerate(par) if p >= 0)
-        return Skeleton(name=name or Path(self.source).stem, joint_names=tuple(self.joint_names),
-                        parents=tuple(par), chains=chains, rest_offsets=tuple(map(tuple, self.offsets.tolist())))
+        return Skeleton(
+            name=name or Path(self.source).stem,
+            joint_names=tuple(self.joint_names),
+            parents=tuple(par),
+            chains=chains,
+            rest_offsets=tuple(map(tuple, self.offsets.tolist())),
+        )
 
 
 def brief_list(items: Sequence, noun: str = "items", limit: int = 8) -> str:
@@ -186,17 +210,20 @@ def _decode(raw: bytes, src: str, line: int) -> str:
         raise _err(src, line, "not UTF-8/ASCII text") from None
 
 
-def parse_bvh(text: str, source: str = "<string>", scale: float = 0.01,
-              include_end_sites: bool = False, strict: bool = False) -> Motion:
+def parse_bvh(
+    text: str, source: str = "<string>", scale: float = 0.01, include_end_sites: bool = False, strict: bool = False
+) -> Motion:
     """Parse BVH text into a :class:`Motion` (see :func:`read_bvh`)."""
     if "\r" in text and "\n" not in text:
         text = text.replace("\r", "\n")  # old Mac line ends: one line per CR
-    return _parse_stream(io.BytesIO(text.encode("utf-8")), str(source), scale, include_end_sites, strict,
-                         size_hint=len(text))
+    return _parse_stream(
+        io.BytesIO(text.encode("utf-8")), str(source), scale, include_end_sites, strict, size_hint=len(text)
+    )
 
 
-def _parse_stream(fh: BinaryIO, src: str, scale: float, include_end_sites: bool, strict: bool,
-                  size_hint: int) -> Motion:
+def _parse_stream(
+    fh: BinaryIO, src: str, scale: float, include_end_sites: bool, strict: bool, size_hint: int
+) -> Motion:
     """The parser behind :func:`read_bvh` and :func:`parse_bvh`.
 
     The HIERARCHY is tokenised line by line; the MOTION section is read in blocks of
@@ -262,8 +289,7 @@ def _parse_stream(fh: BinaryIO, src: str, scale: float, include_end_sites: bool,
     fps = 1.0 / frame_time
     if round(fps) > 0 and abs(fps - round(fps)) < 1e-4 * fps:
         fps = float(round(fps))  # "Frame Time: 0.0333333" means 30 fps, not 30.00003
-    motion = _build_motion(values, names, parents, offsets, channels, end_sites, fps,
-                           scale, src, include_end_sites)
+    motion = _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src, include_end_sites)
     ok = np.isfinite(motion.positions).reshape(found, -1).all(axis=1)
     if not ok.all():  # finite but huge values can overflow in FK
         raise _err(src, first + int(np.argmin(ok)), "values overflow to inf in forward kinematics")
@@ -364,8 +390,9 @@ def _parse_hierarchy(toks: List[Tuple[str, int]], src: str, scale: float, motion
     return names, parents, offsets, channels, end_sites
 
 
-def _read_table(fh: BinaryIO, src: str, first: int, num_ch: int, num_frames: int, size_hint: int,
-                strict: bool) -> np.ndarray:
+def _read_table(
+    fh: BinaryIO, src: str, first: int, num_ch: int, num_frames: int, size_hint: int, strict: bool
+) -> np.ndarray:
     """The MOTION values (rows, num_ch) float64, checked line by line without tokenising in Python."""
     # never preallocate more rows than the bytes left could hold ("Frames: 10**12" must not allocate)
     cap = min(num_frames, size_hint // max(2 * num_ch, 1) + 1) if num_ch else num_frames
@@ -402,7 +429,7 @@ def _read_table(fh: BinaryIO, src: str, first: int, num_ch: int, num_frames: int
             if nk:
                 vals = _block_values(keep, src, line, num_ch)
                 take = max(0, min(nk, cap - rows))
-                table[rows:rows + take] = vals[:take]
+                table[rows : rows + take] = vals[:take]
                 if take < nk:
                     extra.append(vals[take:])
                 rows += nk
@@ -485,8 +512,7 @@ def _local_rotations(values: np.ndarray, channels, num_joints: int) -> np.ndarra
     return rots
 
 
-def _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src,
-                  include_end_sites) -> Motion:
+def _build_motion(values, names, parents, offsets, channels, end_sites, fps, scale, src, include_end_sites) -> Motion:
     T = values.shape[0]
     J = len(names)
     es = list(end_sites) if include_end_sites else []
@@ -499,16 +525,28 @@ def _build_motion(values, names, parents, offsets, channels, end_sites, fps, sca
     # frames in chunks, local rotations and translations rebuilt per chunk: the Motion keeps
     # only the raw table and the positions (both on demand: local_rotations/local_translations)
     for s in range(0, T, _FK_CHUNK):
-        v = values[s:s + _FK_CHUNK]
-        glob_p[s:s + _FK_CHUNK] = forward_kinematics(_local_rotations(v, channels, J + E),
-                                                     _local_translations(v, off, channels, scale), par)[1]
-    return Motion(positions=glob_p, fps=float(fps), joint_names=list(names) + [f"{names[p]}_end" for p, _ in es],
-                  parents=par, offsets=off, rotations=None, channels=list(channels) + [()] * E,
-                  channel_values=values, end_sites=list(end_sites), source=src, scale=scale)
+        v = values[s : s + _FK_CHUNK]
+        glob_p[s : s + _FK_CHUNK] = forward_kinematics(
+            _local_rotations(v, channels, J + E), _local_translations(v, off, channels, scale), par
+        )[1]
+    return Motion(
+        positions=glob_p,
+        fps=float(fps),
+        joint_names=list(names) + [f"{names[p]}_end" for p, _ in es],
+        parents=par,
+        offsets=off,
+        rotations=None,
+        channels=list(channels) + [()] * E,
+        channel_values=values,
+        end_sites=list(end_sites),
+        source=src,
+        scale=scale,
+    )
 
 
-def forward_kinematics(local_rot: np.ndarray, local_trans: np.ndarray, parents: np.ndarray
-                       ) -> Tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(
+    local_rot: np.ndarray, local_trans: np.ndarray, parents: np.ndarray
+) -> Tuple[np.ndarray, np.ndarray]:
     """World rotations and positions from local ones.
 
     Args:
@@ -579,13 +617,25 @@ def resample_motion(motion: Motion, fps: float) -> Motion:
     tr = motion.local_translations()
     trans = (1.0 - w)[:, None, None] * tr[i0] + w[:, None, None] * tr[i1]
     _, pos = forward_kinematics(rots, trans, motion.parents)
-    return Motion(positions=pos, fps=float(fps), joint_names=list(motion.joint_names), parents=motion.parents,
-                  offsets=motion.offsets, rotations=rots, channels=list(motion.channels), channel_values=None,
-                  end_sites=list(motion.end_sites), source=motion.source, translations=trans, scale=motion.scale)
+    return Motion(
+        positions=pos,
+        fps=float(fps),
+        joint_names=list(motion.joint_names),
+        parents=motion.parents,
+        offsets=motion.offsets,
+        rotations=rots,
+        channels=list(motion.channels),
+        channel_values=None,
+        end_sites=list(motion.end_sites),
+        source=motion.source,
+        translations=trans,
+        scale=motion.scale,
+    )
 
 
-def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sites: bool = False,
-             strict: bool = False) -> Motion:
+def read_bvh(
+    path: Union[str, os.PathLike], scale: float = 0.01, include_end_sites: bool = False, strict: bool = False
+) -> Motion:
     """Read a BVH file and run forward kinematics.
 
     Args:
@@ -608,13 +658,19 @@ def read_bvh(path: Union[str, os.PathLike], scale: float = 0.01, include_end_sit
     with open(p, "rb") as fh:
         head = fh.read(1 << 16)
         if b"\r" in head and b"\n" not in head:  # old Mac line ends: small files only, read whole
-            return parse_bvh(_decode(head + fh.read(), str(p), 1), source=str(p), scale=scale,
-                             include_end_sites=include_end_sites, strict=strict)
+            return parse_bvh(
+                _decode(head + fh.read(), str(p), 1),
+                source=str(p),
+                scale=scale,
+                include_end_sites=include_end_sites,
+                strict=strict,
+            )
         fh.seek(0)
         return _parse_stream(fh, str(p), scale, include_end_sites, strict, size_hint=p.stat().st_size)
 
 
 # ------------------------------------------------------------------------------------ writer
+
 
 def _children(parents: np.ndarray) -> List[List[int]]:
     ch: List[List[int]] = [[] for _ in range(len(parents))]
@@ -653,7 +709,7 @@ def positions_to_rotations(positions: np.ndarray, parents: np.ndarray, offsets: 
         if not kids:
             g = gp
         else:
-            src = np.stack([offsets[c] for c in kids])          # (K, 3)
+            src = np.stack([offsets[c] for c in kids])  # (K, 3)
             dst = np.stack([pos[:, c] - pos[:, j] for c in kids], axis=1)  # (T, K, 3)
             rank = np.linalg.matrix_rank(src, tol=1e-6 * max(1.0, np.abs(src).max())) if len(kids) > 1 else 1
             if rank >= 2:
@@ -667,8 +723,15 @@ def positions_to_rotations(positions: np.ndarray, parents: np.ndarray, offsets: 
     return local
 
 
-def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fps: float,
-              offsets: Optional[np.ndarray] = None, order: str = "ZXY", units_per_metre: float = 100.0) -> Path:
+def write_bvh(
+    path: Union[str, os.PathLike],
+    positions: np.ndarray,
+    skeleton,
+    fps: float,
+    offsets: Optional[np.ndarray] = None,
+    order: str = "ZXY",
+    units_per_metre: float = 100.0,
+) -> Path:
     """Export xyz joint positions of a known skeleton as BVH (atomic write).
 
     The root gets 6 channels (``Xposition Yposition Zposition`` + rotations), every other
@@ -770,4 +833,3 @@ def write_bvh(path: Union[str, os.PathLike], positions: np.ndarray, skeleton, fp
     body = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in table)
     text = "\n".join(out_lines) + "\n" + body + "\n"
     return atomic_write_text(path, text)
-

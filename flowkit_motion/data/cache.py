@@ -1,4 +1,5 @@
 """Cache folder for derived data and atomic-write helpers."""
+
 from __future__ import annotations
 
 import hashlib

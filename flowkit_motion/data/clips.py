@@ -1,4 +1,5 @@
 """A labelled set of variable-length clips and the fixed-length windows models train on."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -57,7 +58,7 @@ def canonicalize_facing(x: np.ndarray, skeleton: Skeleton) -> np.ndarray:
 
 def crop_or_pad(x: np.ndarray, start: int, length: int) -> np.ndarray:
     """Frames [start, start + length), padding with the last pose past the end."""
-    out = x[start:start + length]
+    out = x[start : start + length]
     if out.shape[0] < length:
         pad = np.repeat(x[-1:], length - out.shape[0], axis=0)
         out = np.concatenate([out, pad], axis=0)
@@ -101,8 +102,10 @@ class MotionClips:
         self.styles = np.asarray(self.styles, dtype=np.int64)
         n = len(self.positions)
         if not (len(self.labels) == len(self.names) == len(self.styles) == n):
-            raise ValueError(f"MotionClips: {n} clips but {len(self.labels)} labels, "
-                             f"{len(self.styles)} styles, {len(self.names)} names")
+            raise ValueError(
+                f"MotionClips: {n} clips but {len(self.labels)} labels, "
+                f"{len(self.styles)} styles, {len(self.names)} names"
+            )
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -125,10 +128,19 @@ class MotionClips:
         """A new MotionClips with the clips at ``index`` (arrays are shared, not copied)."""
         idx = [int(i) for i in index]
         return MotionClips(
-            positions=[self.positions[i] for i in idx], labels=self.labels[idx], label_names=list(self.label_names),
-            names=[self.names[i] for i in idx], fps=self.fps, skeleton=self.skeleton, styles=self.styles[idx],
-            style_names=list(self.style_names), dataset=self.dataset, split=split or self.split,
-            skipped=list(self.skipped), source=self.source, cache_file=self.cache_file,
+            positions=[self.positions[i] for i in idx],
+            labels=self.labels[idx],
+            label_names=list(self.label_names),
+            names=[self.names[i] for i in idx],
+            fps=self.fps,
+            skeleton=self.skeleton,
+            styles=self.styles[idx],
+            style_names=list(self.style_names),
+            dataset=self.dataset,
+            split=split or self.split,
+            skipped=list(self.skipped),
+            source=self.source,
+            cache_file=self.cache_file,
             source_frames=None if self.source_frames is None else np.asarray(self.source_frames)[idx],
             source_fps=self.source_fps,
         )
@@ -144,8 +156,9 @@ class MotionClips:
             return np.floor(gen.random(len(lens)) * (room + 1)).astype(np.int64)
         raise ValueError(f"mode: expected 'eval' or 'random', got {mode!r}")
 
-    def windows(self, length: int = 60, mode: str = "eval", rng=None, canonical: bool = False,
-                root: str = "xyz") -> Tuple[np.ndarray, np.ndarray]:
+    def windows(
+        self, length: int = 60, mode: str = "eval", rng=None, canonical: bool = False, root: str = "xyz"
+    ) -> Tuple[np.ndarray, np.ndarray]:
         """One fixed-length window per clip.
 
         Args:

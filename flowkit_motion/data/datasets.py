@@ -1,4 +1,5 @@
 """``load_dataset(name, ...)``: datasets by registry-style name (configs and the CLI use it)."""
+
 from __future__ import annotations
 
 from typing import Any, Callable, Dict, List, Mapping
@@ -12,11 +13,13 @@ _LOADERS: Dict[str, Callable[..., MotionClips]] = {}
 
 def register_dataset(name: str):
     """Decorator adding a loader ``f(split=..., root=..., **options) -> MotionClips``."""
+
     def deco(fn):
         if name in _LOADERS:
             raise ValueError(f"dataset {name!r} is already registered")
         _LOADERS[name] = fn
         return fn
+
     return deco
 
 
@@ -53,7 +56,10 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
 
 # config key -> the datasets whose loaders take it
 _OPTION_KEYS = {
-    "label_pattern": ("bvh-folder",), "scale": ("bvh-folder",), "up": ("bvh-folder",), "fps": ("bvh-folder",),
+    "label_pattern": ("bvh-folder",),
+    "scale": ("bvh-folder",),
+    "up": ("bvh-folder",),
+    "fps": ("bvh-folder",),
     "strict": ("bvh-folder", "bandai-namco-1", "bandai-namco-2"),
     "on_error": ("bvh-folder", "bandai-namco-1", "bandai-namco-2", "humanact12", "humanml3d"),
 }

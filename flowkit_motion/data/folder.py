@@ -31,6 +31,7 @@ names, sizes and mtimes and the parse options (labels are read afresh every time
 Split: deterministic, stratified by label (:func:`flowkit_motion.data.bandai.split_report`,
 ``test_fraction`` 0.2, seed 0): every label with >= 2 clips on both sides.
 """
+
 from __future__ import annotations
 
 import csv
@@ -64,8 +65,10 @@ def find_bvh_files(root: Path) -> List[Path]:
         >>> find_bvh_files(Path("/nonexistent"))
         []
     """
-    return sorted((p for p in Path(root).rglob("*") if p.suffix.lower() == ".bvh" and p.is_file()),
-                  key=lambda p: p.relative_to(root).as_posix())
+    return sorted(
+        (p for p in Path(root).rglob("*") if p.suffix.lower() == ".bvh" and p.is_file()),
+        key=lambda p: p.relative_to(root).as_posix(),
+    )
 
 
 def _clip_name(root: Path, p: Path) -> str:
@@ -73,6 +76,7 @@ def _clip_name(root: Path, p: Path) -> str:
 
 
 # ------------------------------------------------------------------------------ parsing
+
 
 def _z_up_to_y_up(x: np.ndarray) -> np.ndarray:
     out = np.empty_like(x)
@@ -92,15 +96,30 @@ def _parse_one(job: Tuple[str, float, str, Optional[float], bool]) -> Dict:
         off = m.offsets
         if up == "z":
             x, off = _z_up_to_y_up(x), _z_up_to_y_up(off)
-        return dict(positions=x.astype(np.float32), joint_names=list(m.joint_names),
-                    parents=[int(p) for p in m.parents], offsets=off.tolist(), fps=float(m.fps),
-                    source_fps=float(src_fps), source_frames=int(src_frames), error="")
+        return dict(
+            positions=x.astype(np.float32),
+            joint_names=list(m.joint_names),
+            parents=[int(p) for p in m.parents],
+            offsets=off.tolist(),
+            fps=float(m.fps),
+            source_fps=float(src_fps),
+            source_frames=int(src_frames),
+            error="",
+        )
     except (ValueError, OSError) as exc:
         return dict(error=str(exc))
 
 
-def _parse_all(root: Path, files: List[Path], scale: float, up: str, fps: Optional[float], strict: bool,
-               workers: int, use_cache: bool) -> Tuple[Dict[str, Dict], List[str], str]:
+def _parse_all(
+    root: Path,
+    files: List[Path],
+    scale: float,
+    up: str,
+    fps: Optional[float],
+    strict: bool,
+    workers: int,
+    use_cache: bool,
+) -> Tuple[Dict[str, Dict], List[str], str]:
     """{clip name: parse result}, warnings, cache file (parse results are cached)."""
     key = fingerprint_files(files, root)
     h = hashlib.sha256(f"{key}\0v{PARSE_VERSION}\0{scale!r}\0{up}\0{fps!r}\0{strict}".encode()).hexdigest()[:20]
@@ -121,7 +140,7 @@ def _parse_all(root: Path, files: List[Path], scale: float, up: str, fps: Option
             if list(out) == names:
                 return out, meta["warnings"], str(cpath)
         except (OSError, ValueError, KeyError) as exc:
-            warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing")
+            warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
     results, notes = map_jobs(_parse_one, [(str(f), scale, up, fps, strict) for f in files], workers)
     out = dict(zip(names, results))
     if use_cache:
@@ -129,10 +148,17 @@ def _parse_all(root: Path, files: List[Path], scale: float, up: str, fps: Option
         ok = [r for r in results if not r["error"]]
         flat = np.concatenate([r["positions"].ravel() for r in ok]) if ok else np.zeros(0, np.float32)
         lens = np.array([r["positions"].size for r in ok], np.int64)
-        meta = dict(names=names, warnings=notes,
-                    results=[dict({k: v for k, v in r.items() if k != "positions"},
-                                  **({"shape": list(r["positions"].shape)} if not r["error"] else {}))
-                             for r in results])
+        meta = dict(
+            names=names,
+            warnings=notes,
+            results=[
+                dict(
+                    {k: v for k, v in r.items() if k != "positions"},
+                    **({"shape": list(r["positions"].shape)} if not r["error"] else {}),
+                )
+                for r in results
+            ],
+        )
         atomic_save_npz(cpath, positions=flat, lengths=lens, meta=np.asarray(json.dumps(meta)))
     return out, notes, str(cpath) if use_cache else ""
 
@@ -149,6 +175,7 @@ def _hierarchy_difference(ref: Dict, r: Dict) -> str:
 
 
 # ------------------------------------------------------------------------------ labels
+
 
 def _strip_common_prefix(names: List[str]) -> List[str]:
     """Drop a prefix ending in '_' that every name shares (``dataset-1_walk`` -> ``walk``)."""
@@ -202,8 +229,9 @@ def _read_sidecar(path: Path) -> Dict[str, Tuple[str, Optional[str]]]:
             st = v.get("style")
             out[k] = (v["label"], st if isinstance(st, str) else None)
         else:
-            raise ValueError(f"{path}: entry {k[:60]!r}: expected a label, [label, style] or "
-                             "{\"label\": ..., \"style\": ...}")
+            raise ValueError(
+                f'{path}: entry {k[:60]!r}: expected a label, [label, style] or {{"label": ..., "style": ...}}'
+            )
     return out
 
 
@@ -236,8 +264,9 @@ def _per_file_json(root: Path, p: Path) -> Tuple[str, Optional[str]]:
     return out[0], out[1]
 
 
-def _labels(root: Path, files: List[Path], label_pattern: Optional[str]
-            ) -> Tuple[str, Dict[str, Tuple[str, Optional[str]]], Dict[str, str]]:
+def _labels(
+    root: Path, files: List[Path], label_pattern: Optional[str]
+) -> Tuple[str, Dict[str, Tuple[str, Optional[str]]], Dict[str, str]]:
     """(label source, {clip name: (label, style)}, {clip name: why it has no label})."""
     names = [_clip_name(root, f) for f in files]
     found: Dict[str, Tuple[str, Optional[str]]] = {}
@@ -285,10 +314,21 @@ def _compile_pattern(pattern: str) -> "re.Pattern[str]":
 
 # ------------------------------------------------------------------------------ loader
 
-def load_bvh_folder(split: str = "all", root=None, label_pattern: Optional[str] = None, scale: float = 0.01,
-                    up: str = "y", on_error: str = "raise", strict: bool = False, fps: Optional[float] = 20.0,
-                    workers: int = 2, use_cache: bool = True, test_fraction: float = 0.2,
-                    seed: int = 0) -> MotionClips:
+
+def load_bvh_folder(
+    split: str = "all",
+    root=None,
+    label_pattern: Optional[str] = None,
+    scale: float = 0.01,
+    up: str = "y",
+    on_error: str = "raise",
+    strict: bool = False,
+    fps: Optional[float] = 20.0,
+    workers: int = 2,
+    use_cache: bool = True,
+    test_fraction: float = 0.2,
+    seed: int = 0,
+) -> MotionClips:
     """Clips of a folder of BVH files (see the module docstring for files, labels, split).
 
     Args:
@@ -362,17 +402,23 @@ def load_bvh_folder(split: str = "all", root=None, label_pattern: Optional[str] 
         rates = sorted({parsed[n]["fps"] for n in ok})
         if len(rates) > 1:
             by = {q: [n for n in ok if parsed[n]["fps"] == q] for q in rates}
-            raise ValueError(f"fps: the files have different frame rates ({', '.join(f'{q:g} fps: {by[q][0]}' for q in rates)}"
-                             "...); pass fps= (--fps) to resample them to one")
+            raise ValueError(
+                f"fps: the files have different frame rates ({', '.join(f'{q:g} fps: {by[q][0]}' for q in rates)}"
+                "...); pass fps= (--fps) to resample them to one"
+            )
     if skipped and on_error == "raise":
         lines = "\n".join(f"  {f}: {why}" for f, why in skipped[:20])
         more = f"\n  ... and {len(skipped) - 20:,} more" if len(skipped) > 20 else ""
-        raise ValueError(f"{r}: {len(skipped)} bad file(s) of {len(files)} (on_error='skip' to leave them "
-                         f"out):\n{lines}{more}")
+        raise ValueError(
+            f"{r}: {len(skipped)} bad file(s) of {len(files)} (on_error='skip' to leave them out):\n{lines}{more}"
+        )
     if skipped:
-        warnings.warn(f"{NAME}: skipped {len(skipped)} file(s): " +
-                      "; ".join(f"{f}: {why}" for f, why in skipped[:10]) +
-                      (f" ... and {len(skipped) - 10:,} more" if len(skipped) > 10 else ""), stacklevel=2)
+        warnings.warn(
+            f"{NAME}: skipped {len(skipped)} file(s): "
+            + "; ".join(f"{f}: {why}" for f, why in skipped[:10])
+            + (f" ... and {len(skipped) - 10:,} more" if len(skipped) > 10 else ""),
+            stacklevel=2,
+        )
     if not ok:
         raise ValueError(f"{r}: no usable .bvh file ({len(skipped)} bad)")
     first = ref[1]
@@ -389,16 +435,27 @@ def load_bvh_folder(split: str = "all", root=None, label_pattern: Optional[str] 
         sty = np.array([style_names.index(labels[n][1]) if labels[n][1] is not None else -1 for n in ok], np.int64)
     rates = {parsed[n]["source_fps"] for n in ok}
     clips = MotionClips(
-        positions=[parsed[n]["positions"] for n in ok], labels=lab, label_names=label_names, names=ok,
-        fps=float(fps) if fps else float(parsed[ok[0]]["fps"]), skeleton=get_skeleton(skeleton.to_dict()),
-        styles=sty, style_names=style_names, dataset=NAME, split="all", skipped=skipped, source=str(r),
-        cache_file=cpath, source_frames=np.array([parsed[n]["source_frames"] for n in ok], np.int64),
+        positions=[parsed[n]["positions"] for n in ok],
+        labels=lab,
+        label_names=label_names,
+        names=ok,
+        fps=float(fps) if fps else float(parsed[ok[0]]["fps"]),
+        skeleton=get_skeleton(skeleton.to_dict()),
+        styles=sty,
+        style_names=style_names,
+        dataset=NAME,
+        split="all",
+        skipped=skipped,
+        source=str(r),
+        cache_file=cpath,
+        source_frames=np.array([parsed[n]["source_frames"] for n in ok], np.int64),
         source_fps=rates.pop() if len(rates) == 1 else None,
     )
     if split == "all":
         return clips
-    rep = split_report(clips.names, np.maximum(clips.labels, 0), label_names or ["(none)"],
-                       test_fraction=test_fraction, seed=seed)
+    rep = split_report(
+        clips.names, np.maximum(clips.labels, 0), label_names or ["(none)"], test_fraction=test_fraction, seed=seed
+    )
     wanted = set(rep[split])
     return clips.subset([i for i, n in enumerate(clips.names) if n in wanted], split=split)
 

@@ -10,6 +10,7 @@ exactly those formats:
 - a folder of ``P{subject}G{group}R{rep}F{start}T{end}A{code}.npy`` files, one (T, 24, 3)
   array each; the coarse label is the first two digits of the action code minus 1.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -25,17 +26,33 @@ from flowkit_motion.data.skeletons import get_skeleton
 
 __all__ = ["CLASS_NAMES", "read_humanact12_pkl", "read_humanact12_folder", "label_from_filename", "load_humanact12"]
 
-CLASS_NAMES = ["warm_up", "walk", "run", "jump", "drink", "lift_dumbbell", "sit", "eat",
-               "turn steering wheel", "phone", "boxing", "throw"]
+CLASS_NAMES = [
+    "warm_up",
+    "walk",
+    "run",
+    "jump",
+    "drink",
+    "lift_dumbbell",
+    "sit",
+    "eat",
+    "turn steering wheel",
+    "phone",
+    "boxing",
+    "throw",
+]
 FPS = 20.0
 _NAME_RE = re.compile(r"^P(\d+)G(\d+)R(\d+)F(\d+)T(\d+)A(\d{2,})\.npy$")
 
 
 class _SafeUnpickler(pickle.Unpickler):
     _ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-        ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.numeric", "_frombuffer"),
         ("numpy._core.numeric", "_frombuffer"),
     }
 
@@ -111,8 +128,9 @@ def read_humanact12_folder(folder: Union[str, Path], on_error: str = "raise"):
     return clips, np.asarray(labels, np.int64), names, skipped
 
 
-def load_humanact12(split: str = "all", root=None, on_error: str = "raise", test_fraction: float = 0.2,
-                    seed: int = 0) -> MotionClips:
+def load_humanact12(
+    split: str = "all", root=None, on_error: str = "raise", test_fraction: float = 0.2, seed: int = 0
+) -> MotionClips:
     """HumanAct12 as :class:`MotionClips` (skeleton "smpl-24", 20 fps).
 
     Args:
@@ -134,10 +152,21 @@ def load_humanact12(split: str = "all", root=None, on_error: str = "raise", test
     else:
         raise FileNotFoundError(f"root: {r} does not exist")
     if skipped:
-        warnings.warn(f"humanact12: skipped {len(skipped)} file(s): " + "; ".join(f"{a}: {b}" for a, b in skipped))
-    out = MotionClips(positions=clips, labels=labels, label_names=list(CLASS_NAMES), names=names, fps=FPS,
-                      skeleton=get_skeleton("smpl-24"), dataset="humanact12", split="all", skipped=skipped,
-                      source=str(r))
+        warnings.warn(
+            f"humanact12: skipped {len(skipped)} file(s): " + "; ".join(f"{a}: {b}" for a, b in skipped), stacklevel=2
+        )
+    out = MotionClips(
+        positions=clips,
+        labels=labels,
+        label_names=list(CLASS_NAMES),
+        names=names,
+        fps=FPS,
+        skeleton=get_skeleton("smpl-24"),
+        dataset="humanact12",
+        split="all",
+        skipped=skipped,
+        source=str(r),
+    )
     if split == "all":
         return out
     if split not in ("train", "test"):

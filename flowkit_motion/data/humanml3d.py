@@ -14,6 +14,7 @@ the cumulative sum of the de-rotated velocities of frames < t, its height is ``[
 the other joints are the ric positions rotated by the same inverse heading, plus the
 root's XZ.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -76,7 +77,7 @@ def recover_from_ric(features: np.ndarray, joints: int = 22) -> np.ndarray:
     """
     x = _check_features(features, joints)
     inv, root = recover_root(x)
-    ric = x[..., 4:4 + (joints - 1) * 3].reshape(x.shape[:-1] + (joints - 1, 3))
+    ric = x[..., 4 : 4 + (joints - 1) * 3].reshape(x.shape[:-1] + (joints - 1, 3))
     pos = np.einsum("...ij,...kj->...ki", inv, ric)
     pos[..., 0] += root[..., None, 0]
     pos[..., 2] += root[..., None, 2]
@@ -93,8 +94,9 @@ def _load_npy(path: Path) -> np.ndarray:
     return a
 
 
-def read_features(path: Union[str, Path], mean: Optional[np.ndarray] = None, std: Optional[np.ndarray] = None
-                  ) -> np.ndarray:
+def read_features(
+    path: Union[str, Path], mean: Optional[np.ndarray] = None, std: Optional[np.ndarray] = None
+) -> np.ndarray:
     """A (T, 263) feature file; with ``mean``/``std`` given it is treated as normalised and
     de-normalised (x * std + mean)."""
     p = Path(path)
@@ -160,7 +162,18 @@ def load_humanml3d(split: str = "all", root=None, source: str = "auto", on_error
     if skipped:
         import warnings
 
-        warnings.warn(f"humanml3d: skipped {len(skipped)} file(s): " + "; ".join(f"{a}: {b}" for a, b in skipped))
-    return MotionClips(positions=pos, labels=np.full(len(pos), -1), label_names=[], names=names, fps=FPS,
-                       skeleton=get_skeleton(NAME), dataset="humanml3d", split=split, skipped=skipped,
-                       source=str(r))
+        warnings.warn(
+            f"humanml3d: skipped {len(skipped)} file(s): " + "; ".join(f"{a}: {b}" for a, b in skipped), stacklevel=2
+        )
+    return MotionClips(
+        positions=pos,
+        labels=np.full(len(pos), -1),
+        label_names=[],
+        names=names,
+        fps=FPS,
+        skeleton=get_skeleton(NAME),
+        dataset="humanml3d",
+        split=split,
+        skipped=skipped,
+        source=str(r),
+    )

@@ -1,4 +1,5 @@
 """Run one parse job per file in a small process pool, keeping order and warnings."""
+
 from __future__ import annotations
 
 import multiprocessing as mp

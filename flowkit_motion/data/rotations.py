@@ -4,6 +4,7 @@ Conventions: rotation matrices act on column vectors (``v_parent = R @ v_local``
 channel order ``Zrotation Xrotation Yrotation`` means ``R = Rz @ Rx @ Ry`` (intrinsic
 Z, then X, then Y), angles in degrees in the file.
 """
+
 from __future__ import annotations
 
 import warnings

@@ -11,10 +11,10 @@ Fields (format version 1):
 - optional ``styles``: (N,) int64 style index, -1 = none, with ``style_names`` (S,)
   (written only when the motions carry styles; files without them still load).
 """
+
 from __future__ import annotations
 
 import json
-
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,8 +123,16 @@ def _validate_styles(styles, style_names, n: int, where: str):
     return st, names
 
 
-def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: Sequence[str],
-                 skeleton: Union[str, Skeleton], fps: float, styles=None, style_names: Sequence[str] = ()) -> Path:
+def save_samples(
+    path: Union[str, os.PathLike],
+    positions,
+    labels,
+    label_names: Sequence[str],
+    skeleton: Union[str, Skeleton],
+    fps: float,
+    styles=None,
+    style_names: Sequence[str] = (),
+) -> Path:
     """Write a sample file atomically (temp file + os.replace).
 
     Args:
@@ -145,9 +153,14 @@ def save_samples(path: Union[str, os.PathLike], positions, labels, label_names: 
         raise ValueError(f"path: sample files end in .npz, got {path}")
     extra = {} if st is None else {"styles": st, "style_names": np.asarray(st_names, dtype=np.str_)}
     return atomic_save_npz(
-        path, positions=pos, labels=lab, label_names=np.asarray(names, dtype=np.str_),
-        skeleton=np.asarray(_skeleton_text(skel)), fps=np.asarray(f, dtype=np.float64),
-        format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64), **extra,
+        path,
+        positions=pos,
+        labels=lab,
+        label_names=np.asarray(names, dtype=np.str_),
+        skeleton=np.asarray(_skeleton_text(skel)),
+        fps=np.asarray(f, dtype=np.float64),
+        format_version=np.asarray(SAMPLES_FORMAT_VERSION, dtype=np.int64),
+        **extra,
     )
 
 
@@ -174,10 +187,16 @@ def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
     if ver != SAMPLES_FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {ver} is not supported (expected {SAMPLES_FORMAT_VERSION})")
     pos, lab, names, skel, f = _validate(
-        data["positions"], data["labels"], data["label_names"].tolist(), str(data["skeleton"]),
-        float(data["fps"]), f"{path}: ",
+        data["positions"],
+        data["labels"],
+        data["label_names"].tolist(),
+        str(data["skeleton"]),
+        float(data["fps"]),
+        f"{path}: ",
     )
-    st, st_names = _validate_styles(data.get("styles"), data["style_names"].tolist() if "style_names" in data else [],
-                                    pos.shape[0], f"{path}: ")
-    return MotionSamples(positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path,
-                         styles=st, style_names=st_names)
+    st, st_names = _validate_styles(
+        data.get("styles"), data["style_names"].tolist() if "style_names" in data else [], pos.shape[0], f"{path}: "
+    )
+    return MotionSamples(
+        positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path, styles=st, style_names=st_names
+    )

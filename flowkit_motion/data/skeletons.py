@@ -5,6 +5,7 @@ is dropped, so ``Hips`` is the root, index 0), "smpl-24" (HumanAct12) and "human
 (the first 22 SMPL joints, as in HumanML3D's ``t2m`` skeleton). Consumers should read J
 from ``len(skeleton.joint_names)``, never hard-code it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -12,7 +13,6 @@ import json
 import re
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
-
 
 __all__ = ["Skeleton", "get_skeleton", "skeleton_names", "skeleton_from_hierarchy", "skeleton_ref"]
 
@@ -72,10 +72,15 @@ class Skeleton:
             >>> get_skeleton(s.to_dict()) == s
             True
         """
-        return dict(name=self.name, joint_names=list(self.joint_names), parents=list(self.parents),
-                    chains=[list(c) for c in self.chains],
-                    rest_offsets=None if self.rest_offsets is None else [list(o) for o in self.rest_offsets],
-                    facing=list(self.facing), root=self.root)
+        return dict(
+            name=self.name,
+            joint_names=list(self.joint_names),
+            parents=list(self.parents),
+            chains=[list(c) for c in self.chains],
+            rest_offsets=None if self.rest_offsets is None else [list(o) for o in self.rest_offsets],
+            facing=list(self.facing),
+            root=self.root,
+        )
 
 
 def _from_dict(d: Dict[str, Any]) -> Skeleton:
@@ -83,10 +88,15 @@ def _from_dict(d: Dict[str, Any]) -> Skeleton:
         names = tuple(str(n) for n in d["joint_names"])
         parents = tuple(int(p) for p in d["parents"])
         off = d.get("rest_offsets")
-        skel = Skeleton(name=str(d["name"]), joint_names=names, parents=parents,
-                        chains=tuple(tuple(int(i) for i in c) for c in d.get("chains", ())),
-                        rest_offsets=None if off is None else tuple(tuple(float(v) for v in o) for o in off),
-                        facing=tuple(int(i) for i in d.get("facing", (0, 0, 0, 0))), root=int(d.get("root", 0)))
+        skel = Skeleton(
+            name=str(d["name"]),
+            joint_names=names,
+            parents=parents,
+            chains=tuple(tuple(int(i) for i in c) for c in d.get("chains", ())),
+            rest_offsets=None if off is None else tuple(tuple(float(v) for v in o) for o in off),
+            facing=tuple(int(i) for i in d.get("facing", (0, 0, 0, 0))),
+            root=int(d.get("root", 0)),
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"skeleton: not a skeleton description ({type(exc).__name__}: {exc})") from None
     J = len(names)
@@ -117,8 +127,10 @@ def _chains_of(parents: Sequence[int]) -> Tuple[Tuple[int, ...], ...]:
     return tuple(chains)
 
 
-_SIDE = {"L": re.compile(r"(^|[^a-z])(l|left)([^a-z]|$)|^left|left$|^l(?=[A-Z])"),
-         "R": re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])")}
+_SIDE = {
+    "L": re.compile(r"(^|[^a-z])(l|left)([^a-z]|$)|^left|left$|^l(?=[A-Z])"),
+    "R": re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])"),
+}
 _HIP_PARTS = ("upleg", "upperleg", "thigh", "hip")
 _ARM_PARTS = ("upperarm", "arm", "shoulder", "collar", "clavicle")
 
@@ -128,14 +140,22 @@ def _side_joint(names: Sequence[str], side: str, parts: Sequence[str]) -> int:
         for i, n in enumerate(names):
             low = n.lower()
             spaced = re.sub(r"(?<=[a-z])(?=[A-Z])", "_", n).lower()  # LeftUpLeg -> left_up_leg
-            if part in low and "fore" not in low and "lower" not in low and (
-                    _SIDE[side].search(spaced) or _SIDE[side].search(n)):
+            if (
+                part in low
+                and "fore" not in low
+                and "lower" not in low
+                and (_SIDE[side].search(spaced) or _SIDE[side].search(n))
+            ):
                 return i
     return -1
 
 
-def skeleton_from_hierarchy(joint_names: Sequence[str], parents: Sequence[int],
-                            offsets: Optional[Sequence[Sequence[float]]] = None, name: str = "") -> Skeleton:
+def skeleton_from_hierarchy(
+    joint_names: Sequence[str],
+    parents: Sequence[int],
+    offsets: Optional[Sequence[Sequence[float]]] = None,
+    name: str = "",
+) -> Skeleton:
     """A :class:`Skeleton` for any joint hierarchy (e.g. the first file of a BVH folder).
 
     Chains are derived from the tree; the facing joints are guessed from left/right hip
@@ -163,8 +183,9 @@ def skeleton_from_hierarchy(joint_names: Sequence[str], parents: Sequence[int],
     idx = [_side_joint(names, s, parts) for parts in (_HIP_PARTS, _ARM_PARTS) for s in ("R", "L")]
     facing = tuple(idx) if min(idx) >= 0 and len(set(idx)) == 4 else (0, 0, 0, 0)
     off = None if offsets is None else [list(map(float, o)) for o in offsets]
-    return _from_dict(dict(name=name, joint_names=names, parents=par, chains=_chains_of(par),
-                           rest_offsets=off, facing=facing, root=0))
+    return _from_dict(
+        dict(name=name, joint_names=names, parents=par, chains=_chains_of(par), rest_offsets=off, facing=facing, root=0)
+    )
 
 
 def skeleton_ref(skeleton: Skeleton) -> Union[str, Dict[str, Any]]:
@@ -209,10 +230,30 @@ _BANDAI = (
 )
 
 _SMPL = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist", "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 )
 _SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 # HumanML3D's t2m_kinematic_chain (right leg, left leg, spine, right arm, left arm)
@@ -226,23 +267,31 @@ def _build() -> Dict[str, Skeleton]:
         name="bandai-namco-2",
         joint_names=names,
         parents=tuple(-1 if p == -1 else idx[p] for _, p, _ in _BANDAI),
-        chains=_chains_from(names, [
-            ["Hips", "Spine", "Chest", "Neck", "Head"],
-            ["Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"],
-            ["Chest", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"],
-            ["Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"],
-            ["Hips", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"],
-        ]),
+        chains=_chains_from(
+            names,
+            [
+                ["Hips", "Spine", "Chest", "Neck", "Head"],
+                ["Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"],
+                ["Chest", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"],
+                ["Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"],
+                ["Hips", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"],
+            ],
+        ),
         rest_offsets=tuple(o for _, _, o in _BANDAI),
         facing=(idx["UpperLeg_R"], idx["UpperLeg_L"], idx["UpperArm_R"], idx["UpperArm_L"]),
     )
     smpl = Skeleton(
-        name="smpl-24", joint_names=_SMPL, parents=_SMPL_PARENTS,
+        name="smpl-24",
+        joint_names=_SMPL,
+        parents=_SMPL_PARENTS,
         chains=_T2M_CHAINS[:3] + ((9, 14, 17, 19, 21, 23), (9, 13, 16, 18, 20, 22)),
         facing=(2, 1, 17, 16),
     )
     t2m = Skeleton(
-        name="humanml3d-22", joint_names=_SMPL[:22], parents=_SMPL_PARENTS[:22], chains=_T2M_CHAINS,
+        name="humanml3d-22",
+        joint_names=_SMPL[:22],
+        parents=_SMPL_PARENTS[:22],
+        chains=_T2M_CHAINS,
         facing=(2, 1, 17, 16),
     )
     return {s.name: s for s in (bandai, smpl, t2m)}

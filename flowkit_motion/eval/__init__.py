@@ -10,6 +10,7 @@
 
 Definitions and protocol: docs/metrics.md.
 """
+
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.model import ActionRecognizer
 from flowkit_motion.eval.protocol import evaluate_motions, evaluate_samples, real_pool, to_markdown, write_result
@@ -17,8 +18,17 @@ from flowkit_motion.eval.registry import cached_path, load_evaluator
 from flowkit_motion.eval.train import TrainEvaluatorConfig, train_evaluator
 
 __all__ = [
-    "ActionRecognizer", "MotionEvaluator", "TrainEvaluatorConfig", "cached_path", "evaluate_motions",
-    "evaluate_samples", "load_evaluator", "load_humanact12_evaluator", "real_pool", "to_markdown", "train_evaluator",
+    "ActionRecognizer",
+    "MotionEvaluator",
+    "TrainEvaluatorConfig",
+    "cached_path",
+    "evaluate_motions",
+    "evaluate_samples",
+    "load_evaluator",
+    "load_humanact12_evaluator",
+    "real_pool",
+    "to_markdown",
+    "train_evaluator",
     "write_result",
 ]
 

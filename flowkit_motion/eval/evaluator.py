@@ -22,6 +22,7 @@ so an evaluator of a skeleton no registry knows (a ``bvh-folder`` dataset's) reb
 on load; files written before the description was stored hold the name only and load
 through the skeleton registry.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -34,7 +35,6 @@ import numpy as np
 import torch
 
 from flowkit.checksum import sha256_file
-
 from flowkit.fileio import atomic_path
 from flowkit_motion.data.skeletons import get_skeleton
 from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
@@ -46,8 +46,18 @@ PREPROCESSINGS = ("root-xyz", "facing-z,root-xyz")
 HUMANACT12_FILE = "action_recognition_model_humanact12.tar"
 HUMANACT12_SHA256 = "e2d231fd8a425bc642d4c342466d5eaae2ae16e8a67e8dd253820ef5512d7bca"
 HUMANACT12_LABELS = (
-    "warm_up", "walk", "run", "jump", "drink", "lift_dumbbell", "sit", "eat", "turn steering wheel", "phone",
-    "boxing", "throw",
+    "warm_up",
+    "walk",
+    "run",
+    "jump",
+    "drink",
+    "lift_dumbbell",
+    "sit",
+    "eat",
+    "turn steering wheel",
+    "phone",
+    "boxing",
+    "throw",
 )
 
 
@@ -97,16 +107,28 @@ class MotionEvaluator:
         torch.Size([2, 30])
     """
 
-    def __init__(self, model: ActionRecognizer, *, name: str, skeleton: Any, fps: float, length: int,
-                 label_names: Sequence[str], preprocess: str, meta: Optional[Mapping[str, Any]] = None) -> None:
+    def __init__(
+        self,
+        model: ActionRecognizer,
+        *,
+        name: str,
+        skeleton: Any,
+        fps: float,
+        length: int,
+        label_names: Sequence[str],
+        preprocess: str,
+        meta: Optional[Mapping[str, Any]] = None,
+    ) -> None:
         if preprocess not in PREPROCESSINGS:
             raise ValueError(f"preprocess must be one of {PREPROCESSINGS}, got {preprocess!r}")
         if len(label_names) != model.num_classes:
             raise ValueError(f"label_names has {len(label_names)} names but the model has {model.num_classes} classes")
         self.skeleton = get_skeleton(skeleton)
         if self.skeleton.num_joints * 3 != model.input_size:
-            raise ValueError(f"skeleton {self.skeleton.name!r} has {self.skeleton.num_joints} joints but the model expects "
-                             f"{model.input_size // 3}")
+            raise ValueError(
+                f"skeleton {self.skeleton.name!r} has {self.skeleton.num_joints} joints but the model expects "
+                f"{model.input_size // 3}"
+            )
         self.model = model.eval()
         self.name = name
         self.fps = float(fps)
@@ -144,14 +166,20 @@ class MotionEvaluator:
         if x.shape[0] == 0:
             raise ValueError(f"{name} is empty")
         if x.shape[2] != self.num_joints:
-            raise ValueError(f"{name} have {x.shape[2]} joints but the {self.name} evaluator expects "
-                             f"{self.num_joints} ({self.skeleton.name})")
+            raise ValueError(
+                f"{name} have {x.shape[2]} joints but the {self.name} evaluator expects "
+                f"{self.num_joints} ({self.skeleton.name})"
+            )
         if x.shape[1] != self.length:
-            raise ValueError(f"{name} have {x.shape[1]} frames but the {self.name} evaluator expects exactly "
-                             f"{self.length} (no cropping or padding is done here)")
+            raise ValueError(
+                f"{name} have {x.shape[1]} frames but the {self.name} evaluator expects exactly "
+                f"{self.length} (no cropping or padding is done here)"
+            )
         bad = ~np.isfinite(x).all(axis=(1, 2, 3))
         if bad.any():
-            raise ValueError(f"{name} contain NaN or inf in {int(bad.sum())} motion(s), e.g. index {int(np.argmax(bad))}")
+            raise ValueError(
+                f"{name} contain NaN or inf in {int(bad.sum())} motion(s), e.g. index {int(np.argmax(bad))}"
+            )
         return x.astype(np.float32, copy=False)
 
     def check_skeleton(self, skeleton: Any, where: str) -> None:
@@ -163,27 +191,37 @@ class MotionEvaluator:
         """
         if not skeleton.same_joints(self.skeleton):
             same_name = skeleton.name == self.skeleton.name
-            raise ValueError(f"{where}: skeleton {skeleton.name!r} but the {self.name} evaluator needs "
-                             f"{self.skeleton.name!r}"
-                             + (f" ({skeleton.num_joints} joints, the evaluator's {self.skeleton.num_joints})"
-                                if not same_name or skeleton.num_joints != self.skeleton.num_joints
-                                else " (same name, other joints or parents)"))
+            raise ValueError(
+                f"{where}: skeleton {skeleton.name!r} but the {self.name} evaluator needs "
+                f"{self.skeleton.name!r}"
+                + (
+                    f" ({skeleton.num_joints} joints, the evaluator's {self.skeleton.num_joints})"
+                    if not same_name or skeleton.num_joints != self.skeleton.num_joints
+                    else " (same name, other joints or parents)"
+                )
+            )
 
     def check_samples(self, samples: Any, where: str = "samples") -> None:
         """Require a MotionSamples' skeleton, fps, length and label names to fit this evaluator."""
         self.check_skeleton(samples.skeleton, where)
         if abs(float(samples.fps) - self.fps) > 1e-6:
-            raise ValueError(f"{where}: {samples.fps:g} fps but the {self.name} evaluator needs {self.fps:g} fps "
-                             "(resample first; nothing is resampled silently)")
+            raise ValueError(
+                f"{where}: {samples.fps:g} fps but the {self.name} evaluator needs {self.fps:g} fps "
+                "(resample first; nothing is resampled silently)"
+            )
         self.check_motions(samples.positions, f"{where}: positions")
         labels = np.asarray(samples.labels)
         if (labels >= 0).any():
             if list(samples.label_names) != self.label_names:
-                raise ValueError(f"{where}: label names {list(samples.label_names)} differ from the {self.name} "
-                                 f"evaluator's {self.label_names}")
+                raise ValueError(
+                    f"{where}: label names {list(samples.label_names)} differ from the {self.name} "
+                    f"evaluator's {self.label_names}"
+                )
             if (labels < 0).any():
-                raise ValueError(f"{where}: {int((labels < 0).sum())} of {len(labels)} motions have no label (-1); "
-                                 "a file must be all labelled (conditional) or all -1 (unconditional)")
+                raise ValueError(
+                    f"{where}: {int((labels < 0).sum())} of {len(labels)} motions have no label (-1); "
+                    "a file must be all labelled (conditional) or all -1 (unconditional)"
+                )
 
     def prepare(self, x: Any) -> torch.Tensor:
         """Checked motions -> preprocessed network input (B, length, J * 3)."""
@@ -193,7 +231,7 @@ class MotionEvaluator:
 
             for i in range(x.shape[0]):
                 x[i] = canonicalize_facing(x[i], self.skeleton)
-        x = x - x[:, :1, self.skeleton.root:self.skeleton.root + 1, :]
+        x = x - x[:, :1, self.skeleton.root : self.skeleton.root + 1, :]
         return torch.from_numpy(np.ascontiguousarray(x)).flatten(2)
 
     # -- outputs ---------------------------------------------------------------------------
@@ -203,7 +241,7 @@ class MotionEvaluator:
         feats = []
         with single_thread():
             for s in range(0, inp.shape[0], batch_size):
-                feats.append(self.model.features(inp[s:s + batch_size]))
+                feats.append(self.model.features(inp[s : s + batch_size]))
             f = torch.cat(feats)
             return f, self.model.linear2(f)
 
@@ -227,15 +265,25 @@ class MotionEvaluator:
     def to_dict(self) -> dict[str, Any]:
         state = {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()}
         return {
-            "format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION, "name": self.name,
-            "arch": {"input_size": self.model.input_size, "num_classes": self.model.num_classes,
-                     "hidden_size": self.model.recurrent.hidden_size, "num_layers": self.model.recurrent.num_layers},
-            "skeleton": self.skeleton.name, "skeleton_description": self.skeleton.to_dict(),
-            "fps": self.fps, "length": self.length,
-            "label_names": list(self.label_names), "preprocess": self.preprocess,
+            "format": FILE_FORMAT,
+            "format_version": FILE_FORMAT_VERSION,
+            "name": self.name,
+            "arch": {
+                "input_size": self.model.input_size,
+                "num_classes": self.model.num_classes,
+                "hidden_size": self.model.recurrent.hidden_size,
+                "num_layers": self.model.recurrent.num_layers,
+            },
+            "skeleton": self.skeleton.name,
+            "skeleton_description": self.skeleton.to_dict(),
+            "fps": self.fps,
+            "length": self.length,
+            "label_names": list(self.label_names),
+            "preprocess": self.preprocess,
             # "file" is where this copy was loaded from: set again on load, never stored (no machine paths in files)
             "meta": _plain({k: v for k, v in self.meta.items() if k != "file"}),
-            "state_dict": state, "checksum": state_checksum(state),
+            "state_dict": state,
+            "checksum": state_checksum(state),
         }
 
     def save(self, path: Union[str, os.PathLike]) -> Path:
@@ -257,7 +305,9 @@ class MotionEvaluator:
         if not isinstance(d, dict) or d.get("format") != FILE_FORMAT:
             raise ValueError(f"{path}: not a {FILE_FORMAT} file")
         if d.get("format_version") != FILE_FORMAT_VERSION:
-            raise ValueError(f"{path}: format version {d.get('format_version')} (this code reads {FILE_FORMAT_VERSION})")
+            raise ValueError(
+                f"{path}: format version {d.get('format_version')} (this code reads {FILE_FORMAT_VERSION})"
+            )
         state = d["state_dict"]
         if state_checksum(state) != d["checksum"]:
             raise ValueError(f"{path}: weight checksum mismatch (file corrupted or edited)")
@@ -273,14 +323,29 @@ class MotionEvaluator:
             raise ValueError(f"{path}: {exc}") from None
         if skeleton.name != d["skeleton"]:
             raise ValueError(f"{path}: skeleton description {skeleton.name!r} and name {d['skeleton']!r} disagree")
-        return cls(model, name=d["name"], skeleton=skeleton, fps=d["fps"], length=d["length"],
-                   label_names=d["label_names"], preprocess=d["preprocess"], meta=meta)
+        return cls(
+            model,
+            name=d["name"],
+            skeleton=skeleton,
+            fps=d["fps"],
+            length=d["length"],
+            label_names=d["label_names"],
+            preprocess=d["preprocess"],
+            meta=meta,
+        )
 
     def describe(self) -> dict[str, Any]:
         """Small JSON-ready summary (for reports)."""
-        return {"name": self.name, "skeleton": self.skeleton.name, "fps": self.fps, "length": self.length,
-                "classes": self.num_classes, "preprocess": self.preprocess, "checksum": self.checksum[:16],
-                **{k: v for k, v in self.meta.items() if k in ("file", "data", "test_accuracy", "version")}}
+        return {
+            "name": self.name,
+            "skeleton": self.skeleton.name,
+            "fps": self.fps,
+            "length": self.length,
+            "classes": self.num_classes,
+            "preprocess": self.preprocess,
+            "checksum": self.checksum[:16],
+            **{k: v for k, v in self.meta.items() if k in ("file", "data", "test_accuracy", "version")},
+        }
 
 
 def _plain(x: Any) -> Any:
@@ -323,7 +388,9 @@ def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify
     if verify:
         digest = sha256_file(path)
         if digest != HUMANACT12_SHA256:
-            raise ValueError(f"{path}: SHA-256 {digest[:16]}... is not the published checkpoint's {HUMANACT12_SHA256[:16]}...")
+            raise ValueError(
+                f"{path}: SHA-256 {digest[:16]}... is not the published checkpoint's {HUMANACT12_SHA256[:16]}..."
+            )
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -334,7 +401,17 @@ def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify
     w = state["recurrent.weight_ih_l0"]
     model = ActionRecognizer(w.shape[1], state["linear2.weight"].shape[0])
     model.load_state_dict(state)  # strict: names and shapes must match exactly
-    return MotionEvaluator(model, name="humanact12", skeleton="smpl-24", fps=20.0, length=60,
-                           label_names=HUMANACT12_LABELS, preprocess="root-xyz",
-                           meta={"file": str(path), "source": "Action2Motion pretrained (iteration "
-                                 f"{ckpt.get('iteration')})", "version": "a2m-humanact12"})
+    return MotionEvaluator(
+        model,
+        name="humanact12",
+        skeleton="smpl-24",
+        fps=20.0,
+        length=60,
+        label_names=HUMANACT12_LABELS,
+        preprocess="root-xyz",
+        meta={
+            "file": str(path),
+            "source": f"Action2Motion pretrained (iteration {ckpt.get('iteration')})",
+            "version": "a2m-humanact12",
+        },
+    )

@@ -10,6 +10,7 @@ from N(0, I) on every call, so the same motion gets different features on each c
 FID carries extra noise; zeros is the mean of that distribution and makes features a
 function of the motion.
 """
+
 from __future__ import annotations
 
 import torch

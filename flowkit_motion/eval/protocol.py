@@ -21,6 +21,7 @@ Per repeat r (seed + r):
 
 Each metric is reported as mean and 1.96 * std / sqrt(R) over the repeats.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -39,9 +40,16 @@ from flowkit_motion.eval.evaluator import MotionEvaluator
 
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
 CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality")
-TITLES = {"fid": "FID ↓", "kid": "KID ↓", "precision": "Precision ↑", "recall": "Recall ↑",
-          "diversity": "Diversity →", "accuracy": "Accuracy ↑", "multimodality": "Multimodality →",
-          "style_accuracy": "Style acc. ↑"}
+TITLES = {
+    "fid": "FID ↓",
+    "kid": "KID ↓",
+    "precision": "Precision ↑",
+    "recall": "Recall ↑",
+    "diversity": "Diversity →",
+    "accuracy": "Accuracy ↑",
+    "multimodality": "Multimodality →",
+    "style_accuracy": "Style acc. ↑",
+}
 POOL_VERSION = 1
 GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
 
@@ -50,14 +58,26 @@ GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
 def _pool_cache_path(ev: MotionEvaluator, clips: Any, split: str, per_clip: int, seed: int) -> Optional[Path]:
     from flowkit_motion.data import cache_dir
 
-    key = json.dumps([POOL_VERSION, ev.checksum, clips.dataset, split, clips.cache_file, list(clips.names),
-                      per_clip, seed, ev.length])
+    key = json.dumps(
+        [
+            POOL_VERSION,
+            ev.checksum,
+            clips.dataset,
+            split,
+            clips.cache_file,
+            list(clips.names),
+            per_clip,
+            seed,
+            ev.length,
+        ]
+    )
     h = hashlib.sha256(key.encode()).hexdigest()[:20]
     return cache_dir() / "eval-features" / f"{ev.name}-{split}-{h}.npz"
 
 
-def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, seed: int = 0,
-              use_cache: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def real_pool(
+    ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, seed: int = 0, use_cache: bool = True
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Features, logits and labels of ``per_clip`` random windows of every clip.
 
     Window w of all clips is ``clips.windows(length, "random", rng)`` with one numpy
@@ -92,9 +112,14 @@ def real_pool(ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, se
 _MEMORY: dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
 
-def reconstructed_pool(evs: list[MotionEvaluator], clips: Any, per_clip: int, seed: int,
-                       reconstruct: Callable[[np.ndarray], np.ndarray],
-                       batch_size: int = 512) -> list[tuple[torch.Tensor, torch.Tensor]]:
+def reconstructed_pool(
+    evs: list[MotionEvaluator],
+    clips: Any,
+    per_clip: int,
+    seed: int,
+    reconstruct: Callable[[np.ndarray], np.ndarray],
+    batch_size: int = 512,
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Features and logits of :func:`real_pool`'s windows (same seed, same order) after ``reconstruct``.
 
     Args:
@@ -115,7 +140,9 @@ def reconstructed_pool(evs: list[MotionEvaluator], clips: Any, per_clip: int, se
         for s in range(0, len(x), batch_size):
             xr = np.asarray(reconstruct(x[s : s + batch_size]), dtype=np.float32)
             if xr.shape != x[s : s + batch_size].shape:
-                raise ValueError(f"reconstruct returned shape {xr.shape} for windows of shape {x[s : s + batch_size].shape}")
+                raise ValueError(
+                    f"reconstruct returned shape {xr.shape} for windows of shape {x[s : s + batch_size].shape}"
+                )
             for ev, (feats, logits) in zip(evs, out):
                 f, lg = ev.features_and_logits(xr)
                 feats.append(f)
@@ -155,8 +182,9 @@ def _subsample(labels: Optional[torch.Tensor], total: int, n: int, g: torch.Gene
     return torch.cat(picks)
 
 
-def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Generator, what: str,
-                  notes: list[str]) -> torch.Tensor:
+def _draw_matched(
+    pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Generator, what: str, notes: list[str]
+) -> torch.Tensor:
     """Indices into the pool with ``counts[c]`` rows of each class c (without replacement when possible)."""
     out = []
     for c, k in enumerate(counts.tolist()):
@@ -177,24 +205,32 @@ def _draw_matched(pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Gene
 
 
 # -------------------------------------------------------------------- metrics of one set
-def _set_metrics(feats: torch.Tensor, logits: Optional[torch.Tensor], labels: Optional[torch.Tensor],
-                 ref: torch.Tensor, g: torch.Generator, opts: dict[str, Any],
-                 matched: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
-                 style: Optional[tuple[torch.Tensor, torch.Tensor]] = None) -> dict[str, float]:
+def _set_metrics(
+    feats: torch.Tensor,
+    logits: Optional[torch.Tensor],
+    labels: Optional[torch.Tensor],
+    ref: torch.Tensor,
+    g: torch.Generator,
+    opts: dict[str, Any],
+    matched: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+    style: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
+) -> dict[str, float]:
     """Metrics of one set against the reference. ``matched``: (labels, ref labels) when the
     set's class counts were fixed to the reference's (then KID uses the stratified estimator).
     ``style``: (style-evaluator logits, style labels) of the set, for its style accuracy."""
     p, r = M.precision_recall(ref, feats, k=opts["k"])
     m = min(len(feats), len(ref), 1000)
-    if matched is not None and len(feats) == len(ref) == m \
-            and not bool((torch.bincount(matched[0]) == 1).any()):  # a class of 1 has no within pairs
+    if (
+        matched is not None and len(feats) == len(ref) == m and not bool((torch.bincount(matched[0]) == 1).any())
+    ):  # a class of 1 has no within pairs
         kid = M.kid(feats, ref, labels_x=matched[0], labels_y=matched[1])
     else:
         kid = M.kid(feats, ref, num_subsets=opts["kid_subsets"], subset_size=m, generator=g)
     out = {
         "fid": M.fid(feats, ref),
         "kid": kid,
-        "precision": p, "recall": r,
+        "precision": p,
+        "recall": r,
         "diversity": M.diversity(feats, num_pairs=opts["diversity_pairs"], generator=g),
     }
     if labels is not None:
@@ -271,45 +307,62 @@ def evaluate_samples(
         samples = load_samples(samples)
     if not isinstance(samples, MotionSamples):
         raise TypeError(f"samples must be MotionSamples or a sample-file path, got {type(samples).__name__}")
-    for arg, v in (("n", n), ("repeats", repeats), ("windows_per_clip", windows_per_clip),
-                   ("diversity_pairs", diversity_pairs), ("multimodality_pairs", multimodality_pairs),
-                   ("kid_subsets", kid_subsets), ("k", k)):
+    for arg, v in (
+        ("n", n),
+        ("repeats", repeats),
+        ("windows_per_clip", windows_per_clip),
+        ("diversity_pairs", diversity_pairs),
+        ("multimodality_pairs", multimodality_pairs),
+        ("kid_subsets", kid_subsets),
+        ("k", k),
+    ):
         check_positive_int(v, arg)
     if name in ("Real", "Reconstruction"):
         raise ValueError(f"name: {name!r} is a real-data row; choose another row name")
     if data is None:
         data = BY_SKELETON.get(samples.skeleton.name)
         if data is None:
-            raise ValueError(f"samples: no evaluator for skeleton {samples.skeleton.name!r}; pass data= "
-                             f"(known: {sorted(set(BY_SKELETON.values()))}; a folder's: data='bvh-folder' and root)")
+            raise ValueError(
+                f"samples: no evaluator for skeleton {samples.skeleton.name!r}; pass data= "
+                f"(known: {sorted(set(BY_SKELETON.values()))}; a folder's: data='bvh-folder' and root)"
+            )
     opts = dataset_options({**(data_options or {}), "name": data})  # an option data's loader lacks: an error
     # training a missing evaluator takes a minute or two: say so even when the caller passed no log
     ev = evaluator or load_evaluator(data, root=root, log=log or print, data_options=opts)
     ev.check_samples(samples, str(samples.path) if samples.path else "samples")
     total = len(samples)
     if total < n:
-        raise ValueError(f"samples: {total} motions but n={n} were requested; pass n={total} or generate more "
-                         "(no silent truncation)")
+        raise ValueError(
+            f"samples: {total} motions but n={n} were requested; pass n={total} or generate more (no silent truncation)"
+        )
     labels_all = torch.from_numpy(np.asarray(samples.labels, dtype=np.int64))
     conditional = bool((labels_all >= 0).all())
     metric_names = CONDITIONAL if conditional else UNCONDITIONAL
     styled = samples.styles is not None and len(samples.styles) > 0 and bool((np.asarray(samples.styles) >= 0).all())
     if styled:
-        style_ev = style_evaluator or load_evaluator(data, root=root, log=log or print, target="style",
-                                                     data_options=opts)
+        style_ev = style_evaluator or load_evaluator(
+            data, root=root, log=log or print, target="style", data_options=opts
+        )
         if list(samples.style_names) != style_ev.label_names:
-            raise ValueError(f"samples: style names {list(samples.style_names)} differ from the style evaluator's "
-                             f"{style_ev.label_names}")
+            raise ValueError(
+                f"samples: style names {list(samples.style_names)} differ from the style evaluator's "
+                f"{style_ev.label_names}"
+            )
         styles_all = torch.from_numpy(np.asarray(samples.styles, dtype=np.int64))
         metric_names = metric_names + ("style_accuracy",)
     notes: list[str] = []
     if n > 1000:
-        notes.append(f"n={n} > 1000: KID averages {kid_subsets} random subsets of 1000 with the plain estimator "
-                     "(the label-stratified one needs the full sets)")
+        notes.append(
+            f"n={n} > 1000: KID averages {kid_subsets} random subsets of 1000 with the plain estimator "
+            "(the label-stratified one needs the full sets)"
+        )
     if n < diversity_pairs:
-        raise ValueError(f"n={n} is fewer than diversity_pairs={diversity_pairs} (each pair needs a distinct first sample)")
-    metric_opts = dict(k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs,
-                       multimodality_pairs=multimodality_pairs)
+        raise ValueError(
+            f"n={n} is fewer than diversity_pairs={diversity_pairs} (each pair needs a distinct first sample)"
+        )
+    metric_opts = dict(
+        k=k, kid_subsets=kid_subsets, diversity_pairs=diversity_pairs, multimodality_pairs=multimodality_pairs
+    )
 
     gen_f, gen_l = ev.features_and_logits(samples.positions)
     train = load_dataset(data, split="train", root=root, **opts)
@@ -328,20 +381,26 @@ def evaluate_samples(
     rec_f = rec_l = None
     if reconstruct is not None:
         if log:
-            log(f"[evaluate] reconstructing the {len(te_f)} test windows{': ' + reconstruct_note if reconstruct_note else ''}")
+            log(
+                f"[evaluate] reconstructing the {len(te_f)} test windows"
+                f"{': ' + reconstruct_note if reconstruct_note else ''}"
+            )
         pools = reconstructed_pool([ev, style_ev] if styled else [ev], test, windows_per_clip, seed + 1, reconstruct)
         rec_f, rec_l = pools[0]
         if styled:
             rec_style = pools[1][1]
-        notes.append("Reconstruction: the Real row's test windows through "
-                     + (reconstruct_note or "the given reconstruction"))
+        notes.append(
+            "Reconstruction: the Real row's test windows through " + (reconstruct_note or "the given reconstruction")
+        )
 
     if conditional:
         counts_all = _stratified_counts(torch.bincount(labels_all, minlength=C), n)
         too_few = [ev.label_names[c] for c in range(C) if 0 < counts_all[c] < multimodality_pairs]
         if too_few:
-            raise ValueError(f"samples: classes {too_few} have fewer than multimodality_pairs={multimodality_pairs} "
-                             "motions; multimodality needs that many per class")
+            raise ValueError(
+                f"samples: classes {too_few} have fewer than multimodality_pairs={multimodality_pairs} "
+                "motions; multimodality needs that many per class"
+            )
     rows_gen, rows_real, rows_rec = [], [], []
     for r in range(repeats):
         # two streams: g draws the real sets and the Real row's randomness, g_gen the generated
@@ -360,17 +419,44 @@ def evaluate_samples(
         if rec_f is not None:  # the Real row's random draws, replayed on the reconstructed windows
             g_rec = torch.Generator()
             g_rec.set_state(g.get_state())
-            rows_rec.append(_set_metrics(rec_f[real_idx], rec_l[real_idx], te_y[real_idx] if conditional else None,
-                                         tr_f[ref_idx], g_rec, metric_opts, matched=(te_y[real_idx], tr_y[ref_idx]),
-                                         style=(rec_style[real_idx], te_s[real_idx]) if styled else None))
+            rows_rec.append(
+                _set_metrics(
+                    rec_f[real_idx],
+                    rec_l[real_idx],
+                    te_y[real_idx] if conditional else None,
+                    tr_f[ref_idx],
+                    g_rec,
+                    metric_opts,
+                    matched=(te_y[real_idx], tr_y[ref_idx]),
+                    style=(rec_style[real_idx], te_s[real_idx]) if styled else None,
+                )
+            )
         # the test set always has the reference's class counts; a labelled generated set too
-        rows_real.append(_set_metrics(te_f[real_idx], te_l[real_idx], te_y[real_idx] if conditional else None,
-                                      tr_f[ref_idx], g, metric_opts, matched=(te_y[real_idx], tr_y[ref_idx]),
-                                      style=(te_style[real_idx], te_s[real_idx]) if styled else None))
+        rows_real.append(
+            _set_metrics(
+                te_f[real_idx],
+                te_l[real_idx],
+                te_y[real_idx] if conditional else None,
+                tr_f[ref_idx],
+                g,
+                metric_opts,
+                matched=(te_y[real_idx], tr_y[ref_idx]),
+                style=(te_style[real_idx], te_s[real_idx]) if styled else None,
+            )
+        )
         gl = labels_all[pick] if conditional else None
-        rows_gen.append(_set_metrics(gen_f[pick], gen_l[pick], gl, tr_f[ref_idx], g_gen, metric_opts,
-                                     matched=(gl, tr_y[ref_idx]) if conditional else None,
-                                     style=(gen_style[pick], styles_all[pick]) if styled else None))
+        rows_gen.append(
+            _set_metrics(
+                gen_f[pick],
+                gen_l[pick],
+                gl,
+                tr_f[ref_idx],
+                g_gen,
+                metric_opts,
+                matched=(gl, tr_y[ref_idx]) if conditional else None,
+                style=(gen_style[pick], styles_all[pick]) if styled else None,
+            )
+        )
     summarise = lambda rows: {m: M.mean_interval([row[m] for row in rows]).as_dict() for m in metric_names}  # noqa: E731
     rows = {"Real": summarise(rows_real)}
     if rows_rec:
@@ -379,9 +465,17 @@ def evaluate_samples(
     extra = {"style_evaluator": style_ev.describe()} if styled else {}
     return {
         **extra,
-        "data": data, "evaluator": ev.describe(), "mode": "conditional" if conditional else "unconditional",
-        "samples": str(samples.path) if samples.path else None, "num_samples": total, "n": n, "repeats": repeats,
-        "seed": seed, "metrics": list(metric_names), "rows": rows, "notes": notes,
+        "data": data,
+        "evaluator": ev.describe(),
+        "mode": "conditional" if conditional else "unconditional",
+        "samples": str(samples.path) if samples.path else None,
+        "num_samples": total,
+        "n": n,
+        "repeats": repeats,
+        "seed": seed,
+        "metrics": list(metric_names),
+        "rows": rows,
+        "notes": notes,
     }
 
 
@@ -402,21 +496,29 @@ def to_markdown(result: dict[str, Any]) -> str:
     lines = [head, sep]
     for row_name, row in result["rows"].items():
         lines.append(f"| {row_name} | " + " | ".join(_fmt(row[c]["mean"], row[c]["interval"]) for c in cols) + " |")
-    cap = (f"\n{result['mode']} evaluation on {result['data']}: n = {result['n']} per set, R = {result['repeats']} "
-           f"repeats, mean ± 1.96·std/√R; evaluator {result['evaluator'].get('name')} "
-           f"({result['evaluator'].get('checksum')}).")
+    cap = (
+        f"\n{result['mode']} evaluation on {result['data']}: n = {result['n']} per set, R = {result['repeats']} "
+        f"repeats, mean ± 1.96·std/√R; evaluator {result['evaluator'].get('name')} "
+        f"({result['evaluator'].get('checksum')})."
+    )
     if result.get("style_evaluator"):
-        cap += (f" Style accuracy: style evaluator {result['style_evaluator'].get('name')} "
-                f"({result['style_evaluator'].get('checksum')}).")
+        cap += (
+            f" Style accuracy: style evaluator {result['style_evaluator'].get('name')} "
+            f"({result['style_evaluator'].get('checksum')})."
+        )
     notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
     return "\n".join(lines) + "\n" + cap + notes + "\n"
 
 
-def write_result(result: dict[str, Any], json_path: Union[str, os.PathLike],
-                 md_path: Union[str, os.PathLike, None] = None) -> list[Path]:
+def write_result(
+    result: dict[str, Any], json_path: Union[str, os.PathLike], md_path: Union[str, os.PathLike, None] = None
+) -> list[Path]:
     """Write the result as JSON (and Markdown) atomically; returns the paths written."""
     written = []
-    for path, text in ((json_path, json.dumps(result, indent=2) + "\n"), (md_path, to_markdown(result) if md_path else None)):
+    for path, text in (
+        (json_path, json.dumps(result, indent=2) + "\n"),
+        (md_path, to_markdown(result) if md_path else None),
+    ):
         if path is None or text is None:
             continue
         written.append(atomic_write_text(path, text))

@@ -1,4 +1,5 @@
 """``load_evaluator(name)``: the evaluator for a dataset, from the cache or trained once."""
+
 from __future__ import annotations
 
 import hashlib
@@ -36,8 +37,9 @@ def _other_root(data: str, root: Any) -> Optional[str]:
     return None if resolved == bandai.default_root(bandai.RELEASES[data]).expanduser().resolve() else str(resolved)
 
 
-def cached_path(data: str, target: str = "action", root: Any = None,
-                data_options: Optional[Mapping[str, Any]] = None) -> Path:
+def cached_path(
+    data: str, target: str = "action", root: Any = None, data_options: Optional[Mapping[str, Any]] = None
+) -> Path:
     """Where the trained evaluator for ``data`` lives: cache_dir()/evaluators/<versioned name>.pt.
 
     The name carries the recipe version, the dataset's preprocessing version and a hash of
@@ -67,8 +69,10 @@ def cached_path(data: str, target: str = "action", root: Any = None,
     v = data_version(data, root, data_options)
     folder = cache_dir() / "evaluators"
     if data == "bvh-folder":
-        key = json.dumps({"root": str(Path(root).expanduser().resolve()), "options": v["options"],
-                          "split": v["split_sha256"]}, sort_keys=True)
+        key = json.dumps(
+            {"root": str(Path(root).expanduser().resolve()), "options": v["options"], "split": v["split_sha256"]},
+            sort_keys=True,
+        )
         return folder / f"{stem}-recipe{RECIPE_VERSION}-parse{v['parse_version']}-{_digest(key)[:16]}.pt"
     name = f"{stem}-recipe{RECIPE_VERSION}-data{v['preprocess_version']}-split{v['split_sha256'][:12]}"
     other = _other_root(data, root)
@@ -130,19 +134,26 @@ def load_evaluator(
         found = shipped_evaluator(target, data_version(name))
         if found is not None:
             if log:
-                log(f"[evaluator] no cached {name} {target} evaluator; using the one shipped with the pretrained "
-                    f"model ({found[0]})")
+                log(
+                    f"[evaluator] no cached {name} {target} evaluator; using the one shipped with the pretrained "
+                    f"model ({found[0]})"
+                )
             return found[1]
     if not train_if_missing:
         where = f" --data-root {root}" if root is not None else ""
-        raise FileNotFoundError(f"no trained {name} {target} evaluator at {file}; run `flowkit-motion "
-                                f"train-evaluator --data {name}{where} --target {target}`")
+        raise FileNotFoundError(
+            f"no trained {name} {target} evaluator at {file}; run `flowkit-motion "
+            f"train-evaluator --data {name}{where} --target {target}`"
+        )
     if log:
         log(f"[evaluator] no cached {name} {target} evaluator; training one (cached at {file})")
-    ev, report = train_evaluator(name, TrainEvaluatorConfig(), root=root, log=log, target=target,
-                                 data_options=data_options)
+    ev, report = train_evaluator(
+        name, TrainEvaluatorConfig(), root=root, log=log, target=target, data_options=data_options
+    )
     ev.save(file)
     if log:
-        log(f"[evaluator] {target} test-split accuracy {report['test_accuracy']:.3f} on {report['test_clips']} real "
-            f"clips, {report['seconds']:.0f} s")
+        log(
+            f"[evaluator] {target} test-split accuracy {report['test_accuracy']:.3f} on {report['test_clips']} real "
+            f"clips, {report['seconds']:.0f} s"
+        )
     return MotionEvaluator.load(file)

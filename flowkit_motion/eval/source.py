@@ -7,6 +7,7 @@ Example::
     result, paths = evaluate_source(run="runs/dsdfm", n=1000)     # samples the run first
     result, paths = evaluate_source(pretrained="dsdfm-bandai", n=1000)
 """
+
 from __future__ import annotations
 
 import os
@@ -96,8 +97,10 @@ def evaluate_source(
         given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
         for opt, value in given.items():
             if value is not None:
-                raise ValueError(f"{opt}: applies only when sampling a run or a pretrained model; the samples in "
-                                 f"{samples} are already drawn")
+                raise ValueError(
+                    f"{opt}: applies only when sampling a run or a pretrained model; the samples in "
+                    f"{samples} are already drawn"
+                )
         motions = load_samples(samples)
         default_out = Path(samples).with_suffix("")
         default_out = default_out.with_name(default_out.name + ".eval")
@@ -120,17 +123,17 @@ def evaluate_source(
             style_evaluator = style_evaluator or shipped_style
             default_out = Path(f"{run_dir.name}.eval") / "metrics"
         else:
-            from flowkit_motion.method.pipeline import load
-
             from flowkit_motion.eval.registry import load_evaluator
+            from flowkit_motion.method.pipeline import load
 
             run_dir = Path(run)
             pipe = load(run_dir)
             default_out = run_dir / "eval" / "metrics"
             data, root, data_options = run_dataset(pipe.config["data"], data, root, data_options)
             # the evaluator first: a missing one is trained now, and a wrong skeleton fails before sampling
-            evaluator = (MotionEvaluator.load(evaluator) if isinstance(evaluator, (str, os.PathLike)) else evaluator) \
-                or load_evaluator(data, root=root, log=log, data_options=data_options)
+            evaluator = (
+                MotionEvaluator.load(evaluator) if isinstance(evaluator, (str, os.PathLike)) else evaluator
+            ) or load_evaluator(data, root=root, log=log, data_options=data_options)
             evaluator.check_skeleton(pipe.skeleton, f"run {run_dir}")
         log(f"[evaluate] sampling {n} motions from {run_dir} ({pipe.describe_sampler()})")
         motions = pipe.sample(n, label=label, seed=seed, style=style, guidance=guidance, snap=snap)
@@ -141,18 +144,31 @@ def evaluate_source(
 
     recon: dict[str, Any] = {}
     if pipe is not None:
-        recon = dict(reconstruct=lambda x: pipe.reconstruct(x, snap=snap),
-                     reconstruct_note=pipe.describe_reconstruction(snap))
-    result = evaluate_samples(motions, data=data, n=n, repeats=repeats, seed=seed, evaluator=as_evaluator(evaluator),
-                              root=root, name=name, log=log, style_evaluator=as_evaluator(style_evaluator),
-                              data_options=data_options, **recon)
+        recon = dict(
+            reconstruct=lambda x: pipe.reconstruct(x, snap=snap), reconstruct_note=pipe.describe_reconstruction(snap)
+        )
+    result = evaluate_samples(
+        motions,
+        data=data,
+        n=n,
+        repeats=repeats,
+        seed=seed,
+        evaluator=as_evaluator(evaluator),
+        root=root,
+        name=name,
+        log=log,
+        style_evaluator=as_evaluator(style_evaluator),
+        data_options=data_options,
+        **recon,
+    )
     prefix = Path(out) if out else default_out
     paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
     return result, [Path(p) for p in paths]
 
 
-def run_dataset(section: dict[str, Any], data: Optional[str], root: Optional[PathLike],
-                data_options: Optional[dict[str, Any]]) -> tuple[str, Optional[PathLike], dict[str, Any]]:
+def run_dataset(
+    section: dict[str, Any], data: Optional[str], root: Optional[PathLike], data_options: Optional[dict[str, Any]]
+) -> tuple[str, Optional[PathLike], dict[str, Any]]:
     """The dataset a run is evaluated on: its own ``[data]`` section, unless ``data`` names another.
 
     Args:

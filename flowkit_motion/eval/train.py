@@ -18,6 +18,7 @@ styles) instead of their actions: the style evaluator.
 and its deterministic split; its preprocessing turns clips to face +Z only when the
 skeleton's facing joints were found (``Skeleton.facing``), else it subtracts the root only.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -117,17 +118,26 @@ def folder_key_options(data_options: Optional[Mapping[str, Any]] = None) -> dict
 
 def split_digest(train: Any, test: Any) -> str:
     """SHA-256 of the clip names with their label and style names of both splits."""
+
     def rows(clips: Any) -> list[list[Optional[str]]]:
         def name(names: list[str], i: int) -> Optional[str]:
             return names[i] if i >= 0 else None
-        return [[n, name(clips.label_names, int(y)), name(clips.style_names, int(s))]
-                for n, y, s in zip(clips.names, clips.labels, clips.styles)]
+
+        return [
+            [n, name(clips.label_names, int(y)), name(clips.style_names, int(s))]
+            for n, y, s in zip(clips.names, clips.labels, clips.styles)
+        ]
+
     text = json.dumps({"train": rows(train), "test": rows(test)}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def data_version(data: str, root: Any = None, data_options: Optional[Mapping[str, Any]] = None,
-                 clips: Optional[tuple[Any, Any]] = None) -> dict[str, Any]:
+def data_version(
+    data: str,
+    root: Any = None,
+    data_options: Optional[Mapping[str, Any]] = None,
+    clips: Optional[tuple[Any, Any]] = None,
+) -> dict[str, Any]:
     """What the trained evaluator depends on: dataset preprocessing version and split.
 
     Args:
@@ -145,17 +155,30 @@ def data_version(data: str, root: Any = None, data_options: Optional[Mapping[str
     if data == "bvh-folder":
         from flowkit_motion.data import folder, load_dataset
 
-        train, test = clips or (load_dataset(data, split=sp, root=root, **dict(data_options or {}))
-                                for sp in ("train", "test"))
-        return {"dataset": data, "parse_version": int(folder.PARSE_VERSION), "fps": float(train.fps),
-                "options": folder_key_options(data_options), "split_sha256": split_digest(train, test),
-                "recipe_version": RECIPE_VERSION, "window": WINDOW}
+        train, test = clips or (
+            load_dataset(data, split=sp, root=root, **dict(data_options or {})) for sp in ("train", "test")
+        )
+        return {
+            "dataset": data,
+            "parse_version": int(folder.PARSE_VERSION),
+            "fps": float(train.fps),
+            "options": folder_key_options(data_options),
+            "split_sha256": split_digest(train, test),
+            "recipe_version": RECIPE_VERSION,
+            "window": WINDOW,
+        }
     from flowkit_motion.data import bandai
 
     split = Path(bandai.RELEASES[data].split_file)
-    return {"dataset": data, "preprocess_version": int(bandai.PREPROCESS_VERSION), "fps": float(bandai.TARGET_FPS),
-            "split_file": split.name, "split_sha256": hashlib.sha256(split.read_bytes()).hexdigest(),
-            "recipe_version": RECIPE_VERSION, "window": WINDOW}
+    return {
+        "dataset": data,
+        "preprocess_version": int(bandai.PREPROCESS_VERSION),
+        "fps": float(bandai.TARGET_FPS),
+        "split_file": split.name,
+        "split_sha256": hashlib.sha256(split.read_bytes()).hexdigest(),
+        "recipe_version": RECIPE_VERSION,
+        "window": WINDOW,
+    }
 
 
 def _fold_standardisation(model: ActionRecognizer, mean: torch.Tensor, std: torch.Tensor) -> None:
@@ -212,8 +235,10 @@ def train_evaluator(
         names = list(train.label_names) if target == "action" else list(train.style_names)
         if not names:
             if data == "bvh-folder" and target == "action":
-                raise ValueError(f"bvh-folder {train.source}: no labels, and an evaluator needs labels (a labels.csv "
-                                 "or labels.json in the folder, per-file JSON, or --label-pattern REGEX)")
+                raise ValueError(
+                    f"bvh-folder {train.source}: no labels, and an evaluator needs labels (a labels.csv "
+                    "or labels.json in the folder, per-file JSON, or --label-pattern REGEX)"
+                )
             raise ValueError(f"target: dataset {data!r} has no {target} labels")
         test = load_dataset(data, split="test", root=root, **dict(data_options or {}))
         other = list(test.label_names) if target == "action" else list(test.style_names)
@@ -223,8 +248,15 @@ def train_evaluator(
         preprocess = preprocess_for(data, train.skeleton)
         torch.manual_seed(cfg.seed)
         model = ActionRecognizer(train.skeleton.num_joints * 3, len(names))
-        ev = MotionEvaluator(model, name=data if target == "action" else f"{data}-style", skeleton=train.skeleton,
-                             fps=train.fps, length=WINDOW, label_names=names, preprocess=preprocess)
+        ev = MotionEvaluator(
+            model,
+            name=data if target == "action" else f"{data}-style",
+            skeleton=train.skeleton,
+            fps=train.fps,
+            length=WINDOW,
+            label_names=names,
+            preprocess=preprocess,
+        )
         x_ref, _ = train.windows(WINDOW, mode="eval")
         ref = ev.prepare(x_ref)
         mean, std = ref.mean((0, 1)), ref.std((0, 1)).clamp_min(1e-3)
@@ -233,8 +265,9 @@ def train_evaluator(
 
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         steps_per_epoch = -(-len(train) // cfg.batch_size)
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps_per_epoch,
-                                                    pct_start=0.15)
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=0.15
+        )
         rng = np.random.default_rng(cfg.seed)
         gen = torch.Generator().manual_seed(cfg.seed)
         history = []
@@ -246,7 +279,7 @@ def train_evaluator(
             model.train()
             loss_sum, correct = 0.0, 0
             for s in range(0, len(y), cfg.batch_size):
-                idx = perm[s:s + cfg.batch_size]
+                idx = perm[s : s + cfg.batch_size]
                 out = model(x[idx])
                 loss = F.cross_entropy(out, y[idx])
                 opt.zero_grad(set_to_none=True)
@@ -256,11 +289,19 @@ def train_evaluator(
                 sched.step()
                 loss_sum += float(loss.detach()) * len(idx)
                 correct += int((out.argmax(1) == y[idx]).sum())
-            history.append({"epoch": epoch + 1, "loss": loss_sum / len(y), "train_accuracy": correct / len(y),
-                            "seconds": time.perf_counter() - t_start})
+            history.append(
+                {
+                    "epoch": epoch + 1,
+                    "loss": loss_sum / len(y),
+                    "train_accuracy": correct / len(y),
+                    "seconds": time.perf_counter() - t_start,
+                }
+            )
             if log:
-                log(f"[train-evaluator] epoch {epoch + 1}/{cfg.epochs}: loss {loss_sum / len(y):.3f}, "
-                    f"train acc {correct / len(y):.3f}, {time.perf_counter() - t_start:.0f} s")
+                log(
+                    f"[train-evaluator] epoch {epoch + 1}/{cfg.epochs}: loss {loss_sum / len(y):.3f}, "
+                    f"train acc {correct / len(y):.3f}, {time.perf_counter() - t_start:.0f} s"
+                )
         model.eval()
         _fold_standardisation(model, mean, std)
         logits = ev.logits(x_test)
@@ -272,11 +313,23 @@ def train_evaluator(
     finally:
         torch.set_num_threads(old_threads)
     seconds = time.perf_counter() - t_start
-    report = {"test_accuracy": acc, "test_clips": int(len(test)), "train_clips": int(len(train)),
-              "per_class_test_accuracy": per_class, "seconds": seconds, "history": history, "config": asdict(cfg)}
+    report = {
+        "test_accuracy": acc,
+        "test_clips": int(len(test)),
+        "train_clips": int(len(train)),
+        "per_class_test_accuracy": per_class,
+        "seconds": seconds,
+        "history": history,
+        "config": asdict(cfg),
+    }
     report["target"] = target
-    ev.meta = {"data": version, "version": f"{data}-recipe{RECIPE_VERSION}", "test_accuracy": acc, "train": report,
-               "target": target}
+    ev.meta = {
+        "data": version,
+        "version": f"{data}-recipe{RECIPE_VERSION}",
+        "test_accuracy": acc,
+        "train": report,
+        "target": target,
+    }
     return ev, report
 
 

@@ -34,6 +34,7 @@ Example:
     >>> cfg["stage2"]["sampler"]["eta"]
     0.5
 """
+
 from __future__ import annotations
 
 import copy
@@ -76,8 +77,12 @@ SCHEMA: dict[str, Any] = {
         "split": str,  # split used for training both stages
         "seed": int,
         # loader options (flowkit_motion.data.datasets.dataset_options); absent = the loader's default
-        "label_pattern": str, "scale": float, "up": Choice("y", "z"), "fps": float,
-        "on_error": Choice("raise", "skip"), "strict": bool,
+        "label_pattern": str,
+        "scale": float,
+        "up": Choice("y", "z"),
+        "fps": float,
+        "on_error": Choice("raise", "skip"),
+        "strict": bool,
     },
     "stage1": {
         "preset": str,  # flowkit_motion.vqvae.presets name (VQ-VAE size and schedule)
@@ -112,7 +117,6 @@ REGISTRY_GROUPS = {
 AUTO_DRIFT_OPTIONS = ("dim", "seq_len", "num_classes")
 # options that may be the string "auto": resolved from the training latents at stage 2
 AUTO_VALUE_OPTIONS = {("stage2", "objective", "sigma_max"), ("stage2", "sampler", "sigma_max")}
-
 
 
 # -- file helpers ------------------------------------------------------------------------
@@ -186,7 +190,9 @@ def _read_chain(path: Path, seen: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
         return raw, {k: dict(v) for k, v in profiles.items()}
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: 'extends' must be a config name, got {parent!r}")
-    parent_path = config_path(parent) if os.sep not in parent and not parent.endswith(".toml") else (path.parent / parent)
+    parent_path = (
+        config_path(parent) if os.sep not in parent and not parent.endswith(".toml") else (path.parent / parent)
+    )
     base, base_profiles = _read_chain(parent_path, seen + (path.resolve(),))
     merged_profiles = dict(base_profiles)
     for name, body in profiles.items():
@@ -310,7 +316,9 @@ def _check_fixed(cfg: Mapping[str, Any], schema: Mapping[str, Any], path: tuple[
         sub = path + (key,)
         full = ".".join(sub)
         if key not in schema:
-            raise ConfigError(f"unknown config key {full!r}{_closest(key, schema, '.'.join(path) + '.' if path else '')}")
+            raise ConfigError(
+                f"unknown config key {full!r}{_closest(key, schema, '.'.join(path) + '.' if path else '')}"
+            )
         expected = schema[key]
         if isinstance(expected, dict):
             if not isinstance(value, Mapping):
@@ -367,8 +375,10 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
     if not 0.0 <= w < float("inf"):
         raise ConfigError(f"config key 'stage2.guidance' must be a finite number >= 0, got {w!r}")
     if w != 1.0 and cfg["data"].get("cond") == "none":
-        raise ConfigError("config key 'stage2.guidance' needs a conditional run (data.cond = 'none' has no condition "
-                          "to guide; valid: 1.0)")
+        raise ConfigError(
+            "config key 'stage2.guidance' needs a conditional run (data.cond = 'none' has no condition "
+            "to guide; valid: 1.0)"
+        )
     for (s, sec), group in REGISTRY_GROUPS.items():
         section = cfg[s].get(sec)
         where = f"{s}.{sec}"
@@ -396,11 +406,17 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
         # what the pipeline fills in later is neither given nor required here
         later = [o for o in opts if (s, sec, o) in AUTO_VALUE_OPTIONS and opts[o] == "auto"]
         later += list(AUTO_DRIFT_OPTIONS) if sec == "drift" else []
-        _check_options(spec_from(factory).without(*later), {k: v for k, v in opts.items() if k not in later}, f"config [{where}] {name!r}")
+        _check_options(
+            spec_from(factory).without(*later),
+            {k: v for k, v in opts.items() if k not in later},
+            f"config [{where}] {name!r}",
+        )
     for key in ("num_joints", "frames"):
         if key in cfg["stage1"].get("model", {}):
-            raise ConfigError(f"config key 'stage1.model.{key}' is set by the pipeline from the data "
-                              "(skeleton, data.window); remove it")
+            raise ConfigError(
+                f"config key 'stage1.model.{key}' is set by the pipeline from the data "
+                "(skeleton, data.window); remove it"
+            )
     if deep:
         check_compatible(cfg)
         for (s, sec), target in OPEN_TARGETS.items():
@@ -514,7 +530,8 @@ def load_config(
         if profile not in profiles:
             close = _closest(profile, profiles)
             raise ConfigError(
-                f"config {path.stem!r} has no profile {profile!r}{close}; profiles: {', '.join(sorted(profiles)) or '(none)'}"
+                f"config {path.stem!r} has no profile {profile!r}{close};"
+                f" profiles: {', '.join(sorted(profiles)) or '(none)'}"
             )
         body = merge(body, profiles[profile])
     body.setdefault("method", {})
@@ -548,8 +565,9 @@ def upgrade_config(cfg: dict[str, Any], warn: bool = True) -> dict[str, Any]:
         if warn:
             import warnings
 
-            warnings.warn("config key 'stage1.profile' is deprecated; use 'stage1.preset'", DeprecationWarning,
-                          stacklevel=3)
+            warnings.warn(
+                "config key 'stage1.profile' is deprecated; use 'stage1.preset'", DeprecationWarning, stacklevel=3
+            )
         stage1["preset"] = stage1.pop("profile")  # the later layer set it: it wins
     return cfg
 

@@ -13,6 +13,7 @@ Example:
     >>> torch.allclose(stats.denormalize(stats.normalize(z)), z, atol=1e-5)
     True
 """
+
 from __future__ import annotations
 
 import copy
@@ -171,5 +172,11 @@ def resolve_auto_options(cfg: dict[str, Any], z_normalized: torch.Tensor) -> dic
     return cfg
 
 
-__all__ = ["LatentStats", "extract_latents", "max_pairwise_distance", "resolve_auto_options", "training_styles",
-           "training_windows"]
+__all__ = [
+    "LatentStats",
+    "extract_latents",
+    "max_pairwise_distance",
+    "resolve_auto_options",
+    "training_styles",
+    "training_windows",
+]

@@ -9,6 +9,7 @@
 A run folder is written by :func:`flowkit_motion.method.train.train_run`; its files are
 described (and read) by :mod:`flowkit_motion.method.rundir`.
 """
+
 from __future__ import annotations
 
 import os
@@ -45,8 +46,17 @@ class MotionPipeline:
         stats: :class:`flowkit_motion.method.latents.LatentStats` normalising the latents.
     """
 
-    def __init__(self, run_dir: Path, config: dict[str, Any], meta: dict[str, Any], vqvae: nn.Module,
-                 model: nn.Module, stats: LatentStats, device: torch.device, num_classes: Any = None) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        config: dict[str, Any],
+        meta: dict[str, Any],
+        vqvae: nn.Module,
+        model: nn.Module,
+        stats: LatentStats,
+        device: torch.device,
+        num_classes: Any = None,
+    ) -> None:
         from flowkit_motion.data import get_skeleton
 
         self.run_dir = Path(run_dir)
@@ -70,9 +80,11 @@ class MotionPipeline:
 
     def __repr__(self) -> str:
         s2 = self.config["stage2"]
-        return (f"MotionPipeline({self.run_dir}, method={self.config['method']['name']!r}, "
-                f"cond={self.config['data']['cond']!r}, sampler={s2['sampler']['name']!r}, "
-                f"latent={tuple(self.latent_shape)})")
+        return (
+            f"MotionPipeline({self.run_dir}, method={self.config['method']['name']!r}, "
+            f"cond={self.config['data']['cond']!r}, sampler={s2['sampler']['name']!r}, "
+            f"latent={tuple(self.latent_shape)})"
+        )
 
     # -- labels ------------------------------------------------------------------------
     def label_index(self, label: Union[int, str]) -> int:
@@ -104,15 +116,19 @@ class MotionPipeline:
         """
         cond = self.config["data"]["cond"]
         if label is not None and not self.factors:
-            raise ValueError(f"label: run {self.run_dir} was trained unconditionally (data.cond = 'none'); "
-                             "sample it with label=None")
+            raise ValueError(
+                f"label: run {self.run_dir} was trained unconditionally (data.cond = 'none'); sample it with label=None"
+            )
         if label is not None and "action" not in self.factors:
-            raise ValueError(f"label: run {self.run_dir} was trained without action labels (data.cond = {cond!r}); "
-                             "sample it with label=None")
+            raise ValueError(
+                f"label: run {self.run_dir} was trained without action labels (data.cond = {cond!r}); "
+                "sample it with label=None"
+            )
         if style is not None and "style" not in self.factors:
             valid = "none (sample it with style=None)"
-            raise ValueError(f"style: run {self.run_dir} was trained without styles (data.cond = {cond!r}); "
-                             f"valid styles: {valid}")
+            raise ValueError(
+                f"style: run {self.run_dir} was trained without styles (data.cond = {cond!r}); valid styles: {valid}"
+            )
         if not self.factors:
             return None
         cols = []
@@ -160,13 +176,18 @@ class MotionPipeline:
 
         w = check_guidance_scale(guidance)
         if not self.conditional:
-            raise ValueError(f"guidance: run {self.run_dir} is unconditional (data.cond = 'none'); "
-                             "guidance needs a conditional run (valid: omit it)")
+            raise ValueError(
+                f"guidance: run {self.run_dir} is unconditional (data.cond = 'none'); "
+                "guidance needs a conditional run (valid: omit it)"
+            )
         if self.config["stage2"].get("cond_dropout", 0.0) <= 0 and w != 1.0:
             import warnings
 
-            warnings.warn(f"run {self.run_dir} was trained without stage2.cond_dropout: its null class is "
-                          "untrained, so guidance mixes in an untrained output", stacklevel=3)
+            warnings.warn(
+                f"run {self.run_dir} was trained without stage2.cond_dropout: its null class is "
+                "untrained, so guidance mixes in an untrained output",
+                stacklevel=3,
+            )
         return GuidedModel(self.model, w, self.num_classes)
 
     # -- latents <-> motions -------------------------------------------------------------
@@ -223,8 +244,10 @@ class MotionPipeline:
         """One line saying what :meth:`reconstruct` does for this run."""
         s2 = self.config["stage2"]
         snap = s2["snap_to_codebook"] if snap is None else snap
-        return (f"the run's VQ-VAE, decode(encode(x)) on latent {s2['latent']!r}, "
-                f"{'snapped to the codebook' if snap else 'not snapped to the codebook'} (snap={str(bool(snap)).lower()})")
+        return (
+            f"the run's VQ-VAE, decode(encode(x)) on latent {s2['latent']!r}, "
+            f"{'snapped to the codebook' if snap else 'not snapped to the codebook'} (snap={str(bool(snap)).lower()})"
+        )
 
     def sample_latents(
         self,
@@ -251,8 +274,17 @@ class MotionPipeline:
         built, _ = sampler_for(self.config, sampler)
         if generator is None and seed is not None:
             generator = torch.Generator().manual_seed(int(seed))
-        z, nfe = sample_latents(model, built, n, self.latent_shape, labels, generator=generator,
-                                batch_size=batch_size, device=self.device, progress=progress)
+        z, nfe = sample_latents(
+            model,
+            built,
+            n,
+            self.latent_shape,
+            labels,
+            generator=generator,
+            batch_size=batch_size,
+            device=self.device,
+            progress=progress,
+        )
         return z, labels, nfe
 
     def sample(
@@ -308,23 +340,38 @@ class MotionPipeline:
         """
         from flowkit_motion.data import MotionSamples
 
-        z, labels, nfe = self.sample_latents(n, label, sampler, seed, generator, batch_size, progress,
-                                             style=style, guidance=guidance)
+        z, labels, nfe = self.sample_latents(
+            n, label, sampler, seed, generator, batch_size, progress, style=style, guidance=guidance
+        )
         positions = self.decode(z, snap=snap, batch_size=batch_size)
         ys, styles = self.split_condition(labels, n)
         self.last_nfe = nfe
         with_styles = "style" in self.factors
-        return MotionSamples(positions=positions, labels=ys, label_names=list(self.label_names),
-                             skeleton=self.skeleton, fps=self.fps, styles=styles if with_styles else None,
-                             style_names=list(self.style_names) if with_styles else [])
+        return MotionSamples(
+            positions=positions,
+            labels=ys,
+            label_names=list(self.label_names),
+            skeleton=self.skeleton,
+            fps=self.fps,
+            styles=styles if with_styles else None,
+            style_names=list(self.style_names) if with_styles else [],
+        )
 
     # -- output ------------------------------------------------------------------------------
     def save(self, samples: Any, path: Union[str, os.PathLike]) -> Path:
         """Write samples as a sample file (:func:`flowkit_motion.data.save_samples`)."""
         from flowkit_motion.data import save_samples
 
-        return save_samples(path, samples.positions, samples.labels, samples.label_names, samples.skeleton, samples.fps,
-                            styles=samples.styles, style_names=samples.style_names)
+        return save_samples(
+            path,
+            samples.positions,
+            samples.labels,
+            samples.label_names,
+            samples.skeleton,
+            samples.fps,
+            styles=samples.styles,
+            style_names=samples.style_names,
+        )
 
     def write_bvh(self, samples: Any, folder: Union[str, os.PathLike]) -> list[Path]:
         """One BVH file per motion, named ``<index>_<label>.bvh`` (:func:`write_bvh_files`)."""
@@ -342,8 +389,9 @@ class MotionPipeline:
         return f"{section['name']}({opts})"
 
 
-def write_bvh_files(samples: Any, folder: Union[str, os.PathLike], prefix: str = "", order: str = "ZXY",
-                    unlabelled: str = "sample") -> list[Path]:
+def write_bvh_files(
+    samples: Any, folder: Union[str, os.PathLike], prefix: str = "", order: str = "ZXY", unlabelled: str = "sample"
+) -> list[Path]:
     """Write every motion of ``samples`` as ``folder/<prefix><index>_<label>.bvh``.
 
     Args:
@@ -372,8 +420,18 @@ def write_bvh_files(samples: Any, folder: Union[str, os.PathLike], prefix: str =
     paths = []
     for i in range(len(samples.positions)):
         label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
-        paths.append(Path(write_bvh(folder / f"{prefix}{i:04d}_{label}.bvh", samples.positions[i], samples.skeleton,
-                                    fps=samples.fps, offsets=offsets, order=order)))
+        paths.append(
+            Path(
+                write_bvh(
+                    folder / f"{prefix}{i:04d}_{label}.bvh",
+                    samples.positions[i],
+                    samples.skeleton,
+                    fps=samples.fps,
+                    offsets=offsets,
+                    order=order,
+                )
+            )
+        )
     return paths
 
 

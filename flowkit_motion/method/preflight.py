@@ -15,6 +15,7 @@ Example:
     ...     print(str(exc).split(": ", 1)[0])
     config has 2 problems
 """
+
 from __future__ import annotations
 
 import copy
@@ -48,7 +49,7 @@ def _each_key(build: Any, options: Mapping[str, Any], where: str) -> list[str]:
         except (ValueError, TypeError) as exc:
             found.append(_message(exc))
     found = found or [first]
-    return [f"{where} {m[len(where):].lstrip(': ')}" if m.startswith(where) else f"{where} {m}" for m in found]
+    return [f"{where} {m[len(where) :].lstrip(': ')}" if m.startswith(where) else f"{where} {m}" for m in found]
 
 
 def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_classes: Optional[int] = None) -> list[str]:
@@ -78,8 +79,12 @@ def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_class
     if prof is not None:
         try:
             with torch.device("meta"):
-                vq = build_vqvae(s1["preset"], num_joints=num_joints or _PLACEHOLDER_JOINTS, frames=data["window"],
-                                 **s1.get("model", {}))
+                vq = build_vqvae(
+                    s1["preset"],
+                    num_joints=num_joints or _PLACEHOLDER_JOINTS,
+                    frames=data["window"],
+                    **s1.get("model", {}),
+                )
             latent_shape = (data["window"] // vq.downsample, vq.code_dim)
         except (ValueError, TypeError) as exc:
             found.append(f"[stage1.model] {_message(exc)}")

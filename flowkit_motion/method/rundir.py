@@ -27,6 +27,7 @@ Example:
     >>> read_meta(run)["label_names"]
     ['walk']
 """
+
 from __future__ import annotations
 
 import io
@@ -88,20 +89,24 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
     if not [p for p in out.iterdir() if p.name != LOCK_NAME]:
         return "absent"
     if not is_run(out):
-        raise ValueError(f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder; "
-                         "choose another --out")
+        raise ValueError(
+            f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder; choose another --out"
+        )
     try:
         meta = read_meta_or_none(out)
     except ValueError:
         meta = None  # unreadable: an unfinished run (a resume rewrites it)
     if meta is not None and meta.get("complete") is True:
         if not (overwrite or resume):
-            raise ValueError(f"run folder {out} holds a complete run; replace it with: {overwrite_command} "
-                             "(or choose another --out)")
+            raise ValueError(
+                f"run folder {out} holds a complete run; replace it with: {overwrite_command} (or choose another --out)"
+            )
         return "complete"
     if not (overwrite or resume):
-        raise ValueError(f"run folder {out} holds an unfinished run (finished stages: {finished_stages(meta)}); "
-                         f"continue it with: {resume_command} or start it over with: {overwrite_command}")
+        raise ValueError(
+            f"run folder {out} holds an unfinished run (finished stages: {finished_stages(meta)}); "
+            f"continue it with: {resume_command} or start it over with: {overwrite_command}"
+        )
     return "incomplete"
 
 
@@ -185,8 +190,10 @@ def read_meta(run_dir: PathLike, complete: bool = True) -> dict[str, Any]:
     if meta is None:
         raise FileNotFoundError(f"{run_dir} is not a complete flowkit_motion run: {META_FILE} is missing")
     if complete and meta.get("complete") is not True:
-        raise ValueError(f"run {run_dir} is incomplete (finished stages: {finished_stages(meta)}); continue its "
-                         "training with flowkit-motion train ... --resume")
+        raise ValueError(
+            f"run {run_dir} is incomplete (finished stages: {finished_stages(meta)}); continue its "
+            "training with flowkit-motion train ... --resume"
+        )
     return meta
 
 
@@ -219,8 +226,11 @@ def verify_checksum(run_dir: PathLike, meta: Optional[Mapping[str, Any]], rel: P
         key = str(Path(run_dir).resolve())
         if key not in _NOTED:
             _NOTED.add(key)
-            print(f"flowkit_motion: note: run {run_dir} records no checksums (written by an older version); "
-                  "its weight files are loaded unverified", file=sys.stderr)
+            print(
+                f"flowkit_motion: note: run {run_dir} records no checksums (written by an older version); "
+                "its weight files are loaded unverified",
+                file=sys.stderr,
+            )
         return path
     return verify_file(path, digest, what)
 
@@ -239,8 +249,10 @@ def finished_stage1(run_dir: PathLike) -> Path:
         raise FileNotFoundError(f"--stage1-from {run_dir}: {STAGE1_FILE} is missing")
     done = meta is not None and (meta.get("complete") is True or "stage1" in (meta.get("stages") or {}))
     if not done:
-        raise ValueError(f"--stage1-from {run_dir}: its stage 1 did not finish (no finished stage 1 in "
-                         f"{META_FILE}); resume that run first")
+        raise ValueError(
+            f"--stage1-from {run_dir}: its stage 1 did not finish (no finished stage 1 in "
+            f"{META_FILE}); resume that run first"
+        )
     return verify_checksum(run_dir, meta, STAGE1_FILE, "stage-1 checkpoint")
 
 
@@ -290,17 +302,24 @@ def copy_stage1(source_run: PathLike, run_dir: PathLike) -> Path:
     return target
 
 
-def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: Any,
-                stats: Mapping[str, Any]) -> Path:
+def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: Any, stats: Mapping[str, Any]) -> Path:
     """Write the stage-2 network (CPU weights), its latent shape, class count(s) and latent statistics."""
     import torch
+
     from flowkit.fileio import atomic_write_bytes
 
     path = Path(run_dir) / STAGE2_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()  # serialise first: a full disk then fails in a plain write naming the file
-    torch.save({"state_dict": model.state_dict(), "latent_shape": list(latent_shape), "num_classes": num_classes,
-                "stats": dict(stats)}, buf)
+    torch.save(
+        {
+            "state_dict": model.state_dict(),
+            "latent_shape": list(latent_shape),
+            "num_classes": num_classes,
+            "stats": dict(stats),
+        },
+        buf,
+    )
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -325,8 +344,29 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
 
 
 __all__ = [
-    "CONFIG_FILE", "META_FILE", "STAGE1_DIR", "STAGE1_FILE", "SNAPSHOTS_DIR", "STAGE2_DIR", "STAGE2_FILE", "TRAINER_CONFIG_FILE",
-    "clear", "copy_stage1", "finished_stage1", "finished_stages", "fold_trainer_config", "folder_state", "is_run",
-    "load_stage1", "load_stage2", "read_meta", "read_meta_or_none", "read_run_config", "record_checksum",
-    "save_stage2", "verify_checksum", "write_config", "write_meta",
+    "CONFIG_FILE",
+    "META_FILE",
+    "STAGE1_DIR",
+    "STAGE1_FILE",
+    "SNAPSHOTS_DIR",
+    "STAGE2_DIR",
+    "STAGE2_FILE",
+    "TRAINER_CONFIG_FILE",
+    "clear",
+    "copy_stage1",
+    "finished_stage1",
+    "finished_stages",
+    "fold_trainer_config",
+    "folder_state",
+    "is_run",
+    "load_stage1",
+    "load_stage2",
+    "read_meta",
+    "read_meta_or_none",
+    "read_run_config",
+    "record_checksum",
+    "save_stage2",
+    "verify_checksum",
+    "write_config",
+    "write_meta",
 ]

@@ -13,6 +13,7 @@ Example:
     >>> # z = extract_latents(vqvae, x); stats = LatentStats.fit(z, "channel")
     >>> # drift, result = train_stage2(cfg, stats.normalize(z), labels, run_dir)
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -100,8 +101,9 @@ def cond_factors(cfg: Mapping[str, Any]) -> tuple[str, ...]:
     return COND_FACTORS[cfg["data"]["cond"]]
 
 
-def num_classes_for(cfg: Mapping[str, Any], label_names: list[str],
-                    style_names: Optional[list[str]] = None) -> Optional[int | tuple[int, ...]]:
+def num_classes_for(
+    cfg: Mapping[str, Any], label_names: list[str], style_names: Optional[list[str]] = None
+) -> Optional[int | tuple[int, ...]]:
     """Class count(s) of the drift for ``data.cond``.
 
     One factor gives an int (``cond`` (B,); the layout of every earlier run), two give a
@@ -112,8 +114,10 @@ def num_classes_for(cfg: Mapping[str, Any], label_names: list[str],
     """
     factors = cond_factors(cfg)
     if "style" in factors and not style_names:
-        raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs style labels, but dataset "
-                         f"{cfg['data']['name']!r} has none (use data.cond = 'action' or 'none')")
+        raise ValueError(
+            f"data.cond = {cfg['data']['cond']!r} needs style labels, but dataset "
+            f"{cfg['data']['name']!r} has none (use data.cond = 'action' or 'none')"
+        )
     counts = [len(label_names) if f == "action" else len(style_names or []) for f in factors]
     if not counts:
         return None
@@ -141,8 +145,10 @@ def condition_labels(cfg: Mapping[str, Any], actions: Any, styles: Any = None) -
     for factor, part in zip(factors, parts):
         if part.numel() and int(part.min()) < 0:  # -1 = "none": the drift has no class for it
             missing = int((part < 0).sum())
-            raise ValueError(f"data.cond = {cfg['data']['cond']!r} needs a {factor} for every clip, but {missing} of "
-                             f"{part.numel()} have none (label them, or use a data.cond without {factor!r})")
+            raise ValueError(
+                f"data.cond = {cfg['data']['cond']!r} needs a {factor} for every clip, but {missing} of "
+                f"{part.numel()} have none (label them, or use a data.cond without {factor!r})"
+            )
     return parts[0] if len(parts) == 1 else torch.stack(parts, dim=1)
 
 
@@ -226,8 +232,16 @@ def train_stage2(
     # plain tensors: the trainer indexes them directly (and can ship them to its
     # coupling worker processes cheaply)
     data = (z.float().contiguous(), labels.long().contiguous()) if conditional else z.float().contiguous()
-    trainer = Trainer(model, objective, data, config=tcfg, coupler=coupler, run_dir=run_dir,
-                      resume_command=resume_command, hooks=hooks)
+    trainer = Trainer(
+        model,
+        objective,
+        data,
+        config=tcfg,
+        coupler=coupler,
+        run_dir=run_dir,
+        resume_command=resume_command,
+        hooks=hooks,
+    )
     result = trainer.fit(resume=resume)
     return trainer.ema_model, result
 

@@ -17,6 +17,7 @@ Example:
     >>> cfg = load_config("dsdfm", profile="cpu-quick")          # doctest: +SKIP
     >>> train_run(cfg, "runs/dsdfm")                             # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -75,8 +76,9 @@ def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], sou
             )
 
 
-def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
-                      log: Callable[[str], None]) -> Optional[dict[str, int]]:
+def fit_batch_to_data(
+    cfg: dict[str, Any], stage: str, items: int, default: int, log: Callable[[str], None]
+) -> Optional[dict[str, int]]:
     """Lower ``<stage>.train.batch_size`` to ``items`` when the data holds fewer items than one batch.
 
     With ``drop_last`` (the default) a batch larger than the data would give no step at
@@ -112,13 +114,16 @@ def fit_batch_to_data(cfg: dict[str, Any], stage: str, items: int, default: int,
     if batch <= items or not section.get("drop_last", True) or used == 0:
         return None  # too few items for the processes: the trainer's own error says so
     section["batch_size"] = used
-    log(f"{stage[:5]} {stage[5:]}: batch_size {batch} is larger than the {items} training items; "
-        f"using batch_size {used} (one batch per epoch)")
+    log(
+        f"{stage[:5]} {stage[5:]}: batch_size {batch} is larger than the {items} training items; "
+        f"using batch_size {used} (one batch per epoch)"
+    )
     return {"configured": batch, "used": used}
 
 
-def stage1_arguments(cfg: Mapping[str, Any], progress: Optional[bool],
-                     device: Optional[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+def stage1_arguments(
+    cfg: Mapping[str, Any], progress: Optional[bool], device: Optional[str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """``[stage1.train]`` split into train_vqvae's own arguments and TrainConfig fields.
 
     Example:
@@ -135,8 +140,15 @@ def stage1_arguments(cfg: Mapping[str, Any], progress: Optional[bool],
 
 
 def train_stage1(
-    cfg: Mapping[str, Any], clips: Any, folder: Path, progress: Optional[bool], device: Optional[str],
-    log: Callable[[str], None], test: Any = None, resume: bool = False, resume_command: Optional[str] = None,
+    cfg: Mapping[str, Any],
+    clips: Any,
+    folder: Path,
+    progress: Optional[bool],
+    device: Optional[str],
+    log: Callable[[str], None],
+    test: Any = None,
+    resume: bool = False,
+    resume_command: Optional[str] = None,
 ) -> tuple[torch.nn.Module, dict[str, Any]]:
     """Train the VQ-VAE of ``[stage1]`` on ``clips`` with :func:`flowkit_motion.vqvae.train.train_vqvae`.
 
@@ -150,8 +162,17 @@ def train_stage1(
     s1 = cfg["stage1"]
     args, train_options = stage1_arguments(cfg, progress, device)
     result = train_vqvae(
-        clips, s1["preset"], test=test, run_dir=folder, frames=cfg["data"]["window"], seed=cfg["data"]["seed"],
-        train_options=train_options, resume=resume, resume_command=resume_command, **args, **s1["model"],
+        clips,
+        s1["preset"],
+        test=test,
+        run_dir=folder,
+        frames=cfg["data"]["window"],
+        seed=cfg["data"]["seed"],
+        train_options=train_options,
+        resume=resume,
+        resume_command=resume_command,
+        **args,
+        **s1["model"],
     )
     _stop_if_interrupted(result.train_result, "stage 1", folder.parent, resume_command)
     metrics = dict(result.metrics)
@@ -235,8 +256,23 @@ def train_run(
                 return out  # rank 0 finds nothing to resume either
             phase["name"] = "loading data"
             clips = load_clips(cfg) if clips is None else clips
-            return _train(cfg, out, clips, {}, source_run, False, device, resume, lambda m: None, hints, phase,
-                          {}, token=token, rank=rank, hooks=stage2_hooks)
+            return _train(
+                cfg,
+                out,
+                clips,
+                {},
+                source_run,
+                False,
+                device,
+                resume,
+                lambda m: None,
+                hints,
+                phase,
+                {},
+                token=token,
+                rank=rank,
+                hooks=stage2_hooks,
+            )
     check_unlocked(out)
     state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
     if state == "complete" and resume:
@@ -274,20 +310,50 @@ def train_run(
                 log(f"nothing to resume in {out}: starting the run")
             if token is not None:
                 meta["launch"] = token  # the ranks of this launch wait for stage 1 of this one
-            return _train(cfg, out, clips, meta, source_run, progress, device, resuming, log, hints, phase,
-                          {"data_s": data_s}, token=token, rank=rank, hooks=stage2_hooks)
+            return _train(
+                cfg,
+                out,
+                clips,
+                meta,
+                source_run,
+                progress,
+                device,
+                resuming,
+                log,
+                hints,
+                phase,
+                {"data_s": data_s},
+                token=token,
+                rank=rank,
+                hooks=stage2_hooks,
+            )
     except BaseException:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # nothing was written: leave no empty folder behind
         raise
 
 
-def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], source_run: Optional[Path],
-           progress: Optional[bool], device: Optional[str], resuming: bool, log: Callable[[str], None],
-           hints: "_Hints", phase: dict[str, str], times: dict[str, float], token: Optional[str] = None,
-           rank: int = 0, hooks: Sequence[Any] = ()) -> Path:
+def _train(
+    cfg: dict[str, Any],
+    out: Path,
+    clips: Any,
+    meta: dict[str, Any],
+    source_run: Optional[Path],
+    progress: Optional[bool],
+    device: Optional[str],
+    resuming: bool,
+    log: Callable[[str], None],
+    hints: "_Hints",
+    phase: dict[str, str],
+    times: dict[str, float],
+    token: Optional[str] = None,
+    rank: int = 0,
+    hooks: Sequence[Any] = (),
+) -> Path:
     """Both stages into the locked folder ``out`` (rank 0), or stage 2 alongside it (rank > 0)."""
-    log(f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)")
+    log(
+        f"data: {len(clips)} {cfg['data']['split']} clips of {cfg['data']['name']} ({clips.skeleton.num_joints} joints)"
+    )
     skipped = [{"file": str(f), "reason": str(why)} for f, why in getattr(clips, "skipped", [])]
     for item in skipped:
         log(f"data: skipped {item['file']}: {item['reason']}")
@@ -313,8 +379,10 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         rundir.copy_stage1(source_run, out)
         vqvae = rundir.load_stage1(out)
         if vqvae.num_joints != clips.skeleton.num_joints:
-            raise ConfigError(f"--stage1-from {source_run}: VQ-VAE has {vqvae.num_joints} joints, data has "
-                              f"{clips.skeleton.num_joints}")
+            raise ConfigError(
+                f"--stage1-from {source_run}: VQ-VAE has {vqvae.num_joints} joints, data has "
+                f"{clips.skeleton.num_joints}"
+            )
         source_meta = rundir.read_meta_or_none(source_run) or {}
         summary = dict(source_meta.get("stage1") or (source_meta.get("stages") or {}).get("stage1") or {})
         summary["copied_from"] = str(source_run.resolve())
@@ -338,8 +406,17 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         # under torchrun rank 0 trains the VQ-VAE alone (DDP would not average its EMA
         # codebook); the other ranks wait for it, then all ranks train stage 2 together
         with _one_process():
-            vqvae, summary = train_stage1(cfg, clips, out / rundir.STAGE1_DIR, progress, device, log, test=test,
-                                          resume=resuming, resume_command=hints.resume)
+            vqvae, summary = train_stage1(
+                cfg,
+                clips,
+                out / rundir.STAGE1_DIR,
+                progress,
+                device,
+                log,
+                test=test,
+                resume=resuming,
+                resume_command=hints.resume,
+            )
         summary["trainer"] = rundir.fold_trainer_config(out / rundir.STAGE1_DIR)
         stages["stage1"] = _jsonable(summary)
     if not follower:
@@ -359,8 +436,9 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
-    lowered = fit_batch_to_data(cfg, "stage2", int(zn.shape[0]), train_config(cfg).batch_size,
-                                log if not follower else (lambda m: None))
+    lowered = fit_batch_to_data(
+        cfg, "stage2", int(zn.shape[0]), train_config(cfg).batch_size, log if not follower else (lambda m: None)
+    )
     if lowered:
         batch_notes["stage2"] = lowered
     if not follower:
@@ -380,11 +458,22 @@ def _train(cfg: dict[str, Any], out: Path, clips: Any, meta: dict[str, Any], sou
         rundir.verify_checksum(out, meta, rundir.STAGE2_FILE, "stage-2 checkpoint")
         log("stage 2: finished earlier")
     else:
-        log(f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
-            f"{s2['objective']['name']} + {s2['coupler']['name']} coupling")
-        model, result = train_stage2(cfg, zn, cond, num_classes, run_dir=out / rundir.STAGE2_DIR,
-                                     progress=progress, device=device, resume=resuming, resume_command=hints.resume,
-                                     hooks=hooks)
+        log(
+            f"stage 2: {zn.shape[0]} latents of shape {tuple(zn.shape[1:])}; training {s2['drift']['name']} with "
+            f"{s2['objective']['name']} + {s2['coupler']['name']} coupling"
+        )
+        model, result = train_stage2(
+            cfg,
+            zn,
+            cond,
+            num_classes,
+            run_dir=out / rundir.STAGE2_DIR,
+            progress=progress,
+            device=device,
+            resume=resuming,
+            resume_command=hints.resume,
+            hooks=hooks,
+        )
         _stop_if_interrupted(result, "stage 2", out, hints.resume)
         if follower:
             return out  # rank 0 saves the weights and marks the run complete
@@ -435,8 +524,10 @@ def _launch_token() -> tuple[Optional[str], int]:
     """(an id shared by the ranks of this torchrun launch, this rank); (None, 0) alone."""
     if int(os.environ.get("WORLD_SIZE", "1") or 1) <= 1:
         return None, 0
-    parts = [os.environ.get(k, "") for k in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT",
-                                             "TORCHELASTIC_RESTART_COUNT")]
+    parts = [
+        os.environ.get(k, "")
+        for k in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT", "TORCHELASTIC_RESTART_COUNT")
+    ]
     return "-".join(parts), int(os.environ.get("RANK", "0"))
 
 
@@ -492,8 +583,9 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def _same_config(cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path,
-                 lowered: Mapping[str, Mapping[str, int]]) -> None:
+def _same_config(
+    cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path, lowered: Mapping[str, Mapping[str, int]]
+) -> None:
     """Refuse to resume with settings other than the run's (every differing key named).
 
     ``"auto"`` values were resolved in the run, and a batch size the run lowered to fit its
@@ -504,11 +596,16 @@ def _same_config(cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path,
         key = f"{stage}.train.batch_size"
         if then.get(key) == note.get("used"):
             then[key] = note.get("configured") if key in now else None
-    diff = [f"{k} (run {then.get(k)!r}, now {now.get(k)!r})" for k in sorted(set(now) | set(then))
-            if now.get(k) != then.get(k) and now.get(k) != "auto"]
+    diff = [
+        f"{k} (run {then.get(k)!r}, now {now.get(k)!r})"
+        for k in sorted(set(now) | set(then))
+        if now.get(k) != then.get(k) and now.get(k) != "auto"
+    ]
     if diff:
-        raise ConfigError(f"--resume: {out} was trained with other settings: {', '.join(diff)}; resume with the "
-                          "run's settings or start over with --overwrite")
+        raise ConfigError(
+            f"--resume: {out} was trained with other settings: {', '.join(diff)}; resume with the "
+            "run's settings or start over with --overwrite"
+        )
 
 
 @contextlib.contextmanager
@@ -520,8 +617,10 @@ def _interrupts_raise(out: Path, hints: _Hints) -> Iterator[dict[str, str]]:
     phase = {"name": "preparing"}
 
     def message(signum: int) -> str:
-        return (f"{signal.Signals(signum).name} during {phase['name']}; {out} is incomplete (finished stages are "
-                f"kept); resume with: {hints.resume}")
+        return (
+            f"{signal.Signals(signum).name} during {phase['name']}; {out} is incomplete (finished stages are "
+            f"kept); resume with: {hints.resume}"
+        )
 
     with signals_raise(message, RunInterrupted):
         yield phase
@@ -534,7 +633,8 @@ def _stop_if_interrupted(result: Any, stage: str, out: Path, resume_command: Opt
         hint = resume_command or f"train_run(cfg, {str(out)!r}, resume=True)"
         raise RunInterrupted(
             f"{stage} was interrupted at step {getattr(result, 'steps', '?')} (checkpoint saved); {out} is "
-            f"incomplete; resume with: {hint}", signum
+            f"incomplete; resume with: {hint}",
+            signum,
         )
 
 

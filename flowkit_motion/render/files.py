@@ -9,6 +9,7 @@ Example:
     >>> len(motions), skeleton.num_joints, titles, fps
     (2, 21, ['walk', 'run'], 20.0)
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -7,6 +7,7 @@ folder (``RUN/stage1``, ``RUN/stage2``); runs trained before that file existed s
 Example:
     >>> plot_run("runs/dsdfm", "runs/dsdfm/curves.png")  # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 import base64
@@ -24,8 +25,18 @@ __all__ = ["STAGES", "read_stage_metrics", "plot_run", "plot_png_bytes", "plot_i
 
 STAGES = (("stage1", "stage 1: motion VQ-VAE"), ("stage2", "stage 2: latent flow"))
 # columns that are bookkeeping or diagnostics on another scale, not loss terms
-_NOT_LOSSES = {"step", "epoch", "lr", "steps_per_s", "wall_s", "grad_norm", "mpjpe_mm", "perplexity",
-               "used_codes", "reset_codes"}
+_NOT_LOSSES = {
+    "step",
+    "epoch",
+    "lr",
+    "steps_per_s",
+    "wall_s",
+    "grad_norm",
+    "mpjpe_mm",
+    "perplexity",
+    "used_codes",
+    "reset_codes",
+}
 
 
 def read_stage_metrics(folder: Union[str, os.PathLike]) -> Optional[Dict[str, List[float]]]:
@@ -68,10 +79,11 @@ def _figure(run_dir: Path):
     stages = [s for s in stages if s[2] and s[2].get("step")]
     if not stages:
         raise FileNotFoundError(
-            f"{run_dir}: no training metrics (stage1/metrics.csv or stage2/metrics.csv); is it a run folder?")
+            f"{run_dir}: no training metrics (stage1/metrics.csv or stage2/metrics.csv); is it a run folder?"
+        )
     fig = Figure(figsize=(10, 3.4 * len(stages)), dpi=90)
     FigureCanvasAgg(fig)
-    for row, (name, title, cols) in enumerate(stages):
+    for row, (_name, title, cols) in enumerate(stages):
         steps = cols["step"]
         ax = fig.add_subplot(len(stages), 2, 2 * row + 1)
         losses = [k for k in cols if k not in _NOT_LOSSES]
@@ -129,5 +141,9 @@ def plot_images(run_dir: Union[str, os.PathLike]) -> List[Dict[str, str]]:
         png = plot_png_bytes(run_dir)
     except FileNotFoundError:
         return []
-    return [{"title": "losses and learning rate per step",
-             "src": "data:image/png;base64," + base64.b64encode(png).decode("ascii")}]
+    return [
+        {
+            "title": "losses and learning rate per step",
+            "src": "data:image/png;base64," + base64.b64encode(png).decode("ascii"),
+        }
+    ]

@@ -17,6 +17,7 @@ Example:
     >>> server = make_server(app, "127.0.0.1", 8000)             # doctest: +SKIP
     >>> server.serve_forever()                                   # doctest: +SKIP
 """
+
 from __future__ import annotations
 
 import inspect
@@ -78,8 +79,15 @@ class ViewerApp:
         plots: training-curve images for the page (``[{"title", "src"}]``).
     """
 
-    def __init__(self, pipe: Any, name: str = "", max_n: int = 100, max_steps: int = 1000,
-                 max_guidance: float = 20.0, plots: Optional[List[Dict[str, str]]] = None) -> None:
+    def __init__(
+        self,
+        pipe: Any,
+        name: str = "",
+        max_n: int = 100,
+        max_steps: int = 1000,
+        max_guidance: float = 20.0,
+        plots: Optional[List[Dict[str, str]]] = None,
+    ) -> None:
         self.pipe = pipe
         self.name = name
         self.max_n = int(max_n)
@@ -136,20 +144,29 @@ class ViewerApp:
         """The body of ``GET /api/info``."""
         window = getattr(self.pipe, "window", None)
         return {
-            "name": self.name, "labels": self.labels, "conditional": self.conditional, "styles": self.styles,
-            "supports_guidance": self.supports_guidance, "default_guidance": self.default_guidance,
+            "name": self.name,
+            "labels": self.labels,
+            "conditional": self.conditional,
+            "styles": self.styles,
+            "supports_guidance": self.supports_guidance,
+            "default_guidance": self.default_guidance,
             "max_guidance": self.max_guidance,
-            "samplers": self.samplers, "default_sampler": self.default_sampler(),
-            "skeleton": skeleton_info(self.pipe.skeleton), "fps": float(self.pipe.fps),
-            "frames": int(window) if window else None, "max_n": self.max_n, "max_steps": self.max_steps,
+            "samplers": self.samplers,
+            "default_sampler": self.default_sampler(),
+            "skeleton": skeleton_info(self.pipe.skeleton),
+            "fps": float(self.pipe.fps),
+            "frames": int(window) if window else None,
+            "max_n": self.max_n,
+            "max_steps": self.max_steps,
         }
 
     def page(self) -> str:
         """The viewer page in live mode (built once)."""
         if self._page is None:
             title = "flowkit motion viewer" + (f": {self.name}" if self.name else "")
-            self._page = page_html([], self.pipe.skeleton, float(self.pipe.fps), title=title, plots=self.plots,
-                                   live={"api": "api"})
+            self._page = page_html(
+                [], self.pipe.skeleton, float(self.pipe.fps), title=title, plots=self.plots, live={"api": "api"}
+            )
         return self._page
 
     # -- requests ---------------------------------------------------------------------
@@ -221,12 +238,16 @@ class ViewerApp:
                 raise BadRequest(f"options: expected an object of sampler options, got {json.dumps(extra)}")
             for key, value in extra.items():
                 if key not in options or key in ("steps", "eta"):
-                    raise BadRequest(f"options: sampler {name!r} has no option {key!r} (steps and eta are top-level keys)")
+                    raise BadRequest(
+                        f"options: sampler {name!r} has no option {key!r} (steps and eta are top-level keys)"
+                    )
                 want = options[key]["type"]
-                ok = {"bool": isinstance(value, bool), "str": isinstance(value, str),
-                      "int": isinstance(value, int) and not isinstance(value, bool),
-                      "float": isinstance(value, (int, float)) and not isinstance(value, bool)
-                      and math.isfinite(value)}[want]
+                ok = {
+                    "bool": isinstance(value, bool),
+                    "str": isinstance(value, str),
+                    "int": isinstance(value, int) and not isinstance(value, bool),
+                    "float": isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value),
+                }[want]
                 if not ok:
                     raise BadRequest(f"options.{key}: expected {want}, got {json.dumps(value)}")
                 out[key] = value
@@ -258,9 +279,16 @@ class ViewerApp:
             styles = [style_name(i) for i in range(n)]
         else:
             styles = [req["style"]] * n if req["style"] is not None else None
-        meta = {"labels": labels, "styles": styles, "seed": req["seed"], "nfe": nfe, "elapsed_s": elapsed,
-                "sampler": describe(req["sampler"]) if callable(describe) else req["sampler"]["name"],
-                "fps": float(samples.fps), "guidance": req["guidance"]}
+        meta = {
+            "labels": labels,
+            "styles": styles,
+            "seed": req["seed"],
+            "nfe": nfe,
+            "elapsed_s": elapsed,
+            "sampler": describe(req["sampler"]) if callable(describe) else req["sampler"]["name"],
+            "fps": float(samples.fps),
+            "guidance": req["guidance"],
+        }
         return samples, meta
 
     def sample_json(self, raw: bytes) -> Dict[str, Any]:
@@ -279,8 +307,14 @@ class ViewerApp:
             else:
                 from flowkit_motion.data import save_samples
 
-                path = save_samples(Path(tmp) / "motions.npz", samples.positions, samples.labels,
-                                    samples.label_names, samples.skeleton, samples.fps)
+                path = save_samples(
+                    Path(tmp) / "motions.npz",
+                    samples.positions,
+                    samples.labels,
+                    samples.label_names,
+                    samples.skeleton,
+                    samples.fps,
+                )
             return path.read_bytes()
 
     def sample_bvh_zip(self, raw: bytes) -> bytes:
@@ -371,8 +405,10 @@ class _Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:  # noqa: N802
         path = self.path.split("?", 1)[0]
         if path not in _POST_ROUTES:
-            self._error(HTTPStatus.NOT_FOUND if path not in ("/", "/api/info") else HTTPStatus.METHOD_NOT_ALLOWED,
-                        f"{path}: no POST route here (POST /api/sample)")
+            self._error(
+                HTTPStatus.NOT_FOUND if path not in ("/", "/api/info") else HTTPStatus.METHOD_NOT_ALLOWED,
+                f"{path}: no POST route here (POST /api/sample)",
+            )
             return
         try:
             raw = self._body()
@@ -383,7 +419,10 @@ class _Handler(BaseHTTPRequestHandler):
             return
         except Exception as exc:  # the server keeps serving; the client gets one line
             sys.stderr.write(f"flowkit-motion serve: {path}: {type(exc).__name__}: {exc}\n".replace("\n\n", "\n"))
-            self._error(HTTPStatus.INTERNAL_SERVER_ERROR, f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+            self._error(
+                HTTPStatus.INTERNAL_SERVER_ERROR,
+                f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+            )
             return
         if ctype == "application/json":
             self._json(200, result)
@@ -428,4 +467,3 @@ class _Server(ThreadingHTTPServer):
     # a burst of requests while one is sampling (seen with 20 at once)
     request_queue_size = 128
     daemon_threads = True  # a stuck client must not keep the process alive after Ctrl-C
-

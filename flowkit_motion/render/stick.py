@@ -6,6 +6,7 @@ each frame, are an order of magnitude faster than mplot3d (a 4x4 grid of 60-fram
 renders in a few seconds). Each panel has a floor grid at the clip's lowest point and the
 root's trail on the floor.
 """
+
 from __future__ import annotations
 
 import os
@@ -18,7 +19,15 @@ import numpy as np
 from flowkit.fileio import atomic_path
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton
 
-__all__ = ["render_gif", "render_mp4", "render_animation", "render_filmstrip", "project", "as_motion_list", "ffmpeg_exe"]
+__all__ = [
+    "render_gif",
+    "render_mp4",
+    "render_animation",
+    "render_filmstrip",
+    "project",
+    "as_motion_list",
+    "ffmpeg_exe",
+]
 
 _CHAIN_COLORS = ["#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2"]
 
@@ -120,8 +129,8 @@ def _figure(n: int, cols: Optional[int], panel_size: float):
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     rows, c = _grid(n, cols)
     fig = Figure(figsize=(c * panel_size, rows * panel_size), dpi=80)
@@ -131,9 +140,17 @@ def _figure(n: int, cols: Optional[int], panel_size: float):
     return fig, axes
 
 
-def render_animation(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
-                     titles: Optional[Sequence[str]] = None, fps: float = 20, cols: Optional[int] = None,
-                     panel_size: float = 2.5, yaw: float = 35.0, pitch: float = 20.0) -> Path:
+def render_animation(
+    motions,
+    skeleton: Union[str, Skeleton],
+    out: Union[str, os.PathLike],
+    titles: Optional[Sequence[str]] = None,
+    fps: float = 20,
+    cols: Optional[int] = None,
+    panel_size: float = 2.5,
+    yaw: float = 35.0,
+    pitch: float = 20.0,
+) -> Path:
     """Animate one or many motions in a grid; ``.gif`` (Pillow) or ``.mp4`` (ffmpeg or the ``mp4`` extra).
 
     Args:
@@ -193,8 +210,8 @@ def ffmpeg_exe() -> str:
         import imageio_ffmpeg
     except ImportError:
         raise FileNotFoundError(
-            "MP4 output needs ffmpeg: pip install 'flowkit[mp4]' (the imageio-ffmpeg wheel ships one), "
-            "or write a .gif") from None
+            "MP4 output needs ffmpeg: pip install 'flowkit[mp4]' (the imageio-ffmpeg wheel ships one), or write a .gif"
+        ) from None
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
@@ -218,12 +235,26 @@ def _write_gif_blit(fig, panels, T: int, fps: float, path: Path) -> None:
         rgba = np.asarray(canvas.buffer_rgba())
         frames.append(Image.fromarray(rgba[..., :3].copy()).quantize(colors=64, method=Image.Quantize.MEDIANCUT))
     duration = int(round(1000.0 / fps))
-    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0,
-                   optimize=False, disposal=1)
+    frames[0].save(
+        path,
+        format="GIF",
+        save_all=True,
+        append_images=frames[1:],
+        duration=duration,
+        loop=0,
+        optimize=False,
+        disposal=1,
+    )
 
 
-def render_gif(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
-               titles: Optional[Sequence[str]] = None, fps: float = 20, **options) -> Path:
+def render_gif(
+    motions,
+    skeleton: Union[str, Skeleton],
+    out: Union[str, os.PathLike],
+    titles: Optional[Sequence[str]] = None,
+    fps: float = 20,
+    **options,
+) -> Path:
     """GIF animation of one or many motions (see :func:`render_animation`).
 
     Example:
@@ -235,8 +266,14 @@ def render_gif(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathL
     return render_animation(motions, skeleton, out, titles=titles, fps=fps, **options)
 
 
-def render_mp4(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
-               titles: Optional[Sequence[str]] = None, fps: float = 20, **options) -> Path:
+def render_mp4(
+    motions,
+    skeleton: Union[str, Skeleton],
+    out: Union[str, os.PathLike],
+    titles: Optional[Sequence[str]] = None,
+    fps: float = 20,
+    **options,
+) -> Path:
     """MP4 animation (ffmpeg on PATH or the ``mp4`` extra, see :func:`ffmpeg_exe`; FileNotFoundError otherwise)."""
     out = Path(out)
     if out.suffix.lower() != ".mp4":
@@ -244,9 +281,16 @@ def render_mp4(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathL
     return render_animation(motions, skeleton, out, titles=titles, fps=fps, **options)
 
 
-def render_filmstrip(motions, skeleton: Union[str, Skeleton], out: Union[str, os.PathLike],
-                     titles: Optional[Sequence[str]] = None, frames: int = 6, panel_size: float = 1.8,
-                     yaw: float = 35.0, pitch: float = 20.0) -> Path:
+def render_filmstrip(
+    motions,
+    skeleton: Union[str, Skeleton],
+    out: Union[str, os.PathLike],
+    titles: Optional[Sequence[str]] = None,
+    frames: int = 6,
+    panel_size: float = 1.8,
+    yaw: float = 35.0,
+    pitch: float = 20.0,
+) -> Path:
     """PNG: one row per motion, ``frames`` evenly spaced poses per row (first to last).
 
     Example:

@@ -15,6 +15,7 @@ Example:
     >>> html.startswith("<!DOCTYPE html>") and "http://" not in html and "https://" not in html
     True
 """
+
 from __future__ import annotations
 
 import base64
@@ -30,8 +31,16 @@ import numpy as np
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.skeletons import Skeleton
 
-__all__ = ["Group", "encode_motion", "decode_motion", "joint_sides", "skeleton_info", "page_html",
-           "write_page", "STATIC"]
+__all__ = [
+    "Group",
+    "encode_motion",
+    "decode_motion",
+    "joint_sides",
+    "skeleton_info",
+    "page_html",
+    "write_page",
+    "STATIC",
+]
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_STEP_M = 0.001  # quantisation step (metres) for motions spanning under 65 m
@@ -72,8 +81,12 @@ def encode_motion(positions: np.ndarray) -> Dict[str, Any]:
     origin = (lo + hi) / 2
     step = max(MAX_STEP_M, float((hi - lo).max()) / 65000.0)
     q = np.round((x - origin) / step).astype("<i2")
-    return {"frames": int(x.shape[0]), "origin": [float(v) for v in origin], "step": step,
-            "data": base64.b64encode(q.tobytes()).decode("ascii")}
+    return {
+        "frames": int(x.shape[0]),
+        "origin": [float(v) for v in origin],
+        "step": step,
+        "data": base64.b64encode(q.tobytes()).decode("ascii"),
+    }
 
 
 def decode_motion(record: Dict[str, Any], joints: int) -> np.ndarray:
@@ -115,8 +128,13 @@ def skeleton_info(skeleton: Skeleton) -> Dict[str, Any]:
         (['Hips', 'Spine'], [-1, 0], 'L')
     """
     rest = None if skeleton.rest_offsets is None else [[float(v) for v in o] for o in skeleton.rest_offsets]
-    return {"name": skeleton.name, "joints": list(skeleton.joint_names), "parents": [int(p) for p in skeleton.parents],
-            "sides": joint_sides(skeleton.joint_names), "rest_offsets": rest}
+    return {
+        "name": skeleton.name,
+        "joints": list(skeleton.joint_names),
+        "parents": [int(p) for p in skeleton.parents],
+        "sides": joint_sides(skeleton.joint_names),
+        "rest_offsets": rest,
+    }
 
 
 def _template() -> str:
@@ -130,8 +148,14 @@ def _script_json(data: Any) -> str:
     return json.dumps(data, separators=(",", ":")).replace("</", "<\\/").replace("<!--", "<\\!--")
 
 
-def page_html(groups: Sequence[Group], skeleton: Skeleton, fps: float, title: str = "flowkit motion viewer",
-              plots: Optional[Sequence[Dict[str, str]]] = None, live: Optional[Dict[str, Any]] = None) -> str:
+def page_html(
+    groups: Sequence[Group],
+    skeleton: Skeleton,
+    fps: float,
+    title: str = "flowkit motion viewer",
+    plots: Optional[Sequence[Dict[str, str]]] = None,
+    live: Optional[Dict[str, Any]] = None,
+) -> str:
     """The page as a string.
 
     Args:
@@ -154,19 +178,28 @@ def page_html(groups: Sequence[Group], skeleton: Skeleton, fps: float, title: st
         for i, (m, c) in enumerate(zip(motions, captions)):
             m = np.asarray(m)
             if m.ndim != 3 or m.shape[1] != J:
-                raise ValueError(f"group {g.name!r}, motion {i}: expected (T, {J}, 3) for skeleton "
-                                 f"{skeleton.name!r}, got {tuple(m.shape)}")
+                raise ValueError(
+                    f"group {g.name!r}, motion {i}: expected (T, {J}, 3) for skeleton "
+                    f"{skeleton.name!r}, got {tuple(m.shape)}"
+                )
             recs.append({**encode_motion(m), "caption": {"index": i, **c}})
         data_groups.append({"name": g.name, "motions": recs})
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive number, got {fps!r}")
-    data = {"title": title, "fps": float(fps), "skeleton": skeleton_info(skeleton), "groups": data_groups,
-            "plots": list(plots or []), "live": live}
+    data = {
+        "title": title,
+        "fps": float(fps),
+        "skeleton": skeleton_info(skeleton),
+        "groups": data_groups,
+        "plots": list(plots or []),
+        "live": live,
+    }
     return _template().replace("/*__DATA__*/", _script_json(data))
 
 
-def write_page(path: Union[str, os.PathLike], groups: Sequence[Group], skeleton: Skeleton, fps: float,
-               **options: Any) -> Path:
+def write_page(
+    path: Union[str, os.PathLike], groups: Sequence[Group], skeleton: Skeleton, fps: float, **options: Any
+) -> Path:
     """Write :func:`page_html` to ``path`` atomically (options as for :func:`page_html`).
 
     Example:

@@ -1,8 +1,14 @@
 """Motion models of flowkit_motion: the DSDFM stage-1 VQ-VAE, its presets and its training."""
-from .quantizer import QuantizeStats, VectorQuantizer
+
 from .model import JointTransformer, MotionVQVAE, VQVAEOutput, mpjpe, vqvae_objective
+from .quantizer import QuantizeStats, VectorQuantizer
 
 __all__ = [
-    "JointTransformer", "MotionVQVAE", "QuantizeStats", "VQVAEOutput", "VectorQuantizer",
-    "mpjpe", "vqvae_objective",
+    "JointTransformer",
+    "MotionVQVAE",
+    "QuantizeStats",
+    "VQVAEOutput",
+    "VectorQuantizer",
+    "mpjpe",
+    "vqvae_objective",
 ]

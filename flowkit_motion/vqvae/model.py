@@ -17,6 +17,7 @@ Data flow for positions ``x`` (B, T, J, 3) in metres (first-frame root subtracte
 Loss (paper eq. 3): ``recon + codebook + beta * commit`` with recon the per-joint Euclidean
 error ||e - e_hat||_2 (not squared). See :meth:`MotionVQVAE.losses` for the normalisation.
 """
+
 from __future__ import annotations
 
 import math
@@ -47,14 +48,21 @@ class JointTransformer(nn.Module):
         dropout: dropout inside the layers.
     """
 
-    def __init__(self, num_joints: int, d_model: int, layers: int, heads: int, ff_mult: int = 2, dropout: float = 0.0) -> None:
+    def __init__(
+        self, num_joints: int, d_model: int, layers: int, heads: int, ff_mult: int = 2, dropout: float = 0.0
+    ) -> None:
         super().__init__()
         if d_model % heads:
             raise ValueError(f"heads={heads} must divide d_model={d_model}")
         self.joint_embed = nn.Parameter(torch.randn(num_joints, d_model) * 0.02)
         layer = nn.TransformerEncoderLayer(
-            d_model, heads, dim_feedforward=ff_mult * d_model, dropout=dropout,
-            activation="gelu", batch_first=True, norm_first=True,
+            d_model,
+            heads,
+            dim_feedforward=ff_mult * d_model,
+            dropout=dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
         )
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d_model)
@@ -91,8 +99,10 @@ class DilatedResidualStack(nn.Module):
         super().__init__()
         self.blocks = nn.ModuleList(
             nn.Sequential(
-                nn.GELU(), nn.Conv1d(channels, channels, 3, padding=3**i, dilation=3**i),
-                nn.GELU(), nn.Conv1d(channels, channels, 1),
+                nn.GELU(),
+                nn.Conv1d(channels, channels, 3, padding=3**i, dilation=3**i),
+                nn.GELU(),
+                nn.Conv1d(channels, channels, 1),
             )
             for i in range(depth)
         )
@@ -473,9 +483,15 @@ class MotionVQVAE(nn.Module):
         vq = commit * self.beta + (0.0 if self.quantizer.ema else codebook)
         loss = recon + vq if velocity is None else recon + self.velocity_weight * velocity + vq
         return VQVAEOutput(
-            loss=loss, recon=recon, codebook=codebook.detach(), commit=commit,
-            mpjpe_m=err.detach().mean(), perplexity=stats.perplexity, used_codes=stats.used_codes,
-            reset_codes=stats.reset_codes, codes=codes,
+            loss=loss,
+            recon=recon,
+            codebook=codebook.detach(),
+            commit=commit,
+            mpjpe_m=err.detach().mean(),
+            perplexity=stats.perplexity,
+            used_codes=stats.used_codes,
+            reset_codes=stats.reset_codes,
+            codes=codes,
             velocity=None if velocity is None else velocity.detach(),
         )
 
@@ -488,6 +504,7 @@ class MotionVQVAE(nn.Module):
 
     def num_parameters(self) -> dict[str, int]:
         """Trainable parameter counts by part (the codebook counts even when it is an EMA buffer)."""
+
         def count(mods: list[Optional[nn.Module]]) -> int:
             return sum(p.numel() for m in mods if m is not None for p in m.parameters())
 
@@ -537,9 +554,12 @@ def vqvae_objective(model: MotionVQVAE, batch: Any, generator: Optional[torch.Ge
     x = x.to(next(model.parameters()).device)
     _, out = model(x)
     metrics = {
-        "recon": float(out.recon.detach()), "commit": float(out.commit.detach()),
-        "codebook": float(out.codebook), "mpjpe_mm": 1000.0 * float(out.mpjpe_m),
-        "perplexity": float(out.perplexity), "used_codes": float(out.used_codes),
+        "recon": float(out.recon.detach()),
+        "commit": float(out.commit.detach()),
+        "codebook": float(out.codebook),
+        "mpjpe_mm": 1000.0 * float(out.mpjpe_m),
+        "perplexity": float(out.perplexity),
+        "used_codes": float(out.used_codes),
         "reset_codes": float(out.reset_codes),
     }
     if out.velocity is not None:

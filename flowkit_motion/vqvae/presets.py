@@ -10,6 +10,7 @@ Example:
     >>> get_preset("cpu-quick").batch_size
     32
 """
+
 from __future__ import annotations
 
 import inspect
@@ -67,10 +68,27 @@ class VQVAEPreset:
 PAPER = VQVAEPreset(
     name="paper",
     model=dict(
-        d_model=64, layers=4, heads=8, ff_mult=4, hidden=256, gru_layers=1, bidirectional=True,
-        pool="cls", downsample=4, num_codes=512, code_dim=512, beta=0.25, ema=True, decay=0.99,
-        reset_dead=True, reset_threshold=1.0, init_from_data=True, decoder_head="transformer",
-        decoder_layers=4, dropout=0.1, reduction="mean",
+        d_model=64,
+        layers=4,
+        heads=8,
+        ff_mult=4,
+        hidden=256,
+        gru_layers=1,
+        bidirectional=True,
+        pool="cls",
+        downsample=4,
+        num_codes=512,
+        code_dim=512,
+        beta=0.25,
+        ema=True,
+        decay=0.99,
+        reset_dead=True,
+        reset_threshold=1.0,
+        init_from_data=True,
+        decoder_head="transformer",
+        decoder_layers=4,
+        dropout=0.1,
+        reduction="mean",
     ),
     batch_size=128,
     # the paper's 1e-2 diverged with Adam (docs/vqvae.md, "paper lr") while 1e-3 trained;
@@ -95,10 +113,28 @@ PAPER = VQVAEPreset(
 CPU_QUICK = VQVAEPreset(
     name="cpu-quick",
     model=dict(
-        d_model=32, layers=1, heads=2, ff_mult=2, hidden=128, temporal="conv", conv_depth=3,
-        pool="flatten", downsample=4, num_codes=512, code_dim=64, beta=0.25, ema=True, decay=0.9,
-        reset_dead=True, reset_threshold=0.1, init_from_data=True, decoder_head="mlp",
-        decoder_layers=1, dropout=0.0, reduction="mean", recon_space="root_relative",
+        d_model=32,
+        layers=1,
+        heads=2,
+        ff_mult=2,
+        hidden=128,
+        temporal="conv",
+        conv_depth=3,
+        pool="flatten",
+        downsample=4,
+        num_codes=512,
+        code_dim=64,
+        beta=0.25,
+        ema=True,
+        decay=0.9,
+        reset_dead=True,
+        reset_threshold=0.1,
+        init_from_data=True,
+        decoder_head="mlp",
+        decoder_layers=1,
+        dropout=0.0,
+        reduction="mean",
+        recon_space="root_relative",
     ),
     batch_size=32,
     lr=2e-3,

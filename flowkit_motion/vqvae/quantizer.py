@@ -12,6 +12,7 @@ paper's eq. 3 are returned separately:
 
 Both are means over the (B, L, D) latent elements.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -115,7 +116,9 @@ class VectorQuantizer(nn.Module):
         if codes.dtype != torch.long:
             raise ValueError(f"codes must be a LongTensor, got dtype {codes.dtype}")
         if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) >= self.num_codes):
-            raise ValueError(f"codes must lie in [0, {self.num_codes}), got range [{int(codes.min())}, {int(codes.max())}]")
+            raise ValueError(
+                f"codes must lie in [0, {self.num_codes}), got range [{int(codes.min())}, {int(codes.max())}]"
+            )
         return self.codebook[codes]
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, QuantizeStats]:

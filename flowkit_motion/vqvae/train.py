@@ -14,6 +14,7 @@ Example (about 4 minutes on 2 idle cores)::
                       test=load_dataset("bandai-namco-2", split="test"), run_dir="runs/vq")
     print(res.metrics["test_mpjpe_mm"])
 """
+
 from __future__ import annotations
 
 import io
@@ -27,12 +28,11 @@ from typing import Any, Optional, Union
 import numpy as np
 import torch
 
+from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_bytes
 
-from flowkit.checks import check_positive_int
-
-from .presets import VQVAEPreset, build_vqvae, get_preset
 from .model import MotionVQVAE, mpjpe, vqvae_objective
+from .presets import VQVAEPreset, build_vqvae, get_preset
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"
 CHECKPOINT_FILE = "vqvae.pt"  # inside a training folder
@@ -40,8 +40,12 @@ CHECKPOINT_VERSION = 2
 
 # version 1 (before the ``temporal`` option) named the GRUs enc_gru / enc_gru_proj /
 # dec_gru / dec_gru_proj; version 2 nests them as enc_temporal.{gru,proj}. Old files load.
-_V1_KEYS = {"enc_gru.": "enc_temporal.gru.", "enc_gru_proj.": "enc_temporal.proj.",
-            "dec_gru.": "dec_temporal.gru.", "dec_gru_proj.": "dec_temporal.proj."}
+_V1_KEYS = {
+    "enc_gru.": "enc_temporal.gru.",
+    "enc_gru_proj.": "enc_temporal.proj.",
+    "dec_gru.": "dec_temporal.gru.",
+    "dec_gru_proj.": "dec_temporal.proj.",
+}
 
 
 def _upgrade_state_dict(state_dict: dict[str, Any], version: int) -> dict[str, Any]:
@@ -50,7 +54,7 @@ def _upgrade_state_dict(state_dict: dict[str, Any], version: int) -> dict[str, A
     out = {}
     for key, value in state_dict.items():
         prefix = next((p for p in _V1_KEYS if key.startswith(p)), None)
-        out[key if prefix is None else _V1_KEYS[prefix] + key[len(prefix):]] = value
+        out[key if prefix is None else _V1_KEYS[prefix] + key[len(prefix) :]] = value
     return out
 
 
@@ -112,7 +116,10 @@ def window_pool(data: Any, frames: int, windows_per_clip: int, seed: int, name: 
     if hasattr(data, "windows"):
         if len(data) == 0:
             raise ValueError(f"{name} holds no clips")
-        parts = [data.windows(frames, mode="random", rng=np.random.default_rng([seed, k]))[0] for k in range(windows_per_clip)]
+        parts = [
+            data.windows(frames, mode="random", rng=np.random.default_rng([seed, k]))[0]
+            for k in range(windows_per_clip)
+        ]
         return torch.from_numpy(np.concatenate(parts))
     x = _as_windows(data, name)
     if x.shape[1] != frames:
@@ -184,8 +191,11 @@ def save_vqvae(model: MotionVQVAE, path: Union[str, os.PathLike], **extra: Any) 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": dict(model.config),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **extra,
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": dict(model.config),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        **extra,
     }
     buf = io.BytesIO()  # serialise first: a full disk then fails in a plain write naming the file
     torch.save(state, buf)
@@ -209,11 +219,16 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
     except Exception as exc:  # a truncated or foreign file: say which one
         raise ValueError(f"path: {path} is not a readable VQ-VAE checkpoint ({exc})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"path: {path} is not a flowkit VQ-VAE checkpoint (format {state.get('format') if isinstance(state, dict) else None!r})")
+        raise ValueError(
+            f"path: {path} is not a flowkit VQ-VAE checkpoint"
+            f" (format {state.get('format') if isinstance(state, dict) else None!r})"
+        )
     version = int(state.get("version", 1))
     if version > CHECKPOINT_VERSION:
-        raise ValueError(f"path: {path} was written by a newer flowkit_motion (checkpoint version {version} > "
-                         f"{CHECKPOINT_VERSION}); upgrade flowkit_motion to load it")
+        raise ValueError(
+            f"path: {path} was written by a newer flowkit_motion (checkpoint version {version} > "
+            f"{CHECKPOINT_VERSION}); upgrade flowkit_motion to load it"
+        )
     model = MotionVQVAE(**state["config"])
     model.load_state_dict(_upgrade_state_dict(state["state_dict"], version))
     return model.to(device).eval()
@@ -232,15 +247,25 @@ def preset_train_config(preset: VQVAEPreset, windows_per_clip: int, **changes: A
 
     epochs = None if preset.epochs is None else max(1, math.ceil(preset.epochs / windows_per_clip))
     options: dict[str, Any] = dict(
-        max_steps=preset.max_steps, epochs=epochs, batch_size=preset.batch_size,
-        optimizer="adamw" if preset.weight_decay else "adam", lr=preset.lr,
-        weight_decay=preset.weight_decay, grad_clip=preset.grad_clip,
-        lr_schedule=preset.schedule, lr_gamma=preset.lr_decay,
+        max_steps=preset.max_steps,
+        epochs=epochs,
+        batch_size=preset.batch_size,
+        optimizer="adamw" if preset.weight_decay else "adam",
+        lr=preset.lr,
+        weight_decay=preset.weight_decay,
+        grad_clip=preset.grad_clip,
+        lr_schedule=preset.schedule,
+        lr_gamma=preset.lr_decay,
         lr_step_epochs=max(1, round(preset.lr_decay_every / windows_per_clip)),
-        lr_min=preset.lr * preset.lr_min_ratio, warmup_steps=preset.warmup_steps,
+        lr_min=preset.lr * preset.lr_min_ratio,
+        warmup_steps=preset.warmup_steps,
         # the VQ-VAE is used as trained (an EMA of encoder weights would not match the
         # EMA codebook buffers), so the Trainer's weight EMA is a plain copy
-        ema_decay=0.0, prefetch_coupling=False, tensorboard=False, device="auto", log_every=50,
+        ema_decay=0.0,
+        prefetch_coupling=False,
+        tensorboard=False,
+        device="auto",
+        log_every=50,
     )
     options.update(changes)
     return TrainConfig(**options)
@@ -307,7 +332,9 @@ def train_vqvae(
     metrics.update({f"codebook_{k_}": v for k_, v in model.quantizer.usage().items()})
     metrics.update({f"train_{k_}": v for k_, v in result.metrics.items()})
     if test is not None:
-        metrics.update({f"test_{k_}": v for k_, v in evaluate_reconstruction(model, eval_windows(test, frames)).items()})
+        metrics.update(
+            {f"test_{k_}": v for k_, v in evaluate_reconstruction(model, eval_windows(test, frames)).items()}
+        )
     out_dir = Path(run_dir) if run_dir is not None else None
     ckpt = None
     if out_dir is not None and not result.interrupted and trainer.is_main:  # never a half-trained model

@@ -1,5 +1,6 @@
 """Couplers against independent references: brute force, the transport LP (scipy linprog,
 HiGHS), LP duality for the semi-dual, and the permutation / label contracts."""
+
 from __future__ import annotations
 
 import itertools
@@ -420,10 +421,24 @@ def _stream(family: str, n: int, d: int, seed: int, count: int):
 needs_numba = pytest.mark.skipif(not auction.available(), reason="needs numba (the fast extra)")
 
 
-@pytest.mark.parametrize("options", [pytest.param({"solver": "scipy"}, id="scipy-warm-start"),
-                                     pytest.param({"solver": "auction"}, id="auction", marks=needs_numba)])
-@pytest.mark.parametrize("family,d", [("8gaussians-to-moons", 2), ("normal-to-8gaussians", 2), ("gauss", 2),
-                                      ("gauss", 16), ("gauss", 64), ("gauss", 960)])
+@pytest.mark.parametrize(
+    "options",
+    [
+        pytest.param({"solver": "scipy"}, id="scipy-warm-start"),
+        pytest.param({"solver": "auction"}, id="auction", marks=needs_numba),
+    ],
+)
+@pytest.mark.parametrize(
+    "family,d",
+    [
+        ("8gaussians-to-moons", 2),
+        ("normal-to-8gaussians", 2),
+        ("gauss", 2),
+        ("gauss", 16),
+        ("gauss", 64),
+        ("gauss", 960),
+    ],
+)
 def test_exact_ot_stays_optimal_across_a_stream(options, family, d):
     solver, cold = ExactOT(**options), ExactOT(solver="scipy", warm_start=False)
     rel = 1e-7 if d > 16 else 1e-9  # float32 matmul in the gain form

@@ -1,4 +1,5 @@
 """flowkit.cpus: the 'auto' thread rule against real busy processes, and its bad values."""
+
 import pytest
 
 from flowkit.cpus import idle_cores, resolve_threads, usable_cores

@@ -1,4 +1,5 @@
 """Drift networks: the model(z, t, cond) contract, conditioning, errors, registry options."""
+
 from __future__ import annotations
 
 import pytest
@@ -105,7 +106,12 @@ def test_bad_inputs_raise_value_error_naming_argument(kind):
         net(wrong, torch.rand(4))
     with pytest.raises(ValueError, match="z"):
         net(z.numpy(), torch.rand(4))
-    for cond in [torch.tensor([0, 1, 2, 4]), torch.tensor([-1, 0, 0, 0]), torch.zeros(4), torch.zeros(3, dtype=torch.long)]:
+    for cond in [
+        torch.tensor([0, 1, 2, 4]),
+        torch.tensor([-1, 0, 0, 0]),
+        torch.zeros(4),
+        torch.zeros(3, dtype=torch.long),
+    ]:
         with pytest.raises(ValueError, match="cond"):
             net(z, torch.rand(4), cond)
     unconditional = make()

@@ -1,4 +1,5 @@
 """flowkit.fit: objective/sampler fit from declarations; score samplers get the objective's SDE."""
+
 from __future__ import annotations
 
 import re
@@ -78,9 +79,15 @@ def test_misfit_is_one_line_with_advice():
         build_sampler("vp_sde", "derode")
     msg = str(info.value)
     assert "\n" not in msg
-    assert msg == ("sampler 'vp_sde' integrates a score under VPSDE, but objective 'derode' predicts a drift; "
-                   "samplers that fit: " + ", ".join(DRIFT_BUILTINS))
-    with pytest.raises(ValueError, match="integrates a score under VESDE, but objective 'dsm_vp' predicts a score under VPSDE; samplers that fit: vp_sde"):
+    assert msg == (
+        "sampler 'vp_sde' integrates a score under VPSDE, but objective 'derode' predicts a drift; "
+        "samplers that fit: " + ", ".join(DRIFT_BUILTINS)
+    )
+    with pytest.raises(
+        ValueError,
+        match="integrates a score under VESDE, but objective 'dsm_vp' predicts a score under VPSDE; "
+        "samplers that fit: vp_sde",
+    ):
         check_fit("dsm_vp", "ve_sde")
 
 
@@ -99,9 +106,14 @@ def test_undeclared_objective_is_a_drift_objective_and_bad_declarations_are_name
 
 def test_readme_compose_block_runs_in_a_fresh_interpreter(tmp_path):
     text = (ROOT / "README.md").read_text()
-    section = text[text.index("## Compose in Python"):]
+    section = text[text.index("## Compose in Python") :]
     code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     assert "flowkit.objectives.build" in code
-    proc = subprocess.run([sys.executable, "-c", "import torch; torch.set_num_threads(1)\n" + code],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", "import torch; torch.set_num_threads(1)\n" + code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr

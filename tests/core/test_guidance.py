@@ -4,6 +4,7 @@ References: the guidance formula computed by hand from two separate model calls,
 force over all permutations for label-aware pairing, binomial bounds for the dropout
 rate measured on the batches a real Trainer feeds its objective.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -19,8 +20,7 @@ import flowkit.drifts
 import flowkit.objectives
 import flowkit.samplers
 from flowkit.guidance import CondDropout, GuidedModel, check_guidance_scale, drop_condition
-from flowkit.train import Trainer, TrainConfig
-from flowkit.types import Batch
+from flowkit.train import TrainConfig, Trainer
 
 
 def _net(name: str, num_classes, seed: int = 0):
@@ -43,13 +43,17 @@ def test_guidance_one_is_bitwise_the_unguided_sampler(name, num_classes):
     net = _net(name, num_classes).eval()
     g = torch.Generator().manual_seed(1)
     z1 = _z(name, 12, g)
-    cond = (torch.stack([torch.arange(12) % 4, torch.arange(12) % 3], dim=1) if isinstance(num_classes, tuple)
-            else torch.arange(12) % 4)
+    cond = (
+        torch.stack([torch.arange(12) % 4, torch.arange(12) % 3], dim=1)
+        if isinstance(num_classes, tuple)
+        else torch.arange(12) % 4
+    )
     for sampler in (flowkit.samplers.build("euler", steps=4), flowkit.samplers.build("divsde", steps=4, eta=0.3)):
         with torch.no_grad():
             plain = sampler.sample(net, z1, cond=cond, generator=torch.Generator().manual_seed(5))
-            guided = sampler.sample(GuidedModel(net, 1.0, num_classes), z1, cond=cond,
-                                    generator=torch.Generator().manual_seed(5))
+            guided = sampler.sample(
+                GuidedModel(net, 1.0, num_classes), z1, cond=cond, generator=torch.Generator().manual_seed(5)
+            )
         assert torch.equal(plain, guided)
 
 
@@ -60,8 +64,11 @@ def test_guided_output_is_the_formula_from_two_model_calls(name, num_classes, w)
     net = _net(name, num_classes).eval()
     g = torch.Generator().manual_seed(2)
     z, t = _z(name, 9, g), torch.rand(9, generator=g)
-    cond = (torch.stack([torch.arange(9) % 4, torch.arange(9) % 3], 1) if isinstance(num_classes, tuple)
-            else torch.arange(9) % 4)
+    cond = (
+        torch.stack([torch.arange(9) % 4, torch.arange(9) % 3], 1)
+        if isinstance(num_classes, tuple)
+        else torch.arange(9) % 4
+    )
     with torch.no_grad():
         v_cond, v_null = net(z, t, cond), net(z, t, None)
         by_hand = v_null + w * (v_cond - v_null)
@@ -85,8 +92,9 @@ def test_guided_score_for_a_score_sampler():
     z1 = torch.randn(5, 6, generator=torch.Generator().manual_seed(0))
     cond = torch.tensor([0, 1, 2, 0, 1])
     with torch.no_grad():
-        flowkit.samplers.build("vp_sde", steps=3).sample(GuidedModel(score, 3.0), z1, cond=cond,
-                                                          generator=torch.Generator().manual_seed(0))
+        flowkit.samplers.build("vp_sde", steps=3).sample(
+            GuidedModel(score, 3.0), z1, cond=cond, generator=torch.Generator().manual_seed(0)
+        )
     assert len(seen) == 6 and [c is None for c, _ in seen] == [False, True] * 3
     with torch.no_grad():
         g = GuidedModel(score, 3.0)
@@ -164,8 +172,13 @@ def test_dropout_rate_measured_on_the_trainer_batch_stream(real_labels):
 
         net = flowkit.drifts.build("mlp", dim=z0.shape[1], hidden=16, depth=1, num_classes=num_classes)
         cfg = TrainConfig(max_steps=40, batch_size=128, device="cpu", progress=False, seed=seed)
-        Trainer(net, CondDropout(recorder, p, num_classes), (z0.float(), cond), cfg,
-                coupler=flowkit.couplers.build("random")).fit()
+        Trainer(
+            net,
+            CondDropout(recorder, p, num_classes),
+            (z0.float(), cond),
+            cfg,
+            coupler=flowkit.couplers.build("random"),
+        ).fit()
         return seen
 
     seen = run(0)
@@ -201,8 +214,14 @@ def test_condition_dropout_resumes_bitwise(real_labels, tmp_path):
         torch.manual_seed(0)
         net = flowkit.drifts.build("mlp", dim=z0.shape[1], hidden=16, depth=1, num_classes=num_classes)
         cfg = TrainConfig(max_steps=max_steps, batch_size=64, device="cpu", progress=False, seed=3, checkpoint_every=3)
-        trainer = Trainer(net, CondDropout(recorder, 0.3, num_classes), (z0.float(), cond), cfg,
-                          coupler=flowkit.couplers.build("exact_ot"), run_dir=run_dir)
+        trainer = Trainer(
+            net,
+            CondDropout(recorder, 0.3, num_classes),
+            (z0.float(), cond),
+            cfg,
+            coupler=flowkit.couplers.build("exact_ot"),
+            run_dir=run_dir,
+        )
         trainer.fit(resume=resume)
         return trainer, seen
 
@@ -230,7 +249,7 @@ def test_multi_column_pairing_only_within_equal_label_rows(name):
     groups: dict[tuple, list[int]] = {}
     for i, row in enumerate(map(tuple, y0.tolist())):
         groups.setdefault(row, []).append(i)
-    for row, members in groups.items():
+    for members in groups.values():
         cols = sorted(perm[i] for i in members)
         c = ((z0[members, None, :].double() - z1[None, cols, :].double()) ** 2).sum(-1).numpy()
         best = min(c[np.arange(len(members)), list(p)].sum() for p in itertools.permutations(range(len(members))))

@@ -1,4 +1,5 @@
 """Known-answer tests for flowkit.metrics against closed forms and independent references."""
+
 from __future__ import annotations
 
 import math
@@ -175,6 +176,7 @@ def test_kid_rejects_oversized_subsets():
 # ---------------------------------------------------------------- precision / recall
 def pr_reference(real: np.ndarray, fake: np.ndarray, k: int = 3) -> tuple[float, float]:
     """Kynkaanniemi et al. written as loops over points with scipy distances."""
+
     def radii(x):
         d = scipy.spatial.distance.cdist(x, x)
         return np.array([np.sort(row)[k] for row in d])  # index 0 is the point itself
@@ -235,7 +237,7 @@ def test_diversity_never_pairs_a_sample_with_itself():
 
 def test_multimodality_on_constructed_classes():
     # class c: 25 one-hot vectors scaled by (c + 1) -> every same-class pair is (c+1) sqrt 2 apart
-    x = torch.cat([(c + 1) * torch.eye(75)[25 * c:25 * (c + 1)] for c in range(3)])
+    x = torch.cat([(c + 1) * torch.eye(75)[25 * c : 25 * (c + 1)] for c in range(3)])
     labels = torch.arange(3).repeat_interleave(25)
     perm = torch.randperm(75, generator=gen(0))  # order must not matter
     expected = math.sqrt(2) * (1 + 2 + 3) / 3

@@ -1,4 +1,5 @@
 """Objectives against hand computations (numpy), exact fields and closed-form minima."""
+
 from __future__ import annotations
 
 import math

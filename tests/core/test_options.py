@@ -1,4 +1,5 @@
 """flowkit.options: specs from signatures, dataclasses and mappings; one error type."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -11,8 +12,16 @@ from flowkit.options import OptionError, OptionSpec, check_options, spec_from
 from flowkit.train import TrainConfig
 
 
-def make(steps: int, ratio: float = 1.0, mode: Literal["ode", "sde"] = "ode", label: Optional[str] = None,
-         pair: tuple[float, float] = (0.0, 1.0), sizes: list[int] = [], *, flag: bool = False):  # noqa: B006
+def make(
+    steps: int,
+    ratio: float = 1.0,
+    mode: Literal["ode", "sde"] = "ode",
+    label: Optional[str] = None,
+    pair: tuple[float, float] = (0.0, 1.0),
+    sizes: list[int] = [],  # noqa: B006 (the default is what the spec reader must see)
+    *,
+    flag: bool = False,
+):
     return steps
 
 
@@ -52,8 +61,11 @@ def test_signature_spec_refuses_with_named_option(options, needle, option):
 
 
 def test_accepted_values_and_int_for_float():
-    check_options({"steps": 2, "ratio": 3, "mode": "sde", "label": None, "pair": [1, 2.0], "sizes": (1, 2), "flag": True},
-                  spec_from(make), where="x")
+    check_options(
+        {"steps": 2, "ratio": 3, "mode": "sde", "label": None, "pair": [1, 2.0], "sizes": (1, 2), "flag": True},
+        spec_from(make),
+        where="x",
+    )
 
 
 @pytest.mark.parametrize("options", [{"steps": 1}, {"steps": 1, "nope": 2}, {"ratio": 2.0}, {"steps": 1, "flag": True}])

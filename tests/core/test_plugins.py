@@ -7,6 +7,7 @@ fresh :class:`Registry`, so the environment is never altered. One slow test real
 pip-installs ``examples/flowkit-plugin-example`` (into a throw-away virtual environment
 layered over this one) and builds its sampler by name in a new interpreter.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,7 +32,9 @@ ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "flowkit-plugin-example"
 
 
-def make_dist(folder: Path, dist: str, version: str, entry_points: dict[str, dict[str, str]], modules: dict[str, str]) -> Path:
+def make_dist(
+    folder: Path, dist: str, version: str, entry_points: dict[str, dict[str, str]], modules: dict[str, str]
+) -> Path:
     """Write an installed-looking distribution (dist-info + modules) under ``folder``."""
     info = folder / f"{dist.replace('-', '_')}-{version}.dist-info"
     info.mkdir(parents=True)
@@ -74,7 +77,13 @@ GOOD = """
 
 
 def test_plugin_discovered_lazily_and_built_by_name(plugin_path):
-    make_dist(plugin_path, "fk-test-good", "1.2.3", {"flowkit.samplers": {"midpoint": "fk_test_good:Midpoint"}}, {"fk_test_good": GOOD})
+    make_dist(
+        plugin_path,
+        "fk-test-good",
+        "1.2.3",
+        {"flowkit.samplers": {"midpoint": "fk_test_good:Midpoint"}},
+        {"fk_test_good": GOOD},
+    )
     reg = Registry("flowkit.samplers", "sampler")
     assert "fk_test_good" not in sys.modules  # nothing imported before the first look-up
     assert reg.names() == ["midpoint"]
@@ -92,7 +101,13 @@ def test_broken_plugin_reported_not_fatal(plugin_path):
         plugin_path,
         "fk-test-broken",
         "0.1",
-        {"flowkit.samplers": {"exploder": "fk_test_broken:Thing", "ghost": "fk_test_good2:Missing", "fine": "fk_test_good2:Midpoint"}},
+        {
+            "flowkit.samplers": {
+                "exploder": "fk_test_broken:Thing",
+                "ghost": "fk_test_good2:Missing",
+                "fine": "fk_test_good2:Midpoint",
+            }
+        },
         {"fk_test_broken": "raise RuntimeError('boom on import')\n", "fk_test_good2": GOOD},
     )
     reg = Registry("flowkit.samplers", "sampler")
@@ -101,7 +116,9 @@ def test_broken_plugin_reported_not_fatal(plugin_path):
         names = reg.names()
     assert names == ["builtin_one", "fine"]  # built-ins and healthy plug-ins survive
     messages = [str(w.message) for w in record]
-    assert any("'exploder'" in m and "fk_test_broken 0.1" in m and "RuntimeError: boom on import" in m for m in messages)
+    assert any(
+        "'exploder'" in m and "fk_test_broken 0.1" in m and "RuntimeError: boom on import" in m for m in messages
+    )
     assert any("'ghost'" in m and "AttributeError" in m for m in messages)
     assert [b.name for b in reg.broken()] == ["exploder", "ghost"]
     with pytest.raises(PluginError, match="exploder.*fk_test_broken.*boom on import") as info:
@@ -154,7 +171,13 @@ def test_self_registering_plugin_module_is_not_a_conflict(plugin_path):
     (plugin_path / "fk_test_registry_holder.py").write_text(
         "from flowkit.registry import Registry\nREG = Registry('flowkit.samplers', 'sampler')\n"
     )
-    make_dist(plugin_path, "fk-test-selfreg", "1.0", {"flowkit.samplers": {"selfreg": "fk_test_selfreg:SelfReg"}}, {"fk_test_selfreg": source})
+    make_dist(
+        plugin_path,
+        "fk-test-selfreg",
+        "1.0",
+        {"flowkit.samplers": {"selfreg": "fk_test_selfreg:SelfReg"}},
+        {"fk_test_selfreg": source},
+    )
     import fk_test_registry_holder as holder
 
     with warnings.catch_warnings():
@@ -225,7 +248,10 @@ def test_format_listing_reports_broken_plugins():
                 "module": "flowkit.samplers",
                 "group": "flowkit.samplers",
                 "kind": "sampler",
-                "entries": [{"name": "euler", "source": BUILTIN}, {"name": "heun", "source": "flowkit-plugin-example 0.1.0"}],
+                "entries": [
+                    {"name": "euler", "source": BUILTIN},
+                    {"name": "heun", "source": "flowkit-plugin-example 0.1.0"},
+                ],
                 "broken": [{"name": "exploder", "source": "bad 0.1", "error": "RuntimeError: boom"}],
             }
         ]
@@ -242,7 +268,13 @@ def _python_with_path(path: Path, code: str, python: str = sys.executable) -> su
 
 def test_global_registry_and_cli_with_broken_plugin_in_new_interpreter(tmp_path):
     """End to end on the real ``flowkit.samplers``: a broken plug-in does not break `flowkit list`."""
-    make_dist(tmp_path, "fk-test-broken", "0.1", {"flowkit.samplers": {"exploder": "fk_test_broken:Thing"}}, {"fk_test_broken": "raise RuntimeError('boom on import')\n"})
+    make_dist(
+        tmp_path,
+        "fk-test-broken",
+        "0.1",
+        {"flowkit.samplers": {"exploder": "fk_test_broken:Thing"}},
+        {"fk_test_broken": "raise RuntimeError('boom on import')\n"},
+    )
     code = "import sys, flowkit.cli; sys.exit(flowkit.cli.main(['list', '--strict']))"
     proc = _python_with_path(tmp_path, code)
     assert proc.returncode == 1, proc.stderr  # --strict: broken plug-ins fail the command
@@ -259,8 +291,12 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     python = str(venv / ("Scripts" if os.name == "nt" else "bin") / "python")
     # layer it over THIS environment (which may itself be a venv, so --system-site-packages
     # would reach the wrong one): addsitedir also runs its .pth files (the editable flowkit)
-    own_site = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                              capture_output=True, text=True, check=True).stdout.strip()
+    own_site = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     lines = "".join(f"import site; site.addsitedir({p!r})\n" for p in site.getsitepackages())
     Path(own_site, "zz_layer.pth").write_text(lines)
     # build from a copy: setuptools writes build/ and *.egg-info next to the sources
@@ -268,7 +304,10 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     # the venv sees this environment's pip, setuptools, torch and (editable) flowkit
     pip = subprocess.run(
         [python, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "--quiet", str(source)],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
     )
     assert pip.returncode == 0, pip.stdout + pip.stderr
     code = textwrap.dedent(
@@ -290,9 +329,23 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
     assert any(line.split() == ["heun", "flowkit_plugin_example", "0.1.0"] for line in proc.stdout.splitlines())
     # the sampler contract tests loop over the registered names: the installed plug-in gets them
     contract = subprocess.run(
-        [python, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-k", "heun",
-         str(ROOT / "tests" / "core" / "test_sampler_contract.py")],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        [
+            python,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "-o",
+            "addopts=",
+            "-k",
+            "heun",
+            str(ROOT / "tests" / "core" / "test_sampler_contract.py"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
     )
     assert contract.returncode == 0 and " passed" in contract.stdout, contract.stdout + contract.stderr
     assert "6 passed" in contract.stdout  # shape/dtype x2, record, callback, cond, declaration

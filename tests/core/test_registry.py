@@ -1,4 +1,5 @@
 """flowkit.registry.Registry: registration, look-up errors, option checking; the built-in registries."""
+
 from __future__ import annotations
 
 import inspect

@@ -1,4 +1,5 @@
 """flowkit.rng: the ranks' slices of a global draw are the one-process draw's rows."""
+
 from __future__ import annotations
 
 import pytest
@@ -34,10 +35,12 @@ def test_every_helper_returns_the_rows_of_the_one_process_draw(world):
 
     def helpers(g, rows):
         # one objective's sequence of draws: the same order on every rank
-        return [draw_uniform(rows, g, torch.device("cpu"), torch.float32, low=0.1, high=1.0),
-                draw_logit_normal(rows, g, torch.device("cpu"), torch.float64),
-                randn_like(z[:rows], g),
-                drop_condition(cond[:rows], 0.5, (3, 4), g)]
+        return [
+            draw_uniform(rows, g, torch.device("cpu"), torch.float32, low=0.1, high=1.0),
+            draw_logit_normal(rows, g, torch.device("cpu"), torch.float64),
+            randn_like(z[:rows], g),
+            drop_condition(cond[:rows], 0.5, (3, 4), g),
+        ]
 
     one = helpers(_one(), n * world)
     parts = [helpers(g, n) for g in _ranks(world)]
@@ -48,8 +51,7 @@ def test_every_helper_returns_the_rows_of_the_one_process_draw(world):
 
 def test_a_plain_generator_is_the_plain_draw():
     assert torch.equal(draw(torch.rand, (5, 2), _one()), torch.rand((5, 2), generator=_one()))
-    assert torch.equal(draw_uniform(7, _one(), torch.device("cpu"), torch.float32),
-                       torch.rand(7, generator=_one()))
+    assert torch.equal(draw_uniform(7, _one(), torch.device("cpu"), torch.float32), torch.rand(7, generator=_one()))
     torch.manual_seed(3)
     a = draw(torch.randn, (4,), None)
     torch.manual_seed(3)

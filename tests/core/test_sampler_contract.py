@@ -5,6 +5,7 @@ installed. Each sampler is built with its defaults where it has a ``steps`` opti
 small (so the suite stays fast); one that cannot be built without options is skipped
 with the reason.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -91,7 +92,9 @@ def test_callback_reports_every_step_and_changes_nothing(name):
         assert len(seen) == sampler.nfe and all(s["t_next"] is None for s in seen)
     else:  # reports grid steps: t and t_next follow the recorded times, the last z is the output
         times = plain.times.tolist()
-        assert [s["t"] for s in seen] == pytest.approx(times[:-1]) and [s["t_next"] for s in seen] == pytest.approx(times[1:])
+        assert [s["t"] for s in seen] == pytest.approx(times[:-1]) and [s["t_next"] for s in seen] == pytest.approx(
+            times[1:]
+        )
         assert torch.equal(seen[-1]["z"], out)
         assert torch.equal(torch.stack([s["z"] for s in seen]), plain.trajectory[1:])
 

@@ -4,6 +4,7 @@ into the base class (``data/sampler_reference.json``, floats stored as ``float.h
 Regenerate the file (``python tests/core/test_sampler_reference.py``) only for a change of
 results that is intended, and say so in the commit.
 """
+
 from __future__ import annotations
 
 import json

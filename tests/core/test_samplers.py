@@ -4,6 +4,7 @@ References: Euler's exact discrete solution of linear ODEs, analytic ODE solutio
 the adaptive solver, a numpy re-implementation of DSDFM Algorithm 1, the exact velocity
 of a Gaussian-to-Gaussian flow and the exact score of Gaussian data under VP / VE.
 """
+
 from __future__ import annotations
 
 import math
@@ -202,8 +203,12 @@ def divsde_numpy(z1, z0_hat, n, eta, eps_list):
     z, dt = z1.copy(), 1.0 / n
     for i, k in enumerate(range(n - 1, 0, -1)):
         t = k / n
-        z = (z + dt / (1 - t) * z + (2 * t * dt / (1 - t)) * ((1 - t) * z0_hat - z) / t**2
-             + eta * eps_list[i] * np.sqrt(2 * t / (1 - t)) * np.sqrt(dt))
+        z = (
+            z
+            + dt / (1 - t) * z
+            + (2 * t * dt / (1 - t)) * ((1 - t) * z0_hat - z) / t**2
+            + eta * eps_list[i] * np.sqrt(2 * t / (1 - t)) * np.sqrt(dt)
+        )
     return z
 
 
@@ -335,9 +340,17 @@ def _model(z, t, cond=None):
 
 @pytest.mark.parametrize(
     "name,opts",
-    [("euler", {}), ("adaptive", {}), ("adaptive", {"method": "bosh3"}), ("adaptive", {"method": "explicit_adams"}),
-     ("adaptive", {"method": "rk4", "step_size": 0.3}), ("divsde", {}), ("drift_sde", {}), ("vp_sde", {"steps": 50}),
-     ("ve_sde", {"steps": 50})],
+    [
+        ("euler", {}),
+        ("adaptive", {}),
+        ("adaptive", {"method": "bosh3"}),
+        ("adaptive", {"method": "explicit_adams"}),
+        ("adaptive", {"method": "rk4", "step_size": 0.3}),
+        ("divsde", {}),
+        ("drift_sde", {}),
+        ("vp_sde", {"steps": 50}),
+        ("ve_sde", {"steps": 50}),
+    ],
 )
 def test_model_sees_per_sample_times_inside_0_1(name, opts):
     # dopri5 without step_t evaluates this field at t = -0.13 (it steps past the end)
@@ -407,8 +420,12 @@ def test_denoised_is_the_data_point_for_exact_velocity_and_divsde():
     exact_velocity = lambda z, t, cond=None: (z - C) / t[:, None]  # noqa: E731  (z_t = (1-t) c + t z1)
     for name in ("euler", "drift_sde", "divsde"):  # (adaptive would evaluate this field at t = 0)
         seen = []
-        flowkit.samplers.build(name, steps=5).sample(exact_velocity, noise(4, 2, dtype=torch.float64),
-                                                    generator=torch.Generator().manual_seed(0), callback=seen.append)
+        flowkit.samplers.build(name, steps=5).sample(
+            exact_velocity,
+            noise(4, 2, dtype=torch.float64),
+            generator=torch.Generator().manual_seed(0),
+            callback=seen.append,
+        )
         assert seen, name
         for s in seen:
             torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-9, atol=1e-9, msg=name)
@@ -423,7 +440,9 @@ def test_denoised_is_tweedies_estimate_for_score_samplers(sde):
     name = "vp_sde" if isinstance(sde, VPSDE) else "ve_sde"
     seen = []
     sampler = flowkit.fit.build_sampler(name, flowkit.objectives.DenoisingScoreMatching(sde), steps=8)
-    sampler.sample(exact_score, noise(4, 2, dtype=torch.float64), generator=torch.Generator().manual_seed(0), callback=seen.append)
+    sampler.sample(
+        exact_score, noise(4, 2, dtype=torch.float64), generator=torch.Generator().manual_seed(0), callback=seen.append
+    )
     assert len(seen) == 8
     for s in seen:
         torch.testing.assert_close(s["denoised"], C.expand(4, 2), rtol=1e-7, atol=1e-7)

@@ -1,5 +1,6 @@
 """SDE definitions against independent references: moment ODEs, Monte Carlo simulation of
 the forward SDE, telescoping sums of the discretisations, and brute-force distances."""
+
 from __future__ import annotations
 
 import math
@@ -9,7 +10,7 @@ import pytest
 import torch
 from scipy.spatial.distance import pdist
 
-from flowkit.sde import DivSDE, VESDE, VPSDE, noise_to_score, suggest_sigma_max
+from flowkit.sde import VESDE, VPSDE, DivSDE, noise_to_score, suggest_sigma_max
 
 
 def _moments(sde, t: float, dtype=torch.float64) -> tuple[float, float]:
@@ -26,7 +27,9 @@ def _coeffs(sde, t: float) -> tuple[float, float]:
     return float(drift), float(diff) ** 2
 
 
-@pytest.mark.parametrize("sde", [VPSDE(), VESDE(sigma_min=0.01, sigma_max=50.0), DivSDE(eta=0.3)], ids=["vp", "ve", "div"])
+@pytest.mark.parametrize(
+    "sde", [VPSDE(), VESDE(sigma_min=0.01, sigma_max=50.0), DivSDE(eta=0.3)], ids=["vp", "ve", "div"]
+)
 @pytest.mark.parametrize("t", [0.1, 0.4, 0.7, 0.9])
 def test_marginal_solves_moment_odes(sde, t):
     # For a linear SDE dz = a(t) z dt + g dw: dm/dt = a m and dv/dt = 2 a v + g^2.

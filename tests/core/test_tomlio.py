@@ -1,4 +1,5 @@
 """flowkit.tomlio: the one TOML writer reads back equal through tomllib; NaN/inf refused."""
+
 from __future__ import annotations
 
 import math

@@ -1,8 +1,8 @@
 """The 2-D toy benchmark: its metrics against closed forms / brute force, data, and a smoke run."""
+
 from __future__ import annotations
 
 import argparse
-
 import itertools
 import json
 import math
@@ -128,7 +128,9 @@ def test_task_names_are_shell_safe_and_old_names_still_work(capsys):
 
 def test_flow_sampler_columns_come_from_the_fit_declarations():
     names = [name for _, name, _ in toy2d.sampler_configs("normal-to-8gaussians")]
-    assert "vp_sde" not in names and "ve_sde" not in names and {"euler", "adaptive", "divsde", "drift_sde"} <= set(names)
+    assert (
+        "vp_sde" not in names and "ve_sde" not in names and {"euler", "adaptive", "divsde", "drift_sde"} <= set(names)
+    )
 
 
 def test_torchcfm_absence_is_reported(monkeypatch):

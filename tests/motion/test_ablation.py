@@ -6,6 +6,7 @@ skips the finished rows, that ``--only`` restricts the run, and that bad names f
 clearly. The tiny models are not meant to be good; only the DivSDE displacement is
 checked against a number (the notes' independent numpy measurement of Algorithm 1).
 """
+
 from __future__ import annotations
 
 import json
@@ -66,7 +67,9 @@ def test_all_stage2_methods_share_one_stage1_and_one_network_size():
 
     trainings, _ = build_plan(SCALES["cpu-quick"])
     assert BASE_TRAINING in trainings
-    cfgs = [load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond) for t in trainings.values()]
+    cfgs = [
+        load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond) for t in trainings.values()
+    ]
     assert len({json.dumps(c["stage2"]["drift"], sort_keys=True) for c in cfgs}) == 1
     assert len({json.dumps(c["stage2"]["train"], sort_keys=True) for c in cfgs}) == 1
     assert len({json.dumps(c["stage1"], sort_keys=True) for c in cfgs}) == 1
@@ -190,12 +193,17 @@ def test_every_row_starts_each_batch_from_the_same_noise(tiny):
     B = SCALES["tiny"].batch
     labels = pipe.labels_for(2 * B, None)[B:]
     z = {}
-    for name, sampler in (("divsde", {"name": "divsde", "steps": 10, "eta": 0.0}), ("euler", {"name": "euler", "steps": 1})):
-        z[name] = pipe.sample_latents(B, label=labels, sampler=sampler, seed=None, generator=batch_generator(0, 1),
-                                      batch_size=B)[0]
+    for name, sampler in (
+        ("divsde", {"name": "divsde", "steps": 10, "eta": 0.0}),
+        ("euler", {"name": "euler", "steps": 1}),
+    ):
+        z[name] = pipe.sample_latents(
+            B, label=labels, sampler=sampler, seed=None, generator=batch_generator(0, 1), batch_size=B
+        )[0]
     assert torch.allclose(z["divsde"], z["euler"], atol=1e-4)
-    other = pipe.sample_latents(B, label=labels, sampler={"name": "euler", "steps": 1}, seed=None,
-                                generator=batch_generator(0, 2), batch_size=B)[0]
+    other = pipe.sample_latents(
+        B, label=labels, sampler={"name": "euler", "steps": 1}, seed=None, generator=batch_generator(0, 2), batch_size=B
+    )[0]
     assert not torch.allclose(other, z["euler"], atol=1e-2)
 
 
@@ -204,10 +212,19 @@ def test_rows_of_an_older_training_are_reported_stale_not_mixed_in(tmp_path):
     from flowkit_motion.ablation.state import RowStore
 
     store = RowStore(tmp_path)
-    store.put({"id": "t3-dsdfm-s10", "group": "table3", "label": "DSDFM", "params": {}, "hash": "0ld0ld0ld0ld",
-               "provenance": {"profile": "tiny"}})
-    write_report(tmp_path, "tiny", {"t3-dsdfm-s10": "n3wn3wn3wn3w", "cond-dsdfm": "aaaaaaaaaaaa"},
-                 ["t3-dsdfm-s10", "cond-dsdfm"])
+    store.put(
+        {
+            "id": "t3-dsdfm-s10",
+            "group": "table3",
+            "label": "DSDFM",
+            "params": {},
+            "hash": "0ld0ld0ld0ld",
+            "provenance": {"profile": "tiny"},
+        }
+    )
+    write_report(
+        tmp_path, "tiny", {"t3-dsdfm-s10": "n3wn3wn3wn3w", "cond-dsdfm": "aaaaaaaaaaaa"}, ["t3-dsdfm-s10", "cond-dsdfm"]
+    )
     res = json.loads((tmp_path / "results-tiny.json").read_text())
     assert res["rows"] == [] and res["stale"] == ["t3-dsdfm-s10"]
     assert res["missing"] == ["t3-dsdfm-s10", "cond-dsdfm"]

@@ -5,6 +5,7 @@ training, the plan (timed trainings = plain trainings + snapshots, on the base r
 latents) and the hashes (existing rows keep theirs), the table and plot. Slow: the
 group end to end at the tiny scale on real Bandai-Namco-2 clips, and its resumption.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -72,10 +73,17 @@ def test_a_non_finite_fid_never_reaches_a_threshold():
 
 
 def _row(method, curve, n=500):
-    return {"id": f"ttq-{method}", "group": TTQ_GROUP, "label": TRAININGS[method].label, "params": {"method": method},
-            "sampler": {"name": "euler", "steps": 100}, "curve": curve, "final_fid": curve[-1]["fid"],
-            "eval": {"n": n, "repeats": 1, "every_epochs": 3},
-            "provenance": {"device": "cpu", "commit": "abc", "date": "2026-12-15T00:00:00Z", "seed": 0}}
+    return {
+        "id": f"ttq-{method}",
+        "group": TTQ_GROUP,
+        "label": TRAININGS[method].label,
+        "params": {"method": method},
+        "sampler": {"name": "euler", "steps": 100},
+        "curve": curve,
+        "final_fid": curve[-1]["fid"],
+        "eval": {"n": n, "repeats": 1, "every_epochs": 3},
+        "provenance": {"device": "cpu", "commit": "abc", "date": "2026-12-15T00:00:00Z", "seed": 0},
+    }
 
 
 def test_thresholds_are_vpsde_final_fid_and_twice_it_and_the_table_reports_them(regression_curve, tmp_path):
@@ -112,13 +120,20 @@ def test_the_group_trains_every_method_again_with_snapshots_on_the_shared_latent
     for r in ttq:
         timed, plain = trainings[r.training], TRAININGS[r.params["method"]]
         assert timed.timed and not plain.timed and r.sampler == {}  # each method's own sampler
-        same = [load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond)
-                for t in (timed, plain)]
+        same = [
+            load_config(t.config, profile="cpu-quick", overrides=list(t.overrides), cond=t.cond) for t in (timed, plain)
+        ]
         assert same[0] == same[1]
     tr = Trainings(tmp_path, SCALES["cpu-quick"], clips=[None] * 120, device="cpu", progress=False, log=lambda m: None)
     assert tr.digest(TRAININGS["dsdfm-timed"]) != tr.digest(TRAININGS["dsdfm"])
-    other = Trainings(tmp_path, dataclasses.replace(SCALES["cpu-quick"], ttq_every_epochs=5), clips=[None] * 120,
-                      device="cpu", progress=False, log=lambda m: None)
+    other = Trainings(
+        tmp_path,
+        dataclasses.replace(SCALES["cpu-quick"], ttq_every_epochs=5),
+        clips=[None] * 120,
+        device="cpu",
+        progress=False,
+        log=lambda m: None,
+    )
     assert other.digest(TRAININGS["vpsde-timed"]) != tr.digest(TRAININGS["vpsde-timed"])
     assert other.digest(TRAININGS["vpsde"]) == tr.digest(TRAININGS["vpsde"])  # plain trainings are not retrained
 
@@ -149,7 +164,7 @@ def test_the_group_runs_end_to_end_and_resumes(shared_data, tmp_path):
     assert runs == {"dsdfm"} | {f"{m}-timed" for m in TTQ_METHODS}  # the base run gives stage 1
     (base,) = [p for p in (tmp_path / "runs").iterdir() if p.name.rsplit("-", 1)[0] == "dsdfm"]
     epochs = 2  # the tiny profile's; one snapshot per epoch
-    for rid, r in rows.items():
+    for r in rows.values():
         curve = r["curve"]
         assert [p["epoch"] for p in curve] == [float(e) for e in range(1, epochs + 1)]
         assert 0 < curve[0]["train_s"] < curve[-1]["train_s"]

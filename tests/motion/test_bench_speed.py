@@ -1,4 +1,5 @@
 """The stage-1 and sampling speed benchmarks run and report what they claim (tiny sizes)."""
+
 from __future__ import annotations
 
 import re
@@ -37,12 +38,35 @@ def test_sampling_benchmark_rejects_a_missing_run(tmp_path, capsys):
 
 
 def test_vqvae_benchmark_interleaves_the_variants(capsys):
-    bench_vqvae.main(["--profiles", "cpu-quick", "--spatial", "transformer", "mlp", "--threads", "1",
-                      "--repeats", "1", "--batch", "2"])
+    bench_vqvae.main(
+        [
+            "--profiles",
+            "cpu-quick",
+            "--spatial",
+            "transformer",
+            "mlp",
+            "--threads",
+            "1",
+            "--repeats",
+            "1",
+            "--batch",
+            "2",
+        ]
+    )
     rows = _rows(capsys.readouterr().out, "cpu-quick")
     assert [(r[1], r[2], r[3]) for r in rows] == [("conv", "transformer", "2"), ("conv", "mlp", "2")]
     params = [int(r[7].replace(",", "")) for r in rows]
     # joint_in + joint embedding + one pre-norm layer (QKV, out, FF 64, 2 norms) + final norm + Linear(672, 128)
-    transformer = (3 * 32 + 32) + 21 * 32 + (32 * 96 + 96) + (32 * 32 + 32) + (32 * 64 + 64) + (64 * 32 + 32) + 3 * 64 + 672 * 128 + 128
+    transformer = (
+        (3 * 32 + 32)
+        + 21 * 32
+        + (32 * 96 + 96)
+        + (32 * 32 + 32)
+        + (32 * 64 + 64)
+        + (64 * 32 + 32)
+        + 3 * 64
+        + 672 * 128
+        + 128
+    )
     mlp = (63 * 128 + 128) + (128 * 128 + 128)  # Linear(63, 128) + the frame projection Linear(128, 128)
     assert params[0] - params[1] == transformer - mlp

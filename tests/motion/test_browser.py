@@ -4,6 +4,7 @@ Checks what a person would: the canvases are drawn, the motion plays, the consol
 clean, Generate brings new motions, and every download link gives a BVH (or npz / zip)
 that the project's own readers read back. Screenshots are kept in the test's tmp folder.
 """
+
 from __future__ import annotations
 
 import io
@@ -12,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viewer_support import chromium, page_data, start_server, stop_server, tiny_run
 
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, load_samples, read_bvh
 from flowkit_motion.render.viewer import decode_motion
-
-from viewer_support import chromium, page_data, start_server, stop_server, tiny_run
 
 pytestmark = pytest.mark.slow
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")
@@ -104,7 +104,7 @@ def test_view_page_draws_plays_and_downloads_bvh_that_reads_back(browser, tmp_pa
     page.wait_for_timeout(100)
     assert page.evaluate(_CANVAS_STATE, 4)[1] != before, "dragging did not orbit the view"
     # each tile's BVH link: the project's reader reads it back, at the positions shown
-    for k, (group, index) in enumerate([(0, 0), (1, 0)]):
+    for group, index in [(0, 0), (1, 0)]:
         name, path = _download(page, f".tile >> nth={4 * group + index} >> a.bvh")
         assert name.endswith(".bvh")
         m = read_bvh(path)
@@ -199,15 +199,19 @@ def test_view_page_draws_in_firefox_too(tmp_path):
     fix = Path(__file__).parent / "fixtures" / "bandai-mini" / "data"
     assert cli_main(["view", *map(str, sorted(fix.glob("*.bvh"))[:2]), "--out", str(html)]) == 0
     shot = tmp_path / "firefox.png"
-    subprocess.run([firefox, "--headless", "--window-size=1200,700", "--screenshot", str(shot), html.as_uri()],
-                   capture_output=True, timeout=180, env={**__import__("os").environ, "HOME": str(tmp_path)})
+    subprocess.run(
+        [firefox, "--headless", "--window-size=1200,700", "--screenshot", str(shot), html.as_uri()],
+        capture_output=True,
+        timeout=180,
+        env={**__import__("os").environ, "HOME": str(tmp_path)},
+    )
     rgb = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     # the script paints the canvases' background (#fbfbfa): without it they stay white
     canvas = np.abs(rgb - [251, 251, 250]).sum(-1) < 3
     assert canvas.sum() > 10000, "no canvas was painted"
     rows, cols = np.flatnonzero(canvas.any(1)), np.flatnonzero(canvas.any(0))
-    inside = rgb[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    inside = rgb[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
     # and on them limbs in the left (blue) and right (red) colours
-    blue = (np.abs(inside - [0x1f, 0x6f, 0xd1]).sum(-1) < 40).sum()
-    red = (np.abs(inside - [0xd1, 0x34, 0x3a]).sum(-1) < 40).sum()
+    blue = (np.abs(inside - [0x1F, 0x6F, 0xD1]).sum(-1) < 40).sum()
+    red = (np.abs(inside - [0xD1, 0x34, 0x3A]).sum(-1) < 40).sum()
     assert blue > 200 and red > 200, (blue, red)

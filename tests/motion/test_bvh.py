@@ -1,4 +1,5 @@
 """BVH reader / writer: closed-form FK, real Bandai clips, bad input, fuzzing, round trips."""
+
 from __future__ import annotations
 
 import re
@@ -17,8 +18,11 @@ FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
 CLIPS = sorted((FIX / "data").glob("*.bvh"))
 
 
-def _two_joint(channels_root="Xposition Yposition Zposition Zrotation Xrotation Yrotation",
-               child_channels="Zrotation Xrotation Yrotation", rows=("1 2 3 0 0 90 0 0 0",)):
+def _two_joint(
+    channels_root="Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+    child_channels="Zrotation Xrotation Yrotation",
+    rows=("1 2 3 0 0 90 0 0 0",),
+):
     n_root = len(channels_root.split())
     n_child = len(child_channels.split())
     return (
@@ -59,8 +63,9 @@ def test_channel_orders_match_scipy_intrinsic(order):
 
 
 def test_position_channels_on_child_replace_offset():
-    text = _two_joint(child_channels="Xposition Yposition Zposition Zrotation Xrotation Yrotation",
-                      rows=("0 0 0 0 0 0 4 5 6 0 0 0",))
+    text = _two_joint(
+        child_channels="Xposition Yposition Zposition Zrotation Xrotation Yrotation", rows=("0 0 0 0 0 0 4 5 6 0 0 0",)
+    )
     m = parse_bvh(text, scale=1.0)
     np.testing.assert_allclose(m.positions[0, 1], [4, 5, 6])
     # a subset: only Yposition replaces the offset's y, x and z stay from OFFSET (0, 0, 10)
@@ -151,9 +156,36 @@ def _seed() -> str:
 
 _mutation = st.one_of(
     st.tuples(st.just("delete"), st.integers(0, 10**6), st.integers(1, 40)),
-    st.tuples(st.just("insert"), st.integers(0, 10**6), st.text(alphabet=" \t\r\n{}-.0123456789eEnaNOFSTJ#", min_size=1, max_size=8)),
+    st.tuples(
+        st.just("insert"),
+        st.integers(0, 10**6),
+        st.text(alphabet=" \t\r\n{}-.0123456789eEnaNOFSTJ#", min_size=1, max_size=8),
+    ),
     st.tuples(st.just("truncate"), st.integers(0, 10**6), st.just("")),
-    st.tuples(st.just("token"), st.integers(0, 10**6), st.sampled_from(["nan", "inf", "-", "1e999", "{", "}", "End", "JOINT", "ROOT", "CHANNELS", "7", "-1", "Frames:", "MOTION", "\x00", "é"])),
+    st.tuples(
+        st.just("token"),
+        st.integers(0, 10**6),
+        st.sampled_from(
+            [
+                "nan",
+                "inf",
+                "-",
+                "1e999",
+                "{",
+                "}",
+                "End",
+                "JOINT",
+                "ROOT",
+                "CHANNELS",
+                "7",
+                "-1",
+                "Frames:",
+                "MOTION",
+                "\x00",
+                "é",
+            ]
+        ),
+    ),
     st.tuples(st.just("dupline"), st.integers(0, 10**6), st.just("")),
 )
 
@@ -165,7 +197,7 @@ def test_fuzz_parse_or_value_error(mutations):
     for kind, pos, arg in mutations:
         i = pos % (len(text) + 1)
         if kind == "delete":
-            text = text[:i] + text[i + arg:]
+            text = text[:i] + text[i + arg :]
         elif kind == "insert":
             text = text[:i] + arg + text[i:]
         elif kind == "truncate":
@@ -187,8 +219,6 @@ def test_fuzz_parse_or_value_error(mutations):
         return
     assert np.isfinite(m.positions).all()
     assert m.positions.shape[0] >= 1
-
-
 
 
 def _check_roundtrip(path: Path, tmp_path: Path) -> float:

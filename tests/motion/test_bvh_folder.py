@@ -1,4 +1,5 @@
 """Own data: the generic ``bvh-folder`` dataset and ``bandai-namco-1`` on real dataset-1 files."""
+
 from __future__ import annotations
 
 import csv
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATA
 
 from flowkit_motion.cli import main
 from flowkit_motion.data import get_skeleton, load_dataset, load_samples, read_bvh, save_samples, write_bvh
@@ -18,12 +20,16 @@ from flowkit_motion.data.bvh import resample_motion
 from flowkit_motion.data.cache import cache_dir
 from flowkit_motion.data.datasets import dataset_options
 
-from conftest import DATA
-
 SAMPLE = DATA / "bandai-namco-1-sample"
 # small real clips (fast to parse): 2 dash, 2 run, respond, bow
-PICK = ["dataset-1_dash_active_001", "dataset-1_dash_normal_001", "dataset-1_run_angry_001",
-        "dataset-1_run_normal_001", "dataset-1_respond_normal_001", "dataset-1_bow_normal_001"]
+PICK = [
+    "dataset-1_dash_active_001",
+    "dataset-1_dash_normal_001",
+    "dataset-1_run_angry_001",
+    "dataset-1_run_normal_001",
+    "dataset-1_respond_normal_001",
+    "dataset-1_bow_normal_001",
+]
 PATTERN = r"dataset-1_(?P<label>[^_]+)_(?P<style>[^_]+)_\d+$"  # searched in "day2/dataset-1_..." too
 FIRST = "dataset-1_bow_normal_001.bvh"  # the first file in sorted order: its skeleton is the dataset's
 
@@ -73,7 +79,9 @@ def test_unlabelled_folder_any_skeleton_positions_match_reader(folder, cache):
 
 
 def test_sidecar_csv_labels_win(folder, cache):
-    rows = [("file", "label", "style")] + [(f"{n}.bvh", n.split("_")[1].upper(), n.split("_")[2]) for n in _names(folder)]
+    rows = [("file", "label", "style")] + [
+        (f"{n}.bvh", n.split("_")[1].upper(), n.split("_")[2]) for n in _names(folder)
+    ]
     k = next(i for i, r in enumerate(rows) if r[0].startswith("day2/"))
     rows[k] = (rows[k][0].split("/")[-1], rows[k][1], rows[k][2])  # a bare file name for the sub-folder file
     with open(folder / "labels.csv", "w", newline="") as fh:
@@ -87,7 +95,9 @@ def test_sidecar_csv_labels_win(folder, cache):
     # a file missing from the sidecar is a bad file, named
     kept = [n for n in _names(folder) if not n.startswith("day2/")]
     (folder / "labels.csv").write_text("file,label\n" + "\n".join(f"{n}.bvh,x" for n in kept) + "\n")
-    with pytest.raises(ValueError, match=r"1 bad file\(s\) of 6.*\n  day2/dataset-1_dash_active_001.bvh: no entry in labels.csv"):
+    with pytest.raises(
+        ValueError, match=r"1 bad file\(s\) of 6.*\n  day2/dataset-1_dash_active_001.bvh: no entry in labels.csv"
+    ):
         load_dataset("bvh-folder", root=folder)
     (folder / "labels.csv").write_text("file,label\nx.bvh,a,b,c\n")
     with pytest.raises(ValueError, match=r"labels.csv: line 2: expected 'file,label\[,style\]'"):
@@ -195,9 +205,12 @@ def test_cache_reused_and_invalidated(folder, cache):
     text = victim.read_text()
     head, rest = text.split("MOTION", 1)
     lines = rest.strip().splitlines()
-    victim.write_text(head + "MOTION\n" + "\n".join(lines[:2 + 30]) + "\n")  # 30 frames, header still says more
-    with pytest.warns(UserWarning, match=rf"{victim.name}: frame-count mismatch: header says {len(lines) - 2} frames, "
-                                         r"found 30 data lines"):
+    victim.write_text(head + "MOTION\n" + "\n".join(lines[: 2 + 30]) + "\n")  # 30 frames, header still says more
+    with pytest.warns(
+        UserWarning,
+        match=rf"{victim.name}: frame-count mismatch: header says {len(lines) - 2} frames, "
+        r"found 30 data lines",
+    ):
         c = load_dataset("bvh-folder", root=folder)
     assert c.cache_file != a.cache_file
     assert c.source_frames[c.names.index(victim.stem)] == 30
@@ -230,6 +243,7 @@ def test_bad_roots(tmp_path, cache):
 
 
 # ------------------------------------------------------------------------ bandai-namco-1
+
 
 def test_bandai1_sample_labels_root_motion_and_rate(cache, shared_data):
     clips = load_dataset("bandai-namco-1", root=SAMPLE)
@@ -276,6 +290,7 @@ def test_data_split_command_reproduces_the_committed_file(tmp_path, cache, share
 
 # ------------------------------------------------------------------------ CLI and config
 
+
 def test_data_info_on_a_plain_folder(folder, cache, capsys):
     assert main(["data", "info", str(folder), "--label-pattern", PATTERN]) == 0
     out = capsys.readouterr().out
@@ -308,12 +323,21 @@ def test_bandai1_sample_folder_is_recognised(cache, shared_data, capsys):
 def test_config_keys_map_onto_loader_options(folder):
     from flowkit_motion.config import ConfigError, load_config
 
-    cfg = load_config("dsdfm", profile="tiny", data="bvh-folder",
-                      overrides=[f"data.root={json.dumps(str(folder))}", f"data.label_pattern={json.dumps(PATTERN)}",
-                                 "data.up=\"z\"", "data.scale=1", "data.on_error=\"skip\""])
+    cfg = load_config(
+        "dsdfm",
+        profile="tiny",
+        data="bvh-folder",
+        overrides=[
+            f"data.root={json.dumps(str(folder))}",
+            f"data.label_pattern={json.dumps(PATTERN)}",
+            'data.up="z"',
+            "data.scale=1",
+            'data.on_error="skip"',
+        ],
+    )
     assert dataset_options(cfg["data"]) == dict(label_pattern=PATTERN, scale=1.0, up="z", on_error="skip")
     with pytest.raises(ConfigError, match="data.up"):
-        load_config("dsdfm", overrides=["data.up=\"x\""])
+        load_config("dsdfm", overrides=['data.up="x"'])
     with pytest.raises(ValueError, match="data.label_pattern: applies to bvh-folder"):
         dataset_options({"name": "bandai-namco-2", "label_pattern": "x"})
     with warnings.catch_warnings():
@@ -322,14 +346,36 @@ def test_config_keys_map_onto_loader_options(folder):
 
 
 _CMU = [  # (name, parent) of the CMU mocap skeleton as its BVH conversions write it: 31 joints
-    ("Hips", None), ("LHipJoint", "Hips"), ("LeftUpLeg", "LHipJoint"), ("LeftLeg", "LeftUpLeg"),
-    ("LeftFoot", "LeftLeg"), ("LeftToeBase", "LeftFoot"), ("RHipJoint", "Hips"), ("RightUpLeg", "RHipJoint"),
-    ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"), ("RightToeBase", "RightFoot"), ("LowerBack", "Hips"),
-    ("Spine", "LowerBack"), ("Spine1", "Spine"), ("Neck", "Spine1"), ("Neck1", "Neck"), ("Head", "Neck1"),
-    ("LeftShoulder", "Spine1"), ("LeftArm", "LeftShoulder"), ("LeftForeArm", "LeftArm"), ("LeftHand", "LeftForeArm"),
-    ("LeftFingerBase", "LeftHand"), ("LeftHandIndex1", "LeftFingerBase"), ("LThumb", "LeftHand"),
-    ("RightShoulder", "Spine1"), ("RightArm", "RightShoulder"), ("RightForeArm", "RightArm"),
-    ("RightHand", "RightForeArm"), ("RightFingerBase", "RightHand"), ("RightHandIndex1", "RightFingerBase"),
+    ("Hips", None),
+    ("LHipJoint", "Hips"),
+    ("LeftUpLeg", "LHipJoint"),
+    ("LeftLeg", "LeftUpLeg"),
+    ("LeftFoot", "LeftLeg"),
+    ("LeftToeBase", "LeftFoot"),
+    ("RHipJoint", "Hips"),
+    ("RightUpLeg", "RHipJoint"),
+    ("RightLeg", "RightUpLeg"),
+    ("RightFoot", "RightLeg"),
+    ("RightToeBase", "RightFoot"),
+    ("LowerBack", "Hips"),
+    ("Spine", "LowerBack"),
+    ("Spine1", "Spine"),
+    ("Neck", "Spine1"),
+    ("Neck1", "Neck"),
+    ("Head", "Neck1"),
+    ("LeftShoulder", "Spine1"),
+    ("LeftArm", "LeftShoulder"),
+    ("LeftForeArm", "LeftArm"),
+    ("LeftHand", "LeftForeArm"),
+    ("LeftFingerBase", "LeftHand"),
+    ("LeftHandIndex1", "LeftFingerBase"),
+    ("LThumb", "LeftHand"),
+    ("RightShoulder", "Spine1"),
+    ("RightArm", "RightShoulder"),
+    ("RightForeArm", "RightArm"),
+    ("RightHand", "RightForeArm"),
+    ("RightFingerBase", "RightHand"),
+    ("RightHandIndex1", "RightFingerBase"),
     ("RThumb", "RightHand"),
 ]
 
@@ -340,10 +386,16 @@ def _cmu_text(frames: int, rng) -> str:
 
     def emit(n, d):
         ind = "  " * d
-        lines.extend([f"{ind}{'ROOT' if d == 0 else 'JOINT'} {n}", f"{ind}{{",
-                  f"{ind}  OFFSET {rng.uniform(-3, 3):.4f} {rng.uniform(-3, 3):.4f} {rng.uniform(2, 9):.4f}",
-                  f"{ind}  CHANNELS " + ("6 Xposition Yposition Zposition " if d == 0 else "3 ") +
-                  "Zrotation Yrotation Xrotation"])
+        lines.extend(
+            [
+                f"{ind}{'ROOT' if d == 0 else 'JOINT'} {n}",
+                f"{ind}{{",
+                f"{ind}  OFFSET {rng.uniform(-3, 3):.4f} {rng.uniform(-3, 3):.4f} {rng.uniform(2, 9):.4f}",
+                f"{ind}  CHANNELS "
+                + ("6 Xposition Yposition Zposition " if d == 0 else "3 ")
+                + "Zrotation Yrotation Xrotation",
+            ]
+        )
         for c in kids[n]:
             emit(c, d + 1)
         if not kids[n]:
@@ -351,8 +403,10 @@ def _cmu_text(frames: int, rng) -> str:
         lines.append(f"{ind}}}")
 
     emit("Hips", 0)
-    rows = [" ".join(f"{v:.4f}" for v in np.concatenate([rng.normal(size=3) * 10, rng.uniform(-30, 30, 93)]))
-            for _ in range(frames)]
+    rows = [
+        " ".join(f"{v:.4f}" for v in np.concatenate([rng.normal(size=3) * 10, rng.uniform(-30, 30, 93)]))
+        for _ in range(frames)
+    ]
     return "\n".join(lines) + f"\nMOTION\nFrames: {frames}\nFrame Time: 0.00833333\n" + "\n".join(rows) + "\n"
 
 

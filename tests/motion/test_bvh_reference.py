@@ -4,6 +4,7 @@ The reference parses the text recursively (the product parses iteratively), buil
 local rotation with ``Rotation.from_euler`` (upper-case axes = intrinsic, degrees) and
 composes ``Rotation`` objects joint by joint; it shares no code with flowkit_motion.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -13,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATA
 from scipy.spatial.transform import Rotation
 
 from flowkit_motion.data import parse_bvh, read_bvh
-
-from conftest import DATA
 
 FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
 SAMPLE1 = DATA / "bandai-namco-1-sample" / "data"
@@ -32,11 +32,11 @@ def reference_positions(text: str, scale: float = 1.0) -> np.ndarray:
     def joint(i: int, parent: int) -> int:
         name = toks[i + 1]
         assert toks[i + 2] == "{" and toks[i + 3] == "OFFSET"
-        offset = np.array([float(v) for v in toks[i + 4:i + 7]]) * scale
+        offset = np.array([float(v) for v in toks[i + 4 : i + 7]]) * scale
         assert toks[i + 7] == "CHANNELS"
         n = int(toks[i + 8])
         me = len(joints)
-        joints.append((name, parent, offset, toks[i + 9:i + 9 + n]))
+        joints.append((name, parent, offset, toks[i + 9 : i + 9 + n]))
         i += 9 + n
         while toks[i] != "}":
             if toks[i] == "End":
@@ -53,7 +53,7 @@ def reference_positions(text: str, scale: float = 1.0) -> np.ndarray:
     T = values.shape[0]
     glob_rot, glob_pos = [], []
     col = 0
-    for name, parent, offset, chans in joints:
+    for _name, parent, offset, chans in joints:
         trans = np.tile(offset, (T, 1))
         axes, angle_cols = "", []
         for c in chans:
@@ -63,8 +63,7 @@ def reference_positions(text: str, scale: float = 1.0) -> np.ndarray:
                 axes += c[0].upper()
                 angle_cols.append(col)
             col += 1
-        local = (Rotation.from_euler(axes, values[:, angle_cols], degrees=True) if axes
-                 else Rotation.identity(T))
+        local = Rotation.from_euler(axes, values[:, angle_cols], degrees=True) if axes else Rotation.identity(T)
         if parent < 0:
             glob_rot.append(local)
             glob_pos.append(trans)
@@ -119,8 +118,11 @@ def test_every_dataset2_file_matches_reference(shared_data):
 
 def _synthetic(root_channels, chain_channels, rng, frames=7, z_offsets=False) -> str:
     """A 4-joint chain plus a side branch, random angles and positions."""
-    off = [(0, 0, 0), (0, 10, 2), (3, 0, 9), (0, 0, 7), (-4, 1, 0)] if z_offsets else \
-        [(0, 0, 0), (0, 9, 1), (2, 11, 0), (0, 8, 0), (-5, 2, 1)]
+    off = (
+        [(0, 0, 0), (0, 10, 2), (3, 0, 9), (0, 0, 7), (-4, 1, 0)]
+        if z_offsets
+        else [(0, 0, 0), (0, 9, 1), (2, 11, 0), (0, 8, 0), (-5, 2, 1)]
+    )
     chans = [root_channels] + list(chain_channels)
     parents = [-1, 0, 1, 2, 1]
     lines = ["HIERARCHY"]
@@ -217,13 +219,13 @@ def test_parse_memory_at_most_4x_the_file(tmp_path):
     assert peak <= 4 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"
     # the repeated block parses to the same frames as the original
     one = read_bvh(src)
-    np.testing.assert_array_equal(m.positions[len(lines) - 2:2 * (len(lines) - 2)], one.positions)
+    np.testing.assert_array_equal(m.positions[len(lines) - 2 : 2 * (len(lines) - 2)], one.positions)
 
 
 def _cut(text: str, keep_rows: int, header_frames: int) -> str:
     head, rest = text.split("MOTION", 1)
     lines = rest.strip().splitlines()
-    return head + f"MOTION\nFrames: {header_frames}\n{lines[1]}\n" + "\n".join(lines[2:2 + keep_rows]) + "\n"
+    return head + f"MOTION\nFrames: {header_frames}\n{lines[1]}\n" + "\n".join(lines[2 : 2 + keep_rows]) + "\n"
 
 
 @pytest.mark.parametrize("header", [12, 5])
@@ -237,8 +239,11 @@ def test_frame_count_mismatch_lenient_by_default_strict_on_request(header, tmp_p
     assert str(path) in msg and f"header says {header} frames" in msg and "found 8 data lines" in msg
     assert m.num_frames == 8
     np.testing.assert_array_equal(m.positions, read_bvh(clip).positions[:8])
-    with pytest.raises(ValueError, match=rf"{path}: line \d+: frame-count mismatch: header says {header} frames, "
-                                         r"found 8 data lines"):
+    with pytest.raises(
+        ValueError,
+        match=rf"{path}: line \d+: frame-count mismatch: header says {header} frames, "
+        r"found 8 data lines",
+    ):
         read_bvh(path, strict=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -1,4 +1,5 @@
 """Sample file format and the data / render / export-bvh commands (run in-process)."""
+
 from __future__ import annotations
 
 import json
@@ -57,9 +58,15 @@ def test_load_samples_errors_name_file_and_field(tmp_path):
     np.savez(p, positions=np.zeros((1, 2, 21, 3), np.float32), labels=np.zeros(1, np.int64))
     with pytest.raises(ValueError, match=r"bad.npz: missing field\(s\) label_names"):
         load_samples(p)
-    np.savez(p, positions=np.zeros((1, 2, 21, 3), np.float32), labels=np.zeros(2, np.int64),
-             label_names=np.array(["a"]), skeleton=np.array("bandai-namco-2"), fps=np.array(20.0),
-             format_version=np.array(1))
+    np.savez(
+        p,
+        positions=np.zeros((1, 2, 21, 3), np.float32),
+        labels=np.zeros(2, np.int64),
+        label_names=np.array(["a"]),
+        skeleton=np.array("bandai-namco-2"),
+        fps=np.array(20.0),
+        format_version=np.array(1),
+    )
     with pytest.raises(ValueError, match="bad.npz: labels"):
         load_samples(p)
     p.write_bytes(b"not a zip")

@@ -4,6 +4,7 @@ folder, fail fast, integrity of weight files, one-line errors, progress only on 
 Every test runs the real commands in subprocesses, on the real Bandai-Namco-2 data, with
 real signals; the tiny profile keeps the training ones at seconds (marked slow).
 """
+
 from __future__ import annotations
 
 import json
@@ -31,8 +32,14 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 def motion(*args: str, timeout: float = 300, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "flowkit_motion", *args], capture_output=True, text=True,
-                          timeout=timeout, env=_env(**env), cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "flowkit_motion", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=_env(**env),
+        cwd=ROOT,
+    )
 
 
 def one_error_line(proc: subprocess.CompletedProcess, code: int, *needles: str) -> str:
@@ -50,11 +57,32 @@ def one_error_line(proc: subprocess.CompletedProcess, code: int, *needles: str) 
 # -- fail fast ------------------------------------------------------------------------------
 def test_every_bad_value_is_named_before_anything_is_written(tmp_path):
     out = tmp_path / "run"
-    proc = motion(*TINY, "--out", str(out), "--set", "stage2.train.lr=-1", "--set", "stage2.train.batch_size=0",
-                  "--set", "stage2.drift.heads=3", "--set", "stage2.sampler.steps=0", "--set", "stage1.train.lr=0")
-    line = one_error_line(proc, 2, "config has 5 problems", "[stage2.train] lr", "[stage2.train] batch_size",
-                          "[stage2.drift] width (32) must be divisible by heads (3)", "[stage2.sampler]", "steps",
-                          "[stage1.train] lr")
+    proc = motion(
+        *TINY,
+        "--out",
+        str(out),
+        "--set",
+        "stage2.train.lr=-1",
+        "--set",
+        "stage2.train.batch_size=0",
+        "--set",
+        "stage2.drift.heads=3",
+        "--set",
+        "stage2.sampler.steps=0",
+        "--set",
+        "stage1.train.lr=0",
+    )
+    line = one_error_line(
+        proc,
+        2,
+        "config has 5 problems",
+        "[stage2.train] lr",
+        "[stage2.train] batch_size",
+        "[stage2.drift] width (32) must be divisible by heads (3)",
+        "[stage2.sampler]",
+        "steps",
+        "[stage1.train] lr",
+    )
     assert "range() arg" not in line
     assert not out.exists()
 
@@ -70,9 +98,17 @@ def test_live_lock_refuses_a_second_writer_and_a_dead_one_is_taken_over(tmp_path
     from flowkit.train.lock import RunLock, read_lock
 
     run = tmp_path / "run"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from flowkit.train.lock import RunLock; "
-                               f"RunLock({str(run)!r}).acquire(); print('locked', flush=True); time.sleep(120)"],
-                              stdout=subprocess.PIPE, text=True, env=_env())
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from flowkit.train.lock import RunLock; "
+            f"RunLock({str(run)!r}).acquire(); print('locked', flush=True); time.sleep(120)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         for extra in ([], ["--overwrite"], ["--resume"]):
@@ -91,21 +127,31 @@ def test_live_lock_refuses_a_second_writer_and_a_dead_one_is_taken_over(tmp_path
 
 # -- errors -----------------------------------------------------------------------------------
 def test_device_errors_are_one_line(tmp_path):
-    one_error_line(motion("sample", "--run", str(tmp_path), "--device", "tpu", "--out", str(tmp_path / "s.npz")),
-                   2, "error: device 'tpu' is unknown")
+    one_error_line(
+        motion("sample", "--run", str(tmp_path), "--device", "tpu", "--out", str(tmp_path / "s.npz")),
+        2,
+        "error: device 'tpu' is unknown",
+    )
     usage = motion(*TINY, "--out", str(tmp_path / "r"), "--device", "tpu")  # argparse: usage + one error line
     assert usage.returncode == 2 and "argument --device: invalid choice: 'tpu'" in usage.stderr.splitlines()[-1]
     if not torch.cuda.is_available():
-        one_error_line(motion("sample", "--run", str(tmp_path), "--device", "cuda", "--out", str(tmp_path / "s.npz")),
-                       1, "device 'cuda' is not available")
-        one_error_line(motion(*TINY, "--out", str(tmp_path / "r"), "--device", "cuda"), 1,
-                       "device 'cuda' is not available")
+        one_error_line(
+            motion("sample", "--run", str(tmp_path), "--device", "cuda", "--out", str(tmp_path / "s.npz")),
+            1,
+            "device 'cuda' is not available",
+        )
+        one_error_line(
+            motion(*TINY, "--out", str(tmp_path / "r"), "--device", "cuda"), 1, "device 'cuda' is not available"
+        )
         assert not (tmp_path / "r").exists()
 
 
 def test_sample_batch_size_zero_is_named(tmp_path):
-    one_error_line(motion("sample", "--run", str(tmp_path), "--batch-size", "0", "--out", str(tmp_path / "s.npz")),
-                   2, "--batch-size must be >= 1, got 0")
+    one_error_line(
+        motion("sample", "--run", str(tmp_path), "--batch-size", "0", "--out", str(tmp_path / "s.npz")),
+        2,
+        "--batch-size must be >= 1, got 0",
+    )
 
 
 def test_debug_shows_the_traceback(tmp_path):
@@ -123,28 +169,62 @@ def _fake_run(folder: Path, meta_text: str) -> Path:
     return folder
 
 
-@pytest.mark.parametrize("text, needle", [("[1, 2]", "must hold a JSON object, got list"),
-                                          ('{"complete": tru', "is not valid JSON (line 1, column")])
+@pytest.mark.parametrize(
+    "text, needle",
+    [("[1, 2]", "must hold a JSON object, got list"), ('{"complete": tru', "is not valid JSON (line 1, column")],
+)
 def test_broken_meta_json_is_named(tmp_path, text, needle):
     run = _fake_run(tmp_path / "run", text)
-    one_error_line(motion("sample", "--run", str(run), "--n", "2", "--out", str(tmp_path / "s.npz"), "--device", "cpu"),
-                   2, str(run / "meta.json"), needle)
+    one_error_line(
+        motion("sample", "--run", str(run), "--n", "2", "--out", str(tmp_path / "s.npz"), "--device", "cpu"),
+        2,
+        str(run / "meta.json"),
+        needle,
+    )
 
 
-@pytest.mark.parametrize("args, needle", [(["--steps", "0"], "--steps"), (["--batch", "-3"], "--batch"),
-                                          (["--lr", "-1"], "--lr"), (["--seeds", "0"], "--seeds"),
-                                          (["--couplers", "nope"], "unknown coupler 'nope'"),
-                                          (["--threads", "0"], "--threads")])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--steps", "0"], "--steps"),
+        (["--batch", "-3"], "--batch"),
+        (["--lr", "-1"], "--lr"),
+        (["--seeds", "0"], "--seeds"),
+        (["--couplers", "nope"], "unknown coupler 'nope'"),
+        (["--threads", "0"], "--threads"),
+    ],
+)
 def test_flowkit_toy2d_bad_values_are_one_line(tmp_path, args, needle):
-    proc = subprocess.run([sys.executable, "-m", "flowkit.cli", "toy2d", "--quick", "--out", str(tmp_path / "t"), *args],
-                          capture_output=True, text=True, timeout=120, env=_env(), cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-m", "flowkit.cli", "toy2d", "--quick", "--out", str(tmp_path / "t"), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_env(),
+        cwd=ROOT,
+    )
     one_error_line(proc, 2, "flowkit toy2d: error:", needle)
     assert not (tmp_path / "t").exists()
 
 
 def test_run_ablation_bad_value_is_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "benchmarks/run_ablation.py", "--profile", "tiny", "--threads", "0",
-                           "--out", str(tmp_path / "a")], capture_output=True, text=True, timeout=120, env=_env(), cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "benchmarks/run_ablation.py",
+            "--profile",
+            "tiny",
+            "--threads",
+            "0",
+            "--out",
+            str(tmp_path / "a"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_env(),
+        cwd=ROOT,
+    )
     one_error_line(proc, 2, "run_ablation.py: error: --threads must be >= 1")
 
 
@@ -154,8 +234,7 @@ def test_broken_plugin_sampler_is_one_line(tmp_path):
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fk-cli-broken\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text("[flowkit.samplers]\nshaky = fk_cli_broken:Shaky\n")
     (tmp_path / "fk_cli_broken.py").write_text("raise RuntimeError('boom on import')\n")
-    proc = motion(*TINY, "--out", str(tmp_path / "r"), "--set", 'stage2.sampler.name="shaky"',
-                  PYTHONPATH=str(tmp_path))
+    proc = motion(*TINY, "--out", str(tmp_path / "r"), "--set", 'stage2.sampler.name="shaky"', PYTHONPATH=str(tmp_path))
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert all(": warning: " in x for x in lines[:-1]), lines  # the registry's warning, one line
@@ -172,8 +251,14 @@ def test_long_messages_are_cut_with_a_count():
 
 # -- with training (slow) -------------------------------------------------------------------
 def _start(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "flowkit_motion", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    return subprocess.Popen(
+        [sys.executable, "-m", "flowkit_motion", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+    )
 
 
 def _signal_at(args: list[str], marker: str, sig: int, delay: float) -> subprocess.CompletedProcess:
@@ -232,8 +317,12 @@ def test_signals_checkpoint_hint_and_resume_to_the_same_weights(reference, tmp_p
         resume_cmd = line.split("continue it with: ", 1)[1].split(" or start it over with: ")[0]
         assert resume_cmd.endswith("--resume")
         # SIGTERM during stage 2 of the resumed run
-        second = _signal_at(resume_cmd.split()[3:] if resume_cmd.startswith(sys.executable) else
-                            resume_cmd.split()[1:], "stage 2:", signal.SIGTERM, 0.5)
+        second = _signal_at(
+            resume_cmd.split()[3:] if resume_cmd.startswith(sys.executable) else resume_cmd.split()[1:],
+            "stage 2:",
+            signal.SIGTERM,
+            0.5,
+        )
         assert second.returncode in (143, 0), second.stderr
         assert "Traceback" not in second.stderr
         if second.returncode == 143:
@@ -248,8 +337,14 @@ def test_signals_checkpoint_hint_and_resume_to_the_same_weights(reference, tmp_p
 
 @pytest.mark.slow
 def test_three_sigkills_resume_bitwise(tmp_path):
-    proc = subprocess.run([sys.executable, "benchmarks/bench_kill_resume.py", "--kills", "3", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=900, env=_env(), cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/bench_kill_resume.py", "--kills", "3", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=_env(),
+        cwd=ROOT,
+    )
     result = json.loads((tmp_path / "result.json").read_text())
     assert proc.returncode == 0, (result, proc.stderr[-2000:])
     assert result["kills"] >= 1 and result["identical"], result
@@ -284,19 +379,32 @@ def test_stage1_from_and_load_refuse_an_unfinished_run(reference, tmp_path):
     shutil.copytree(reference, half)
     meta = json.loads((half / "meta.json").read_text())
     (half / "meta.json").write_text(json.dumps({"complete": False, "stages": {}, "checksums": {}}))
-    one_error_line(motion("train", "--config", "vpsde", "--profile", "tiny", "--stage1-from", str(half),
-                          "--out", str(tmp_path / "vp")), 2, f"--stage1-from {half}: its stage 1 did not finish")
+    one_error_line(
+        motion(
+            "train", "--config", "vpsde", "--profile", "tiny", "--stage1-from", str(half), "--out", str(tmp_path / "vp")
+        ),
+        2,
+        f"--stage1-from {half}: its stage 1 did not finish",
+    )
     assert not (tmp_path / "vp").exists()
-    one_error_line(motion("sample", "--run", str(half), "--n", "2", "--device", "cpu", "--out", str(tmp_path / "s.npz")),
-                   2, "is incomplete", "--resume")
+    one_error_line(
+        motion("sample", "--run", str(half), "--n", "2", "--device", "cpu", "--out", str(tmp_path / "s.npz")),
+        2,
+        "is incomplete",
+        "--resume",
+    )
     assert meta["complete"] is True
 
 
 def _tmpfs(folder: Path, size: str) -> None:
     folder.mkdir(parents=True)
     try:
-        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)], check=True,
-                       capture_output=True, timeout=30)
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+            check=True,
+            capture_output=True,
+            timeout=30,
+        )
     except (OSError, subprocess.SubprocessError):
         pytest.skip("mounting a small tmpfs needs root")
 
@@ -306,8 +414,9 @@ def test_disk_full_is_one_line_naming_the_file(reference, tmp_path):
     full = tmp_path / "full"
     _tmpfs(full, "64k")
     try:
-        proc = motion("sample", "--run", str(reference), "--n", "400", "--device", "cpu",
-                      "--out", str(full / "samples.npz"))
+        proc = motion(
+            "sample", "--run", str(reference), "--n", "400", "--device", "cpu", "--out", str(full / "samples.npz")
+        )
         one_error_line(proc, 1, "disk full", str(full / "samples.npz"))
         assert not list(full.iterdir())  # nothing half-written
         proc = motion(*TINY, "--out", str(full / "run"))
@@ -317,8 +426,17 @@ def test_disk_full_is_one_line_naming_the_file(reference, tmp_path):
 
 
 def _torchrun(*args: str) -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-            "-m", "flowkit_motion", *args]
+    return [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "flowkit_motion",
+        *args,
+    ]
 
 
 @pytest.mark.slow
@@ -329,8 +447,9 @@ def test_torchrun_two_ranks_train_resume_and_match_one_process(reference, tmp_pa
     env = _env(OMP_NUM_THREADS="1")
     for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
         env.pop(k, None)
-    proc = subprocess.Popen(_torchrun(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            cwd=ROOT)
+    proc = subprocess.Popen(
+        _torchrun(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT
+    )
     for line in proc.stdout:  # rank 0 alone prints
         if "stage 2:" in line:
             time.sleep(0.5)
@@ -358,7 +477,7 @@ def test_torchrun_two_ranks_train_resume_and_match_one_process(reference, tmp_pa
             # the key bias adds one constant to all of a query's attention scores, which the
             # softmax removes: its true gradient is 0 and Adam turns the rounding noise of
             # that 0 into steps of lr size; it changes no output (the samples below)
-            diff = torch.cat([diff[:width], diff[2 * width:]])
+            diff = torch.cat([diff[:width], diff[2 * width :]])
         assert float(diff.max()) < 1e-5, (k, float(diff.max()))
     import flowkit_motion
 
@@ -384,9 +503,25 @@ def test_demo_resumes_after_sigterm(tmp_path):
 
 @pytest.mark.slow
 def test_run_ablation_sigterm_is_one_line(tmp_path):
-    proc = subprocess.Popen([sys.executable, "benchmarks/run_ablation.py", "--profile", "tiny", "--only", "t3-dsdfm-s10",
-                             "--out", str(tmp_path / "a"), "--threads", "1"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "benchmarks/run_ablation.py",
+            "--profile",
+            "tiny",
+            "--only",
+            "t3-dsdfm-s10",
+            "--out",
+            str(tmp_path / "a"),
+            "--threads",
+            "1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+    )
     time.sleep(6.0)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)
@@ -399,8 +534,13 @@ def test_run_ablation_sigterm_is_one_line(tmp_path):
     assert "continue with: " in last or "resume with: " in last, last
 
 
-@pytest.mark.parametrize("args, env, needle", [(["--threads", "0"], {}, "--threads must be 'auto' or an integer >= 1, got '0'"),
-                                               ([], {"FLOWKIT_THREADS": "many"}, "$FLOWKIT_THREADS must be 'auto'")])
+@pytest.mark.parametrize(
+    "args, env, needle",
+    [
+        (["--threads", "0"], {}, "--threads must be 'auto' or an integer >= 1, got '0'"),
+        ([], {"FLOWKIT_THREADS": "many"}, "$FLOWKIT_THREADS must be 'auto'"),
+    ],
+)
 def test_bad_thread_count_is_one_line(tmp_path, args, env, needle):
     proc = motion(*args, "demo", "--quick", "--out", str(tmp_path / "d"), **env)
     one_error_line(proc, 2, "flowkit-motion demo: error:", needle)

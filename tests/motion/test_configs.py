@@ -1,4 +1,5 @@
 """Method configurations: loading, profiles, overrides, validation errors and round trips."""
+
 from __future__ import annotations
 
 import tomllib
@@ -16,8 +17,8 @@ from flowkit_motion.method.config import (
     save_config,
     set_key,
 )
-from flowkit_motion.method.rundir import read_run_config
 from flowkit_motion.method.latents import LatentStats, max_pairwise_distance, resolve_auto_options
+from flowkit_motion.method.rundir import read_run_config
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
 
@@ -52,7 +53,11 @@ def test_baselines_are_dsdfm_with_named_parts_changed():
         assert cfg["data"] == dsdfm["data"] and cfg["stage1"] == dsdfm["stage1"]
         assert s2["drift"] == dsdfm["stage2"]["drift"] and s2["train"] == dsdfm["stage2"]["train"]
     assert load_config("fm-random")["stage2"]["objective"]["lambda_cl"] == 0.0
-    assert load_config("ot-nocl")["stage2"]["objective"] == {"name": "derode", "lambda_cl": 0.0, "consistency": "stopgrad"}
+    assert load_config("ot-nocl")["stage2"]["objective"] == {
+        "name": "derode",
+        "lambda_cl": 0.0,
+        "consistency": "stopgrad",
+    }
     # a replaced objective does not inherit the old entry's options
     assert "lambda_cl" not in load_config("vpsde")["stage2"]["objective"]
 
@@ -90,11 +95,17 @@ def test_overrides_types_and_section_replacement():
         ("data.window=sixty", r"'data.window' must be int, got str"),
         ("data.cond=action-label", r"'data.cond' must be one of"),
         ("stage2.sampler.steps=2.5", r"option 'steps' must be int"),
-        ('stage1.model.temporal="lstm"', r"\[stage1.model\]: option 'temporal' must be one of 'gru', 'gru-latent', 'conv'"),
+        (
+            'stage1.model.temporal="lstm"',
+            r"\[stage1.model\]: option 'temporal' must be one of 'gru', 'gru-latent', 'conv'",
+        ),
         ('stage1.model.hidden="wide"', r"\[stage1.model\]: option 'hidden' must be int"),
         ("stage2.drift.dim=4", r"'stage2.drift.dim' is set by the pipeline"),
-        ("stage2.objective.name=dsm_vp", r"incompatible config: sampler 'divsde' integrates a drift, but objective 'dsm_vp' "
-                                         r"predicts a score under VPSDE; samplers that fit: vp_sde"),
+        (
+            "stage2.objective.name=dsm_vp",
+            r"incompatible config: sampler 'divsde' integrates a drift, but objective 'dsm_vp' "
+            r"predicts a score under VPSDE; samplers that fit: vp_sde",
+        ),
         ("stage2.sampler", r"must look like key.path=value"),
         ("stage2=1", r"is a section"),
     ],
@@ -118,7 +129,7 @@ def test_unknown_config_name_lists_the_shipped_ones(tmp_path):
 
 
 def test_resolved_config_round_trips_through_toml(tmp_path):
-    cfg = load_config("vesde", profile="cpu-quick", overrides=["stage2.train.lr=3e-05", "data.root=\"/x y/é\""])
+    cfg = load_config("vesde", profile="cpu-quick", overrides=["stage2.train.lr=3e-05", 'data.root="/x y/é"'])
     text = dumps(cfg)
     assert tomllib.loads(text) == cfg
     save_config(cfg, tmp_path / "config.toml")
@@ -189,9 +200,16 @@ def test_a_score_sampler_integrates_the_objectives_own_sde():
     from flowkit_motion.method.stage2 import sampler_for
 
     # the sampler section names no sigma: the reverse SDE is the objective's
-    cfg = load_config("vesde", profile="tiny", overrides=[
-        "stage2.objective.sigma_max=7.5", "stage2.sampler.name=euler", "stage2.sampler.name=ve_sde",
-        "stage2.sampler.steps=5"])
+    cfg = load_config(
+        "vesde",
+        profile="tiny",
+        overrides=[
+            "stage2.objective.sigma_max=7.5",
+            "stage2.sampler.name=euler",
+            "stage2.sampler.name=ve_sde",
+            "stage2.sampler.steps=5",
+        ],
+    )
     sampler, section = sampler_for(cfg)
     assert section == {"name": "ve_sde", "steps": 5}
     assert (sampler.sde.sigma_min, sampler.sde.sigma_max) == (0.01, 7.5)

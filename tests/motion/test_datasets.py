@@ -1,4 +1,5 @@
 """Bandai-Namco-2 dataset: layout/archive sources, resampling, windows, cache, bad files, split."""
+
 from __future__ import annotations
 
 import json
@@ -62,9 +63,13 @@ def test_joint_space_resampling_matches_scipy_slerp():
     T, J = m.local_rotations().shape[:2]
     t_src = np.arange(T) / 30.0
     t_dst = np.arange(r.num_frames) / 20.0
-    rots = np.stack([Slerp(t_src, Rotation.from_matrix(m.local_rotations()[:, j]))(t_dst).as_matrix() for j in range(J)], 1)
-    trans = np.stack([np.stack([np.interp(t_dst, t_src, m.local_translations()[:, j, a]) for a in range(3)], -1)
-                      for j in range(J)], 1)
+    rots = np.stack(
+        [Slerp(t_src, Rotation.from_matrix(m.local_rotations()[:, j]))(t_dst).as_matrix() for j in range(J)], 1
+    )
+    trans = np.stack(
+        [np.stack([np.interp(t_dst, t_src, m.local_translations()[:, j, a]) for a in range(3)], -1) for j in range(J)],
+        1,
+    )
     _, ref = forward_kinematics(rots, trans, m.parents)
     np.testing.assert_allclose(r.positions, ref, atol=1e-9)
     assert r.fps == 20.0
@@ -72,7 +77,7 @@ def test_joint_space_resampling_matches_scipy_slerp():
 
 def test_resample_linear_closed_form():
     t30 = np.arange(10) / 30.0
-    x = np.stack([3 * t30 + 1, t30 ** 0 * 2], axis=1)  # linear signal -> exact at any t
+    x = np.stack([3 * t30 + 1, t30**0 * 2], axis=1)  # linear signal -> exact at any t
     y = resample_linear(x, 30, 20)
     t20 = np.arange(len(y)) / 20.0
     assert len(y) == 7 and t20[-1] <= t30[-1]
@@ -88,7 +93,7 @@ def test_eval_windows_centred_padded_and_root_subtracted(cache):
     for i, p in enumerate(clips.positions):
         T = p.shape[0]
         s = max(T - 60, 0) // 2
-        ref = p[s:s + 60] - p[s, 0]
+        ref = p[s : s + 60] - p[s, 0]
         np.testing.assert_allclose(x[i, : len(ref)], ref, atol=1e-6)
         if T < 60:  # padded with the last pose
             np.testing.assert_allclose(x[i, T:], np.broadcast_to(ref[-1], x[i, T:].shape), atol=1e-6)
@@ -122,8 +127,11 @@ def test_canonical_windows_face_plus_z_and_keep_bones(cache):
     for i in range(len(x)):
         assert abs(facing_angle(x[i, 0], skel)) < 1e-4
         for p, c in skel.bones():
-            np.testing.assert_allclose(np.linalg.norm(x[i, :, c] - x[i, :, p], axis=-1),
-                                       np.linalg.norm(raw[i, :, c] - raw[i, :, p], axis=-1), atol=1e-5)
+            np.testing.assert_allclose(
+                np.linalg.norm(x[i, :, c] - x[i, :, p], axis=-1),
+                np.linalg.norm(raw[i, :, c] - raw[i, :, p], axis=-1),
+                atol=1e-5,
+            )
 
 
 def test_cache_reused_and_invalidated(cache, tmp_path):

@@ -1,4 +1,5 @@
 """``flowkit-motion demo --quick``: the whole demo path (train, sample, render, BVH) on real data."""
+
 from __future__ import annotations
 
 import json

@@ -1,4 +1,5 @@
 """The evaluation protocol and the evaluate / train-evaluator commands on real Bandai-Namco-2 clips."""
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,15 @@ def test_clips(shared_data):
 def evaluator(test_clips) -> MotionEvaluator:
     """An untrained (seeded) network: the protocol's bookkeeping does not depend on training."""
     torch.manual_seed(0)
-    return MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton="bandai-namco-2", fps=20.0,
-                           length=60, label_names=test_clips.label_names, preprocess="facing-z,root-xyz")
+    return MotionEvaluator(
+        ActionRecognizer(63, 10),
+        name="bandai-namco-2",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=test_clips.label_names,
+        preprocess="facing-z,root-xyz",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +40,13 @@ def real_samples(test_clips) -> MotionSamples:
     """Real test windows posing as generated samples: 20 per class."""
     x, y = test_clips.windows(60, mode="random", rng=123)
     idx = np.concatenate([np.flatnonzero(y == c)[:20] for c in range(10)])
-    return MotionSamples(positions=x[idx], labels=y[idx], label_names=list(test_clips.label_names),
-                         skeleton=test_clips.skeleton, fps=20.0)
+    return MotionSamples(
+        positions=x[idx],
+        labels=y[idx],
+        label_names=list(test_clips.label_names),
+        skeleton=test_clips.skeleton,
+        fps=20.0,
+    )
 
 
 def run_eval(samples, evaluator, **kw):
@@ -51,9 +64,14 @@ def test_real_motions_score_like_the_real_row_and_noise_scores_worse(real_sample
         assert all(row[m]["repeats"] == 3 and row[m]["interval"] >= 0 for m in res["metrics"])
     # the same kind of data: the generated row's FID is within a factor of the Real row's
     assert gen["fid"]["mean"] < 3 * real["fid"]["mean"] + 0.05
-    noisy = MotionSamples(positions=real_samples.positions + np.random.default_rng(0).normal(
-        0, 0.05, real_samples.positions.shape).astype(np.float32), labels=real_samples.labels,
-        label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=20.0)
+    noisy = MotionSamples(
+        positions=real_samples.positions
+        + np.random.default_rng(0).normal(0, 0.05, real_samples.positions.shape).astype(np.float32),
+        labels=real_samples.labels,
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     res_noisy = run_eval(noisy, evaluator)
     assert res_noisy["rows"]["Generated"]["fid"]["mean"] > 3 * gen["fid"]["mean"]
     assert res_noisy["rows"]["Real"] == res["rows"]["Real"]  # real rows depend only on seed and label counts
@@ -62,8 +80,13 @@ def test_real_motions_score_like_the_real_row_and_noise_scores_worse(real_sample
 
 
 def test_unlabelled_samples_get_the_unconditional_metrics(real_samples, evaluator):
-    s = MotionSamples(positions=real_samples.positions, labels=np.full(len(real_samples), -1),
-                      label_names=[], skeleton=real_samples.skeleton, fps=20.0)
+    s = MotionSamples(
+        positions=real_samples.positions,
+        labels=np.full(len(real_samples), -1),
+        label_names=[],
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     res = run_eval(s, evaluator, repeats=2)
     assert res["mode"] == "unconditional"
     assert list(res["rows"]["Generated"]) == ["fid", "kid", "precision", "recall", "diversity"]
@@ -71,9 +94,13 @@ def test_unlabelled_samples_get_the_unconditional_metrics(real_samples, evaluato
 
 def test_larger_files_are_subsampled_per_repeat(real_samples, evaluator):
     res = run_eval(real_samples, evaluator, n=N, repeats=2)
-    big = MotionSamples(positions=np.concatenate([real_samples.positions] * 2),
-                        labels=np.concatenate([real_samples.labels] * 2), label_names=real_samples.label_names,
-                        skeleton=real_samples.skeleton, fps=20.0)
+    big = MotionSamples(
+        positions=np.concatenate([real_samples.positions] * 2),
+        labels=np.concatenate([real_samples.labels] * 2),
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     res_big = run_eval(big, evaluator, n=N, repeats=2)
     assert res_big["num_samples"] == 2 * N and res["num_samples"] == N
     # stratified: every repeat keeps 20 per class, so the real rows (drawn per label count) coincide
@@ -84,45 +111,96 @@ def test_larger_files_are_subsampled_per_repeat(real_samples, evaluator):
 def test_bad_sample_files_are_refused(real_samples, evaluator, test_clips):
     with pytest.raises(ValueError, match=r"samples: 200 motions but n=1000 .* pass n=200"):
         run_eval(real_samples, evaluator, n=1000)
-    short = MotionSamples(positions=real_samples.positions[:, :50], labels=real_samples.labels,
-                          label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=20.0)
+    short = MotionSamples(
+        positions=real_samples.positions[:, :50],
+        labels=real_samples.labels,
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     with pytest.raises(ValueError, match="have 50 frames .* expects exactly 60"):
         run_eval(short, evaluator)
-    fps30 = MotionSamples(positions=real_samples.positions, labels=real_samples.labels,
-                          label_names=real_samples.label_names, skeleton=real_samples.skeleton, fps=30.0)
+    fps30 = MotionSamples(
+        positions=real_samples.positions,
+        labels=real_samples.labels,
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=30.0,
+    )
     with pytest.raises(ValueError, match="30 fps but the bandai-namco-2 evaluator needs 20 fps"):
         run_eval(fps30, evaluator)
     nan = real_samples.positions.copy()
     nan[7, 10, 3, 1] = np.nan
     with pytest.raises(ValueError, match="NaN or inf in 1 motion"):
-        run_eval(MotionSamples(positions=nan, labels=real_samples.labels, label_names=real_samples.label_names,
-                               skeleton=real_samples.skeleton, fps=20.0), evaluator)
+        run_eval(
+            MotionSamples(
+                positions=nan,
+                labels=real_samples.labels,
+                label_names=real_samples.label_names,
+                skeleton=real_samples.skeleton,
+                fps=20.0,
+            ),
+            evaluator,
+        )
     from flowkit_motion.data import get_skeleton
 
-    smpl = MotionSamples(positions=np.zeros((N, 60, 24, 3), np.float32), labels=np.full(N, -1), label_names=[],
-                         skeleton=get_skeleton("smpl-24"), fps=20.0)
+    smpl = MotionSamples(
+        positions=np.zeros((N, 60, 24, 3), np.float32),
+        labels=np.full(N, -1),
+        label_names=[],
+        skeleton=get_skeleton("smpl-24"),
+        fps=20.0,
+    )
     with pytest.raises(ValueError, match="skeleton 'smpl-24' but the bandai-namco-2 evaluator needs 'bandai-namco-2'"):
         run_eval(smpl, evaluator)
-    renamed = MotionSamples(positions=real_samples.positions, labels=real_samples.labels,
-                            label_names=[n.upper() for n in real_samples.label_names], skeleton=real_samples.skeleton,
-                            fps=20.0)
+    renamed = MotionSamples(
+        positions=real_samples.positions,
+        labels=real_samples.labels,
+        label_names=[n.upper() for n in real_samples.label_names],
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     with pytest.raises(ValueError, match="label names .* differ"):
         run_eval(renamed, evaluator)
     few = real_samples.labels.copy()
     few[few == 3] = 4  # class 3 absent, class 4 doubled: fine; now make class 5 tiny
     few[np.flatnonzero(few == 5)[:15]] = 6
-    s = MotionSamples(positions=real_samples.positions, labels=few, label_names=real_samples.label_names,
-                      skeleton=real_samples.skeleton, fps=20.0)
+    s = MotionSamples(
+        positions=real_samples.positions,
+        labels=few,
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
     with pytest.raises(ValueError, match=r"classes \['wave-left-hand'\] have fewer than multimodality_pairs=20"):
         run_eval(s, evaluator)
 
 
 def test_evaluate_command_writes_json_and_markdown(real_samples, evaluator, tmp_path, capsys):
-    path = save_samples(tmp_path / "gen.npz", real_samples.positions, real_samples.labels, real_samples.label_names,
-                        "bandai-namco-2", 20.0)
+    path = save_samples(
+        tmp_path / "gen.npz",
+        real_samples.positions,
+        real_samples.labels,
+        real_samples.label_names,
+        "bandai-namco-2",
+        20.0,
+    )
     ev_file = evaluator.save(tmp_path / "ev.pt")
-    rc = main(["evaluate", "--samples", str(path), "--evaluator", str(ev_file), "--n", str(N), "--repeats", "2",
-               "--out", str(tmp_path / "res")])
+    rc = main(
+        [
+            "evaluate",
+            "--samples",
+            str(path),
+            "--evaluator",
+            str(ev_file),
+            "--n",
+            str(N),
+            "--repeats",
+            "2",
+            "--out",
+            str(tmp_path / "res"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "| Real |" in out
     data = json.loads((tmp_path / "res.json").read_text())
@@ -143,8 +221,24 @@ def test_train_evaluator_command_then_evaluate_real_clips(shared_data, tmp_path,
     test = load_dataset("bandai-namco-2", split="test")
     x, y = test.windows(60, mode="eval")
     path = save_samples(tmp_path / "real.npz", x, y, test.label_names, "bandai-namco-2", 20.0)
-    assert main(["evaluate", "--samples", str(path), "--evaluator", str(ev_file), "--n", str(len(y)),
-                 "--repeats", "3", "--out", str(tmp_path / "r")]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--samples",
+                str(path),
+                "--evaluator",
+                str(ev_file),
+                "--n",
+                str(len(y)),
+                "--repeats",
+                "3",
+                "--out",
+                str(tmp_path / "r"),
+            ]
+        )
+        == 0
+    )
     rows = json.loads((tmp_path / "r.json").read_text())["rows"]
     assert rows["Generated"]["accuracy"]["mean"] >= 0.90 and rows["Real"]["accuracy"]["mean"] >= 0.85
 
@@ -160,15 +254,48 @@ def test_style_evaluator_recognises_the_styles_of_real_clips(shared_data, tmp_pa
     assert float(out.split("style test-split accuracy: ")[1].split()[0]) >= 0.90
     test = load_dataset("bandai-namco-2", split="test")
     x, y = test.windows(60, mode="eval")
-    path = save_samples(tmp_path / "real.npz", x, y, test.label_names, "bandai-namco-2", 20.0,
-                        styles=test.styles, style_names=test.style_names)
+    path = save_samples(
+        tmp_path / "real.npz",
+        x,
+        y,
+        test.label_names,
+        "bandai-namco-2",
+        20.0,
+        styles=test.styles,
+        style_names=test.style_names,
+    )
     assert load_samples(path).style_names == list(test.style_names)
     untrained = tmp_path / "action.pt"
     torch.manual_seed(0)
-    MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton="bandai-namco-2", fps=20.0, length=60,
-                    label_names=test.label_names, preprocess="facing-z,root-xyz").save(untrained)
-    assert main(["evaluate", "--samples", str(path), "--evaluator", str(untrained), "--style-evaluator",
-                 str(ev_file), "--n", str(len(y)), "--repeats", "2", "--out", str(tmp_path / "r")]) == 0
+    MotionEvaluator(
+        ActionRecognizer(63, 10),
+        name="bandai-namco-2",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=test.label_names,
+        preprocess="facing-z,root-xyz",
+    ).save(untrained)
+    assert (
+        main(
+            [
+                "evaluate",
+                "--samples",
+                str(path),
+                "--evaluator",
+                str(untrained),
+                "--style-evaluator",
+                str(ev_file),
+                "--n",
+                str(len(y)),
+                "--repeats",
+                "2",
+                "--out",
+                str(tmp_path / "r"),
+            ]
+        )
+        == 0
+    )
     rows = json.loads((tmp_path / "r.json").read_text())["rows"]
     assert rows["Generated"]["style_accuracy"]["mean"] >= 0.90 and rows["Real"]["style_accuracy"]["mean"] >= 0.85
 
@@ -183,8 +310,9 @@ def test_identity_reconstruction_reproduces_the_real_row_and_noise_degrades_it(r
     assert same["rows"]["Real"] == plain["rows"]["Real"] and same["rows"]["Generated"] == plain["rows"]["Generated"]
     assert "Reconstruction: the Real row's test windows through identity" in same["notes"]
     rng = np.random.default_rng(0)
-    noisy = run_eval(samples, evaluator, repeats=2,
-                     reconstruct=lambda x: x + rng.normal(0, 0.05, x.shape).astype(np.float32))
+    noisy = run_eval(
+        samples, evaluator, repeats=2, reconstruct=lambda x: x + rng.normal(0, 0.05, x.shape).astype(np.float32)
+    )
     assert noisy["rows"]["Reconstruction"]["fid"]["mean"] > 3 * noisy["rows"]["Real"]["fid"]["mean"]
     assert "| Reconstruction |" in to_markdown(noisy)
     with pytest.raises(ValueError, match="'Reconstruction' is a real-data row"):
@@ -194,21 +322,41 @@ def test_identity_reconstruction_reproduces_the_real_row_and_noise_degrades_it(r
 def test_style_accuracy_column_for_samples_that_carry_styles(test_clips, evaluator):
     """Against the style evaluator called by hand on the same motions."""
     torch.manual_seed(1)
-    style_ev = MotionEvaluator(ActionRecognizer(63, 7), name="bandai-namco-2-style", skeleton="bandai-namco-2",
-                               fps=20.0, length=60, label_names=test_clips.style_names, preprocess="facing-z,root-xyz")
+    style_ev = MotionEvaluator(
+        ActionRecognizer(63, 7),
+        name="bandai-namco-2-style",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=test_clips.style_names,
+        preprocess="facing-z,root-xyz",
+    )
     x, y = test_clips.windows(60, mode="random", rng=123)  # the windows of real_samples, with their clips' styles
     idx = np.concatenate([np.flatnonzero(y == c)[:20] for c in range(10)])
-    styled = MotionSamples(positions=x[idx], labels=y[idx], label_names=list(test_clips.label_names),
-                           skeleton=test_clips.skeleton, fps=20.0, styles=test_clips.styles[idx],
-                           style_names=list(test_clips.style_names))
+    styled = MotionSamples(
+        positions=x[idx],
+        labels=y[idx],
+        label_names=list(test_clips.label_names),
+        skeleton=test_clips.skeleton,
+        fps=20.0,
+        styles=test_clips.styles[idx],
+        style_names=list(test_clips.style_names),
+    )
     res = run_eval(styled, evaluator, repeats=2, style_evaluator=style_ev, reconstruct=lambda m: m)
     assert res["metrics"][-1] == "style_accuracy"
     by_hand = float((style_ev.logits(x[idx]).argmax(1).numpy() == test_clips.styles[idx]).mean())
     assert res["rows"]["Generated"]["style_accuracy"]["mean"] == pytest.approx(by_hand)  # all N used in each repeat
     assert res["rows"]["Reconstruction"]["style_accuracy"] == res["rows"]["Real"]["style_accuracy"]
     assert "Style acc." in to_markdown(res) and res["style_evaluator"]["classes"] == 7
-    wrong = MotionSamples(positions=styled.positions, labels=styled.labels, label_names=styled.label_names,
-                          skeleton=styled.skeleton, fps=20.0, styles=styled.styles, style_names=["a"] * 7)
+    wrong = MotionSamples(
+        positions=styled.positions,
+        labels=styled.labels,
+        label_names=styled.label_names,
+        skeleton=styled.skeleton,
+        fps=20.0,
+        styles=styled.styles,
+        style_names=["a"] * 7,
+    )
     with pytest.raises(ValueError, match="style names"):
         run_eval(wrong, evaluator, repeats=2, style_evaluator=style_ev)
 
@@ -221,8 +369,14 @@ def test_pipeline_reconstruction_is_decode_of_encode(shared_data, tmp_path):
 
     train = load_dataset("bandai-namco-2", split="train")
     clips = train.subset(list(range(0, len(train), 40)))
-    train_run(load_config("dsdfm", profile="tiny", overrides=["stage2.train.epochs=1"]), tmp_path / "run",
-              clips=clips, progress=False, device="cpu", log=lambda m: None)
+    train_run(
+        load_config("dsdfm", profile="tiny", overrides=["stage2.train.epochs=1"]),
+        tmp_path / "run",
+        clips=clips,
+        progress=False,
+        device="cpu",
+        log=lambda m: None,
+    )
     pipe = load(tmp_path / "run", device="cpu")
     x, _ = clips.windows(60)
     x = x[:6]

@@ -1,4 +1,5 @@
 """Motion evaluators: the pretrained HumanAct12 checkpoint, files, preprocessing, training."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,8 +26,8 @@ def gru_numpy(x: np.ndarray, state: dict, layers: int = 2) -> np.ndarray:
             gi = seq[:, t] @ w_ih.T + b_ih
             gh = h @ w_hh.T + b_hh
             r = sig(gi[:, :H] + gh[:, :H])
-            z = sig(gi[:, H:2 * H] + gh[:, H:2 * H])
-            n = np.tanh(gi[:, 2 * H:] + r * gh[:, 2 * H:])
+            z = sig(gi[:, H : 2 * H] + gh[:, H : 2 * H])
+            n = np.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
             h = (1 - z) * n + z * h
             outs.append(h)
         seq = np.stack(outs, 1)
@@ -37,7 +38,7 @@ def humanml3d_as_smpl24(shared_data) -> np.ndarray:
     """The real HumanML3D clip (170, 22, 3) as SMPL-24 joints (hands = wrists), 60-frame windows."""
     j = np.load(shared_data / "humanml3d-sample" / "new_joints" / "012314.npy").astype(np.float32)
     j24 = np.concatenate([j, j[:, 20:22]], axis=1)
-    return np.stack([j24[s:s + 60] for s in (0, 50, 110)])
+    return np.stack([j24[s : s + 60] for s in (0, 50, 110)])
 
 
 @pytest.fixture(scope="module")
@@ -73,23 +74,34 @@ def test_pretrained_outputs_are_sane_deterministic_and_input_dependent(humanact1
     # Action2Motion draws h0 ~ N(0, I) per call: its features of the same motion differ run to run
     inp = humanact12.prepare(x)
     with torch.no_grad():
-        rnd = [torch.tanh(humanact12.model.linear1(humanact12.model.recurrent(inp, torch.randn(2, 3, 128))[0][:, -1]))
-               for _ in range(2)]
+        rnd = [
+            torch.tanh(humanact12.model.linear1(humanact12.model.recurrent(inp, torch.randn(2, 3, 128))[0][:, -1]))
+            for _ in range(2)
+        ]
     assert float((rnd[0] - rnd[1]).abs().max()) > 1e-3
 
 
 def test_preprocessing_ignores_root_offset_and_heading():
     torch.manual_seed(0)
     sk = get_skeleton("bandai-namco-2")
-    ev = MotionEvaluator(ActionRecognizer(sk.num_joints * 3, 10), name="t", skeleton=sk.name, fps=20, length=60,
-                         label_names=[str(i) for i in range(10)], preprocess="facing-z,root-xyz")
+    ev = MotionEvaluator(
+        ActionRecognizer(sk.num_joints * 3, 10),
+        name="t",
+        skeleton=sk.name,
+        fps=20,
+        length=60,
+        label_names=[str(i) for i in range(10)],
+        preprocess="facing-z,root-xyz",
+    )
     rng = np.random.default_rng(0)
     x = rng.normal(size=(2, 60, sk.num_joints, 3)).astype(np.float32)
     th = 1.1
     rot = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]], dtype=np.float32)
     moved = x @ rot.T + np.array([3.0, 0.5, -2.0], dtype=np.float32)
     np.testing.assert_allclose(ev.features(moved).numpy(), ev.features(x).numpy(), atol=1e-5)
-    torch.testing.assert_close(ev.prepare(ev.prepare(x).view(2, 60, -1, 3)), ev.prepare(x), atol=1e-5, rtol=0)  # idempotent
+    torch.testing.assert_close(
+        ev.prepare(ev.prepare(x).view(2, 60, -1, 3)), ev.prepare(x), atol=1e-5, rtol=0
+    )  # idempotent
 
 
 def test_fold_standardisation_is_exact():
@@ -105,9 +117,16 @@ def test_fold_standardisation_is_exact():
 def test_save_load_roundtrip_and_tamper_detection(tmp_path):
     torch.manual_seed(2)
     sk = get_skeleton("bandai-namco-2")
-    ev = MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton=sk.name, fps=20, length=60,
-                         label_names=[f"a{i}" for i in range(10)], preprocess="facing-z,root-xyz",
-                         meta={"data": {"dataset": "bandai-namco-2", "preprocess_version": 1}, "test_accuracy": 0.5})
+    ev = MotionEvaluator(
+        ActionRecognizer(63, 10),
+        name="bandai-namco-2",
+        skeleton=sk.name,
+        fps=20,
+        length=60,
+        label_names=[f"a{i}" for i in range(10)],
+        preprocess="facing-z,root-xyz",
+        meta={"data": {"dataset": "bandai-namco-2", "preprocess_version": 1}, "test_accuracy": 0.5},
+    )
     path = ev.save(tmp_path / "ev.pt")
     back = MotionEvaluator.load(path)
     x = np.random.default_rng(0).normal(size=(3, 60, 21, 3)).astype(np.float32)
@@ -137,8 +156,9 @@ def test_bad_motions_are_refused(humanact12):
     s = MotionSamples(positions=ok, labels=np.array([-1, -1]), label_names=[], skeleton=sk, fps=30.0)
     with pytest.raises(ValueError, match="30 fps but the humanact12 evaluator needs 20 fps"):
         humanact12.check_samples(s)
-    s = MotionSamples(positions=ok, labels=np.array([0, -1]), label_names=list(humanact12.label_names), skeleton=sk,
-                      fps=20.0)
+    s = MotionSamples(
+        positions=ok, labels=np.array([0, -1]), label_names=list(humanact12.label_names), skeleton=sk, fps=20.0
+    )
     with pytest.raises(ValueError, match="1 of 2 motions have no label"):
         humanact12.check_samples(s)
 

@@ -4,6 +4,7 @@ On real files: the clips of ../shared/data/bandai-namco-1-sample copied into pla
 (no JSON, no cfg/), labelled by a file-name pattern. The whole train-evaluator -> evaluate
 path through the command line is in the slow test tests/motion/test_own_data.py.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -13,14 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import DATA, ROOT
 
 from flowkit_motion.cli import main
 from flowkit_motion.data import MotionSamples, get_skeleton, load_dataset, read_bvh
 from flowkit_motion.data.bandai import BANDAI_1, BANDAI_2, PREPROCESS_VERSION, default_root
 from flowkit_motion.eval import ActionRecognizer, MotionEvaluator, cached_path, evaluate_samples
 from flowkit_motion.eval.train import RECIPE_VERSION, train_and_save_evaluator
-
-from conftest import DATA, ROOT
 
 SAMPLE = DATA / "bandai-namco-1-sample"
 PATTERN = r"dataset-1_(?P<label>[^_]+)_"
@@ -55,8 +55,9 @@ def trained(folders) -> tuple[MotionEvaluator, Path]:
     mp = pytest.MonkeyPatch()
     mp.setenv("FLOWKIT_CACHE", str(folders["cache"]))
     try:
-        ev, report, path = train_and_save_evaluator("bvh-folder", epochs=1, root=folders["a"],
-                                                    data_options={"label_pattern": PATTERN})
+        ev, report, path = train_and_save_evaluator(
+            "bvh-folder", epochs=1, root=folders["a"], data_options={"label_pattern": PATTERN}
+        )
     finally:
         mp.undo()
     assert report is not None and report["train_clips"] == 18 and report["test_clips"] == 4
@@ -102,15 +103,23 @@ def test_cache_keys_differ_per_root_and_label_options(folders, cache, tmp_path):
     (tmp_path / "link").symlink_to(folders["a"])  # the same folder by another path: the same evaluator
     assert cached_path("bvh-folder", root=tmp_path / "link", data_options={"label_pattern": PATTERN}) == a
     # options the loader fills in anyway, and on_error (which files are read is in the split), change nothing
-    assert cached_path("bvh-folder", root=folders["a"],
-                       data_options={"label_pattern": PATTERN, "scale": 0.01, "on_error": "skip"}) == a
-    styled = cached_path("bvh-folder", root=folders["a"],
-                         data_options={"label_pattern": r"dataset-1_(?P<label>[^_]+)_(?P<style>[^_]+)_"})
+    assert (
+        cached_path(
+            "bvh-folder", root=folders["a"], data_options={"label_pattern": PATTERN, "scale": 0.01, "on_error": "skip"}
+        )
+        == a
+    )
+    styled = cached_path(
+        "bvh-folder", root=folders["a"], data_options={"label_pattern": r"dataset-1_(?P<label>[^_]+)_(?P<style>[^_]+)_"}
+    )
     assert styled not in (a, b)
     assert cached_path("bvh-folder", "style", root=folders["a"], data_options={"label_pattern": PATTERN}) != a
 
     split1 = hashlib.sha256(BANDAI_1.split_file.read_bytes()).hexdigest()[:12]
-    assert cached_path("bandai-namco-1").name == f"bandai-namco-1-recipe{RECIPE_VERSION}-data{PREPROCESS_VERSION}-split{split1}.pt"
+    assert (
+        cached_path("bandai-namco-1").name
+        == f"bandai-namco-1-recipe{RECIPE_VERSION}-data{PREPROCESS_VERSION}-split{split1}.pt"
+    )
     assert cached_path("bandai-namco-1", root=SAMPLE) != cached_path("bandai-namco-1", root=folders["a"])
     # the default location keeps the name the shipped and cached evaluators were written under
     split2 = hashlib.sha256(BANDAI_2.split_file.read_bytes()).hexdigest()[:12]
@@ -123,25 +132,50 @@ def test_an_unlabelled_folder_cannot_train_an_evaluator(folders, cache, capsys):
     before = sorted((cache / "evaluators").glob("*"))
     assert main(["train-evaluator", "--data", "bvh-folder", "--data-root", str(folders["b"]), "--epochs", "1"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == (f"flowkit-motion train-evaluator: error: bvh-folder {folders['b']}: no labels, and an evaluator "
-                   "needs labels (a labels.csv or labels.json in the folder, per-file JSON, or --label-pattern REGEX)")
+    assert err == (
+        f"flowkit-motion train-evaluator: error: bvh-folder {folders['b']}: no labels, and an evaluator "
+        "needs labels (a labels.csv or labels.json in the folder, per-file JSON, or --label-pattern REGEX)"
+    )
     assert sorted((cache / "evaluators").glob("*")) == before  # nothing written
 
 
 def test_an_evaluator_of_another_skeleton_is_refused_naming_both(folders, trained, cache):
     ev, _ = trained
-    bandai = MotionEvaluator(ActionRecognizer(63, ev.num_classes), name="bandai-namco-1", skeleton="bandai-namco-2",
-                             fps=20.0, length=60, label_names=ev.label_names, preprocess="facing-z,root-xyz")
+    bandai = MotionEvaluator(
+        ActionRecognizer(63, ev.num_classes),
+        name="bandai-namco-1",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=ev.label_names,
+        preprocess="facing-z,root-xyz",
+    )
     clips = load_dataset("bvh-folder", split="test", root=folders["a"], label_pattern=PATTERN)
     x, y = clips.windows(60)
-    samples = MotionSamples(positions=np.repeat(x, 50, 0), labels=np.repeat(y, 50), label_names=clips.label_names,
-                            skeleton=clips.skeleton, fps=20.0)
-    with pytest.raises(ValueError, match=rf"skeleton '{clips.skeleton.name}' but the bandai-namco-1 evaluator needs "
-                                         r"'bandai-namco-2' \(22 joints, the evaluator's 21\)"):
-        evaluate_samples(samples, data="bvh-folder", root=folders["a"], data_options={"label_pattern": PATTERN},
-                         evaluator=bandai, n=200, repeats=1)
+    samples = MotionSamples(
+        positions=np.repeat(x, 50, 0),
+        labels=np.repeat(y, 50),
+        label_names=clips.label_names,
+        skeleton=clips.skeleton,
+        fps=20.0,
+    )
+    with pytest.raises(
+        ValueError,
+        match=rf"skeleton '{clips.skeleton.name}' but the bandai-namco-1 evaluator needs "
+        r"'bandai-namco-2' \(22 joints, the evaluator's 21\)",
+    ):
+        evaluate_samples(
+            samples,
+            data="bvh-folder",
+            root=folders["a"],
+            data_options={"label_pattern": PATTERN},
+            evaluator=bandai,
+            n=200,
+            repeats=1,
+        )
     # the folder's own evaluator, found in the cache by root + label options, accepts them
-    res = evaluate_samples(samples, data="bvh-folder", root=folders["a"], data_options={"label_pattern": PATTERN},
-                           n=200, repeats=1)
+    res = evaluate_samples(
+        samples, data="bvh-folder", root=folders["a"], data_options={"label_pattern": PATTERN}, n=200, repeats=1
+    )
     assert res["evaluator"]["checksum"] == ev.checksum[:16] and res["evaluator"]["name"] == "bvh-folder"
     assert np.isfinite(res["rows"]["Real"]["fid"]["mean"]) and np.isfinite(res["rows"]["Generated"]["fid"]["mean"])

@@ -1,4 +1,5 @@
 """HumanAct12 readers on fixtures generated in the documented formats (the real release is absent)."""
+
 from __future__ import annotations
 
 import os
@@ -20,7 +21,12 @@ def test_label_from_filename():
     assert label_from_filename("P01G01R01F0069T0143A0101.npy") == 0
     assert label_from_filename("P12G02R03F0001T0099A1204.npy") == 11
     assert label_from_filename("P03G01R02F0410T0489A0804.npy") == 7
-    for bad in ("P01G01R01F0069T0143A1301.npy", "x.npy", "P01G01R01F0069T0143A0101.npz", "P01G01R01F0069T0143A0001.npy"):
+    for bad in (
+        "P01G01R01F0069T0143A1301.npy",
+        "x.npy",
+        "P01G01R01F0069T0143A0101.npz",
+        "P01G01R01F0069T0143A0001.npy",
+    ):
         with pytest.raises(ValueError):
             label_from_filename(bad)
 

@@ -1,4 +1,5 @@
 """HumanML3D reader: recovery from the 263-dim features against the REAL sample's joints."""
+
 from __future__ import annotations
 
 import shutil
@@ -36,9 +37,9 @@ def test_recovery_is_batched(sample):
 def test_root_heading_integration_closed_form():
     T = 8
     x = np.zeros((T, 263))
-    x[:, 0] = 0.1        # constant angular velocity
-    x[:, 2] = 1.0        # unit forward (z) velocity in the facing frame
-    x[:, 3] = 0.9        # root height
+    x[:, 0] = 0.1  # constant angular velocity
+    x[:, 2] = 1.0  # unit forward (z) velocity in the facing frame
+    x[:, 3] = 0.9  # root height
     inv, root = recover_root(x)
     ang = np.concatenate([[0.0], np.cumsum(np.full(T - 1, 0.1))])
     # heading quaternion (cos a, 0, sin a, 0) rotates by 2a; its inverse by -2a about Y

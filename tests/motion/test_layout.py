@@ -1,5 +1,6 @@
 """The package layout: a cheap top-level import, old import paths that still work, and
 every public name defined in exactly one module."""
+
 from __future__ import annotations
 
 import ast
@@ -25,8 +26,9 @@ PROTOCOL = {("flowkit_motion.cli.", "register"), ("flowkit_motion.cli.", "run"),
 
 
 def test_import_flowkit_motion_loads_neither_torch_nor_scipy():
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-c", "import flowkit_motion"],
-                          capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", "import flowkit_motion"], capture_output=True, text=True, check=True
+    )
     modules = {line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")}
     assert "flowkit_motion" in modules  # the importtime output was parsed
     heavy = sorted(m for m in modules if m.split(".")[0] in ("torch", "scipy"))
@@ -97,17 +99,20 @@ def test_every_public_name_is_defined_in_one_module():
     assert not twice, f"public names defined in more than one module: {twice}"
 
 
-@pytest.mark.parametrize("module, old, new", [
-    ("flowkit_motion.eval", "load_humanact12", "load_humanact12_evaluator"),
-    ("flowkit_motion.ablation", "PROFILES", "SCALES"),
-    ("flowkit_motion.ablation.spec", "AblationProfile", "AblationScale"),
-])
+@pytest.mark.parametrize(
+    "module, old, new",
+    [
+        ("flowkit_motion.eval", "load_humanact12", "load_humanact12_evaluator"),
+        ("flowkit_motion.ablation", "PROFILES", "SCALES"),
+        ("flowkit_motion.ablation.spec", "AblationProfile", "AblationScale"),
+    ],
+)
 def test_renamed_attributes_still_resolve_with_a_warning(module, old, new):
     mod = importlib.import_module(module)
     with pytest.warns(DeprecationWarning, match=f"{module}.{old} is deprecated; use {module}.{new}"):
         assert getattr(mod, old) is getattr(mod, new)
     with pytest.raises(AttributeError):
-        getattr(mod, "no_such_name")
+        mod.no_such_name
 
 
 def test_old_names_at_old_module_paths_reach_their_new_homes():

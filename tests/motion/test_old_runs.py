@@ -7,6 +7,7 @@ stage2.drift.width=16 --set stage2.drift.heads=1``, trainer checkpoints left out
 ``run-0dda51c-tiny-samples.npz`` holds the two motions that code sampled from it
 (``flowkit-motion sample --n 2 --seed 0``).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,7 +27,10 @@ def test_the_old_run_fixture_stays_small_and_has_the_old_layout():
     size = sum(p.stat().st_size for p in OLD_RUN.rglob("*") if p.is_file())
     assert size < 400_000
     assert sorted(str(p.relative_to(OLD_RUN)) for p in OLD_RUN.rglob("config.toml")) == [
-        "config.toml", "stage1/config.toml", "stage2/config.toml"]
+        "config.toml",
+        "stage1/config.toml",
+        "stage2/config.toml",
+    ]
     assert 'profile = "cpu-quick"' in (OLD_RUN / "config.toml").read_text()
 
 
@@ -40,7 +44,9 @@ def test_an_old_run_loads_with_its_config_upgraded():
 def test_an_old_run_samples_what_the_old_code_sampled(tmp_path):
     reference = load_samples(FIXTURES / "run-0dda51c-tiny-samples.npz")
     out = tmp_path / "s.npz"
-    assert cli_main(["sample", "--run", str(OLD_RUN), "--n", "2", "--seed", "0", "--no-progress", "--out", str(out)]) == 0
+    assert (
+        cli_main(["sample", "--run", str(OLD_RUN), "--n", "2", "--seed", "0", "--no-progress", "--out", str(out)]) == 0
+    )
     again = load_samples(out)
     assert again.positions.shape == (2, 60, 21, 3)
     np.testing.assert_array_equal(again.labels, reference.labels)

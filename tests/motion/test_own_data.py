@@ -9,6 +9,7 @@ the ``bandai-namco-1`` run. The folder gets its own evaluator (``train-evaluator
 bvh-folder``), which ``evaluate --run`` of the folder run finds in the cache by the run's
 root and label options; the 21-joint evaluator is refused for it before any sampling.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,8 +38,9 @@ def cli(*args: str, cwd: Path, expect: int = 0) -> str:
     """Run ``flowkit-motion ARGS`` in a fresh process; its output, or the failure with it
     when the exit code is not ``expect``."""
     env = {**os.environ, "FLOWKIT_CACHE": str(cwd / "cache"), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "flowkit_motion", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "flowkit_motion", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
     out = proc.stdout + proc.stderr
     assert proc.returncode == expect, f"flowkit-motion {' '.join(args)} exited {proc.returncode}:\n{out}"
     return out
@@ -65,13 +67,37 @@ def test_bandai1_and_bvh_folder_end_to_end(tmp_path):
     # -- as the Bandai dataset-1 release: train, own evaluator, sample, evaluate, render, export, view
     meta = train(tmp_path, "b1", "--data", "bandai-namco-1", "--data-root", str(SAMPLE))
     assert meta["dataset"] == "bandai-namco-1" and meta["skeleton"] == "bandai-namco-2" and meta["skipped_files"] == []
-    cli("train-evaluator", "--data", "bandai-namco-1", "--data-root", str(SAMPLE), "--epochs", "2",
-        "--out", "ev.pt", cwd=tmp_path)
+    cli(
+        "train-evaluator",
+        "--data",
+        "bandai-namco-1",
+        "--data-root",
+        str(SAMPLE),
+        "--epochs",
+        "2",
+        "--out",
+        "ev.pt",
+        cwd=tmp_path,
+    )
     # one action seen in both splits: multimodality needs >= 20 motions per class present and
     # diversity 200 pairs, so 200 motions of "walk"
     cli("sample", "--run", "b1", "--n", "200", "--label", "walk", "--out", "b1/s.npz", "--no-progress", cwd=tmp_path)
-    log = cli("evaluate", "--samples", "b1/s.npz", "--data", "bandai-namco-1", "--data-root", str(SAMPLE),
-              "--evaluator", "ev.pt", "--n", "200", "--repeats", "2", cwd=tmp_path)
+    log = cli(
+        "evaluate",
+        "--samples",
+        "b1/s.npz",
+        "--data",
+        "bandai-namco-1",
+        "--data-root",
+        str(SAMPLE),
+        "--evaluator",
+        "ev.pt",
+        "--n",
+        "200",
+        "--repeats",
+        "2",
+        cwd=tmp_path,
+    )
     assert "conditional evaluation on bandai-namco-1" in log
     result = json.loads((tmp_path / "b1" / "s.eval.json").read_text())
     assert result["evaluator"]["name"] == "bandai-namco-1" and set(result["rows"]) == {"Real", "Generated"}
@@ -94,8 +120,18 @@ def test_bandai1_and_bvh_folder_end_to_end(tmp_path):
     for f in sorted((SAMPLE / "data").glob("*.bvh")):
         shutil.copy(f, folder / f.name)
     (folder / "notes.bvh").write_text("not a BVH file\n")  # a bad file, skipped with its reason
-    meta = train(tmp_path, "mine-run", "--data", "bvh-folder", "--data-root", "mine", "--label-pattern", PATTERN,
-                 "--set", 'data.on_error="skip"')
+    meta = train(
+        tmp_path,
+        "mine-run",
+        "--data",
+        "bvh-folder",
+        "--data-root",
+        "mine",
+        "--label-pattern",
+        PATTERN,
+        "--set",
+        'data.on_error="skip"',
+    )
     assert [s["file"] for s in meta["skipped_files"]] == ["notes.bvh"] and meta["skipped_files"][0]["reason"]
     src_names, src_parents, src_offsets = hierarchy(read_bvh(folder / "dataset-1_bow_normal_001.bvh"))
     assert meta["skeleton"]["joint_names"] == src_names and len(src_names) == 22
@@ -114,17 +150,44 @@ def test_bandai1_and_bvh_folder_end_to_end(tmp_path):
     assert (tmp_path / "mine-run" / "view.html").stat().st_size > 0
 
     # -- the folder's own evaluator (22 joints, the pattern's labels), cached by root + label options
-    log = cli("train-evaluator", "--data", "bvh-folder", "--data-root", "mine", "--label-pattern", PATTERN,
-              "--on-error", "skip", "--epochs", "2", cwd=tmp_path)
+    log = cli(
+        "train-evaluator",
+        "--data",
+        "bvh-folder",
+        "--data-root",
+        "mine",
+        "--label-pattern",
+        PATTERN,
+        "--on-error",
+        "skip",
+        "--epochs",
+        "2",
+        cwd=tmp_path,
+    )
     saved = Path(next(line.split()[1] for line in log.splitlines() if line.startswith("saved ")))
     assert saved.parent == tmp_path / "cache" / "evaluators" and saved.name.startswith("bvh-folder-recipe1-")
     folder_ev = torch.load(saved, weights_only=True)
     assert folder_ev["skeleton_description"]["joint_names"] == src_names
     # the 21-joint evaluator of the bandai-namco-1 run does not fit: one line naming both, before sampling
-    err = cli("evaluate", "--run", "mine-run", "--evaluator", "ev.pt", "--label", "walk", "--n", "200",
-              "--repeats", "2", cwd=tmp_path, expect=2)
-    assert err.strip() == (f"flowkit-motion evaluate: error: run mine-run: skeleton {meta['skeleton']['name']!r} "
-                           "but the bandai-namco-1 evaluator needs 'bandai-namco-2' (22 joints, the evaluator's 21)")
+    err = cli(
+        "evaluate",
+        "--run",
+        "mine-run",
+        "--evaluator",
+        "ev.pt",
+        "--label",
+        "walk",
+        "--n",
+        "200",
+        "--repeats",
+        "2",
+        cwd=tmp_path,
+        expect=2,
+    )
+    assert err.strip() == (
+        f"flowkit-motion evaluate: error: run mine-run: skeleton {meta['skeleton']['name']!r} "
+        "but the bandai-namco-1 evaluator needs 'bandai-namco-2' (22 joints, the evaluator's 21)"
+    )
     # no --data, --data-root or --evaluator: the run's own data section leads to the folder's evaluator
     log = cli("evaluate", "--run", "mine-run", "--label", "walk", "--n", "200", "--repeats", "2", cwd=tmp_path)
     assert "conditional evaluation on bvh-folder" in log and "training one" not in log

@@ -3,6 +3,7 @@
 The fixture trains the ``tiny`` profile (seconds) on a label-stratified subset of the real
 training split, so every test here runs the code path a user runs, on real motions.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,10 +17,10 @@ import flowkit.objectives
 from flowkit.types import Batch
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.method.config import ConfigError, load_config
-from flowkit_motion.method.pipeline import MotionPipeline, load
-from flowkit_motion.method.train import train_run
 from flowkit_motion.method.latents import LatentStats, extract_latents, training_windows
+from flowkit_motion.method.pipeline import MotionPipeline, load
 from flowkit_motion.method.stage2 import build_model, train_stage2
+from flowkit_motion.method.train import train_run
 
 CLIPS_PER_LABEL = 12
 
@@ -74,13 +75,26 @@ def test_batches_larger_than_a_small_dataset_are_lowered_and_recorded(train_clip
 
     few = train_clips.subset(list(range(6)))  # 6 stage-1 windows (batch 16), 12 latents (batch 64)
     lines: list[str] = []
-    out = train_run(load_config("dsdfm", profile="tiny"), tmp_path / "few", clips=few, progress=False,
-                    device="cpu", log=lines.append)
-    assert "stage 1: batch_size 16 is larger than the 6 training items; using batch_size 6 (one batch per epoch)" in lines
-    assert "stage 2: batch_size 64 is larger than the 12 training items; using batch_size 12 (one batch per epoch)" in lines
+    out = train_run(
+        load_config("dsdfm", profile="tiny"),
+        tmp_path / "few",
+        clips=few,
+        progress=False,
+        device="cpu",
+        log=lines.append,
+    )
+    assert (
+        "stage 1: batch_size 16 is larger than the 6 training items; using batch_size 6 (one batch per epoch)" in lines
+    )
+    assert (
+        "stage 2: batch_size 64 is larger than the 12 training items; using batch_size 12 (one batch per epoch)"
+        in lines
+    )
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["batch_size_lowered"] == {"stage1": {"configured": 16, "used": 6},
-                                          "stage2": {"configured": 64, "used": 12}}
+    assert meta["batch_size_lowered"] == {
+        "stage1": {"configured": 16, "used": 6},
+        "stage2": {"configured": 64, "used": 12},
+    }
     cfg = read_run_config(out)
     assert cfg["stage1"]["train"]["batch_size"] == 6 and cfg["stage2"]["train"]["batch_size"] == 12
     assert meta["stage1"]["trainer"]["batch_size"] == 6 and meta["stage2"]["trainer"]["batch_size"] == 12
@@ -91,11 +105,25 @@ def test_batches_larger_than_a_small_dataset_are_lowered_and_recorded(train_clip
     del meta["stages"]["stage2"]
     (out / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(ConfigError, match=r"stage2\.train\.lr \(run [0-9.e-]+, now 0\.5\)"):
-        train_run(load_config("dsdfm", profile="tiny", overrides=["stage2.train.lr=0.5"]), out, clips=few,
-                  progress=False, device="cpu", resume=True, log=lambda m: None)
+        train_run(
+            load_config("dsdfm", profile="tiny", overrides=["stage2.train.lr=0.5"]),
+            out,
+            clips=few,
+            progress=False,
+            device="cpu",
+            resume=True,
+            log=lambda m: None,
+        )
     lines.clear()
-    train_run(load_config("dsdfm", profile="tiny"), out, clips=few, progress=False, device="cpu", resume=True,
-              log=lines.append)
+    train_run(
+        load_config("dsdfm", profile="tiny"),
+        out,
+        clips=few,
+        progress=False,
+        device="cpu",
+        resume=True,
+        log=lines.append,
+    )
     assert "resuming " + str(out) + " (finished stages: stage1)" in lines
     assert "stage 1: finished earlier; reusing its VQ-VAE" in lines
     again = json.loads((out / "meta.json").read_text())
@@ -116,8 +144,10 @@ def test_a_lowered_batch_splits_evenly_over_torchrun_processes(monkeypatch):
     assert fit_batch_to_data(cfg, "stage2", 38, 64, notes.append) == {"configured": 64, "used": 36}
     assert cfg["stage2"]["train"]["batch_size"] == 36 and "using batch_size 36" in notes[0]
     # no drop_last: a short batch trains; fewer items than processes: left to the trainer's error
-    assert fit_batch_to_data({"stage2": {"train": {"batch_size": 64, "drop_last": False}}}, "stage2", 38, 64,
-                             notes.append) is None
+    assert (
+        fit_batch_to_data({"stage2": {"train": {"batch_size": 64, "drop_last": False}}}, "stage2", 38, 64, notes.append)
+        is None
+    )
     assert fit_batch_to_data({"stage1": {"train": {}}}, "stage1", 3, 16, notes.append) is None and len(notes) == 1
 
 
@@ -239,8 +269,15 @@ def test_stage1_from_trains_the_same_stage2_as_a_run_from_scratch(tiny_run, trai
     # what docs/quality.md's retraining recipe relies on: stage 2 is seeded by the config
     # alone, so reusing a VQ-VAE with --stage1-from gives the weights the one-command run gives
     out = tmp_path / "again"
-    train_run(load_config("dsdfm", profile="tiny"), out, clips=train_clips, stage1_from=tiny_run, progress=False,
-              device="cpu", log=lambda m: None)
+    train_run(
+        load_config("dsdfm", profile="tiny"),
+        out,
+        clips=train_clips,
+        stage1_from=tiny_run,
+        progress=False,
+        device="cpu",
+        log=lambda m: None,
+    )
     fresh = torch.load(tiny_run / "stage2" / "model.pt", weights_only=True)["state_dict"]
     reused = torch.load(out / "stage2" / "model.pt", weights_only=True)["state_dict"]
     assert fresh.keys() == reused.keys() and len(fresh) > 10
@@ -251,14 +288,46 @@ def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
     from flowkit_motion.data import load_samples
 
     out = tmp_path / "cli.npz"
-    code = cli_main(["sample", "--run", str(tiny_run), "--n", "5", "--label", "run", "--steps", "5",
-                     "--no-progress", "--out", str(out)])
+    code = cli_main(
+        [
+            "sample",
+            "--run",
+            str(tiny_run),
+            "--n",
+            "5",
+            "--label",
+            "run",
+            "--steps",
+            "5",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert "divsde(steps=5, eta=0.1)" in capsys.readouterr().out
     assert load_samples(out).positions.shape == (5, 60, 21, 3)
     snapped = tmp_path / "snap.npz"
-    assert cli_main(["sample", "--run", str(tiny_run), "--n", "5", "--label", "run", "--steps", "5", "--snap",
-                     "--no-progress", "--out", str(snapped)]) == 0
+    assert (
+        cli_main(
+            [
+                "sample",
+                "--run",
+                str(tiny_run),
+                "--n",
+                "5",
+                "--label",
+                "run",
+                "--steps",
+                "5",
+                "--snap",
+                "--no-progress",
+                "--out",
+                str(snapped),
+            ]
+        )
+        == 0
+    )
     assert not np.allclose(load_samples(snapped).positions, load_samples(out).positions, atol=1e-4)
     code = cli_main(["sample", "--run", str(tiny_run), "--n", "2", "--label", "jog", "--out", str(out)])
     assert code == 2 and "valid labels: walk" in capsys.readouterr().err
@@ -266,10 +335,17 @@ def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
 
 def test_stage2_training_on_real_latents_lowers_the_loss(pipe, train_clips):
     """A short DerODE training on real encoder latents: held-out loss drops clearly."""
-    cfg = load_config("dsdfm", profile="tiny", overrides=[
-        "stage2.train.epochs=30", "stage2.train.batch_size=64", "stage2.train.lr=2e-3",
-        "stage2.train.ema_decay=0.9", "stage2.drift.width=64",
-    ])
+    cfg = load_config(
+        "dsdfm",
+        profile="tiny",
+        overrides=[
+            "stage2.train.epochs=30",
+            "stage2.train.batch_size=64",
+            "stage2.train.lr=2e-3",
+            "stage2.train.ema_decay=0.9",
+            "stage2.drift.width=64",
+        ],
+    )
     x, y = training_windows(train_clips, 60, 4, seed=5)
     z = extract_latents(pipe.vqvae, x)
     stats = LatentStats.fit(z[: len(z) // 2])
@@ -295,7 +371,9 @@ def test_stage2_training_on_real_latents_lowers_the_loss(pipe, train_clips):
 
 
 def _nearest_centroid(train_z: torch.Tensor, train_y: torch.Tensor, num_classes: int):
-    means = torch.stack([train_z[train_y == c].reshape(int((train_y == c).sum()), -1).mean(0) for c in range(num_classes)])
+    means = torch.stack(
+        [train_z[train_y == c].reshape(int((train_y == c).sum()), -1).mean(0) for c in range(num_classes)]
+    )
     return lambda z: torch.cdist(z.reshape(z.shape[0], -1), means).argmin(1)
 
 
@@ -312,9 +390,15 @@ def test_conditional_samples_follow_their_labels(shared_data, tmp_path):
     from flowkit_motion.data import load_dataset
 
     clips = load_dataset("bandai-namco-2", split="train")
-    cfg = load_config("dsdfm", profile="cpu-quick", overrides=[
-        "stage1.train.max_steps=100", "stage1.evaluate=false", "stage2.train.epochs=10",
-    ])
+    cfg = load_config(
+        "dsdfm",
+        profile="cpu-quick",
+        overrides=[
+            "stage1.train.max_steps=100",
+            "stage1.evaluate=false",
+            "stage2.train.epochs=10",
+        ],
+    )
     run = train_run(cfg, tmp_path / "run", clips=clips, progress=False, device="cpu", log=lambda m: None)
     pipe = load(run, device="cpu")
     C = len(pipe.label_names)

@@ -1,5 +1,6 @@
 """Pretrained models end to end: a tiny-profile run on real Bandai-Namco-2 clips, evaluated,
 packed by the real CLI into a temp folder, loaded, sampled and evaluated from there."""
+
 from __future__ import annotations
 
 import hashlib
@@ -14,10 +15,10 @@ import pytest
 import torch
 
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.method.config import load_config
 from flowkit_motion.eval import ActionRecognizer, MotionEvaluator
-from flowkit_motion.pretrained import MAX_BYTES, load_pretrained, pack_pretrained
+from flowkit_motion.method.config import load_config
 from flowkit_motion.method.train import train_run
+from flowkit_motion.pretrained import MAX_BYTES, load_pretrained, pack_pretrained
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -30,20 +31,60 @@ def setup(shared_data, tmp_path_factory):
     train = load_dataset("bandai-namco-2", split="train")
     clips = train.subset(list(range(0, len(train), 12)))
     run = root / "run"
-    train_run(load_config("dsdfm", profile="tiny", cond="action+style"), run, clips=clips, progress=False,
-              device="cpu", log=lambda m: None)
+    train_run(
+        load_config("dsdfm", profile="tiny", cond="action+style"),
+        run,
+        clips=clips,
+        progress=False,
+        device="cpu",
+        log=lambda m: None,
+    )
     torch.manual_seed(0)  # untrained evaluators: the packing does not depend on their quality
-    action = MotionEvaluator(ActionRecognizer(63, 10), name="bandai-namco-2", skeleton="bandai-namco-2", fps=20.0,
-                             length=60, label_names=train.label_names, preprocess="facing-z,root-xyz")
-    style = MotionEvaluator(ActionRecognizer(63, 7), name="bandai-namco-2-style", skeleton="bandai-namco-2",
-                            fps=20.0, length=60, label_names=train.style_names, preprocess="facing-z,root-xyz")
+    action = MotionEvaluator(
+        ActionRecognizer(63, 10),
+        name="bandai-namco-2",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=train.label_names,
+        preprocess="facing-z,root-xyz",
+    )
+    style = MotionEvaluator(
+        ActionRecognizer(63, 7),
+        name="bandai-namco-2-style",
+        skeleton="bandai-namco-2",
+        fps=20.0,
+        length=60,
+        label_names=train.style_names,
+        preprocess="facing-z,root-xyz",
+    )
     paths = {"action": action.save(root / "action.pt"), "style": style.save(root / "style.pt")}
     metrics = root / "metrics"
-    code = cli_main(["evaluate", "--run", str(run), "--n", "210", "--repeats", "2", "--evaluator",
-                     str(paths["action"]), "--style-evaluator", str(paths["style"]), "--out", str(metrics)])
+    code = cli_main(
+        [
+            "evaluate",
+            "--run",
+            str(run),
+            "--n",
+            "210",
+            "--repeats",
+            "2",
+            "--evaluator",
+            str(paths["action"]),
+            "--style-evaluator",
+            str(paths["style"]),
+            "--out",
+            str(metrics),
+        ]
+    )
     assert code == 0
-    return {"root": root, "run": run, "evaluators": paths, "metrics": metrics.with_name("metrics.json"),
-            "style_names": list(train.style_names)}
+    return {
+        "root": root,
+        "run": run,
+        "evaluators": paths,
+        "metrics": metrics.with_name("metrics.json"),
+        "style_names": list(train.style_names),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +95,23 @@ def run_cli(motion_cli):
 @pytest.fixture(scope="module")
 def packed(setup, run_cli):
     out = setup["root"] / "models"
-    res = run_cli("pack-pretrained", "--run", str(setup["run"]), "--name", "tiny-styles", "--out", str(out),
-                   "--evaluator", str(setup["evaluators"]["action"]), "--style-evaluator",
-                   str(setup["evaluators"]["style"]), "--metrics", str(setup["metrics"]), "--guidance", "1.5")
+    res = run_cli(
+        "pack-pretrained",
+        "--run",
+        str(setup["run"]),
+        "--name",
+        "tiny-styles",
+        "--out",
+        str(out),
+        "--evaluator",
+        str(setup["evaluators"]["action"]),
+        "--style-evaluator",
+        str(setup["evaluators"]["style"]),
+        "--metrics",
+        str(setup["metrics"]),
+        "--guidance",
+        "1.5",
+    )
     assert res.returncode == 0, res.stderr
     assert "packed" in res.stdout and "MiB" in res.stdout
     return out / "tiny-styles"
@@ -72,8 +127,16 @@ def test_packed_folder_contents_checksums_and_size(packed, setup):
     manifest = json.loads((packed / "manifest.json").read_text())
     files = sorted(p.relative_to(packed).as_posix() for p in packed.rglob("*") if p.is_file())
     assert sorted(manifest["files"]) == [f for f in files if f != "manifest.json"]
-    assert {"config.toml", "meta.json", "stage1/vqvae.pt", "stage2/model.pt", "evaluators/action.pt",
-            "evaluators/style.pt", "LICENCE", "model_card.json"} <= set(manifest["files"])
+    assert {
+        "config.toml",
+        "meta.json",
+        "stage1/vqvae.pt",
+        "stage2/model.pt",
+        "evaluators/action.pt",
+        "evaluators/style.pt",
+        "LICENCE",
+        "model_card.json",
+    } <= set(manifest["files"])
     for rel, entry in manifest["files"].items():
         assert hashlib.sha256((packed / rel).read_bytes()).hexdigest() == entry["sha256"]
     # the run's own record names the digests of the packed (half-precision) weights, which load verifies
@@ -117,14 +180,29 @@ def test_sample_and_evaluate_from_the_pretrained_folder(packed, setup, tmp_path,
     from flowkit_motion.data import load_samples
 
     out = tmp_path / "p.npz"
-    res = run_cli("sample", "--pretrained", str(packed), "--n", "4", "--label", "run", "--style", "elderly",
-                   "--steps", "3", "--no-progress", "--out", str(out))
+    res = run_cli(
+        "sample",
+        "--pretrained",
+        str(packed),
+        "--n",
+        "4",
+        "--label",
+        "run",
+        "--style",
+        "elderly",
+        "--steps",
+        "3",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert res.returncode == 0, res.stderr
     s = load_samples(out)
     assert s.labels.tolist() == [3] * 4 and s.styles.tolist() == [setup["style_names"].index("elderly")] * 4
     prefix = tmp_path / "m"
-    assert cli_main(["evaluate", "--pretrained", str(packed), "--n", "210", "--repeats", "2", "--out",
-                     str(prefix)]) == 0
+    assert (
+        cli_main(["evaluate", "--pretrained", str(packed), "--n", "210", "--repeats", "2", "--out", str(prefix)]) == 0
+    )
     result = json.loads(prefix.with_name("m.json").read_text())
     shipped = {k: MotionEvaluator.load(packed / "evaluators" / f"{k}.pt").checksum[:16] for k in ("action", "style")}
     assert result["evaluator"]["checksum"] == shipped["action"]
@@ -154,25 +232,62 @@ def test_a_corrupted_file_or_unknown_name_is_a_one_line_error(packed, tmp_path, 
 def test_packing_refuses_a_folder_over_the_limit_and_writes_nothing(setup):
     out = setup["root"] / "limited"
     with pytest.raises(ValueError, match=r"over the 0.10 MiB limit .*nothing was written"):
-        pack_pretrained(setup["run"], "too-big", out, evaluator=setup["evaluators"]["action"],
-                        style_evaluator=setup["evaluators"]["style"], max_bytes=100 * 1024)
+        pack_pretrained(
+            setup["run"],
+            "too-big",
+            out,
+            evaluator=setup["evaluators"]["action"],
+            style_evaluator=setup["evaluators"]["style"],
+            max_bytes=100 * 1024,
+        )
     assert list(out.iterdir()) == []
     with pytest.raises(ValueError, match="name: 'a/b' must be"):
         pack_pretrained(setup["run"], "a/b", out)
     with pytest.raises(ValueError, match="metrics: .* was measured with evaluator"):
-        pack_pretrained(setup["run"], "wrong-evaluator", out, evaluator=setup["evaluators"]["style"].with_name(
-            "style.pt"), style_evaluator=setup["evaluators"]["style"], metrics=setup["metrics"])
+        pack_pretrained(
+            setup["run"],
+            "wrong-evaluator",
+            out,
+            evaluator=setup["evaluators"]["style"].with_name("style.pt"),
+            style_evaluator=setup["evaluators"]["style"],
+            metrics=setup["metrics"],
+        )
 
 
 def test_samples_with_reconstruct_from_match_evaluating_the_run(setup, tmp_path):
     """sample + evaluate --samples --reconstruct-from RUN gives the rows evaluate --run gave."""
     samples = tmp_path / "s.npz"
-    assert cli_main(["sample", "--run", str(setup["run"]), "--n", "210", "--seed", "0", "--no-progress",
-                     "--out", str(samples)]) == 0
+    assert (
+        cli_main(
+            ["sample", "--run", str(setup["run"]), "--n", "210", "--seed", "0", "--no-progress", "--out", str(samples)]
+        )
+        == 0
+    )
     prefix = tmp_path / "e"
-    assert cli_main(["evaluate", "--samples", str(samples), "--reconstruct-from", str(setup["run"]), "--n", "210",
-                     "--repeats", "2", "--evaluator", str(setup["evaluators"]["action"]), "--style-evaluator",
-                     str(setup["evaluators"]["style"]), "--name", "run", "--out", str(prefix)]) == 0
+    assert (
+        cli_main(
+            [
+                "evaluate",
+                "--samples",
+                str(samples),
+                "--reconstruct-from",
+                str(setup["run"]),
+                "--n",
+                "210",
+                "--repeats",
+                "2",
+                "--evaluator",
+                str(setup["evaluators"]["action"]),
+                "--style-evaluator",
+                str(setup["evaluators"]["style"]),
+                "--name",
+                "run",
+                "--out",
+                str(prefix),
+            ]
+        )
+        == 0
+    )
     again = json.loads(prefix.with_name("e.json").read_text())["rows"]
     assert again == json.loads(setup["metrics"].read_text())["rows"]
     assert cli_main(["evaluate", "--samples", str(samples), "--guidance", "2", "--out", str(prefix)]) == 2

@@ -3,6 +3,7 @@
 A tiny-profile run of ``dsdfm-quality`` (seconds) on a stratified subset of the real
 Bandai-Namco-2 train split, trained with condition dropout.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,10 +34,30 @@ def guided_run(clips, tmp_path_factory):
 
 
 def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
-    assert {"quality", "quality-style", "quality-mlp", "quality-deep", "quality-deep4", "quality-ds2", "demo", "cpu-quick", "tiny",
-            "paper"} <= set(profiles_of("dsdfm-quality"))
+    assert {
+        "quality",
+        "quality-style",
+        "quality-mlp",
+        "quality-deep",
+        "quality-deep4",
+        "quality-ds2",
+        "demo",
+        "cpu-quick",
+        "tiny",
+        "paper",
+    } <= set(profiles_of("dsdfm-quality"))
     dsdfm = load_config("dsdfm", profile="cpu-quick")
-    for profile in ("quality", "quality-style", "quality-mlp", "quality-deep", "demo", "tiny", "cpu-quick", "paper", None):
+    for profile in (
+        "quality",
+        "quality-style",
+        "quality-mlp",
+        "quality-deep",
+        "demo",
+        "tiny",
+        "cpu-quick",
+        "paper",
+        None,
+    ):
         cfg = load_config("dsdfm-quality", profile=profile)
         assert cfg["method"]["name"] == "dsdfm-quality"
         # the paper's objective and coupler: what changes is conditioning, schedule and sampler
@@ -73,8 +94,13 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert deep4["stage2"]["objective"] == {**dsdfm["stage2"]["objective"], "lambda_cl": 0.0}
     assert deep4["stage2"]["sampler"] == {"name": "dpmpp_2m", "steps": 10, "shift": 8.0}
     assert deep4["stage2"]["guidance"] == 1.0 and deep4["stage2"]["cond_dropout"] == deep["stage2"]["cond_dropout"]
-    assert ({**deep4["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None}
-            == {**deep["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None})
+    assert {**deep4["stage2"], "drift": None, "objective": None, "sampler": None, "guidance": None} == {
+        **deep["stage2"],
+        "drift": None,
+        "objective": None,
+        "sampler": None,
+        "guidance": None,
+    }
     # quality-ds2: quality-deep4 on the x2-downsampling VQ-VAE, the drift on pairs of latents
     ds2 = load_config("dsdfm-quality", profile="quality-ds2")
     assert ds2["stage1"] == {**deep4["stage1"], "model": {**deep4["stage1"]["model"], "downsample": 2}}
@@ -147,11 +173,25 @@ def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run,
     torch.manual_seed(0)  # untrained evaluators: packing does not depend on their quality
     evs = {}
     for what, names in (("action", clips.label_names), ("style", clips.style_names)):
-        ev = MotionEvaluator(ActionRecognizer(63, len(names)), name=f"bandai-namco-2-{what}", skeleton="bandai-namco-2",
-                             fps=20.0, length=60, label_names=names, preprocess="facing-z,root-xyz")
+        ev = MotionEvaluator(
+            ActionRecognizer(63, len(names)),
+            name=f"bandai-namco-2-{what}",
+            skeleton="bandai-namco-2",
+            fps=20.0,
+            length=60,
+            label_names=names,
+            preprocess="facing-z,root-xyz",
+        )
         evs[what] = ev.save(tmp_path / f"{what}.pt")
-    folder = pack_pretrained(guided_run, "guided", tmp_path / "models", evaluator=evs["action"],
-                             style_evaluator=evs["style"], guidance=3.0, snap=True)
+    folder = pack_pretrained(
+        guided_run,
+        "guided",
+        tmp_path / "models",
+        evaluator=evs["action"],
+        style_evaluator=evs["style"],
+        guidance=3.0,
+        snap=True,
+    )
     pipe = load_pretrained(folder, device="cpu")
     assert pipe.model_card["recommended_sampling"]["guidance"] == 3.0
     assert pipe.config["stage2"]["guidance"] == 3.0 and pipe.config["stage2"]["snap_to_codebook"] is True
@@ -161,8 +201,9 @@ def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run,
     assert np.array_equal(default.positions, card.positions)
     assert not np.array_equal(default.positions, plain.positions)
     # without a recommendation the card carries the run's own stage2.guidance
-    folder = pack_pretrained(guided_run, "run-default", tmp_path / "models", evaluator=evs["action"],
-                             style_evaluator=evs["style"])
+    folder = pack_pretrained(
+        guided_run, "run-default", tmp_path / "models", evaluator=evs["action"], style_evaluator=evs["style"]
+    )
     assert load_pretrained(folder, device="cpu").model_card["recommended_sampling"]["guidance"] == 2.5
 
 
@@ -190,8 +231,11 @@ def test_style_neighbours_benchmark_finds_real_windows_among_their_style(shared_
     """benchmarks/style_neighbours.py on the shipped model: a real test window's nearest
     training latent has its style (measured 0.967 with the defaults; a wrong search gives
     about 1/7), and the generated row is scored on the same footing."""
-    rows = _benchmark_rows("style_neighbours.py", ["--pretrained", "bandai-namco-2", "--n", "200",
-                                                   "--train-per-clip", "1", "--test-per-clip", "1"], 4)
+    rows = _benchmark_rows(
+        "style_neighbours.py",
+        ["--pretrained", "bandai-namco-2", "--n", "200", "--train-per-clip", "1", "--test-per-clip", "1"],
+        4,
+    )
     assert set(rows) == {"real test windows", "generated"}, rows
     agree, dist, acc, nn_acc = rows["real test windows"]
     assert agree > 0.9 and dist > 0 and acc > 0.7 and nn_acc > 0.7
@@ -204,9 +248,24 @@ def test_style_latent_classifier_benchmark_guides_towards_the_asked_style(shared
     separates real test latents' styles (measured 0.95 with these small settings; chance is
     1/7), and classifier guidance moves generated latents towards the asked style by that
     classifier (0.83 -> 0.93 measured; a wrong sign of the guidance term lowers it)."""
-    rows = _benchmark_rows("style_latent_classifier.py", ["--pretrained", "bandai-namco-2", "--n", "200",
-                                                          "--classifier-steps", "300", "--scales", "0,2",
-                                                          "--train-per-clip", "1", "--test-per-clip", "1"], 3)
+    rows = _benchmark_rows(
+        "style_latent_classifier.py",
+        [
+            "--pretrained",
+            "bandai-namco-2",
+            "--n",
+            "200",
+            "--classifier-steps",
+            "300",
+            "--scales",
+            "0,2",
+            "--train-per-clip",
+            "1",
+            "--test-per-clip",
+            "1",
+        ],
+        3,
+    )
     real = rows["real test windows"]
     unguided, guided = rows["generated, classifier guidance 0"], rows["generated, classifier guidance 2"]
     assert real[0] > 0.8 and real[1] > 0.7, real
@@ -239,6 +298,9 @@ def test_the_shipped_model_is_what_its_profile_resolves_to():
     profile = card["method"]["profile"]
     assert profile == "quality-deep4" and packed == load_config("dsdfm-quality", profile=profile)
     rec = card["recommended_sampling"]
-    assert rec == {"sampler": packed["stage2"]["sampler"], "guidance": packed["stage2"]["guidance"],
-                   "snap": packed["stage2"]["snap_to_codebook"]}
+    assert rec == {
+        "sampler": packed["stage2"]["sampler"],
+        "guidance": packed["stage2"]["guidance"],
+        "snap": packed["stage2"]["snap_to_codebook"],
+    }
     assert card["licence"].startswith("CC BY-NC 4.0")

@@ -1,4 +1,5 @@
 """Rendering: GIF frames/size, filmstrip PNG, pixels where the skeleton is, bad input."""
+
 from __future__ import annotations
 
 import importlib.util

@@ -1,4 +1,5 @@
 """``flowkit-motion serve`` as a real subprocess on 127.0.0.1: the JSON API, bad requests, concurrency, Ctrl-C."""
+
 from __future__ import annotations
 
 import http.client
@@ -11,12 +12,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from viewer_support import page_data, post, start_server, stop_server, tiny_run
 
 import flowkit_motion
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, read_bvh
-
-from viewer_support import page_data, post, start_server, stop_server, tiny_run
 
 MAX_N = 32
 
@@ -90,7 +90,9 @@ def test_sample_equals_the_pipeline_and_downloads_hold_the_same_motions(server, 
         zf.extractall(tmp)
         for i, name in enumerate(names):
             m = read_bvh(f"{tmp}/{name}")
-            assert m.positions.shape == (pipe.window, 21, 3) and m.joint_names == list(get_skeleton("bandai-namco-2").joint_names)
+            assert m.positions.shape == (pipe.window, 21, 3) and m.joint_names == list(
+                get_skeleton("bandai-namco-2").joint_names
+            )
             # rigid bones at the clip's mean lengths: the root follows exactly, joints stay near
             assert np.abs(m.positions[:, 0] - pos[i, :, 0]).max() < 1e-4
 
@@ -134,8 +136,11 @@ def test_bad_request_is_400_with_one_line(server, body, message):
 
 def test_malformed_oversized_and_bodiless_requests_then_the_server_still_serves(server):
     proc, url = server
-    for raw, message in ((b'{"n": 2', "not valid JSON"), (b"\xff\xfe", "not valid JSON"),
-                         (b'{"n": ' + b" " * 20000 + b"2}", "over the limit")):
+    for raw, message in (
+        (b'{"n": 2', "not valid JSON"),
+        (b"\xff\xfe", "not valid JSON"),
+        (b'{"n": ' + b" " * 20000 + b"2}", "over the limit"),
+    ):
         status, res, _ = post(url + "/api/sample", raw, raw=True)
         assert status == 400 and message in res["error"] and "\n" not in res["error"]
     host = urllib.parse.urlparse(url)
@@ -151,8 +156,10 @@ def test_malformed_oversized_and_bodiless_requests_then_the_server_still_serves(
 
 def test_twenty_concurrent_requests_each_get_their_own_motions(server, pipe):
     _, url = server
-    bodies = [{"n": 2, "label": pipe.label_names[k % 10], "sampler": "euler", "steps": 2 + k % 3, "seed": k}
-              for k in range(20)]
+    bodies = [
+        {"n": 2, "label": pipe.label_names[k % 10], "sampler": "euler", "steps": 2 + k % 3, "seed": k}
+        for k in range(20)
+    ]
     with ThreadPoolExecutor(max_workers=20) as pool:
         results = list(pool.map(lambda b: post(url + "/api/sample", b), bodies))
     for b, (status, res, _) in zip(bodies, results):
@@ -177,8 +184,11 @@ def test_styles_and_guidance_are_offered_and_checked_when_the_pipeline_has_them(
     assert info["styles"] == ["elderly", "youthful"] and info["supports_guidance"] and info["default_guidance"] == 1.0
     req = app.parse(json.dumps({"n": 2, "style": "elderly", "guidance": 2.5}).encode())
     assert req["style"] == "elderly" and req["guidance"] == 2.5
-    for body, message in (({"n": 2, "style": "angry"}, "unknown style"), ({"n": 2, "guidance": 99}, "guidance: expected"),
-                          ({"n": 2, "guidance": float("nan")}, "guidance: expected a number")):
+    for body, message in (
+        ({"n": 2, "style": "angry"}, "unknown style"),
+        ({"n": 2, "guidance": 99}, "guidance: expected"),
+        ({"n": 2, "guidance": float("nan")}, "guidance: expected a number"),
+    ):
         with pytest.raises(BadRequest, match=message):
             app.parse(json.dumps(body).encode())
 

@@ -3,6 +3,7 @@
 Tiny-profile runs (seconds) on a stratified subset of the real Bandai-Namco-2 train
 split: one conditioned on action and style, one on action only, one unconditional.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -92,8 +93,11 @@ def test_clips_without_a_style_are_refused_before_anything_is_written(clips, tmp
     """A style run needs a style on every clip: a -1 (none) has no class in the drift."""
     unstyled = clips.subset(list(range(len(clips))))
     unstyled.styles[::5] = -1
-    with pytest.raises(ValueError, match=rf"needs a style for every clip, but {len(range(0, len(clips), 5))} of "
-                                         rf"{len(clips)} have none"):
+    with pytest.raises(
+        ValueError,
+        match=rf"needs a style for every clip, but {len(range(0, len(clips), 5))} of "
+        rf"{len(clips)} have none",
+    ):
         _train(unstyled, tmp_path / "run", "action+style")
     assert not (tmp_path / "run").exists()
 
@@ -109,18 +113,85 @@ def test_style_round_trip_and_bad_input_through_the_cli(runs, tmp_path, clips, m
     bad_out = {k: tmp_path / f"{k}.npz" for k in ("guided_none", "style_action", "nan", "neg", "unknown")}
     # the processes run side by side: each pays the interpreter start once
     procs = {
-        "good": _cli(motion_cli, "sample", "--run", str(runs["action+style"]), "--n", "3", "--label", "walk", "--style",
-                     "elderly", "--guidance", "2", "--steps", "3", "--no-progress", "--out", str(good)),
-        "guided_none": _cli(motion_cli, "sample", "--run", str(runs["none"]), "--n", "2", "--guidance", "2",
-                            "--out", str(bad_out["guided_none"])),
-        "style_action": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--style", "elderly",
-                             "--out", str(bad_out["style_action"])),
-        "nan": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "nan",
-                    "--out", str(bad_out["nan"])),
-        "neg": _cli(motion_cli, "sample", "--run", str(runs["action"]), "--n", "2", "--guidance", "-1",
-                    "--out", str(bad_out["neg"])),
-        "unknown": _cli(motion_cli, "sample", "--run", str(runs["action+style"]), "--n", "2", "--style", "sleepy",
-                        "--out", str(bad_out["unknown"])),
+        "good": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["action+style"]),
+            "--n",
+            "3",
+            "--label",
+            "walk",
+            "--style",
+            "elderly",
+            "--guidance",
+            "2",
+            "--steps",
+            "3",
+            "--no-progress",
+            "--out",
+            str(good),
+        ),
+        "guided_none": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["none"]),
+            "--n",
+            "2",
+            "--guidance",
+            "2",
+            "--out",
+            str(bad_out["guided_none"]),
+        ),
+        "style_action": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["action"]),
+            "--n",
+            "2",
+            "--style",
+            "elderly",
+            "--out",
+            str(bad_out["style_action"]),
+        ),
+        "nan": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["action"]),
+            "--n",
+            "2",
+            "--guidance",
+            "nan",
+            "--out",
+            str(bad_out["nan"]),
+        ),
+        "neg": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["action"]),
+            "--n",
+            "2",
+            "--guidance",
+            "-1",
+            "--out",
+            str(bad_out["neg"]),
+        ),
+        "unknown": _cli(
+            motion_cli,
+            "sample",
+            "--run",
+            str(runs["action+style"]),
+            "--n",
+            "2",
+            "--style",
+            "sleepy",
+            "--out",
+            str(bad_out["unknown"]),
+        ),
     }
     done = {k: (p.wait(timeout=300), *p.communicate()) for k, p in procs.items()}
     code, out, err = done["good"]

@@ -1,4 +1,5 @@
 """``flowkit-motion view`` / ``plot`` and the page builder: real clips in, the same motions in the page."""
+
 from __future__ import annotations
 
 import re
@@ -7,12 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from viewer_support import page_data, tiny_run
 
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, load_dataset, load_samples, read_bvh, save_samples
 from flowkit_motion.render.viewer import Group, decode_motion, encode_motion, joint_sides, page_html
-
-from viewer_support import page_data, tiny_run
 
 FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
 SKEL = get_skeleton("bandai-namco-2")
@@ -59,19 +59,29 @@ def test_hundred_motions_fit_in_five_megabytes_with_no_network_reference():
 
 def test_left_and_right_joints_are_told_apart_for_every_known_skeleton():
     bandai = joint_sides(SKEL.joint_names)
-    assert [n for n, s in zip(SKEL.joint_names, bandai) if s == "L"] == [n for n in SKEL.joint_names if n.endswith("_L")]
-    assert [n for n, s in zip(SKEL.joint_names, bandai) if s == "R"] == [n for n in SKEL.joint_names if n.endswith("_R")]
+    assert [n for n, s in zip(SKEL.joint_names, bandai) if s == "L"] == [
+        n for n in SKEL.joint_names if n.endswith("_L")
+    ]
+    assert [n for n, s in zip(SKEL.joint_names, bandai) if s == "R"] == [
+        n for n in SKEL.joint_names if n.endswith("_R")
+    ]
     smpl = get_skeleton("smpl-24")
     sides = joint_sides(smpl.joint_names)
-    assert all((s == "L") == n.startswith("left") and (s == "R") == n.startswith("right")
-               for n, s in zip(smpl.joint_names, sides))
+    assert all(
+        (s == "L") == n.startswith("left") and (s == "R") == n.startswith("right")
+        for n, s in zip(smpl.joint_names, sides)
+    )
 
 
 def test_view_sample_file_with_compare_keeps_positions_and_captions(sample_file, tmp_path, capsys):
     path, x, y = sample_file
     out = tmp_path / "page.html"
-    assert cli_main(["view", str(path), "--compare", str(FIX / "data" / "dataset-2_run_active_048.bvh"),
-                     "--out", str(out)]) == 0
+    assert (
+        cli_main(
+            ["view", str(path), "--compare", str(FIX / "data" / "dataset-2_run_active_048.bvh"), "--out", str(out)]
+        )
+        == 0
+    )
     assert "wrote" in capsys.readouterr().out
     data = page_data(out.read_text())
     assert [g["name"].split(":")[0] for g in data["groups"]] == ["generated", "real"]

@@ -1,4 +1,5 @@
 """Stage-1 motion VQ-VAE: quantiser maths, shapes on real windows, losses, training, bad input."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -159,7 +160,9 @@ def test_shapes_and_round_trips_on_real_windows(test_windows, tmp_path):
 
 @pytest.mark.parametrize("pool,head", [("mean", "transformer"), ("cls", "mlp")])
 def test_other_encoder_and_decoder_variants(test_windows, pool, head):
-    model = MotionVQVAE(num_joints=test_windows.shape[2], frames=60, pool=pool, decoder_head=head, decoder_layers=1, **TINY)
+    model = MotionVQVAE(
+        num_joints=test_windows.shape[2], frames=60, pool=pool, decoder_head=head, decoder_layers=1, **TINY
+    )
     x = test_windows[:3]
     x_hat, out = model(x)
     out.loss.backward()
@@ -244,12 +247,16 @@ def test_version_1_checkpoints_still_load(test_windows, tmp_path):
     model.set_normalization(test_windows)
     path = save_vqvae(model, tmp_path / "v2.pt")
     state = torch.load(path, weights_only=True)
-    old = {"enc_temporal.gru.": "enc_gru.", "enc_temporal.proj.": "enc_gru_proj.",
-           "dec_temporal.gru.": "dec_gru.", "dec_temporal.proj.": "dec_gru_proj."}
+    old = {
+        "enc_temporal.gru.": "enc_gru.",
+        "enc_temporal.proj.": "enc_gru_proj.",
+        "dec_temporal.gru.": "dec_gru.",
+        "dec_temporal.proj.": "dec_gru_proj.",
+    }
     renamed = {}
     for k, v in state["state_dict"].items():
         p = next((p for p in old if k.startswith(p)), None)
-        renamed[k if p is None else old[p] + k[len(p):]] = v
+        renamed[k if p is None else old[p] + k[len(p) :]] = v
     assert "enc_gru_proj.weight" in renamed and "dec_gru.weight_ih_l0" in renamed
     config = {k: v for k, v in state["config"].items() if k not in ("temporal", "conv_depth")}
     torch.save({**state, "version": 1, "config": config, "state_dict": renamed}, tmp_path / "v1.pt")
@@ -394,8 +401,9 @@ def test_stage1_training_is_reproducible_from_its_seed(bandai):
     train = bandai[0].subset(np.arange(0, len(bandai[0]), 20))
 
     def trained(seed):
-        res = train_vqvae(train, "cpu-quick", max_steps=8, seed=seed,
-                          train_options=dict(progress=False, warmup_steps=2), **TINY)
+        res = train_vqvae(
+            train, "cpu-quick", max_steps=8, seed=seed, train_options=dict(progress=False, warmup_steps=2), **TINY
+        )
         return res.model.state_dict()
 
     first, again, other = trained(0), trained(0), trained(1)
@@ -412,10 +420,18 @@ def test_short_real_training_lowers_the_loss(bandai, tmp_path):
     before_model = build_vqvae("cpu-quick", 21, 60, **small)
     x_test = torch.from_numpy(test.windows(60, mode="eval")[0][::3])  # 193 held-out windows
     res = train_vqvae(
-        train, "cpu-quick", test=x_test, run_dir=tmp_path / "run", max_steps=100, windows_per_clip=1,
-        train_options=dict(progress=False, log_every=10, warmup_steps=5, lr=3e-3), **small,
+        train,
+        "cpu-quick",
+        test=x_test,
+        run_dir=tmp_path / "run",
+        max_steps=100,
+        windows_per_clip=1,
+        train_options=dict(progress=False, log_every=10, warmup_steps=5, lr=3e-3),
+        **small,
     )
-    before_model.set_normalization(torch.from_numpy(train.windows(60, mode="random", rng=np.random.default_rng([0, 0]))[0]))
+    before_model.set_normalization(
+        torch.from_numpy(train.windows(60, mode="random", rng=np.random.default_rng([0, 0]))[0])
+    )
     before_eval = evaluate_reconstruction(before_model, x_test)
     before, before_raw = before_eval["mpjpe_mm"], before_eval["mpjpe_raw_mm"]
     after, after_raw = res.metrics["test_mpjpe_mm"], res.metrics["test_mpjpe_raw_mm"]

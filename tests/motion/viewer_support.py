@@ -1,4 +1,5 @@
 """What the viewer, server and browser tests share: a tiny trained run, a served app, page data."""
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,14 @@ def tiny_run(tmp_path_factory) -> Path:
     for c in range(len(clips.label_names)):
         rows = np.flatnonzero(clips.labels == c)
         index += rng.choice(rows, size=min(CLIPS_PER_LABEL, rows.size), replace=False).tolist()
-    train_run(load_config("dsdfm", profile="tiny"), out, clips=clips.subset(sorted(index)), progress=False,
-              device="cpu", log=lambda m: None)
+    train_run(
+        load_config("dsdfm", profile="tiny"),
+        out,
+        clips=clips.subset(sorted(index)),
+        progress=False,
+        device="cpu",
+        log=lambda m: None,
+    )
     return out
 
 
@@ -55,7 +62,11 @@ def start_server(run_dir: Path, *args: str, timeout: float = 120) -> Tuple[subpr
     """``flowkit-motion serve`` as a real subprocess on a free port of 127.0.0.1; (process, base URL)."""
     proc = subprocess.Popen(
         [sys.executable, "-c", CLI, "serve", "--run", str(run_dir), "--port", "0", "--quiet", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     end = time.monotonic() + timeout
     line = ""
     while time.monotonic() < end:

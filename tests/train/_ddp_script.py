@@ -8,6 +8,7 @@ torch.rand draws; ot: the registry's exact_ot coupler within labels and DerODE w
 condition dropout (random t, t' and coins); dsm: VP denoising score matching without a
 coupler (random t and noise drawn by the objective).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,14 +77,26 @@ def main(argv: list[str]) -> int:
         data = x * 0.3 + 2.0
         model = flowkit.drifts.build("mlp", dim=2, hidden=32, depth=2, time_dim=16)
         objective, coupler = flowkit.objectives.build("dsm_vp"), None
-    cfg = TrainConfig(max_steps=args.steps, batch_size=32, lr=1e-2, device="cpu", seed=5, checkpoint_every=10,
-                      log_every=1, progress=False, tensorboard=False, coupling_workers=args.workers)
+    cfg = TrainConfig(
+        max_steps=args.steps,
+        batch_size=32,
+        lr=1e-2,
+        device="cpu",
+        seed=5,
+        checkpoint_every=10,
+        log_every=1,
+        progress=False,
+        tensorboard=False,
+        coupling_workers=args.workers,
+    )
     trainer = Trainer(model, objective, data, cfg, coupler=coupler, run_dir=args.run_dir)
     result = trainer.fit(resume=args.resume)
     if FIRST_DRAWS:
         torch.save(FIRST_DRAWS[0], f"{args.run_dir}/draws-{trainer.rank}.pt")
     if trainer.rank == 0:
-        torch.save({"model": trainer.model.state_dict(), "ema": trainer.ema_model.state_dict()}, f"{args.run_dir}/final.pt")
+        torch.save(
+            {"model": trainer.model.state_dict(), "ema": trainer.ema_model.state_dict()}, f"{args.run_dir}/final.pt"
+        )
         print(json.dumps({"world": trainer.world_size, "steps": result.steps, "loss": result.final_loss}), flush=True)
     return 0
 

@@ -3,6 +3,7 @@
 usage: python _train_script.py RUN_DIR [--resume] [--steps N] [--sleep S] [--workers W] [--nan-at K]
 Writes RUN_DIR/final.pt (model and EMA state dicts) when training completes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,7 +30,9 @@ class SortCoupler:
 class Drift(torch.nn.Module):
     def __init__(self) -> None:
         super().__init__()
-        self.net = torch.nn.Sequential(torch.nn.Linear(3, 32), torch.nn.SiLU(), torch.nn.Dropout(0.1), torch.nn.Linear(32, 2))
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(3, 32), torch.nn.SiLU(), torch.nn.Dropout(0.1), torch.nn.Linear(32, 2)
+        )
 
     def forward(self, z, t, cond=None):
         return self.net(torch.cat([z, t[:, None]], 1))
@@ -66,14 +69,31 @@ def main(argv: list[str]) -> int:
     torch.manual_seed(7)
     model = Drift()
     cfg = TrainConfig(
-        max_steps=args.steps, batch_size=32, lr=3e-3, seed=11, device="cpu", checkpoint_every=7, keep_last=2,
-        log_every=1, progress=False, tensorboard=False, coupling_workers=args.workers, grad_clip=5.0,
-        lr_schedule="step", lr_step_epochs=2, lr_gamma=0.9, ema_decay=0.99,
+        max_steps=args.steps,
+        batch_size=32,
+        lr=3e-3,
+        seed=11,
+        device="cpu",
+        checkpoint_every=7,
+        keep_last=2,
+        log_every=1,
+        progress=False,
+        tensorboard=False,
+        coupling_workers=args.workers,
+        grad_clip=5.0,
+        lr_schedule="step",
+        lr_step_epochs=2,
+        lr_gamma=0.9,
+        ema_decay=0.99,
     )
-    trainer = Trainer(model, make_objective(args.sleep, args.nan_at), data, cfg, coupler=SortCoupler(), run_dir=args.run_dir)
+    trainer = Trainer(
+        model, make_objective(args.sleep, args.nan_at), data, cfg, coupler=SortCoupler(), run_dir=args.run_dir
+    )
     result = trainer.fit(resume=args.resume)
     if not result.interrupted:
-        torch.save({"model": trainer.model.state_dict(), "ema": trainer.ema_model.state_dict()}, f"{args.run_dir}/final.pt")
+        torch.save(
+            {"model": trainer.model.state_dict(), "ema": trainer.ema_model.state_dict()}, f"{args.run_dir}/final.pt"
+        )
     print(f"done steps={result.steps} interrupted={result.interrupted}", flush=True)
     return 0
 

@@ -1,4 +1,5 @@
 """Tiny models, data and objectives shared by the trainer tests."""
+
 from __future__ import annotations
 
 import torch
@@ -26,8 +27,15 @@ def fm_objective(model, batch, generator):
 
 
 def cfg(**kw) -> TrainConfig:
-    base = dict(max_steps=12, batch_size=16, device="cpu", progress=False, tensorboard=False,
-                prefetch_coupling=False, log_every=1)
+    base = dict(
+        max_steps=12,
+        batch_size=16,
+        device="cpu",
+        progress=False,
+        tensorboard=False,
+        prefetch_coupling=False,
+        log_every=1,
+    )
     base.update(kw)
     return TrainConfig(**base)
 

@@ -8,8 +8,16 @@ from flowkit.train.schedule import lr_factor
 
 @pytest.mark.parametrize("suffix", [".json", ".toml"])
 def test_round_trip_through_files(tmp_path, suffix):
-    cfg = TrainConfig(epochs=500, batch_size=128, lr=1e-2, lr_schedule="step", grad_clip=1.0,
-                      best_metric="loss", betas=(0.8, 0.95), progress=False)
+    cfg = TrainConfig(
+        epochs=500,
+        batch_size=128,
+        lr=1e-2,
+        lr_schedule="step",
+        grad_clip=1.0,
+        best_metric="loss",
+        betas=(0.8, 0.95),
+        progress=False,
+    )
     path = cfg.save(tmp_path / f"c{suffix}")
     assert TrainConfig.load(path) == cfg
     assert not list(tmp_path.glob(".*tmp"))
@@ -26,8 +34,14 @@ def test_toml_section_and_unknown_key(tmp_path):
 
 @pytest.mark.parametrize(
     "kw, name",
-    [({"batch_size": 0}, "batch_size"), ({"lr": -1.0}, "lr"), ({"ema_decay": 1.0}, "ema_decay"),
-     ({"device": "tpu"}, "device"), ({"lr_schedule": "linear"}, "lr_schedule"), ({"keep_last": 0}, "keep_last")],
+    [
+        ({"batch_size": 0}, "batch_size"),
+        ({"lr": -1.0}, "lr"),
+        ({"ema_decay": 1.0}, "ema_decay"),
+        ({"device": "tpu"}, "device"),
+        ({"lr_schedule": "linear"}, "lr_schedule"),
+        ({"keep_last": 0}, "keep_last"),
+    ],
 )
 def test_bad_values_name_the_field(kw, name):
     with pytest.raises(ValueError, match=name):

@@ -1,6 +1,7 @@
 """The trainer under `torchrun --nproc_per_node=2` (gloo on CPU): matches one process with
 the same global batch (also with exact-OT coupling and random objective draws), resumes
 across world sizes."""
+
 from __future__ import annotations
 
 import json
@@ -14,15 +15,20 @@ import torch
 import torch.distributed as dist
 
 SCRIPT = Path(__file__).with_name("_ddp_script.py")
-ENV = {**{k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")},
-       "OMP_NUM_THREADS": "1"}
+ENV = {**{k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")}, "OMP_NUM_THREADS": "1"}
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not dist.is_available(), reason="torch without distributed")]
 
 
 def _run(run_dir: Path, world: int, *args: str) -> list[dict]:
-    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={world}"] if world > 1 else [sys.executable]
-    proc = subprocess.run([*launcher, str(SCRIPT), str(run_dir), *args], env=ENV, capture_output=True, text=True, timeout=240)
+    launcher = (
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={world}"]
+        if world > 1
+        else [sys.executable]
+    )
+    proc = subprocess.run(
+        [*launcher, str(SCRIPT), str(run_dir), *args], env=ENV, capture_output=True, text=True, timeout=240
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     return [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
 

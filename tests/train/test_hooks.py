@@ -3,6 +3,7 @@
 Real trainings of a small regression net on CPU; the hooks do real work (sleeping stands
 in for an evaluation whose cost must not be counted, so the excluded time is known).
 """
+
 from __future__ import annotations
 
 import time
@@ -10,7 +11,7 @@ import time
 import pytest
 import torch
 
-from flowkit.train import TrainConfig, Trainer, load_checkpoint, list_checkpoints
+from flowkit.train import TrainConfig, Trainer, list_checkpoints, load_checkpoint
 from flowkit.train.hooks import EMASnapshots, load_snapshots, snapshot_name, snapshot_paths
 
 
@@ -52,8 +53,9 @@ def test_the_training_clock_stops_while_hooks_run():
 
 
 def test_snapshots_hold_the_ema_weights_at_each_interval(tmp_path):
-    trainer = Trainer(torch.nn.Linear(3, 1), _mse, _data(), _cfg(epochs=5),
-                      hooks=[EMASnapshots(tmp_path / "snaps", every_epochs=2)])
+    trainer = Trainer(
+        torch.nn.Linear(3, 1), _mse, _data(), _cfg(epochs=5), hooks=[EMASnapshots(tmp_path / "snaps", every_epochs=2)]
+    )
     result = trainer.fit()
     snaps = load_snapshots(tmp_path / "snaps", weights=True)
     # every 2 epochs of 4 steps, plus the last step
@@ -67,8 +69,9 @@ def test_snapshots_hold_the_ema_weights_at_each_interval(tmp_path):
 
 
 def test_every_steps_and_an_untouched_folder_without_snapshots(tmp_path):
-    Trainer(torch.nn.Linear(3, 1), _mse, _data(), _cfg(epochs=1),
-            hooks=[EMASnapshots(tmp_path / "s", every_steps=3)]).fit()
+    Trainer(
+        torch.nn.Linear(3, 1), _mse, _data(), _cfg(epochs=1), hooks=[EMASnapshots(tmp_path / "s", every_steps=3)]
+    ).fit()
     assert [s["step"] for s in load_snapshots(tmp_path / "s")] == [3, 4]
     assert load_snapshots(tmp_path / "missing") == []
 
@@ -81,8 +84,14 @@ def test_a_resumed_run_continues_the_clock_of_its_checkpoint(tmp_path):
     assert 0 < at8 < load_checkpoint(ckpts[16])["train_seconds"]
     ckpts[16].unlink()  # as if killed after step 8's checkpoint
     seen = {}
-    resumed = Trainer(torch.nn.Linear(3, 1), _mse, _data(), cfg, run_dir=tmp_path / "run",
-                      hooks=[lambda t: seen.setdefault(t.step, t.train_seconds)])
+    resumed = Trainer(
+        torch.nn.Linear(3, 1),
+        _mse,
+        _data(),
+        cfg,
+        run_dir=tmp_path / "run",
+        hooks=[lambda t: seen.setdefault(t.step, t.train_seconds)],
+    )
     result = resumed.fit(resume=True)
     assert min(seen) == 9 and seen[9] > at8
     assert result.train_seconds > at8 and result.wall_seconds < result.train_seconds
@@ -103,9 +112,14 @@ def test_bad_hooks_and_intervals_are_named():
 
 def test_every_epochs_needs_map_style_data(tmp_path):
     x, y = _data()
-    batches = ((x[i:i + 16], y[i:i + 16]) for i in range(0, 64, 16))  # an iterable: no epoch length
-    trainer = Trainer(torch.nn.Linear(3, 1), _mse, batches, _cfg(epochs=None, max_steps=3),
-                      hooks=[EMASnapshots(tmp_path, every_epochs=1)])
+    batches = ((x[i : i + 16], y[i : i + 16]) for i in range(0, 64, 16))  # an iterable: no epoch length
+    trainer = Trainer(
+        torch.nn.Linear(3, 1),
+        _mse,
+        batches,
+        _cfg(epochs=None, max_steps=3),
+        hooks=[EMASnapshots(tmp_path, every_epochs=1)],
+    )
     with pytest.raises(ValueError, match="every_epochs needs map-style data"):
         trainer.fit()
 

@@ -1,15 +1,15 @@
 """The trainer with the project's real parts: exact_ot coupler, mlp drift, DerODE objective."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from helpers import cfg
 from scipy.optimize import linear_sum_assignment
 
 import flowkit
 from flowkit.train import Trainer
-
-from helpers import cfg
 
 objectives = pytest.importorskip("flowkit.objectives")
 
@@ -53,22 +53,40 @@ def test_exact_ot_batches_are_optimal_within_labels_and_derode_learns():
 
 
 def test_exact_ot_warm_start_lost_on_resume_still_gives_the_same_training(tmp_path):
-    from flowkit.bench.toy2d import draw
-
     from helpers import fm_objective, same_weights, tiny_model
+
+    from flowkit.bench.toy2d import draw
 
     # batches of 256 clustered 2-D points: exact_ot's scipy solver warm-starts from the first
     # batch it sees (the auction, the default where numba is installed, keeps no state)
     x = draw("normal-to-8gaussians", 2048, torch.Generator().manual_seed(3))[0]  # the 8 clusters
-    straight = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
-                       coupler=flowkit.couplers.build("exact_ot", solver="scipy"), run_dir=tmp_path / "straight")
+    straight = Trainer(
+        tiny_model(),
+        fm_objective,
+        x,
+        cfg(max_steps=6, batch_size=256, checkpoint_every=3),
+        coupler=flowkit.couplers.build("exact_ot", solver="scipy"),
+        run_dir=tmp_path / "straight",
+    )
     straight.fit()
-    Trainer(tiny_model(), fm_objective, x, cfg(max_steps=3, batch_size=256, checkpoint_every=3),
-            coupler=flowkit.couplers.build("exact_ot", solver="scipy"), run_dir=tmp_path / "resumed").fit()
+    Trainer(
+        tiny_model(),
+        fm_objective,
+        x,
+        cfg(max_steps=3, batch_size=256, checkpoint_every=3),
+        coupler=flowkit.couplers.build("exact_ot", solver="scipy"),
+        run_dir=tmp_path / "resumed",
+    ).fit()
     # a new process after a kill: the coupler starts without a reference again
     fresh = flowkit.couplers.build("exact_ot", solver="scipy")
-    resumed = Trainer(tiny_model(), fm_objective, x, cfg(max_steps=6, batch_size=256, checkpoint_every=3),
-                      coupler=fresh, run_dir=tmp_path / "resumed")
+    resumed = Trainer(
+        tiny_model(),
+        fm_objective,
+        x,
+        cfg(max_steps=6, batch_size=256, checkpoint_every=3),
+        coupler=fresh,
+        run_dir=tmp_path / "resumed",
+    )
     resumed.fit(resume=True)
     assert len(fresh._references) == 1 and next(iter(fresh._references.values())).cold_wins == 0  # it warm-started
     assert same_weights(resumed.model, straight.model)

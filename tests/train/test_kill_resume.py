@@ -1,5 +1,6 @@
 """Real training subprocesses killed (SIGKILL) or signalled (SIGTERM/SIGINT) and resumed
 end with bitwise the same weights as an uninterrupted run."""
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,10 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 def _start(run_dir: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(SCRIPT), str(run_dir), "--steps", str(STEPS), *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
         start_new_session=True,  # its own process group, like a job in a terminal
     )
 

@@ -1,4 +1,5 @@
 """The run-folder lock with real processes: a reused pid does not keep a stale lock alive."""
+
 from __future__ import annotations
 
 import json
@@ -31,18 +32,23 @@ def stranger():
 
 def _write_lock(folder: Path, **info) -> None:
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / ".lock").write_text(json.dumps({"host": platform.node(), "started": "2026-01-01T00:00:00Z",
-                                              "command": ["flowkit-motion", "train"], **info}) + "\n")
+    (folder / ".lock").write_text(
+        json.dumps(
+            {"host": platform.node(), "started": "2026-01-01T00:00:00Z", "command": ["flowkit-motion", "train"], **info}
+        )
+        + "\n"
+    )
 
 
 def test_process_start_is_the_creation_time(stranger):
     proc, before, after = stranger
     # an independent clock: boot time (btime of /proc/stat) + ticks / CLK_TCK
-    btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
-                 if line.startswith("btime "))
+    btime = next(
+        int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines() if line.startswith("btime ")
+    )
     started = btime + process_start(proc.pid) / os.sysconf("SC_CLK_TCK")
     assert before - 1.5 < started < after + 1.5, (before, started, after)
-    assert process_start(2 ** 22 + 12345) is None  # no such pid (above pid_max's default ceiling)
+    assert process_start(2**22 + 12345) is None  # no such pid (above pid_max's default ceiling)
 
 
 def test_process_start_reads_a_command_name_with_spaces_and_parentheses(tmp_path):
@@ -53,7 +59,7 @@ def test_process_start_reads_a_command_name_with_spaces_and_parentheses(tmp_path
         time.sleep(0.2)
         stat = Path(f"/proc/{proc.pid}/stat").read_text()
         assert "(a) b ()" in stat
-        assert process_start(proc.pid) == int(stat[stat.rfind(")") + 1:].split()[19])
+        assert process_start(proc.pid) == int(stat[stat.rfind(")") + 1 :].split()[19])
         assert process_start(proc.pid) >= process_start(os.getpid())  # started after this test process
     finally:
         proc.kill()

@@ -1,15 +1,15 @@
 """metrics.csv: what the Trainer logs, one row per logged step, header once, no repeats on resume."""
+
 from __future__ import annotations
 
 import json
 import math
 
 import pytest
+from helpers import IdentityCoupler, cfg, fm_objective, tiny_data, tiny_model
 
 from flowkit.train import Trainer
 from flowkit.train.metrics_csv import MetricsCSV, read_metrics_csv
-
-from helpers import IdentityCoupler, cfg, fm_objective, tiny_data, tiny_model
 
 
 def _fit(run_dir, resume=False, **kw):

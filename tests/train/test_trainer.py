@@ -1,10 +1,12 @@
 """In-process promises of the Trainer: determinism, checkpoints, NaN stop, mismatch refusal."""
+
 from __future__ import annotations
 
 import json
 
 import pytest
 import torch
+from helpers import IdentityCoupler, cfg, fm_objective, same_weights, tiny_data, tiny_model
 from torch.utils.data import DataLoader, TensorDataset
 
 from flowkit.train import (
@@ -16,8 +18,6 @@ from flowkit.train import (
     load_model_weights,
 )
 from flowkit.types import Batch
-
-from helpers import IdentityCoupler, cfg, fm_objective, same_weights, tiny_data, tiny_model
 
 
 def _train(run_dir=None, resume=False, model=None, **kw):
@@ -56,7 +56,9 @@ def test_run_folder_layout_and_config_rerunnable(tmp_path, reference):
     # the saved config re-runs the same training
     from flowkit.train import TrainConfig
 
-    again = Trainer(tiny_model(), fm_objective, tiny_data(), TrainConfig.load(tmp_path / "config.toml"), coupler=IdentityCoupler())
+    again = Trainer(
+        tiny_model(), fm_objective, tiny_data(), TrainConfig.load(tmp_path / "config.toml"), coupler=IdentityCoupler()
+    )
     again.fit()
     assert same_weights(again.model, reference.model)
 
@@ -94,7 +96,9 @@ def test_nan_loss_stops_naming_the_step_and_keeps_last_good_checkpoint(tmp_path)
             out.loss = out.loss * float("inf")
         return out
 
-    trainer = Trainer(tiny_model(), explodes, tiny_data(), cfg(checkpoint_every=5), coupler=IdentityCoupler(), run_dir=tmp_path)
+    trainer = Trainer(
+        tiny_model(), explodes, tiny_data(), cfg(checkpoint_every=5), coupler=IdentityCoupler(), run_dir=tmp_path
+    )
     with pytest.raises(NonFiniteLossError, match=r"step 7\b.*ckpt-00000005\.pt"):
         trainer.fit()
     files = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())

@@ -11,6 +11,7 @@ Registered by the entry point ``heun = "flowkit_plugin_example:HeunSampler"`` in
 The base class owns the time grid, the loop, NFE counting, recording, callbacks and
 the progress bar; the plug-in writes one step.
 """
+
 from __future__ import annotations
 
 import torch
