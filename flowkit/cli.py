@@ -4,6 +4,7 @@
 
     flowkit list              # every registered component, its source, broken plug-ins
     flowkit list --json       # the same as JSON
+    flowkit info              # versions, and which assignment solver exact_ot uses here
     flowkit toy2d --quick     # the 2-D toy benchmark (see flowkit.bench.toy2d)
 
 ``main(argv)`` returns the exit code, so it can be called from Python and tests.
@@ -14,10 +15,17 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import platform
 import sys
 import warnings
 from typing import Any, Optional, Sequence
 
+import numpy
+import scipy
+import torch
+
+import flowkit
+from flowkit.couplers import auction
 from flowkit.registry import Registry
 
 # Modules whose Registry instances `flowkit list` reports, in this order. A module that
@@ -99,6 +107,48 @@ def _run_list(args: argparse.Namespace) -> int:
     return 1 if (args.strict and has_broken) else 0
 
 
+def info() -> dict[str, Any]:
+    """What ``flowkit info`` prints: versions, and exact_ot's active assignment solver.
+
+    Returns:
+        ``{"flowkit", "python", "torch", "numpy", "scipy", "numba", "torch_threads",
+        "exact_ot_solver", "compiled_solver"}``; ``numba`` is None where it cannot be
+        imported, ``compiled_solver`` False where exact_ot falls back to scipy.
+
+    Example:
+        >>> sorted(info())[:3]
+        ['compiled_solver', 'exact_ot_solver', 'flowkit']
+    """
+    try:
+        import numba  # the dependency whose breakage this command diagnoses
+
+        numba_version: Optional[str] = numba.__version__
+    except Exception:  # missing or broken: reported by the solver line
+        numba_version = None
+    return {
+        "flowkit": getattr(flowkit, "__version__", "?"),
+        "python": platform.python_version(),
+        "torch": str(torch.__version__),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba_version,
+        "torch_threads": torch.get_num_threads(),
+        "exact_ot_solver": auction.describe(),
+        "compiled_solver": auction.available(),
+    }
+
+
+def _run_info(args: argparse.Namespace) -> int:
+    data = info()
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    width = max(len(k) for k in data)
+    for key, value in data.items():
+        print(f"{key:<{width}}  {'not importable' if value is None else value}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of the ``flowkit`` command."""
     parser = argparse.ArgumentParser(prog="flowkit", description="flowkit: flow-matching components chosen by name.")
@@ -111,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_list.add_argument("--json", action="store_true", help="print JSON instead of text")
     p_list.add_argument("--strict", action="store_true", help="exit with status 1 when a plug-in is broken")
     p_list.set_defaults(func=_run_list)
+    p_info = sub.add_parser("info", help="versions, and which assignment solver exact_ot uses here (compiled or scipy)")
+    p_info.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p_info.set_defaults(func=_run_info)
 
     from flowkit.bench import toy2d  # imported here: only the parser is needed for `list`
 

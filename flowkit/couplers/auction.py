@@ -18,9 +18,11 @@ Measured on the matrices the auction leaves (one thread, N = 256 / 512 / 1024): 
 / 0.60-0.62 / 0.78-0.81 of scipy's time on 2-D batches and 0.35-0.46 at D = 64 / 960, the
 same permutations (docs/performance.md).
 
-The loops are compiled with numba (the ``fast`` extra: ``pip install
-flowkit[fast]``); without numba ``available()`` is False and ``exact_ot`` uses scipy
-alone. The kernels are compiled on first use and cached on disk (a few seconds once).
+The loops are compiled with numba (a dependency of flowkit). Before the first solve,
+:func:`status` imports numba and compiles and runs every kernel on a 3 x 3 problem; where
+that fails (numba missing, or installed but broken: an import error, an LLVM or typing
+error at compile time) ``available()`` is False, one warning line says why on stderr,
+and ``exact_ot`` uses scipy alone. The kernels are cached on disk (a few seconds once).
 
 Example:
     >>> import numpy as np
@@ -35,8 +37,8 @@ Example:
 
 from __future__ import annotations
 
-import importlib.util
-from typing import Any, Callable
+import sys
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -54,23 +56,81 @@ EPS_FACTOR = 6.0
 BID_BUDGET = 200
 
 _kernels: dict[str, Callable[..., Any]] = {}
+# (usable, why): set by the first status() call of the process
+_status: Optional[tuple[bool, str]] = None
+
+
+def status() -> tuple[bool, str]:
+    """``(usable, why)``: whether the compiled solver runs here, and a one-line reason.
+
+    The first call imports numba, compiles every kernel and runs each on a 3 x 3 problem
+    (a cached compile takes well under a second; the first ever a few seconds). Any
+    exception on the way (numba missing, a broken install that fails on import, a compiler
+    that fails on the kernels) makes the compiled solver unusable for this process: one
+    warning line on stderr names the error, and ``exact_ot`` falls back to scipy alone.
+
+    Example:
+        >>> usable, why = status()
+        >>> isinstance(usable, bool) and why != ""
+        True
+    """
+    global _status
+    if _status is None:
+        try:
+            _status = (True, _probe())
+        except Exception as exc:  # any failure of import or compile: scipy alone, said once
+            _kernels.clear()
+            name = type(exc).__name__
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            _status = (False, f"numba unusable ({name}{': ' + first if first else ''})")
+            print(
+                f"flowkit: warning: {_status[1]}; exact_ot falls back to scipy's solver (slower)",
+                file=sys.stderr,
+                flush=True,
+            )
+    return _status
 
 
 def available() -> bool:
-    """True when numba can be imported (the auction's compiler)."""
-    try:
-        return importlib.util.find_spec("numba") is not None
-    except ValueError:  # sys.modules["numba"] is None: its import is blocked
-        return False
+    """True when the compiled solver works in this process (see :func:`status`)."""
+    return status()[0]
+
+
+def describe() -> str:
+    """One line naming exact_ot's active assignment solver, for ``flowkit info``.
+
+    Example:
+        >>> describe().startswith(("compiled auction", "scipy"))
+        True
+    """
+    usable, why = status()
+    if usable:
+        return f"compiled auction + shortest-augmenting-path finish ({why})"
+    return f"scipy linear_sum_assignment ({why})"
+
+
+def _probe() -> str:
+    """Compile the kernels and run each once on a small problem; returns numba's version."""
+    import numba
+
+    kernels = {
+        "auction": numba.njit(cache=True, nogil=True)(_auction),
+        "reduce": numba.njit(cache=True, nogil=True)(_reduce),
+        "finish": numba.njit(cache=True, nogil=True)(_finish),
+    }
+    cost = np.array([[4.0, 1.0, 3.0], [2.0, 0.0, 5.0], [3.0, 2.0, 2.0]])
+    span = kernels["reduce"](cost, np.zeros(3))
+    kernels["auction"](cost, EPS_START * span, EPS_END * span, EPS_FACTOR, 3 * BID_BUDGET)
+    perm, feasible = kernels["finish"](cost)
+    if not feasible or sorted(perm.tolist()) != [0, 1, 2]:
+        raise RuntimeError(f"the compiled finish returned {perm.tolist()} on a 3 x 3 test problem")
+    _kernels.update(kernels)
+    return f"numba {numba.__version__}"
 
 
 def _compile(name: str = "auction") -> Callable[..., Any]:
-    if not _kernels:
-        import numba
-
-        _kernels["auction"] = numba.njit(cache=True, nogil=True)(_auction)
-        _kernels["reduce"] = numba.njit(cache=True, nogil=True)(_reduce)
-        _kernels["finish"] = numba.njit(cache=True, nogil=True)(_finish)
+    if not available():
+        raise ImportError(f"the compiled solver is unusable here: {status()[1]}")
     return _kernels[name]
 
 
@@ -237,10 +297,10 @@ def column_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
         (N,) float64 prices (all zero for a constant matrix).
 
     Raises:
-        ImportError: numba is not installed (``pip install flowkit[fast]``).
+        ImportError: the compiled solver is unusable here (:func:`status` says why).
     """
     if not available():
-        raise ImportError("the auction needs numba: pip install flowkit[fast]")
+        raise ImportError(f"the auction is unusable here: {status()[1]}")
     cost = np.ascontiguousarray(cost, dtype=np.float64)
     span = float(cost.max() - cost.min()) if cost.size else 0.0
     return _prices(cost, span, bid_budget)
@@ -265,7 +325,7 @@ def reduce_by_prices(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarr
         bid_budget: bids per row over all phases before the auction stops early.
 
     Raises:
-        ImportError: numba is not installed (``pip install flowkit[fast]``).
+        ImportError: the compiled solver is unusable here (:func:`status` says why).
         ValueError: ``cost`` is not a square C-contiguous float64 matrix.
 
     Example:
@@ -297,7 +357,7 @@ def solve(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
         (N,) int64 array: row i goes to column ``perm[i]``.
 
     Raises:
-        ImportError: numba is not installed (``pip install flowkit[fast]``).
+        ImportError: the compiled solver is unusable here (:func:`status` says why).
         ValueError: ``cost`` is not a square C-contiguous float64 matrix, or not finite.
 
     Example:
@@ -315,7 +375,7 @@ def solve(cost: np.ndarray, bid_budget: int = BID_BUDGET) -> np.ndarray:
 
 def _check_cost(cost: np.ndarray) -> None:
     if not available():
-        raise ImportError("the auction needs numba: pip install flowkit[fast]")
+        raise ImportError(f"the auction is unusable here: {status()[1]}")
     if (
         not isinstance(cost, np.ndarray)
         or cost.dtype != np.float64
@@ -329,4 +389,4 @@ def _check_cost(cost: np.ndarray) -> None:
         )
 
 
-__all__ = ["available", "column_prices", "reduce_by_prices", "solve"]
+__all__ = ["available", "column_prices", "describe", "reduce_by_prices", "solve", "status"]

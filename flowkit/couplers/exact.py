@@ -2,11 +2,12 @@
 
 With N points on each side and weights 1/N the optimal transport plan is a permutation
 (Birkhoff), so the OT problem is a linear assignment problem, solved exactly by scipy's
-Jonker-Volgenant-style ``linear_sum_assignment``. Where numba is installed (the ``fast``
-extra) a compiled auction first finds near-optimal column prices and a compiled
-shortest-augmenting-path finish of the same kind as scipy's completes the exact solve
-(:mod:`flowkit.couplers.auction`); subtracting the prices changes the matrix by column and
-row constants only, and the finish on it is 2-8x sooner than from zero duals.
+Jonker-Volgenant-style ``linear_sum_assignment``. Where numba works (a dependency; a
+missing or broken one falls back to scipy with one warning line) a compiled auction
+first finds near-optimal column prices and a compiled shortest-augmenting-path finish of
+the same kind as scipy's completes the exact solve (:mod:`flowkit.couplers.auction`);
+subtracting the prices changes the matrix by column and row constants only, and the
+finish on it is 2-8x sooner than from zero duals.
 
 Cost matrix. ``sum_i ||a_i - b_p(i)||^2`` differs from ``-2 sum_i a_i . b_p(i)`` only by
 terms that do not depend on the permutation, so the solver gets ``-a' b'^T`` -- one
@@ -324,13 +325,14 @@ class ExactOT(Coupler):
             runs in float64). ``"float64"`` forces float64 (about 1.7x slower matmul
             at D = 7680 on CPU), ``"float32"`` forces float32.
         solver: how the exact assignment is found. ``"auction"``: column prices from a
-            compiled auction (:mod:`flowkit.couplers.auction`, needs numba: the ``fast``
-            extra) are subtracted first, then a compiled shortest-augmenting-path finish
+            compiled auction (:mod:`flowkit.couplers.auction`, needs a working numba)
+            are subtracted first, then a compiled shortest-augmenting-path finish
             solves exactly; 1.2-3.8x faster than scipy alone on clustered and real-data
             batches (docs/performance.md).
             Below N = 64 the finish runs alone (the auction gains nothing there).
             ``"scipy"``: scipy alone, with the cross-batch ``warm_start``. ``"auto"``
-            (default): the compiled solver where numba is installed, else scipy.
+            (default): the compiled solver where numba works, else scipy (one warning
+            line says why; ``flowkit info`` names the active solver).
         warm_start: with the scipy solver, start from dual potentials estimated from an
             earlier batch of the same shape (module docstring). The pairing stays exactly
             optimal; it can differ from the cold start's only where two pairings have
@@ -353,7 +355,9 @@ class ExactOT(Coupler):
         if solver not in _SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(_SOLVERS)}, got {solver!r}")
         if solver == "auction" and not auction.available():
-            raise ValueError("solver='auction' needs numba: pip install flowkit[fast] (valid without it: auto, scipy)")
+            raise ValueError(
+                f"solver='auction' needs a working numba, but {auction.status()[1]} (valid without it: auto, scipy)"
+            )
         self.solver = solver
         self.warm_start = warm_start
         self._references: dict[tuple, _Reference] = {}

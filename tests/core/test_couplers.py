@@ -418,7 +418,7 @@ def _stream(family: str, n: int, d: int, seed: int, count: int):
             yield draw(family, n, g)
 
 
-needs_numba = pytest.mark.skipif(not auction.available(), reason="needs numba (the fast extra)")
+needs_numba = pytest.mark.skipif(not auction.available(), reason="needs a working numba (flowkit info says why not)")
 
 
 @pytest.mark.parametrize(
@@ -657,12 +657,15 @@ def test_compiled_solve_is_the_exact_optimum_against_scipy_with_and_without_the_
         auction.solve(np.zeros((3, 3), dtype=np.float32))
 
 
-def test_solver_option_is_checked_and_names_the_extra(monkeypatch):
+def test_solver_option_is_checked_and_names_why_the_compiled_solver_is_missing(monkeypatch, capsys):
     with pytest.raises(ValueError, match="option 'solver' must be one of 'auto', 'auction', 'scipy'"):
         flowkit.couplers.build("exact_ot", solver="simplex")
     monkeypatch.setitem(sys.modules, "numba", None)  # numba not importable
+    monkeypatch.setattr(auction, "_status", None)  # probe again in this process (restored afterwards)
+    monkeypatch.setattr(auction, "_kernels", {})
     assert not auction.available()
-    with pytest.raises(ValueError, match=r"flowkit\[fast\]"):
+    assert capsys.readouterr().err.count("falls back to scipy") == 1
+    with pytest.raises(ValueError, match="needs a working numba, but numba unusable"):
         flowkit.couplers.build("exact_ot", solver="auction")
     z0, z1 = data(100, (2,), seed=7)
     p = flowkit.couplers.build("exact_ot").assign(z0, z1)  # auto: scipy alone
