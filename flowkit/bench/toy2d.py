@@ -46,6 +46,7 @@ from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.fileio import atomic_path, atomic_write_text
+from flowkit.progress import Progress
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
@@ -264,6 +265,7 @@ def _adam_loop(
     losses: list[float] = []
     wall, cpu = time.perf_counter(), time.process_time()
     batches = stream_batches(stream, Position(), resolve_prefetch(cfg.prefetch)[0], workers=1, seed=seed)
+    lines = Progress(f"toy2d {stream.task}", cfg.steps)  # only where stdout is no terminal
     try:
         for _, (z0, z1) in zip(range(cfg.steps), batches):
             loss, value = loss_of(z0, z1, gen)
@@ -271,7 +273,9 @@ def _adam_loop(
             loss.backward()
             opt.step()
             losses.append(value)
+            lines.update(loss=value)
     finally:
+        lines.close()
         close_stream(batches)  # stops the worker now, not when the loader is collected
     timing = {"train_s": time.perf_counter() - wall, "train_cpu_s": time.process_time() - cpu}
     timing["final_loss"] = sum(losses[-50:]) / len(losses[-50:])

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from flowkit.fileio import fsync_dir
+from flowkit.progress import Progress, lines_wanted
 from flowkit.rng import RankGenerator
 from flowkit.train import distributed
 from flowkit.train.checkpoint import (
@@ -136,6 +137,8 @@ class Trainer:
             :class:`flowkit.train.hooks.EMASnapshots`. The training clock
             :attr:`train_seconds` stops while they run, so a hook may evaluate, sample or
             write files without inflating the measured training time.
+        stage: the name progress lines give this training where stdout is not a terminal
+            (:mod:`flowkit.progress`; ``config.progress=False`` silences them).
 
     Example:
         >>> import torch
@@ -160,6 +163,7 @@ class Trainer:
         evaluate: Optional[Callable[["Trainer"], dict[str, float]]] = None,
         resume_command: Optional[str] = None,
         hooks: Sequence[Hook] = (),
+        stage: str = "training",
     ) -> None:
         if config is None:
             config = TrainConfig()
@@ -174,6 +178,7 @@ class Trainer:
         self.coupler = coupler
         self.evaluate = evaluate
         self.resume_command = resume_command
+        self.stage = stage
         self.hooks = tuple(hooks)
         for i, hook in enumerate(self.hooks):
             if not callable(hook):
@@ -328,6 +333,10 @@ class Trainer:
 
         batches = self._batches()
         bar = self._progress_bar()
+        # plain lines where stdout is no terminal (CI logs, nohup): see flowkit.progress
+        lines = Progress(
+            self.stage, self.total_steps, initial=self.step, enabled=self.is_main and lines_wanted(cfg.progress)
+        )
         handlers = self._install_signal_handlers()
         interval: dict[str, list[float]] = {}
         since_ckpt: dict[str, list[float]] = {}
@@ -366,6 +375,7 @@ class Trainer:
                     interval, t_interval, steps_interval = {}, now, 0
                 if bar is not None:
                     bar.update(1)
+                lines.update(1, **{k: v for k, v in last_metrics.items() if k == "loss"})
                 if (
                     stop
                     or self.step == self.total_steps
@@ -382,6 +392,7 @@ class Trainer:
         finally:
             self._restore_signal_handlers(handlers)
             _close(batches)
+            lines.close()
             if bar is not None:
                 bar.close()
             if log is not None:

@@ -27,6 +27,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
+from flowkit.progress import track
 from flowkit_motion.ablation.spec import BASE_TRAINING, TTQ_GROUP, AblationScale, Row, Training
 from flowkit_motion.ablation.state import config_hash
 
@@ -64,7 +65,7 @@ class Trainings:
         profile: AblationScale,
         clips: Any,
         device: str,
-        progress: bool,
+        progress: Optional[bool],
         log: Callable[[str], None],
         command: Optional[list[str]] = None,
     ) -> None:
@@ -199,7 +200,7 @@ def measure_row(
     row: Row,
     profile: AblationScale,
     evaluator: Any,
-    progress: bool = False,
+    progress: Optional[bool] = False,
 ) -> dict[str, Any]:
     """Sample ``profile.n`` motions with the row's sampler, time them, evaluate them.
 
@@ -238,12 +239,7 @@ def measure_row(
     # batch i starts from the same noise in EVERY row whatever randomness the sampler uses
     # afterwards (DivSDE draws per step, euler draws none): rows are paired comparisons
     xs, sample_t, decode_t, nfes = [], [], [], []
-    steps = range(n // B)
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps = tqdm(steps, desc=f"sample {row.id}", unit="batch", leave=False)
-    for i in steps:
+    for i in track(range(n // B), f"sample {row.id}", unit="batch", progress=progress):
         x, ts, td, nfe = batch(i, batch_generator(profile.seed, i))
         xs.append(x)
         sample_t.append(ts)

@@ -31,6 +31,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import torch
 
+from flowkit.progress import track
 from flowkit_motion.ablation.measure import Trainings, measure_curve, measure_row, plan_digest, stratified_subset
 from flowkit_motion.ablation.report import tables_markdown, write_plots
 from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
@@ -103,7 +104,7 @@ def run_ablation(
     only: Optional[str] = None,
     samplers: Sequence[str] = DEFAULT_SAMPLERS,
     device: str = "auto",
-    progress: bool = True,
+    progress: Optional[bool] = True,
     force: bool = False,
     log: Callable[[str], None] = print,
     command: Optional[list[str]] = None,
@@ -119,7 +120,8 @@ def run_ablation(
         only: ``--only`` selection (None: every row).
         samplers: samplers of the steps ablation (unknown names raise ValueError).
         device: "auto", "cpu", "cuda" (see :func:`flowkit.devices.resolve_device`).
-        progress: progress bars per stage.
+        progress: progress bars per stage (None: on a terminal); progress lines where
+            stdout is not a terminal unless False.
         force: recompute finished rows.
         log: message sink.
 
@@ -155,13 +157,8 @@ def run_ablation(
     computed, reused = [], []
     evaluator = None
     pipes: dict[str, Any] = {}
-    bar = todo
-    if progress and todo:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(todo, desc="rows", unit="row")
     try:
-        for row in bar:
+        for row in track(todo, "ablation rows", unit="row", progress=progress):
             digest = digests[row.id]
             curve = row.group == TTQ_GROUP  # its own timed training: never the same as another row
             same = (
@@ -344,7 +341,7 @@ def _main(args: argparse.Namespace) -> int:
         for r in select_rows(rows, args.only):
             print(f"{r.id:28s} {r.group:8s} training={r.training:18s} sampler={r.sampler or '(config)'}")
         return 0
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    progress = args.progress  # None: bars on a terminal, lines where stdout is none
     summary = run_ablation(
         args.scale,
         Path(args.out),

@@ -34,6 +34,7 @@ import torch
 from torch.nn import functional as F
 
 from flowkit.checks import check_positive, check_positive_int
+from flowkit.progress import Progress
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.model import ActionRecognizer
 
@@ -271,6 +272,7 @@ def train_evaluator(
         rng = np.random.default_rng(cfg.seed)
         gen = torch.Generator().manual_seed(cfg.seed)
         history = []
+        lines = Progress(f"{target} evaluator training", cfg.epochs, unit="epoch")  # where stdout is no terminal
         for epoch in range(cfg.epochs):
             xw, yw = train.windows(WINDOW, mode="random", rng=rng)
             x = (ev.prepare(xw) - mean) / std
@@ -302,6 +304,8 @@ def train_evaluator(
                     f"[train-evaluator] epoch {epoch + 1}/{cfg.epochs}: loss {loss_sum / len(y):.3f}, "
                     f"train acc {correct / len(y):.3f}, {time.perf_counter() - t_start:.0f} s"
                 )
+            lines.update(loss=loss_sum / len(y))
+        lines.close()
         model.eval()
         _fold_standardisation(model, mean, std)
         logits = ev.logits(x_test)

@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from flowkit.progress import track
+
 
 # -- latent statistics -----------------------------------------------------------------
 @dataclass
@@ -106,7 +108,7 @@ def extract_latents(
     x: np.ndarray | torch.Tensor,
     latent: str = "z",
     batch_size: int = 256,
-    progress: bool = False,
+    progress: Optional[bool] = False,
 ) -> torch.Tensor:
     """Encode motions (N, T, J, 3) to latents (N, L, D): the encoder output or its codes.
 
@@ -115,7 +117,8 @@ def extract_latents(
         x: motion windows in metres.
         latent: "z" (encoder output) or "zq" (nearest codebook vectors).
         batch_size: windows per forward pass.
-        progress: show a tqdm bar.
+        progress: a tqdm bar (None: only on a terminal); progress lines where stdout is
+            not a terminal unless False (:mod:`flowkit.progress`).
     """
     if latent not in ("z", "zq"):
         raise ValueError(f"stage2.latent must be 'z' or 'zq', got {latent!r}")
@@ -126,12 +129,7 @@ def extract_latents(
     vqvae.eval()
     device = next(vqvae.parameters()).device
     out = []
-    starts = range(0, x.shape[0], batch_size)
-    if progress:
-        from tqdm.auto import tqdm
-
-        starts = tqdm(starts, desc="encode latents", unit="batch", leave=False)
-    for s in starts:
+    for s in track(range(0, x.shape[0], batch_size), "encode latents", unit="batch", progress=progress):
         z = vqvae.encode(x[s : s + batch_size].to(device))
         if latent == "zq":
             z = vqvae.quantize(z)[0]

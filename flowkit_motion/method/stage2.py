@@ -241,6 +241,7 @@ def train_stage2(
         run_dir=run_dir,
         resume_command=resume_command,
         hooks=hooks,
+        stage="stage 2",
     )
     result = trainer.fit(resume=resume)
     return trainer.ema_model, result

@@ -26,7 +26,6 @@ import os
 import platform
 import shlex
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
@@ -431,8 +430,7 @@ def _train(
     t0 = time.perf_counter()
     s2 = cfg["stage2"]
     x, y = training_windows(clips, cfg["data"]["window"], s2["windows_per_clip"], cfg["data"]["seed"])
-    show = sys.stderr.isatty() if progress is None else progress
-    z = extract_latents(vqvae, x, s2["latent"], progress=show and not follower)
+    z = extract_latents(vqvae, x, s2["latent"], progress=False if follower else progress)
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)

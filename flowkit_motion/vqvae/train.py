@@ -321,7 +321,9 @@ def train_vqvae(
     if max_steps is not None or epochs is not None:
         changes.update(max_steps=max_steps, epochs=epochs)
     cfg = preset_train_config(prof, k, **changes)
-    trainer = Trainer(model, vqvae_objective, pool, cfg, run_dir=run_dir, resume_command=resume_command)
+    trainer = Trainer(
+        model, vqvae_objective, pool, cfg, run_dir=run_dir, resume_command=resume_command, stage="stage 1 (VQ-VAE)"
+    )
     t0 = time.perf_counter()
     result = trainer.fit(resume=resume)
     wall = time.perf_counter() - t0
