@@ -69,6 +69,29 @@ class Coupler(abc.ABC):
         Raises:
             ValueError: shapes differ, a batch is empty or holds NaN/inf, labels mismatch.
         """
+        perm = self.permutation(z0, z1, y0, generator)
+        return (z0, z1[perm]) if y0 is None else (z0, z1[perm], y0)
+
+    def permutation(
+        self,
+        z0: torch.Tensor,
+        z1: torch.Tensor,
+        y0: Optional[torch.Tensor] = None,
+        generator: Optional[torch.Generator] = None,
+    ) -> torch.Tensor:
+        """The permutation :meth:`pair` applies: ``z0[i]`` goes with ``z1[perm[i]]``.
+
+        Args and Raises: as for :meth:`pair`.
+
+        Returns:
+            (B,) LongTensor on ``z0``'s device.
+
+        Example:
+            >>> import torch, flowkit
+            >>> c = flowkit.couplers.build("exact_ot")
+            >>> c.permutation(torch.tensor([[0.0], [10.0]]), torch.tensor([[9.0], [1.0]])).tolist()
+            [1, 0]
+        """
         check_tensor(z0, "z0")
         check_tensor(z1, "z1")
         if z0.shape != z1.shape:
@@ -76,8 +99,7 @@ class Coupler(abc.ABC):
         n = z0.shape[0]
         a, b = z0.reshape(n, -1), z1.reshape(n, -1)
         if y0 is None:
-            perm = self._checked_assign(a, b, generator)
-            return z0, z1[perm]
+            return self._checked_assign(a, b, generator)
         if not isinstance(y0, torch.Tensor) or y0.dim() not in (1, 2):
             raise ValueError(
                 f"y0 must be a 1-D tensor of labels or a 2-D (B, K) tensor of label rows, got "
@@ -96,7 +118,7 @@ class Coupler(abc.ABC):
             start += rows.numel()
             local = self._checked_assign(a[rows], b[cols], generator)
             perm[rows] = cols[local]
-        return z0, z1[perm], y0
+        return perm
 
     def _checked_assign(self, a: torch.Tensor, b: torch.Tensor, generator: Optional[torch.Generator]) -> torch.Tensor:
         if a.shape[0] == 1:

@@ -41,7 +41,8 @@ from scipy.optimize import linear_sum_assignment
 
 from flowkit.couplers import auction
 from flowkit.couplers._registry import register
-from flowkit.couplers.base import Coupler
+from flowkit.couplers.base import Coupler, Paired
+from flowkit.couplers.beyond_batch import pair_global
 
 Precision = Literal["auto", "float32", "float64"]
 Solver = Literal["auto", "auction", "scipy"]
@@ -339,6 +340,9 @@ class ExactOT(Coupler):
             the same cost to rounding (not seen on continuous data: docs/performance.md).
             ``False`` makes every call independent of earlier ones (the auction keeps no
             state either way).
+        global_batch: under torch.distributed, pair each rank's batch over every rank's
+            batches at once (gathered, one solve on rank 0, the permutation broadcast:
+            :func:`flowkit.couplers.beyond_batch.pair_global`); a no-op in one process.
 
     Example:
         >>> import torch, flowkit
@@ -348,10 +352,18 @@ class ExactOT(Coupler):
         [1.0, 9.0]
     """
 
-    def __init__(self, precision: Precision = "auto", warm_start: bool = True, solver: Solver = "auto") -> None:
+    def __init__(
+        self,
+        precision: Precision = "auto",
+        warm_start: bool = True,
+        solver: Solver = "auto",
+        global_batch: bool = False,
+    ) -> None:
         self.precision = check_precision(precision)
-        if not isinstance(warm_start, bool):
-            raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+        for name, flag in (("warm_start", warm_start), ("global_batch", global_batch)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be True or False, got {flag!r}")
+        self.global_batch = global_batch
         if solver not in _SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(_SOLVERS)}, got {solver!r}")
         if solver == "auction" and not auction.available():
@@ -363,6 +375,12 @@ class ExactOT(Coupler):
         self._references: dict[tuple, _Reference] = {}
         self._workspace: Optional[tuple[tuple, torch.Tensor, torch.Tensor]] = None
         self._costs: Optional[tuple[tuple, torch.Tensor, torch.Tensor]] = None
+
+    def pair(self, z0: torch.Tensor, z1: torch.Tensor, y0: Optional[torch.Tensor] = None, generator=None) -> Paired:
+        """As :meth:`Coupler.pair`; with ``global_batch``, over every rank's batch at once."""
+        if self.global_batch:
+            return pair_global(self, z0, z1, y0, generator)
+        return super().pair(z0, z1, y0=y0, generator=generator)
 
     def assign(self, z0: torch.Tensor, z1: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         if z0.shape[1] == 1:
