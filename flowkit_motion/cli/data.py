@@ -220,7 +220,7 @@ def run_info(args: argparse.Namespace) -> int:
             print(f"  source frames: {info['source_frames']} at {info['source_fps']:g} fps")
         print(f"  joints: {info['joints']} ({info['skeleton']})")
         if "joint_names" in info:
-            from flowkit_motion.data.bvh import brief_list
+            from flowkit_motion.data.bvh.parse import brief_list
 
             print(f"    {brief_list(info['joint_names'], 'joints', limit=12)}")
             print(f"  labels from: {info['labels_from']}")

@@ -9,10 +9,13 @@ Public API (see docs/motion-data.md):
     cache_dir()
 """
 
-from flowkit_motion.data.bvh import Motion, parse_bvh, positions_to_rotations, read_bvh, write_bvh
+from flowkit_motion.data.bvh.parse import parse_bvh, read_bvh
+from flowkit_motion.data.bvh.write import write_bvh
 from flowkit_motion.data.cache import cache_dir
 from flowkit_motion.data.clips import MotionClips, canonicalize_facing, resample_linear
 from flowkit_motion.data.datasets import dataset_names, load_dataset, register_dataset
+from flowkit_motion.data.kinematics import positions_to_rotations
+from flowkit_motion.data.motion import Motion
 from flowkit_motion.data.samples import MotionSamples, load_samples, save_samples
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton, skeleton_from_hierarchy, skeleton_names
 

@@ -45,9 +45,10 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from flowkit_motion.data.bvh import read_bvh, resample_motion
+from flowkit_motion.data.bvh.parse import read_bvh
 from flowkit_motion.data.cache import atomic_save_npz, cache_dir, fingerprint_files
 from flowkit_motion.data.clips import MotionClips
+from flowkit_motion.data.kinematics import resample_motion
 from flowkit_motion.data.parallel import map_jobs
 from flowkit_motion.data.skeletons import get_skeleton, skeleton_from_hierarchy
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from flowkit_motion.data import get_skeleton, parse_bvh, read_bvh, write_bvh
-from flowkit_motion.data.bvh import forward_kinematics
+from flowkit_motion.data.kinematics import forward_kinematics
 
 FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
 CLIPS = sorted((FIX / "data").glob("*.bvh"))

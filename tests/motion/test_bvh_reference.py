@@ -252,7 +252,7 @@ def test_frame_count_mismatch_lenient_by_default_strict_on_request(header, tmp_p
 
 def test_huge_hierarchy_gives_a_short_message(tmp_path):
     """10,000 joints: a message listing them is cut ("... and N more joints")."""
-    from flowkit_motion.data.bvh import brief_list
+    from flowkit_motion.data.bvh.parse import brief_list
 
     n = 10_000
     parts = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 3 Zrotation Xrotation Yrotation"]

@@ -56,7 +56,7 @@ def test_resampling_hits_every_third_source_frame_exactly(cache):
 def test_joint_space_resampling_matches_scipy_slerp():
     from scipy.spatial.transform import Rotation, Slerp
 
-    from flowkit_motion.data.bvh import forward_kinematics, resample_motion
+    from flowkit_motion.data.kinematics import forward_kinematics, resample_motion
 
     m = read_bvh(sorted((FIX / "data").glob("*.bvh"))[0])
     r = resample_motion(m, 20.0)
