@@ -32,7 +32,7 @@ _aliases.install()
 
 # public name -> module defining it (loaded on first attribute access)
 _API = {
-    "ConfigError": "flowkit_motion.method.config",
+    "ConfigError": "flowkit_motion.method.schema",
     "available_configs": "flowkit_motion.method.config",
     "load_config": "flowkit_motion.method.config",
     "load": "flowkit_motion.method.pipeline",

@@ -78,7 +78,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def sampler_overrides(args: argparse.Namespace) -> dict:
     """The sampler options given on the command line (name, steps, eta, --set)."""
-    from flowkit_motion.method.config import ConfigError, parse_value
+    from flowkit_motion.method.config import parse_value
+    from flowkit_motion.method.schema import ConfigError
 
     opts: dict = {}
     if args.sampler is not None:

@@ -15,18 +15,10 @@ section is *replaced* (the old entry's options would not fit the new one), other
 options are merged key by key. So ``--set stage2.sampler.name=euler --set
 stage2.sampler.steps=1`` gives exactly ``euler(steps=1)``.
 
-Three kinds of keys are checked:
-
-* fixed keys (``data.window``, ``stage2.latent``, ...) against :data:`SCHEMA` (type and
-  allowed values),
-* registry options against the factory's signature (:func:`flowkit.options.check_options`),
-  less the options the pipeline fills itself (the drift's shapes, ``"auto"`` values),
-* open sections (``stage1.model``, ``stage1.train``, ``stage2.train``) against the
-  options of what receives them (:data:`OPEN_TARGETS`, built from the real signatures),
-* the objective/sampler pair by what each declares (:func:`flowkit.fit.check_fit`).
-
-Every error is a :class:`ConfigError` (a ``ValueError``) naming the key and, for a
-typo, the closest valid key.
+Which keys exist and what they hold is :mod:`flowkit_motion.method.schema`; the resolved
+config is checked by :func:`flowkit_motion.method.validate.validate`. Every error is a
+:class:`~flowkit_motion.method.schema.ConfigError` (a ``ValueError``) naming the key and,
+for a typo, the closest valid key.
 
 Example:
     >>> from flowkit_motion.method.config import load_config
@@ -42,81 +34,24 @@ import difflib
 import json
 import os
 import tomllib
+import warnings
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
+
+from flowkit.fileio import atomic_write_text
+from flowkit.options import OptionError
+from flowkit.tomlio import dumps as toml_dumps
+from flowkit_motion.method.schema import (
+    ConfigError,
+    closest_hint,
+    coerce_value,
+    inside_free_section,
+    is_registry,
+    schema_at,
+)
+from flowkit_motion.method.validate import validate
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-
-
-class ConfigError(ValueError):
-    """A configuration file, profile or override is invalid (the message names the key)."""
-
-
-# -- schema ----------------------------------------------------------------------------
-class Choice:
-    """A string key restricted to ``values``."""
-
-    def __init__(self, *values: str) -> None:
-        self.values = values
-
-    def __repr__(self) -> str:
-        return " | ".join(repr(v) for v in self.values)
-
-
-REGISTRY = "registry"  # section: name + options of a flowkit registry entry
-OPEN = "open"  # section: options forwarded to a callable, checked against its signature
-
-# key -> type (bool/int/float/str/Choice) or a nested dict, REGISTRY or OPEN
-SCHEMA: dict[str, Any] = {
-    "method": {"name": str, "description": str, "profile": str},
-    "data": {
-        "name": str,  # dataset name for flowkit_motion.data.load_dataset
-        "root": str,  # "" = the loader's default location
-        "window": int,  # frames per training / generated sequence
-        "cond": Choice("action", "action+style", "style", "none"),  # the drift's condition factors
-        "split": str,  # split used for training both stages
-        "seed": int,
-        # loader options (flowkit_motion.data.datasets.dataset_options); absent = the loader's default
-        "label_pattern": str,
-        "scale": float,
-        "up": Choice("y", "z"),
-        "fps": float,
-        "on_error": Choice("raise", "skip"),
-        "strict": bool,
-    },
-    "stage1": {
-        "preset": str,  # flowkit_motion.vqvae.presets name (VQ-VAE size and schedule)
-        "profile": str,  # deprecated spelling of "preset" (renamed by upgrade_config)
-        "evaluate": bool,  # measure reconstruction (MPJPE) on the test split after training
-        "model": OPEN,  # overrides of the preset's model settings
-        "train": OPEN,  # options of flowkit_motion.vqvae.train_vqvae
-    },
-    "stage2": {
-        "latent": Choice("z", "zq"),  # model encoder outputs or their quantised codes
-        "snap_to_codebook": bool,  # quantise generated latents before decoding
-        "normalize": Choice("channel", "token", "none"),
-        "windows_per_clip": int,  # random windows per training clip for latent extraction
-        "cond_dropout": float,  # probability of training a row's condition as the null class (guidance)
-        "guidance": float,  # classifier-free guidance scale sampling uses by default (1 = plain conditional)
-        "coupler": REGISTRY,
-        "drift": REGISTRY,
-        "objective": REGISTRY,
-        "sampler": REGISTRY,
-        "train": OPEN,  # flowkit.train.TrainConfig fields
-    },
-}
-TOP_LEVEL_META = ("extends", "profile")
-
-REGISTRY_GROUPS = {
-    ("stage2", "coupler"): "couplers",
-    ("stage2", "drift"): "drifts",
-    ("stage2", "objective"): "objectives",
-    ("stage2", "sampler"): "samplers",
-}
-# drift options the pipeline fills from the data (latent shape, label count)
-AUTO_DRIFT_OPTIONS = ("dim", "seq_len", "num_classes")
-# options that may be the string "auto": resolved from the training latents at stage 2
-AUTO_VALUE_OPTIONS = {("stage2", "objective", "sigma_max"), ("stage2", "sampler", "sigma_max")}
 
 
 # -- file helpers ------------------------------------------------------------------------
@@ -157,17 +92,13 @@ def read_toml(path: str | os.PathLike) -> dict[str, Any]:
 
 
 # -- merging -----------------------------------------------------------------------------
-def _is_registry(path: tuple[str, ...]) -> bool:
-    return path in REGISTRY_GROUPS
-
-
 def merge(base: Mapping[str, Any], over: Mapping[str, Any], path: tuple[str, ...] = ()) -> dict[str, Any]:
     """Deep-merge ``over`` into a copy of ``base`` (registry sections replaced on a new name)."""
     out = copy.deepcopy(dict(base))
     for key, value in over.items():
         sub = path + (key,)
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            if _is_registry(sub) and "name" in value and value["name"] != out[key].get("name"):
+            if is_registry(sub) and "name" in value and value["name"] != out[key].get("name"):
                 out[key] = copy.deepcopy(dict(value))
             else:
                 out[key] = merge(out[key], value, sub)
@@ -209,28 +140,6 @@ def parse_value(text: str) -> Any:
         return text
 
 
-FREE = "free"  # a key inside a registry or open section: checked by its callable
-
-
-def _schema_at(path: Sequence[str]) -> Any:
-    """The schema entry at ``path``: a type, a dict, REGISTRY/OPEN, FREE, or None (unknown)."""
-    node: Any = SCHEMA
-    for key in path:
-        if node in (REGISTRY, OPEN):
-            return FREE
-        if not isinstance(node, dict):
-            return None
-        node = node.get(key, None)
-        if node is None:
-            return None
-    return node
-
-
-def _closest(key: str, options: Iterable[str], prefix: str = "") -> str:
-    close = difflib.get_close_matches(key, list(options), n=1, cutoff=0.5)
-    return f" (did you mean {prefix + close[0]!r}?)" if close else ""
-
-
 def _all_keys(cfg: Mapping[str, Any], prefix: str = "") -> list[str]:
     keys = []
     for k, v in cfg.items():
@@ -244,7 +153,7 @@ def _all_keys(cfg: Mapping[str, Any], prefix: str = "") -> list[str]:
 def set_key(cfg: dict[str, Any], assignment: str) -> dict[str, Any]:
     """Apply one ``key.path=value`` override in place and return ``cfg``.
 
-    Fixed keys must exist in :data:`SCHEMA` (unknown -> error naming the closest key);
+    Fixed keys must exist in :data:`~flowkit_motion.method.schema.SCHEMA` (unknown -> error naming the closest key);
     new keys are allowed inside registry and open sections (their callables check them).
 
     Raises:
@@ -261,233 +170,24 @@ def set_key(cfg: dict[str, Any], assignment: str) -> dict[str, Any]:
     node: Any = cfg
     for i, part in enumerate(parts[:-1]):
         sub = parts[: i + 1]
-        schema = _schema_at(sub)
+        schema = schema_at(sub)
         if part not in node:
-            if schema is None and not _inside_free_section(sub):
-                raise ConfigError(f"unknown config key {key!r}{_closest(key, _all_keys(cfg))}")
+            if schema is None and not inside_free_section(sub):
+                raise ConfigError(f"unknown config key {key!r}{closest_hint(key, _all_keys(cfg))}")
             node[part] = {}
         node = node[part]
         if not isinstance(node, dict):
             raise ConfigError(f"override {key!r}: {'.'.join(sub)} is a value, not a section")
     leaf = parts[-1]
     section = parts[:-1]
-    if _is_registry(section) and leaf == "name" and node.get("name") != value:
+    if is_registry(section) and leaf == "name" and node.get("name") != value:
         node.clear()  # a new entry: the old one's options do not apply
-    elif not _inside_free_section(parts) and _schema_at(parts) is None:
-        raise ConfigError(f"unknown config key {key!r}{_closest(key, _all_keys(cfg))}")
-    node[leaf] = _coerce(parts, value)
+    elif not inside_free_section(parts) and schema_at(parts) is None:
+        raise ConfigError(f"unknown config key {key!r}{closest_hint(key, _all_keys(cfg))}")
+    node[leaf] = coerce_value(parts, value)
     return cfg
 
 
-def _inside_free_section(path: Sequence[str]) -> bool:
-    """True when ``path`` lies inside a registry or open section (options free-form here)."""
-    return _schema_at(path) == FREE
-
-
-def _coerce(path: Sequence[str], value: Any) -> Any:
-    """Check a fixed key's value type (int accepted for float keys); others pass through."""
-    expected = _schema_at(path)
-    key = ".".join(path)
-    if expected in (REGISTRY, OPEN) or isinstance(expected, dict):
-        raise ConfigError(f"config key {key!r} is a section; set one of its keys (e.g. {key}.name=...)")
-    if expected in (None, FREE):
-        return value
-    if isinstance(expected, Choice):
-        if value not in expected.values:
-            raise ConfigError(f"config key {key!r} must be one of {expected}, got {value!r}")
-        return value
-    if expected is bool:
-        ok = isinstance(value, bool)
-    elif expected is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif expected is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        value = float(value) if ok else value
-    else:
-        ok = isinstance(value, expected)
-    if not ok:
-        raise ConfigError(f"config key {key!r} must be {expected.__name__}, got {type(value).__name__} {value!r}")
-    return value
-
-
-# -- validation --------------------------------------------------------------------------
-def _check_fixed(cfg: Mapping[str, Any], schema: Mapping[str, Any], path: tuple[str, ...]) -> None:
-    for key, value in cfg.items():
-        sub = path + (key,)
-        full = ".".join(sub)
-        if key not in schema:
-            raise ConfigError(
-                f"unknown config key {full!r}{_closest(key, schema, '.'.join(path) + '.' if path else '')}"
-            )
-        expected = schema[key]
-        if isinstance(expected, dict):
-            if not isinstance(value, Mapping):
-                raise ConfigError(f"config key {full!r} must be a table [{full}]")
-            _check_fixed(value, expected, sub)
-        elif expected in (REGISTRY, OPEN):
-            if not isinstance(value, Mapping):
-                raise ConfigError(f"config key {full!r} must be a table [{full}]")
-        else:
-            _coerce(sub, value)
-
-
-def _registry(group: str) -> Any:
-    import importlib
-
-    return importlib.import_module(f"flowkit.{group}")
-
-
-def _check_options(spec: Any, options: Mapping[str, Any], where: str) -> None:
-    """``options`` against ``spec`` (anything :func:`flowkit.options.spec_from` takes)."""
-    from flowkit.options import OptionError, check_options
-
-    try:
-        check_options(dict(options), spec, where)
-    except OptionError as exc:
-        raise ConfigError(str(exc)) from exc
-
-
-def registry_options(section: Mapping[str, Any]) -> dict[str, Any]:
-    """The options of a registry section (everything except ``name``)."""
-    return {k: v for k, v in section.items() if k != "name"}
-
-
-def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
-    """Check every key of a resolved config.
-
-    Args:
-        cfg: a resolved config (after profiles and overrides).
-        deep: also check registry options and open sections against the callables that
-            receive them (imports flowkit / flowkit_motion modules when available).
-
-    Raises:
-        ConfigError: the first invalid key, named.
-    """
-    for required in ("data", "stage1", "stage2"):
-        if required not in cfg:
-            raise ConfigError(f"config has no [{required}] section")
-    body = {k: v for k, v in cfg.items()}
-    _check_fixed(body, SCHEMA, ())
-    p_drop = cfg["stage2"].get("cond_dropout", 0.0)
-    if not 0.0 <= p_drop < 1.0:
-        raise ConfigError(f"config key 'stage2.cond_dropout' must be a probability in [0, 1), got {p_drop!r}")
-    w = cfg["stage2"].get("guidance", 1.0)
-    if not 0.0 <= w < float("inf"):
-        raise ConfigError(f"config key 'stage2.guidance' must be a finite number >= 0, got {w!r}")
-    if w != 1.0 and cfg["data"].get("cond") == "none":
-        raise ConfigError(
-            "config key 'stage2.guidance' needs a conditional run (data.cond = 'none' has no condition "
-            "to guide; valid: 1.0)"
-        )
-    for (s, sec), group in REGISTRY_GROUPS.items():
-        section = cfg[s].get(sec)
-        where = f"{s}.{sec}"
-        if section is None:
-            raise ConfigError(f"config has no [{where}] section (needs at least name = ...)")
-        name = section.get("name")
-        if not isinstance(name, str):
-            raise ConfigError(f"config key '{where}.name' must name a {group[:-1]} entry, got {name!r}")
-        if sec == "drift":
-            auto = [k for k in AUTO_DRIFT_OPTIONS if k in section]
-            if auto:
-                raise ConfigError(
-                    f"config key '{where}.{auto[0]}' is set by the pipeline from the latents and labels; remove it"
-                )
-        if not deep:
-            continue
-        reg = _registry(group)
-        try:
-            factory = reg.get(name)
-        except KeyError as exc:
-            raise ConfigError(f"config key '{where}.name': {exc.args[0]}") from None
-        from flowkit.options import spec_from
-
-        opts = registry_options(section)
-        # what the pipeline fills in later is neither given nor required here
-        later = [o for o in opts if (s, sec, o) in AUTO_VALUE_OPTIONS and opts[o] == "auto"]
-        later += list(AUTO_DRIFT_OPTIONS) if sec == "drift" else []
-        _check_options(
-            spec_from(factory).without(*later),
-            {k: v for k, v in opts.items() if k not in later},
-            f"config [{where}] {name!r}",
-        )
-    for key in ("num_joints", "frames"):
-        if key in cfg["stage1"].get("model", {}):
-            raise ConfigError(
-                f"config key 'stage1.model.{key}' is set by the pipeline from the data "
-                "(skeleton, data.window); remove it"
-            )
-    if deep:
-        check_compatible(cfg)
-        for (s, sec), target in OPEN_TARGETS.items():
-            spec = target()
-            if spec is not None and sec in cfg[s]:
-                _check_options(spec, cfg[s][sec], f"config [{s}.{sec}]")
-
-
-def check_compatible(cfg: Mapping[str, Any], sampler: Optional[str] = None) -> None:
-    """Refuse an objective/sampler pair that cannot work together (both named in the message).
-
-    Decided by what each declares (:func:`flowkit.fit.check_fit`): score objectives
-    (``dsm_vp``, ``dsm_ve``) learn a score that only the reverse SDE of the same family
-    integrates; a drift objective's velocity is what every other sampler integrates.
-
-    Raises:
-        ConfigError: the pair does not fit (lists the samplers that do).
-    """
-    from flowkit.fit import check_fit
-
-    objective = cfg["stage2"]["objective"]["name"]
-    sampler = sampler or cfg["stage2"]["sampler"]["name"]
-    try:
-        check_fit(objective, sampler)
-    except ValueError as exc:
-        raise ConfigError(f"incompatible config: {exc}") from exc
-
-
-def _train_config_target() -> Optional[Any]:
-    try:
-        from flowkit.train.config import TrainConfig
-    except ImportError:
-        return None
-    return TrainConfig
-
-
-# [stage1.train] keys that are train_vqvae's own arguments; every other key is a
-# flowkit.train.TrainConfig field forwarded through its ``train_options``
-STAGE1_ARGS = ("max_steps", "epochs", "windows_per_clip")
-
-
-def _train_vqvae_target() -> Optional[Any]:
-    try:
-        from flowkit.options import spec_from
-        from flowkit.train.config import TrainConfig
-        from flowkit_motion.vqvae.train import train_vqvae
-    except ImportError:
-        return None
-    return spec_from(TrainConfig).merge(spec_from(train_vqvae).only(*STAGE1_ARGS))
-
-
-def _stage1_model_target() -> Optional[Any]:
-    # build_vqvae takes **overrides; the options it forwards are MotionVQVAE's, less the
-    # shapes the pipeline passes itself
-    try:
-        from flowkit.options import spec_from
-        from flowkit_motion.vqvae import MotionVQVAE
-    except ImportError:
-        return None
-    return spec_from(MotionVQVAE).without("num_joints", "frames")
-
-
-# open section -> the option spec of what receives it (None when that module is missing)
-OPEN_TARGETS: dict[tuple[str, str], Callable[[], Optional[Any]]] = {
-    ("stage2", "train"): _train_config_target,
-    ("stage1", "train"): _train_vqvae_target,
-    ("stage1", "model"): _stage1_model_target,
-}
-
-
-# -- public entry points -----------------------------------------------------------------
 def profiles_of(name_or_path: str | os.PathLike) -> list[str]:
     """Profile names a config defines (including inherited ones)."""
     _, profiles = _read_chain(config_path(name_or_path))
@@ -528,7 +228,7 @@ def load_config(
     body, profiles = _read_chain(path)
     if profile is not None:
         if profile not in profiles:
-            close = _closest(profile, profiles)
+            close = closest_hint(profile, profiles)
             raise ConfigError(
                 f"config {path.stem!r} has no profile {profile!r}{close};"
                 f" profiles: {', '.join(sorted(profiles)) or '(none)'}"
@@ -563,8 +263,6 @@ def upgrade_config(cfg: dict[str, Any], warn: bool = True) -> dict[str, Any]:
     stage1 = cfg.get("stage1")
     if isinstance(stage1, dict) and "profile" in stage1:
         if warn:
-            import warnings
-
             warnings.warn(
                 "config key 'stage1.profile' is deprecated; use 'stage1.preset'", DeprecationWarning, stacklevel=3
             )
@@ -579,9 +277,6 @@ def dumps(cfg: Mapping[str, Any]) -> str:
     Raises:
         ConfigError: a value TOML cannot hold (NaN, infinity, ...), naming its key.
     """
-    from flowkit.options import OptionError
-    from flowkit.tomlio import dumps as toml_dumps
-
     try:
         return toml_dumps(cfg)
     except OptionError as exc:
@@ -590,16 +285,11 @@ def dumps(cfg: Mapping[str, Any]) -> str:
 
 def save_config(cfg: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Write ``cfg`` as TOML atomically (temp file + rename); returns the path."""
-    from flowkit.fileio import atomic_write_text  # flowkit imports torch: not at import time
-
     return atomic_write_text(path, "# resolved flowkit_motion config (written by the pipeline)\n" + dumps(cfg))
 
 
 __all__ = [
-    "ConfigError",
-    "SCHEMA",
     "available_configs",
-    "check_compatible",
     "config_path",
     "dumps",
     "load_config",
@@ -607,9 +297,7 @@ __all__ = [
     "parse_value",
     "profiles_of",
     "read_toml",
-    "registry_options",
     "save_config",
     "set_key",
     "upgrade_config",
-    "validate",
 ]

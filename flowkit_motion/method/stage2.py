@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.method.config import ConfigError, registry_options
+from flowkit.fit import check_fit
 from flowkit_motion.method.latents import (  # noqa: F401  (re-exported: their home was this module)
     LatentStats,
     extract_latents,
@@ -32,6 +32,7 @@ from flowkit_motion.method.latents import (  # noqa: F401  (re-exported: their h
     training_styles,
     training_windows,
 )
+from flowkit_motion.method.schema import ConfigError, registry_options
 
 
 # -- building the parts ----------------------------------------------------------------
@@ -247,6 +248,24 @@ def train_stage2(
 
 
 # -- sampling ---------------------------------------------------------------------------------
+def check_compatible(cfg: Mapping[str, Any], sampler: Optional[str] = None) -> None:
+    """Refuse an objective/sampler pair that cannot work together (both named in the message).
+
+    Decided by what each declares (:func:`flowkit.fit.check_fit`): score objectives
+    (``dsm_vp``, ``dsm_ve``) learn a score that only the reverse SDE of the same family
+    integrates; a drift objective's velocity is what every other sampler integrates.
+
+    Raises:
+        ConfigError: the pair does not fit (lists the samplers that do).
+    """
+    objective = cfg["stage2"]["objective"]["name"]
+    sampler = sampler or cfg["stage2"]["sampler"]["name"]
+    try:
+        check_fit(objective, sampler)
+    except ValueError as exc:
+        raise ConfigError(f"incompatible config: {exc}") from exc
+
+
 def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> Any:
     """Build the sampler of ``cfg`` or, with ``overrides`` holding ``name``, another one.
 
@@ -254,8 +273,6 @@ def sampler_for(cfg: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] =
         ``(sampler, section)``: the sampler, built for the config's objective (so a reverse
         SDE is the trained one), and its resolved ``[stage2.sampler]`` section.
     """
-    from flowkit_motion.method.config import check_compatible
-
     section = dict(cfg["stage2"]["sampler"])
     if overrides:
         if "name" in overrides and overrides["name"] != section["name"]:

@@ -5,7 +5,7 @@ stage 1 trains the VQ-VAE (or copies one with ``stage1_from``), stage 2 extracts
 and trains the flow on them, and ``meta.json`` is marked complete last.
 
 The whole config is checked before anything is written
-(:mod:`flowkit_motion.method.preflight`); the folder is locked while one process writes it
+(:func:`flowkit_motion.method.validate.preflight`); the folder is locked while one process writes it
 (:class:`flowkit.train.lock.RunLock`); each finished stage is recorded in ``meta.json`` with
 the SHA-256 of its weights, so an interrupted run continues with ``resume=True`` from its
 finished stages and last checkpoints. Under torchrun rank 0 owns the folder and trains the
@@ -20,25 +20,24 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import copy
+import dataclasses
 import os
 import platform
-import shlex
-import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
 
+from flowkit.cli_errors import command_device
 from flowkit.devices import device_option, resolve_device
+from flowkit.train.lock import RunLock, check_unlocked
+from flowkit_motion.data.datasets import dataset_options, load_dataset
 from flowkit_motion.data.skeletons import skeleton_ref as _skeleton_ref
-from flowkit_motion.errors import RunInterrupted
 from flowkit_motion.method import rundir
-from flowkit_motion.method.config import STAGE1_ARGS, ConfigError
 from flowkit_motion.method.latents import (
     LatentStats,
     extract_latents,
@@ -46,7 +45,13 @@ from flowkit_motion.method.latents import (
     training_styles,
     training_windows,
 )
+from flowkit_motion.method.ranks import launch_token, one_process, wait_for_stage1
+from flowkit_motion.method.resume import RunHints, check_same_config, interrupts_raise, stop_if_interrupted
+from flowkit_motion.method.schema import ConfigError
+from flowkit_motion.method.stage1 import stage1_compatible, train_stage1
 from flowkit_motion.method.stage2 import condition_labels, num_classes_for, train_config, train_stage2
+from flowkit_motion.method.validate import preflight
+from flowkit_motion.vqvae.presets import get_preset
 
 
 def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
@@ -55,25 +60,12 @@ def load_clips(cfg: Mapping[str, Any], split: Optional[str] = None) -> Any:
     Raises:
         ValueError: the split holds no clips.
     """
-    from flowkit_motion.data import load_dataset
-    from flowkit_motion.data.datasets import dataset_options
-
     data = cfg["data"]
     split = split or data["split"]
     clips = load_dataset(data["name"], split=split, root=data["root"] or None, **dataset_options(data))
     if len(clips) == 0:
         raise ValueError(f"dataset {data['name']!r} split {split!r} holds no clips: nothing to train on")
     return clips
-
-
-def stage1_compatible(cfg: Mapping[str, Any], source_cfg: Mapping[str, Any], source: Path) -> None:
-    """Refuse to reuse a VQ-VAE trained on other data or windows (message names the key)."""
-    for key in ("name", "window", "split"):
-        if cfg["data"][key] != source_cfg["data"][key]:
-            raise ConfigError(
-                f"incompatible --stage1-from {source}: its data.{key} is {source_cfg['data'][key]!r}, "
-                f"this config has {cfg['data'][key]!r}"
-            )
 
 
 def fit_batch_to_data(
@@ -119,66 +111,6 @@ def fit_batch_to_data(
         f"using batch_size {used} (one batch per epoch)"
     )
     return {"configured": batch, "used": used}
-
-
-def stage1_arguments(
-    cfg: Mapping[str, Any], progress: Optional[bool], device: Optional[str]
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``[stage1.train]`` split into train_vqvae's own arguments and TrainConfig fields.
-
-    Example:
-        >>> stage1_arguments({"stage1": {"train": {"max_steps": 5, "lr": 0.001}}}, False, None)
-        ({'max_steps': 5}, {'lr': 0.001, 'progress': False})
-    """
-    s1 = cfg["stage1"]
-    args = {k: v for k, v in s1["train"].items() if k in STAGE1_ARGS}
-    train_options = {k: v for k, v in s1["train"].items() if k not in STAGE1_ARGS}
-    train_options["progress"] = progress
-    if device is not None:
-        train_options["device"] = device
-    return args, train_options
-
-
-def train_stage1(
-    cfg: Mapping[str, Any],
-    clips: Any,
-    folder: Path,
-    progress: Optional[bool],
-    device: Optional[str],
-    log: Callable[[str], None],
-    test: Any = None,
-    resume: bool = False,
-    resume_command: Optional[str] = None,
-) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Train the VQ-VAE of ``[stage1]`` on ``clips`` with :func:`flowkit_motion.vqvae.train.train_vqvae`.
-
-    Writes the VQ-VAE checkpoint into ``folder``; returns (model in eval mode, measured numbers).
-
-    Raises:
-        RunInterrupted: SIGINT/SIGTERM stopped the training (its checkpoint is saved).
-    """
-    from flowkit_motion.vqvae.train import train_vqvae
-
-    s1 = cfg["stage1"]
-    args, train_options = stage1_arguments(cfg, progress, device)
-    result = train_vqvae(
-        clips,
-        s1["preset"],
-        test=test,
-        run_dir=folder,
-        frames=cfg["data"]["window"],
-        seed=cfg["data"]["seed"],
-        train_options=train_options,
-        resume=resume,
-        resume_command=resume_command,
-        **args,
-        **s1["model"],
-    )
-    _stop_if_interrupted(result.train_result, "stage 1", folder.parent, resume_command)
-    metrics = dict(result.metrics)
-    if "test_mpjpe_mm" in metrics:
-        log(f"stage 1: test MPJPE {metrics['test_mpjpe_mm']:.1f} mm after {int(metrics.get('steps', 0))} steps")
-    return result.model, metrics
 
 
 def train_run(
@@ -229,15 +161,11 @@ def train_run(
         RunLockedError: another process writes ``out``.
         RunInterrupted: SIGINT/SIGTERM; checkpoints are saved and the message says how to resume.
     """
-    from flowkit.cli_errors import command_device
-    from flowkit.train.lock import RunLock, check_unlocked
-    from flowkit_motion.method.preflight import preflight
-
     if overwrite and resume:
         raise ValueError("--resume continues a run and --overwrite replaces it: pass only one")
     cfg = copy.deepcopy(dict(cfg))
     out = Path(out)
-    hints = _Hints(command, out)
+    hints = RunHints(command, out)
     source_run = None
     if stage1_from is not None:
         source_run = Path(stage1_from)
@@ -249,9 +177,9 @@ def train_run(
     if device is not None:
         command_device(device)
     device = device_option(device)
-    token, rank = _launch_token()
+    token, rank = launch_token()
     if rank > 0:  # under torchrun: rank 0 owns the folder; this rank follows it
-        with _interrupts_raise(out, hints) as phase:
+        with interrupts_raise(out, hints) as phase:
             if resume and (rundir.read_meta_or_none(out) or {}).get("complete") is True:
                 return out  # rank 0 finds nothing to resume either
             phase["name"] = "loading data"
@@ -279,7 +207,7 @@ def train_run(
         log(f"run {out} is already complete; nothing to resume")
         return out
     t0 = time.perf_counter()
-    with _interrupts_raise(out, hints) as phase:
+    with interrupts_raise(out, hints) as phase:
         phase["name"] = "loading data"
         if clips is None:
             clips = load_clips(cfg)
@@ -292,7 +220,7 @@ def train_run(
     data_s = time.perf_counter() - t0
     created = not out.exists()
     try:
-        with RunLock(out), _interrupts_raise(out, hints) as phase:
+        with RunLock(out), interrupts_raise(out, hints) as phase:
             # again, now that this process holds the lock
             state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
             resuming = resume and state == "incomplete"
@@ -301,7 +229,7 @@ def train_run(
             meta: dict[str, Any] = {"complete": False, "stages": {}, "checksums": {}}
             if resuming:
                 previous = rundir.read_meta_or_none(out) or {}
-                _same_config(cfg, rundir.read_run_config(out), out, previous.get("batch_size_lowered") or {})
+                check_same_config(cfg, rundir.read_run_config(out), out, previous.get("batch_size_lowered") or {})
                 meta["batch_size_lowered"] = dict(previous.get("batch_size_lowered") or {})
                 meta["stages"] = dict(previous.get("stages") or {})
                 meta["checksums"] = dict(previous.get("checksums") or {})
@@ -343,7 +271,7 @@ def _train(
     device: Optional[str],
     resuming: bool,
     log: Callable[[str], None],
-    hints: "_Hints",
+    hints: RunHints,
     phase: dict[str, str],
     times: dict[str, float],
     token: Optional[str] = None,
@@ -360,7 +288,7 @@ def _train(
     follower = rank > 0
     if follower:
         phase["name"] = "waiting for rank 0 to finish stage 1"
-        meta = _wait_for_stage1(out, token)
+        meta = wait_for_stage1(out, token)
     else:
         if not resuming:
             rundir.write_config(out, cfg)  # early, so a crashed run is identifiable
@@ -390,12 +318,10 @@ def _train(
         log(f"stage 1: reusing the VQ-VAE of {source_run}")
     else:
         log(f"stage 1: training the VQ-VAE (preset {cfg['stage1']['preset']!r})")
-        from flowkit_motion.vqvae.presets import get_preset
-
         preset = get_preset(cfg["stage1"]["preset"])
         per_clip = cfg["stage1"]["train"].get("windows_per_clip") or preset.windows_per_clip
         # stage 1 trains in rank 0 alone, so its batch is not split over torchrun's processes
-        with _one_process():
+        with one_process():
             lowered = fit_batch_to_data(cfg, "stage1", len(clips) * int(per_clip), preset.batch_size, log)
         if lowered:
             batch_notes["stage1"] = lowered
@@ -405,7 +331,7 @@ def _train(
         test = load_clips(cfg, split="test") if cfg["stage1"]["evaluate"] else None
         # under torchrun rank 0 trains the VQ-VAE alone (DDP would not average its EMA
         # codebook); the other ranks wait for it, then all ranks train stage 2 together
-        with _one_process():
+        with one_process():
             vqvae, summary = train_stage1(
                 cfg,
                 clips,
@@ -474,7 +400,7 @@ def _train(
             resume_command=hints.resume,
             hooks=hooks,
         )
-        _stop_if_interrupted(result, "stage 2", out, hints.resume)
+        stop_if_interrupted(result, "stage 2", out, hints.resume)
         if follower:
             return out  # rank 0 saves the weights and marks the run complete
         rundir.save_stage2(out, model.cpu(), zn.shape[1:], num_classes, stats.state_dict())
@@ -520,131 +446,11 @@ def _train(
     return out
 
 
-def _launch_token() -> tuple[Optional[str], int]:
-    """(an id shared by the ranks of this torchrun launch, this rank); (None, 0) alone."""
-    if int(os.environ.get("WORLD_SIZE", "1") or 1) <= 1:
-        return None, 0
-    parts = [
-        os.environ.get(k, "")
-        for k in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT", "TORCHELASTIC_RESTART_COUNT")
-    ]
-    return "-".join(parts), int(os.environ.get("RANK", "0"))
-
-
-@contextlib.contextmanager
-def _one_process() -> Iterator[None]:
-    """Hide torchrun's WORLD_SIZE so that the Trainer inside trains in this process alone."""
-    saved = os.environ.get("WORLD_SIZE")
-    if saved is not None:
-        os.environ["WORLD_SIZE"] = "1"
-    try:
-        yield
-    finally:
-        if saved is not None:
-            os.environ["WORLD_SIZE"] = saved
-
-
-def _wait_for_stage1(out: Path, token: Optional[str], poll_s: float = 0.5) -> dict[str, Any]:
-    """The run's meta once rank 0 of this launch recorded a finished stage 1 (torchrun
-    stops this rank when rank 0 fails, so waiting needs no timeout)."""
-    while True:
-        try:
-            meta = rundir.read_meta_or_none(out)
-        except ValueError:
-            meta = None  # being replaced right now
-        if meta and meta.get("launch") == token and "stage1" in (meta.get("stages") or {}):
-            return meta
-        time.sleep(poll_s)
-
-
-class _Hints:
-    """The two commands an unfinished run allows (resume / overwrite), as text."""
-
-    def __init__(self, command: Optional[Sequence[str]], out: Path) -> None:
-        self.command = list(command) if command else None
-        self.out = out
-        self.resume = self._with("--resume")
-        self.overwrite = self._with("--overwrite")
-
-    def _with(self, flag: str) -> str:
-        if self.command is None:
-            return f"train_run(cfg, {str(self.out)!r}, {flag[2:]}=True)"
-        kept = [a for a in self.command if a not in ("--resume", "--overwrite")]
-        return shlex.join(kept + [flag])
-
-
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, Mapping):
-            flat.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            flat[f"{prefix}{k}"] = v
-    return flat
-
-
-def _same_config(
-    cfg: Mapping[str, Any], saved: Mapping[str, Any], out: Path, lowered: Mapping[str, Mapping[str, int]]
-) -> None:
-    """Refuse to resume with settings other than the run's (every differing key named).
-
-    ``"auto"`` values were resolved in the run, and a batch size the run lowered to fit its
-    data (``lowered``: meta's ``batch_size_lowered``) is the configured one.
-    """
-    now, then = _flatten(cfg), _flatten(saved)
-    for stage, note in lowered.items():
-        key = f"{stage}.train.batch_size"
-        if then.get(key) == note.get("used"):
-            then[key] = note.get("configured") if key in now else None
-    diff = [
-        f"{k} (run {then.get(k)!r}, now {now.get(k)!r})"
-        for k in sorted(set(now) | set(then))
-        if now.get(k) != then.get(k) and now.get(k) != "auto"
-    ]
-    if diff:
-        raise ConfigError(
-            f"--resume: {out} was trained with other settings: {', '.join(diff)}; resume with the "
-            "run's settings or start over with --overwrite"
-        )
-
-
-@contextlib.contextmanager
-def _interrupts_raise(out: Path, hints: _Hints) -> Iterator[dict[str, str]]:
-    """Outside the Trainer (which checkpoints on a signal itself), SIGINT/SIGTERM stop the
-    run with :class:`RunInterrupted` naming the phase, instead of a traceback or a silent exit."""
-    from flowkit.cli_errors import signals_raise
-
-    phase = {"name": "preparing"}
-
-    def message(signum: int) -> str:
-        return (
-            f"{signal.Signals(signum).name} during {phase['name']}; {out} is incomplete (finished stages are "
-            f"kept); resume with: {hints.resume}"
-        )
-
-    with signals_raise(message, RunInterrupted):
-        yield phase
-
-
-def _stop_if_interrupted(result: Any, stage: str, out: Path, resume_command: Optional[str] = None) -> None:
-    """A signal-stopped stage must not be recorded as a finished run."""
-    if getattr(result, "interrupted", False):
-        signum = getattr(result, "stop_signal", None) or signal.SIGINT
-        hint = resume_command or f"train_run(cfg, {str(out)!r}, resume=True)"
-        raise RunInterrupted(
-            f"{stage} was interrupted at step {getattr(result, 'steps', '?')} (checkpoint saved); {out} is "
-            f"incomplete; resume with: {hint}",
-            signum,
-        )
-
-
 def _result_summary(result: Any) -> dict[str, Any]:
     """Plain numbers out of the trainer's TrainResult (whatever fields it has)."""
     if result is None:
         return {}
     if hasattr(result, "__dataclass_fields__"):
-        import dataclasses
-
         fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
     elif isinstance(result, Mapping):
         fields = dict(result)
@@ -667,4 +473,4 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-__all__ = ["fit_batch_to_data", "load_clips", "stage1_arguments", "stage1_compatible", "train_run", "train_stage1"]
+__all__ = ["fit_batch_to_data", "load_clips", "train_run"]

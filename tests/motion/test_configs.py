@@ -9,7 +9,6 @@ import torch
 
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.method.config import (
-    ConfigError,
     available_configs,
     dumps,
     load_config,
@@ -19,6 +18,7 @@ from flowkit_motion.method.config import (
 )
 from flowkit_motion.method.latents import LatentStats, max_pairwise_distance, resolve_auto_options
 from flowkit_motion.method.rundir import read_run_config
+from flowkit_motion.method.schema import ConfigError
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
 

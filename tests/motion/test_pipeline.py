@@ -16,9 +16,10 @@ import flowkit.couplers
 import flowkit.objectives
 from flowkit.types import Batch
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.method.config import ConfigError, load_config
+from flowkit_motion.method.config import load_config
 from flowkit_motion.method.latents import LatentStats, extract_latents, training_windows
 from flowkit_motion.method.pipeline import MotionPipeline, load
+from flowkit_motion.method.schema import ConfigError
 from flowkit_motion.method.stage2 import build_model, train_stage2
 from flowkit_motion.method.train import train_run
 
@@ -431,8 +432,8 @@ def test_an_interrupted_stage_is_not_recorded_as_a_finished_run(tmp_path):
     from types import SimpleNamespace
 
     from flowkit_motion.errors import RunInterrupted
-    from flowkit_motion.method.train import _stop_if_interrupted
+    from flowkit_motion.method.resume import stop_if_interrupted
 
-    _stop_if_interrupted(SimpleNamespace(interrupted=False, steps=5), "stage 2", tmp_path)
+    stop_if_interrupted(SimpleNamespace(interrupted=False, steps=5), "stage 2", tmp_path)
     with pytest.raises(RunInterrupted, match="stage 2 was interrupted at step 5"):
-        _stop_if_interrupted(SimpleNamespace(interrupted=True, steps=5), "stage 2", tmp_path)
+        stop_if_interrupted(SimpleNamespace(interrupted=True, steps=5), "stage 2", tmp_path)

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from flowkit_motion.method.config import ConfigError, load_config, profiles_of
+from flowkit_motion.method.config import load_config, profiles_of
 from flowkit_motion.method.pipeline import load
+from flowkit_motion.method.schema import ConfigError
 from flowkit_motion.method.train import train_run
 
 
