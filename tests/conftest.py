@@ -20,7 +20,6 @@ torch.set_num_threads(1)
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "slow: long-running test (deselected by default, run in CI)")
-    config.addinivalue_line("markers", "data: needs ../shared/data")
 
 
 @pytest.fixture(scope="session")
