@@ -162,7 +162,12 @@ def main(argv: Optional[list[str]] = None) -> int:
     p.add_argument("--families", default="gauss", help=f"comma-separated, among {', '.join(FAMILIES)}")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per method and cell (median)")
     p.add_argument("--budget-s", type=float, default=60.0, help="TorchCFM stops at a D once one call takes longer")
-    p.add_argument("--clock", choices=["wall", "cpu"], default="wall", help="clock of the table (both are kept)")
+    p.add_argument(
+        "--clock",
+        choices=["wall", "cpu"],
+        default="cpu",
+        help="clock of the table: process CPU time (default; steadier on a shared machine) or wall",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: leave torch's)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
