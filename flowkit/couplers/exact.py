@@ -15,7 +15,10 @@ matmul -- where ``a' = a - mean(a)`` and ``b' = b - mean(b)``. Centring changes 
 matrix only by row and column constants (same optimal permutation) but removes the
 large common offset that would otherwise swamp float32 dot products: with data at
 mean 1e3 a float32 ``a @ b.T`` loses every significant digit of the part that decides
-the assignment (tests/core/test_couplers.py measures both).
+the assignment (tests/core/test_couplers.py measures both). Above D = 64 a batch whose
+mean is small against its rows' spread (noise, normalised latents: ``UNCENTRED_MEAN_SHARE``)
+is paired uncentred, which saves the centring copy (a pass that writes both batches) and
+keeps the rounding within 0.5% of the centred one's; the pairing is the same.
 
 Warm start across batches (the scipy solver without the auction). Training batches are i.i.d. draws from the same two
 distributions, so the Kantorovich potentials of one batch predict those of the next.
@@ -43,6 +46,7 @@ from flowkit.couplers import auction
 from flowkit.couplers._registry import register
 from flowkit.couplers.base import Coupler, Paired
 from flowkit.couplers.beyond_batch import pair_global
+from flowkit.couplers.ties import canonical_ties
 
 Precision = Literal["auto", "float32", "float64"]
 Solver = Literal["auto", "auction", "scipy"]
@@ -55,6 +59,9 @@ DISTANCE_FORM_MAX_DIM = 16
 # the width of the data), at D <= 64 about 2x faster on clustered batches.
 WARM_START_MIN_SIZE = 128
 WARM_START_MAX_DIM = 64
+# Above WARM_START_MAX_DIM a batch whose mean holds at most this fraction of its rows'
+# mean square is paired uncentred (ExactOT._centred); -1 centres every batch.
+UNCENTRED_MEAN_SHARE = 0.01
 # The warm start is taken when its reduced matrix has fewer than this fraction of the
 # cold reduction's conflicts (rows whose cheapest column is another row's cheapest): a
 # cheap predictor of the solver's work. Measured per batch (conflict ratio -> solve time
@@ -103,6 +110,18 @@ def centred(
         return a - a.mean(0), b - b.mean(0)
     with torch.no_grad():
         return torch.sub(a, a.mean(0), out=out[0]), torch.sub(b, b.mean(0), out=out[1])
+
+
+def _mean_is_small(x: torch.Tensor, mean: torch.Tensor) -> bool:
+    """Whether ``|mean|^2 <= UNCENTRED_MEAN_SHARE`` x the rows' mean square (from <= 64 rows).
+
+    Uncentred, the float32 rounding error of ``x_i . y_j`` scales with ``|x_i| |y_j|``
+    instead of the centred norms: at this share at most 0.5% more. The rows' mean square
+    comes from the first 64 rows (at this D their estimate is within a few percent).
+    """
+    head = x[:64].detach()
+    mean_square = float(torch.linalg.vector_norm(head)) ** 2 / head.shape[0]
+    return float(mean.square().sum()) <= UNCENTRED_MEAN_SHARE * mean_square
 
 
 def centered_inner(a: torch.Tensor, b: torch.Tensor, precision: str = "auto") -> torch.Tensor:
@@ -235,76 +254,6 @@ def _shape_key(a: torch.Tensor) -> tuple:
     return (*a.shape, a.dtype, str(a.device))
 
 
-def _void_rows(rows: np.ndarray) -> np.ndarray:
-    rows = np.ascontiguousarray(rows)
-    return rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
-
-
-def _row_classes(x: torch.Tensor) -> Optional[np.ndarray]:
-    """Class id per row (equal ids: identical rows), or None when all rows differ."""
-    x = x.detach()
-    n, d = x.shape
-    # Identical rows agree in every column: when the first column holds no value twice
-    # (every continuous batch) there are none, and sorting one float column is 4-6x
-    # cheaper than the void-row unique below (B = 256 - 1024: 0.03-0.06 vs 0.13-0.35 ms).
-    first = np.sort(x[:, 0].to("cpu").numpy())
-    if (first[1:] != first[:-1]).all():
-        return None
-    # Three columns sort out the candidates without copying the whole batch (42 ms at
-    # 1024 x 7680); + 0.0 makes -0.0 and 0.0 the same bytes.
-    probe = x[:, sorted({0, d // 2, d - 1})].to("cpu") + 0.0
-    _, key, counts = np.unique(_void_rows(probe.numpy()), return_inverse=True, return_counts=True)
-    candidates = np.flatnonzero(counts[key.ravel()] > 1)
-    if candidates.size == 0:
-        return None
-    _, same = np.unique(
-        _void_rows((x[torch.from_numpy(candidates).to(x.device)].to("cpu") + 0.0).numpy()), return_inverse=True
-    )
-    ids = np.arange(n)
-    ids[candidates] = n + same.ravel()
-    _, ids = np.unique(ids, return_inverse=True)
-    ids = ids.ravel()
-    return ids if ids.max() + 1 < n else None
-
-
-def canonical_ties(perm: np.ndarray, z0: torch.Tensor, z1: torch.Tensor) -> np.ndarray:
-    """The same pairing with identical rows' partners handed out in index order.
-
-    Where ``z0`` (or ``z1``) holds identical rows, swapping their partners gives another
-    optimal assignment of the same cost, and which one a solver returns depends on its
-    start. This picks one by the indices alone: rows of one class of identical ``z0`` rows
-    take the needed classes of ``z1`` rows in increasing order, and within each class of
-    identical ``z1`` rows the columns go to the receiving rows in increasing order.
-
-    Args:
-        perm: (N,) assignment, row i to column perm[i].
-        z0, z1: the (N, D) batches it pairs.
-
-    Returns:
-        A new (N,) assignment with the same pairs of values.
-
-    Example:
-        >>> z0 = torch.tensor([[0.0], [0.0], [5.0]]); z1 = torch.tensor([[1.0], [0.0], [6.0]])
-        >>> canonical_ties(np.array([0, 1, 2]), z0, z1).tolist(), canonical_ties(np.array([1, 0, 2]), z0, z1).tolist()
-        ([0, 1, 2], [0, 1, 2])
-    """
-    k, l = _row_classes(z0), _row_classes(z1)
-    if k is None and l is None:
-        return perm
-    n = perm.shape[0]
-    index = np.arange(n)
-    k = index if k is None else k
-    l = index if l is None else l
-    # which class of z1 each row gets: within a z0 class, classes ascending by row index
-    wanted = l[perm]
-    got = np.empty(n, dtype=l.dtype)
-    got[np.lexsort((index, k))] = wanted[np.lexsort((wanted, k))]
-    # which column of that class: ascending columns to ascending receiving rows
-    out = np.empty(n, dtype=perm.dtype)
-    out[np.lexsort((index, got))] = np.lexsort((index, l))
-    return out
-
-
 @dataclass
 class _Reference:
     """Noise points of an earlier batch (centred) and their exact column potentials for the
@@ -404,6 +353,16 @@ class ExactOT(Coupler):
         D = 7680: 15.8 ms per call fresh, 2.6 ms into kept buffers; B = 1024: 60 vs 13 ms).
         """
         dtype = compute_dtype(z0, self.precision)
+        means = None
+        if z0.shape[1] > WARM_START_MAX_DIM and z0.dtype == dtype and z1.dtype == dtype:
+            # Centring changes the gain by row and column constants only (the same optimum);
+            # it is kept for the float32 rounding, which it improves only where a mean is not
+            # small against the rows' spread. Noise and normalised latents skip its copy:
+            # B = 256 / 1024, D = 7680, 3.3 / 12.1 ms for both sides against 1.1 / 4.8 for the
+            # means alone (matmul 14.6 / 184; CPU ms, loaded machine).
+            means = (z0.detach().mean(0), z1.detach().mean(0))
+            if all(_mean_is_small(z, m) for z, m in zip((z0, z1), means)):
+                return z0.detach(), z1.detach()
         key = (tuple(z0.shape), tuple(z1.shape), dtype, z0.device)
         if self._workspace is None or self._workspace[0] != key:
             self._workspace = (
@@ -411,7 +370,11 @@ class ExactOT(Coupler):
                 torch.empty(z0.shape, dtype=dtype, device=z0.device),
                 torch.empty(z1.shape, dtype=dtype, device=z0.device),
             )
-        return centred(z0.detach(), z1.detach(), self.precision, out=self._workspace[1:])
+        if means is None:
+            return centred(z0.detach(), z1.detach(), self.precision, out=self._workspace[1:])
+        with torch.no_grad():
+            a, b = self._workspace[1:]
+            return torch.sub(z0, means[0], out=a), torch.sub(z1, means[1], out=b)
 
     def _cost_matrix(self, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
         """The solver's float64 (N, N) cost matrix of centred ``a``, ``b``, in a kept buffer.

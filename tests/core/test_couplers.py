@@ -14,6 +14,7 @@ from scipy.optimize import linprog
 
 import flowkit
 from flowkit.couplers import auction
+from flowkit.couplers import exact as exact_module
 from flowkit.couplers.ctransform import CTransformOT, repair, semi_dual
 from flowkit.couplers.exact import ExactOT, pairing_cost, solve_assignment
 
@@ -95,6 +96,24 @@ def test_exact_float32_large_offset_is_still_optimal():
     rand = pairing_cost(a, b, torch.arange(256))
     assert ours == pytest.approx(opt, rel=1e-7)
     assert (naive - opt) / (rand - opt) > 1e-2  # the reference can fail: naive loses > 1% of the OT gain
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.05, 0.3, 1000.0])
+def test_exact_float32_above_d64_centres_only_where_the_mean_is_not_small(offset, monkeypatch):
+    """D = 960 float32: batches with a small mean skip the centring copy, batches with a
+    large one are centred; either way the pairing is the float64 optimum, and it is the
+    pairing of the always-centred path."""
+    z0, z1 = data(256, (960,), dtype=torch.float32, seed=5, offset=offset)
+    a, b = z0.double(), z1.double()
+    coupler = ExactOT()
+    skipped = coupler._centred(z0, z1)[0].data_ptr() == z0.data_ptr()
+    # |mean|^2 / mean square of z0: 0.05^2 / 1.0025 = 0.25% (skips), 0.3^2 / 1.09 = 8% (centres)
+    assert skipped == (offset < 0.1)
+    opt = pairing_cost(a, b, ExactOT(precision="float64").assign(a, b))
+    ours = coupler.assign(z0, z1)
+    assert pairing_cost(a, b, ours) == pytest.approx(opt, rel=1e-7)
+    monkeypatch.setattr(exact_module, "UNCENTRED_MEAN_SHARE", -1.0)  # centre every batch
+    assert torch.equal(ExactOT().assign(z0, z1), ours)
 
 
 def test_exact_recovers_a_hidden_permutation():
