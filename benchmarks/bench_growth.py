@@ -180,11 +180,11 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    load0 = os.getloadavg()
+    load0, commit = os.getloadavg(), _commit()  # the commit whose code runs
     rows, note = run(args.sizes, args.dims, families, args.repeats, args.budget_s, args.seed)
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
-        f"{date}, commit {_commit()}, {platform.machine()} {platform.processor() or platform.system()}, "
+        f"{date}, commit {commit}, {platform.machine()} {platform.processor() or platform.system()}, "
         f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end; "
         f"torch {torch.__version__} ({torch.get_num_threads()} threads); exact_ot solver: {auction.describe()}; "
         f"{note}; medians of {args.repeats} interleaved calls after 1 first call each (its peak memory).\n"
