@@ -11,6 +11,13 @@ that fails to import never breaks the registry: it is reported by a warning and 
 :meth:`Registry.broken`, and building it raises :class:`PluginError` chained to the
 original exception.
 
+Every name table of the two packages is a :class:`Registry` (flowkit's couplers, drifts,
+objectives and samplers; flowkit_motion's datasets, evaluators, VQ-VAE presets and
+ablation scales), so an unknown name fails the same way everywhere
+(:func:`unknown_name`). Built-in entries are registered when their module is imported, so
+an entry a user registers joins them and never hides them. Entries are factories by
+default; a table of plain values (presets) says ``factories=False``.
+
 Example:
     >>> from flowkit.registry import Registry
     >>> reg = Registry("example.group", "widget")
@@ -27,7 +34,9 @@ from __future__ import annotations
 import difflib
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, Iterable, Iterator, TypeVar
+
+import entrypoints
 
 from flowkit.options import check_options as _check_options
 from flowkit.options import spec_from
@@ -39,6 +48,64 @@ BUILTIN = "built-in"
 
 class PluginError(RuntimeError):
     """A plug-in's entry point could not be loaded or registered."""
+
+
+class UnknownNameError(KeyError, ValueError):
+    """A name that a :class:`Registry` does not hold.
+
+    Both a ``KeyError`` (a failed look-up) and a ``ValueError`` (a bad argument value), so
+    callers catching either keep working; its text is the message itself (a plain
+    ``KeyError`` would print it quoted).
+    """
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+def unknown_name(kind: str, name: object, available: Iterable[str]) -> UnknownNameError:
+    """The one unknown-name error: the name, the closest valid one and every valid one.
+
+    Args:
+        kind: what the names are ("sampler", "dataset", ...).
+        name: the name asked for.
+        available: the valid names.
+
+    Returns:
+        The error to raise.
+
+    Example:
+        >>> str(unknown_name("widget", "gaer", ["gear", "wheel"]))
+        "unknown widget 'gaer'; did you mean 'gear'? available: gear, wheel"
+    """
+    names = sorted(available)
+    close = difflib.get_close_matches(str(name), names, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ";"
+    return UnknownNameError(f"unknown {kind} {name!r}{hint} available: {', '.join(names) or '(none)'}")
+
+
+@dataclass(frozen=True)
+class Discovered:
+    """One entry point of a plug-in group, not yet loaded."""
+
+    name: str
+    source: str  # "<distribution> <version>"
+    load: Callable[[], Any]
+
+
+def discover_plugins(group: str) -> list[Discovered]:
+    """The entry points that installed distributions declare in ``group`` (nothing imported).
+
+    The one place that scans entry points; :class:`Registry` loads what it returns.
+
+    Raises:
+        Exception: whatever the metadata scan raises (a malformed metadata file).
+    """
+    found = []
+    for ep in entrypoints.get_group_all(group):
+        distro = getattr(ep, "distro", None)
+        source = f"{distro.name} {distro.version}" if distro is not None else "unknown distribution"
+        found.append(Discovered(ep.name, source, ep.load))
+    return found
 
 
 @dataclass(frozen=True)
@@ -62,14 +129,24 @@ class BrokenPlugin:
 class Registry:
     """A registry of named factories for one kind of component.
 
+    It reads as a mapping too: ``registry[name]`` is :meth:`get`, iteration gives the
+    names.
+
     Args:
         group: entry-point group scanned for plug-ins (``None`` disables plug-ins).
         kind: what the entries are ("coupler", "sampler", ...), used in messages.
+        factories: entries are callables that :meth:`build` calls (``False``: plain values).
     """
 
-    def __init__(self, group: str | None, kind: str) -> None:
+    def __init__(
+        self,
+        group: str | None,
+        kind: str,
+        factories: bool = True,
+    ) -> None:
         self.group = group
         self.kind = kind
+        self.factories = factories
         self._entries: dict[str, Entry] = {}
         self._broken: dict[str, BrokenPlugin] = {}
         self._plugins_loaded = group is None
@@ -87,7 +164,7 @@ class Registry:
             raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
 
         def decorate(obj: F) -> F:
-            if not callable(obj):
+            if self.factories and not callable(obj):
                 raise TypeError(f"{self.kind} {name!r}: factory must be callable, got {obj!r}")
             if name in self._entries:
                 previous = self._entries[name]
@@ -106,16 +183,13 @@ class Registry:
         if self._plugins_loaded:
             return
         self._plugins_loaded = True  # set first: a plug-in may look names up while loading
-        import entrypoints
-
         try:
-            eps = entrypoints.get_group_all(self.group)
+            eps = discover_plugins(self.group)
         except Exception as exc:  # a malformed metadata file must not break built-ins
             warnings.warn(f"flowkit: could not scan entry points {self.group!r}: {exc}", stacklevel=3)
             return
         for ep in eps:
-            distro = getattr(ep, "distro", None)
-            source = f"{distro.name} {distro.version}" if distro is not None else "unknown distribution"
+            source = ep.source
             self._loading_source = source
             try:
                 obj = ep.load()
@@ -152,12 +226,22 @@ class Registry:
         self._load_plugins()
         return name in self._entries
 
-    def get(self, name: str) -> Callable[..., Any]:
-        """The factory registered as ``name``.
+    def __getitem__(self, name: str) -> Any:
+        return self.get(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names())
+
+    def __len__(self) -> int:
+        return len(self.names())
+
+    def get(self, name: str) -> Any:
+        """The factory (or value) registered as ``name``.
 
         Raises:
             PluginError: ``name`` is a plug-in that failed to load (original error chained).
-            KeyError: unknown name; the message lists the names and the closest match.
+            UnknownNameError: unknown name (a ``KeyError`` and a ``ValueError``); the
+                message lists the names and the closest match (:func:`unknown_name`).
         """
         self._load_plugins()
         if name in self._entries:
@@ -167,10 +251,7 @@ class Registry:
             raise PluginError(
                 f"{self.kind} {name!r} from {bad.source} failed to load: {type(bad.error).__name__}: {bad.error}"
             ) from bad.error
-        available = sorted(self._entries)
-        close = difflib.get_close_matches(str(name), available, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown {self.kind} {name!r}{hint} available: {', '.join(available) or '(none)'}")
+        raise unknown_name(self.kind, name, self._entries)
 
     def build(self, name: str, **options: Any) -> Any:
         """Build ``name`` with ``options`` after checking them against its signature.
@@ -182,6 +263,8 @@ class Registry:
                 ``TypeError`` and a ``ValueError``).
         """
         factory = self.get(name)
+        if not self.factories:
+            raise TypeError(f"{self.kind} entries are values, not factories: use get({name!r})")
         _check_options(options, spec_from(factory), where=f"{self.kind} {name!r}")
         return factory(**options)
 

@@ -24,6 +24,9 @@ import inspect
 from dataclasses import dataclass, field
 from typing import Any, Optional, Sequence
 
+import flowkit.samplers
+from flowkit.registry import Registry, unknown_name
+
 
 @dataclass(frozen=True)
 class AblationScale:
@@ -70,59 +73,58 @@ class AblationScale:
         return asdict(self)
 
 
-SCALES: dict[str, AblationScale] = {
-    p.name: p
-    for p in (
-        AblationScale(
-            name="tiny",
-            config_profile="tiny",
-            clips_per_label=12,
-            n=200,
-            repeats=2,
-            batch=100,
-            kid_subsets=5,
-            diversity_pairs=100,
-            multimodality_pairs=10,
-            table3_steps=(10, 20, 50),
-            steps=(1, 2, 10),
-            ttq_n=100,
-            ttq_every_epochs=1,
-            description="seconds-scale smoke test of the script (tiny models, 12 clips per action, n 200, R 2); "
-            "its numbers mean nothing",
-        ),
-        AblationScale(
-            name="cpu-quick",
-            config_profile="cpu-quick",
-            clips_per_label=None,
-            n=1000,
-            repeats=10,
-            batch=250,
-            kid_subsets=50,
-            diversity_pairs=200,
-            multimodality_pairs=20,
-            table3_steps=(100, 500, 1000),
-            steps=(1, 2, 10, 100),
-            description="2 CPU cores: the cpu-quick method profile (VQ-VAE cpu-quick; transformer drift width 128, "
-            "depth 2, 30 epochs), all training clips, n 1000 motions per row, R 10 repeats "
-            "(paper: 20), KID 50 subsets, timing over 4 batches of 250 after one warm-up batch",
-        ),
-        AblationScale(
-            name="paper",
-            config_profile="paper",
-            clips_per_label=None,
-            n=2000,
-            repeats=20,
-            batch=500,
-            kid_subsets=100,
-            diversity_pairs=200,
-            multimodality_pairs=20,
-            table3_steps=(100, 500, 1000),
-            steps=(1, 2, 10, 100),
-            ttq_every_epochs=25,
-            description="the paper's hyperparameters (500 epochs, paper VQ-VAE), for a GPU; n 2000, R 20",
-        ),
-    )
-}
+SCALES = Registry(None, "ablation scale", factories=False)
+for _scale in (
+    AblationScale(
+        name="tiny",
+        config_profile="tiny",
+        clips_per_label=12,
+        n=200,
+        repeats=2,
+        batch=100,
+        kid_subsets=5,
+        diversity_pairs=100,
+        multimodality_pairs=10,
+        table3_steps=(10, 20, 50),
+        steps=(1, 2, 10),
+        ttq_n=100,
+        ttq_every_epochs=1,
+        description="seconds-scale smoke test of the script (tiny models, 12 clips per action, n 200, R 2); "
+        "its numbers mean nothing",
+    ),
+    AblationScale(
+        name="cpu-quick",
+        config_profile="cpu-quick",
+        clips_per_label=None,
+        n=1000,
+        repeats=10,
+        batch=250,
+        kid_subsets=50,
+        diversity_pairs=200,
+        multimodality_pairs=20,
+        table3_steps=(100, 500, 1000),
+        steps=(1, 2, 10, 100),
+        description="2 CPU cores: the cpu-quick method profile (VQ-VAE cpu-quick; transformer drift width 128, "
+        "depth 2, 30 epochs), all training clips, n 1000 motions per row, R 10 repeats "
+        "(paper: 20), KID 50 subsets, timing over 4 batches of 250 after one warm-up batch",
+    ),
+    AblationScale(
+        name="paper",
+        config_profile="paper",
+        clips_per_label=None,
+        n=2000,
+        repeats=20,
+        batch=500,
+        kid_subsets=100,
+        diversity_pairs=200,
+        multimodality_pairs=20,
+        table3_steps=(100, 500, 1000),
+        steps=(1, 2, 10, 100),
+        ttq_every_epochs=25,
+        description="the paper's hyperparameters (500 epochs, paper VQ-VAE), for a GPU; n 2000, R 20",
+    ),
+):
+    SCALES.register(_scale.name, _scale)
 
 
 @dataclass(frozen=True)
@@ -227,8 +229,6 @@ def config_sampler(training: str) -> str:
 
 def sampler_accepts(name: str, option: str) -> bool:
     """Whether the registered sampler ``name`` takes the keyword option ``option``."""
-    import flowkit.samplers
-
     return option in inspect.signature(flowkit.samplers.get(name).__init__).parameters
 
 
@@ -238,10 +238,6 @@ def check_samplers(names: Sequence[str]) -> list[str]:
     Raises:
         ValueError: an unknown name (the message lists the installed samplers).
     """
-    import difflib
-
-    import flowkit.samplers
-
     installed = flowkit.samplers.names()
     out = []
     for raw in names:
@@ -249,9 +245,7 @@ def check_samplers(names: Sequence[str]) -> list[str]:
         if not name:
             continue
         if name not in installed:
-            close = difflib.get_close_matches(name, installed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"--samplers: unknown sampler {name!r}{hint}; installed samplers: {', '.join(installed)}")
+            raise ValueError(f"--samplers: {unknown_name('sampler', name, installed)}")
         if name not in out:
             out.append(name)
     if not out:

@@ -1,32 +1,47 @@
-"""``load_dataset(name, ...)``: datasets by registry-style name (configs and the CLI use it)."""
+"""``load_dataset(name, ...)``: datasets by name (configs and the CLI use it).
+
+The names are a :class:`flowkit.registry.Registry` (:data:`DATASETS`) holding the built-in
+loaders from import on, so a loader registered with :func:`register_dataset` joins them.
+"""
 
 from __future__ import annotations
 
 from typing import Any, Callable, Dict, List, Mapping
 
+from flowkit.registry import Registry
+from flowkit_motion.data import bandai, folder, humanact12, humanml3d
 from flowkit_motion.data.clips import MotionClips
 
-__all__ = ["load_dataset", "dataset_names", "register_dataset", "dataset_options"]
+__all__ = ["DATASETS", "load_dataset", "dataset_names", "register_dataset", "dataset_options"]
 
-_LOADERS: Dict[str, Callable[..., MotionClips]] = {}
+DATASETS = Registry(None, "dataset")
 
 
-def register_dataset(name: str):
-    """Decorator adding a loader ``f(split=..., root=..., **options) -> MotionClips``."""
+def register_dataset(name: str) -> Callable[[Callable[..., MotionClips]], Callable[..., MotionClips]]:
+    """Decorator adding a loader ``f(split=..., root=..., **options) -> MotionClips``.
 
-    def deco(fn):
-        if name in _LOADERS:
-            raise ValueError(f"dataset {name!r} is already registered")
-        _LOADERS[name] = fn
-        return fn
+    Args:
+        name: the dataset name (``data.name`` of a config, ``--data`` of the CLI).
 
-    return deco
+    Returns:
+        The decorator (it returns the loader unchanged).
+
+    Raises:
+        ValueError: ``name`` is already registered.
+
+    Example:
+        >>> @register_dataset("my-mocap")  # doctest: +SKIP
+        ... def load_my_mocap(split="all", root=None, **options):
+        ...     return load_dataset("bvh-folder", split=split, root=root or "~/mocap", **options)
+        >>> {"bandai-namco-2", "bvh-folder"} <= set(dataset_names())  # the built-ins stay
+        True
+    """
+    return DATASETS.register(name)
 
 
 def dataset_names() -> List[str]:
     """Names accepted by :func:`load_dataset`."""
-    _ensure_registered()
-    return sorted(_LOADERS)
+    return DATASETS.names()
 
 
 def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionClips:
@@ -42,16 +57,14 @@ def load_dataset(name: str, split: str = "all", root=None, **options) -> MotionC
     Returns:
         MotionClips.
 
+    Raises:
+        flowkit.registry.UnknownNameError: an unknown name (a ``ValueError``).
+
     Example:
         >>> ds = load_dataset("bandai-namco-2", split="train")  # doctest: +SKIP
         >>> x, y = ds.windows(length=60, mode="random", rng=0)  # doctest: +SKIP
     """
-    _ensure_registered()
-    try:
-        fn = _LOADERS[name]
-    except KeyError:
-        raise ValueError(f"dataset: unknown name {name!r}; known: {', '.join(dataset_names())}") from None
-    return fn(split=split, root=root, **options)
+    return DATASETS.get(name)(split=split, root=root, **options)
 
 
 # config key -> the datasets whose loaders take it
@@ -92,17 +105,8 @@ def dataset_options(data: Mapping[str, Any]) -> Dict[str, Any]:
     return out
 
 
-def _ensure_registered() -> None:
-    if _LOADERS:
-        return
-    from flowkit_motion.data import bandai, folder
-
-    register_dataset(bandai.NAME)(bandai.load_bandai)
-    register_dataset(bandai.BANDAI_1.name)(bandai.load_bandai1)
-    register_dataset(folder.NAME)(folder.load_bvh_folder)
-    try:
-        from flowkit_motion.data import humanact12, humanml3d
-    except ImportError:  # pragma: no cover - modules are part of the package
-        return
-    register_dataset("humanact12")(humanact12.load_humanact12)
-    register_dataset("humanml3d")(humanml3d.load_humanml3d)
+register_dataset(bandai.NAME)(bandai.load_bandai)
+register_dataset(bandai.BANDAI_1.name)(bandai.load_bandai1)
+register_dataset(folder.NAME)(folder.load_bvh_folder)
+register_dataset("humanact12")(humanact12.load_humanact12)
+register_dataset("humanml3d")(humanml3d.load_humanml3d)

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Union
 
+from flowkit.registry import Registry
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.train import (
     RECIPE_VERSION,
@@ -18,7 +19,8 @@ from flowkit_motion.eval.train import (
     train_evaluator,
 )
 
-EVALUATOR_NAMES = ("bandai-namco-2", "bandai-namco-1", "bvh-folder", "humanact12")
+# name -> loader(name, path, train_if_missing, root, log, target, data_options) -> MotionEvaluator
+EVALUATORS = Registry(None, "evaluator")
 # skeleton name -> evaluator name, for sample files that do not say which dataset they model
 BY_SKELETON = {"bandai-namco-2": "bandai-namco-2", "smpl-24": "humanact12"}
 
@@ -117,12 +119,28 @@ def load_evaluator(
         torch.Size([1000, 30])
     """
     check_target(target)
-    if name == "humanact12":
-        if target != "action":
-            raise ValueError("target: the humanact12 evaluator recognises actions only")
-        return load_humanact12_evaluator(path)
-    if name not in TRAINABLE:
-        raise ValueError(f"evaluator: unknown name {name!r}; known: {', '.join(EVALUATOR_NAMES)}")
+    return EVALUATORS.get(name)(name, path, train_if_missing, root, log, target, data_options)
+
+
+def _pretrained_humanact12(
+    name: str, path: Any, train_if_missing: bool, root: Any, log: Any, target: str, data_options: Any
+) -> MotionEvaluator:
+    """The Action2Motion checkpoint of the shared data folder (or ``path``): actions only."""
+    if target != "action":
+        raise ValueError("target: the humanact12 evaluator recognises actions only")
+    return load_humanact12_evaluator(path)
+
+
+def _trained_or_cached(
+    name: str,
+    path: Any,
+    train_if_missing: bool,
+    root: Any,
+    log: Optional[Callable[[str], None]],
+    target: str,
+    data_options: Optional[Mapping[str, Any]],
+) -> MotionEvaluator:
+    """``path``, else the cached file, else the shipped one, else one trained now (:func:`load_evaluator`)."""
     if path is not None:
         return MotionEvaluator.load(path)
     file = cached_path(name, target, root=root, data_options=data_options)
@@ -157,3 +175,8 @@ def load_evaluator(
             f"clips, {report['seconds']:.0f} s"
         )
     return MotionEvaluator.load(file)
+
+
+for _name in TRAINABLE:
+    EVALUATORS.register(_name, _trained_or_cached)
+EVALUATORS.register("humanact12", _pretrained_humanact12)

@@ -30,7 +30,6 @@ Example:
 from __future__ import annotations
 
 import copy
-import difflib
 import json
 import os
 import tomllib
@@ -40,6 +39,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 from flowkit.fileio import atomic_write_text
 from flowkit.options import OptionError
+from flowkit.registry import unknown_name
 from flowkit.tomlio import dumps as toml_dumps
 from flowkit_motion.method.schema import (
     ConfigError,
@@ -74,10 +74,7 @@ def config_path(name_or_path: str | os.PathLike) -> Path:
         return path
     path = CONFIG_DIR / f"{text}.toml"
     if not path.is_file():
-        names = available_configs()
-        close = difflib.get_close_matches(text, names, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ConfigError(f"unknown config {text!r}{hint} available: {', '.join(names)}")
+        raise ConfigError(str(unknown_name("config", text, available_configs())))
     return path
 
 

@@ -17,6 +17,8 @@ import inspect
 from dataclasses import asdict, dataclass
 from typing import Any, Literal, Optional
 
+from flowkit.registry import Registry
+
 from .model import MotionVQVAE
 
 
@@ -159,18 +161,19 @@ CPU_QUICK = VQVAEPreset(
     ),
 )
 
-PRESETS: dict[str, VQVAEPreset] = {p.name: p for p in (PAPER, CPU_QUICK)}
+PRESETS = Registry(None, "VQ-VAE preset", factories=False)
+for _preset in (PAPER, CPU_QUICK):
+    PRESETS.register(_preset.name, _preset)
 
 
 def get_preset(name: str) -> VQVAEPreset:
     """The preset called ``name``.
 
     Raises:
-        ValueError: unknown name (the message lists the known ones).
+        flowkit.registry.UnknownNameError: unknown name (a ``ValueError``; the message
+            lists the known ones and the closest).
     """
-    if name not in PRESETS:
-        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    return PRESETS[name]
+    return PRESETS.get(name)
 
 
 def build_vqvae(preset: str, num_joints: int, frames: int, **overrides: Any) -> MotionVQVAE:

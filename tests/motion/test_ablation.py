@@ -13,6 +13,7 @@ import json
 
 import pytest
 
+from flowkit.registry import BUILTIN, Entry
 from flowkit_motion.ablation.measure import plan_digest
 from flowkit_motion.ablation.runner import main, run_ablation
 from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
@@ -33,7 +34,7 @@ def test_unknown_sampler_errors_clearly(tmp_path, capsys):
     rc = main(["--profile", "tiny", "--out", str(tmp_path), "--samplers", "divsde,no_such_sampler"])
     err = capsys.readouterr().err
     assert rc == 2
-    assert "no_such_sampler" in err and "installed samplers" in err and "divsde" in err
+    assert "unknown sampler 'no_such_sampler'" in err and "available: " in err and "divsde" in err
     assert not (tmp_path / "rows").exists()  # nothing was started
 
 
@@ -171,7 +172,7 @@ def test_a_changed_vqvae_profile_retrains_everything(tmp_path, monkeypatch):
 
     before = folders()
     changed = dataclasses.replace(profiles.CPU_QUICK, model={**profiles.CPU_QUICK.model, "temporal": "gru"})
-    monkeypatch.setitem(profiles.PRESETS, "cpu-quick", changed)
+    monkeypatch.setitem(profiles.PRESETS._entries, "cpu-quick", Entry("cpu-quick", changed, BUILTIN))
     after = folders()
     assert all(after[k] != before[k] for k in before)
 
