@@ -31,6 +31,7 @@ import time
 import torch
 
 import flowkit
+from flowkit.devices import add_device_argument, resolve_device
 from flowkit.train import TrainConfig, Trainer
 
 try:
@@ -52,7 +53,7 @@ def build(workload: str, device: str):
         model = flowkit.drifts.build("mlp", dim=2, hidden=256, depth=3)
     else:
         data = torch.randn(256 * 8, 15, 512, generator=gen)
-        if device == "cuda":
+        if device.startswith("cuda"):
             model = flowkit.drifts.build("transformer", dim=512, seq_len=15, width=512, depth=8, heads=8)
         else:
             model = flowkit.drifts.build("transformer", dim=512, seq_len=15, width=128, depth=2, heads=4)
@@ -66,7 +67,7 @@ def time_steps(workload: str, coupler: str, mode: str, steps: int, warmup: int, 
     stamps: list[float] = []
 
     def timed(m, batch, g):
-        if device == "cuda":
+        if device.startswith("cuda"):
             torch.cuda.synchronize()
         stamps.append(time.perf_counter())
         return loss(m, batch, g)
@@ -92,7 +93,7 @@ def time_steps(workload: str, coupler: str, mode: str, steps: int, warmup: int, 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    add_device_argument(ap)
     ap.add_argument("--workloads", default="toy2d,latent")
     ap.add_argument("--couplers", default="random,exact_ot,ctransform_ot")
     ap.add_argument("--modes", default="inline,thread,process,process4")
@@ -106,11 +107,13 @@ def main(argv: list[str]) -> int:
         args.workloads, args.steps, args.repeats = "toy2d", 10, 1
     if args.threads:
         torch.set_num_threads(args.threads)
-    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    device = str(resolve_device(args.device))
     if objectives is None:
         print("flowkit.objectives is missing; nothing to benchmark", file=sys.stderr)
         return 1
-    name = torch.cuda.get_device_name() if device == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
+    name = (
+        torch.cuda.get_device_name(device) if device.startswith("cuda") else f"cpu ({torch.get_num_threads()} threads)"
+    )
     print(
         f"# bench_training: batch 256, {args.steps} timed steps after {args.warmup},"
         f" median of {args.repeats} repeats, device {name}"

@@ -18,6 +18,7 @@ from typing import Any, Literal, Optional, Union
 
 from flowkit import tomlio
 from flowkit.checks import check_nonnegative, check_positive, check_positive_int
+from flowkit.devices import device_name
 from flowkit.fileio import atomic_write_text
 from flowkit.options import OptionError, OptionSpec, check_options, spec_from
 
@@ -73,7 +74,9 @@ class TrainConfig:
         mixed_precision: "no", "bf16" or "fp16" autocast; applied on CUDA only (CPU runs
             stay in float32 so that CPU results are bitwise reproducible).
         seed: seed of everything the trainer draws (data order, noise, objective).
-        device: "cpu", "cuda" or "auto" (cuda when available).
+        device: "auto" (cuda when available, else cpu), "cpu", "cuda", "cuda:N" or "mps"
+            (:func:`flowkit.devices.resolve_device`; under torchrun each rank takes the
+            CUDA device of its local rank).
         checkpoint_every: save a checkpoint every this many steps (and always at the
             end); None = only at the end.
         keep_last: how many recent checkpoints to keep (the best one is kept as well).
@@ -115,7 +118,7 @@ class TrainConfig:
     warmup_steps: int = 0
     mixed_precision: Literal["no", "bf16", "fp16"] = "no"
     seed: int = 0
-    device: Literal["cpu", "cuda", "auto"] = "auto"
+    device: str = "auto"
     checkpoint_every: Optional[int] = None
     keep_last: int = 3
     best_metric: Optional[str] = None
@@ -129,6 +132,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         check_options({f.name: getattr(self, f.name) for f in fields(self)}, _spec(), where="TrainConfig")
         self.betas = tuple(float(b) for b in self.betas)  # type: ignore[assignment]
+        self.device = device_name(self.device)
         if self.max_steps is not None:
             check_positive_int(self.max_steps, "max_steps")
         if self.epochs is not None:

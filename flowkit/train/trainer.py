@@ -31,6 +31,7 @@ from typing import Any, Callable, Optional, Sequence, Union
 import numpy as np
 import torch
 
+from flowkit.devices import resolve_device
 from flowkit.fileio import fsync_dir
 from flowkit.rng import RankGenerator
 from flowkit.train import distributed
@@ -180,14 +181,15 @@ class Trainer:
                 raise TypeError(f"hooks[{i}] must be callable(trainer), got {type(hook).__name__}")
         self.run_dir = Path(run_dir) if run_dir is not None else None
 
-        if config.device == "auto":
-            device_type = "cuda" if torch.cuda.is_available() else "cpu"
-        else:
-            device_type = config.device
-            if device_type == "cuda" and not torch.cuda.is_available():
-                raise ValueError("device 'cuda' was asked for but CUDA is not available; use 'cpu' or 'auto'")
+        asked = resolve_device(config.device)  # a device this machine lacks: ValueError naming it
+        device_type = asked.type
         self.rank, self.world_size, local_rank = distributed.setup(device_type)
-        self.device = torch.device(f"cuda:{local_rank}" if device_type == "cuda" else "cpu")
+        if device_type == "cuda":
+            # under torchrun each rank owns the GPU of its local rank; alone, "cuda:N" is GPU N
+            index = local_rank if self.world_size > 1 or asked.index is None else asked.index
+            self.device = torch.device("cuda", index)
+        else:
+            self.device = asked
         self.is_main = self.rank == 0
 
         self.model = model.to(self.device)

@@ -31,6 +31,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import torch
 
+from flowkit.devices import add_device_argument
 from flowkit_motion.ablation.measure import Trainings, measure_curve, measure_row, plan_digest, stratified_subset
 from flowkit_motion.ablation.report import tables_markdown, write_plots
 from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
@@ -63,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
         default=",".join(DEFAULT_SAMPLERS),
         help="samplers of the steps ablation, any installed name incl. plug-ins (default divsde,euler)",
     )
-    p.add_argument("--device", default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
+    add_device_argument(p, what="training and sampling")
     p.add_argument("--list", action="store_true", help="print the row ids (and their trainings) and exit")
     p.add_argument(
         "--no-progress",

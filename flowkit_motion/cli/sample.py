@@ -14,6 +14,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from flowkit.devices import add_device_argument
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -67,7 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
-    p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
+    add_device_argument(p, default=None, what="sampling")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
     from flowkit_motion.cli.train import add_progress_arguments

@@ -11,6 +11,9 @@ import argparse
 import signal
 import sys
 
+from flowkit.cli_errors import command_device
+from flowkit.devices import add_device_argument
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -25,7 +28,7 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 = any free port)")
     p.add_argument("--max-n", type=int, default=100, help="most motions per request (default 100)")
     p.add_argument("--max-steps", type=int, default=1000, help="most sampler steps per request (default 1000)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    add_device_argument(p, default="cpu", what="the served model")
     p.add_argument("--quiet", action="store_true", help="no line per request on stderr")
     p.set_defaults(func=run)
 
@@ -33,6 +36,8 @@ def register(subparsers) -> None:
 def load_pipeline(args: argparse.Namespace):
     """The pipeline named by --run or --pretrained, and a name for the page."""
     import flowkit_motion
+
+    device = command_device(args.device)  # an unknown or absent device: one error line
 
     if args.pretrained is not None:
         load_pretrained = getattr(flowkit_motion, "load_pretrained", None)
@@ -46,11 +51,9 @@ def load_pipeline(args: argparse.Namespace):
             takes_device = "device" in inspect.signature(load_pretrained).parameters
         except (TypeError, ValueError):
             takes_device = False
-        pipe = (
-            load_pretrained(args.pretrained, device=args.device) if takes_device else load_pretrained(args.pretrained)
-        )
+        pipe = load_pretrained(args.pretrained, device=device) if takes_device else load_pretrained(args.pretrained)
         return pipe, args.pretrained
-    return flowkit_motion.load(args.run, device=args.device), str(args.run)
+    return flowkit_motion.load(args.run, device=device), str(args.run)
 
 
 def _interrupt(signum, frame) -> None:

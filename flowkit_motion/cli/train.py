@@ -15,6 +15,8 @@ import argparse
 import json
 import os
 
+from flowkit.devices import add_device_argument
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from flowkit_motion.method.config import available_configs
@@ -64,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="continue an interrupted run in --out from its last checkpoints (same settings)",
     )
-    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default=None, help="override the training device")
+    add_device_argument(p, default=None, what="both training stages", unset="the config's [stage1/2.train] device")
     add_progress_arguments(p)
     p.set_defaults(func=run)
 

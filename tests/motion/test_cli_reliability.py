@@ -132,8 +132,9 @@ def test_device_errors_are_one_line(tmp_path):
         2,
         "error: device 'tpu' is unknown",
     )
-    usage = motion(*TINY, "--out", str(tmp_path / "r"), "--device", "tpu")  # argparse: usage + one error line
-    assert usage.returncode == 2 and "argument --device: invalid choice: 'tpu'" in usage.stderr.splitlines()[-1]
+    # train reads --device the way sample does (one resolver): the same one line, nothing written
+    one_error_line(motion(*TINY, "--out", str(tmp_path / "r"), "--device", "tpu"), 2, "error: device 'tpu' is unknown")
+    assert not (tmp_path / "r").exists()
     if not torch.cuda.is_available():
         one_error_line(
             motion("sample", "--run", str(tmp_path), "--device", "cuda", "--out", str(tmp_path / "s.npz")),
