@@ -53,25 +53,14 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import torch
+from common import FAMILIES, family_batch, parse_ints
 
 import flowkit
 from flowkit.couplers import auction
 from flowkit.couplers.exact import pairing_cost
 
-
-def _ints(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
-    return values
-
-
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 _clock = time.perf_counter
-FAMILIES = ("gauss", "8gaussians-to-moons", "normal-to-8gaussians", "motion", "latents")
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
@@ -106,67 +95,6 @@ def load_torchcfm() -> tuple[Optional[type], str]:
     except Exception as exc:  # absent, or present but broken: either way no comparison rows
         return None, f"torchcfm not importable ({type(exc).__name__}: {exc}); its columns are n/a"
     return OTPlanSampler, f"torchcfm {getattr(torchcfm, '__version__', '?')}"
-
-
-_MOTION: list = []
-
-
-def motion_frames() -> Optional[torch.Tensor]:
-    """All Bandai-Namco-2 frames as one (F, 63) float32 tensor, or None without the data."""
-    if not _MOTION:
-        try:
-            from flowkit_motion.data.bandai import load_bandai
-
-            clips = load_bandai("all")
-            _MOTION.append(torch.cat([torch.as_tensor(p).reshape(p.shape[0], -1) for p in clips.positions]).float())
-        except Exception as exc:  # no data here: the family is skipped, and the reason printed
-            print(f"# motion family skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
-            _MOTION.append(None)
-    return _MOTION[0]
-
-
-_LATENTS: list = []
-
-
-def motion_latents() -> Optional[torch.Tensor]:
-    """(clips, 960) normalised latents of the pretrained model, one window per training clip."""
-    if not _LATENTS:
-        try:
-            import flowkit_motion
-            from flowkit_motion.data import load_dataset
-
-            pipe = flowkit_motion.load_pretrained("bandai-namco-2", device="cpu")
-            x, _ = load_dataset("bandai-namco-2", split="train").windows(pipe.window, mode="random", rng=0)
-            _LATENTS.append(torch.cat([pipe.encode(x[s : s + 256]).flatten(1) for s in range(0, len(x), 256)]).float())
-        except Exception as exc:  # no data or no model here: the family is skipped, and the reason printed
-            print(f"# latents family skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
-            _LATENTS.append(None)
-    return _LATENTS[0]
-
-
-def family_batch(family: str, b: int, d: int, g: torch.Generator) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
-    """(z0, z1) of ``family`` with B = b, D = d, or None where the family has no such cell."""
-    if family == "latents":
-        z = motion_latents() if d == 960 else None
-        if z is None or b > z.shape[0]:
-            return None
-        return z[torch.randperm(z.shape[0], generator=g)[:b]], torch.randn(b, d, generator=g)
-    if family == "gauss":
-        return torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
-    if family in ("8gaussians-to-moons", "normal-to-8gaussians"):
-        if d != 2:
-            return None
-        from flowkit.bench.toy2d import draw
-
-        return draw(family, b, g)
-    frames = motion_frames() if d > 2 else None
-    if frames is None:
-        return None
-    span = -(-d // frames.shape[1])  # frames per window
-    starts = torch.randint(0, frames.shape[0] - span, (b,), generator=g)
-    z0 = torch.stack([frames[s : s + span].reshape(-1)[:d] for s in starts.tolist()])
-    z0 = (z0 - z0.mean(0)) / z0.std(0).clamp_min(1e-6)
-    return z0, torch.randn(b, d, generator=g)
 
 
 def run(
@@ -281,8 +209,8 @@ def _families(text: str) -> tuple[str, ...]:
 
 def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", type=_ints, default=[256, 512, 1024], help="batch sizes B")
-    p.add_argument("--dims", type=_ints, default=[2, 16, 64, 960, 7680], help="flattened dims D")
+    p.add_argument("--sizes", type=parse_ints, default=[256, 512, 1024], help="batch sizes B")
+    p.add_argument("--dims", type=parse_ints, default=[2, 16, 64, 960, 7680], help="flattened dims D")
     p.add_argument(
         "--families", type=_families, default=FAMILIES, help=f"batch families, comma-separated: {', '.join(FAMILIES)}"
     )

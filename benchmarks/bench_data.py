@@ -14,20 +14,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-
-def _median_time(fn, repeats: int) -> float:
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+from common import median_time, print_header
 
 
 def main(argv=None) -> int:
@@ -38,7 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--unpack", action="store_true", help="also time unpacking the archive into a fresh cache")
     ap.add_argument("--only", choices=["all", "folder"], default="all", help="'folder': only the bvh-folder case")
     args = ap.parse_args(argv)
-    _print_header()
+    print_header()
 
     from flowkit_motion.data import load_dataset, read_bvh, write_bvh
     from flowkit_motion.data.bandai import default_root, parse_folder, resolve_source
@@ -71,20 +63,20 @@ def main(argv=None) -> int:
         return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
     c0 = _cpu()
-    t_full = _median_time(lambda: parse_folder(folder, workers=args.workers), args.repeats)
+    t_full = median_time(lambda: parse_folder(folder, workers=args.workers), args.repeats)
     cpu = (_cpu() - c0) / args.repeats
     rows.append((f"full parse+FK+resample, {n} clips, {args.workers} procs", t_full, "<= 20 s"))
     # on a shared machine wall time is inflated; CPU seconds / workers bounds the idle wall time
     rows.append((f"  same, CPU seconds (all processes) / {args.workers}", cpu / args.workers, "(idle estimate)"))
     load_dataset("bandai-namco-2", split="all", root=root)  # make sure the cache exists
-    t_cached = _median_time(lambda: load_dataset("bandai-namco-2", split="train", root=root), args.repeats * 2)
+    t_cached = median_time(lambda: load_dataset("bandai-namco-2", split="train", root=root), args.repeats * 2)
     rows.append(("cached load (split=train)", t_cached, "<= 2 s"))
     sample = files[:: max(1, n // 50)]
-    t_read = _median_time(lambda: [read_bvh(f) for f in sample], args.repeats) / len(sample)
+    t_read = median_time(lambda: [read_bvh(f) for f in sample], args.repeats) / len(sample)
     rows.append(("read_bvh per clip (1 proc)", t_read, "-"))
     ms = [read_bvh(f) for f in sample[:10]]
     with tempfile.TemporaryDirectory() as d:
-        t_write = _median_time(
+        t_write = median_time(
             lambda: [write_bvh(Path(d) / "x.bvh", m.positions[:, 1:], "bandai-namco-2", m.fps) for m in ms],
             args.repeats,
         ) / len(ms)
@@ -93,33 +85,12 @@ def main(argv=None) -> int:
         x, y = clips.windows(60)
         idx = list(range(0, len(x), max(1, len(x) // 16)))[:16]
         titles = [clips.label_names[y[i]] for i in idx]
-        t_render = _median_time(
+        t_render = median_time(
             lambda: render_gif(x[idx], clips.skeleton, Path(d) / "g.gif", titles=titles), args.repeats
         )
         rows.append(("render_gif 4x4 grid, 60 frames", t_render, "< 30 s"))
     _print_rows(rows, args.repeats)
     return 0
-
-
-def _print_header() -> None:
-    import platform
-    import subprocess
-
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).parent,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = "unknown"
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(
-        f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}   commit {commit}   "
-        f"machine {platform.node()} ({os.cpu_count()} cores, {platform.machine()})   load {load} (1/5/15 min)"
-    )
 
 
 def _print_rows(rows, repeats: int) -> None:
@@ -152,8 +123,8 @@ def _bench_bvh_folder(files, repeats: int, workers: int):
             load_dataset("bvh-folder", root=src, label_pattern=pattern, workers=workers)
 
         try:
-            t_parse = _median_time(fresh, repeats)
-            t_cached = _median_time(
+            t_parse = median_time(fresh, repeats)
+            t_cached = median_time(
                 lambda: load_dataset("bvh-folder", split="train", root=src, label_pattern=pattern), repeats * 2
             )
         finally:

@@ -11,21 +11,11 @@ Each timing is the median of ``--runs`` runs. Run: python benchmarks/bench_metri
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from common import median_time
 
 from flowkit import metrics as M
-
-
-def timed(fn, runs: int) -> float:
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -52,13 +42,15 @@ def main() -> None:
     rows = []
     total = 0.0
     for name, fn in per_metric.items():
-        t = timed(lambda: M.repeat(fn, repeats=repeats), args.runs)
+        t = median_time(lambda: M.repeat(fn, repeats=repeats), args.runs)
         total += t
         rows.append((f"{name}, 1000 vs 1000, x{repeats}", t, None))
     rows.append((f"ALL metrics, 1000 vs 1000, x{repeats}", total, 5.0))
     big_r = torch.randn(5000, d, generator=g)
     big_f = torch.randn(5000, d, generator=g) + 0.2
-    rows.append(("precision_recall, 5000 vs 5000, x1", timed(lambda: M.precision_recall(big_r, big_f), args.runs), 5.0))
+    rows.append(
+        ("precision_recall, 5000 vs 5000, x1", median_time(lambda: M.precision_recall(big_r, big_f), args.runs), 5.0)
+    )
 
     print(f"flowkit.metrics benchmark: {d}-d features, torch threads = {args.threads}, median of {args.runs} runs")
     print(f"| {'case':<48} | {'seconds':>8} | {'target':>7} | ok |")

@@ -25,14 +25,14 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
-from bench_data import _median_time, _print_header
+from common import median_time, print_header
 
 FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "motion" / "fixtures" / "run-0dda51c-tiny"
 
 
 def median_s(fn: Callable[[], Any], repeats: int) -> float:
     fn()  # warm-up: allocations, first-call dispatch
-    return _median_time(fn, repeats)
+    return median_time(fn, repeats)
 
 
 def untrained_parts(profile: str, config: str = "dsdfm") -> dict[str, Any]:
@@ -142,7 +142,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.untrained
         else run_parts(FIXTURE)
     )
-    _print_header()
+    print_header()
     vq_params = parts["vqvae"].num_parameters()["total"]
     drift_params = sum(p.numel() for p in parts["model"].parameters())
     print(

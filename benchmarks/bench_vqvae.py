@@ -23,7 +23,7 @@ import time
 from typing import Callable, Optional
 
 import torch
-from bench_data import _print_header
+from common import print_header
 
 from flowkit_motion.vqvae.presets import build_vqvae, get_preset
 
@@ -81,7 +81,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    _print_header()
+    print_header()
     print(
         f"torch {torch.__version__} (CPU capability {torch.backends.cpu.get_cpu_capability()}), "
         f"{torch.get_num_threads()} threads, {args.frames} frames x {args.joints} joints, "

@@ -209,12 +209,12 @@ def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run,
 
 
 def _benchmark_rows(script: str, args: list[str], values: int) -> dict[str, tuple[float, ...]]:
-    """Run benchmarks/<script> and read its table: row name -> the last ``values`` numbers."""
+    """Run benchmarks/studies/<script> and read its table: row name -> the last ``values`` numbers."""
     import subprocess
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / script
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "studies" / script
     proc = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = {}
@@ -229,7 +229,7 @@ def _benchmark_rows(script: str, args: list[str], values: int) -> dict[str, tupl
 
 @pytest.mark.slow
 def test_style_neighbours_benchmark_finds_real_windows_among_their_style(shared_data):
-    """benchmarks/style_neighbours.py on the shipped model: a real test window's nearest
+    """benchmarks/studies/style_neighbours.py on the shipped model: a real test window's nearest
     training latent has its style (measured 0.967 with the defaults; a wrong search gives
     about 1/7), and the generated row is scored on the same footing."""
     rows = _benchmark_rows(
@@ -245,7 +245,7 @@ def test_style_neighbours_benchmark_finds_real_windows_among_their_style(shared_
 
 @pytest.mark.slow
 def test_style_latent_classifier_benchmark_guides_towards_the_asked_style(shared_data):
-    """benchmarks/style_latent_classifier.py on the shipped model: the latent classifier
+    """benchmarks/studies/style_latent_classifier.py on the shipped model: the latent classifier
     separates real test latents' styles (measured 0.95 with these small settings; chance is
     1/7), and classifier guidance moves generated latents towards the asked style by that
     classifier (0.83 -> 0.93 measured; a wrong sign of the guidance term lowers it)."""
@@ -276,7 +276,7 @@ def test_style_latent_classifier_benchmark_guides_towards_the_asked_style(shared
 
 @pytest.mark.slow
 def test_style_ceiling_benchmark_separates_real_from_the_round_trip(shared_data):
-    """benchmarks/style_ceiling.py on the shipped model: real windows keep their style, the
+    """benchmarks/studies/style_ceiling.py on the shipped model: real windows keep their style, the
     VQ-VAE round trip is scored on the same windows and every diagnostic row is printed."""
     rows = _benchmark_rows("style_ceiling.py", ["--pretrained", "bandai-namco-2", "--per-clip", "1"], 3)
     assert len(rows) == 8, rows

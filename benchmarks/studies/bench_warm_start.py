@@ -1,8 +1,8 @@
 """exact_ot with and without its warm start across batches: CPU time and whether the pairing changes.
 
 Usage:
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_warm_start.py --sizes 256,1024 --batches 5
-    python benchmarks/bench_warm_start.py --sizes 256 --batches 100 --cells gauss:2,motion:16   # tie count
+    OPENBLAS_NUM_THREADS=1 python benchmarks/studies/bench_warm_start.py --sizes 256,1024 --batches 5
+    python benchmarks/studies/bench_warm_start.py --sizes 256 --batches 100 --cells gauss:2,motion:16   # tie count
 
 For every cell (``family:D``, families as in bench_couplers.py) a warm-starting coupler
 first sees one batch (its reference), then both couplers pair the same ``--batches`` new
@@ -23,10 +23,10 @@ from typing import Optional
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_couplers import FAMILIES, _ints, family_batch  # noqa: E402
-
 from flowkit.couplers.exact import ExactOT  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared helpers
+from common import FAMILIES, family_batch, parse_ints  # noqa: E402
 
 CELLS = "gauss:2,8gaussians-to-moons:2,normal-to-8gaussians:2,motion:16,motion:64,gauss:16,gauss:64,motion:960"
 
@@ -70,7 +70,7 @@ def cell(family: str, n: int, d: int, batches: int, seed: int) -> Optional[dict]
 
 def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", type=_ints, default=[256, 1024])
+    p.add_argument("--sizes", type=parse_ints, default=[256, 1024])
     p.add_argument("--cells", default=CELLS, help="comma-separated family:D")
     p.add_argument("--batches", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)

@@ -9,8 +9,8 @@ docs/quality.md:
   ``z <- z - h [(1 + r/2) v_k - (r/2) v_{k-1}]``, ``r = h_k / h_{k-1}`` (registered here as
   a plug-in sampler: it was measured and not shipped).
 
-    python benchmarks/multistep_screen.py --repeats 10 --threads 2 euler:4:1.5 dpmpp_2m:4:1.5 ab2:4:1.5
-    python benchmarks/multistep_screen.py --repeats 10 --threads 2 --steps 10 euler:8:1 dpmpp_2m:8:1 ab2:8:1
+    python benchmarks/studies/multistep_screen.py --repeats 10 --threads 2 euler:4:1.5 dpmpp_2m:4:1.5 ab2:4:1.5
+    python benchmarks/studies/multistep_screen.py --repeats 10 --threads 2 --steps 10 euler:8:1 dpmpp_2m:8:1 ab2:8:1
 
 Each argument is ``sampler:shift:guidance`` (``--steps`` steps each, default 5); n = 1000
 motions, seed 0, the model's shipped evaluators (docs/quality.md has the table).
@@ -20,13 +20,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Optional
 
 import torch
-from bench_data import _print_header
 
 from flowkit.samplers import register
 from flowkit.samplers.euler import EulerSampler
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared helpers
+from common import print_header  # noqa: E402
 
 
 @register("ab2")
@@ -70,7 +73,7 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     pipe = flowkit_motion.load_pretrained(args.pretrained)
     action_ev, style_ev = pretrained_evaluators(args.pretrained)
-    _print_header()
+    print_header()
     print(f"{args.pretrained}, {args.steps} steps, n = {args.n}, R = {args.repeats}, seed 0")
     print(
         f"{'sampler':10s} {'shift':>5s} {'w':>4s} {'evals':>5s} {'FID':>7s}"

@@ -9,8 +9,8 @@ the samples and of their nearest training latents decoded (if the latter is as l
 former, the sample sits in another style's region of the latent space: the drift, not
 the decoder, lost the style).
 
-    python benchmarks/style_neighbours.py --run runs/quality-deep4
-    python benchmarks/style_neighbours.py --pretrained bandai-namco-2 --guidance 2
+    python benchmarks/studies/style_neighbours.py --run runs/quality-deep4
+    python benchmarks/studies/style_neighbours.py --pretrained bandai-namco-2 --guidance 2
 
 Uses the bandai-namco-2 style evaluator (the shipped one with ``--pretrained``, else the
 cached one); ``--train-per-clip`` / ``--test-per-clip`` random windows of every clip.
@@ -20,12 +20,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
 import torch
-from bench_data import _print_header
-from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared helpers
+from common import add_source_arguments, load_source, print_header, split_latents, styles_missing  # noqa: E402
 
 
 def nearest(queries: torch.Tensor, keys: torch.Tensor, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +68,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         z_gen, cond, _ = pipe.sample_latents(a.n, sampler=sampler, seed=a.seed, guidance=a.guidance)
     s_gen = pipe.split_condition(cond, a.n)[1]
     train_flat = z_train.flatten(1)
-    _print_header()
+    print_header()
     print(
         f"source {a.run or a.pretrained}, {pipe.describe_sampler(sampler)}, guidance "
         f"{pipe.config['stage2'].get('guidance', 1.0) if a.guidance is None else a.guidance}; "

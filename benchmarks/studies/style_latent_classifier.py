@@ -13,8 +13,8 @@ Each row also gives the decoded motions' style accuracy by the style evaluator (
 motions, not on latents), so a row whose latent score rises while the decoded one does not
 shows a push the latent classifier believes and the motion does not carry.
 
-    python benchmarks/style_latent_classifier.py --pretrained bandai-namco-2
-    python benchmarks/style_latent_classifier.py --run runs/quality-deep4 --scales 0,2
+    python benchmarks/studies/style_latent_classifier.py --pretrained bandai-namco-2
+    python benchmarks/studies/style_latent_classifier.py --run runs/quality-deep4 --scales 0,2
 
 Uses the bandai-namco-2 action and style evaluators (the shipped ones with ``--pretrained``,
 else the cached ones); the run's own sampler and guidance unless ``--guidance`` is given.
@@ -26,17 +26,19 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from bench_data import _print_header
-from style_ceiling import add_source_arguments, load_source, split_latents, styles_missing
 from torch import nn
 
 from flowkit.objectives.derode import interpolate
 from flowkit.sde.base import expand_as_batch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared helpers
+from common import add_source_arguments, load_source, print_header, split_latents, styles_missing  # noqa: E402
 
 
 class NoisyLatentClassifier(nn.Module):
@@ -140,7 +142,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                 float((action_ev.logits(x).argmax(1).numpy() == actions).mean()),
             )
 
-    _print_header()
+    print_header()
     built, _ = sampler_for(pipe.config, None)
     cfg = pipe.config["stage2"].get("guidance", 1.0) if a.guidance is None else a.guidance
     print(

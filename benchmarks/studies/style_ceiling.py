@@ -6,8 +6,8 @@ the root path versus the pose (each swapped back to the real one), the size of t
 (the round trip's own error vectors added to OTHER windows, and isotropic noise) and
 temporal smoothing (a moving average, what an autoencoder's upsampling tends to do).
 
-    python benchmarks/style_ceiling.py --run runs/quality            # a run folder
-    python benchmarks/style_ceiling.py --pretrained bandai-namco-2   # the shipped model
+    python benchmarks/studies/style_ceiling.py --run runs/quality            # a run folder
+    python benchmarks/studies/style_ceiling.py --pretrained bandai-namco-2   # the shipped model
 
 Uses the bandai-namco-2 action and style evaluators (the shipped ones with
 ``--pretrained``, else the cached ones), ``--per-clip`` random windows of every test clip.
@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 import torch
-from bench_data import _print_header
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared helpers
+from common import add_source_arguments, load_source, print_header  # noqa: E402
 
 
 def batched(fn: Callable[[torch.Tensor], torch.Tensor], x: np.ndarray, batch: int = 512) -> np.ndarray:
@@ -52,59 +55,6 @@ def variants(x: np.ndarray, vqvae: torch.nn.Module, root: int, seed: int) -> dic
     }
 
 
-def split_latents(
-    pipe, split: str, per_clip: int, rng: np.random.Generator
-) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
-    """Normalised latents of ``per_clip`` random windows of every bandai-namco-2 clip of
-    ``split``, with their actions and styles."""
-    from flowkit_motion.data import load_dataset
-
-    data = load_dataset("bandai-namco-2", split=split)
-    windows = [data.windows(60, mode="random", rng=rng) for _ in range(per_clip)]
-    x = np.concatenate([w[0] for w in windows])
-    with torch.no_grad():
-        z = torch.cat([pipe.encode(x[s : s + 512]) for s in range(0, len(x), 512)])
-    return z, np.concatenate([w[1] for w in windows]), np.tile(data.styles, per_clip)
-
-
-def add_source_arguments(ap: argparse.ArgumentParser) -> None:
-    """``--run`` / ``--pretrained`` (one of them), ``--seed`` and ``--threads``."""
-    src = ap.add_mutually_exclusive_group(required=True)
-    src.add_argument("--run", help="a trained run folder")
-    src.add_argument("--pretrained", help="a shipped pretrained model name")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1)
-
-
-def load_source(a: argparse.Namespace) -> tuple:
-    """The pipeline of ``--run`` / ``--pretrained`` and its action and style evaluators
-    (the shipped ones of a pretrained model, else the cached bandai-namco-2 ones)."""
-    torch.set_num_threads(a.threads)
-    import flowkit_motion
-    from flowkit_motion.eval.registry import load_evaluator
-
-    if a.pretrained:
-        from flowkit_motion.pretrained import pretrained_evaluators
-
-        return (flowkit_motion.load_pretrained(a.pretrained), *pretrained_evaluators(a.pretrained))
-    return (
-        flowkit_motion.load(a.run),
-        load_evaluator("bandai-namco-2", log=None),
-        load_evaluator("bandai-namco-2", target="style", log=None),
-    )
-
-
-def styles_missing(pipe, a: argparse.Namespace) -> bool:
-    """True (after a one-line error naming the source) when the run has no style factor."""
-    if "style" in pipe.factors:
-        return False
-    print(
-        f"error: --{'run' if a.run else 'pretrained'}: {a.run or a.pretrained} was trained without styles",
-        file=sys.stderr,
-    )
-    return True
-
-
 def main(argv: Optional[list[str]] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_source_arguments(ap)
@@ -120,7 +70,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     actions = np.concatenate([w[1] for w in windows])
     styles = np.tile(test.styles, a.per_clip)
     vqvae = pipe.vqvae.eval()
-    _print_header()
+    print_header()
     print(f"{len(x)} test windows ({a.per_clip} per clip), source {a.run or a.pretrained}")
     print(f"{'windows':44s} {'MPJPE mm':>9s} {'action acc.':>12s} {'style acc.':>11s}")
     for name, v in variants(x, vqvae, test.skeleton.root, a.seed).items():
