@@ -267,12 +267,3 @@ class Registry:
             raise TypeError(f"{self.kind} entries are values, not factories: use get({name!r})")
         _check_options(options, spec_from(factory), where=f"{self.kind} {name!r}")
         return factory(**options)
-
-
-# -- compatibility -------------------------------------------------------------------
-def __getattr__(name: str) -> Any:
-    # ``check_options(factory, options, what)`` moved to flowkit.options (spec first);
-    # the old factory-first call keeps working for code written against it.
-    if name == "check_options":
-        return lambda factory, options, what: _check_options(dict(options), spec_from(factory), where=what)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

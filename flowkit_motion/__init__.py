@@ -23,12 +23,10 @@ Example:
     True
 """
 
+import importlib
 from typing import Any
 
-from flowkit_motion import _aliases
-
 __version__ = "0.1.0"
-_aliases.install()
 
 # public name -> module defining it (loaded on first attribute access)
 _API = {
@@ -43,8 +41,6 @@ _API = {
 
 def __getattr__(name: str) -> Any:
     if name in _API:
-        import importlib
-
         return getattr(importlib.import_module(_API[name]), name)
     raise AttributeError(f"module 'flowkit_motion' has no attribute {name!r}")
 

@@ -1,9 +1,8 @@
 """2-D toy benchmark: every coupler x every flow sampler on two toy transport problems.
 
 Tasks (flowkit convention: source at t = 1, target data at t = 0):
-``8gaussians-to-moons`` and ``normal-to-8gaussians`` (the older names
-``8gaussians->moons`` / ``normal->8gaussians`` are still accepted, with a deprecation
-warning: a ``>`` in a shell command is a redirect). For every registered coupler a drift
+``8gaussians-to-moons`` and ``normal-to-8gaussians`` (no ``>`` in a name: in a shell
+command it is a redirect). For every registered coupler a drift
 MLP is trained with a lean Adam loop on flowkit's ``derode`` objective with
 ``lambda_cl=0`` (plain flow matching / OT flow matching), plus a ``dsdfm`` row
 (OT coupling + ``lambda_cl=0.3``, the paper's loss; coupler ``exact_ot`` by default, which
@@ -33,9 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
-import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -46,13 +43,13 @@ from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.fileio import atomic_path, atomic_write_text
+from flowkit.registry import unknown_name
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
     "8gaussians-to-moons": ("8gaussians", "moons"),
     "normal-to-8gaussians": ("normal", "8gaussians"),
 }
-DEPRECATED_TASKS = {f"{src}->{dst}": name for name, (src, dst) in TASKS.items()}
 # samplers whose update assumes the t = 1 end is N(0, I): only on Gaussian-source tasks
 GAUSSIAN_SOURCE_SAMPLERS = frozenset({"divsde", "drift_sde"})
 TORCHCFM_HINT = "pip install --no-deps torchcfm pot"
@@ -136,10 +133,11 @@ def resolve_prefetch(mode: str) -> tuple[str, str]:
 
 
 def task_name(name: str) -> str:
-    """The task called ``name``; a deprecated ``a->b`` name maps to ``a-to-b`` with a warning.
+    """The task called ``name``, checked.
 
     Raises:
-        ValueError: unknown task (the message lists the tasks).
+        flowkit.registry.UnknownNameError: unknown task (a ``ValueError``; the message
+            lists the tasks and the closest).
 
     Example:
         >>> task_name("normal-to-8gaussians")
@@ -147,11 +145,7 @@ def task_name(name: str) -> str:
     """
     if name in TASKS:
         return name
-    if name in DEPRECATED_TASKS:
-        new = DEPRECATED_TASKS[name]
-        warnings.warn(f"toy2d task name {name!r} is deprecated; use {new!r}", DeprecationWarning, stacklevel=3)
-        return new
-    raise ValueError(f"unknown task {name!r}; available: {', '.join(TASKS)}")
+    raise unknown_name("task", name, TASKS)
 
 
 QUICK = dict(steps=60, batch=64, hidden=32, depth=2, n_eval=200, straight_steps=20, plot_points=50, gap_batches=2)
@@ -653,15 +647,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _task_arg(name: str) -> str:
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DeprecationWarning)
-        try:
-            task = task_name(name)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from exc
-    for w in caught:  # a CLI user would never see a DeprecationWarning otherwise
-        print(f"flowkit toy2d: {w.message}", file=sys.stderr)
-    return task
+    try:
+        return task_name(name)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def config_from_args(args: argparse.Namespace) -> Config:

@@ -240,28 +240,14 @@ class Sampler:
             check_same_batch(z1, cond, "z1", "cond")
         if callback is not None and not callable(callback):
             raise TypeError(f"callback must be callable, got {type(callback).__name__}")
-        owns_loop = type(self)._run is not Sampler._run
-        if owns_loop and callback is not None:
-            raise ValueError(
-                f"{type(self).__name__} overrides _run() and so cannot report steps to callback; write step() instead"
-            )
         counted = CountingModel(model, cond)
         with torch.no_grad(), _progress_bar(progress, self._steps_hint()) as bar:
-            if owns_loop:
-                samples, states, times = self._run(counted, z1, generator, record)
-            else:
-                ctx = StepContext(counted, generator, want_denoised=callback is not None)
-                samples, states, times = self.integrate(ctx, z1, record, callback, bar)
+            ctx = StepContext(counted, generator, want_denoised=callback is not None)
+            samples, states, times = self.integrate(ctx, z1, record, callback, bar)
         self.nfe = counted.calls
         traj = torch.stack(states) if record and states else None
         tt = torch.tensor(times, dtype=z1.dtype) if record and times else None
         return SampleResult(samples=samples, nfe=counted.calls, trajectory=traj, times=tt)
-
-    def _run(
-        self, model: CountingModel, z1: torch.Tensor, generator: Optional[torch.Generator], record: bool
-    ) -> RunOutput:
-        """Older extension point: a sampler overriding it owns its whole loop (no callback)."""
-        return self.integrate(StepContext(model, generator), z1, record)
 
     def sample(
         self,

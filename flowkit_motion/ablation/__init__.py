@@ -17,7 +17,3 @@ from flowkit_motion.ablation.runner import main, run_ablation
 from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
 
 __all__ = ["SCALES", "build_plan", "main", "run_ablation", "select_rows"]
-
-from flowkit_motion._aliases import renamed_attributes  # noqa: E402
-
-__getattr__ = renamed_attributes(__name__, {"PROFILES": "SCALES"})

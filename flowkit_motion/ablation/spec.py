@@ -415,7 +415,3 @@ __all__ = [
     "sampler_accepts",
     "select_rows",
 ]
-
-from flowkit_motion._aliases import renamed_attributes  # noqa: E402
-
-__getattr__ = renamed_attributes(__name__, {"PROFILES": "SCALES", "AblationProfile": "AblationScale"})

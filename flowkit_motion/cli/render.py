@@ -6,16 +6,6 @@ import argparse
 from pathlib import Path
 
 
-def __getattr__(name: str):
-    # load_for_render moved to flowkit_motion.render.files; imported lazily because every
-    # command module is imported at start-up and the renderer pulls in matplotlib
-    if name == "load_for_render":
-        from flowkit_motion.render.files import load_for_render
-
-        return load_for_render
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a sample .npz (or a .bvh) to GIF / MP4 / filmstrip PNG")
     p.add_argument("file", metavar="FILE", help="sample .npz (see docs/motion-data.md) or .bvh")

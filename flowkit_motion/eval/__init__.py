@@ -31,7 +31,3 @@ __all__ = [
     "train_evaluator",
     "write_result",
 ]
-
-from flowkit_motion._aliases import renamed_attributes  # noqa: E402
-
-__getattr__ = renamed_attributes(__name__, {"load_humanact12": "load_humanact12_evaluator"})

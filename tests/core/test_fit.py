@@ -29,8 +29,10 @@ def test_builtin_declarations():
 
 
 class Undeclared(Sampler):  # a plug-in from before the declarations: a drift sampler
-    def _run(self, model, z1, generator, record):
-        return z1 - model(z1, 1.0), None, None
+    steps = 1
+
+    def step(self, ctx, z, t, t_next):
+        return z - (t - t_next) * ctx.model(z, t)
 
 
 class PluginVP(ReverseSDESampler):  # a plug-in score sampler: fits through its declaration only

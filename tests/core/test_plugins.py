@@ -67,12 +67,9 @@ GOOD = """
         def __init__(self, steps: int = 4) -> None:
             self.steps = steps
 
-        def _run(self, model, z1, generator, record):
-            z, dt = z1, 1.0 / self.steps
-            for i in range(self.steps):
-                t = 1.0 - i * dt
-                z = z - dt * model(z - 0.5 * dt * model(z, t), t - 0.5 * dt)
-            return z, None, None
+        def step(self, ctx, z, t, t_next):
+            dt = t - t_next
+            return z - dt * ctx.model(z - 0.5 * dt * ctx.model(z, t), t - 0.5 * dt)
 """
 
 

@@ -111,16 +111,14 @@ def test_toy2d_checks_options(tmp_path):
         toy2d.run(toy2d.Config(**toy2d.QUICK, couplers=["exact-ot"], torchcfm=False), tmp_path, log=lambda _: None)
 
 
-def test_task_names_are_shell_safe_and_old_names_still_work(capsys):
+def test_task_names_are_shell_safe_and_unknown_ones_are_named(capsys):
     assert all(set(name) <= set("abcdefghijklmnopqrstuvwxyz0123456789-") for name in toy2d.TASKS)
-    with pytest.warns(DeprecationWarning, match="'normal->8gaussians' is deprecated; use 'normal-to-8gaussians'"):
-        cfg = toy2d.Config(tasks=["normal->8gaussians", "8gaussians-to-moons"]).check()
-    assert cfg.tasks == ["normal-to-8gaussians", "8gaussians-to-moons"]
+    with pytest.raises(ValueError, match=r"unknown task 'normal->8gaussians'; did you mean 'normal-to-8gaussians'\?"):
+        toy2d.Config(tasks=["normal->8gaussians", "8gaussians-to-moons"]).check()
     parser = argparse.ArgumentParser()
     toy2d.add_arguments(parser)
-    args = parser.parse_args(["--tasks", "8gaussians->moons"])
+    args = parser.parse_args(["--tasks", "8gaussians-to-moons"])
     assert toy2d.config_from_args(args).tasks == ["8gaussians-to-moons"]
-    assert "'8gaussians->moons' is deprecated" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parser.parse_args(["--tasks", "moons-to-normal"])
     assert "unknown task 'moons-to-normal'" in capsys.readouterr().err

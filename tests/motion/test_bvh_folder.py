@@ -321,7 +321,7 @@ def test_bandai1_sample_folder_is_recognised(cache, shared_data, capsys):
 
 
 def test_config_keys_map_onto_loader_options(folder):
-    from flowkit_motion.config import ConfigError, load_config
+    from flowkit_motion.method.config import ConfigError, load_config
 
     cfg = load_config(
         "dsdfm",

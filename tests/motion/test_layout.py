@@ -1,5 +1,5 @@
-"""The package layout: a cheap top-level import, old import paths that still work, and
-every public name defined in exactly one module."""
+"""The package layout: a cheap top-level import, no second name for a module, and every
+public name defined in exactly one module."""
 
 from __future__ import annotations
 
@@ -8,14 +8,12 @@ import importlib
 import pkgutil
 import subprocess
 import sys
-import warnings
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
 
 import flowkit_motion
-from flowkit_motion._aliases import MOVED
 
 PACKAGE_DIR = Path(flowkit_motion.__file__).parent
 
@@ -46,21 +44,22 @@ def test_the_public_api_resolves_lazily():
         flowkit_motion.nothing
 
 
-@pytest.mark.parametrize("old", sorted(MOVED))
-def test_every_old_import_path_warns_once_and_reexports(old):
-    new = importlib.import_module(MOVED[old])
-    for name in [n for n in list(sys.modules) if n == old or n.startswith(old + ".")]:
-        del sys.modules[name]
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        exec(compile(f"import {old}", __file__, "exec"), {})  # an import statement in this file
-        module = importlib.import_module(old)  # cached: no second warning
-    deprecations = [w for w in caught if issubclass(w.category, DeprecationWarning)]
-    assert [str(w.message) for w in deprecations] == [f"{old} is deprecated; import {MOVED[old]} instead"]
-    assert deprecations[0].filename == __file__  # points at the importing line
-    public = getattr(new, "__all__", None) or [n for n in vars(new) if not n.startswith("_")]
-    for name in public:
-        assert getattr(module, name) is getattr(new, name), name
+@pytest.mark.parametrize(
+    "old",
+    [
+        "flowkit_motion.api",
+        "flowkit_motion.config",
+        "flowkit_motion.models",
+        "flowkit_motion.pipeline",
+        "flowkit_motion.run",
+        "flowkit_motion.stage2",
+    ],
+)
+def test_the_old_module_paths_are_gone(old):
+    # one name per module: the old paths of the first re-layout are not served any more
+    # (run folders written then still load: tests/motion/test_old_runs.py)
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)
 
 
 def _public_modules() -> list[str]:
@@ -97,33 +96,3 @@ def test_every_public_name_is_defined_in_one_module():
                 where[name].append(module)
     twice = {name: mods for name, mods in where.items() if len(mods) > 1}
     assert not twice, f"public names defined in more than one module: {twice}"
-
-
-@pytest.mark.parametrize(
-    "module, old, new",
-    [
-        ("flowkit_motion.eval", "load_humanact12", "load_humanact12_evaluator"),
-        ("flowkit_motion.ablation", "PROFILES", "SCALES"),
-        ("flowkit_motion.ablation.spec", "AblationProfile", "AblationScale"),
-    ],
-)
-def test_renamed_attributes_still_resolve_with_a_warning(module, old, new):
-    mod = importlib.import_module(module)
-    with pytest.warns(DeprecationWarning, match=f"{module}.{old} is deprecated; use {module}.{new}"):
-        assert getattr(mod, old) is getattr(mod, new)
-    with pytest.raises(AttributeError):
-        mod.no_such_name
-
-
-def test_old_names_at_old_module_paths_reach_their_new_homes():
-    from flowkit_motion.method import rundir
-    from flowkit_motion.vqvae import presets
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        from flowkit_motion.config import read_run_config
-        from flowkit_motion.models.profiles import PROFILES, get_profile
-        from flowkit_motion.pipeline import META_NAME, STAGE1_FILE
-
-    assert read_run_config is rundir.read_run_config and META_NAME == rundir.META_FILE == "meta.json"
-    assert STAGE1_FILE == rundir.STAGE1_FILE and PROFILES is presets.PRESETS and get_profile is presets.get_preset

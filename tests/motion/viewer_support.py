@@ -32,9 +32,7 @@ def tiny_run(tmp_path_factory) -> Path:
     import flowkit_motion
     from flowkit_motion.data import load_dataset
 
-    # top-level names where the package exports them, else its api module
-    api = flowkit_motion if hasattr(flowkit_motion, "train_run") else __import__("flowkit_motion.api").api
-    load_config, train_run = api.load_config, api.train_run
+    load_config, train_run = flowkit_motion.load_config, flowkit_motion.train_run
 
     out = tmp_path_factory.getbasetemp() / "viewer-tiny-run"
     if (out / "meta.json").is_file() and json.loads((out / "meta.json").read_text()).get("complete"):
