@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Optional
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -76,6 +77,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="RUN",
         help="with --samples: add the Reconstruction row with this run's VQ-VAE (with --run: always added)",
     )
+    p.add_argument(
+        "--feet",
+        default=None,
+        metavar="JOINT,JOINT",
+        help="joints that touch the floor, for the plausibility table (default: the toe / foot / ankle joints "
+        "by name, else the rest pose's lowest end joints)",
+    )
+    p.add_argument(
+        "--plausibility",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="measure foot skating, jerk, bone lengths, ... of the Real, Reconstruction and generated motions "
+        "(default: on)",
+    )
     p.add_argument("--name", default=None, help="row name (default: Generated, or the run folder's name)")
     p.add_argument(
         "--out",
@@ -111,9 +126,26 @@ def run(args: argparse.Namespace) -> int:
             name=args.name,
             out=args.out,
             data_options=loader_options(args.data, args),
+            plausibility=args.plausibility,
+            feet=parse_feet(args.feet),
         )
     except ValueError as exc:
         raise as_option_error(exc) from None
     print(to_markdown(result))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def parse_feet(text: Optional[str]) -> Optional[list[str]]:
+    """``--feet Toes_L,Toes_R`` -> ["Toes_L", "Toes_R"] (None: by name).
+
+    Example:
+        >>> parse_feet("Toes_L, Toes_R"), parse_feet(None)
+        (['Toes_L', 'Toes_R'], None)
+    """
+    if text is None:
+        return None
+    names = [f.strip() for f in text.split(",") if f.strip()]
+    if not names:
+        raise ValueError("feet: expected joint names separated by commas")
+    return names

@@ -102,7 +102,7 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
-OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from")
+OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from", "feet")
 
 
 def as_option_error(exc: ValueError) -> ValueError:

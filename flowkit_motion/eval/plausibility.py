@@ -1,5 +1,5 @@
 """Physical plausibility of motions: foot skating, standing-foot movement, floor contact,
-acceleration and jerk, bone-length constancy (definitions: docs/metrics.md#plausibility).
+acceleration and jerk, bone-length constancy (definitions: docs/metrics.md, "Plausibility").
 
 Everything is computed from joint positions (N, T, J, 3) in metres, Y up, at ``fps``
 frames per second, vectorised over motions and frames. A measure that needs frames

@@ -18,6 +18,8 @@ Per repeat r (seed + r):
    KID of a set whose class counts were fixed to the reference's (the Real row; labelled G)
    uses the label-stratified unbiased estimator (:func:`flowkit.metrics.stratified_mmd2`):
    the plain one is biased negative for label-matched sets.
+4. Plausibility (foot skating, jerk, bone lengths, ...; on by default): the same three rows
+   measured on every motion, per action (:mod:`flowkit_motion.eval.plausibility_table`).
 
 Each metric is reported as mean and 1.96 * std / sqrt(R) over the repeats.
 """
@@ -28,7 +30,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -37,6 +39,8 @@ from flowkit import metrics as M
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.plausibility import foot_joints
+from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
 
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
 CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality")
@@ -262,6 +266,8 @@ def evaluate_samples(
     reconstruct_note: str = "",
     style_evaluator: Optional[MotionEvaluator] = None,
     data_options: Optional[dict[str, Any]] = None,
+    plausibility: bool = True,
+    feet: Optional[Sequence[str]] = None,
 ) -> dict[str, Any]:
     """Evaluate generated motions with the paper's metrics (see the module docstring).
 
@@ -289,11 +295,15 @@ def evaluate_samples(
             ``style_accuracy`` column (every row: the real windows' own styles).
         data_options: loader options of ``data`` (a bvh-folder's ``label_pattern``, ...):
             how the real clips are read and which cached evaluator is theirs.
+        plausibility: also measure foot skating, jerk, bone lengths, ... of the Real,
+            Reconstruction and generated motions (:func:`plausibility_rows`).
+        feet: the joints that touch the floor (default: by name; ``--feet``).
 
     Returns:
         {"data", "evaluator", "mode" ("conditional" | "unconditional"), "n", "repeats",
         "seed", "metrics" (column order), "rows": {"Real": {metric: {"mean", "interval",
-        "repeats", "values"}}, ["Reconstruction": {...}], name: {...}}, "notes": [...]}.
+        "repeats", "values"}}, ["Reconstruction": {...}], name: {...}}, "notes": [...],
+        "plausibility": :func:`plausibility_rows`'s result (unless ``plausibility`` is False)}.
 
     Example:
         >>> res = evaluate_samples("samples.npz", n=600, repeats=20)   # doctest: +SKIP
@@ -330,6 +340,15 @@ def evaluate_samples(
     # training a missing evaluator takes a minute or two: say so even when the caller passed no log
     ev = evaluator or load_evaluator(data, root=root, log=log or print, data_options=opts)
     ev.check_samples(samples, str(samples.path) if samples.path else "samples")
+    notes: list[str] = []
+    if plausibility:
+        try:  # a bad --feet fails before the features are computed
+            foot_joints(samples.skeleton, feet)
+        except ValueError as exc:
+            if feet is not None:
+                raise
+            plausibility = False  # a skeleton without named feet still gets the other metrics
+            notes.append(f"plausibility not measured: {exc}")
     total = len(samples)
     if total < n:
         raise ValueError(
@@ -350,7 +369,6 @@ def evaluate_samples(
             )
         styles_all = torch.from_numpy(np.asarray(samples.styles, dtype=np.int64))
         metric_names = metric_names + ("style_accuracy",)
-    notes: list[str] = []
     if n > 1000:
         notes.append(
             f"n={n} > 1000: KID averages {kid_subsets} random subsets of 1000 with the plain estimator "
@@ -463,6 +481,10 @@ def evaluate_samples(
         rows["Reconstruction"] = summarise(rows_rec)
     rows[name] = summarise(rows_gen)
     extra = {"style_evaluator": style_ev.describe()} if styled else {}
+    if plausibility:
+        if log:
+            log("[evaluate] plausibility of the real test windows" + (", their reconstruction" if reconstruct else ""))
+        extra["plausibility"] = plausibility_rows(samples, test, train, name=name, reconstruct=reconstruct, feet=feet)
     return {
         **extra,
         "data": data,
@@ -507,7 +529,8 @@ def to_markdown(result: dict[str, Any]) -> str:
             f"({result['style_evaluator'].get('checksum')})."
         )
     notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
-    return "\n".join(lines) + "\n" + cap + notes + "\n"
+    plaus = "\n" + plausibility_markdown(result["plausibility"]) if result.get("plausibility") else ""
+    return "\n".join(lines) + "\n" + cap + notes + "\n" + plaus
 
 
 def write_result(

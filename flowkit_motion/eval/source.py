@@ -38,6 +38,8 @@ def evaluate_source(
     out: Optional[PathLike] = None,
     log: Callable[[str], None] = print,
     data_options: Optional[dict[str, Any]] = None,
+    plausibility: bool = True,
+    feet: Optional[list[str]] = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -71,6 +73,8 @@ def evaluate_source(
         log: progress lines.
         data_options: loader options of the dataset (a bvh-folder's ``label_pattern``, ...);
             with a run they update the run's own ``[data]`` options.
+        plausibility, feet: measure foot skating, jerk, bone lengths, ... (on by default),
+            with these foot joints (default: by name).
 
     Returns:
         ``(result, [json path, markdown path])``.
@@ -159,6 +163,8 @@ def evaluate_source(
         log=log,
         style_evaluator=as_evaluator(style_evaluator),
         data_options=data_options,
+        plausibility=plausibility,
+        feet=feet,
         **recon,
     )
     prefix = Path(out) if out else default_out

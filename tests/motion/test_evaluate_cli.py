@@ -176,16 +176,16 @@ def test_bad_sample_files_are_refused(real_samples, evaluator, test_clips):
         run_eval(s, evaluator)
 
 
-def test_evaluate_command_writes_json_and_markdown(real_samples, evaluator, tmp_path, capsys):
+def write_sample_file(samples: MotionSamples, evaluator: MotionEvaluator, folder) -> tuple:
+    """The samples as a sample file and the evaluator as a file, for the command line."""
     path = save_samples(
-        tmp_path / "gen.npz",
-        real_samples.positions,
-        real_samples.labels,
-        real_samples.label_names,
-        "bandai-namco-2",
-        20.0,
+        folder / "gen.npz", samples.positions, samples.labels, samples.label_names, "bandai-namco-2", 20
     )
-    ev_file = evaluator.save(tmp_path / "ev.pt")
+    return path, evaluator.save(folder / "ev.pt")
+
+
+def test_evaluate_command_writes_json_and_markdown(real_samples, evaluator, tmp_path, capsys):
+    path, ev_file = write_sample_file(real_samples, evaluator, tmp_path)
     rc = main(
         [
             "evaluate",
@@ -408,3 +408,36 @@ def test_options_that_do_not_fit_the_source_are_one_line_errors(tmp_path, capsys
     with pytest.raises(ValueError, match="exactly one of samples"):
         evaluate_source(missing, str(tmp_path))
     assert list(tmp_path.iterdir()) == []
+
+
+# -- plausibility rows -------------------------------------------------------------------
+def test_plausibility_rows_beside_real_and_reconstruction(real_samples, evaluator):
+    rng = np.random.default_rng(1)
+    shake = lambda x: x + rng.normal(0, 0.01, x.shape).astype(np.float32)  # noqa: E731  1 cm jitter per joint
+    res = run_eval(real_samples, evaluator, repeats=2, reconstruct=shake, reconstruct_note="jitter")
+    plaus = res["plausibility"]
+    assert list(plaus["rows"]) == ["Real", "Reconstruction", "Generated"] and plaus["feet"] == ["Toes_L", "Toes_R"]
+    real, rec, gen = (plaus["rows"][r] for r in ("Real", "Reconstruction", "Generated"))
+    # real windows posing as samples: rigid bones and real jerk; jitter: jerk and stretched bones
+    assert gen["bone_std"]["mean"] < 0.01 and rec["bone_std"]["mean"] > 5
+    assert 0.5 < gen["jerk"]["mean"] / real["jerk"]["mean"] < 2 and rec["jerk"]["mean"] > 5 * real["jerk"]["mean"]
+    assert real["jerk"]["interval"] > 0 and plaus["windows"] == 579
+    assert set(plaus["actions"]["Generated"]) == set(real_samples.label_names)
+    assert len(plaus["standing"]) == 6
+    md = to_markdown(res)
+    assert "| Plausibility | Skating (share) ↓" in md and "| wave-left-hand | Reconstruction |" in md
+    off = run_eval(real_samples, evaluator, repeats=2, plausibility=False)
+    assert "plausibility" not in off and "Plausibility" not in to_markdown(off)
+
+
+def test_evaluate_command_feet_override_and_no_plausibility(real_samples, evaluator, tmp_path, capsys):
+    path, ev = write_sample_file(real_samples, evaluator, tmp_path)
+    common = ["evaluate", "--samples", str(path), "--evaluator", str(ev), "--n", str(N), "--repeats", "2"]
+    rc = main(common + ["--feet", "Heel"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--feet: " in err and "'Heel'" in err and "Traceback" not in err
+    rc = main(common + ["--feet", "Foot_L,Foot_R", "--out", str(tmp_path / "ankles")])
+    assert rc == 0 and "feet Foot_L, Foot_R" in capsys.readouterr().out
+    assert json.loads((tmp_path / "ankles.json").read_text())["plausibility"]["feet"] == ["Foot_L", "Foot_R"]
+    rc = main(common + ["--no-plausibility", "--out", str(tmp_path / "off")])
+    assert rc == 0 and "plausibility" not in json.loads((tmp_path / "off.json").read_text())
