@@ -230,12 +230,13 @@ def _half(obj: Any) -> Any:
 
 
 def _metrics_summary(result: Mapping[str, Any]) -> dict[str, Any]:
-    """Rows of an ``evaluate`` JSON as metric -> {mean, interval} (values dropped)."""
+    """Rows of an ``evaluate`` JSON as metric -> {mean, interval} (values dropped), and its
+    plausibility rows (Real, Reconstruction, the model's; over all actions and per action)."""
     rows = {
         name: {m: {"mean": v["mean"], "interval": v["interval"]} for m, v in row.items()}
         for name, row in result["rows"].items()
     }
-    keep = ("data", "mode", "n", "repeats", "seed", "notes")
+    keep = ("data", "mode", "n", "repeats", "seed", "notes", "plausibility")
     return {
         "rows": rows,
         **{k: result[k] for k in keep if k in result},

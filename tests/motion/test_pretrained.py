@@ -154,6 +154,9 @@ def test_packed_folder_contents_checksums_and_size(packed, setup):
     card = json.loads((packed / "model_card.json").read_text())
     assert card["recommended_sampling"]["guidance"] == 1.5 and card["recommended_sampling"]["snap"] is False
     assert card["metrics"]["rows"]["Reconstruction"]["fid"]["mean"] > 0
+    plaus = card["metrics"]["plausibility"]  # the model's own rows beside Real and Reconstruction, per action
+    assert list(plaus["rows"])[:2] == ["Real", "Reconstruction"] and len(plaus["rows"]) == 3
+    assert all(plaus["rows"][r]["jerk"]["mean"] > 0 for r in plaus["rows"]) and "walk" in plaus["actions"]["Real"]
     assert card["evaluators"]["style"]["classes"] == 7 and card["cond"] == "action+style"
     assert card["style_names"] == setup["style_names"]
     assert 0 < card["fp16_max_abs_difference_m"] < 0.05
