@@ -291,6 +291,14 @@ _COMPARED = (
     ("multimodality", "Multimod."),
     ("style_accuracy", "Style acc."),
 )
+# plausibility columns (flowkit_motion.eval.plausibility.METRICS) beside them
+_COMPARED_PLAUSIBILITY = (
+    ("jerk", "Jerk m/s³"),
+    ("root_jerk", "Root jerk xz"),
+    ("skating", "Skating"),
+    ("contact_moving", "Standing foot moving"),
+    ("bone_std", "Bone std mm"),
+)
 
 
 def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAINED_NAME) -> str:
@@ -303,7 +311,8 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
 
     Returns:
         A table with the demo's row, the pretrained model's generated row and its Real and
-        Reconstruction rows, or "" when no such model ships or its card has no metrics.
+        Reconstruction rows (the paper's metrics, then the plausibility measures where the
+        card and the demo have them), or "" when no such model ships or its card has no metrics.
 
     Example:
         >>> pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model")
@@ -326,18 +335,22 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
         + [f"{k} {v}" for k, v in sampler.items() if k != "name"]
         + [f"guidance {rec.get('guidance', 1.0):g}"]
     )
+    plaus = ((card["metrics"].get("plausibility") or {}).get("rows")) or {}
+    mine = (metrics.get("plausibility") or {}).get("rows") or {}
+    columns = _COMPARED + (_COMPARED_PLAUSIBILITY if plaus or mine else ())
     lines = [
         f"[demo] this demo beside the shipped pretrained model {card.get('name', name)!r} "
         f"(its model card: {how}; n = {card['metrics'].get('n')}, R = {card['metrics'].get('repeats')}):",
-        "| set | " + " | ".join(label for _, label in _COMPARED) + " |",
-        "| --- |" + " --- |" * len(_COMPARED),
+        "| set | " + " | ".join(label for _, label in columns) + " |",
+        "| --- |" + " --- |" * len(columns),
     ]
-    for title, values in (
-        (f"this demo ({row})", metrics["rows"][row]),
-        (f"pretrained {card.get('name', name)}", rows[generated[0]]),
-        ("Real (pretrained card)", rows.get("Real", {})),
-        ("Reconstruction (pretrained card)", rows.get("Reconstruction", {})),
+    for title, values, p in (
+        (f"this demo ({row})", metrics["rows"][row], mine.get(row, {})),
+        (f"pretrained {card.get('name', name)}", rows[generated[0]], plaus.get(generated[0], {})),
+        ("Real (pretrained card)", rows.get("Real", {}), plaus.get("Real", {})),
+        ("Reconstruction (pretrained card)", rows.get("Reconstruction", {}), plaus.get("Reconstruction", {})),
     ):
-        cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in _COMPARED]
+        values = {**values, **{m: e for m, e in p.items() if e.get("mean") is not None and m not in values}}
+        cells = [f"{values[m]['mean']:.3f}" if m in values else "-" for m, _ in columns]
         lines.append(f"| {title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

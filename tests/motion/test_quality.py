@@ -164,6 +164,11 @@ def test_demo_table_sets_the_demo_beside_the_pretrained_card():
     assert f"{rows['Real']['accuracy']['mean']:.3f}" in table[5]
     assert f"{rows['Reconstruction']['fid']['mean']:.3f}" in table[6]
     assert pretrained_comparison(mine, "another-row") == ""
+    # the demo's plausibility rows add their columns (the card's too, once it carries them)
+    mine["plausibility"] = {"rows": {"demo-run": {"jerk": {"mean": 71.5}, "skate_speed": {"mean": None}}}}
+    table = pretrained_comparison(mine, "demo-run").splitlines()
+    assert "Jerk m/s³" in table[1] and "Bone std mm" in table[1] and "71.500" in table[3]
+    assert table[3].count(" - ") == 3 + 4  # style accuracy and the four plausibility columns it lacks
 
 
 def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run, clips, tmp_path):
