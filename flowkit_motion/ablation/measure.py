@@ -207,8 +207,10 @@ def measure_row(
         A dict with ``sampler`` (the options actually used), ``timing``, ``nfe``,
         ``metrics`` (generated: metric -> mean/interval/values), ``real`` (the protocol's
         Real row), ``reconstruction`` (its Reconstruction row: the run's VQ-VAE on the
-        same test windows, with the row's snap setting), ``mode``, ``displacement`` (when asked),
-        ``train`` (training summary).
+        same test windows, with the row's snap setting), ``plausibility`` (foot skating, jerk,
+        bone lengths, ... of the Real, Reconstruction and generated motions, per action:
+        :func:`flowkit_motion.eval.plausibility_table.plausibility_rows`), ``mode``,
+        ``displacement`` (when asked), ``train`` (training summary).
     """
     from flowkit_motion.data import MotionSamples
     from flowkit_motion.eval import evaluate_samples
@@ -290,6 +292,7 @@ def measure_row(
         "real": res["rows"]["Real"],
         "mode": res["mode"],
         "reconstruction": res["rows"].get("Reconstruction"),
+        "plausibility": res.get("plausibility"),
         "eval": {
             "n": n,
             "repeats": profile.repeats,
@@ -376,6 +379,7 @@ def measure_curve(
                 diversity_pairs=profile.diversity_pairs,
                 multimodality_pairs=profile.multimodality_pairs,
                 kid_subsets=1,
+                plausibility=False,  # a curve point is its FID; the row's own measurement has the rest
             )
             fid = float(res["rows"][row.id]["fid"]["mean"])
             ev_desc = res["evaluator"]

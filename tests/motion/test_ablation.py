@@ -86,6 +86,30 @@ def test_measurement_hash_tracks_what_the_row_depends_on():
     assert plan_digest(by["cond-dsdfm"], "t", p) != plan_digest(by["cond-dsdfm"], "t", SCALES["cpu-quick"])
 
 
+def test_plausibility_table_sets_each_row_beside_real_and_reconstruction(shared_data):
+    import numpy as np
+
+    from flowkit_motion.ablation.plausibility_report import plausibility_table
+    from flowkit_motion.data import MotionSamples, load_dataset
+    from flowkit_motion.eval.plausibility_table import plausibility_rows
+
+    test, train = load_dataset("bandai-namco-2", split="test"), load_dataset("bandai-namco-2", split="train")
+    x, y = test.windows(60, mode="random", rng=0)
+    jitter = x + np.random.default_rng(0).normal(0, 0.01, x.shape).astype(np.float32)
+    samples = MotionSamples(jitter, y, list(test.label_names), test.skeleton, test.fps)
+    p = plausibility_rows(samples, test, train, name="cond-a", reconstruct=lambda v: v)
+    rows = [
+        {"id": "cond-a", "label": "A", "group": "cond", "plausibility": p},
+        {"id": "cond-b", "label": "B", "group": "cond"},  # measured before plausibility existed
+    ]
+    lines = plausibility_table(rows).splitlines()
+    assert lines[0].startswith("| Method | Skating (share) ↓ | Standing foot moving (share) ↓ | Jerk (m/s³) →")
+    real, rec, a = lines[2].split(" | ")[1:], lines[3].split(" | ")[1:], lines[4].split(" | ")[1:]
+    assert lines[2].startswith("| Real (test windows) |") and real == rec  # an identity reconstruction
+    assert lines[4].startswith("| A |") and a != real and len(lines) == 7 and "1 rows measured without" in lines[6]
+    assert plausibility_table(rows[1:]) == ""
+
+
 # ---------------------------------------------------------------- slow: end to end
 @pytest.mark.slow
 def test_tables_json_and_plots_are_written(tiny):
@@ -106,6 +130,8 @@ def test_tables_json_and_plots_are_written(tiny):
         assert r["timing"]["inference_s"] > 0 and r["train"]["stage2_train_s"] > 0
         assert set(r["metrics"]) >= {"fid", "accuracy", "diversity", "multimodality"}
         assert set(r["reconstruction"]) == set(r["real"])  # stage 1 alone, on the Real row's windows
+        assert list(r["plausibility"]["rows"]) == ["Real", "Reconstruction", r["id"]]
+    assert "## Plausibility: foot skating, jerk, bone lengths" in md and "| Real (test windows) |" in md
     for name in ("fid_vs_steps.png", "fid_vs_time.png", "diversity_vs_eta.png"):
         assert (out / "plots-tiny" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
