@@ -54,8 +54,11 @@ def atomic_path(path: PathLike, mode: int = 0o644) -> Iterator[Path]:
         any library (``np.savez``, ``torch.save``, matplotlib, ...).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
+    except OSError as exc:  # e.g. a read-only folder: name the target, not the temporary file
+        raise type(exc)(exc.errno, exc.strerror or str(exc), str(path)) from exc
     os.close(fd)
     tmp = Path(name)
     try:

@@ -112,5 +112,5 @@ def run(args: argparse.Namespace) -> int:
     if os.environ.get("RANK", "0") != "0":
         return 0  # under torchrun rank 0 reports
     print(f"run written to {run_dir}")
-    print(f"  sample with: flowkit-motion sample --run {run_dir} --n 100 --out {run_dir}/samples.npz")
+    print(f"  sample with: flowkit-motion sample --run {run_dir} --n 100 --out samples.npz")
     return 0

@@ -2,6 +2,8 @@
 
 A run folder written by :func:`flowkit_motion.method.train.train_run`::
 
+    RUN/flowkit-run.json   the marker: {"format": "flowkit_motion-run", "format_version": 1},
+                           written first, so a folder is a run only when this project made it
     RUN/config.toml        the resolved method config (profile, overrides, "auto" values filled in)
     RUN/meta.json          written when the run starts ("complete": false), updated as each stage
                            finishes (stages.<name>, checksums.<file>: SHA-256 of its weights);
@@ -19,6 +21,12 @@ so a finished run holds one config. Folders written before that (three ``config.
 ``stage1.profile`` instead of ``stage1.preset``) still load: only ``RUN/config.toml`` is read.
 Loading verifies each weight file against its recorded digest; runs written before digests
 were recorded load with a note.
+
+A folder is a run when it holds the marker, or (runs written before the marker existed)
+when it has exactly an earlier version's layout: a ``config.toml`` and a ``meta.json`` of
+this project's format (an object with a boolean ``complete``; a complete one names its
+labels and both stages). ``--overwrite`` deletes only the entries a run consists of
+(:data:`RUN_ENTRIES`) and refuses a run folder holding anything else.
 
 Example:
     >>> import tempfile, pathlib
@@ -38,11 +46,17 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
+from flowkit.checksum import ChecksumError
+from flowkit.fileio import atomic_write_json
+from flowkit.outputs import clear_owned, foreign_entries
 from flowkit_motion.method.config import read_toml, save_config, upgrade_config
 from flowkit_motion.vqvae.train import CHECKPOINT_FILE
 
 PathLike = Union[str, "os.PathLike[str]"]
 
+MARKER_FILE = "flowkit-run.json"
+RUN_FORMAT = "flowkit_motion-run"
+RUN_FORMAT_VERSION = 1
 CONFIG_FILE = "config.toml"
 META_FILE = "meta.json"
 STAGE1_DIR = "stage1"
@@ -53,12 +67,80 @@ STAGE2_FILE = Path(STAGE2_DIR) / "model.pt"
 SNAPSHOTS_DIR = Path(STAGE2_DIR) / "snapshots"
 # what flowkit's Trainer writes into the folder it trains in
 TRAINER_CONFIG_FILE = "config.toml"
+# the top-level entries of a run folder: what train --overwrite may delete (the run's files,
+# the writer's lock, and what evaluate and plot write into a run by default)
+RUN_ENTRIES = (MARKER_FILE, CONFIG_FILE, META_FILE, ".lock", STAGE1_DIR, STAGE2_DIR, "eval", "curves.png")
+
+
+def owns_entry(path: Path) -> bool:
+    """True for a top-level entry a run folder consists of (or a temporary file of one that
+    a killed atomic write left: ``.meta.json.<random>.tmp.json``)."""
+    name = path.name
+    return name in RUN_ENTRIES or any(name.startswith(f".{e}.") and ".tmp" in name for e in RUN_ENTRIES)
+
+
+def write_marker(run_dir: PathLike) -> Path:
+    """Mark ``run_dir`` as a run folder of this project (atomically)."""
+    return atomic_write_json(Path(run_dir) / MARKER_FILE, {"format": RUN_FORMAT, "format_version": RUN_FORMAT_VERSION})
+
+
+def read_marker(run_dir: PathLike) -> Optional[dict[str, Any]]:
+    """The marker of ``run_dir``, or None when it has none.
+
+    Raises:
+        ValueError: a marker of another format, unreadable, or of a newer format version.
+    """
+    path = Path(run_dir) / MARKER_FILE
+    if not path.is_file():
+        return None
+    try:
+        marker = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not a {RUN_FORMAT} marker (not JSON: {exc})".splitlines()[0]) from None
+    if not isinstance(marker, dict) or marker.get("format") != RUN_FORMAT:
+        raise ValueError(f"{path} is not a {RUN_FORMAT} marker")
+    version = marker.get("format_version")
+    if not isinstance(version, int) or version > RUN_FORMAT_VERSION:
+        raise ValueError(
+            f"{path}: run format version {version!r} is newer than this flowkit_motion reads ({RUN_FORMAT_VERSION})"
+        )
+    return marker
+
+
+def _earlier_layout(folder: Path) -> bool:
+    """A run written before the marker existed: config.toml + meta.json of this project's format."""
+    if not (folder / CONFIG_FILE).is_file():
+        return False
+    try:
+        meta = read_meta_or_none(folder)
+    except ValueError:
+        return False
+    if meta is None or not isinstance(meta.get("complete"), bool):
+        return False
+    if not isinstance(meta.get("stages", {}), dict):
+        return False
+    if meta["complete"]:
+        return isinstance(meta.get("label_names"), list) and "stage1" in meta and "stage2" in meta
+    return set(meta) <= {"complete", "stages", "checksums", "launch", "batch_size_lowered"}
 
 
 def is_run(folder: PathLike) -> bool:
-    """True when ``folder`` holds a run's config or meta file (complete or not)."""
+    """True when ``folder`` is a run folder: it holds the marker, or an earlier version's layout.
+
+    Raises:
+        ValueError: the marker is of another format or a newer version.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> project = pathlib.Path(tempfile.mkdtemp())
+        >>> _ = (project / "config.toml").write_text("[tool]")
+        >>> is_run(project)
+        False
+    """
     folder = Path(folder)
-    return (folder / CONFIG_FILE).is_file() or (folder / META_FILE).is_file()
+    if (folder / MARKER_FILE).exists():
+        return read_marker(folder) is not None
+    return _earlier_layout(folder)
 
 
 def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: str, overwrite_command: str) -> str:
@@ -90,8 +172,17 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
         return "absent"
     if not is_run(out):
         raise ValueError(
-            f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder; choose another --out"
+            f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder (no {MARKER_FILE}, "
+            "and not the layout of a run written by an earlier version); choose another --out"
         )
+    if overwrite:
+        foreign = foreign_entries(out, owns_entry)
+        if foreign:
+            raise ValueError(
+                f"refusing to overwrite run folder {out}: it also holds {', '.join(foreign[:5])}"
+                f"{f' and {len(foreign) - 5} more' if len(foreign) > 5 else ''}, which a run does not consist of; "
+                "move them or choose another --out"
+            )
     try:
         meta = read_meta_or_none(out)
     except ValueError:
@@ -111,16 +202,15 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
 
 
 def clear(out: PathLike) -> None:
-    """Empty the run folder ``out``, keeping the lock of the process writing it."""
+    """Delete the entries of the run folder ``out`` (:data:`RUN_ENTRIES`), keeping the lock of
+    the process writing it.
+
+    Raises:
+        OutputExistsError: ``out`` holds an entry a run does not consist of (nothing deleted).
+    """
     from flowkit.train.lock import LOCK_NAME
 
-    for p in Path(out).iterdir():
-        if p.name == LOCK_NAME:
-            continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
+    clear_owned(out, owns_entry, keep=lambda p: p.name == LOCK_NAME)
 
 
 def write_config(run_dir: PathLike, cfg: Mapping[str, Any]) -> Path:
@@ -235,6 +325,26 @@ def verify_checksum(run_dir: PathLike, meta: Optional[Mapping[str, Any]], rel: P
     return verify_file(path, digest, what)
 
 
+def verify_complete(run_dir: PathLike, overwrite_command: str) -> bool:
+    """Check both weight files of the complete run ``run_dir`` against their digests.
+
+    Returns:
+        True when digests were recorded and match; False for a run written before digests
+        were (a note is printed).
+
+    Raises:
+        ChecksumError: a weight file was altered (the message names it and says how to retrain).
+        FileNotFoundError: a weight file is missing.
+    """
+    meta = read_meta(run_dir)
+    try:
+        for rel, what in ((STAGE1_FILE, "stage-1 checkpoint"), (STAGE2_FILE, "stage-2 checkpoint")):
+            verify_checksum(run_dir, meta, rel, what)
+    except ChecksumError as exc:
+        raise ChecksumError(f"{exc}; a complete run cannot be resumed: retrain it with: {overwrite_command}") from None
+    return bool(meta.get("checksums"))
+
+
 def finished_stage1(run_dir: PathLike) -> Path:
     """The VQ-VAE file of ``run_dir`` after checking that its stage 1 finished (and its digest).
 
@@ -345,7 +455,11 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
 
 __all__ = [
     "CONFIG_FILE",
+    "MARKER_FILE",
     "META_FILE",
+    "RUN_ENTRIES",
+    "RUN_FORMAT",
+    "RUN_FORMAT_VERSION",
     "STAGE1_DIR",
     "STAGE1_FILE",
     "SNAPSHOTS_DIR",
@@ -361,12 +475,16 @@ __all__ = [
     "is_run",
     "load_stage1",
     "load_stage2",
+    "owns_entry",
+    "read_marker",
     "read_meta",
     "read_meta_or_none",
     "read_run_config",
     "record_checksum",
     "save_stage2",
     "verify_checksum",
+    "verify_complete",
     "write_config",
+    "write_marker",
     "write_meta",
 ]

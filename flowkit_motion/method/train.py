@@ -276,7 +276,8 @@ def train_run(
     check_unlocked(out)
     state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
     if state == "complete" and resume:
-        log(f"run {out} is already complete; nothing to resume")
+        verified = rundir.verify_complete(out, hints.overwrite)  # "complete" holds only for the recorded weights
+        log(f"run {out} is already complete{' (weights verified)' if verified else ''}; nothing to resume")
         return out
     t0 = time.perf_counter()
     with _interrupts_raise(out, hints) as phase:
@@ -298,6 +299,7 @@ def train_run(
             resuming = resume and state == "incomplete"
             if overwrite and state != "absent":
                 rundir.clear(out)
+            rundir.write_marker(out)  # first, so the folder is known as a run from now on
             meta: dict[str, Any] = {"complete": False, "stages": {}, "checksums": {}}
             if resuming:
                 previous = rundir.read_meta_or_none(out) or {}
