@@ -105,7 +105,7 @@ def run_demo(
     firsts = _first_of_each_label(samples.labels, n_actions)
     bvh_dir = out / "bvh"
     picked = _subset(samples, firsts)
-    bvh_paths = pipe.write_bvh(picked, bvh_dir)
+    bvh_paths = pipe.write_bvh(picked, bvh_dir, overwrite=True)  # the demo folder is the demo's own
     gif_path = _render_grid(samples, firsts, out / "samples.gif", quick)
     times["render_s"] = time.perf_counter() - t0
     log(f"[demo] {len(bvh_paths)} BVH files -> {bvh_dir}")

@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from flowkit.outputs import add_overwrite_argument, check_output_file
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("plot", help="plot a run's training curves (both stages) to PNG")
     p.add_argument("run", metavar="RUN", help="run folder")
     p.add_argument("--out", default=None, help="output .png (default RUN/curves.png)")
+    add_overwrite_argument(p, "an existing --out (or RUN/curves.png)")
     p.set_defaults(func=run)
 
 
@@ -19,6 +22,8 @@ def run(args: argparse.Namespace) -> int:
     folder = Path(args.run)
     if not folder.is_dir():
         raise FileNotFoundError(f"RUN {folder}: no such folder")
-    out = plot_run(folder, args.out or folder / "curves.png")
+    out = args.out or folder / "curves.png"
+    check_output_file(out, args.overwrite)
+    out = plot_run(folder, out)
     print(f"wrote {out}")
     return 0

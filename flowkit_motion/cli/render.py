@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from flowkit.outputs import add_overwrite_argument, check_output_file
+
 
 def __getattr__(name: str):
     # load_for_render moved to flowkit_motion.render.files; imported lazily because every
@@ -25,6 +27,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--format", choices=("gif", "mp4", "png"), default=None, help="output format (default: --out's suffix)"
     )
+    add_overwrite_argument(p, "an existing --out file")
     p.add_argument("--max", type=int, default=16, help="render at most this many samples (default 16)")
     p.add_argument("--cols", type=int, default=None, help="grid columns (default: square grid)")
     p.add_argument("--fps", type=float, default=None, help="playback rate (default: the file's)")
@@ -38,11 +41,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max < 1:
         raise ValueError(f"--max: expected >= 1, got {args.max}")
-    motions, skel, titles, fps = load_for_render(Path(args.file))
-    motions, titles = motions[: args.max], titles[: args.max]
     out = Path(args.out)
     if args.format and out.suffix.lower() != "." + args.format:
         out = out.with_name(out.name + "." + args.format)
+    check_output_file(out, args.overwrite)
+    motions, skel, titles, fps = load_for_render(Path(args.file))
+    motions, titles = motions[: args.max], titles[: args.max]
     if out.suffix.lower() == ".png":
         render_filmstrip(motions, skel, out, titles=titles, frames=args.frames)
     else:

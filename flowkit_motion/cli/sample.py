@@ -14,6 +14,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
+from flowkit_motion.method.pipeline import is_bvh_file
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -70,6 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
+    add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")
     from flowkit_motion.cli.train import add_progress_arguments
 
     add_progress_arguments(p)
@@ -128,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    # refused before anything is loaded or sampled
+    check_output_file(args.out, args.overwrite)
+    if args.bvh:
+        check_output_folder(args.bvh, args.overwrite, is_bvh_file, "--bvh", "BVH files")
     device = command_device(args.device)
     if args.guidance is not None:
         from flowkit.guidance import check_guidance_scale
@@ -161,6 +169,6 @@ def run(args: argparse.Namespace) -> int:
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.bvh:
-        paths = pipe.write_bvh(samples, Path(args.bvh))
+        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
         print(f"{len(paths)} BVH files written to {args.bvh}")
     return 0

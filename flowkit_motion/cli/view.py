@@ -16,6 +16,8 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit.outputs import add_overwrite_argument, check_output_file
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -30,6 +32,7 @@ def register(subparsers) -> None:
         help="sample .npz, .bvh file(s), a dataset split such as bandai-namco-2:test, or a run folder",
     )
     p.add_argument("--out", required=True, help="output .html")
+    add_overwrite_argument(p, "an existing --out page")
     p.add_argument(
         "--compare",
         default=None,
@@ -178,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".html", ".htm"):
         raise ValueError(f"--out: expected an .html path, got {out}")
+    check_output_file(out, args.overwrite)
     motions, captions, skel, fps, plots = load_group(args.inputs, args)
     if not motions:
         raise ValueError(f"INPUT {args.inputs[0]}: no motions (after --label)")

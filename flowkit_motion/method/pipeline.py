@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from flowkit.devices import resolve_device
+from flowkit.outputs import write_folder
 from flowkit_motion.method import rundir
 from flowkit_motion.method.latents import LatentStats, extract_latents
 from flowkit_motion.method.stage2 import build_model, cond_factors, sample_latents, sampler_for
@@ -373,9 +374,9 @@ class MotionPipeline:
             style_names=samples.style_names,
         )
 
-    def write_bvh(self, samples: Any, folder: Union[str, os.PathLike]) -> list[Path]:
+    def write_bvh(self, samples: Any, folder: Union[str, os.PathLike], overwrite: bool = False) -> list[Path]:
         """One BVH file per motion, named ``<index>_<label>.bvh`` (:func:`write_bvh_files`)."""
-        return write_bvh_files(samples, folder)
+        return write_bvh_files(samples, folder, overwrite=overwrite)
 
     def num_parameters(self) -> dict[str, int]:
         """Parameter counts: ``stage1`` (VQ-VAE incl. codebook), ``stage2`` (drift), ``total``."""
@@ -390,7 +391,13 @@ class MotionPipeline:
 
 
 def write_bvh_files(
-    samples: Any, folder: Union[str, os.PathLike], prefix: str = "", order: str = "ZXY", unlabelled: str = "sample"
+    samples: Any,
+    folder: Union[str, os.PathLike],
+    prefix: str = "",
+    order: str = "ZXY",
+    unlabelled: str = "sample",
+    overwrite: bool = False,
+    option: str = "BVH folder",
 ) -> list[Path]:
     """Write every motion of ``samples`` as ``folder/<prefix><index>_<label>.bvh``.
 
@@ -400,39 +407,45 @@ def write_bvh_files(
         prefix: file name prefix.
         order: rotation channel order of the BVH files.
         unlabelled: the name used for a motion without a label.
+        overwrite: replace the BVH files of a non-empty ``folder`` (refused otherwise, and
+            always when it holds anything but ``.bvh`` files).
+        option: how messages name ``folder`` (e.g. ``--bvh``).
+
+    The set is written into a temporary folder beside ``folder`` and renamed into place
+    when complete (:func:`flowkit.outputs.write_folder`): an interrupted export leaves the
+    previous set (or no folder), never a partial or mixed one.
 
     The files carry the skeleton's rest offsets (a dataset's BVH OFFSETs) when it has them:
     every file has the source hierarchy, and each motion is made rigid at those lengths.
 
     Returns:
         The written paths, in sample order.
+
+    Raises:
+        OutputExistsError: ``folder`` is not empty and not ``overwrite``, or holds other files.
     """
     import re
 
     from flowkit_motion.data import write_bvh
 
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     # the source skeleton's own OFFSETs (they travel with the run and the sample file), so
     # the files share the source files' hierarchy instead of each motion's mean bone lengths
     rest = samples.skeleton.rest_offsets
     offsets = None if rest is None else np.asarray(rest, dtype=np.float64)
-    paths = []
-    for i in range(len(samples.positions)):
-        label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
-        paths.append(
-            Path(
-                write_bvh(
-                    folder / f"{prefix}{i:04d}_{label}.bvh",
-                    samples.positions[i],
-                    samples.skeleton,
-                    fps=samples.fps,
-                    offsets=offsets,
-                    order=order,
-                )
-            )
-        )
-    return paths
+    names = []
+    with write_folder(folder, overwrite, owns=is_bvh_file, option=option, what="BVH files") as tmp:
+        for i in range(len(samples.positions)):
+            label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
+            name = f"{prefix}{i:04d}_{label}.bvh"
+            write_bvh(tmp / name, samples.positions[i], samples.skeleton, fps=samples.fps, offsets=offsets, order=order)
+            names.append(name)
+    return [folder / name for name in names]
+
+
+def is_bvh_file(path: Path) -> bool:
+    """True for a ``.bvh`` file: what a BVH output folder may hold to be overwritten."""
+    return path.suffix.lower() == ".bvh" and path.is_file() and not path.is_symlink()
 
 
 def _name_index(value: Union[int, str], names: list[str], arg: str, what: str) -> int:
@@ -495,4 +508,4 @@ def load(run_dir: Union[str, os.PathLike], device: Optional[Union[str, torch.dev
     return MotionPipeline(run_dir, config, meta, vqvae, model, stats, dev, num_classes=num_classes)
 
 
-__all__ = ["MotionPipeline", "load", "write_bvh_files"]
+__all__ = ["MotionPipeline", "is_bvh_file", "load", "write_bvh_files"]
