@@ -27,6 +27,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
+from flowkit.progress import track
 from flowkit_motion.ablation.spec import BASE_TRAINING, TTQ_GROUP, AblationScale, Row, Training
 from flowkit_motion.ablation.state import config_hash
 
@@ -64,7 +65,7 @@ class Trainings:
         profile: AblationScale,
         clips: Any,
         device: str,
-        progress: bool,
+        progress: Optional[bool],
         log: Callable[[str], None],
         command: Optional[list[str]] = None,
     ) -> None:
@@ -199,7 +200,7 @@ def measure_row(
     row: Row,
     profile: AblationScale,
     evaluator: Any,
-    progress: bool = False,
+    progress: Optional[bool] = False,
 ) -> dict[str, Any]:
     """Sample ``profile.n`` motions with the row's sampler, time them, evaluate them.
 
@@ -207,8 +208,10 @@ def measure_row(
         A dict with ``sampler`` (the options actually used), ``timing``, ``nfe``,
         ``metrics`` (generated: metric -> mean/interval/values), ``real`` (the protocol's
         Real row), ``reconstruction`` (its Reconstruction row: the run's VQ-VAE on the
-        same test windows, with the row's snap setting), ``mode``, ``displacement`` (when asked),
-        ``train`` (training summary).
+        same test windows, with the row's snap setting), ``plausibility`` (foot skating, jerk,
+        bone lengths, ... of the Real, Reconstruction and generated motions, per action:
+        :func:`flowkit_motion.eval.plausibility_table.plausibility_rows`), ``mode``,
+        ``displacement`` (when asked), ``train`` (training summary).
     """
     from flowkit_motion.data import MotionSamples
     from flowkit_motion.eval import evaluate_samples
@@ -238,12 +241,7 @@ def measure_row(
     # batch i starts from the same noise in EVERY row whatever randomness the sampler uses
     # afterwards (DivSDE draws per step, euler draws none): rows are paired comparisons
     xs, sample_t, decode_t, nfes = [], [], [], []
-    steps = range(n // B)
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps = tqdm(steps, desc=f"sample {row.id}", unit="batch", leave=False)
-    for i in steps:
+    for i in track(range(n // B), f"sample {row.id}", unit="batch", progress=progress):
         x, ts, td, nfe = batch(i, batch_generator(profile.seed, i))
         xs.append(x)
         sample_t.append(ts)
@@ -290,6 +288,7 @@ def measure_row(
         "real": res["rows"]["Real"],
         "mode": res["mode"],
         "reconstruction": res["rows"].get("Reconstruction"),
+        "plausibility": res.get("plausibility"),
         "eval": {
             "n": n,
             "repeats": profile.repeats,
@@ -376,6 +375,7 @@ def measure_curve(
                 diversity_pairs=profile.diversity_pairs,
                 multimodality_pairs=profile.multimodality_pairs,
                 kid_subsets=1,
+                plausibility=False,  # a curve point is its FID; the row's own measurement has the rest
             )
             fid = float(res["rows"][row.id]["fid"]["mean"])
             ev_desc = res["evaluator"]

@@ -24,7 +24,6 @@ import copy
 import dataclasses
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
@@ -204,7 +203,8 @@ def train_run(
     check_unlocked(out)
     state = rundir.folder_state(out, overwrite, resume, hints.resume, hints.overwrite)
     if state == "complete" and resume:
-        log(f"run {out} is already complete; nothing to resume")
+        verified = rundir.verify_complete(out, hints.overwrite)  # "complete" holds only for the recorded weights
+        log(f"run {out} is already complete{' (weights verified)' if verified else ''}; nothing to resume")
         return out
     t0 = time.perf_counter()
     with interrupts_raise(out, hints) as phase:
@@ -226,6 +226,7 @@ def train_run(
             resuming = resume and state == "incomplete"
             if overwrite and state != "absent":
                 rundir.clear(out)
+            rundir.write_marker(out)  # first, so the folder is known as a run from now on
             meta: dict[str, Any] = {"complete": False, "stages": {}, "checksums": {}}
             if resuming:
                 previous = rundir.read_meta_or_none(out) or {}
@@ -357,8 +358,7 @@ def _train(
     t0 = time.perf_counter()
     s2 = cfg["stage2"]
     x, y = training_windows(clips, cfg["data"]["window"], s2["windows_per_clip"], cfg["data"]["seed"])
-    show = sys.stderr.isatty() if progress is None else progress
-    z = extract_latents(vqvae, x, s2["latent"], progress=show and not follower)
+    z = extract_latents(vqvae, x, s2["latent"], progress=False if follower else progress)
     stats = LatentStats.fit(z, s2["normalize"])
     zn = stats.normalize(z)
     cfg = resolve_auto_options(cfg, zn)
