@@ -14,6 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from flowkit.devices import add_device_argument
 from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
 from flowkit_motion.method.pipeline import is_bvh_file
 
@@ -70,7 +71,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
-    p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
+    add_device_argument(p, default=None, what="sampling")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
     add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")

@@ -28,10 +28,6 @@ def build(name: str) -> Sampler:
     return flowkit.samplers.build(name, **({"steps": 6} if "steps" in spec.annotations else {}))
 
 
-def owns_loop(sampler: Sampler) -> bool:
-    return type(sampler)._run is not Sampler._run
-
-
 def model(z, t, cond=None):
     assert t.shape == (z.shape[0],) and t.dtype == z.dtype
     assert float(t.min()) >= 0.0 and float(t.max()) <= 1.0
@@ -77,10 +73,6 @@ def test_record_keeps_the_samples_and_a_decreasing_time_grid(name):
 def test_callback_reports_every_step_and_changes_nothing(name):
     sampler = build(name)
     seen = []
-    if owns_loop(sampler):
-        with pytest.raises(ValueError, match="write step"):
-            sampler.sample(model, z1(), callback=seen.append)
-        return
     plain = sampler.run(model, z1(), generator=gen(), record=True)
     out = sampler.sample(model, z1(), generator=gen(), callback=seen.append, progress=True)
     assert torch.equal(out, plain.samples)
