@@ -42,6 +42,19 @@ def register(subparsers) -> None:
     p.add_argument("--label", default=None, help="only this action (name or index)")
     p.add_argument("--seed", type=int, default=0, help="which dataset clips / which samples of a run")
     p.add_argument("--title", default=None, help="page title")
+    p.add_argument(
+        "--feet",
+        default=None,
+        metavar="JOINT,JOINT",
+        help="joints that touch the floor, for the foot-skating figures under each motion (default: the toe / "
+        "foot / ankle joints by name, else the rest pose's lowest end joints)",
+    )
+    p.add_argument(
+        "--stats",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="print each motion's and each group's skating, jerk and bone-length figures (default: on)",
+    )
     p.set_defaults(func=run)
 
 
@@ -171,6 +184,8 @@ def _run_group(path: Path, args):
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.cli.evaluate import parse_feet
+    from flowkit_motion.cli.sample import as_option_error
     from flowkit_motion.render.viewer import Group, write_page
 
     if args.n is not None and args.n < 1:
@@ -195,7 +210,10 @@ def run(args: argparse.Namespace) -> int:
             Group(f"real: {args.compare}", real, rcap),
         ]
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
-    write_page(out, groups, skel, fps, title=title, plots=plots)
+    try:
+        write_page(out, groups, skel, fps, title=title, plots=plots, stats=args.stats, feet=parse_feet(args.feet))
+    except ValueError as exc:
+        raise as_option_error(exc) from None
     total = sum(len(g.motions) for g in groups)
     print(f"wrote {out} ({total} motion(s), {out.stat().st_size / 1e6:.2f} MB)")
     return 0

@@ -58,6 +58,7 @@ from flowkit_motion.data.skeletons import Skeleton, get_skeleton
 __all__ = [
     "METRICS",
     "Plausibility",
+    "estimate",
     "floor_height",
     "foot_joints",
     "measure_plausibility",
@@ -263,14 +264,14 @@ class Plausibility:
                 rows = np.flatnonzero(np.asarray(self.labels) == c)
                 if rows.size:
                     groups[name] = rows
-        actions = {a: {m: _estimate(getattr(self, m)[rows]) for m in METRICS} for a, rows in groups.items()}
+        actions = {a: {m: estimate(getattr(self, m)[rows]) for m in METRICS} for a, rows in groups.items()}
         overall: dict[str, dict[str, Any]] = {}
         for m in METRICS:
             if m == "contact_moving":
                 # which motions stand is known only from their actions
                 overall[m] = _macro([actions[a][m] for a in actions if a in self.standing])
             else:
-                overall[m] = _macro([actions[a][m] for a in actions]) if labelled else _estimate(getattr(self, m))
+                overall[m] = _macro([actions[a][m] for a in actions]) if labelled else estimate(getattr(self, m))
         return {
             "metrics": list(METRICS),
             "all": overall,
@@ -287,7 +288,14 @@ def _finite_or_none(v: float) -> Optional[float]:
     return v if math.isfinite(v) else None
 
 
-def _estimate(values: np.ndarray) -> dict[str, Any]:
+def estimate(values: Any) -> dict[str, Any]:
+    """Mean of the finite values with the 95% interval 1.96 * std / sqrt(n) (ddof 1).
+
+    Example:
+        >>> e = estimate([1.0, 3.0, float("nan")])
+        >>> e["mean"], e["n"], round(e["interval"], 4)
+        (2.0, 2, 1.96)
+    """
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     n = int(v.size)

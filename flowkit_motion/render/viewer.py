@@ -30,6 +30,8 @@ import numpy as np
 
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.skeletons import Skeleton
+from flowkit_motion.eval.plausibility import METRICS, foot_joints
+from flowkit_motion.render.motion_stats import STATS, group_stats
 
 __all__ = [
     "Group",
@@ -155,6 +157,8 @@ def page_html(
     title: str = "flowkit motion viewer",
     plots: Optional[Sequence[Dict[str, str]]] = None,
     live: Optional[Dict[str, Any]] = None,
+    stats: bool = True,
+    feet: Optional[Sequence[str]] = None,
 ) -> str:
     """The page as a string.
 
@@ -163,6 +167,9 @@ def page_html(
         skeleton: the motions' skeleton; fps: their frame rate; title: page heading.
         plots: ``[{"title": ..., "src": "data:image/png;base64,..."}]`` shown below the grid.
         live: ``{"api": "/api"}`` makes the page a client of ``flowkit-motion serve``.
+        stats: print each motion's and each group's plausibility figures (foot skating,
+            jerk, root jerk, bone std and deviation: :mod:`flowkit_motion.render.motion_stats`).
+        feet: the joints that touch the floor (default: by name).
 
     Returns:
         the HTML text (every byte it needs is inside it).
@@ -183,9 +190,16 @@ def page_html(
                     f"{skeleton.name!r}, got {tuple(m.shape)}"
                 )
             recs.append({**encode_motion(m), "caption": {"index": i, **c}})
-        data_groups.append({"name": g.name, "motions": recs})
+        data_groups.append({"name": g.name, "motions": recs, "stats": None})
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive number, got {fps!r}")
+    if stats:
+        if feet is not None:
+            foot_joints(skeleton, feet)  # a named joint the skeleton lacks is an error, not a page without figures
+        for g, d in zip(groups, data_groups):
+            per, d["stats"] = group_stats([np.asarray(m) for m in g.motions], skeleton, fps, feet=feet)
+            for rec, st in zip(d["motions"], per):
+                rec["stats"] = st
     data = {
         "title": title,
         "fps": float(fps),
@@ -193,6 +207,7 @@ def page_html(
         "groups": data_groups,
         "plots": list(plots or []),
         "live": live,
+        "stat_titles": {m: list(METRICS[m]) for m in STATS} if stats else {},
     }
     return _template().replace("/*__DATA__*/", _script_json(data))
 

@@ -8,6 +8,7 @@ that the project's own readers read back. Screenshots are kept in the test's tmp
 from __future__ import annotations
 
 import io
+import re
 import zipfile
 from pathlib import Path
 
@@ -87,6 +88,13 @@ def test_view_page_draws_plays_and_downloads_bvh_that_reads_back(browser, tmp_pa
     assert page.evaluate("window.flowkitViewer.tiles()") == 8
     _assert_drawn_and_playing(page, 4)  # a real clip: it moves for certain
     page.screenshot(path=str(tmp_path / "view.png"))
+    # each tile prints its plausibility figures and each group their means, as the page's data has them
+    jerk = data["groups"][1]["motions"][0]["stats"]["jerk"]
+    shown = page.evaluate("window.flowkitViewer.stats(4)")
+    printed = float(re.search(r"· Jerk ([0-9.]+) m/s³", shown).group(1))
+    assert shown.startswith("Skating ") and abs(printed - jerk) <= 0.0051 * max(jerk, 1.0)  # 3 figures
+    groups = page.evaluate("window.flowkitViewer.groupStats()")
+    assert len(groups) == 2 and all("Bone std" in g and "±" in g for g in groups)
     # controls: pause freezes the frame, the scrubber sets it, orbiting redraws the tile
     page.click("#play")
     frozen = page.evaluate("window.flowkitViewer.frame()")

@@ -11,7 +11,14 @@ from PIL import Image
 from viewer_support import page_data, tiny_run
 
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.data import get_skeleton, load_dataset, load_samples, read_bvh, save_samples
+from flowkit_motion.data import (
+    get_skeleton,
+    load_dataset,
+    load_samples,
+    read_bvh,
+    save_samples,
+    skeleton_from_hierarchy,
+)
 from flowkit_motion.render.viewer import Group, decode_motion, encode_motion, joint_sides, page_html
 
 FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
@@ -96,6 +103,33 @@ def test_view_sample_file_with_compare_keeps_positions_and_captions(sample_file,
     assert data["fps"] == 20 and bvh.fps == 30
     assert len(shown) == (len(real) - 1) * 2 // 3 + 1
     assert np.abs(shown[::2] - real[::3][: len(shown[::2])]).max() <= 0.0005 + 1e-6
+
+
+def test_each_motion_and_group_carries_its_plausibility_figures(sample_file, tmp_path, capsys):
+    from flowkit_motion.eval import measure_plausibility
+
+    path, x, y = sample_file
+    shaken = x + np.random.default_rng(0).normal(0, 0.01, x.shape).astype(np.float32)
+    html = page_html([Group("real", list(x)), Group("shaken", list(shaken))], SKEL, fps=20)
+    data = page_data(html)
+    assert list(data["stat_titles"]) == ["skating", "jerk", "root_jerk", "bone_std", "bone_deviation"]
+    ref = measure_plausibility(shaken, SKEL, 20.0)
+    got = [m["stats"] for m in data["groups"][1]["motions"]]
+    np.testing.assert_allclose([g["jerk"] for g in got], ref.jerk, rtol=1e-9)  # before quantisation
+    real, shaken_set = data["groups"][0]["stats"], data["groups"][1]["stats"]
+    assert real["bone_std"]["mean"] < 0.01 and shaken_set["bone_std"]["mean"] > 5
+    assert shaken_set["jerk"]["mean"] > 3 * real["jerk"]["mean"] and shaken_set["jerk"]["n"] == len(x)
+    assert (
+        "stats" not in page_data(page_html([Group("", list(x))], SKEL, fps=20, stats=False))["groups"][0]["motions"][0]
+    )
+    # a BVH skeleton whose feet are not named still gets a page, without the figures
+    anon = skeleton_from_hierarchy([f"j{k}" for k in range(SKEL.num_joints)], list(SKEL.parents))
+    assert page_data(page_html([Group("", list(x))], anon, fps=20))["groups"][0]["stats"] is None
+    out = tmp_path / "p.html"
+    assert cli_main(["view", str(path), "--feet", "Heel", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--feet: " in err and "'Heel'" in err and not out.exists()
+    assert cli_main(["view", str(path), "--feet", "Foot_L,Foot_R", "--out", str(out)]) == 0 and out.exists()
 
 
 def test_view_several_bvh_files_shows_each_at_its_positions(tmp_path):

@@ -3,7 +3,9 @@
  * The page carries its data in <script id="flowkit-data" type="application/json">:
  *   {title, fps, skeleton: {name, joints, parents, sides, rest_offsets}, groups: [{name, motions: [
  *     {frames, origin: [x, y, z], step, data: base64 little-endian int16 (frames x joints x 3),
- *      caption: {label, style, sampler, index}}]}], plots: [{title, src}], live: null | {api: "/api"}}
+ *      caption: {label, style, sampler, index}, stats: null | {metric: value | null}}],
+ *     stats: null | {metric: {mean, interval, n}}}], stat_titles: {metric: [title, unit, direction]},
+ *   plots: [{title, src}], live: null | {api: "/api"}}
  * In live mode the page asks the server for motions (GET api/info, POST api/sample).
  */
 (function () {
@@ -238,6 +240,7 @@
     this.T = motion.frames || motion.T;
     this.pos = motion.pos;
     this.caption = caption || {};
+    this.stats = motion.stats || null;
     this.group = group;
     this.view = { yaw: view.yaw, pitch: view.pitch, zoom: 1, panX: 0, panY: 0 };
     var J = skel.joints.length, minX = Infinity, maxX = -Infinity, minY = Infinity, maxY = -Infinity,
@@ -375,6 +378,26 @@
     return parts.join(" \u00b7 ");
   }
 
+  // plausibility figures: "Jerk 62.8 m/s³" (a motion's), "Jerk 62.8 ± 3.1 m/s³" (a group's mean)
+  function statNumber(v) {
+    var a = Math.abs(v);
+    return v.toFixed(a >= 100 ? 0 : a >= 10 ? 1 : a >= 0.1 ? 2 : 3);
+  }
+
+  function statsText(stats, group) {
+    var titles = DATA.stat_titles || {}, parts = [];
+    Object.keys(titles).forEach(function (m) {
+      var v = stats[m];
+      if (v === undefined || v === null) return;
+      var t = titles[m];
+      if (group) {
+        if (v.mean === null) return;
+        parts.push(t[0] + " " + statNumber(v.mean) + " \u00b1 " + statNumber(v.interval) + " " + t[1]);
+      } else parts.push(t[0] + " " + statNumber(v) + " " + t[1]);
+    });
+    return parts.join(" \u00b7 ");
+  }
+
   function safeName(s) { return String(s || "motion").replace(/[^A-Za-z0-9_.-]+/g, "_"); }
 
   function attachTile(tile, container) {
@@ -399,6 +422,11 @@
     });
     cap.appendChild(link);
     box.appendChild(cap);
+    if (tile.stats) {
+      var st = el("div", { "class": "stats" }, statsText(tile.stats, false));
+      st.title = st.textContent;
+      box.appendChild(st);
+    }
     container.appendChild(box);
     tile.canvas = cv;
     tile.ctx = cv.getContext("2d");
@@ -453,6 +481,7 @@
     groups.forEach(function (g) {
       var section = el("section", { "class": "group" });
       if (compare || g.name) section.appendChild(el("h2", null, g.name + " (" + g.motions.length + ")"));
+      if (g.stats) section.appendChild(el("p", { "class": "group-stats", title: "mean over the group's motions \u00b1 95% interval" }, statsText(g.stats, true)));
       var grid = el("div", { "class": "tiles" });
       section.appendChild(grid);
       g.motions.forEach(function (m, i) {
@@ -665,8 +694,8 @@
   bindToolbar();
   showPlots(DATA.plots);
   var groups = (DATA.groups || []).map(function (g) {
-    return { name: g.name, motions: g.motions.map(function (m) {
-      return { frames: m.frames, pos: decodeMotion(m, DATA.skeleton.joints.length), caption: m.caption };
+    return { name: g.name, stats: g.stats || null, motions: g.motions.map(function (m) {
+      return { frames: m.frames, pos: decodeMotion(m, DATA.skeleton.joints.length), caption: m.caption, stats: m.stats };
     }) };
   });
   buildGrid(groups);
@@ -677,6 +706,8 @@
   // for tests and scripting: the BVH of tile k as the download link writes it
   window.flowkitViewer = {
     tiles: function () { return tiles.length; },
+    stats: function (k) { return tiles[k].box.querySelector(".stats") ? tiles[k].box.querySelector(".stats").textContent : null; },
+    groupStats: function () { return Array.prototype.map.call(document.querySelectorAll(".group-stats"), function (e) { return e.textContent; }); },
     bvh: function (k) { var t = tiles[k]; return motionToBVH(t.pos, t.T, skel, fps); },
     frame: currentFrame
   };
