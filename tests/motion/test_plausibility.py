@@ -267,7 +267,6 @@ def test_bad_input_names_the_argument():
         measure_plausibility(x, SKEL, FPS, [0, 0], ["walk"], standing=["run"])
 
 
-@pytest.mark.data
 def test_real_bandai_windows(shared_data):
     from flowkit_motion.data import load_dataset
 
