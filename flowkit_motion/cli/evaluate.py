@@ -91,6 +91,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="measure foot skating, jerk, bone lengths, ... of the Real, Reconstruction and generated motions "
         "(default: on)",
     )
+    p.add_argument(
+        "--foot-lock",
+        action="store_true",
+        help="add a plausibility row of the generated motions after the foot-lock clean-up (contact feet held, "
+        "legs bent to follow); the model's own row stays",
+    )
     p.add_argument("--name", default=None, help="row name (default: Generated, or the run folder's name)")
     p.add_argument(
         "--out",
@@ -128,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
             data_options=loader_options(args.data, args),
             plausibility=args.plausibility,
             feet=parse_feet(args.feet),
+            foot_lock=args.foot_lock,
         )
     except ValueError as exc:
         raise as_option_error(exc) from None

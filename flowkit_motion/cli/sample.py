@@ -107,7 +107,7 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
-OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from", "feet")
+OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from", "feet", "foot_lock")
 
 
 def as_option_error(exc: ValueError) -> ValueError:

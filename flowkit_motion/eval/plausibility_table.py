@@ -19,6 +19,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from flowkit_motion.eval.footlock import foot_lock as lock_feet
 from flowkit_motion.eval.plausibility import METRICS, floor_height, measure_plausibility, standing_actions
 
 __all__ = ["PLAUSIBILITY_BRIEF", "format_estimate", "plausibility_markdown", "plausibility_rows"]
@@ -36,6 +37,7 @@ def plausibility_rows(
     reconstruct: Optional[Callable[[np.ndarray], np.ndarray]] = None,
     feet: Optional[Sequence[str]] = None,
     batch_size: int = 512,
+    foot_lock: bool = False,
 ) -> dict[str, Any]:
     """Plausibility summaries of the Real, Reconstruction (with ``reconstruct``) and generated sets.
 
@@ -50,11 +52,13 @@ def plausibility_rows(
         feet: joint names touching the floor (default: by name, see
             :func:`~flowkit_motion.eval.plausibility.foot_joints`).
         batch_size: windows per ``reconstruct`` call.
+        foot_lock: add the row ``"<name> + foot lock"``: the generated motions after
+            :func:`flowkit_motion.eval.footlock.foot_lock` (the model's own row stays).
 
     Returns:
         {"metrics", "feet", "floor", "fps", "standing", "windows" (real windows measured),
         "rows": {row: {metric: {"mean", "interval", "n"}}}, "actions": {row: {action:
-        {metric: ...}}}}; rows in the order Real, [Reconstruction,] name.
+        {metric: ...}}}}; rows in the order Real, [Reconstruction,] name[, name + foot lock].
     """
     length = int(samples.positions.shape[1])
     x, y = test.windows(length, mode="eval")
@@ -71,6 +75,8 @@ def plausibility_rows(
         sets["Reconstruction"] = (xr, y, list(test.label_names))
     labels = np.asarray(samples.labels, dtype=np.int64)
     sets[name] = (samples.positions, labels if (labels >= 0).all() else None, list(samples.label_names))
+    if foot_lock:
+        sets[f"{name} + foot lock"] = (lock_feet(samples.positions, skel, feet=feet),) + sets[name][1:]
     rows, actions = {}, {}
     for row, (pos, lab, names) in sets.items():
         s = measure_plausibility(pos, skel, fps, lab, names, feet=feet, floor=floor, standing=standing).summary()

@@ -268,6 +268,7 @@ def evaluate_samples(
     data_options: Optional[dict[str, Any]] = None,
     plausibility: bool = True,
     feet: Optional[Sequence[str]] = None,
+    foot_lock: bool = False,
 ) -> dict[str, Any]:
     """Evaluate generated motions with the paper's metrics (see the module docstring).
 
@@ -298,6 +299,8 @@ def evaluate_samples(
         plausibility: also measure foot skating, jerk, bone lengths, ... of the Real,
             Reconstruction and generated motions (:func:`plausibility_rows`).
         feet: the joints that touch the floor (default: by name; ``--feet``).
+        foot_lock: add a plausibility row of the generated motions after the foot-lock
+            clean-up (:mod:`flowkit_motion.eval.footlock`; ``--foot-lock``), beside the model's own.
 
     Returns:
         {"data", "evaluator", "mode" ("conditional" | "unconditional"), "n", "repeats",
@@ -341,6 +344,8 @@ def evaluate_samples(
     ev = evaluator or load_evaluator(data, root=root, log=log or print, data_options=opts)
     ev.check_samples(samples, str(samples.path) if samples.path else "samples")
     notes: list[str] = []
+    if foot_lock and not plausibility:
+        raise ValueError("foot_lock: its row is a plausibility row; it needs plausibility on")
     if plausibility:
         try:  # a bad --feet fails before the features are computed
             foot_joints(samples.skeleton, feet)
@@ -484,7 +489,9 @@ def evaluate_samples(
     if plausibility:
         if log:
             log("[evaluate] plausibility of the real test windows" + (", their reconstruction" if reconstruct else ""))
-        extra["plausibility"] = plausibility_rows(samples, test, train, name=name, reconstruct=reconstruct, feet=feet)
+        extra["plausibility"] = plausibility_rows(
+            samples, test, train, name=name, reconstruct=reconstruct, feet=feet, foot_lock=foot_lock
+        )
     return {
         **extra,
         "data": data,

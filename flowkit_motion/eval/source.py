@@ -40,6 +40,7 @@ def evaluate_source(
     data_options: Optional[dict[str, Any]] = None,
     plausibility: bool = True,
     feet: Optional[list[str]] = None,
+    foot_lock: bool = False,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -74,7 +75,8 @@ def evaluate_source(
         data_options: loader options of the dataset (a bvh-folder's ``label_pattern``, ...);
             with a run they update the run's own ``[data]`` options.
         plausibility, feet: measure foot skating, jerk, bone lengths, ... (on by default),
-            with these foot joints (default: by name).
+            with these foot joints (default: by name); ``foot_lock`` adds the row of the
+            motions after the foot-lock clean-up.
 
     Returns:
         ``(result, [json path, markdown path])``.
@@ -165,6 +167,7 @@ def evaluate_source(
         data_options=data_options,
         plausibility=plausibility,
         feet=feet,
+        foot_lock=foot_lock,
         **recon,
     )
     prefix = Path(out) if out else default_out

@@ -430,6 +430,32 @@ def test_plausibility_rows_beside_real_and_reconstruction(real_samples, evaluato
     assert "plausibility" not in off and "Plausibility" not in to_markdown(off)
 
 
+def test_foot_lock_is_a_row_of_its_own(real_samples, evaluator, tmp_path, capsys):
+    t = np.arange(60) / 20.0
+    sway = np.stack([0.05 * np.sin(2 * np.pi * 3 * t), 0 * t, 0.03 * np.cos(2 * np.pi * 2 * t)], -1)
+    slid = MotionSamples(
+        positions=(real_samples.positions + sway[None, :, None, :]).astype(np.float32),
+        labels=real_samples.labels,
+        label_names=real_samples.label_names,
+        skeleton=real_samples.skeleton,
+        fps=20.0,
+    )
+    res = run_eval(slid, evaluator, repeats=2, foot_lock=True)
+    rows = res["plausibility"]["rows"]
+    assert list(rows) == ["Real", "Generated", "Generated + foot lock"]
+    own, locked = rows["Generated"], rows["Generated + foot lock"]
+    assert locked["skating"]["mean"] < 0.5 * own["skating"]["mean"]  # the model's own row is still there, unlocked
+    assert abs(locked["bone_std"]["mean"] - own["bone_std"]["mean"]) < 1e-3
+    assert "| Generated + foot lock |" in to_markdown(res)
+    with pytest.raises(ValueError, match="foot_lock: its row is a plausibility row"):
+        run_eval(slid, evaluator, repeats=2, foot_lock=True, plausibility=False)
+    path, ev = write_sample_file(slid, evaluator, tmp_path)
+    out = tmp_path / "locked"
+    common = ["evaluate", "--samples", str(path), "--evaluator", str(ev), "--n", str(N), "--repeats", "2"]
+    assert main(common + ["--foot-lock", "--out", str(out)]) == 0
+    assert "| Generated + foot lock |" in capsys.readouterr().out
+
+
 def test_evaluate_command_feet_override_and_no_plausibility(real_samples, evaluator, tmp_path, capsys):
     path, ev = write_sample_file(real_samples, evaluator, tmp_path)
     common = ["evaluate", "--samples", str(path), "--evaluator", str(ev), "--n", str(N), "--repeats", "2"]
