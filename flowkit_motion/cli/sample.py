@@ -73,6 +73,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
+    p.add_argument(
+        "--foot-lock",
+        action="store_true",
+        help="also write OUT.footlock.npz: the same motions after the foot-lock clean-up (contact feet held, legs "
+        "bent to follow); --out keeps the model's own motions",
+    )
     add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")
     from flowkit_motion.cli.train import add_progress_arguments
 
@@ -125,6 +131,17 @@ def as_option_error(exc: ValueError) -> ValueError:
     return ValueError("--" + word.replace("_", "-") + first[len(word) :] + sep + rest)
 
 
+def footlock_path(out: str) -> Path:
+    """Where ``--foot-lock`` writes the cleaned-up motions, beside the model's own file.
+
+    Example:
+        >>> footlock_path("runs/gen.npz").as_posix()
+        'runs/gen.footlock.npz'
+    """
+    p = Path(out)
+    return p.with_name(p.stem + ".footlock" + p.suffix)
+
+
 def run(args: argparse.Namespace) -> int:
     from flowkit.cli_errors import command_device
     from flowkit_motion.method.pipeline import load
@@ -135,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     # refused before anything is loaded or sampled
     check_output_file(args.out, args.overwrite)
+    if args.foot_lock:
+        check_output_file(footlock_path(args.out), args.overwrite)
     if args.bvh:
         check_output_folder(args.bvh, args.overwrite, is_bvh_file, "--bvh", "BVH files")
     device = command_device(args.device)
@@ -169,6 +188,14 @@ def run(args: argparse.Namespace) -> int:
         raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
+    if args.foot_lock:
+        import dataclasses
+
+        from flowkit_motion.eval.footlock import foot_lock
+
+        locked = foot_lock(samples.positions, samples.skeleton).astype("float32")
+        path = pipe.save(dataclasses.replace(samples, positions=locked), footlock_path(args.out))
+        print(f"the same motions after the foot-lock clean-up written to {path}")
     if args.bvh:
         paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
         print(f"{len(paths)} BVH files written to {args.bvh}")

@@ -116,3 +116,27 @@ def lengths_of(x: np.ndarray, skel) -> np.ndarray:
     return np.stack(
         [np.linalg.norm(x[..., j, :] - x[..., p, :], axis=-1) for j, p in enumerate(skel.parents) if p >= 0], axis=-1
     )
+
+
+def test_sample_foot_lock_writes_the_cleaned_motions_beside_the_models_own(tmp_path, capsys):
+    from flowkit_motion.cli import main
+    from flowkit_motion.data import load_samples
+
+    out = tmp_path / "gen.npz"
+    args = ["sample", "--pretrained", "bandai-namco-2", "--n", "40", "--label", "walk", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "plain.npz")]) == 0
+    assert main(args + ["--foot-lock", "--out", str(out)]) == 0
+    assert "foot-lock clean-up written to" in capsys.readouterr().out
+    own, plain, locked = (
+        load_samples(out),
+        load_samples(tmp_path / "plain.npz"),
+        load_samples(tmp_path / "gen.footlock.npz"),
+    )
+    np.testing.assert_array_equal(own.positions, plain.positions)  # --out keeps the model's own motions
+    assert list(locked.labels) == list(own.labels)
+    skel = own.skeleton
+    before = measure_plausibility(own.positions, skel, own.fps)
+    after = measure_plausibility(locked.positions, skel, own.fps)
+    assert after.skating.mean() < before.skating.mean()
+    np.testing.assert_allclose(lengths_of(locked.positions, skel), lengths_of(own.positions, skel), atol=2e-5)
+    assert main(args + ["--foot-lock", "--out", str(out)]) == 2  # both files exist: refused without --overwrite
