@@ -12,6 +12,10 @@ Built-in: ``euler``, ``dpmpp_2m`` (second-order multistep), ``adaptive`` (torchd
 Euler-Maruyama or probability-flow ODE for score models). A new sampler subclasses
 :class:`Sampler` and writes one ``step`` (see :mod:`flowkit.samplers.base`); which
 objectives it fits is declared (see :mod:`flowkit.fit`).
+
+:class:`InpaintingSampler` wraps any of them to fill in the rest of a partly given sample
+(:class:`Known`: values and a mask, in the sample's space or a differentiable map of it;
+see :mod:`flowkit.samplers.inpaint`).
 """
 
 from flowkit.samplers._registry import SAMPLERS, register
@@ -22,5 +26,18 @@ build = SAMPLERS.build
 get = SAMPLERS.get
 
 from flowkit.samplers import adaptive, divsde, dpm_solver, drift_sde, euler, reverse_sde  # noqa: E402,F401  (registers built-ins)
+from flowkit.samplers.inpaint import InpaintingSampler, Known  # noqa: E402
 
-__all__ = ["CountingModel", "SAMPLERS", "Sampler", "StepContext", "build", "get", "names", "register", "time_grid"]
+__all__ = [
+    "CountingModel",
+    "InpaintingSampler",
+    "Known",
+    "SAMPLERS",
+    "Sampler",
+    "StepContext",
+    "build",
+    "get",
+    "names",
+    "register",
+    "time_grid",
+]
