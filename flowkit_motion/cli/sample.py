@@ -6,6 +6,7 @@ Example::
     flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
     flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
     flowkit-motion sample --pretrained dsdfm-bandai --n 16 --label walk --out walk.npz
+    flowkit-motion sample --pretrained bandai-namco-2 --sequence walk:4,run:3 --out take.npz  (_sample_long.py)
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a pretrained model shipped in the package (or a packed folder); its recommended "
         "guidance and snap settings are the defaults",
     )
-    p.add_argument("--n", type=int, default=100, help="number of motions")
+    p.add_argument("--n", type=int, default=None, help="number of motions (default 100; long takes: 1)")
     p.add_argument(
         "--label", default=None, help="action name or index (conditional runs; default: equally many of every action)"
     )
@@ -73,6 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from flowkit_motion.cli.train import add_progress_arguments
 
     add_progress_arguments(p)
+    add_long_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -125,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
     from flowkit.cli_errors import command_device
     from flowkit_motion.method.pipeline import load
 
+    long_take = wants_long(args)
+    if args.n is None:
+        args.n = 1 if long_take else 100
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.batch_size < 1:
@@ -145,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
         guidance, snap = recommended_sampling(pipe, guidance, snap)
     else:
         pipe = load(args.run, device=device)
+    if long_take:
+        return _write_long(args, pipe, guidance)
     try:
         samples = pipe.sample(
             args.n,
@@ -163,5 +172,21 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.bvh:
         paths = pipe.write_bvh(samples, Path(args.bvh))
+        print(f"{len(paths)} BVH files written to {args.bvh}")
+    return 0
+
+
+def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
+    try:
+        take = run_long(
+            args, pipe, guidance, sampler_overrides(args) or None, parse_label(args.label), parse_label(args.style)
+        )
+    except ValueError as exc:
+        raise as_option_error(exc) from None
+    out = pipe.save(take.samples, args.out)
+    seconds = take.samples.positions.shape[1] / pipe.fps
+    print(f"{args.n} take(s) of {seconds:g} s ({len(take.windows)} windows, {take.wall_s:.1f} s) written to {out}")
+    if args.bvh:
+        paths = pipe.write_bvh(take.samples, Path(args.bvh))
         print(f"{len(paths)} BVH files written to {args.bvh}")
     return 0

@@ -32,7 +32,8 @@ from typing import Union
 import numpy as np
 
 from flowkit_motion.data import load_samples
-from flowkit_motion.data.bvh import read_bvh, resample_motion
+from flowkit_motion.data.bvh.parse import read_bvh
+from flowkit_motion.data.kinematics import resample_motion
 from flowkit_motion.data.skeletons import Skeleton
 
 GROUPS = ("legs", "arms", "head", "torso", "upper", "left-leg", "right-leg", "left-arm", "right-arm")

@@ -48,6 +48,7 @@ import torch
 
 from flowkit.samplers import InpaintingSampler, Known
 from flowkit_motion.data import MotionSamples
+from flowkit_motion.method.given import joint_groups
 from flowkit_motion.method.stage2 import sampler_for
 
 MAX_SECONDS = 600.0  # the default limit on a take's length (--max-seconds)
@@ -181,12 +182,16 @@ def _segment_frames(segments: Sequence[Segment], fps: float) -> list[int]:
 class _Plan:
     """The extended frame axis of a take: optional start frames, the take, optional end frames."""
 
-    def __init__(self, n: int, take_frames: int, head: Optional[np.ndarray], tail: Optional[np.ndarray], J: int):
+    def __init__(
+        self, n: int, take_frames: int, head: Optional[np.ndarray], tail: Optional[np.ndarray], J: int, feet: list[int]
+    ):
         self.head = 0 if head is None else len(head)
         self.offset = max(self.head - 1, 0)  # extended index of the take's first frame
         self.tail = 0 if tail is None else len(tail)
         self.length = self.offset + take_frames + max(self.tail - 1, 0)
         self.frames = take_frames
+        self.feet = feet
+        self.floor: Optional[np.ndarray] = None  # (n,) world floor height, set by the first placed window
         self.pos = np.zeros((n, self.length, J, 3), dtype=np.float32)
         self.fixed = np.zeros(self.length, dtype=bool)
         if head is not None:
@@ -260,7 +265,8 @@ def generate(
     for name, clip in (("start", start), ("end", end), ("edit", edit)):
         if clip is not None and (np.ndim(clip) != 3 or np.shape(clip)[1:] != (J, 3) or len(clip) < 1):
             raise ValueError(
-                f"{name}: clip of shape {np.shape(clip)} is not (T, {J}, 3) positions of skeleton {pipe.skeleton.name!r}"
+                f"{name}: clip of shape {np.shape(clip)} is not (T, {J}, 3) positions "
+                f"of skeleton {pipe.skeleton.name!r}"
             )
     if edit is not None and not keep:
         raise ValueError("--keep: an edit needs the joints to keep (a group or joint names)")
@@ -270,7 +276,9 @@ def generate(
         raise ValueError(f"--seconds: {total:g} s is under two frames at {fps:g} fps")
     head = None if start is None else np.asarray(start, dtype=np.float32)[-overlap:]
     tail = None if end is None else np.asarray(end, dtype=np.float32)[:overlap]
-    plan = _Plan(n, take_frames, head, tail, J)
+    plan = _Plan(n, take_frames, head, tail, J, feet_of(pipe.skeleton))
+    if edit is not None:  # the edited clip's floor
+        plan.floor = np.full(n, floor_height(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
     ext = max(plan.length, W)
     if ext > plan.length:  # a take shorter than a window: free frames past its end, cropped after
         pos = np.zeros((n, ext, J, 3), dtype=np.float32)
@@ -424,13 +432,31 @@ def _origin(plan: _Plan, s: int, fixed: np.ndarray, edit_frame: Optional[np.ndar
     return np.zeros((n, 1, 1, 3), dtype=np.float32)
 
 
+def floor_height(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
+    """(n,) floor of motions (n, T, J, 3): the 10th percentile over frames of the lowest foot joint."""
+    return np.percentile(x[:, :, list(feet), 1].min(axis=2), 10, axis=1)
+
+
+def feet_of(skeleton: Any) -> list[int]:
+    """The last two joints of every leg chain (foot and toes), from the skeleton's tree."""
+    groups = joint_groups(skeleton)
+    return sorted(j for side in ("left-leg", "right-leg") for j in groups.get(side, [])[-2:])
+
+
 def _place(plan: _Plan, s: int, new: np.ndarray, win: np.ndarray, fixed: np.ndarray, origin, ramp: int) -> None:
-    """Put a decoded window back: translate it onto its fixed frames, meet them at each boundary."""
+    """Put a decoded window back: translate it onto its fixed frames, meet them at each boundary.
+
+    Across: the mean root offset over the fixed frames. Up: the take's floor, a world
+    constant (set by the first window or the given clip), so the height cannot drift.
+    """
     W = len(fixed)
     if fixed.any():
         shift = (win[:, fixed, :1] - new[:, fixed, :1]).mean(axis=1, keepdims=True)  # root, over fixed frames
         new = new + shift
     placed = new + origin
+    if plan.floor is None:
+        plan.floor = floor_height(placed if not fixed.any() else plan.pos[:, s : s + W][:, fixed], plan.feet)
+    placed[..., 1] += (plan.floor - floor_height(placed, plan.feet))[:, None, None]
     out = plan.pos[:, s : s + W]
     idx = np.flatnonzero(fixed)
     for f in np.flatnonzero(~fixed):
