@@ -22,9 +22,11 @@ What a take can be (:func:`generate`):
 - a continuation (``start``: the take's first frame is the clip's last pose; the clip's
   last ``overlap`` frames are held, so the take continues its velocity);
 - an in-between (``start`` and ``end``: the take also ends on the end clip's first pose);
-- a body-part edit (``edit`` and ``keep``): the take has the clip's length, the kept
-  joints are guided through the decoder towards the clip's (reconstruction guidance in
-  the space of the decoded joints, ``Known(space=decoder)``), the rest is new.
+- a body-part edit (``edit`` and ``keep``): the take has the clip's length; each window
+  is guided through the decoder towards the clip's kept joints (reconstruction guidance
+  in the space of the decoded joints, ``Known(space=decoder)``), then every frame is moved
+  rigidly onto the clip's kept joints, which it takes (:func:`fit_to_kept`): guidance
+  alone leaves them metres off on the shipped model. The rest is new.
 
 Memory is flat in length: one window of latents at a time, no attention across windows.
 
@@ -238,7 +240,8 @@ def generate(
         guidance: classifier-free guidance scale (None: the run's).
         sampler: sampler override, as for :meth:`MotionPipeline.sample`.
         overlap: frames a window shares with what is fixed before it (default: half a window).
-        ramp: frames over which new frames fade into a fixed boundary (default: overlap // 2).
+        ramp: frames over which new frames fade into a fixed boundary (default: ``overlap``;
+            docs/long-takes.md measures 6 to 30).
         inpaint, inpaint_scale: the :class:`~flowkit.samplers.InpaintingSampler` mode and scale.
         max_seconds: the longest take accepted.
 
@@ -257,7 +260,7 @@ def generate(
     overlap = W // 2 if overlap is None else int(overlap)
     if not per <= overlap < W:
         raise ValueError(f"overlap must be between {per} and {W - 1} frames, got {overlap}")
-    ramp = max(overlap // 2, 1) if ramp is None else max(int(ramp), 1)
+    ramp = overlap if ramp is None else max(int(ramp), 1)
     segments = _segments(pipe, seconds, sequence, label, style, edit, fps)
     total = sum(s.seconds for s in segments)
     if total > max_seconds:
@@ -292,7 +295,9 @@ def generate(
         keep_mask[plan.offset : plan.offset + take_frames, list(keep)] = True
         clip = np.zeros((ext, J, 3), dtype=np.float32)
         clip[plan.offset : plan.offset + take_frames] = edit
-    starts = sorted(set(list(range(0, ext - W, W - overlap)) + [ext - W]))
+    # evenly spaced, each sharing at least ``overlap`` frames: the last window gets as many new frames as the others
+    count = math.ceil((ext - W) / (W - overlap)) + 1
+    starts = sorted({int(round(v)) for v in np.linspace(0, ext - W, count)})
     model = pipe.guided_model(guidance)
     base, _ = sampler_for(pipe.config, sampler)
     context = encoder_context(pipe)
@@ -337,6 +342,10 @@ def generate(
         new = pipe.decode(result.samples)
         _place(plan, s, new, win, fixed, origin, ramp)
     take = plan.pos[:, plan.offset : plan.offset + take_frames]
+    if edit is not None:
+        kept = set(keep)
+        attach = sorted({p for j, p in enumerate(pipe.skeleton.parents) if p in kept and j not in kept})
+        take = fit_to_kept(take, np.asarray(edit, dtype=np.float32), list(keep), attach)
     given = np.zeros(take_frames, dtype=bool)
     if start is not None:
         given[0] = True
@@ -460,14 +469,48 @@ def _place(plan: _Plan, s: int, new: np.ndarray, win: np.ndarray, fixed: np.ndar
     out = plan.pos[:, s : s + W]
     idx = np.flatnonzero(fixed)
     for f in np.flatnonzero(~fixed):
-        if len(idx):
-            # a fixed neighbour on each side pulls the new frame towards it, fading over ``ramp`` frames
-            for b in [*idx[idx < f][-1:], *idx[idx > f][:1]]:
-                w = max(0.0, 1.0 - abs(f - b) / ramp)
-                if w > 0:
-                    placed[:, f] += w * (out[:, b] - placed[:, b])
+        left, right = idx[idx < f][-1:], idx[idx > f][:1]
+        if len(left) and len(right):  # between two fixed frames: the two offsets interpolated, exact at both
+            a, b = int(left[0]), int(right[0])
+            u = (f - a) / (b - a)
+            placed[:, f] += (1 - u) * (out[:, a] - placed[:, a]) + u * (out[:, b] - placed[:, b])
+        elif len(idx):  # one fixed side: its offset fades out over ``ramp`` frames
+            b = int((left if len(left) else right)[0])
+            placed[:, f] += max(0.0, 1.0 - abs(f - b) / ramp) * (out[:, b] - placed[:, b])
         out[:, f] = placed[:, f]
     plan.fixed[s : s + W] = True
+
+
+def fit_to_kept(x: np.ndarray, clip: np.ndarray, keep: Sequence[int], attach: Sequence[int] = ()) -> np.ndarray:
+    """Each frame moved rigidly (a turn about Y and a shift) onto the clip's kept joints, which it then takes.
+
+    Guidance alone leaves the kept joints metres off on the shipped model
+    (docs/long-takes.md); this per-frame fit (2-D Procrustes in XZ, mean height) keeps the
+    new joints' bones and puts the kept ones exactly on the clip.
+
+    Args:
+        x: (n, T, J, 3) generated takes; clip: (T, J, 3); keep: kept joint indices.
+        attach: kept joints that are parents of new ones; the shift puts them on the clip.
+    """
+    g, c = x[:, :, keep].astype(np.float64), clip[None, :, keep].astype(np.float64)
+    gm, cm = g.mean(axis=2, keepdims=True), c.mean(axis=2, keepdims=True)
+    gx, cx = g - gm, c - cm
+    # the yaw that best turns the generated XZ offsets onto the clip's (closed form, 2-D Kabsch)
+    dot = (gx[..., 0] * cx[..., 0] + gx[..., 2] * cx[..., 2]).sum(2)
+    cross = (gx[..., 2] * cx[..., 0] - gx[..., 0] * cx[..., 2]).sum(2)
+    yaw = np.arctan2(cross, dot)[:, :, None]
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    d = x - gm
+    out = np.empty_like(x, dtype=np.float64)
+    out[..., 0] = cos * d[..., 0] + sin * d[..., 2]
+    out[..., 2] = -sin * d[..., 0] + cos * d[..., 2]
+    out[..., 1] = d[..., 1]
+    out += cm
+    if attach:  # the kept joints the new ones hang from: on the clip exactly, so the joining bones keep their length
+        a = list(attach)
+        out += clip[None, :, a].mean(axis=2, keepdims=True) - out[:, :, a].mean(axis=2, keepdims=True)
+    out[:, :, keep] = clip[None, :, keep]
+    return out.astype(np.float32)
 
 
 def _decoder(pipe: Any):
@@ -482,4 +525,15 @@ def _decoder(pipe: Any):
     return decode
 
 
-__all__ = ["LongTake", "MAX_SECONDS", "Segment", "check_seconds", "encoder_context", "generate", "parse_sequence"]
+__all__ = [
+    "LongTake",
+    "MAX_SECONDS",
+    "Segment",
+    "check_seconds",
+    "encoder_context",
+    "feet_of",
+    "fit_to_kept",
+    "floor_height",
+    "generate",
+    "parse_sequence",
+]
