@@ -6,6 +6,7 @@ Example::
     flowkit-motion sample --run runs/dsdfm --n 16 --label run --sampler euler --steps 1 --out one_step.npz
     flowkit-motion sample --run runs/styles --n 16 --label walk --style elderly --guidance 2 --out walk.npz
     flowkit-motion sample --pretrained dsdfm-bandai --n 16 --label walk --out walk.npz
+    flowkit-motion sample --pretrained bandai-namco-2 --sequence walk:4,run:3 --out take.npz  (_sample_long.py)
 """
 
 from __future__ import annotations
@@ -13,6 +14,11 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from flowkit.devices import add_device_argument
+from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
+from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
+from flowkit_motion.method.pipeline import is_bvh_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a pretrained model shipped in the package (or a packed folder); its recommended "
         "guidance and snap settings are the defaults",
     )
-    p.add_argument("--n", type=int, default=100, help="number of motions")
+    p.add_argument("--n", type=int, default=None, help="number of motions (default 100; long takes: 1)")
     p.add_argument(
         "--label", default=None, help="action name or index (conditional runs; default: equally many of every action)"
     )
@@ -67,12 +73,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--batch-size", type=int, default=512, help="motions per sampler call")
-    p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: cuda when available)")
+    add_device_argument(p, default=None, what="sampling")
     p.add_argument("--out", required=True, help="output .npz (flowkit_motion.data.save_samples format)")
     p.add_argument("--bvh", default=None, metavar="DIR", help="also write every motion as a BVH file into DIR")
+    p.add_argument(
+        "--foot-lock",
+        action="store_true",
+        help="also write OUT.footlock.npz: the same motions after the foot-lock clean-up (contact feet held, legs "
+        "bent to follow); --out keeps the model's own motions",
+    )
+    add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")
     from flowkit_motion.cli.train import add_progress_arguments
 
     add_progress_arguments(p)
+    add_long_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -103,7 +117,7 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
-OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from")
+OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from", "feet", "foot_lock")
 
 
 def as_option_error(exc: ValueError) -> ValueError:
@@ -121,14 +135,34 @@ def as_option_error(exc: ValueError) -> ValueError:
     return ValueError("--" + word.replace("_", "-") + first[len(word) :] + sep + rest)
 
 
+def footlock_path(out: str) -> Path:
+    """Where ``--foot-lock`` writes the cleaned-up motions, beside the model's own file.
+
+    Example:
+        >>> footlock_path("runs/gen.npz").as_posix()
+        'runs/gen.footlock.npz'
+    """
+    p = Path(out)
+    return p.with_name(p.stem + ".footlock" + p.suffix)
+
+
 def run(args: argparse.Namespace) -> int:
     from flowkit.cli_errors import command_device
     from flowkit_motion.method.pipeline import load
 
+    long_take = wants_long(args)
+    if args.n is None:
+        args.n = 1 if long_take else 100
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    # refused before anything is loaded or sampled
+    check_output_file(args.out, args.overwrite)
+    if args.foot_lock:
+        check_output_file(footlock_path(args.out), args.overwrite)
+    if args.bvh:
+        check_output_folder(args.bvh, args.overwrite, is_bvh_file, "--bvh", "BVH files")
     device = command_device(args.device)
     if args.guidance is not None:
         from flowkit.guidance import check_guidance_scale
@@ -145,6 +179,8 @@ def run(args: argparse.Namespace) -> int:
         guidance, snap = recommended_sampling(pipe, guidance, snap)
     else:
         pipe = load(args.run, device=device)
+    if long_take:
+        return _write_long(args, pipe, guidance)
     try:
         samples = pipe.sample(
             args.n,
@@ -161,7 +197,31 @@ def run(args: argparse.Namespace) -> int:
         raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
+    if args.foot_lock:
+        import dataclasses
+
+        from flowkit_motion.eval.footlock import foot_lock
+
+        locked = foot_lock(samples.positions, samples.skeleton).astype("float32")
+        path = pipe.save(dataclasses.replace(samples, positions=locked), footlock_path(args.out))
+        print(f"the same motions after the foot-lock clean-up written to {path}")
     if args.bvh:
-        paths = pipe.write_bvh(samples, Path(args.bvh))
+        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
+        print(f"{len(paths)} BVH files written to {args.bvh}")
+    return 0
+
+
+def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
+    try:
+        take = run_long(
+            args, pipe, guidance, sampler_overrides(args) or None, parse_label(args.label), parse_label(args.style)
+        )
+    except ValueError as exc:
+        raise as_option_error(exc) from None
+    out = pipe.save(take.samples, args.out)
+    seconds = take.samples.positions.shape[1] / pipe.fps
+    print(f"{args.n} take(s) of {seconds:g} s ({len(take.windows)} windows, {take.wall_s:.1f} s) written to {out}")
+    if args.bvh:
+        paths = pipe.write_bvh(take.samples, Path(args.bvh), overwrite=args.overwrite)
         print(f"{len(paths)} BVH files written to {args.bvh}")
     return 0
