@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import torch
-from common import FAMILIES, family_batch, parse_ints
+from common import FAMILIES, family_batch, interleaved_ms, load_torchcfm, parse_ints
 
 import flowkit
 from flowkit.couplers import auction
@@ -71,30 +71,6 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
         fn()
         times.append((_clock() - start) * 1e3)
     return statistics.median(times)
-
-
-def interleaved_ms(fns: list[Callable[[], object]], repeats: int) -> list[dict[str, float]]:
-    """Median CPU and wall ms of each function, timed in turn A B A B ... after one warm-up each."""
-    for fn in fns:
-        fn()
-    cpu: list[list[float]] = [[] for _ in fns]
-    wall: list[list[float]] = [[] for _ in fns]
-    for _ in range(repeats):
-        for k, fn in enumerate(fns):
-            c, w = time.process_time(), time.perf_counter()
-            fn()
-            cpu[k].append((time.process_time() - c) * 1e3)
-            wall[k].append((time.perf_counter() - w) * 1e3)
-    return [{"cpu": statistics.median(c), "wall": statistics.median(w)} for c, w in zip(cpu, wall)]
-
-
-def load_torchcfm() -> tuple[Optional[type], str]:
-    try:
-        import torchcfm
-        from torchcfm.optimal_transport import OTPlanSampler
-    except Exception as exc:  # absent, or present but broken: either way no comparison rows
-        return None, f"torchcfm not importable ({type(exc).__name__}: {exc}); its columns are n/a"
-    return OTPlanSampler, f"torchcfm {getattr(torchcfm, '__version__', '?')}"
 
 
 def run(

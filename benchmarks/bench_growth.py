@@ -28,10 +28,8 @@ from __future__ import annotations
 import argparse
 import ctypes
 import ctypes.util
-import datetime
 import math
 import os
-import platform
 import re
 import sys
 import time
@@ -39,14 +37,11 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
+from common import FAMILIES, family_batch, interleaved_ms, load_torchcfm, parse_ints, print_header
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_couplers import FAMILIES, _commit, _ints, family_batch, interleaved_ms, load_torchcfm  # noqa: E402
-
-import flowkit  # noqa: E402
-from flowkit.couplers import auction  # noqa: E402
-from flowkit.progress import track  # noqa: E402
+import flowkit
+from flowkit.couplers import auction
+from flowkit.progress import track
 
 
 def _kb(field: str) -> Optional[int]:
@@ -157,8 +152,8 @@ def table(rows: list[dict[str, Any]], clock: str) -> str:
 
 def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", type=_ints, default=[256, 512, 1024, 2048, 4096], help="batch sizes B")
-    p.add_argument("--dims", type=_ints, default=[64, 7680], help="flattened dims D")
+    p.add_argument("--sizes", type=parse_ints, default=[256, 512, 1024, 2048, 4096], help="batch sizes B")
+    p.add_argument("--dims", type=parse_ints, default=[64, 7680], help="flattened dims D")
     p.add_argument("--families", default="gauss", help=f"comma-separated, among {', '.join(FAMILIES)}")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per method and cell (median)")
     p.add_argument("--budget-s", type=float, default=60.0, help="TorchCFM stops at a D once one call takes longer")
@@ -180,14 +175,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    load0, commit = os.getloadavg(), _commit()  # the commit whose code runs
+    print_header()  # at the start: the commit whose code runs, the load before the run
     rows, note = run(args.sizes, args.dims, families, args.repeats, args.budget_s, args.seed)
-    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
-        f"{date}, commit {commit}, {platform.machine()} {platform.processor() or platform.system()}, "
-        f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end; "
-        f"torch {torch.__version__} ({torch.get_num_threads()} threads); exact_ot solver: {auction.describe()}; "
-        f"{note}; medians of {args.repeats} interleaved calls after 1 first call each (its peak memory).\n"
+        f"load {os.getloadavg()[0]:.2f} at the end; torch {torch.__version__} ({torch.get_num_threads()} threads); "
+        f"exact_ot solver: {auction.describe()}; {note}; medians of {args.repeats} interleaved calls after 1 "
+        "first call each (its peak memory).\n"
     )
     print(table(rows, args.clock))
     return 0

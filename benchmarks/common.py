@@ -2,6 +2,8 @@
 
 - :func:`print_header`: the date / commit / machine / load line every table starts with;
 - :func:`median_time`, :func:`parse_ints`: timing and ``--sizes 256,1024`` arguments;
+- :func:`interleaved_ms`, :func:`load_torchcfm`: the coupler benchmarks' interleaved
+  timing and their optional TorchCFM side;
 - :data:`FAMILIES`, :func:`family_batch`: the coupler benchmarks' batch families
   (Gaussian, the 2-D toys, real motion frames, the pretrained model's latents);
 - :func:`add_source_arguments`, :func:`load_source`, :func:`split_latents`,
@@ -56,6 +58,31 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
         fn()
         ts.append(time.perf_counter() - t)
     return statistics.median(ts)
+
+
+def interleaved_ms(fns: list[Callable[[], object]], repeats: int) -> list[dict[str, float]]:
+    """Median CPU and wall ms of each function, timed in turn A B A B ... after one warm-up each."""
+    for fn in fns:
+        fn()
+    cpu: list[list[float]] = [[] for _ in fns]
+    wall: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            c, w = time.process_time(), time.perf_counter()
+            fn()
+            cpu[k].append((time.process_time() - c) * 1e3)
+            wall[k].append((time.perf_counter() - w) * 1e3)
+    return [{"cpu": statistics.median(c), "wall": statistics.median(w)} for c, w in zip(cpu, wall)]
+
+
+def load_torchcfm() -> tuple[Optional[type], str]:
+    """(TorchCFM's ``OTPlanSampler`` or None, a note naming its version or why it is absent)."""
+    try:
+        import torchcfm
+        from torchcfm.optimal_transport import OTPlanSampler
+    except Exception as exc:  # absent, or present but broken: either way no comparison rows
+        return None, f"torchcfm not importable ({type(exc).__name__}: {exc}); its columns are n/a"
+    return OTPlanSampler, f"torchcfm {getattr(torchcfm, '__version__', '?')}"
 
 
 def parse_ints(text: str) -> list[int]:

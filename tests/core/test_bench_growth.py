@@ -37,7 +37,8 @@ def test_peak_memory_sees_a_large_allocation():
 def test_tiny_run_prints_the_header_the_table_and_the_exponents(capsys):
     assert bench_growth.main(["--sizes", "64,128", "--dims", "8", "--repeats", "1", "--threads", "1"]) == 0
     out = capsys.readouterr().out
-    assert re.search(r"^\d{4}-\d\d-\d\d \d\d:\d\d UTC, commit \S+, .* load average [0-9.]+ at start", out, re.M)
+    assert re.search(r"^date \d{4}-\d\d-\d\d \d\d:\d\d UTC   commit \S+   machine .* load [0-9.]+", out, re.M)
+    assert re.search(r"^load [0-9.]+ at the end; .* exact_ot solver: ", out, re.M)
     rows = [ln for ln in out.splitlines() if ln.startswith("| gauss | 8 |")]
     assert [ln.split("|")[3].strip() for ln in rows[:2]] == ["64", "128"]
     assert len(rows) == 3 and rows[2].split("|")[3].strip() == "64-128"  # the exponent row
