@@ -189,6 +189,12 @@ class Trainer:
         asked = resolve_device(config.device)  # a device this machine lacks: ValueError naming it
         device_type = asked.type
         self.rank, self.world_size, local_rank = distributed.setup(device_type)
+        if self.world_size > 1 and getattr(coupler, "global_batch", False):
+            # every rank here already couples the whole global batch (flowkit.train.data)
+            raise ValueError(
+                "coupler option global_batch=True gathers every rank's share, but the Trainer already couples "
+                "the whole global batch on each rank: build the coupler without global_batch"
+            )
         if device_type == "cuda":
             # under torchrun each rank owns the GPU of its local rank; alone, "cuda:N" is GPU N
             index = local_rank if self.world_size > 1 or asked.index is None else asked.index

@@ -31,8 +31,15 @@ RANK_SCRIPT = textwrap.dedent(
     a2, b2, y2 = coupler.pair(z0, z1, y0=y0)  # paired only within each label, globally
     halves = [(z0[: n // 2], z1[: n // 2]), (z0[n // 2 :], z1[n // 2 :])]
     pooled = list(flowkit.couplers.beyond_batch.OTPool(coupler, halves, k=2))  # both halves: one global solve
+    from flowkit.train import TrainConfig, Trainer
+    guard = ""
+    try:  # the Trainer couples the global batch itself: the option must be refused there
+        cfg = TrainConfig(max_steps=1, batch_size=8, device="cpu", progress=False)
+        Trainer(torch.nn.Linear(d, d), lambda m, b, g: m(b.z0).sum(), z0, cfg, coupler=coupler)
+    except ValueError as exc:
+        guard = str(exc)
     torch.save({"z0": z0, "z1": z1, "y0": y0, "paired": b, "labelled": b2, "same": [a, a2, y2],
-                "pooled": torch.cat([p[1] for p in pooled])}, out)
+                "pooled": torch.cat([p[1] for p in pooled]), "guard": guard}, out)
     dist.destroy_process_group()
     """
 )
@@ -73,6 +80,7 @@ def test_two_gloo_ranks_get_the_pairs_of_one_solve_over_the_global_batch(tmp_pat
     for p in parts:  # each rank keeps its own data rows and labels, in order
         a, a2, y2 = p["same"]
         assert torch.equal(a, p["z0"]) and torch.equal(a2, p["z0"]) and torch.equal(y2, p["y0"])
+    assert all("global_batch" in p["guard"] for p in parts)
     # noise crosses ranks: rank 1's data (shifted by +2) is matched to rows drawn on rank 0 too
     assert not torch.equal(parts[0]["paired"].sort(0)[0], parts[0]["z1"].sort(0)[0])
 
