@@ -37,6 +37,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.render.motion_stats import group_stats
 from flowkit_motion.render.viewer import page_html, skeleton_info
 
 __all__ = ["BadRequest", "ViewerApp", "make_server", "pipeline_guidance", "pipeline_styles", "MAX_BODY_BYTES"]
@@ -292,10 +293,13 @@ class ViewerApp:
         return samples, meta
 
     def sample_json(self, raw: bytes) -> Dict[str, Any]:
-        """The body of ``POST /api/sample``: positions (n, frames, joints, 3) in metres and metadata."""
+        """The body of ``POST /api/sample``: positions (n, frames, joints, 3) in metres, metadata,
+        and each motion's and the set's plausibility figures (``stats``, ``group_stats``:
+        :func:`flowkit_motion.render.motion_stats.group_stats`)."""
         samples, meta = self.sample(self.parse(raw))
         pos = np.round(np.asarray(samples.positions, dtype=np.float64), 5)
-        return {"positions": pos.tolist(), **meta}
+        per, summary = group_stats(list(np.asarray(samples.positions)), samples.skeleton, samples.fps)
+        return {"positions": pos.tolist(), **meta, "stats": per, "group_stats": summary}
 
     def sample_npz(self, raw: bytes) -> bytes:
         """A sample file (``flowkit_motion.data.save_samples`` format) of the request's motions."""

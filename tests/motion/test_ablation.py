@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from flowkit_motion.ablation.measure import plan_digest
+from flowkit_motion.ablation.plausibility_report import plausibility_table
 from flowkit_motion.ablation.runner import main, run_ablation
 from flowkit_motion.ablation.spec import SCALES, build_plan, select_rows
+from flowkit_motion.data import MotionSamples, load_dataset
+from flowkit_motion.eval.plausibility_table import plausibility_rows
 
 ONLY = "t3-dsdfm-s10,cond-derode1,eta-0.1,eta-1"
 IDS = ["t3-dsdfm-s10", "cond-derode1", "eta-0.1", "eta-1"]
@@ -87,12 +91,6 @@ def test_measurement_hash_tracks_what_the_row_depends_on():
 
 
 def test_plausibility_table_sets_each_row_beside_real_and_reconstruction(shared_data):
-    import numpy as np
-
-    from flowkit_motion.ablation.plausibility_report import plausibility_table
-    from flowkit_motion.data import MotionSamples, load_dataset
-    from flowkit_motion.eval.plausibility_table import plausibility_rows
-
     test, train = load_dataset("bandai-namco-2", split="test"), load_dataset("bandai-namco-2", split="train")
     x, y = test.windows(60, mode="random", rng=0)
     jitter = x + np.random.default_rng(0).normal(0, 0.01, x.shape).astype(np.float32)

@@ -168,6 +168,9 @@ def test_served_page_generates_and_downloads(browser, tmp_path_factory, shared_d
         assert "8 network evaluations" in page.text_content("#status")
         caps = page.locator(".tile .cap").all_text_contents()
         assert caps == ["run \u00b7 euler(steps=8)"] * 6
+        # the generated motions print their plausibility figures, and the set its means
+        assert page.evaluate("window.flowkitViewer.stats(0)").startswith("Skating ")
+        assert "Jerk" in page.evaluate("window.flowkitViewer.groupStats()")[0]
         _assert_drawn_and_playing(page, 0)
         assert page.evaluate(_CANVAS_STATE, 0)[1] != old
         page.screenshot(path=str(tmp_path / "serve.png"))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flowkit_motion.data import skeleton_from_hierarchy
+from flowkit_motion.cli import main
+from flowkit_motion.data import load_dataset, load_samples, skeleton_from_hierarchy
 from flowkit_motion.eval.footlock import contact_segments, foot_lock
 from flowkit_motion.eval.plausibility import measure_plausibility, standing_actions
 
@@ -89,8 +90,6 @@ def test_bad_input_is_named():
 
 
 def test_injected_sliding_on_real_windows_is_locked_and_bones_keep_their_lengths(shared_data):
-    from flowkit_motion.data import load_dataset
-
     test = load_dataset("bandai-namco-2", split="test")
     x, y = test.windows(60, mode="eval")
     x = x.astype(np.float64)
@@ -119,9 +118,6 @@ def lengths_of(x: np.ndarray, skel) -> np.ndarray:
 
 
 def test_sample_foot_lock_writes_the_cleaned_motions_beside_the_models_own(tmp_path, capsys):
-    from flowkit_motion.cli import main
-    from flowkit_motion.data import load_samples
-
     out = tmp_path / "gen.npz"
     args = ["sample", "--pretrained", "bandai-namco-2", "--n", "40", "--label", "walk", "--no-progress"]
     assert main(args + ["--out", str(tmp_path / "plain.npz")]) == 0

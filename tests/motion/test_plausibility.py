@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from flowkit_motion.data import get_skeleton, skeleton_from_hierarchy
+from flowkit_motion.data import get_skeleton, load_dataset, skeleton_from_hierarchy
 from flowkit_motion.eval.plausibility import (
     METRICS,
     floor_height,
@@ -268,8 +268,6 @@ def test_bad_input_names_the_argument():
 
 
 def test_real_bandai_windows(shared_data):
-    from flowkit_motion.data import load_dataset
-
     test = load_dataset("bandai-namco-2", split="test")
     standing = standing_actions(test)
     assert standing == [n for n in test.label_names if n.startswith(("wave", "raise-up"))] and len(standing) == 6

@@ -17,6 +17,7 @@ from viewer_support import page_data, post, start_server, stop_server, tiny_run
 import flowkit_motion
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, read_bvh
+from flowkit_motion.eval import measure_plausibility
 
 MAX_N = 32
 
@@ -78,6 +79,9 @@ def test_sample_equals_the_pipeline_and_downloads_hold_the_same_motions(server, 
     assert pos.shape == (4, pipe.window, 21, 3) and np.abs(pos - ref.positions).max() < 1e-5
     assert res["labels"] == ["walk"] * 4 and res["nfe"] == 3 and res["seed"] == 7
     assert res["sampler"] == "euler(steps=3)" and res["styles"] is None
+    jerk = measure_plausibility(ref.positions, ref.skeleton, ref.fps).jerk  # each motion's figures come along
+    np.testing.assert_allclose([m["jerk"] for m in res["stats"]], jerk, rtol=1e-6)
+    assert res["group_stats"]["jerk"]["n"] == 4
     status, npz, headers = post(url + "/api/sample.npz", body)
     assert status == 200 and "motions.npz" in headers["Content-Disposition"]
     with np.load(io.BytesIO(npz)) as z:

@@ -19,6 +19,7 @@ from flowkit_motion.data import (
     save_samples,
     skeleton_from_hierarchy,
 )
+from flowkit_motion.eval import measure_plausibility
 from flowkit_motion.render.viewer import Group, decode_motion, encode_motion, joint_sides, page_html
 
 FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
@@ -106,8 +107,6 @@ def test_view_sample_file_with_compare_keeps_positions_and_captions(sample_file,
 
 
 def test_each_motion_and_group_carries_its_plausibility_figures(sample_file, tmp_path, capsys):
-    from flowkit_motion.eval import measure_plausibility
-
     path, x, y = sample_file
     shaken = x + np.random.default_rng(0).normal(0, 0.01, x.shape).astype(np.float32)
     html = page_html([Group("real", list(x)), Group("shaken", list(shaken))], SKEL, fps=20)

@@ -657,9 +657,10 @@
           var j = res[1];
           lastBody = b;
           var motions = j.positions.map(function (p, k) {
-            return { frames: p.length, pos: fromNested(p), caption: { index: k, label: j.labels[k], style: j.styles ? j.styles[k] : "", sampler: j.sampler } };
+            return { frames: p.length, pos: fromNested(p), caption: { index: k, label: j.labels[k], style: j.styles ? j.styles[k] : "", sampler: j.sampler },
+                     stats: j.stats ? j.stats[k] : null };
           });
-          buildGrid([{ name: "", motions: motions }]);
+          buildGrid([{ name: "", motions: motions, stats: j.group_stats || null }]);
           setPlaying(true);
           status.textContent = j.positions.length + " motions in " + ((performance.now() - t0) / 1000).toFixed(2) +
             " s (sampling " + j.elapsed_s.toFixed(2) + " s, " + j.nfe + (j.nfe === 1 ? " network evaluation)" : " network evaluations)");
