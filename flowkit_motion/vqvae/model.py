@@ -12,7 +12,9 @@ Data flow for positions ``x`` (B, T, J, 3) in metres (first-frame root subtracte
 4. vector quantiser (:class:`~flowkit_motion.vqvae.quantizer.VectorQuantizer`) -> zq;
 5. decoder (mirror): Linear -> ``log2(downsample)`` x (nearest upsample x2 + Conv1d) -> GRU ->
    per-frame head ("mlp": hidden -> J*3, or "transformer": J joint tokens through a Transformer)
-   -> de-normalise -> x_hat (B, T, J, 3) in metres.
+   -> de-normalise -> x_hat (B, T, J, 3) in metres. With ``output="body"`` the head emits
+   joint rotations and the root's motion instead, optionally as B-spline control points
+   (``output_spacing``), and x_hat is their forward kinematics (:mod:`.body`).
 
 Loss (paper eq. 3): ``recon + codebook + beta * commit`` with recon the per-joint Euclidean
 error ||e - e_hat||_2 (not squared). See :meth:`MotionVQVAE.losses` for the normalisation.
@@ -21,8 +23,8 @@ error ||e - e_hat||_2 (not squared). See :meth:`MotionVQVAE.losses` for the norm
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, Literal, Optional, Union
+from dataclasses import dataclass, field
+from typing import Any, Literal, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -31,6 +33,15 @@ from torch import nn
 from flowkit.checks import check_nonnegative, check_positive_int, check_tensor
 from flowkit.types import LossOutput
 
+from .body import (
+    Body,
+    BodyLayout,
+    body_from_channels,
+    body_statistics,
+    bspline_upsample,
+    contact_movement,
+    twist_about,
+)
 from .quantizer import QuantizeStats, VectorQuantizer
 
 
@@ -134,7 +145,7 @@ class VQVAEOutput:
     """Loss terms of one forward pass (all tensors are scalars).
 
     Attributes:
-        loss: recon + velocity_weight * velocity + codebook + beta * commit (what the optimiser
+        loss: recon + the weighted ``extras`` + codebook + beta * commit (what the optimiser
             minimises).
         recon: per-joint Euclidean error term, in units of ``pos_scale`` (see ``losses``).
         codebook: ||zq - sg(z)||^2 (mean over latent elements; constant when EMA is on).
@@ -144,8 +155,10 @@ class VQVAEOutput:
         used_codes: distinct codes in the batch.
         reset_codes: dead codes reset in this call.
         codes: (B, L) code indices.
-        velocity: frame-to-frame velocity error term (zero unless ``velocity_weight`` > 0),
+        velocity: frame-to-frame velocity error term (None unless ``velocity_weight`` > 0),
             unweighted, in units of ``pos_scale``.
+        extras: every optional term that is on (``velocity``, ``acceleration``, ``contact``,
+            ``twist``), unweighted and detached, by name.
     """
 
     loss: torch.Tensor
@@ -158,6 +171,7 @@ class VQVAEOutput:
     reset_codes: int
     codes: torch.Tensor
     velocity: Optional[torch.Tensor] = None
+    extras: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------- model
@@ -209,6 +223,27 @@ class MotionVQVAE(nn.Module):
             frame-to-frame differences in the same space as the reconstruction error
             (T2M-GPT's velocity loss; 0 = off, eq. 3 alone). It penalises the smoothing of
             fast, small movements that position errors barely see.
+        acceleration_weight: weight of the same error on second frame differences (0 = off).
+        contact_weight: weight of the movement of the predicted feet on the frames where
+            the real feet rest (:func:`~flowkit_motion.vqvae.body.contact_movement`; the
+            feet are the joints lowest below the root in the training windows; 0 = off).
+        twist_weight: weight of the squared twist of each one-child joint's rotation about
+            its bone (``output="body"`` only): rotations that FK maps to the same positions
+            differ by such twists, and this picks the project's IK choice, so exported BVH
+            rotations look like the data's (0 = off).
+        output: what the decoder's per-frame head emits: "positions" (free joint positions,
+            the paper's decoder) or "body" (6-D local rotations of the joints with children,
+            root height, planar root displacement and heading rate; positions by forward
+            kinematics on ``rest_offsets``, so bones keep their rest lengths and the root
+            path is integrated: :mod:`flowkit_motion.vqvae.body`). "body" needs
+            ``decoder_head="mlp"``, ``parents`` and ``rest_offsets``.
+        output_spacing: frames per head output (power of two dividing ``downsample``); above
+            1 the frames are a cubic B-spline through the head's outputs
+            (:func:`~flowkit_motion.vqvae.body.bspline_upsample`), twice continuously
+            differentiable in time, and the decoder upsamples ``output_spacing`` times less.
+        parents, rest_offsets: the skeleton of ``output="body"`` (J parent indices, parents
+            first; (J, 3) rest offsets in metres). :func:`~flowkit_motion.vqvae.train.train_vqvae`
+            fills them from the training data.
 
     Example:
         >>> m = MotionVQVAE(num_joints=21, frames=8, d_model=16, layers=1, heads=2, hidden=32,
@@ -251,6 +286,13 @@ class MotionVQVAE(nn.Module):
         root_relative: bool = True,
         recon_space: Literal["positions", "root_relative"] = "positions",
         velocity_weight: float = 0.0,
+        acceleration_weight: float = 0.0,
+        contact_weight: float = 0.0,
+        twist_weight: float = 0.0,
+        output: Literal["positions", "body"] = "positions",
+        output_spacing: int = 1,
+        parents: Optional[Sequence[int]] = None,
+        rest_offsets: Optional[Sequence[Sequence[float]]] = None,
     ) -> None:
         super().__init__()
         self.num_joints = check_positive_int(num_joints, "num_joints")
@@ -291,6 +333,32 @@ class MotionVQVAE(nn.Module):
             raise ValueError("recon_space='root_relative' needs root_relative=True")
         self.recon_space = recon_space
         self.velocity_weight = check_nonnegative(velocity_weight, "velocity_weight")
+        self.acceleration_weight = check_nonnegative(acceleration_weight, "acceleration_weight")
+        self.contact_weight = check_nonnegative(contact_weight, "contact_weight")
+        self.twist_weight = check_nonnegative(twist_weight, "twist_weight")
+        if output not in ("positions", "body"):
+            raise ValueError(f"output must be 'positions' or 'body', got {output!r}")
+        self.output = output
+        self.output_spacing = _check_pow2(output_spacing, "output_spacing")
+        if downsample % output_spacing:
+            raise ValueError(f"output_spacing={output_spacing} must divide downsample={downsample}")
+        self.layout: Optional[BodyLayout] = None
+        if output == "body":
+            if parents is None or rest_offsets is None:
+                raise ValueError(
+                    "output='body' needs the skeleton: parents and rest_offsets (train_vqvae fills them from the data)"
+                )
+            if decoder_head != "mlp":
+                raise ValueError(f"output='body' needs decoder_head='mlp', got {decoder_head!r}")
+            if len(parents) != num_joints:
+                raise ValueError(f"parents has {len(parents)} entries for num_joints={num_joints}")
+            parents = [int(p) for p in parents]
+            rest_offsets = [[float(v) for v in o] for o in rest_offsets]
+            self.layout = BodyLayout.from_skeleton(parents, rest_offsets)
+            if self.layout.root != root_joint:
+                raise ValueError(f"root_joint={root_joint} but the skeleton's root is joint {self.layout.root}")
+        elif twist_weight > 0:
+            raise ValueError("twist_weight needs output='body' (free positions have no rotations)")
         self.d_model = d_model
         self.code_dim = check_positive_int(code_dim, "code_dim")
         self.config: dict[str, Any] = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -300,6 +368,17 @@ class MotionVQVAE(nn.Module):
         self.register_buffer("pos_mean", torch.zeros(J, 3))
         self.register_buffer("pos_std", torch.ones(J, 3))
         self.register_buffer("pos_scale", torch.tensor(1.0))
+        # joints the contact term watches (set from the data; training only, not saved)
+        self.register_buffer("contact_joints", torch.zeros(J, dtype=torch.bool), persistent=False)
+        if self.layout is not None:
+            C = self.layout.num_channels
+            self.register_buffer("rest_offsets", self.layout.offsets.clone())
+            # statistics of the decoder's body channels (6-D rotations and root), as pos_mean / pos_std
+            self.register_buffer("body_mean", torch.zeros(C))
+            self.register_buffer("body_std", torch.ones(C))
+            twist_joints, twist_axes = self.layout.twist_axes()
+            self._twist_joints = twist_joints
+            self.register_buffer("twist_axes", twist_axes, persistent=False)
 
         # --- encoder
         if spatial == "transformer":
@@ -322,10 +401,12 @@ class MotionVQVAE(nn.Module):
 
         # --- decoder (mirror)
         self.from_code = nn.Linear(code_dim, hidden)
-        self.up = nn.ModuleList([nn.Conv1d(hidden, hidden, 3, padding=1) for _ in range(steps)])
+        up_steps = int(math.log2(downsample // output_spacing))  # the B-spline does the rest
+        self.up = nn.ModuleList([nn.Conv1d(hidden, hidden, 3, padding=1) for _ in range(up_steps)])
         self.dec_temporal = self._temporal_model(hidden, gru_layers, bidirectional, conv_depth)
+        out_channels = J * 3 if self.layout is None else self.layout.num_channels
         if decoder_head == "mlp":
-            self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, J * 3))
+            self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, out_channels))
         else:
             self.head_in = nn.Linear(hidden, J * d_model)
             self.head_spatial = JointTransformer(J, d_model, decoder_layers, heads, ff_mult, dropout)
@@ -376,6 +457,23 @@ class MotionVQVAE(nn.Module):
         self.pos_mean.copy_(flat.mean(0))
         self.pos_std.copy_(flat.std(0).clamp_min(min_std))
         self.pos_scale.copy_(w.reshape(-1, self.num_joints, 3).std(0).pow(2).mean().sqrt().clamp_min(min_std))
+        rel_height = flat[:, :, 1] - (0.0 if self.root_relative else flat[:, self.root_joint : self.root_joint + 1, 1])
+        if self.root_relative:
+            rel_height = rel_height.clone()
+            rel_height[:, self.root_joint] = 0.0
+        depth = rel_height.mean(0)
+        # the feet: the joints lowest below the root on average (toes and ankles), for the contact term
+        self.contact_joints.copy_(depth <= depth.min() + 0.1)
+        if self.layout is not None:
+            self._set_body_normalization(w)
+
+    @torch.no_grad()
+    def _set_body_normalization(self, windows: torch.Tensor) -> None:
+        """Mean and std of the body channels of the training windows (see :func:`body_statistics`)."""
+        assert self.layout is not None
+        mean, std = body_statistics(windows, self.layout)
+        self.body_mean.copy_(mean)
+        self.body_std.copy_(std)
 
     # ------------------------------------------------------------ checks
     def _check_positions(self, x: Any, name: str) -> torch.Tensor:
@@ -421,9 +519,20 @@ class MotionVQVAE(nn.Module):
 
     def decode(self, zq: torch.Tensor) -> torch.Tensor:
         """Latents (B, L, code_dim) -> positions (B, L * downsample, J, 3) in metres."""
+        return self.decode_body(zq).positions
+
+    def decode_body(self, zq: torch.Tensor) -> Body:
+        """Latents (B, L, code_dim) -> :class:`~flowkit_motion.vqvae.body.Body`: positions
+        (B, L * downsample, J, 3) in metres and, with ``output="body"``, the local joint
+        rotations (B, T, J, 3, 3) that forward kinematics on ``rest_offsets`` turns into them."""
         check_tensor(zq, "zq", min_dim=1)
         if zq.dim() != 3 or zq.shape[-1] != self.code_dim:
             raise ValueError(f"zq must have shape (B, L, {self.code_dim}), got {tuple(zq.shape)}")
+        positions, rotations, _ = self._decode(zq)
+        return Body(positions, rotations)
+
+    def _decode(self, zq: torch.Tensor) -> tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+        """(positions, local rotations or None, the root's heading-relative rotation or None)."""
         B, L, _ = zq.shape
         h = self.from_code(zq).transpose(1, 2)
         if self.temporal == "gru-latent":
@@ -433,14 +542,19 @@ class MotionVQVAE(nn.Module):
         if self.temporal != "gru-latent":
             h = self.dec_temporal(h)
         h = h.transpose(1, 2)
-        T = h.shape[1]
         J = self.num_joints
         if self.decoder_head == "mlp":
-            xn = self.head(h).reshape(B, T, J, 3)
+            out = self.head(h)  # (B, T / output_spacing, channels)
         else:
-            tok = self.head_in(self.act(h)).reshape(B * T, J, self.d_model)
-            xn = self.head_out(self.head_spatial(tok)).reshape(B, T, J, 3)
-        return self.from_features(xn * self.pos_std + self.pos_mean)
+            tok = self.head_in(self.act(h)).reshape(B * h.shape[1], J, self.d_model)
+            out = self.head_out(self.head_spatial(tok)).reshape(B, h.shape[1], J * 3)
+        if self.output_spacing > 1:
+            out = bspline_upsample(out.transpose(1, 2), self.output_spacing).transpose(1, 2)
+        T = out.shape[1]
+        if self.layout is None:
+            xn = out.reshape(B, T, J, 3)
+            return self.from_features(xn * self.pos_std + self.pos_mean), None, None
+        return body_from_channels(out * self.body_std + self.body_mean, self.layout, self.rest_offsets)
 
     def decode_codes(self, codes: torch.Tensor) -> torch.Tensor:
         """Code indices (B, L) -> positions (B, L * downsample, J, 3)."""
@@ -452,14 +566,32 @@ class MotionVQVAE(nn.Module):
         """Encode, quantise and decode (no statistics updated when in eval mode)."""
         return self.decode(self.quantize(self.encode(x))[0])
 
-    def losses(self, x: torch.Tensor, x_hat: torch.Tensor, stats: QuantizeStats, codes: torch.Tensor) -> VQVAEOutput:
-        """Paper eq. 3 from a reconstruction.
+    def losses(
+        self,
+        x: torch.Tensor,
+        x_hat: torch.Tensor,
+        stats: QuantizeStats,
+        codes: torch.Tensor,
+        root_rotation: Optional[torch.Tensor] = None,
+        rotations: Optional[torch.Tensor] = None,
+    ) -> VQVAEOutput:
+        """Paper eq. 3 from a reconstruction, plus the optional smoothness and body terms.
 
         recon = per-joint Euclidean error ||e - e_hat||_2 divided by ``pos_scale`` (so the
         loss is unit-free and its balance with the VQ terms does not depend on metres vs
         centimetres). ``reduction="mean"`` averages it over (B, T, J) and the VQ terms over
         latent elements; ``reduction="sum"`` sums over (T, J) and over (L, D) per window and
         averages over B (the paper's literal sums; T*J times larger recon gradients).
+
+        The weighted extras (each off at weight 0): ``velocity`` and ``acceleration``, the
+        per-joint error of the first / second frame differences in the recon space;
+        ``contact``, the movement per frame of the predicted feet (world positions) on the
+        frames where the real foot rests (within 5 cm of its lowest height in the window,
+        moving under 5 mm per frame); ``twist``, the squared twist of each one-child joint's
+        rotation about its child's rest bone (and of the root's heading-relative rotation
+        about the vertical), which makes the decoder pick the rotations of the project's IK
+        out of the ones that give the same positions (``rotations`` / ``root_rotation``
+        from the body decoder).
         """
         err = torch.linalg.vector_norm(x_hat - x, dim=-1)  # (B, T, J) metres
         if self.recon_space == "root_relative":
@@ -467,21 +599,39 @@ class MotionVQVAE(nn.Module):
         else:
             y_hat, y = x_hat, x
         recon = (err if y is x else torch.linalg.vector_norm(y_hat - y, dim=-1)) / self.pos_scale
-        velocity = None
+        extras: dict[str, torch.Tensor] = {}
         if self.velocity_weight > 0:
-            velocity = torch.linalg.vector_norm(y_hat.diff(dim=1) - y.diff(dim=1), dim=-1) / self.pos_scale
+            extras["velocity"] = torch.linalg.vector_norm(y_hat.diff(dim=1) - y.diff(dim=1), dim=-1) / self.pos_scale
+        if self.acceleration_weight > 0:
+            acc = y_hat.diff(n=2, dim=1) - y.diff(n=2, dim=1)
+            extras["acceleration"] = torch.linalg.vector_norm(acc, dim=-1) / self.pos_scale
+        if self.contact_weight > 0:
+            extras["contact"] = contact_movement(x, x_hat, self.contact_joints) / self.pos_scale
+        if self.twist_weight > 0 and rotations is not None and root_rotation is not None:
+            joints = self._twist_joints[1:]  # [0] is the root, whose axis is +Y in its heading frame
+            tw = twist_about(rotations[:, :, joints], self.twist_axes[1:]).pow(2)
+            root_tw = twist_about(root_rotation, self.twist_axes[0]).pow(2).unsqueeze(-1)
+            extras["twist"] = torch.cat([root_tw, tw], dim=-1)
         codebook, commit = stats.codebook_loss, stats.commit_loss
         if self.reduction == "mean":
             recon = recon.mean()
-            velocity = None if velocity is None else velocity.mean()
+            extras = {k: v.mean() for k, v in extras.items()}
         else:
             B = x.shape[0]
             n_latent = codes.numel() * self.code_dim / B
             recon = recon.sum() / B
-            velocity = None if velocity is None else velocity.sum() / B
+            extras = {k: v.sum() / B for k, v in extras.items()}
             codebook, commit = codebook * n_latent, commit * n_latent
         vq = commit * self.beta + (0.0 if self.quantizer.ema else codebook)
-        loss = recon + vq if velocity is None else recon + self.velocity_weight * velocity + vq
+        weights = {
+            "velocity": self.velocity_weight,
+            "acceleration": self.acceleration_weight,
+            "contact": self.contact_weight,
+            "twist": self.twist_weight,
+        }
+        loss = recon + vq
+        for name, value in extras.items():
+            loss = loss + weights[name] * value
         return VQVAEOutput(
             loss=loss,
             recon=recon,
@@ -492,15 +642,16 @@ class MotionVQVAE(nn.Module):
             used_codes=stats.used_codes,
             reset_codes=stats.reset_codes,
             codes=codes,
-            velocity=None if velocity is None else velocity.detach(),
+            velocity=extras["velocity"].detach() if "velocity" in extras else None,
+            extras={k: v.detach() for k, v in extras.items()},
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, VQVAEOutput]:
         """x (B, T, J, 3) -> (x_hat (B, T, J, 3), loss terms :class:`VQVAEOutput`)."""
         z = self.encode(x)
         zq, codes, stats = self.quantize(z)
-        x_hat = self.decode(zq)
-        return x_hat, self.losses(x, x_hat, stats, codes)
+        x_hat, rotations, root_rotation = self._decode(zq)
+        return x_hat, self.losses(x, x_hat, stats, codes, root_rotation=root_rotation, rotations=rotations)
 
     def num_parameters(self) -> dict[str, int]:
         """Trainable parameter counts by part (the codebook counts even when it is an EMA buffer)."""
@@ -562,8 +713,7 @@ def vqvae_objective(model: MotionVQVAE, batch: Any, generator: Optional[torch.Ge
         "used_codes": float(out.used_codes),
         "reset_codes": float(out.reset_codes),
     }
-    if out.velocity is not None:
-        metrics["velocity"] = float(out.velocity)
+    metrics.update({name: float(value) for name, value in out.extras.items()})
     return LossOutput(out.loss, metrics)
 
 

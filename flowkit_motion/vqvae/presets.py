@@ -1,4 +1,4 @@
-"""Named hyperparameter presets of the stage-1 motion VQ-VAE ("paper" and "cpu-quick").
+"""Named hyperparameter presets of the stage-1 motion VQ-VAE ("paper", "cpu-quick", "cpu-quick-body").
 
 A preset is plain data: the :class:`~flowkit_motion.vqvae.MotionVQVAE` options plus the
 training schedule. The pipeline's TOML configs mirror these values; ``build_vqvae`` turns a
@@ -14,7 +14,7 @@ Example:
 from __future__ import annotations
 
 import inspect
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal, Optional
 
 from .model import MotionVQVAE
@@ -159,7 +159,30 @@ CPU_QUICK = VQVAEPreset(
     ),
 )
 
-PRESETS: dict[str, VQVAEPreset] = {p.name: p for p in (PAPER, CPU_QUICK)}
+CPU_QUICK_BODY = replace(
+    CPU_QUICK,
+    name="cpu-quick-body",
+    model=dict(
+        CPU_QUICK.model,
+        output="body",
+        output_spacing=2,
+        velocity_weight=1.0,
+        acceleration_weight=1.0,
+        contact_weight=1.0,
+        twist_weight=0.1,
+    ),
+    description=(
+        "cpu-quick with a decoder whose output is a body: per-frame 6-D joint rotations, root "
+        "height, planar root displacement and heading rate, turned into positions by forward "
+        "kinematics on the dataset's rest skeleton (rigid bones by construction, root path "
+        "integrated), every channel a cubic B-spline through one head output per 2 frames "
+        "(no per-frame jitter); velocity, acceleration and foot-contact loss terms, and a small "
+        "twist penalty so the rotations are the ones the project's inverse kinematics picks. "
+        'Measured against cpu-quick in docs/vqvae.md ("A decoder whose output is a body").'
+    ),
+)
+
+PRESETS: dict[str, VQVAEPreset] = {p.name: p for p in (PAPER, CPU_QUICK, CPU_QUICK_BODY)}
 
 
 def get_preset(name: str) -> VQVAEPreset:
@@ -177,7 +200,7 @@ def build_vqvae(preset: str, num_joints: int, frames: int, **overrides: Any) -> 
     """Build a :class:`MotionVQVAE` from a named preset.
 
     Args:
-        preset: "paper" or "cpu-quick".
+        preset: "paper", "cpu-quick" or "cpu-quick-body".
         num_joints: joints per frame of the dataset (21 for Bandai-Namco-2).
         frames: window length (60).
         **overrides: MotionVQVAE options replacing the preset's values.

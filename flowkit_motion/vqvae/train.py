@@ -36,10 +36,12 @@ from .presets import VQVAEPreset, build_vqvae, get_preset
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"
 CHECKPOINT_FILE = "vqvae.pt"  # inside a training folder
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
 
 # version 1 (before the ``temporal`` option) named the GRUs enc_gru / enc_gru_proj /
-# dec_gru / dec_gru_proj; version 2 nests them as enc_temporal.{gru,proj}. Old files load.
+# dec_gru / dec_gru_proj; version 2 nests them as enc_temporal.{gru,proj}; version 3 adds
+# the decoder options (``output``, ``output_spacing``, the skeleton, the extra loss
+# weights), whose defaults are version 2's decoder. Old files load.
 _V1_KEYS = {
     "enc_gru.": "enc_temporal.gru.",
     "enc_gru_proj.": "enc_temporal.proj.",
@@ -125,6 +127,34 @@ def window_pool(data: Any, frames: int, windows_per_clip: int, seed: int, name: 
     if x.shape[1] != frames:
         raise ValueError(f"{name} has windows of {x.shape[1]} frames but frames={frames}")
     return x
+
+
+def rest_skeleton(data: Any, pool: torch.Tensor) -> dict[str, Any]:
+    """``parents`` and ``rest_offsets`` of a body decoder for ``data``'s skeleton.
+
+    The skeleton's own rest offsets (a BVH dataset's OFFSETs: Bandai-Namco-2's reproduce its
+    bone lengths to 0.01 mm) when it has them; otherwise the first training frame's bone
+    vectors scaled to the mean bone lengths of the pool (the rest directions only fix what
+    the rotations are relative to).
+
+    Raises:
+        ValueError: ``data`` carries no skeleton (plain windows).
+    """
+    skel = getattr(data, "skeleton", None)
+    if skel is None:
+        raise ValueError("data: output='body' needs clips with a skeleton (or pass parents= and rest_offsets=)")
+    parents = [int(p) for p in skel.parents]
+    if skel.rest_offsets is not None:
+        offsets = np.asarray(skel.rest_offsets, dtype=np.float64)
+    else:
+        x = pool.double().numpy()
+        par = np.asarray(parents)
+        bones = x - np.where(par[None, None, :, None] >= 0, x[:, :, np.maximum(par, 0)], x)
+        lengths = np.linalg.norm(bones, axis=-1).mean(axis=(0, 1))
+        first = bones[0, 0]
+        norm = np.linalg.norm(first, axis=-1, keepdims=True)
+        offsets = np.where(norm > 1e-9, first / np.maximum(norm, 1e-9), 0.0) * lengths[:, None]
+    return {"parents": parents, "rest_offsets": offsets.tolist()}
 
 
 def eval_windows(data: Any, frames: int, name: str = "test") -> torch.Tensor:
@@ -314,6 +344,8 @@ def train_vqvae(
     check_positive_int(frames, "frames")
     k = windows_per_clip if windows_per_clip is not None else prof.windows_per_clip
     pool = window_pool(data, frames, k, seed)
+    if {**prof.model, **model_overrides}.get("output") == "body" and "parents" not in model_overrides:
+        model_overrides = {**model_overrides, **rest_skeleton(data, pool)}
     torch.manual_seed(seed)
     model = build_vqvae(preset, num_joints=pool.shape[2], frames=frames, **model_overrides)
     model.set_normalization(pool)

@@ -338,7 +338,7 @@ def test_objective_accepts_tensor_or_pair_and_reports_metrics(test_windows):
 
 # ---------------------------------------------------------------------------- profiles
 def test_profiles_and_parameter_counts():
-    assert set(PRESETS) == {"paper", "cpu-quick"}
+    assert set(PRESETS) == {"paper", "cpu-quick", "cpu-quick-body"}
     paper = build_vqvae("paper", num_joints=21, frames=60)
     assert len(paper.spatial.encoder.layers) == 4
     assert paper.spatial.encoder.layers[0].self_attn.num_heads == 8
