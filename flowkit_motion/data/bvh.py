@@ -731,6 +731,7 @@ def write_bvh(
     offsets: Optional[np.ndarray] = None,
     order: str = "ZXY",
     units_per_metre: float = 100.0,
+    rotations: Optional[np.ndarray] = None,
 ) -> Path:
     """Export xyz joint positions of a known skeleton as BVH (atomic write).
 
@@ -743,7 +744,11 @@ def write_bvh(
     Args:
         path: output .bvh; positions: (T, J, 3) metres; skeleton: a Skeleton or its name;
         fps: frame rate; offsets: optional (J, 3) rest offsets in metres; order: rotation
-        channel order; units_per_metre: 100 writes centimetres (read back with scale=0.01).
+        channel order; units_per_metre: 100 writes centimetres (read back with scale=0.01);
+        rotations: optional (T, J, 3, 3) local rotations (a body decoder's own) written as
+        they are instead of the ones inverse kinematics fits to ``positions`` (needs
+        ``offsets``, the rest offsets they turn into ``positions``; the root's position
+        channels still come from ``positions``).
     Returns:
         the written path.
 
@@ -783,7 +788,14 @@ def write_bvh(
     # written as given so the hierarchy is the caller's, and left out of the rotation fit
     header_off = off.copy() if offsets is not None else None
     off[par < 0] = 0.0
-    local = positions_to_rotations(pos, par, off)
+    if rotations is None:
+        local = positions_to_rotations(pos, par, off)
+    else:
+        if offsets is None:
+            raise ValueError("rotations: need offsets= (the rest offsets the rotations are relative to)")
+        local = np.asarray(rotations, dtype=np.float64)
+        if local.shape != (pos.shape[0], J, 3, 3) or not np.isfinite(local).all():
+            raise ValueError(f"rotations: expected finite ({pos.shape[0]}, {J}, 3, 3), got {tuple(local.shape)}")
     eul = matrix_to_euler(local, order)  # (T, J, 3)
     ch = _children(par)
     rot_names = [f"{a}rotation" for a in order]

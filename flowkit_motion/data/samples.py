@@ -9,7 +9,11 @@ Fields (format version 1):
 - ``fps``: 0-d float64;
 - ``format_version``: 0-d int64 (= 1);
 - optional ``styles``: (N,) int64 style index, -1 = none, with ``style_names`` (S,)
-  (written only when the motions carry styles; files without them still load).
+  (written only when the motions carry styles; files without them still load);
+- optional ``rotations``: (N, T, J, 3, 3) float32 local joint rotations (relative to the
+  parent; the root's is its world rotation) with ``rest_offsets`` (J, 3) float32 metres:
+  the model's own body, of which ``positions`` is the forward kinematics (written only by
+  a VQ-VAE that decodes rotations; BVH export then writes them as they are).
 """
 
 from __future__ import annotations
@@ -37,7 +41,9 @@ class MotionSamples:
 
     Attributes: positions (N, T, J, 3) float32; labels (N,) int64 (-1 none);
     label_names list of str; skeleton (Skeleton); fps float; path (source or None);
-    styles (N,) int64 (-1 none) or None when the motions carry no styles; style_names.
+    styles (N,) int64 (-1 none) or None when the motions carry no styles; style_names;
+    rotations (N, T, J, 3, 3) float32 local rotations and rest_offsets (J, 3) float32,
+    or None when the motions are positions only (see the module docstring).
     """
 
     positions: np.ndarray
@@ -48,6 +54,8 @@ class MotionSamples:
     path: Optional[Path] = None
     styles: Optional[np.ndarray] = None
     style_names: List[str] = field(default_factory=list)
+    rotations: Optional[np.ndarray] = None
+    rest_offsets: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
@@ -123,6 +131,22 @@ def _validate_styles(styles, style_names, n: int, where: str):
     return st, names
 
 
+def _validate_body(rotations, rest_offsets, shape: tuple, where: str):
+    if rotations is None and rest_offsets is None:
+        return None, None
+    if rotations is None or rest_offsets is None:
+        raise ValueError(f"{where}rotations and rest_offsets go together (got only one of them)")
+    rot = _as_numpy(rotations, "rotations").astype(np.float32)
+    off = _as_numpy(rest_offsets, "rest_offsets").astype(np.float32)
+    if rot.shape != tuple(shape) + (3, 3):
+        raise ValueError(f"{where}rotations: expected {tuple(shape) + (3, 3)}, got {tuple(rot.shape)}")
+    if off.shape != (shape[2], 3):
+        raise ValueError(f"{where}rest_offsets: expected ({shape[2]}, 3), got {tuple(off.shape)}")
+    if not (np.isfinite(rot).all() and np.isfinite(off).all()):
+        raise ValueError(f"{where}rotations / rest_offsets: contain NaN or inf")
+    return rot, off
+
+
 def save_samples(
     path: Union[str, os.PathLike],
     positions,
@@ -132,6 +156,8 @@ def save_samples(
     fps: float,
     styles=None,
     style_names: Sequence[str] = (),
+    rotations=None,
+    rest_offsets=None,
 ) -> Path:
     """Write a sample file atomically (temp file + os.replace).
 
@@ -139,7 +165,8 @@ def save_samples(
         path: output ``.npz``; positions: (N, T, J, 3) metres (numpy or torch);
         labels: (N,) ints, -1 = none; label_names: class names; skeleton: name or Skeleton;
         fps: frame rate; styles: optional (N,) style indices (-1 = none) into
-        style_names.
+        style_names; rotations, rest_offsets: optional (N, T, J, 3, 3) local rotations and
+        the (J, 3) rest offsets whose forward kinematics ``positions`` is.
     Returns:
         the path written.
 
@@ -151,7 +178,10 @@ def save_samples(
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"path: sample files end in .npz, got {path}")
+    rot, off = _validate_body(rotations, rest_offsets, pos.shape[:3], "")
     extra = {} if st is None else {"styles": st, "style_names": np.asarray(st_names, dtype=np.str_)}
+    if rot is not None:
+        extra.update(rotations=rot, rest_offsets=off)
     return atomic_save_npz(
         path,
         positions=pos,
@@ -197,6 +227,16 @@ def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
     st, st_names = _validate_styles(
         data.get("styles"), data["style_names"].tolist() if "style_names" in data else [], pos.shape[0], f"{path}: "
     )
+    rot, off = _validate_body(data.get("rotations"), data.get("rest_offsets"), pos.shape[:3], f"{path}: ")
     return MotionSamples(
-        positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path, styles=st, style_names=st_names
+        positions=pos,
+        labels=lab,
+        label_names=names,
+        skeleton=skel,
+        fps=f,
+        path=path,
+        styles=st,
+        style_names=st_names,
+        rotations=rot,
+        rest_offsets=off,
     )

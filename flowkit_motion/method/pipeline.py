@@ -221,14 +221,25 @@ class MotionPipeline:
             snap: quantise to the nearest codebook vectors before decoding (default: the
                 run's ``stage2.snap_to_codebook``).
         """
+        return self.decode_body(z, snap=snap, batch_size=batch_size)[0]
+
+    @torch.no_grad()
+    def decode_body(
+        self, z: torch.Tensor, snap: Optional[bool] = None, batch_size: int = 512
+    ) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """As :meth:`decode`, also returning the decoder's local joint rotations (N, window, J, 3, 3)
+        when its output is a body (VQ-VAE ``output="body"``), else None."""
         snap = self.config["stage2"]["snap_to_codebook"] if snap is None else snap
-        out = []
+        out, rots = [], []
         for s in range(0, z.shape[0], batch_size):
             zz = self.stats.denormalize(z[s : s + batch_size].to(self.device))
             if snap:
                 zz = self.vqvae.quantize(zz)[0]
-            out.append(self.vqvae.decode(zz).float().cpu())
-        return torch.cat(out).numpy()
+            body = self.vqvae.decode_body(zz)
+            out.append(body.positions.float().cpu())
+            if body.rotations is not None:
+                rots.append(body.rotations.float().cpu())
+        return torch.cat(out).numpy(), (torch.cat(rots).numpy() if rots else None)
 
     @torch.no_grad()
     def reconstruct(self, x: Any, snap: Optional[bool] = None, batch_size: int = 512) -> np.ndarray:
@@ -343,7 +354,7 @@ class MotionPipeline:
         z, labels, nfe = self.sample_latents(
             n, label, sampler, seed, generator, batch_size, progress, style=style, guidance=guidance
         )
-        positions = self.decode(z, snap=snap, batch_size=batch_size)
+        positions, rotations = self.decode_body(z, snap=snap, batch_size=batch_size)
         ys, styles = self.split_condition(labels, n)
         self.last_nfe = nfe
         with_styles = "style" in self.factors
@@ -355,6 +366,8 @@ class MotionPipeline:
             fps=self.fps,
             styles=styles if with_styles else None,
             style_names=list(self.style_names) if with_styles else [],
+            rotations=rotations,
+            rest_offsets=None if rotations is None else self.vqvae.rest_offsets.cpu().numpy(),
         )
 
     # -- output ------------------------------------------------------------------------------
@@ -371,6 +384,8 @@ class MotionPipeline:
             samples.fps,
             styles=samples.styles,
             style_names=samples.style_names,
+            rotations=getattr(samples, "rotations", None),
+            rest_offsets=getattr(samples, "rest_offsets", None),
         )
 
     def write_bvh(self, samples: Any, folder: Union[str, os.PathLike]) -> list[Path]:
@@ -403,6 +418,9 @@ def write_bvh_files(
 
     The files carry the skeleton's rest offsets (a dataset's BVH OFFSETs) when it has them:
     every file has the source hierarchy, and each motion is made rigid at those lengths.
+    Samples that carry rotations (a body decoder's, :class:`~flowkit_motion.data.MotionSamples`
+    ``rotations``) are written with those rotations on their own rest offsets, no inverse
+    kinematics in between.
 
     Returns:
         The written paths, in sample order.
@@ -417,6 +435,9 @@ def write_bvh_files(
     # the files share the source files' hierarchy instead of each motion's mean bone lengths
     rest = samples.skeleton.rest_offsets
     offsets = None if rest is None else np.asarray(rest, dtype=np.float64)
+    rotations = getattr(samples, "rotations", None)
+    if rotations is not None:
+        offsets = np.asarray(samples.rest_offsets, dtype=np.float64)
     paths = []
     for i in range(len(samples.positions)):
         label = re.sub(r"[^A-Za-z0-9_.-]+", "-", samples.label_name(i) or "") or unlabelled
@@ -429,6 +450,7 @@ def write_bvh_files(
                     fps=samples.fps,
                     offsets=offsets,
                     order=order,
+                    rotations=None if rotations is None else rotations[i],
                 )
             )
         )

@@ -184,3 +184,72 @@ def test_positions_decoder_checkpoints_keep_their_meaning(test_windows, tmp_path
     with torch.no_grad():
         x = test_windows[:4]
         np.testing.assert_array_equal(again.eval().reconstruct(x).numpy(), model.eval().reconstruct(x).numpy())
+
+
+# ---------------------------------------------------------------------------- BVH export
+@pytest.fixture(scope="module")
+def decoded(test_windows, skeleton):
+    """A body VQ-VAE's decoded positions and rotations of real windows (untrained: any
+    twist the head emits, unlike the data's)."""
+    torch.manual_seed(4)
+    model = build_vqvae("cpu-quick-body", 21, 60, **TINY, **skeleton)
+    model.set_normalization(test_windows)
+    model.eval()
+    with torch.no_grad():
+        body = model.decode_body(model.quantize(model.encode(test_windows[:2]))[0])
+    return body.positions.double().numpy(), body.rotations.double().numpy(), model.rest_offsets.double().numpy()
+
+
+def test_bvh_export_writes_the_decoders_own_rotations(decoded, bandai, tmp_path):
+    from flowkit_motion.data import read_bvh, write_bvh
+
+    positions, rotations, rest = decoded
+    skel = bandai[1].skeleton
+    path = write_bvh(tmp_path / "own.bvh", positions[0], skel, fps=20, offsets=rest, rotations=rotations[0])
+    back = read_bvh(path)
+    np.testing.assert_allclose(back.positions, positions[0], atol=1e-4)
+    np.testing.assert_allclose(back.local_rotations(), rotations[0], atol=1e-4)
+    # the inverse-kinematics path reproduces the positions with other rotations: the
+    # decoder's were not what IK picks, so the check above tells the two apart
+    ik = read_bvh(write_bvh(tmp_path / "ik.bvh", positions[0], skel, fps=20, offsets=rest))
+    np.testing.assert_allclose(ik.positions, positions[0], atol=1e-4)
+    assert np.abs(ik.local_rotations() - rotations[0]).max() > 0.05
+    with pytest.raises(ValueError, match="rotations: need offsets"):
+        write_bvh(tmp_path / "x.bvh", positions[0], skel, fps=20, rotations=rotations[0])
+    with pytest.raises(ValueError, match="rotations: expected"):
+        write_bvh(tmp_path / "x.bvh", positions[0], skel, fps=20, offsets=rest, rotations=rotations[0, :10])
+    assert not (tmp_path / "x.bvh").exists()
+
+
+def test_sample_files_carry_the_rotations_to_the_export_command(decoded, bandai, tmp_path, motion_cli):
+    import subprocess
+
+    from flowkit_motion.data import load_samples, read_bvh, save_samples
+
+    positions, rotations, rest = decoded
+    test = bandai[1]
+    path = save_samples(
+        tmp_path / "s.npz",
+        positions,
+        [0, 3],
+        test.label_names,
+        test.skeleton,
+        20,
+        rotations=rotations,
+        rest_offsets=rest,
+    )
+    s = load_samples(path)
+    np.testing.assert_allclose(s.rotations, rotations, atol=1e-6)
+    np.testing.assert_allclose(s.rest_offsets, rest, atol=1e-7)
+    out = subprocess.run(
+        [*motion_cli, "export-bvh", str(path), "--out", str(tmp_path / "bvh")], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    files = sorted((tmp_path / "bvh").glob("*.bvh"))
+    assert len(files) == 2
+    for i, f in enumerate(files):
+        back = read_bvh(f)
+        np.testing.assert_allclose(back.positions, positions[i], atol=1e-4)
+        np.testing.assert_allclose(back.local_rotations(), rotations[i], atol=1e-4)
+    with pytest.raises(ValueError, match="go together"):
+        save_samples(tmp_path / "t.npz", positions, [0, 3], test.label_names, test.skeleton, 20, rotations=rotations)
