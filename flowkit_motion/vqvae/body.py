@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from flowkit_motion.data.bvh import positions_to_rotations
+from flowkit_motion.data.kinematics import positions_to_rotations
 
 __all__ = [
     "Body",

@@ -8,7 +8,7 @@ import test_vqvae
 import torch
 from scipy.interpolate import BSpline
 
-from flowkit_motion.data.bvh import positions_to_rotations
+from flowkit_motion.data.kinematics import positions_to_rotations
 from flowkit_motion.vqvae import MotionVQVAE
 from flowkit_motion.vqvae.body import (
     BodyLayout,
