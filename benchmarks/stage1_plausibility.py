@@ -3,10 +3,11 @@
 Real test windows of Bandai-Namco-2 (three random 60-frame windows per clip, seed 0: the
 evaluation protocol's Reconstruction pool) go through each VQ-VAE given; every figure is
 computed on the real windows (Real row) and on each model's reconstructions, per action,
-then averaged over the actions. The plausibility measures are plain numpy here (their
-definitions are printed under the table) so that they are independent of the code they
-judge; FID and accuracy are the evaluation protocol's (``evaluate_samples``, train-split
-reference, n windows, R repeats).
+then averaged over the actions. The first table's plausibility measures are plain numpy
+here (their definitions are printed under it), written apart from
+:mod:`flowkit_motion.eval.plausibility`, whose figures the second table gives as a
+cross-check; FID and accuracy are the evaluation protocol's (``evaluate_samples``,
+train-split reference, n windows, R repeats).
 
 Usage:
     python benchmarks/stage1_plausibility.py RUN_DIR [RUN_DIR ...] [--n 1000] [--repeats 5]
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 from flowkit_motion.data import MotionSamples, load_dataset
+from flowkit_motion.eval.plausibility import floor_height, measure_plausibility, standing_actions
 from flowkit_motion.eval.protocol import evaluate_samples
 from flowkit_motion.vqvae.train import load_vqvae
 
@@ -123,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     labels = np.concatenate([p[1] for p in parts])
     standing = np.array([i for i, n in enumerate(test.label_names) if n.startswith(("wave", "raise"))])
     rows = {"Real": measures(x.astype(np.float64), labels, skel, standing)}
+    sets = {"Real": x}
     for run in args.runs:
         path = Path(run)
         model = load_vqvae(path / "stage1" if (path / "stage1" / "vqvae.pt").is_file() else path).eval()
@@ -135,20 +138,40 @@ def main(argv: list[str] | None = None) -> int:
         rows["Real"].setdefault("fid", ev["rows"]["Real"]["fid"]["mean"])
         rows["Real"].setdefault("accuracy", ev["rows"]["Real"]["accuracy"]["mean"])
         rows[f"Reconstruction: {path.name} ({model.output})"] = row
-    cols = list(rows["Real"])
-    print("| set | " + " | ".join(cols) + " |")
-    print("| --- |" + " --- |" * len(cols))
-    for name, row in rows.items():
-        print(f"| {name} | " + " | ".join(f"{row.get(c, float('nan')):.4g}" for c in cols) + " |")
+        sets[f"Reconstruction: {path.name} ({model.output})"] = xr
+    print_table(rows)
     print(
         f"\n{len(x)} test windows (3 per clip, seed 0), 60 frames at {FPS:g} fps; per-action means averaged "
         "over the actions; jerk = mean |3rd difference| * fps^3 (m/s^3); skating: GMD definition on the toes; "
         "standing_feet_moving: wave / raise actions, share of toe-contact frames moving > 2.5 mm; bone std within "
-        f"a motion (mm); FID and accuracy: evaluate_samples, n={args.n}, R={args.repeats}."
+        f"a motion (mm); FID and accuracy: evaluate_samples, n={args.n}, R={args.repeats}.\n"
     )
+    floor = floor_height(x, skel)
+    still = standing_actions(test)
+    plaus = {}
+    for name, xs in sets.items():
+        summary = measure_plausibility(xs, skel, FPS, labels, test.label_names, floor=floor, standing=still).summary()
+        plaus[name] = {m: summary["all"][m]["mean"] for m in PLAUS_COLUMNS}
+    print_table(plaus)
+    print("\nflowkit_motion.eval.plausibility, summary over all actions (docs/metrics.md, Plausibility).")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        Path(args.json).write_text(json.dumps({"numpy": rows, "plausibility": plaus}, indent=1))
     return 0
+
+
+PLAUS_COLUMNS = ("jerk", "root_jerk", "skating", "contact_moving", "bone_std", "bone_std_max", "bone_deviation")
+
+
+def print_table(rows: dict[str, dict[str, float]]) -> None:
+    cols = list(next(iter(rows.values())))
+    print("| set | " + " | ".join(cols) + " |")
+    print("| --- |" + " --- |" * len(cols))
+    for name, row in rows.items():
+        print(f"| {name} | " + " | ".join(_fmt(row.get(c)) for c in cols) + " |")
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.4g}"
 
 
 if __name__ == "__main__":
