@@ -234,14 +234,15 @@ def problems(cfg: Mapping[str, Any], num_joints: Optional[int] = None, num_class
         found.append(f"stage1.preset: {_message(exc)}")
         prof = None
     if prof is not None:
+        options = dict(s1.get("model", {}))
+        joints = num_joints or _PLACEHOLDER_JOINTS
+        if {**prof.model, **options}.get("output") == "body" and "parents" not in options:
+            # a body decoder's skeleton comes from the data when training starts; a chain
+            # of as many joints checks everything else
+            options.update(parents=[-1, *range(joints - 1)], rest_offsets=[[0.0, 0.1, 0.0]] * joints)
         try:
             with torch.device("meta"):
-                vq = build_vqvae(
-                    s1["preset"],
-                    num_joints=num_joints or _PLACEHOLDER_JOINTS,
-                    frames=data["window"],
-                    **s1.get("model", {}),
-                )
+                vq = build_vqvae(s1["preset"], num_joints=joints, frames=data["window"], **options)
             latent_shape = (data["window"] // vq.downsample, vq.code_dim)
         except (ValueError, TypeError) as exc:
             found.append(f"[stage1.model] {_message(exc)}")

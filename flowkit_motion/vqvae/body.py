@@ -227,7 +227,8 @@ class BodyLayout:
             raise ValueError(f"parents: a body decoder needs exactly one root joint, got {len(roots)}")
         if any(not (-1 <= p < j) for j, p in enumerate(par)):
             raise ValueError("parents: every parent must come before its child (index < joint)")
-        off = torch.as_tensor(np.asarray(offsets, dtype=np.float32))
+        # on the CPU whatever the default device (a config check builds models on 'meta')
+        off = torch.as_tensor(np.asarray(offsets, dtype=np.float32), device="cpu")
         if off.shape != (len(par), 3):
             raise ValueError(f"rest_offsets: expected ({len(par)}, 3) for {len(par)} joints, got {tuple(off.shape)}")
         has_child = {p for p in par if p >= 0}
@@ -251,7 +252,7 @@ class BodyLayout:
         for j in self.rotating:
             if j == self.root:
                 joints.append(j)
-                axes.append(torch.tensor([0.0, 1.0, 0.0]))
+                axes.append(torch.tensor([0.0, 1.0, 0.0], device="cpu"))
             elif len(kids.get(j, [])) == 1 and float(self.offsets[kids[j][0]].norm()) > 1e-9:
                 joints.append(j)
                 axes.append(nn.functional.normalize(self.offsets[kids[j][0]], dim=0))

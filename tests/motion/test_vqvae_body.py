@@ -253,3 +253,29 @@ def test_sample_files_carry_the_rotations_to_the_export_command(decoded, bandai,
         np.testing.assert_allclose(back.local_rotations(), rotations[i], atol=1e-4)
     with pytest.raises(ValueError, match="go together"):
         save_samples(tmp_path / "t.npz", positions, [0, 3], test.label_names, test.skeleton, 20, rotations=rotations)
+
+
+def test_a_run_on_the_body_decoder_samples_rotations_its_bvh_files_carry(bandai, tmp_path):
+    """Both stages train on the body preset, the samples carry the decoder's rotations, and the
+    run's BVH export writes them: re-read, the files give the sampled positions."""
+    import flowkit_motion
+    from flowkit_motion.data import read_bvh
+
+    clips = bandai[0]
+    index = [int(np.flatnonzero(clips.labels == c)[k]) for c in range(len(clips.label_names)) for k in range(3)]
+    cfg = flowkit_motion.load_config("dsdfm", profile="tiny", overrides=['stage1.preset="cpu-quick-body"'])
+    run = tmp_path / "run"
+    flowkit_motion.train_run(
+        cfg, run, clips=clips.subset(sorted(index)), progress=False, device="cpu", log=lambda m: None
+    )
+    pipe = flowkit_motion.load(run, device="cpu")
+    assert pipe.vqvae.output == "body"
+    s = pipe.sample(2, seed=0)
+    assert s.rotations.shape == (2, 60, 21, 3, 3)
+    rest = np.linalg.norm(s.rest_offsets.astype(np.float64), axis=-1)[1:]
+    assert np.abs(_bone_lengths(s.positions.astype(np.float64), clips.skeleton.parents) - rest).max() < 1e-4
+    files = pipe.write_bvh(s, tmp_path / "bvh")
+    for i, f in enumerate(files):
+        back = read_bvh(f)
+        np.testing.assert_allclose(back.positions, s.positions[i], atol=1e-4)
+        np.testing.assert_allclose(back.local_rotations(), s.rotations[i], atol=1e-4)
