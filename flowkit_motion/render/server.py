@@ -324,9 +324,11 @@ class ViewerApp:
         samples, meta = self.sample(self.parse(raw))
         buf = io.BytesIO()
         with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+            rotations = getattr(samples, "rotations", None)  # a body decoder's own: written as they are
             for i in range(len(samples.positions)):
                 name = f"{i:04d}_{meta['labels'][i] or 'motion'}.bvh"
-                path = write_bvh(Path(tmp) / name, samples.positions[i], samples.skeleton, samples.fps)
+                own = {} if rotations is None else {"offsets": samples.rest_offsets, "rotations": rotations[i]}
+                path = write_bvh(Path(tmp) / name, samples.positions[i], samples.skeleton, samples.fps, **own)
                 zf.write(path, name)
         return buf.getvalue()
 
