@@ -2,10 +2,9 @@
 
 All take positions (n, T, J, 3) in metres at ``fps``; Y is up.
 
-- :func:`jerk` and :func:`foot_skating`: per-frame magnitudes (third difference of the
-  joints; horizontal speed of a foot joint while it is near the floor);
-- :func:`seam_ratios`: their means within ``radius`` seconds of the given frames
-  (transitions, window seams) over their means elsewhere (1 = no visible seam);
+- :func:`seam_ratios`: jerk and foot skating (:mod:`flowkit_motion.eval.plausibility`)
+  within ``radius`` seconds of the given frames (transitions, window seams) over their
+  values elsewhere (1 = no visible seam);
 - :func:`constraint_error`: distance of kept frames / joints to the given ones;
 - :func:`height_drift`: the change of root height and floor from the take's first to its
   last ``span`` seconds;
@@ -15,45 +14,20 @@ All take positions (n, T, J, 3) in metres at ``fps``; Y is up.
 
 Example:
     >>> import numpy as np
-    >>> x = np.zeros((1, 100, 2, 3)); x[0, :, :, 0] = np.arange(100)[:, None] * 0.01  # uniform glide
-    >>> float(jerk(x, fps=20).max()) < 1e-9
-    True
-    >>> x[0, 50:, :, 0] += 0.2                                                           # a jump at 50
-    >>> r = seam_ratios(x, [50], fps=20, feet=[0])
-    >>> r["jerk"] > 10
+    >>> x = np.zeros((1, 100, 24, 3)); x[..., 1] = np.linspace(0.0, 1.0, 24)      # a rigid pose
+    >>> x[0, :, :, 0] += np.sin(np.arange(100) / 5)[:, None]                        # swaying
+    >>> x[0, 50:, :, 0] += 0.2                                                        # a jump at 50
+    >>> seam_ratios(x, [50], "smpl-24", fps=20)["jerk"] > 3
     True
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-CONTACT_M = 0.05  # a foot joint within 5 cm of the take's floor counts as on the floor
-
-
-def jerk(x: np.ndarray, fps: float) -> np.ndarray:
-    """(n, T) mean over joints of |d^3 x / dt^3| (m/s^3), at the frame each difference ends on (0 for the first 3)."""
-    x = np.asarray(x, dtype=np.float64)
-    d3 = np.diff(x, n=3, axis=1) * fps**3
-    out = np.zeros(x.shape[:2])
-    out[:, 3:] = np.linalg.norm(d3, axis=-1).mean(-1)
-    return out
-
-
-def foot_skating(x: np.ndarray, feet: Sequence[int], fps: float) -> np.ndarray:
-    """(n, T) mean over feet joints of the horizontal speed (m/s) where the joint is on the floor.
-
-    The floor is each take's 10th percentile of its lowest foot joint; a joint off the floor
-    (more than :data:`CONTACT_M` above it) contributes 0.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    f = x[:, :, list(feet)]
-    floor = np.percentile(f[..., 1].min(axis=2), 10, axis=1)[:, None, None]
-    v = np.zeros(f.shape[:3])
-    v[:, 1:] = np.linalg.norm(np.diff(f[..., [0, 2]], axis=1), axis=-1) * fps
-    return (v * (f[..., 1] - floor < CONTACT_M)).mean(-1)
+from flowkit_motion.eval.plausibility import measure_plausibility
 
 
 def near(frames: Sequence[int], length: int, radius: int) -> np.ndarray:
@@ -65,23 +39,27 @@ def near(frames: Sequence[int], length: int, radius: int) -> np.ndarray:
 
 
 def seam_ratios(
-    x: np.ndarray, frames: Sequence[int], fps: float, feet: Sequence[int], radius_s: float = 0.5
+    x: np.ndarray, frames: Sequence[int], skeleton: Any, fps: float, radius_s: float = 0.5
 ) -> dict[str, float]:
     """Jerk and foot skating within ``radius_s`` of ``frames`` over their values elsewhere.
 
+    Both from :func:`flowkit_motion.eval.plausibility.measure_plausibility` on the frames
+    near the seams and on the others (the first 3 frames of a take are in neither).
+
     Returns:
-        ``{"jerk", "skating"}`` ratios, and ``"jerk_near"``, ``"jerk_inside"``,
-        ``"skating_near"``, ``"skating_inside"`` (the means; the first 3 frames left out).
+        ``{"jerk", "skating"}`` ratios (near / inside; 1 = no visible seam) and the means
+        ``"jerk_near"``, ``"jerk_inside"`` (m/s^3), ``"skating_near"``, ``"skating_inside"``
+        (share of toe-frames skating).
     """
     x = np.asarray(x)
     T = x.shape[1]
-    m = near(frames, T, int(round(radius_s * fps)))
-    m[:3] = False
-    inside = ~near(frames, T, int(round(radius_s * fps)))
-    inside[:3] = False
+    seam = near(frames, T, int(round(radius_s * fps)))
+    inside = ~seam
+    seam[:3] = inside[:3] = False
+    at, away = (measure_plausibility(x, skeleton, fps, frames=m) for m in (seam, inside))
     out = {}
-    for name, v in (("jerk", jerk(x, fps)), ("skating", foot_skating(x, feet, fps))):
-        a, b = float(v[:, m].mean()), float(v[:, inside].mean())
+    for name in ("jerk", "skating"):
+        a, b = float(np.nanmean(getattr(at, name))), float(np.nanmean(getattr(away, name)))
         out[f"{name}_near"], out[f"{name}_inside"] = a, b
         out[name] = a / b if b > 0 else float("inf")
     return out
@@ -132,12 +110,9 @@ def step_sizes(x: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
-    "CONTACT_M",
     "constraint_error",
     "cut_windows",
-    "foot_skating",
     "height_drift",
-    "jerk",
     "near",
     "seam_ratios",
     "step_sizes",

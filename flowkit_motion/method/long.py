@@ -50,7 +50,9 @@ import torch
 
 from flowkit.samplers import InpaintingSampler, Known
 from flowkit_motion.data import MotionSamples
-from flowkit_motion.method.given import joint_groups
+from flowkit_motion.data.clips import facing_angle
+from flowkit_motion.data.rotations import yaw_matrix
+from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.method.stage2 import sampler_for
 
 MAX_SECONDS = 600.0  # the default limit on a take's length (--max-seconds)
@@ -156,6 +158,29 @@ def encoder_context(pipe: Any) -> int:
             seen = max(seen, f - (first + 1) * per + 1)  # token ``first`` ends before f yet sees it
         _CONTEXT[key] = seen
     return _CONTEXT[key]
+
+
+_HEADING: dict[int, float] = {}
+
+
+@torch.no_grad()
+def model_heading(pipe: Any, n: int = 64) -> float:
+    """The heading (radians about +Y, 0 = facing +Z) the model's windows start with: the
+    circular mean over ``n`` of its own samples' first frames (the data's capture
+    convention, which the training windows keep). A window turned to it is in distribution.
+    """
+    key = id(pipe.model)
+    if key not in _HEADING:
+        x = pipe.sample(n, seed=0).positions[:, 0]
+        a = np.array([facing_angle(p, pipe.skeleton) for p in x])
+        _HEADING[key] = float(np.arctan2(np.sin(a).mean(), np.cos(a).mean()))
+    return _HEADING[key]
+
+
+def _turned(x: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Motions (n, T, J, 3) turned about +Y (through the origin) by ``angle`` (n,) radians."""
+    r = yaw_matrix(np.asarray(angle, dtype=np.float64))  # (n, 3, 3)
+    return np.einsum("nij,ntkj->ntki", r, x).astype(np.float32)
 
 
 def _held_tokens(fixed: np.ndarray, per: int, context: int) -> np.ndarray:
@@ -279,7 +304,7 @@ def generate(
         raise ValueError(f"--seconds: {total:g} s is under two frames at {fps:g} fps")
     head = None if start is None else np.asarray(start, dtype=np.float32)[-overlap:]
     tail = None if end is None else np.asarray(end, dtype=np.float32)[:overlap]
-    plan = _Plan(n, take_frames, head, tail, J, feet_of(pipe.skeleton))
+    plan = _Plan(n, take_frames, head, tail, J, list(foot_joints(pipe.skeleton)))
     if edit is not None:  # the edited clip's floor
         plan.floor = np.full(n, floor_height(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
     ext = max(plan.length, W)
@@ -301,16 +326,20 @@ def generate(
     model = pipe.guided_model(guidance)
     base, _ = sampler_for(pipe.config, sampler)
     context = encoder_context(pipe)
+    heading = model_heading(pipe)
     generator = torch.Generator().manual_seed(int(seed))
     nfe = 0
     for s in starts:
         fixed = plan.fixed[s : s + W].copy()
         origin = _origin(plan, s, fixed, None if edit is None else clip[s])
-        win = plan.pos[:, s : s + W] - origin
+        world = plan.pos[:, s : s + W] - origin
+        first = plan.pos[:, s] if fixed[0] else (None if edit is None else np.broadcast_to(clip[s], (n, J, 3)))
+        turn = np.zeros(n) if first is None else heading - np.array([facing_angle(p, pipe.skeleton) for p in first])
+        win = _turned(world, turn)
         known = None
         if edit is not None:
             mask = np.repeat(keep_mask[s : s + W, :, None], 3, axis=2) | fixed[:, None, None]
-            values = np.where(fixed[None, :, None, None], win, (clip[None, s : s + W] - origin))
+            values = np.where(fixed[None, :, None, None], win, _turned(clip[None, s : s + W] - origin, turn))
             known = Known(
                 torch.as_tensor(np.broadcast_to(values, win.shape).copy()),
                 torch.as_tensor(np.broadcast_to(mask, win.shape).copy()),
@@ -339,8 +368,8 @@ def generate(
             model, z1.to(pipe.device), cond=None if cond is None else cond.to(pipe.device), generator=generator
         )
         nfe += result.nfe
-        new = pipe.decode(result.samples)
-        _place(plan, s, new, win, fixed, origin, ramp)
+        new = _turned(pipe.decode(result.samples), -turn)
+        _place(plan, s, new, world, fixed, origin, ramp)
     take = plan.pos[:, plan.offset : plan.offset + take_frames]
     if edit is not None:
         kept = set(keep)
@@ -446,12 +475,6 @@ def floor_height(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
     return np.percentile(x[:, :, list(feet), 1].min(axis=2), 10, axis=1)
 
 
-def feet_of(skeleton: Any) -> list[int]:
-    """The last two joints of every leg chain (foot and toes), from the skeleton's tree."""
-    groups = joint_groups(skeleton)
-    return sorted(j for side in ("left-leg", "right-leg") for j in groups.get(side, [])[-2:])
-
-
 def _place(plan: _Plan, s: int, new: np.ndarray, win: np.ndarray, fixed: np.ndarray, origin, ramp: int) -> None:
     """Put a decoded window back: translate it onto its fixed frames, meet them at each boundary.
 
@@ -531,7 +554,6 @@ __all__ = [
     "Segment",
     "check_seconds",
     "encoder_context",
-    "feet_of",
     "fit_to_kept",
     "floor_height",
     "generate",

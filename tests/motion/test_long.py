@@ -16,8 +16,9 @@ from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, load_samples, save_samples
 from flowkit_motion.data.skeletons import Skeleton
 from flowkit_motion.eval import takes
+from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
-from flowkit_motion.method.long import Segment, encoder_context, feet_of, generate, parse_sequence
+from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
 from flowkit_motion.pretrained import load_pretrained
 
 
@@ -78,7 +79,7 @@ def test_sequence_take_has_the_segments_frames_and_no_drift(pipe):
     assert take.transitions == [80, 140]
     names = [pipe.label_names[a] for a in take.frame_actions[[0, 79, 80, 139, 140, 179]]]
     assert names == ["walk", "walk", "run", "run", "wave-both-hands", "wave-both-hands"]
-    drift = takes.height_drift(x, feet_of(pipe.skeleton), pipe.fps, span_s=2.0)
+    drift = takes.height_drift(x, foot_joints(pipe.skeleton), pipe.fps, span_s=2.0)
     assert drift["floor"] < 0.03  # the floor is held per take
 
 
