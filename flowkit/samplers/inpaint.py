@@ -291,8 +291,6 @@ class InpaintingSampler(Sampler):
             raise ValueError(f"known.values have shape {tuple(known.values.shape)} but z1 has {tuple(z1.shape)}")
         if known.values.shape[0] != z1.shape[0]:
             raise ValueError(f"known.values hold {known.values.shape[0]} rows but z1 has {z1.shape[0]}")
-        if type(self.base)._run is not Sampler._run:
-            raise ValueError(f"{type(self.base).__name__} overrides _run() and so cannot be inpainted; write step()")
         known = Known(known.values.to(z1), known.mask.to(z1.device), known.space)
         self._path = path = _Path(self.base, known, z1)
         try:
