@@ -221,12 +221,15 @@ class _Plan:
         self.floor: Optional[np.ndarray] = None  # (n,) world floor height, set by the first placed window
         self.pos = np.zeros((n, self.length, J, 3), dtype=np.float32)
         self.fixed = np.zeros(self.length, dtype=bool)
+        self.given = np.zeros(self.length, dtype=bool)  # frames of the given clips: never redrawn
         if head is not None:
             self.pos[:, : self.head] = head
             self.fixed[: self.head] = True
+            self.given[: self.head] = True
         if tail is not None:
             self.pos[:, self.length - self.tail :] = tail
             self.fixed[self.length - self.tail :] = True
+            self.given[self.length - self.tail :] = True
 
 
 def generate(
@@ -248,6 +251,7 @@ def generate(
     ramp: Optional[int] = None,
     inpaint: str = "guide",
     inpaint_scale: float = 4.0,
+    regenerate: bool = False,
     max_seconds: float = MAX_SECONDS,
 ) -> LongTake:
     """Generate ``n`` long takes with one pipeline (see the module docstring).
@@ -268,6 +272,8 @@ def generate(
         ramp: frames over which new frames fade into a fixed boundary (default: ``overlap``;
             docs/long-takes.md measures 6 to 30).
         inpaint, inpaint_scale: the :class:`~flowkit.samplers.InpaintingSampler` mode and scale.
+        regenerate: redraw the earlier-drawn frames of a window that its held tokens do not
+            cover (they then follow on from the held ones); False keeps every drawn frame.
         max_seconds: the longest take accepted.
 
     Returns:
@@ -311,7 +317,9 @@ def generate(
     if ext > plan.length:  # a take shorter than a window: free frames past its end, cropped after
         pos = np.zeros((n, ext, J, 3), dtype=np.float32)
         fixed = np.zeros(ext, dtype=bool)
-        pos[:, : plan.length], fixed[: plan.length] = plan.pos, plan.fixed
+        given = np.zeros(ext, dtype=bool)
+        pos[:, : plan.length], fixed[: plan.length], given[: plan.length] = plan.pos, plan.fixed, plan.given
+        plan.given = given
         plan.pos, plan.fixed = pos, fixed
     actions, styles = _frame_conditions(pipe, segments, counts, take_frames, plan.offset, ext)
     keep_mask = None
@@ -351,6 +359,8 @@ def generate(
                 z = pipe.encode(_fill_free(win, fixed))
                 mask = torch.as_tensor(held)[None, :, None].expand_as(z)
                 known = Known(z, mask)
+                if regenerate:  # drawn frames the held tokens do not cover are drawn again, in step with them
+                    fixed = np.repeat(held, per) | plan.given[s : s + W]
             else:  # too few fixed frames to determine a token: guide the decoded frames towards them
                 mask = np.broadcast_to(fixed[None, :, None, None], win.shape).copy()
                 known = Known(torch.as_tensor(win.copy()), torch.as_tensor(mask), space=_decoder(pipe))

@@ -104,6 +104,8 @@ def test_inbetween_starts_and_ends_on_the_given_poses(pipe, walk):
     steps = takes.step_sizes(np.concatenate([walk, x[1:], end[1:]])[None])[0]
     given = np.concatenate([steps[: len(walk) - 1], steps[-(len(end) - 1) :]])
     assert steps.max() <= 1.5 * given.max()  # it travels to the end pose rather than jumping there
+    again = generate(pipe, seconds=4, start=walk, end=end, seed=2, regenerate=True).samples.positions[0]
+    assert np.abs(again[0] - walk[-1]).max() < 1e-6 and np.abs(again[-1] - end[0]).max() < 1e-6  # given: never redrawn
 
 
 def test_edit_keeps_the_kept_joints_near_the_clip_and_redoes_the_rest(pipe, walk):
