@@ -16,10 +16,11 @@ from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, load_samples, save_samples
 from flowkit_motion.data.skeletons import Skeleton
 from flowkit_motion.eval import takes
+from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
 from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
-from flowkit_motion.pretrained import load_pretrained
+from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
 
 
 @pytest.fixture(scope="module")
@@ -172,3 +173,14 @@ def test_cli_writes_takes_and_refuses_bad_input_writing_nothing(tmp_path, capsys
         line = cli_error(capsys, *args, "--out", str(bad))
         assert pattern in line, line
         assert not bad.exists()
+
+
+@pytest.mark.slow
+def test_measure_long_takes_reports_every_number(pipe):
+    evaluator, _ = pretrained_evaluators("bandai-namco-2")
+    res = measure_long_takes(pipe, evaluator, per_action=1, clips=2, sequence="walk:3,run:3")
+    assert res["inbetween_err_max_m"] < 1e-5 and res["edit_kept_err_max_m"] < 1e-5
+    assert res["continuation_first_frame_err_m"] < 1e-5 and res["drift_floor_m"] < 0.05
+    assert 0 < res["fid_single"] < res["fid_long"] * 10 and 0 <= res["segment_accuracy"] <= 1
+    assert res["fid_windows"] == 10 * 10  # ten 3-s windows of a 30-s take per action
+    assert all(np.isfinite(v) for v in res.values())
