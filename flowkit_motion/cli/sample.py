@@ -197,6 +197,14 @@ def run(args: argparse.Namespace) -> int:
         raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
+    _write_footlock(args, pipe, samples)
+    if args.bvh:
+        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
+        print(f"{len(paths)} BVH files written to {args.bvh}")
+    return 0
+
+
+def _write_footlock(args: argparse.Namespace, pipe, samples) -> None:
     if args.foot_lock:
         import dataclasses
 
@@ -205,10 +213,6 @@ def run(args: argparse.Namespace) -> int:
         locked = foot_lock(samples.positions, samples.skeleton).astype("float32")
         path = pipe.save(dataclasses.replace(samples, positions=locked), footlock_path(args.out))
         print(f"the same motions after the foot-lock clean-up written to {path}")
-    if args.bvh:
-        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
-        print(f"{len(paths)} BVH files written to {args.bvh}")
-    return 0
 
 
 def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
@@ -221,6 +225,7 @@ def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
     out = pipe.save(take.samples, args.out)
     seconds = take.samples.positions.shape[1] / pipe.fps
     print(f"{args.n} take(s) of {seconds:g} s ({len(take.windows)} windows, {take.wall_s:.1f} s) written to {out}")
+    _write_footlock(args, pipe, take.samples)
     if args.bvh:
         paths = pipe.write_bvh(take.samples, Path(args.bvh), overwrite=args.overwrite)
         print(f"{len(paths)} BVH files written to {args.bvh}")

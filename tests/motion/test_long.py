@@ -150,12 +150,13 @@ def test_cli_writes_takes_and_refuses_bad_input_writing_nothing(tmp_path, capsys
     assert (
         cli_main(
             ["sample", "--pretrained", "bandai-namco-2", "--start", str(clip), "--seconds", "2"]
-            + ["--out", str(out), "--bvh", str(tmp_path / "bvh")]
+            + ["--out", str(out), "--bvh", str(tmp_path / "bvh"), "--foot-lock"]
         )
         == 0
     )
     got = load_samples(out).positions
     assert got.shape == (1, 40, 21, 3) and np.abs(got[0, 0] - walk[-1]).max() < 1e-6
+    assert load_samples(tmp_path / "take.footlock.npz").positions.shape == got.shape
     bvh = sorted((tmp_path / "bvh").glob("*.bvh"))
     assert len(bvh) == 1 and read_clip(bvh[0], get_skeleton("bandai-namco-2"), 20.0).shape == (40, 21, 3)
     other = tmp_path / "smpl.npz"
