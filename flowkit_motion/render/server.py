@@ -3,7 +3,8 @@
 ``GET /`` is the viewer page in live mode; ``GET /api/info`` describes the run (labels,
 styles, samplers and their options, skeleton, fps); ``POST /api/sample`` takes a JSON body
 such as ``{"n": 4, "label": "walk", "sampler": "euler", "steps": 10, "seed": 0}`` and
-returns the motions; ``POST /api/sample.npz`` and ``POST /api/sample.bvh.zip`` take the
+returns the motions (with ``"seconds": 30`` or ``"sequence": "walk:4,run:3"`` long takes,
+docs/long-takes.md); ``POST /api/sample.npz`` and ``POST /api/sample.bvh.zip`` take the
 same body and return the batch as a sample file or a zip of BVH files (the same seed gives
 the same motions). See docs/viewer.md.
 
@@ -37,13 +38,14 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.method.long import MAX_SECONDS, generate, parse_sequence
 from flowkit_motion.render.motion_stats import group_stats
 from flowkit_motion.render.viewer import page_html, skeleton_info
 
 __all__ = ["BadRequest", "ViewerApp", "make_server", "pipeline_guidance", "pipeline_styles", "MAX_BODY_BYTES"]
 
 MAX_BODY_BYTES = 16 * 1024
-_REQUEST_KEYS = ("n", "label", "style", "sampler", "steps", "eta", "guidance", "seed", "options")
+_REQUEST_KEYS = ("n", "label", "style", "sampler", "steps", "eta", "guidance", "seed", "options", "seconds", "sequence")
 _SCALARS = (bool, int, float, str)
 
 
@@ -216,7 +218,25 @@ class ViewerApp:
         seed = body.get("seed")
         req["seed"] = secrets.randbelow(2**31) if seed is None else _int(body, "seed", 0, 2**63 - 1)
         req["sampler"] = self._sampler_overrides(body)
+        self._long_take(body, req)
         return req
+
+    def _long_take(self, body: Dict[str, Any], req: Dict[str, Any]) -> None:
+        """``seconds`` (a take of that length) or ``sequence`` ("walk:4,run:3[:style]"): docs/long-takes.md."""
+        req["seconds"] = None if body.get("seconds") is None else _float(body, "seconds", 0.1, MAX_SECONDS)
+        sequence = body.get("sequence")
+        if sequence is not None:
+            if not isinstance(sequence, str):
+                raise BadRequest(f"sequence: expected text like 'walk:4,run:3', got {json.dumps(sequence)}")
+            if req["seconds"] is not None or req["label"] is not None:
+                raise BadRequest("sequence: names its own actions and lengths; leave seconds and label out")
+            try:
+                segments = parse_sequence(sequence, "sequence")
+            except ValueError as exc:
+                raise BadRequest(str(exc)) from None
+            if sum(seg.seconds for seg in segments) > MAX_SECONDS:
+                raise BadRequest(f"sequence: longer than the maximum of {MAX_SECONDS:g} s")
+        req["sequence"] = sequence
 
     def _sampler_overrides(self, body: Dict[str, Any]) -> Dict[str, Any]:
         names = [s["name"] for s in self.samplers]
@@ -264,7 +284,18 @@ class ViewerApp:
         with self.lock:
             t0 = time.perf_counter()
             try:
-                samples = self.pipe.sample(req["n"], **kwargs)
+                if req.get("seconds") is not None or req.get("sequence") is not None:
+                    take = generate(
+                        self.pipe,
+                        req["seconds"],
+                        req["sequence"],
+                        n=req["n"],
+                        **{k: v for k, v in kwargs.items() if k != "sampler"},
+                        sampler=req["sampler"],
+                    )
+                    samples, self.pipe.last_nfe = take.samples, take.nfe
+                else:
+                    samples = self.pipe.sample(req["n"], **kwargs)
             except (ValueError, TypeError, KeyError) as exc:
                 msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
                 raise BadRequest(str(msg).splitlines()[0] if str(msg) else type(exc).__name__) from None

@@ -8,6 +8,8 @@ own inside (seams measured against the frames away from them).
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -21,6 +23,7 @@ from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
 from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
 from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
+from flowkit_motion.render.server import BadRequest, ViewerApp
 
 
 @pytest.fixture(scope="module")
@@ -185,3 +188,19 @@ def test_measure_long_takes_reports_every_number(pipe):
     assert 0 < res["fid_single"] < res["fid_long"] * 10 and 0 <= res["segment_accuracy"] <= 1
     assert res["fid_windows"] == 10 * 10  # ten 3-s windows of a 30-s take per action
     assert all(np.isfinite(v) for v in res.values())
+
+
+def test_server_draws_long_takes_and_refuses_bad_ones(pipe):
+    app = ViewerApp(pipe)
+    res = app.sample_json(json.dumps({"n": 1, "seconds": 4, "label": "walk", "seed": 0}).encode())
+    assert np.asarray(res["positions"]).shape == (1, 80, 21, 3)
+    res = app.sample_json(json.dumps({"n": 2, "sequence": "walk:2,run:2", "seed": 0}).encode())
+    assert np.asarray(res["positions"]).shape == (2, 80, 21, 3)
+    for body, pattern in (
+        ({"n": 1, "seconds": 0}, "seconds: expected 0.1 <= seconds <= 600"),
+        ({"n": 1, "sequence": "walk:2,fly:1"}, "segment fly:1: unknown label 'fly'"),
+        ({"n": 1, "sequence": "walk:0"}, "sequence: segment 'walk:0'"),
+        ({"n": 1, "sequence": "walk:2", "seconds": 3}, "leave seconds and label out"),
+    ):
+        with pytest.raises(BadRequest, match=pattern):
+            app.sample_json(json.dumps(body).encode())
