@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, Optional
 
-from flowkit_motion.method.given import GROUPS, joint_indices, read_clip
+from flowkit_motion.method.given import JOINT_GROUPS, joint_indices, read_clip
 from flowkit_motion.method.long import MAX_SECONDS, check_seconds, generate
 
 LONG_OPTIONS = ("seconds", "sequence", "start", "end", "edit")
@@ -39,7 +39,7 @@ def add_long_arguments(p: argparse.ArgumentParser) -> None:
         "--keep",
         default=None,
         metavar="JOINTS",
-        help=f"joints --edit keeps: groups ({', '.join(GROUPS)}) and joint names or indices, comma-separated",
+        help=f"joints --edit keeps: groups ({', '.join(JOINT_GROUPS)}) and joint names or indices, comma-separated",
     )
     g.add_argument(
         "--max-seconds", type=float, default=MAX_SECONDS, help=f"longest take accepted (default {MAX_SECONDS:g})"

@@ -36,7 +36,7 @@ from flowkit_motion.data.bvh.parse import read_bvh
 from flowkit_motion.data.kinematics import resample_motion
 from flowkit_motion.data.skeletons import Skeleton
 
-GROUPS = ("legs", "arms", "head", "torso", "upper", "left-leg", "right-leg", "left-arm", "right-arm")
+JOINT_GROUPS = ("legs", "arms", "head", "torso", "upper", "left-leg", "right-leg", "left-arm", "right-arm")
 _LEFT = re.compile(r"(^|[_\W])(l|left)([_\W]|$)|left|_l$", re.IGNORECASE)
 
 
@@ -147,9 +147,9 @@ def joint_indices(skeleton: Skeleton, spec: str, arg: str = "--keep") -> list[in
     out: set[int] = set()
     words = [w.strip() for w in str(spec).split(",") if w.strip()]
     if not words:
-        raise ValueError(f"{arg}: no joint given (groups: {', '.join(GROUPS)}; or joint names)")
+        raise ValueError(f"{arg}: no joint given (groups: {', '.join(JOINT_GROUPS)}; or joint names)")
     for word in words:
-        if word in GROUPS:
+        if word in JOINT_GROUPS:
             if not groups.get(word):
                 raise ValueError(f"{arg}: group {word!r} is empty on skeleton {skeleton.name!r}")
             out.update(groups[word])
@@ -159,9 +159,9 @@ def joint_indices(skeleton: Skeleton, spec: str, arg: str = "--keep") -> list[in
             out.add(skeleton.joint_names.index(word))
         else:
             raise ValueError(
-                f"{arg}: {word!r} is neither a group ({', '.join(GROUPS)}) nor a joint of {skeleton.name!r}"
+                f"{arg}: {word!r} is neither a group ({', '.join(JOINT_GROUPS)}) nor a joint of {skeleton.name!r}"
             )
     return sorted(out)
 
 
-__all__ = ["GROUPS", "joint_groups", "joint_indices", "read_clip"]
+__all__ = ["JOINT_GROUPS", "joint_groups", "joint_indices", "read_clip"]

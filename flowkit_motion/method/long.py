@@ -312,7 +312,7 @@ def generate(
     tail = None if end is None else np.asarray(end, dtype=np.float32)[:overlap]
     plan = _Plan(n, take_frames, head, tail, J, list(foot_joints(pipe.skeleton)))
     if edit is not None:  # the edited clip's floor
-        plan.floor = np.full(n, floor_height(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
+        plan.floor = np.full(n, _take_floor(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
     ext = max(plan.length, W)
     if ext > plan.length:  # a take shorter than a window: free frames past its end, cropped after
         pos = np.zeros((n, ext, J, 3), dtype=np.float32)
@@ -480,7 +480,7 @@ def _origin(plan: _Plan, s: int, fixed: np.ndarray, edit_frame: Optional[np.ndar
     return np.zeros((n, 1, 1, 3), dtype=np.float32)
 
 
-def floor_height(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
+def _take_floor(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
     """(n,) floor of motions (n, T, J, 3): the 10th percentile over frames of the lowest foot joint."""
     return np.percentile(x[:, :, list(feet), 1].min(axis=2), 10, axis=1)
 
@@ -497,8 +497,8 @@ def _place(plan: _Plan, s: int, new: np.ndarray, win: np.ndarray, fixed: np.ndar
         new = new + shift
     placed = new + origin
     if plan.floor is None:
-        plan.floor = floor_height(placed if not fixed.any() else plan.pos[:, s : s + W][:, fixed], plan.feet)
-    placed[..., 1] += (plan.floor - floor_height(placed, plan.feet))[:, None, None]
+        plan.floor = _take_floor(placed if not fixed.any() else plan.pos[:, s : s + W][:, fixed], plan.feet)
+    placed[..., 1] += (plan.floor - _take_floor(placed, plan.feet))[:, None, None]
     out = plan.pos[:, s : s + W]
     idx = np.flatnonzero(fixed)
     for f in np.flatnonzero(~fixed):
@@ -565,7 +565,6 @@ __all__ = [
     "check_seconds",
     "encoder_context",
     "fit_to_kept",
-    "floor_height",
     "generate",
     "parse_sequence",
 ]
