@@ -22,7 +22,16 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import numpy as np
+
 from flowkit.fileio import atomic_write_json
+from flowkit_motion.data import MotionSamples, load_samples
+from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
+from flowkit_motion.method import rundir
+from flowkit_motion.method.config import load_config, profiles_of
+from flowkit_motion.method.pipeline import load
+from flowkit_motion.method.train import train_run
+from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
 
 # the pretrained model whose model-card numbers the demo prints beside its own
 PRETRAINED_NAME = "bandai-namco-2"
@@ -65,10 +74,6 @@ def run_demo(
         resume: continue an interrupted ``out/run`` from its checkpoints.
         command: the command line of this demo (printed as the resume command).
     """
-    from flowkit_motion.method import rundir
-    from flowkit_motion.method.pipeline import load
-    from flowkit_motion.method.train import train_run
-
     t_start = time.perf_counter()
     out = Path(out)
     cfg, profile = demo_config(config, quick=quick, cond=cond, data_root=data_root, overrides=overrides)
@@ -185,8 +190,6 @@ def demo_config(
         >>> demo_config("dsdfm-quality", cond="none")[0]["stage2"]["guidance"]
         1.0
     """
-    from flowkit_motion.method.config import load_config, profiles_of
-
     sets: list[str] = []
     if data_root is not None:
         sets.append(f"data.root={json.dumps(str(data_root))}")
@@ -198,8 +201,6 @@ def demo_config(
 
 
 def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> list[int]:
-    import numpy as np
-
     labels = np.asarray(labels)
     if labels.size and labels.max() < 0:
         return list(range(min(len(labels), max(n_actions, 4))))
@@ -210,8 +211,6 @@ def _first_of_each_label(labels: Any, n_actions: int, per_label: int = 1) -> lis
 
 
 def _subset(samples: Any, index: list[int]) -> Any:
-    from flowkit_motion.data import MotionSamples
-
     return MotionSamples(
         positions=samples.positions[index],
         labels=samples.labels[index],
@@ -223,7 +222,7 @@ def _subset(samples: Any, index: list[int]) -> Any:
 
 def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Optional[Path]:
     try:
-        from flowkit_motion.render import render_gif
+        from flowkit_motion.render import render_gif  # matplotlib is optional here
     except ImportError:
         return None
     motions = [samples.positions[i] for i in index]
@@ -244,11 +243,6 @@ def _evaluate(
     evaluator's accuracy on them only, and only when the evaluator is already cached
     (training it takes minutes).
     """
-    import numpy as np
-
-    from flowkit_motion.data import load_samples
-    from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
-
     data = cfg["data"]["name"]
     samples = load_samples(samples_path)
     if quick:
@@ -318,8 +312,6 @@ def pretrained_comparison(metrics: dict[str, Any], row: str, name: str = PRETRAI
         >>> pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model")
         ''
     """
-    from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
-
     try:
         card = json.loads((resolve_pretrained(name) / MODEL_CARD).read_text())
     except ValueError:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -42,7 +43,12 @@ from typing import Any, Callable, Mapping, Optional, Union
 import torch
 
 from flowkit.checksum import sha256_file
+from flowkit.fileio import atomic_write_json, atomic_write_text
+from flowkit.guidance import check_guidance_scale
+from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.registry import load_evaluator
 from flowkit_motion.method import rundir
+from flowkit_motion.method.pipeline import load
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 FORMAT = "flowkit-motion-pretrained"
@@ -139,8 +145,6 @@ def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str]
     Raises:
         ValueError: unknown name (valid ones listed) or a file whose checksum does not match.
     """
-    from flowkit_motion.method.pipeline import load
-
     folder = resolve_pretrained(name_or_path)
     verify_pretrained(folder)
     pipe = load(folder, device=device)
@@ -177,8 +181,6 @@ def recommended_sampling(
 
 def pretrained_evaluators(name_or_path: Union[str, os.PathLike]) -> tuple[Any, Optional[Any]]:
     """(action evaluator, style evaluator or None) shipped with a pretrained model, checksums verified."""
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-
     folder = resolve_pretrained(name_or_path)
     verify_pretrained(folder)
     style = folder / EVALUATOR_FILES["style"]
@@ -204,8 +206,6 @@ def shipped_evaluator(target: str, version: Mapping[str, Any]) -> Optional[tuple
     Returns:
         (file, evaluator) with the pretrained folder's checksums verified, or None.
     """
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-
     for name in available_pretrained():
         folder = PRETRAINED_DIR / name
         file = folder / EVALUATOR_FILES[target]
@@ -247,8 +247,6 @@ def _metrics_summary(result: Mapping[str, Any]) -> dict[str, Any]:
 
 def _fp16_difference(run: Path, packed: Path) -> float:
     """Largest |position| difference (m) between the float32 run and its float16 copy, 16 samples, seed 0."""
-    from flowkit_motion.method.pipeline import load
-
     a, b = load(run, device="cpu"), load(packed, device="cpu")
     x = a.sample(16, seed=0, sampler={"steps": 10} if "steps" in a.config["stage2"]["sampler"] else None)
     y = b.sample(16, seed=0, sampler={"steps": 10} if "steps" in b.config["stage2"]["sampler"] else None)
@@ -293,14 +291,6 @@ def pack_pretrained(
         ValueError: incomplete run, bad name, existing folder, mismatching metrics, or a
             folder over ``max_bytes`` (nothing is written then).
     """
-    import re
-
-    from flowkit.fileio import atomic_write_json, atomic_write_text
-    from flowkit.guidance import check_guidance_scale
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-    from flowkit_motion.eval.registry import load_evaluator
-    from flowkit_motion.method.pipeline import load
-
     run = Path(run)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
         raise ValueError(f"name: {name!r} must be letters, digits, '.', '-' or '_' (a folder name)")

@@ -39,12 +39,18 @@ from typing import Any, Callable, Optional
 
 import torch
 
+import flowkit.couplers
+from flowkit import couplers, drifts, objectives, samplers
 from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.checks import check_positive, check_positive_int
+from flowkit.cpus import idle_cores
 from flowkit.fileio import atomic_path, atomic_write_text
+from flowkit.fit import fitting_samplers
 from flowkit.progress import Progress
 from flowkit.registry import unknown_name
+from flowkit.train.data import NOISE, Position, derive_seed, seeded_generator, stream_batches
+from flowkit.train.trainer import _close as close_stream
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
@@ -127,7 +133,6 @@ def resolve_prefetch(mode: str) -> tuple[str, str]:
     """
     if mode != "auto":
         return mode, "asked for"
-    from flowkit.cpus import idle_cores
 
     idle, why = idle_cores()
     return ("process" if idle >= 1.5 else "inline"), f"auto: {why}"
@@ -174,8 +179,6 @@ def eval_sets(task: str, n: int, seed: int) -> dict[str, torch.Tensor]:
 
 # -- training -----------------------------------------------------------------------------
 def make_model(cfg: Config, seed: int) -> torch.nn.Module:
-    from flowkit import drifts
-
     torch.manual_seed(seed)  # identical initial weights for every row of a seed
     return drifts.build("mlp", dim=2, hidden=cfg.hidden, depth=cfg.depth)
 
@@ -208,8 +211,6 @@ class ToyStream:
         self.steps_per_epoch = steps
 
     def build(self, epoch: int, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-        from flowkit.train.data import NOISE, derive_seed, seeded_generator
-
         gen = seeded_generator(derive_seed(self.seed, NOISE, epoch, index))
         z0, z1 = draw(self.task, self.batch, gen)
         if self.coupler is not None:
@@ -225,8 +226,6 @@ def train_flowkit(
     Returns:
         ``(model, timing + final loss)``.
     """
-    from flowkit import couplers, objectives
-
     model = make_model(cfg, seed)
     pairing = couplers.build(coupler, **coupler_options(cfg, coupler))
     objective = objectives.build("derode", lambda_cl=lambda_cl)
@@ -251,9 +250,6 @@ def _adam_loop(
     couples the next batches while this process trains, so the coupling leaves the
     critical path (a thread cannot do that for exact_ot: scipy's solver holds the GIL).
     """
-    from flowkit.train.data import Position, stream_batches
-    from flowkit.train.trainer import _close as close_stream
-
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed + 1)  # the objective's draws (times t)
     losses: list[float] = []
@@ -311,8 +307,6 @@ def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, 
 # -- evaluation ---------------------------------------------------------------------------
 def pairing_gap(task: str, coupler: str, cfg: Config, seed: int) -> float:
     """Mean relative excess cost of ``coupler``'s pairing over exact OT on fresh batches."""
-    from flowkit import couplers
-
     pairing = couplers.build(coupler, **coupler_options(cfg, coupler))
     exact = couplers.build("exact_ot", precision="float64")
     gen = torch.Generator().manual_seed(30_000 + seed)
@@ -327,9 +321,6 @@ def pairing_gap(task: str, coupler: str, cfg: Config, seed: int) -> float:
 
 def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
     """(column label, sampler name, options) for every flow sampler applicable to ``task``."""
-    from flowkit import samplers
-    from flowkit.fit import fitting_samplers
-
     flow_samplers = set(fitting_samplers("derode"))  # the rows train a velocity
     gaussian_source = TASKS[task][0] == "normal"
     fixed = {
@@ -348,8 +339,6 @@ def sampler_configs(task: str) -> list[tuple[str, str, dict[str, Any]]]:
 
 def evaluate(model: torch.nn.Module, task: str, cfg: Config, seed: int) -> tuple[dict[str, Any], torch.Tensor]:
     """W2 / NFE per sampler and straightness; returns (metrics, Euler trajectory)."""
-    from flowkit import samplers
-
     model.eval()
     data = eval_sets(task, cfg.n_eval, seed)
     result: dict[str, Any] = {"samplers": {}}
@@ -373,8 +362,6 @@ def evaluate(model: torch.nn.Module, task: str, cfg: Config, seed: int) -> tuple
 # -- the run ------------------------------------------------------------------------------
 def methods(cfg: Config) -> list[dict[str, Any]]:
     """The rows to train: one per coupler (lambda_cl = 0), dsdfm, torchcfm."""
-    from flowkit import couplers
-
     names = cfg.couplers if cfg.couplers is not None else couplers.names()
     for name in names:
         couplers.get(name)  # unknown coupler: KeyError with the available names, before training
@@ -686,7 +673,6 @@ def config_from_args(args: argparse.Namespace) -> Config:
         if field_name in Config.__dataclass_fields__:
             msg = f"--{field_name.replace('_', '-')}{msg[len(field_name) :]}"
         raise ValueError(msg) from None
-    import flowkit.couplers
 
     for name in list(cfg.couplers or []) + [cfg.dsdfm_coupler]:
         try:

@@ -28,8 +28,16 @@ import numpy as np
 import torch
 
 from flowkit.progress import track
-from flowkit_motion.ablation.spec import BASE_TRAINING, TTQ_GROUP, AblationScale, Row, Training
+from flowkit.train.hooks import EMASnapshots, load_snapshots
+from flowkit_motion.ablation.spec import BASE_TRAINING, TRAININGS, TTQ_GROUP, AblationScale, Row, Training
 from flowkit_motion.ablation.state import config_hash
+from flowkit_motion.data import MotionSamples
+from flowkit_motion.eval import evaluate_samples
+from flowkit_motion.method.config import load_config
+from flowkit_motion.method.rundir import SNAPSHOTS_DIR, read_meta_or_none
+from flowkit_motion.method.stage2 import sampler_for
+from flowkit_motion.method.train import train_run
+from flowkit_motion.vqvae.presets import get_preset
 
 
 def stratified_subset(clips: Any, per_label: int, seed: int = 0) -> Any:
@@ -79,14 +87,10 @@ class Trainings:
         self._hashes: dict[str, str] = {}
 
     def config(self, t: Training) -> dict[str, Any]:
-        from flowkit_motion.method.config import load_config
-
         return load_config(t.config, profile=self.profile.config_profile, overrides=list(t.overrides), cond=t.cond)
 
     def digest(self, t: Training) -> str:
         if t.id not in self._hashes:
-            from flowkit_motion.ablation.spec import TRAININGS
-
             cfg = self.config(t)
             parts: dict[str, Any] = {
                 "config": cfg,
@@ -96,7 +100,6 @@ class Trainings:
             if t.id == BASE_TRAINING:
                 # the config names the VQ-VAE profile; its settings live in Python, so a changed
                 # profile (e.g. GRU -> convolutions) must change the hash too
-                from flowkit_motion.vqvae.presets import get_preset
 
                 parts["stage1_profile"] = get_preset(cfg["stage1"]["preset"]).to_dict()
             else:
@@ -110,8 +113,6 @@ class Trainings:
         return self.out / "runs" / f"{t.id}-{self.digest(t)}"
 
     def is_complete(self, t: Training) -> bool:
-        from flowkit_motion.method.rundir import read_meta_or_none
-
         try:
             data = read_meta_or_none(self.folder(t))
         except ValueError:
@@ -121,9 +122,6 @@ class Trainings:
 
     def ensure(self, t: Training) -> Path:
         """The complete run folder of ``t`` (training it, and the base run first, if needed)."""
-        from flowkit_motion.ablation.spec import TRAININGS
-        from flowkit_motion.method.train import train_run
-
         folder = self.folder(t)
         if self.is_complete(t):
             return folder
@@ -136,9 +134,6 @@ class Trainings:
         interrupted_old = self._old_complete(folder)
         hooks = []
         if t.timed:
-            from flowkit.train.hooks import EMASnapshots
-            from flowkit_motion.method.rundir import SNAPSHOTS_DIR
-
             hooks.append(EMASnapshots(folder / SNAPSHOTS_DIR, every_epochs=self.profile.ttq_every_epochs))
         train_run(
             self.config(t),
@@ -158,8 +153,6 @@ class Trainings:
     @staticmethod
     def _old_complete(folder: Path) -> bool:
         """A folder an older version marked complete although it was interrupted: retrain it."""
-        from flowkit_motion.method.rundir import read_meta_or_none
-
         try:
             return bool((read_meta_or_none(folder) or {}).get("complete"))
         except ValueError:
@@ -213,10 +206,6 @@ def measure_row(
         :func:`flowkit_motion.eval.plausibility_table.plausibility_rows`), ``mode``,
         ``displacement`` (when asked), ``train`` (training summary).
     """
-    from flowkit_motion.data import MotionSamples
-    from flowkit_motion.eval import evaluate_samples
-    from flowkit_motion.method.stage2 import sampler_for
-
     n, B = profile.n, profile.batch
     if n % B:
         raise ValueError(f"profile {profile.name!r}: n={n} must be a multiple of batch={B}")
@@ -328,12 +317,6 @@ def measure_curve(
     Raises:
         ValueError: the run has no snapshots (it was not trained as a timed training).
     """
-    from flowkit.train.hooks import load_snapshots
-    from flowkit_motion.data import MotionSamples
-    from flowkit_motion.eval import evaluate_samples
-    from flowkit_motion.method.rundir import SNAPSHOTS_DIR
-    from flowkit_motion.method.stage2 import sampler_for
-
     folder = Path(pipe.run_dir) / SNAPSHOTS_DIR
     snapshots = load_snapshots(folder, weights=True)
     if not snapshots:
@@ -408,8 +391,6 @@ def displacement(
     pipe: Any, row: Row, profile: AblationScale, labels: Optional[torch.Tensor], snap: bool
 ) -> dict[str, Any]:
     """What the row's sampler adds over DerODE's one step, on the same z1 (see the module docstring)."""
-    from flowkit_motion.method.stage2 import sampler_for
-
     B = profile.batch
     g = torch.Generator().manual_seed(profile.seed + 12345)
     z1 = torch.randn((B, *pipe.latent_shape), generator=g).to(pipe.device)

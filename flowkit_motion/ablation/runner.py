@@ -24,6 +24,8 @@ Example:
 from __future__ import annotations
 
 import argparse
+import shlex
+import signal
 import sys
 import time
 from pathlib import Path
@@ -31,12 +33,19 @@ from typing import Any, Callable, Optional, Sequence
 
 import torch
 
-from flowkit.devices import add_device_argument
+from flowkit.cli_errors import guarded, signals_raise
+from flowkit.devices import add_device_argument, resolve_device
 from flowkit.progress import track
 from flowkit_motion.ablation.measure import Trainings, measure_curve, measure_row, plan_digest, stratified_subset
 from flowkit_motion.ablation.report import tables_markdown, write_plots
 from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
 from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
+from flowkit_motion.eval import load_evaluator
+from flowkit_motion.method.config import load_config
+from flowkit_motion.method.pipeline import load
+from flowkit_motion.method.rundir import read_run_config
+from flowkit_motion.method.stage2 import sampler_for
+from flowkit_motion.method.train import load_clips
 
 
 def parser() -> argparse.ArgumentParser:
@@ -132,8 +141,6 @@ def run_ablation(
     Raises:
         ValueError: unknown sampler, ``--only`` matching nothing, an unknown or unavailable device.
     """
-    from flowkit.devices import resolve_device
-
     profile = SCALES[scale]
     trainings, rows = build_plan(profile, samplers)
     chosen = select_rows(rows, only)
@@ -142,9 +149,6 @@ def run_ablation(
     out.mkdir(parents=True, exist_ok=True)
     store = RowStore(out)
     commit = git_commit()
-
-    from flowkit_motion.method.config import load_config
-    from flowkit_motion.method.train import load_clips
 
     clips = load_clips(load_config("dsdfm", profile=profile.config_profile))
     if profile.clips_per_label is not None:
@@ -188,12 +192,8 @@ def run_ablation(
             t0 = time.perf_counter()
             run_dir = trainer.ensure(trainings[row.training])
             if evaluator is None:
-                from flowkit_motion.eval import load_evaluator
-
                 evaluator = load_evaluator(load_config("dsdfm")["data"]["name"], log=log)
             if row.training not in pipes:
-                from flowkit_motion.method.pipeline import load
-
                 pipes = {row.training: load(run_dir, device=dev)}  # keep one loaded model at a time
             pipe = pipes[row.training]
             log(f"[row] {row.id}: {row.training} with {pipe.describe_sampler(row.sampler or None)}")
@@ -246,9 +246,6 @@ def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any,
     """
     if not trainer.is_complete(training):
         return None
-    from flowkit_motion.method.rundir import read_run_config
-    from flowkit_motion.method.stage2 import sampler_for
-
     folder = trainer.folder(training)
     cfg = read_run_config(folder)
     _, section = sampler_for(cfg, row.sampler or None)
@@ -309,8 +306,6 @@ def write_report(out: Path, scale: str, digests: dict[str, str], order: Sequence
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Command-line entry; returns the exit code (2 for bad arguments, with the reason on stderr)."""
-    from flowkit.cli_errors import guarded
-
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
     script = sys.argv[0] if sys.argv and sys.argv[0].endswith(".py") else "benchmarks/run_ablation.py"
@@ -319,10 +314,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 def _interruptible(args: argparse.Namespace) -> int:
-    import shlex
-    import signal
-
-    from flowkit.cli_errors import signals_raise
 
     def message(signum: int) -> str:
         return f"{signal.Signals(signum).name}: finished rows are kept; continue with: {shlex.join(args.command)}"

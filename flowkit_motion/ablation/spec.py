@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import fnmatch
 import inspect
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Optional, Sequence
 
 import flowkit.samplers
 from flowkit.registry import Registry, unknown_name
+from flowkit_motion.method.config import load_config
 
 
 @dataclass(frozen=True)
@@ -68,8 +69,6 @@ class AblationScale:
     ttq_every_epochs: int = 3
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
         return asdict(self)
 
 
@@ -222,8 +221,6 @@ def config_sampler(training: str) -> str:
         >>> config_sampler("vesde")
         've_sde'
     """
-    from flowkit_motion.method.config import load_config
-
     return load_config(TRAININGS[training].config, deep=False)["stage2"]["sampler"]["name"]
 
 

@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from flowkit_motion.cli.data import loader_options
-    from flowkit_motion.eval.train import train_and_save_evaluator
+    from flowkit_motion.eval.registry import train_and_save_evaluator
 
     ev, report, path = train_and_save_evaluator(
         args.data,

@@ -28,6 +28,7 @@ import os
 import shutil
 import tarfile
 import tempfile
+import time
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -142,7 +143,6 @@ def _unpack(archive: Path, release: Release = BANDAI_2) -> Path:
     dest = base / f"src-{key}"
     if not dest.is_dir():
         base.mkdir(parents=True, exist_ok=True)
-        import time
 
         for old in base.glob(".unpack-*"):  # left by a killed unpack (never renamed into place)
             if time.time() - old.stat().st_mtime > 6 * 3600:

@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 from typing import Iterable, Union
 
+import numpy as np
+
 from flowkit.fileio import atomic_path
 
 __all__ = ["cache_dir", "atomic_save_npz", "fingerprint_files"]
@@ -40,8 +42,6 @@ def cache_dir() -> Path:
 
 def atomic_save_npz(path: Union[str, os.PathLike], **arrays) -> Path:
     """``np.savez`` to a temporary file in the same folder, then ``os.replace``."""
-    import numpy as np
-
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)  # a file object: np.savez would append ".npz" to a name
     return Path(path)

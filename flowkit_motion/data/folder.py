@@ -45,6 +45,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.data.bandai import split_report
 from flowkit_motion.data.bvh.parse import read_bvh
 from flowkit_motion.data.cache import atomic_save_npz, cache_dir, fingerprint_files
 from flowkit_motion.data.clips import MotionClips
@@ -353,8 +354,6 @@ def load_bvh_folder(
         >>> clips.skeleton.num_joints, clips.label_names  # doctest: +SKIP
         (31, ['jump', 'run', 'walk'])
     """
-    from flowkit_motion.data.bandai import split_report
-
     if split not in ("train", "test", "all"):
         raise ValueError(f"split: expected 'train', 'test' or 'all', got {split!r}")
     if on_error not in ("raise", "skip"):

@@ -21,6 +21,7 @@ from typing import List, Tuple, Union
 
 import numpy as np
 
+from flowkit_motion.data.bandai import make_split
 from flowkit_motion.data.clips import MotionClips
 from flowkit_motion.data.skeletons import get_skeleton
 
@@ -171,7 +172,6 @@ def load_humanact12(
         return out
     if split not in ("train", "test"):
         raise ValueError(f"split: expected 'train', 'test' or 'all', got {split!r}")
-    from flowkit_motion.data.bandai import make_split
 
     sp = set(make_split(names, labels, np.zeros(len(names)), test_fraction, seed)[split])
     return out.subset([i for i, n in enumerate(names) if n in sp], split=split)

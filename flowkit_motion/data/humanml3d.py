@@ -17,6 +17,7 @@ root's XZ.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Optional, Tuple, Union
 
@@ -160,8 +161,6 @@ def load_humanml3d(split: str = "all", root=None, source: str = "auto", on_error
         pos.append(x)
         names.append(f.stem)
     if skipped:
-        import warnings
-
         warnings.warn(
             f"humanml3d: skipped {len(skipped)} file(s): " + "; ".join(f"{a}: {b}" for a, b in skipped), stacklevel=2
         )

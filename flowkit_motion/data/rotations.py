@@ -10,6 +10,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "axis_rotation",
@@ -75,8 +76,6 @@ def matrix_to_euler(mats: np.ndarray, order: str) -> np.ndarray:
     At gimbal lock the split between the first and third angle is arbitrary but the
     matrix is still reproduced exactly.
     """
-    from scipy.spatial.transform import Rotation
-
     if len(order) != 3 or len(set(order)) != 3:
         raise ValueError(f"order: expected three distinct axes such as 'ZXY', got {order!r}")
     m = np.asarray(mats, dtype=np.float64)

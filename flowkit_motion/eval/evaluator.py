@@ -36,6 +36,7 @@ import torch
 
 from flowkit.checksum import sha256_file
 from flowkit.fileio import atomic_path
+from flowkit_motion.data import canonicalize_facing
 from flowkit_motion.data.skeletons import get_skeleton
 from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
 
@@ -227,8 +228,6 @@ class MotionEvaluator:
         """Checked motions -> preprocessed network input (B, length, J * 3)."""
         x = self.check_motions(x).copy()
         if self.preprocess.startswith("facing-z"):
-            from flowkit_motion.data import canonicalize_facing
-
             for i in range(x.shape[0]):
                 x[i] = canonicalize_facing(x[i], self.skeleton)
         x = x - x[:, :1, self.skeleton.root : self.skeleton.root + 1, :]

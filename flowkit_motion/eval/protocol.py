@@ -38,6 +38,9 @@ import torch
 from flowkit import metrics as M
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_text
+from flowkit_motion.data import MotionSamples, cache_dir, load_dataset, load_samples
+from flowkit_motion.data.cache import atomic_save_npz
+from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
@@ -60,8 +63,6 @@ GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
 
 # -------------------------------------------------------------------- real windows
 def _pool_cache_path(ev: MotionEvaluator, clips: Any, split: str, per_clip: int, seed: int) -> Optional[Path]:
-    from flowkit_motion.data import cache_dir
-
     key = json.dumps(
         [
             POOL_VERSION,
@@ -106,8 +107,6 @@ def real_pool(
         labels.append(torch.from_numpy(y))
     f, lg, y = torch.cat(feats), torch.cat(logits), torch.cat(labels)
     if path is not None:
-        from flowkit_motion.data.cache import atomic_save_npz
-
         atomic_save_npz(path, features=f.numpy(), logits=lg.numpy(), labels=y.numpy())
         _remember(str(path), (f, lg, y))
     return f, lg, y
@@ -309,8 +308,6 @@ def evaluate_samples(
         >>> res = evaluate_samples("samples.npz", n=600, repeats=20)   # doctest: +SKIP
         >>> print(to_markdown(res))                                      # doctest: +SKIP
     """
-    from flowkit_motion.data import MotionSamples, load_dataset, load_samples
-    from flowkit_motion.data.datasets import dataset_options
     from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
 
     if isinstance(samples, (str, os.PathLike)):

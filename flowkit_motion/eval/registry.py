@@ -8,7 +8,9 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Union
 
+from flowkit.fileio import atomic_write_json
 from flowkit.registry import Registry
+from flowkit_motion.data import bandai, cache_dir
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.train import (
     RECIPE_VERSION,
@@ -33,7 +35,6 @@ def _other_root(data: str, root: Any) -> Optional[str]:
     """The resolved ``root`` of a Bandai release when it is not the loader's default location, else None."""
     if root is None:
         return None
-    from flowkit_motion.data import bandai
 
     resolved = Path(root).expanduser().resolve()
     return None if resolved == bandai.default_root(bandai.RELEASES[data]).expanduser().resolve() else str(resolved)
@@ -65,8 +66,6 @@ def cached_path(
         >>> cached_path("bandai-namco-2").name == cached_path("bandai-namco-2", root=None).name
         True
     """
-    from flowkit_motion.data import cache_dir
-
     stem = data if check_target(target) == "action" else f"{data}-style"
     v = data_version(data, root, data_options)
     folder = cache_dir() / "evaluators"
@@ -175,6 +174,49 @@ def _trained_or_cached(
             f"clips, {report['seconds']:.0f} s"
         )
     return MotionEvaluator.load(file)
+
+
+def train_and_save_evaluator(
+    data: str = "bandai-namco-2",
+    out: Optional[Any] = None,
+    *,
+    epochs: Optional[int] = None,
+    seed: int = 0,
+    target: str = "action",
+    force: bool = False,
+    root: Any = None,
+    report_path: Optional[Any] = None,
+    log: Optional[Callable[[str], None]] = None,
+    data_options: Optional[Mapping[str, Any]] = None,
+) -> tuple[MotionEvaluator, Optional[dict[str, Any]], Path]:
+    """Train the action (or style) evaluator of ``data`` and save it (``flowkit-motion train-evaluator``).
+
+    Args:
+        data: dataset name.
+        out: evaluator file; None = the cache path :func:`flowkit_motion.eval.load_evaluator`
+            looks in, where an existing evaluator is reused unless ``force``.
+        epochs: training epochs (None: the recipe's).
+        seed: training seed.
+        target: ``"action"`` or ``"style"``: what the recogniser learns (:func:`train_evaluator`).
+        force: retrain even when the cached evaluator exists.
+        root: dataset location.
+        report_path: also write the training report here as JSON.
+        log: progress lines.
+        data_options: loader options (a bvh-folder's ``label_pattern``, ...); part of the
+            cache key of a bvh-folder evaluator.
+
+    Returns:
+        ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
+    """
+    path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
+    if path.is_file() and not force and out is None:
+        return MotionEvaluator.load(path), None, path
+    cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
+    ev, report = train_evaluator(data, cfg, root=root, log=log, target=target, data_options=data_options)
+    ev.save(path)
+    if report_path:
+        atomic_write_json(report_path, report)
+    return ev, report, path
 
 
 for _name in TRAINABLE:

@@ -14,6 +14,13 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
+from flowkit.guidance import check_guidance_scale
+from flowkit_motion.data import load_samples
+from flowkit_motion.data.datasets import dataset_options
+from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.protocol import evaluate_samples, write_result
+from flowkit_motion.method.pipeline import load
+
 PathLike = Union[str, "os.PathLike[str]"]
 
 
@@ -85,19 +92,12 @@ def evaluate_source(
             (the message starts with the argument's name), or an evaluator whose skeleton
             is not the run's (checked before sampling; the message names both).
     """
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-    from flowkit_motion.eval.protocol import evaluate_samples, write_result
-
     if sum(x is not None for x in (samples, run, pretrained)) != 1:
         raise ValueError("evaluate: give exactly one of samples (a sample file), run (a run folder) or pretrained")
     if guidance is not None:
-        from flowkit.guidance import check_guidance_scale
-
         check_guidance_scale(guidance, "guidance")
     pipe = None
     if samples is not None:
-        from flowkit_motion.data import load_samples
-
         given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
         for opt, value in given.items():
             if value is not None:
@@ -110,8 +110,6 @@ def evaluate_source(
         default_out = default_out.with_name(default_out.name + ".eval")
         name = name or "Generated"
         if reconstruct_from is not None:
-            from flowkit_motion.method.pipeline import load
-
             pipe = load(reconstruct_from)
     else:
         if reconstruct_from is not None:
@@ -128,7 +126,6 @@ def evaluate_source(
             default_out = Path(f"{run_dir.name}.eval") / "metrics"
         else:
             from flowkit_motion.eval.registry import load_evaluator
-            from flowkit_motion.method.pipeline import load
 
             run_dir = Path(run)
             pipe = load(run_dir)
@@ -190,8 +187,6 @@ def run_dataset(
         >>> run_dataset({"name": "bvh-folder", "root": "mine"}, "bandai-namco-2", None, None)
         ('bandai-namco-2', None, {})
     """
-    from flowkit_motion.data.datasets import dataset_options
-
     if data is not None and data != section["name"]:
         return data, root, dict(data_options or {})
     own = dict(dataset_options(section), **(data_options or {}))

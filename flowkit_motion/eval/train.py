@@ -35,6 +35,8 @@ from torch.nn import functional as F
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.progress import Progress
+from flowkit_motion.data import bandai, folder, load_dataset
+from flowkit_motion.data.folder import load_bvh_folder
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.model import ActionRecognizer
 
@@ -102,8 +104,6 @@ def folder_key_options(data_options: Optional[Mapping[str, Any]] = None) -> dict
         >>> folder_key_options({"label_pattern": "(?P<label>.+)", "on_error": "skip"})
         {'label_pattern': '(?P<label>.+)', 'scale': 0.01, 'up': 'y', 'fps': 20.0}
     """
-    from flowkit_motion.data.folder import load_bvh_folder
-
     params = inspect.signature(load_bvh_folder).parameters
     opts = dict(data_options or {})
     out: dict[str, Any] = {}
@@ -154,8 +154,6 @@ def data_version(
     if data not in TRAINABLE:
         raise ValueError(f"data: no trainable evaluator for {data!r}; trainable: {sorted(TRAINABLE)}")
     if data == "bvh-folder":
-        from flowkit_motion.data import folder, load_dataset
-
         train, test = clips or (
             load_dataset(data, split=sp, root=root, **dict(data_options or {})) for sp in ("train", "test")
         )
@@ -168,7 +166,6 @@ def data_version(
             "recipe_version": RECIPE_VERSION,
             "window": WINDOW,
         }
-    from flowkit_motion.data import bandai
 
     split = Path(bandai.RELEASES[data].split_file)
     return {
@@ -222,8 +219,6 @@ def train_evaluator(
         >>> ev, report = train_evaluator("bandai-namco-2")   # doctest: +SKIP
         >>> report["test_accuracy"] > 0.9                     # doctest: +SKIP
     """
-    from flowkit_motion.data import load_dataset
-
     cfg = config or TrainEvaluatorConfig()
     check_target(target)
     if data not in TRAINABLE:
@@ -335,49 +330,3 @@ def train_evaluator(
         "target": target,
     }
     return ev, report
-
-
-def train_and_save_evaluator(
-    data: str = "bandai-namco-2",
-    out: Optional[Any] = None,
-    *,
-    epochs: Optional[int] = None,
-    seed: int = 0,
-    target: str = "action",
-    force: bool = False,
-    root: Any = None,
-    report_path: Optional[Any] = None,
-    log: Optional[Callable[[str], None]] = None,
-    data_options: Optional[Mapping[str, Any]] = None,
-) -> tuple[MotionEvaluator, Optional[dict[str, Any]], Path]:
-    """Train the action (or style) evaluator of ``data`` and save it (``flowkit-motion train-evaluator``).
-
-    Args:
-        data: dataset name.
-        out: evaluator file; None = the cache path :func:`flowkit_motion.eval.load_evaluator`
-            looks in, where an existing evaluator is reused unless ``force``.
-        epochs: training epochs (None: the recipe's).
-        seed: training seed.
-        target: ``"action"`` or ``"style"``: what the recogniser learns (:func:`train_evaluator`).
-        force: retrain even when the cached evaluator exists.
-        root: dataset location.
-        report_path: also write the training report here as JSON.
-        log: progress lines.
-        data_options: loader options (a bvh-folder's ``label_pattern``, ...); part of the
-            cache key of a bvh-folder evaluator.
-
-    Returns:
-        ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
-    """
-    from flowkit.fileio import atomic_write_json
-    from flowkit_motion.eval.registry import cached_path
-
-    path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
-    if path.is_file() and not force and out is None:
-        return MotionEvaluator.load(path), None, path
-    cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
-    ev, report = train_evaluator(data, cfg, root=root, log=log, target=target, data_options=data_options)
-    ev.save(path)
-    if report_path:
-        atomic_write_json(report_path, report)
-    return ev, report, path

@@ -12,7 +12,10 @@ described (and read) by :mod:`flowkit_motion.method.rundir`.
 
 from __future__ import annotations
 
+import difflib
 import os
+import re
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence, Union
 
@@ -21,7 +24,9 @@ import torch
 from torch import nn
 
 from flowkit.devices import resolve_device
+from flowkit.guidance import GuidedModel, check_guidance_scale
 from flowkit.outputs import write_folder
+from flowkit_motion.data import MotionSamples, get_skeleton, save_samples, write_bvh
 from flowkit_motion.method import rundir
 from flowkit_motion.method.latents import LatentStats, extract_latents
 from flowkit_motion.method.stage2 import build_model, cond_factors, sample_latents, sampler_for
@@ -58,8 +63,6 @@ class MotionPipeline:
         device: torch.device,
         num_classes: Any = None,
     ) -> None:
-        from flowkit_motion.data import get_skeleton
-
         self.run_dir = Path(run_dir)
         self.config = config
         self.meta = meta
@@ -173,7 +176,6 @@ class MotionPipeline:
             guidance = self.config["stage2"].get("guidance", 1.0)
             if guidance == 1.0:
                 return self.model
-        from flowkit.guidance import GuidedModel, check_guidance_scale
 
         w = check_guidance_scale(guidance)
         if not self.conditional:
@@ -182,8 +184,6 @@ class MotionPipeline:
                 "guidance needs a conditional run (valid: omit it)"
             )
         if self.config["stage2"].get("cond_dropout", 0.0) <= 0 and w != 1.0:
-            import warnings
-
             warnings.warn(
                 f"run {self.run_dir} was trained without stage2.cond_dropout: its null class is "
                 "untrained, so guidance mixes in an untrained output",
@@ -339,8 +339,6 @@ class MotionPipeline:
             >>> pipe.sample(4, label="run").positions.shape  # doctest: +SKIP
             (4, 60, 21, 3)
         """
-        from flowkit_motion.data import MotionSamples
-
         z, labels, nfe = self.sample_latents(
             n, label, sampler, seed, generator, batch_size, progress, style=style, guidance=guidance
         )
@@ -361,8 +359,6 @@ class MotionPipeline:
     # -- output ------------------------------------------------------------------------------
     def save(self, samples: Any, path: Union[str, os.PathLike]) -> Path:
         """Write samples as a sample file (:func:`flowkit_motion.data.save_samples`)."""
-        from flowkit_motion.data import save_samples
-
         return save_samples(
             path,
             samples.positions,
@@ -424,9 +420,6 @@ def write_bvh_files(
     Raises:
         OutputExistsError: ``folder`` is not empty and not ``overwrite``, or holds other files.
     """
-    import re
-
-    from flowkit_motion.data import write_bvh
 
     folder = Path(folder)
     # the source skeleton's own OFFSETs (they travel with the run and the sample file), so
@@ -460,7 +453,6 @@ def _name_index(value: Union[int, str], names: list[str], arg: str, what: str) -
     if isinstance(value, str):
         if value in names:
             return names.index(value)
-        import difflib
 
         close = difflib.get_close_matches(value, names, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""

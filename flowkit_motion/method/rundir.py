@@ -46,11 +46,14 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
-from flowkit.checksum import ChecksumError
-from flowkit.fileio import atomic_write_json
+import torch
+
+from flowkit.checksum import ChecksumError, sha256_file, verify_file
+from flowkit.fileio import atomic_path, atomic_write_bytes, atomic_write_json
 from flowkit.outputs import clear_owned, foreign_entries
+from flowkit.train.lock import LOCK_NAME
 from flowkit_motion.method.config import read_toml, save_config, upgrade_config
-from flowkit_motion.vqvae.train import CHECKPOINT_FILE
+from flowkit_motion.vqvae.train import CHECKPOINT_FILE, load_vqvae
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -161,8 +164,6 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
         >>> folder_state(pathlib.Path(tempfile.mkdtemp()) / "new", False, False, "R", "O")
         'absent'
     """
-    from flowkit.train.lock import LOCK_NAME
-
     out = Path(out)
     if not out.exists():
         return "absent"
@@ -208,8 +209,6 @@ def clear(out: PathLike) -> None:
     Raises:
         OutputExistsError: ``out`` holds an entry a run does not consist of (nothing deleted).
     """
-    from flowkit.train.lock import LOCK_NAME
-
     clear_owned(out, owns_entry, keep=lambda p: p.name == LOCK_NAME)
 
 
@@ -235,8 +234,6 @@ def read_run_config(run_dir: PathLike) -> dict[str, Any]:
 
 def write_meta(run_dir: PathLike, meta: Mapping[str, Any]) -> Path:
     """Write ``meta.json`` (atomically); ``"complete": true`` marks a finished run."""
-    from flowkit.fileio import atomic_write_json
-
     return atomic_write_json(Path(run_dir) / META_FILE, dict(meta))
 
 
@@ -289,8 +286,6 @@ def read_meta(run_dir: PathLike, complete: bool = True) -> dict[str, Any]:
 
 def record_checksum(meta: dict[str, Any], run_dir: PathLike, rel: PathLike) -> str:
     """Store the SHA-256 of ``run_dir/rel`` in ``meta["checksums"]``; returns it."""
-    from flowkit.checksum import sha256_file
-
     digest = sha256_file(Path(run_dir) / rel)
     meta.setdefault("checksums", {})[Path(rel).as_posix()] = digest
     return digest
@@ -306,8 +301,6 @@ def verify_checksum(run_dir: PathLike, meta: Optional[Mapping[str, Any]], rel: P
         ChecksumError: the file differs from the recorded digest (message names it).
         FileNotFoundError: the file is missing.
     """
-    from flowkit.checksum import verify_file
-
     path = Path(run_dir) / rel
     if not path.is_file():
         raise FileNotFoundError(f"{what} {path} is missing")
@@ -385,8 +378,6 @@ def load_stage1(run_dir: PathLike, device: Any = None) -> Any:
     Raises:
         FileNotFoundError: the checkpoint is missing (message names it).
     """
-    from flowkit_motion.vqvae.train import load_vqvae
-
     path = Path(run_dir) / STAGE1_FILE
     if not path.is_file():
         raise FileNotFoundError(f"stage-1 checkpoint {path} is missing (was stage 1 trained?)")
@@ -399,8 +390,6 @@ def copy_stage1(source_run: PathLike, run_dir: PathLike) -> Path:
     Raises:
         FileNotFoundError: ``source_run`` has no VQ-VAE.
     """
-    from flowkit.fileio import atomic_path
-
     source = Path(source_run) / STAGE1_FILE
     if not source.is_file():
         raise FileNotFoundError(f"--stage1-from {source_run}: {STAGE1_FILE} is missing")
@@ -414,9 +403,6 @@ def copy_stage1(source_run: PathLike, run_dir: PathLike) -> Path:
 
 def save_stage2(run_dir: PathLike, model: Any, latent_shape: Any, num_classes: Any, stats: Mapping[str, Any]) -> Path:
     """Write the stage-2 network (CPU weights), its latent shape, class count(s) and latent statistics."""
-    import torch
-
-    from flowkit.fileio import atomic_write_bytes
 
     path = Path(run_dir) / STAGE2_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -440,8 +426,6 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
         FileNotFoundError: the checkpoint is missing (message names it).
         ValueError: the file is not a readable stage-2 checkpoint.
     """
-    import torch
-
     path = Path(run_dir) / STAGE2_FILE
     if not path.is_file():
         raise FileNotFoundError(f"stage-2 checkpoint {path} is missing (was stage 2 trained?)")

@@ -16,14 +16,19 @@ Example:
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
 from torch import nn
+from tqdm.auto import tqdm
 
-from flowkit.fit import check_fit
+import flowkit.drifts
+from flowkit.fit import build_sampler, check_fit
+from flowkit.guidance import CondDropout
+from flowkit.train import TrainConfig, Trainer
 from flowkit_motion.method.latents import (  # noqa: F401  (re-exported: their home was this module)
     LatentStats,
     extract_latents,
@@ -38,8 +43,6 @@ from flowkit_motion.method.schema import ConfigError, registry_options
 # -- building the parts ----------------------------------------------------------------
 def build_drift(cfg: Mapping[str, Any], latent_shape: tuple[int, int], num_classes: Any) -> nn.Module:
     """The ``[stage2.drift]`` network for latents of shape (L, D), class-conditioned if ``num_classes``."""
-    import flowkit.drifts
-
     section = cfg["stage2"]["drift"]
     opts = registry_options(section)
     length, dim = latent_shape
@@ -75,8 +78,6 @@ def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
     A sampler is built for the config's objective (:func:`flowkit.fit.build_sampler`): a
     score sampler integrates the objective's own SDE, not a copy of its parameters.
     """
-    import importlib
-
     group = {"coupler": "couplers", "objective": "objectives", "sampler": "samplers"}[what]
     reg = importlib.import_module(f"flowkit.{group}")
     section = cfg["stage2"][what]
@@ -86,8 +87,6 @@ def build_part(cfg: Mapping[str, Any], what: str, **extra: Any) -> Any:
         raise ConfigError(f"stage2.{what}.{bad[0]} = 'auto' must be resolved from the latents first (train the run)")
     try:
         if what == "sampler":
-            from flowkit.fit import build_sampler
-
             return build_sampler(section["name"], build_part(cfg, "objective"), **opts)
         return reg.build(section["name"], **opts)
     except TypeError as exc:
@@ -163,8 +162,6 @@ def cond_dropout(cfg: Mapping[str, Any]) -> float:
 # -- training --------------------------------------------------------------------------------
 def train_config(cfg: Mapping[str, Any], progress: Optional[bool] = None, device: Optional[str] = None) -> Any:
     """The :class:`flowkit.train.TrainConfig` of ``[stage2.train]``."""
-    from flowkit.train import TrainConfig
-
     opts = dict(cfg["stage2"]["train"])
     if progress is not None:
         opts["progress"] = progress
@@ -209,8 +206,6 @@ def train_stage2(
         ``(ema_model, train_result)``: the EMA network (the one sampled from) and the
         trainer's result.
     """
-    from flowkit.train import Trainer
-
     if z.dim() != 3 or z.shape[0] == 0:
         raise ValueError(f"stage-2 latents must be a non-empty (N, L, D) tensor, got {tuple(z.shape)}")
     conditional = bool(cond_factors(cfg))
@@ -225,8 +220,6 @@ def train_stage2(
     objective = build_part(cfg, "objective")
     p_drop = cond_dropout(cfg)
     if p_drop > 0:
-        from flowkit.guidance import CondDropout
-
         # the null class is trained here, so guidance and "no style" sampling have a target
         objective = CondDropout(objective, p_drop, num_classes)
     coupler = build_part(cfg, "coupler")
@@ -304,8 +297,6 @@ def sample_latents(
     outs, nfe = [], 0
     starts = range(0, n, batch_size)
     if progress:
-        from tqdm.auto import tqdm
-
         starts = tqdm(starts, desc="sample", unit="batch", leave=False)
     # all noise first: the same seed gives the same z1 whatever the sampler draws later
     noise = torch.randn((n, *latent_shape), generator=generator)

@@ -30,6 +30,7 @@ import torch
 
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_bytes
+from flowkit.train import TrainConfig, Trainer
 
 from .model import MotionVQVAE, mpjpe, vqvae_objective
 from .presets import VQVAEPreset, build_vqvae, get_preset
@@ -243,8 +244,6 @@ def preset_train_config(preset: VQVAEPreset, windows_per_clip: int, **changes: A
     passes over the clips) becomes ``ceil(500 / k)`` pool epochs with a step every
     ``10 / k`` pool epochs (k must divide ``lr_decay_every`` for an exact match).
     """
-    from flowkit.train import TrainConfig
-
     epochs = None if preset.epochs is None else max(1, math.ceil(preset.epochs / windows_per_clip))
     options: dict[str, Any] = dict(
         max_steps=preset.max_steps,
@@ -308,8 +307,6 @@ def train_vqvae(
     Returns:
         :class:`Stage1Result` with the trained model and its measured numbers.
     """
-    from flowkit.train import Trainer
-
     prof = get_preset(preset)
     check_positive_int(frames, "frames")
     k = windows_per_clip if windows_per_clip is not None else prof.windows_per_clip

@@ -20,7 +20,8 @@ from flowkit_motion.cli import main
 from flowkit_motion.data import MotionSamples, get_skeleton, load_dataset, read_bvh
 from flowkit_motion.data.bandai import BANDAI_1, BANDAI_2, PREPROCESS_VERSION, default_root
 from flowkit_motion.eval import ActionRecognizer, MotionEvaluator, cached_path, evaluate_samples
-from flowkit_motion.eval.train import RECIPE_VERSION, train_and_save_evaluator
+from flowkit_motion.eval.registry import train_and_save_evaluator
+from flowkit_motion.eval.train import RECIPE_VERSION
 
 SAMPLE = DATA / "bandai-namco-1-sample"
 PATTERN = r"dataset-1_(?P<label>[^_]+)_"
