@@ -12,13 +12,19 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
+from flowkit.cli_errors import command_device
 from flowkit.devices import add_device_argument
+from flowkit.guidance import check_guidance_scale
 from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
 from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
-from flowkit_motion.method.pipeline import is_bvh_file
+from flowkit_motion.cli.train import add_progress_arguments
+from flowkit_motion.method.config import parse_value
+from flowkit_motion.method.pipeline import is_bvh_file, load
+from flowkit_motion.method.schema import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -83,7 +89,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "bent to follow); --out keeps the model's own motions",
     )
     add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")
-    from flowkit_motion.cli.train import add_progress_arguments
 
     add_progress_arguments(p)
     add_long_arguments(p)
@@ -92,9 +97,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def sampler_overrides(args: argparse.Namespace) -> dict:
     """The sampler options given on the command line (name, steps, eta, --set)."""
-    from flowkit_motion.method.config import parse_value
-    from flowkit_motion.method.schema import ConfigError
-
     opts: dict = {}
     if args.sampler is not None:
         opts["name"] = args.sampler
@@ -147,9 +149,6 @@ def footlock_path(out: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit.cli_errors import command_device
-    from flowkit_motion.method.pipeline import load
-
     long_take = wants_long(args)
     if args.n is None:
         args.n = 1 if long_take else 100
@@ -165,8 +164,6 @@ def run(args: argparse.Namespace) -> int:
         check_output_folder(args.bvh, args.overwrite, is_bvh_file, "--bvh", "BVH files")
     device = command_device(args.device)
     if args.guidance is not None:
-        from flowkit.guidance import check_guidance_scale
-
         check_guidance_scale(args.guidance, "--guidance")
     guidance, snap = args.guidance, args.snap
     if args.pretrained:
@@ -198,8 +195,6 @@ def run(args: argparse.Namespace) -> int:
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
     if args.foot_lock:
-        import dataclasses
-
         from flowkit_motion.eval.footlock import foot_lock
 
         locked = foot_lock(samples.positions, samples.skeleton).astype("float32")

@@ -17,6 +17,10 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.cli.evaluate import parse_feet
+from flowkit_motion.cli.sample import as_option_error, parse_label
+from flowkit_motion.data import load_dataset, load_samples
+from flowkit_motion.data.clips import resample_linear
 
 
 def register(subparsers) -> None:
@@ -64,7 +68,6 @@ def register(subparsers) -> None:
 def _label_filter(names: List[str], labels: np.ndarray, label: Optional[str], where: str) -> np.ndarray:
     if label is None:
         return np.arange(len(labels))
-    from flowkit_motion.cli.sample import parse_label
 
     want = parse_label(label)
     if isinstance(want, int):
@@ -102,10 +105,7 @@ def load_group(
 
 
 def _bvh_group(files: List[str]):
-    try:
-        from flowkit_motion.render.files import load_for_render
-    except ImportError:  # the layout where it lives beside the render command
-        from flowkit_motion.cli.render import load_for_render
+    from flowkit_motion.render.files import load_for_render
 
     motions, captions, skel, fps = [], [], None, None
     for i, f in enumerate(files):
@@ -124,8 +124,6 @@ def _bvh_group(files: List[str]):
 
 
 def _npz_group(path: Path, args):
-    from flowkit_motion.data import load_samples
-
     s = load_samples(path)
     index = _spread(_label_filter(s.label_names, s.labels, args.label, str(path)), args.n, None, args.seed)
     extra = _extra_fields(path)
@@ -147,8 +145,6 @@ def _extra_fields(path: Path) -> Dict[str, Any]:
 
 
 def _dataset_group(spec: str, args):
-    from flowkit_motion.data import load_dataset
-
     name, _, split = spec.partition(":")
     clips = load_dataset(name, split=split or "all")
     index = _spread(_label_filter(clips.label_names, clips.labels, args.label, spec), args.n, 16, args.seed)
@@ -164,7 +160,6 @@ def _dataset_group(spec: str, args):
 
 def _run_group(path: Path, args):
     import flowkit_motion
-    from flowkit_motion.cli.sample import parse_label
     from flowkit_motion.render.plots import plot_images
 
     pipe = flowkit_motion.load(path, device="cpu")
@@ -187,8 +182,6 @@ def _run_group(path: Path, args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.cli.evaluate import parse_feet
-    from flowkit_motion.cli.sample import as_option_error
     from flowkit_motion.render.viewer import Group, write_page
 
     if args.n is not None and args.n < 1:
@@ -206,8 +199,6 @@ def run(args: argparse.Namespace) -> int:
         if rskel.joint_names != skel.joint_names:
             raise ValueError(f"--compare {args.compare}: skeleton {rskel.name!r} differs from {skel.name!r}")
         if rfps != fps:  # one clock for the whole page: the real clips are resampled to the input's rate
-            from flowkit_motion.data.clips import resample_linear
-
             real = [resample_linear(m, rfps, fps) for m in real]
         groups = [
             Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),

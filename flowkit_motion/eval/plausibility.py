@@ -53,7 +53,7 @@ from typing import Any, Optional, Sequence, Union
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from flowkit_motion.data.skeletons import Skeleton, get_skeleton
+from flowkit_motion.data.skeletons import Skeleton, foot_joints, get_skeleton
 
 __all__ = [
     "METRICS",
@@ -88,75 +88,6 @@ METRICS: dict[str, tuple[str, str, str]] = {
     "bone_std_max": ("Worst bone std", "mm", "↓"),
     "bone_deviation": ("Bone dev.", "%", "↓"),
 }
-_FOOT_WORDS = ("toe", "foot", "ankle")  # tried in turn: the lowest joints of a leg come first
-
-
-def foot_joints(skeleton: Skeleton, feet: Optional[Sequence[str]] = None) -> tuple[int, ...]:
-    """Indices of the joints that touch the floor.
-
-    By name unless ``feet`` names them: the joints whose name holds "toe", else "foot",
-    else "ankle" (case-insensitive), keeping only the last such joint of each chain (a
-    ``LeftToe_End`` below a ``LeftToeBase``). Bandai-Namco: Toes_L, Toes_R; SMPL:
-    left_foot, right_foot. A skeleton with none of these names: the end joints of its rest
-    pose within 5 cm of the lowest one (Y up).
-
-    Args:
-        skeleton: the motions' skeleton.
-        feet: joint names to use instead (``--feet``).
-    Returns:
-        joint indices.
-    Raises:
-        ValueError: an unknown name in ``feet``, or none found by name nor by rest pose.
-
-    Example:
-        >>> [get_skeleton("bandai-namco-2").joint_names[j] for j in foot_joints(get_skeleton("bandai-namco-2"))]
-        ['Toes_L', 'Toes_R']
-    """
-    if feet is not None:
-        names = [str(f) for f in feet]
-        if not names:
-            raise ValueError("feet: expected at least one joint name")
-        try:
-            return tuple(skeleton.index(n) for n in names)
-        except ValueError as exc:
-            raise ValueError(f"feet: {exc}") from None
-    for word in _FOOT_WORDS:
-        found = [j for j, n in enumerate(skeleton.joint_names) if word in n.lower()]
-        # drop a joint when one of its descendants was found too
-        keep = [j for j in found if not any(_descends(k, j, skeleton.parents) for k in found if k != j)]
-        if keep:
-            return tuple(keep)
-    lowest = _lowest_ends(skeleton)
-    if lowest:
-        return lowest
-    raise ValueError(
-        f"feet: no toe, foot or ankle joint by name and no rest pose in skeleton {skeleton.name!r}; name the "
-        "joints that touch the floor (feet=[...] or --feet)"
-    )
-
-
-def _lowest_ends(skeleton: Skeleton) -> tuple[int, ...]:
-    """End joints (no child) of the rest pose within CONTACT_HEIGHT of the lowest one."""
-    if skeleton.rest_offsets is None:
-        return ()
-    offsets = np.asarray(skeleton.rest_offsets, dtype=np.float64)
-    height = np.zeros(len(offsets))
-    for j in range(len(offsets)):
-        k = j
-        while k >= 0:  # a joint's rest position: the sum of the offsets up to the root
-            height[j] += offsets[k, 1]
-            k = skeleton.parents[k]
-    ends = [j for j in range(len(offsets)) if j not in skeleton.parents]
-    low = min(height[j] for j in ends)
-    return tuple(j for j in ends if height[j] < low + CONTACT_HEIGHT)
-
-
-def _descends(j: int, ancestor: int, parents: Sequence[int]) -> bool:
-    while j >= 0:
-        j = parents[j]
-        if j == ancestor:
-            return True
-    return False
 
 
 def floor_height(positions: np.ndarray, skeleton: Skeleton, feet: Optional[Sequence[str]] = None) -> float:

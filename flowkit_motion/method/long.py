@@ -52,7 +52,7 @@ from flowkit.samplers import InpaintingSampler, Known
 from flowkit_motion.data import MotionSamples
 from flowkit_motion.data.clips import facing_angle
 from flowkit_motion.data.rotations import yaw_matrix
-from flowkit_motion.eval.plausibility import foot_joints
+from flowkit_motion.data.skeletons import foot_joints
 from flowkit_motion.method.stage2 import sampler_for
 
 MAX_SECONDS = 600.0  # the default limit on a take's length (--max-seconds)

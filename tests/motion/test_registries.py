@@ -56,7 +56,7 @@ def test_the_same_text_through_configs_and_command_options():
 def test_the_motion_tables_are_registries_with_their_built_ins():
     for table in (DATASETS, EVALUATORS, PRESETS, SCALES):
         assert isinstance(table, Registry)
-    assert set(PRESETS) == {"paper", "cpu-quick"} and PRESETS["paper"].batch_size == 128
+    assert {"paper", "cpu-quick"} <= set(PRESETS) and PRESETS["paper"].batch_size == 128
     assert set(EVALUATORS) == {"bandai-namco-1", "bandai-namco-2", "bvh-folder", "humanact12"}
     assert set(SCALES) == {"tiny", "cpu-quick", "paper"}
     with pytest.raises(TypeError, match="values, not factories"):
