@@ -8,8 +8,12 @@ Example::
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import signal
 import sys
+import threading
+import time
 
 
 def register(subparsers) -> None:
@@ -25,6 +29,16 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 = any free port)")
     p.add_argument("--max-n", type=int, default=100, help="most motions per request (default 100)")
     p.add_argument("--max-steps", type=int, default=1000, help="most sampler steps per request (default 1000)")
+    p.add_argument(
+        "--time-limit", type=float, default=60.0, help="most seconds of sampling per request, then 503 (default 60)"
+    )
+    p.add_argument(
+        "--max-pending", type=int, default=32, help="most requests sampling or waiting; more get 503 (default 32)"
+    )
+    p.add_argument("--max-connections", type=int, default=256, help="most open connections; more get 503 (default 256)")
+    p.add_argument(
+        "--timeout", type=float, default=10.0, help="seconds a connection may stay silent, then closed (default 10)"
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no line per request on stderr")
     p.set_defaults(func=run)
@@ -58,18 +72,37 @@ def _interrupt(signum, frame) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowkit_motion.render.http_api import make_server
     from flowkit_motion.render.plots import plot_images
-    from flowkit_motion.render.server import ViewerApp, make_server
+    from flowkit_motion.render.server import ViewerApp
 
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port: expected 0..65535, got {args.port}")
     if args.max_n < 1 or args.max_steps < 1:
         raise ValueError(f"--max-n and --max-steps must be >= 1, got {args.max_n} and {args.max_steps}")
+    if not (math.isfinite(args.time_limit) and 0 < args.time_limit <= 86400):
+        raise ValueError(f"--time-limit: expected seconds in (0, 86400], got {args.time_limit}")
+    if not (math.isfinite(args.timeout) and 0 < args.timeout <= 3600):
+        raise ValueError(f"--timeout: expected seconds in (0, 3600], got {args.timeout}")
+    if args.max_pending < 1 or args.max_connections < 1:
+        raise ValueError(
+            f"--max-pending and --max-connections must be >= 1, got {args.max_pending} and {args.max_connections}"
+        )
     pipe, name = load_pipeline(args)
     plots = plot_images(args.run) if args.run else []
-    app = ViewerApp(pipe, name=name, max_n=args.max_n, max_steps=args.max_steps, plots=plots)
+    app = ViewerApp(
+        pipe,
+        name=name,
+        max_n=args.max_n,
+        max_steps=args.max_steps,
+        plots=plots,
+        time_limit_s=args.time_limit,
+        max_pending=args.max_pending,
+    )
     try:
-        server = make_server(app, args.host, args.port, quiet=args.quiet)
+        server = make_server(
+            app, args.host, args.port, quiet=args.quiet, max_connections=args.max_connections, timeout=args.timeout
+        )
     except OSError as exc:
         raise ValueError(f"--host/--port: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})") from None
     host, port = server.server_address[:2]
@@ -82,8 +115,26 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        app.stopping.set()  # sampling in progress stops at its next model evaluation
         for s, handler in previous.items():
             signal.signal(s, handler)
         server.server_close()
     print("stopped", file=sys.stderr)
+    _leave_when_workers_are_out(app)
     return 0
+
+
+def _leave_when_workers_are_out(app, wait_s: float = 5.0) -> None:
+    """Wait until no request is sampling, then (if connection threads remain) exit at once.
+
+    Interpreter shutdown with a thread inside torch aborts the process (exit 134,
+    "terminate called without an active exception"); idle connection threads hold no
+    state, so leaving with ``os._exit(0)`` after flushing loses nothing.
+    """
+    end = time.monotonic() + wait_s
+    while app.pending() and time.monotonic() < end:
+        time.sleep(0.02)
+    if threading.active_count() > 1:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)

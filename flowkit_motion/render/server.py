@@ -12,8 +12,16 @@ framework, and nothing has to be installed next to torch. Sampling is serialised
 lock (the pipeline's modules are not re-entrant); every request is validated before it
 takes the lock, and a bad one gets HTTP 400 with a one-line message.
 
+Hostile or careless clients (:mod:`flowkit_motion.render.guard`): a foreign ``Host`` or
+``Origin`` is 403 and a POST that is not ``application/json`` 415, before anything is
+read; adaptive tolerances have a floor, model evaluations a cap (``--max-steps`` times
+:data:`EVALUATIONS_PER_STEP`) and a request a time limit; the work stops when the client
+leaves or the server stops; requests beyond ``max_pending`` get 503 at once; sockets time
+out and connections are capped.
+
 Example:
     >>> app = ViewerApp(load("runs/dsdfm"))                      # doctest: +SKIP
+    >>> from flowkit_motion.render.http_api import make_server
     >>> server = make_server(app, "127.0.0.1", 8000)             # doctest: +SKIP
     >>> server.serve_forever()                                   # doctest: +SKIP
 """
@@ -25,25 +33,36 @@ import io
 import json
 import math
 import secrets
-import sys
 import tempfile
 import threading
 import time
 import zipfile
-from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.render.guard import Abandoned, FairTurn, WorkBudget, current_budget, watch_model
 from flowkit_motion.render.viewer import page_html, skeleton_info
 
-__all__ = ["BadRequest", "ViewerApp", "make_server", "pipeline_guidance", "pipeline_styles", "MAX_BODY_BYTES"]
+__all__ = [
+    "BadRequest",
+    "EVALUATIONS_PER_STEP",
+    "MAX_BODY_BYTES",
+    "OPTION_BOUNDS",
+    "ViewerApp",
+    "pipeline_guidance",
+    "pipeline_styles",
+]
 
 MAX_BODY_BYTES = 16 * 1024
 _REQUEST_KEYS = ("n", "label", "style", "sampler", "steps", "eta", "guidance", "seed", "options")
 _SCALARS = (bool, int, float, str)
+# the most stage-2 evaluations one sampler step takes (dopri5's 6 stages, twice with guidance)
+EVALUATIONS_PER_STEP = 12
+# numeric sampler options a request may set, and their range: a tolerance below the
+# adaptive sampler's default (1e-5) costs minutes per request (1e-7: 73 s for 100 motions)
+OPTION_BOUNDS = {"rtol": (1e-5, 1.0), "atol": (1e-5, 1.0), "shift": (1e-2, 1e2)}
 
 
 class BadRequest(ValueError):
@@ -77,6 +96,8 @@ class ViewerApp:
         name: shown in the page header (e.g. the run folder).
         max_n: most motions per request; max_steps: most sampler steps.
         plots: training-curve images for the page (``[{"title", "src"}]``).
+        time_limit_s: most seconds of sampling per request (then 503).
+        max_pending: most requests sampling or waiting to; more get 503 at once.
     """
 
     def __init__(
@@ -87,6 +108,8 @@ class ViewerApp:
         max_steps: int = 1000,
         max_guidance: float = 20.0,
         plots: Optional[List[Dict[str, str]]] = None,
+        time_limit_s: float = 60.0,
+        max_pending: int = 32,
     ) -> None:
         self.pipe = pipe
         self.name = name
@@ -94,7 +117,17 @@ class ViewerApp:
         self.max_steps = int(max_steps)
         self.max_guidance = float(max_guidance)
         self.plots = list(plots or [])
-        self.lock = threading.Lock()
+        self.lock = FairTurn()
+        self.time_limit_s = float(time_limit_s)
+        self.max_pending = int(max_pending)
+        self.max_evaluations = EVALUATIONS_PER_STEP * self.max_steps
+        self.stopping = threading.Event()  # set at shutdown: work in progress is abandoned
+        self._pending = 0
+        self._pending_lock = threading.Lock()
+        model = getattr(pipe, "model", None)
+        if model is not None and not getattr(model, "_flowkit_budget_watched", False):
+            if watch_model(model):
+                model._flowkit_budget_watched = True
         self.labels: List[str] = list(getattr(pipe, "label_names", []) or [])
         factors = getattr(pipe, "factors", None)  # ("action", "style") where a pipeline names its condition
         conditional = bool(getattr(pipe, "conditional", bool(self.labels)))
@@ -103,6 +136,10 @@ class ViewerApp:
         self.supports_guidance, self.default_guidance = pipeline_guidance(pipe)
         self.samplers = self._samplers()
         self._page: Optional[str] = None
+
+    def pending(self) -> int:
+        """How many requests are sampling or waiting to."""
+        return self._pending
 
     # -- description ------------------------------------------------------------------
     def default_sampler(self) -> Dict[str, Any]:
@@ -178,8 +215,10 @@ class ViewerApp:
         """
         try:
             body = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise BadRequest(f"body: not valid JSON ({exc})".splitlines()[0]) from None
+        except ValueError as exc:  # also an integer past Python's digit limit
+            # one line, without Python's advice on its digit limit
+            reason = str(exc).splitlines()[0].split("; use sys.")[0]
+            raise BadRequest(f"body: not valid JSON ({reason})") from None
         if not isinstance(body, dict):
             raise BadRequest(f"body: expected a JSON object, got {type(body).__name__}")
         unknown = sorted(set(body) - set(_REQUEST_KEYS))
@@ -250,25 +289,49 @@ class ViewerApp:
                 }[want]
                 if not ok:
                     raise BadRequest(f"options.{key}: expected {want}, got {json.dumps(value)}")
+                lo, hi = OPTION_BOUNDS.get(key, (None, None))
+                if lo is not None and not lo <= value <= hi:
+                    raise BadRequest(f"options.{key}: expected {lo:g} <= {key} <= {hi:g}, got {value:g}")
                 out[key] = value
         return out
 
-    def sample(self, req: Dict[str, Any]) -> Tuple[Any, Dict[str, Any]]:
-        """Sample a validated request under the lock; returns (samples, response metadata)."""
+    def sample(self, req: Dict[str, Any], alive: Callable[[], bool] = lambda: True) -> Tuple[Any, Dict[str, Any]]:
+        """Sample a validated request in its turn; returns (samples, response metadata).
+
+        Args:
+            req: from :meth:`parse`.
+            alive: False once the client has gone (the work is then abandoned).
+
+        Raises:
+            BadRequest: the pipeline refused the request.
+            Abandoned: busy (503), a limit passed, the client left or the server stops.
+        """
         kwargs: Dict[str, Any] = {"label": req["label"], "sampler": req["sampler"], "seed": req["seed"]}
         if req["style"] is not None:
             kwargs["style"] = req["style"]
         if req["guidance"] is not None:
             kwargs["guidance"] = req["guidance"]
-        with self.lock:
-            t0 = time.perf_counter()
-            try:
-                samples = self.pipe.sample(req["n"], **kwargs)
-            except (ValueError, TypeError, KeyError) as exc:
-                msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-                raise BadRequest(str(msg).splitlines()[0] if str(msg) else type(exc).__name__) from None
-            elapsed = time.perf_counter() - t0
-            nfe = getattr(self.pipe, "last_nfe", None)
+        with self._pending_lock:
+            if self.stopping.is_set() or self._pending >= self.max_pending:
+                raise Abandoned(503, f"busy: {self._pending} requests are sampling or waiting; retry shortly")
+            self._pending += 1
+        try:
+            with self.lock:
+                budget = WorkBudget(self.max_evaluations, self.time_limit_s, alive, self.stopping, self.lock)
+                current_budget(budget, set_=True)
+                t0 = time.perf_counter()
+                try:
+                    samples = self.pipe.sample(req["n"], **kwargs)
+                except (ValueError, TypeError, KeyError, ArithmeticError, AssertionError) as exc:
+                    msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+                    raise BadRequest(str(msg).splitlines()[0] if str(msg) else type(exc).__name__) from None
+                finally:
+                    current_budget(None, set_=True)
+                elapsed = time.perf_counter() - t0
+                nfe = getattr(self.pipe, "last_nfe", None)
+        finally:
+            with self._pending_lock:
+                self._pending -= 1
         describe = getattr(self.pipe, "describe_sampler", None)
         n = len(samples.positions)
         labels = [samples.label_name(i) if hasattr(samples, "label_name") else "" for i in range(n)]
@@ -291,15 +354,15 @@ class ViewerApp:
         }
         return samples, meta
 
-    def sample_json(self, raw: bytes) -> Dict[str, Any]:
+    def sample_json(self, raw: bytes, alive: Callable[[], bool] = lambda: True) -> Dict[str, Any]:
         """The body of ``POST /api/sample``: positions (n, frames, joints, 3) in metres and metadata."""
-        samples, meta = self.sample(self.parse(raw))
+        samples, meta = self.sample(self.parse(raw), alive)
         pos = np.round(np.asarray(samples.positions, dtype=np.float64), 5)
         return {"positions": pos.tolist(), **meta}
 
-    def sample_npz(self, raw: bytes) -> bytes:
+    def sample_npz(self, raw: bytes, alive: Callable[[], bool] = lambda: True) -> bytes:
         """A sample file (``flowkit_motion.data.save_samples`` format) of the request's motions."""
-        samples, _ = self.sample(self.parse(raw))
+        samples, _ = self.sample(self.parse(raw), alive)
         with tempfile.TemporaryDirectory() as tmp:
             save = getattr(self.pipe, "save", None)  # the pipeline's own writer keeps what it adds (styles)
             if callable(save):
@@ -317,11 +380,11 @@ class ViewerApp:
                 )
             return path.read_bytes()
 
-    def sample_bvh_zip(self, raw: bytes) -> bytes:
+    def sample_bvh_zip(self, raw: bytes, alive: Callable[[], bool] = lambda: True) -> bytes:
         """A zip with one BVH file per motion of the request."""
         from flowkit_motion.data import write_bvh
 
-        samples, meta = self.sample(self.parse(raw))
+        samples, meta = self.sample(self.parse(raw), alive)
         buf = io.BytesIO()
         with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
             for i in range(len(samples.positions)):
@@ -363,107 +426,3 @@ def pipeline_guidance(pipe: Any) -> Tuple[bool, Optional[float]]:
         flag = accepts and bool(getattr(pipe, "conditional", False)) and float(stage2.get("cond_dropout", 0) or 0) > 0
     default = stage2.get("guidance")
     return bool(flag), (float(default) if isinstance(default, (int, float)) and flag else (1.0 if flag else None))
-
-
-class _Handler(BaseHTTPRequestHandler):
-    server_version = "flowkit-motion"
-    app: ViewerApp  # set by make_server
-    quiet = False
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base class's name)
-        if not self.quiet:
-            sys.stderr.write(f"{self.address_string()} {format % args}\n")
-
-    def _send(self, status: int, body: bytes, ctype: str, filename: Optional[str] = None) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        if filename:
-            self.send_header("Content-Disposition", f'attachment; filename="{filename}"')
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
-
-    def _json(self, status: int, data: Any) -> None:
-        self._send(status, json.dumps(data, separators=(",", ":")).encode("utf-8"), "application/json")
-
-    def _error(self, status: int, message: str) -> None:
-        self._json(status, {"error": message})
-
-    def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
-        path = self.path.split("?", 1)[0]
-        if path in ("/", "/index.html"):
-            self._send(200, self.app.page().encode("utf-8"), "text/html; charset=utf-8")
-        elif path == "/api/info":
-            self._json(200, self.app.info())
-        elif path in _POST_ROUTES:
-            self._error(HTTPStatus.METHOD_NOT_ALLOWED, f"{path}: use POST with a JSON body")
-        else:
-            self._error(HTTPStatus.NOT_FOUND, f"{path}: no such page (see /api/info)")
-
-    def do_POST(self) -> None:  # noqa: N802
-        path = self.path.split("?", 1)[0]
-        if path not in _POST_ROUTES:
-            self._error(
-                HTTPStatus.NOT_FOUND if path not in ("/", "/api/info") else HTTPStatus.METHOD_NOT_ALLOWED,
-                f"{path}: no POST route here (POST /api/sample)",
-            )
-            return
-        try:
-            raw = self._body()
-            method, ctype, filename = _POST_ROUTES[path]
-            result = getattr(self.app, method)(raw)
-        except BadRequest as exc:
-            self._error(HTTPStatus.BAD_REQUEST, str(exc))
-            return
-        except Exception as exc:  # the server keeps serving; the client gets one line
-            sys.stderr.write(f"flowkit-motion serve: {path}: {type(exc).__name__}: {exc}\n".replace("\n\n", "\n"))
-            self._error(
-                HTTPStatus.INTERNAL_SERVER_ERROR,
-                f"internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-            )
-            return
-        if ctype == "application/json":
-            self._json(200, result)
-        else:
-            self._send(200, result, ctype, filename)
-
-    def _body(self) -> bytes:
-        length = self.headers.get("Content-Length")
-        if length is None:
-            raise BadRequest("Content-Length: missing (send a JSON body)")
-        try:
-            size = int(length)
-        except ValueError:
-            raise BadRequest(f"Content-Length: not an integer: {length!r}") from None
-        if size < 0:
-            raise BadRequest(f"Content-Length: negative: {size}")
-        if size > MAX_BODY_BYTES:
-            if size <= 64 * MAX_BODY_BYTES:
-                self.rfile.read(size)  # drained, so the client reads the 400 instead of a reset connection
-            else:
-                self.close_connection = True  # the unread body must not be parsed as a next request
-            raise BadRequest(f"body: {size} bytes is over the limit of {MAX_BODY_BYTES}")
-        return self.rfile.read(size)
-
-
-_POST_ROUTES = {
-    "/api/sample": ("sample_json", "application/json", None),
-    "/api/sample.npz": ("sample_npz", "application/octet-stream", "motions.npz"),
-    "/api/sample.bvh.zip": ("sample_bvh_zip", "application/zip", "motions-bvh.zip"),
-}
-
-
-def make_server(app: ViewerApp, host: str = "127.0.0.1", port: int = 8000, quiet: bool = False) -> ThreadingHTTPServer:
-    """A threading HTTP server for ``app`` bound to ``host:port`` (port 0 = any free port)."""
-    handler = type("ViewerHandler", (_Handler,), {"app": app, "quiet": quiet})
-    server = _Server((host, port), handler)
-    return server
-
-
-class _Server(ThreadingHTTPServer):
-    # the default listen backlog of 5 resets connections when a page or a script sends
-    # a burst of requests while one is sampling (seen with 20 at once)
-    request_queue_size = 128
-    daemon_threads = True  # a stuck client must not keep the process alive after Ctrl-C

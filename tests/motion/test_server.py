@@ -146,6 +146,7 @@ def test_malformed_oversized_and_bodiless_requests_then_the_server_still_serves(
     host = urllib.parse.urlparse(url)
     conn = http.client.HTTPConnection(host.hostname, host.port, timeout=30)
     conn.putrequest("POST", "/api/sample")
+    conn.putheader("Content-Type", "application/json")
     conn.endheaders()  # no Content-Length, no body
     r = conn.getresponse()
     assert r.status == 400 and "Content-Length" in json.loads(r.read())["error"]

@@ -1,0 +1,201 @@
+"""``flowkit-motion serve`` against hostile and careless clients: a real server process on
+127.0.0.1, real sockets, real signals, the real old-run fixture (no training needed).
+
+The goal of the suite: a normal request answers in <= 2 s while 3 hostile requests and
+200 stalled connections are open; foreign Host / Origin / Content-Type are 4xx.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import signal
+import socket
+import threading
+import time
+import urllib.parse
+from pathlib import Path
+
+import pytest
+from viewer_support import start_server, stop_server
+
+OLD_RUN = Path(__file__).parent / "fixtures" / "run-0dda51c-tiny"
+# the most one request may ask of a server started with --max-n 100 --max-steps 1000:
+# 100 motions, 1000 Euler steps (8.5 s alone on a loaded 2-core machine)
+HOSTILE = {"n": 100, "sampler": "euler", "steps": 1000}
+
+
+def request(url: str, body, headers=None, method: str = "POST", path: str = "/api/sample", timeout: float = 60):
+    """(status, parsed JSON or bytes, seconds) of one request on a fresh connection."""
+    u = urllib.parse.urlparse(url)
+    conn = http.client.HTTPConnection(u.hostname, u.port, timeout=timeout)
+    data = body if isinstance(body, bytes) else (None if body is None else json.dumps(body).encode())
+    h = {"Content-Type": "application/json"}
+    h.update(headers or {})
+    t0 = time.perf_counter()
+    try:
+        conn.request(method, path, body=data, headers=h)
+        r = conn.getresponse()
+        payload = r.read()
+    finally:
+        conn.close()
+    seconds = time.perf_counter() - t0
+    if r.getheader("Content-Type", "").startswith("application/json"):
+        return r.status, json.loads(payload), seconds
+    return r.status, payload, seconds
+
+
+def stalled(url: str, k: int) -> list[socket.socket]:
+    """``k`` connections that send headers and 10 of 100 body bytes, then nothing."""
+    u = urllib.parse.urlparse(url)
+    socks = []
+    for _ in range(k):
+        s = socket.create_connection((u.hostname, u.port), timeout=10)
+        s.sendall(
+            b"POST /api/sample HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+            b"Content-Length: 100\r\n\r\n" + b'{"n": 1, "'
+        )
+        socks.append(s)
+    return socks
+
+
+@pytest.fixture(scope="module")
+def server():
+    proc, url = start_server(OLD_RUN, "--max-n", "100", "--max-steps", "1000", "--time-limit", "30")
+    yield proc, url
+    if proc.poll() is None:
+        stop_server(proc)
+
+
+def test_foreign_host_origin_and_content_type_are_refused(server):
+    _, url = server
+    port = urllib.parse.urlparse(url).port
+    for headers, status, needle in (
+        ({"Host": "evil.example"}, 403, "Host"),
+        ({"Host": f"evil.example:{port}"}, 403, "Host"),
+        ({"Origin": "http://evil.example"}, 403, "Origin"),
+        ({"Origin": "null"}, 403, "Origin"),
+        ({"Origin": f"http://127.0.0.1:{port + 1}"}, 403, "Origin"),
+        ({"Content-Type": "text/plain"}, 415, "Content-Type"),
+        ({"Host": "evil.example", "Origin": "http://evil.example", "Content-Type": "text/plain"}, 403, "Host"),
+    ):
+        code, res, seconds = request(url, {"n": 1}, headers)
+        assert code == status and needle in res["error"] and "\n" not in res["error"], (headers, res)
+        assert seconds < 1.0  # refused before anything was sampled
+    assert request(url, None, {"Host": "evil.example"}, method="GET", path="/")[0] == 403
+    # this server's own page, and local names
+    assert request(url, {"n": 1}, {"Origin": f"http://127.0.0.1:{port}"})[0] == 200
+    assert request(url, {"n": 1}, {"Host": f"localhost:{port}"})[0] == 200
+
+
+@pytest.mark.parametrize(
+    "raw, needle",
+    [
+        (b'{"n": ' + b"9" * 5001 + b"}", "digits"),
+        (json.dumps({"n": 1, "sampler": "euler", "options": {"shift": 1e-308}}).encode(), "options.shift"),
+        (json.dumps({"n": 1, "sampler": "adaptive", "options": {"rtol": 1e-300}}).encode(), "options.rtol"),
+        (json.dumps({"n": 100, "sampler": "adaptive", "options": {"rtol": 1e-7, "atol": 1e-7}}).encode(), "1e-05"),
+        (b'{"n": 1e400}', "n: expected an integer"),
+    ],
+)
+def test_every_input_error_is_400_with_one_line(server, raw, needle):
+    _, url = server
+    code, res, seconds = request(url, raw)
+    assert code == 400 and needle in res["error"] and "\n" not in res["error"], res
+    assert "sys." not in res["error"] and "internal" not in res["error"]
+    assert seconds < 1.0
+
+
+def test_a_normal_request_answers_within_2_s_beside_hostile_ones_and_stalled_connections(server):
+    _, url = server
+    socks = stalled(url, 200)
+    results: list = []
+    hostile = [threading.Thread(target=lambda: results.append(request(url, HOSTILE, timeout=120))) for _ in range(3)]
+    for t in hostile:
+        t.start()
+    time.sleep(1.0)  # the three are sampling
+    try:
+        timings = []
+        for seed in range(3):
+            code, res, seconds = request(url, {"n": 1, "seed": seed}, timeout=30)
+            assert code == 200, res
+            timings.append(seconds)
+        print(f"normal request beside 3 hostile + 200 stalled: {[round(t, 3) for t in timings]} s (loaded machine)")
+        assert max(timings) <= 2.0, timings
+    finally:
+        for s in socks:
+            s.close()
+        for t in hostile:
+            t.join(120)
+    assert [r[0] for r in results] == [200, 200, 200]  # the hostile ones were served too, in their turn
+
+
+@pytest.fixture
+def strict():
+    proc, url = start_server(
+        OLD_RUN,
+        *("--max-n", "100", "--max-steps", "1000", "--max-pending", "1", "--time-limit", "2"),
+        *("--timeout", "1", "--max-connections", "20"),
+    )
+    yield proc, url
+    if proc.poll() is None:
+        stop_server(proc)
+
+
+def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict):
+    proc, url = strict
+    # over the time limit: 503 after about 2 s, not the 8.5 s the work would take
+    code, res, seconds = request(url, HOSTILE)
+    assert code == 503 and "time limit" in res["error"] and seconds < 4, (res, seconds)
+    # busy: with one request sampling, the next one is 503 at once
+    worker = threading.Thread(target=lambda: request(url, HOSTILE))
+    worker.start()
+    time.sleep(0.5)
+    code, res, seconds = request(url, {"n": 1})
+    assert code == 503 and "busy" in res["error"] and seconds < 0.5, res
+    worker.join(30)
+    # a client that leaves: its work is dropped (the one slot is free again at once)
+    u = urllib.parse.urlparse(url)
+    s = socket.create_connection((u.hostname, u.port))
+    body = json.dumps({"n": 100, "sampler": "euler", "steps": 1000, "seed": 1}).encode()
+    s.sendall(
+        b"POST /api/sample HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        + f"Content-Length: {len(body)}\r\n\r\n".encode()
+        + body
+    )
+    time.sleep(0.5)
+    s.close()
+    time.sleep(0.3)
+    code, res, _ = request(url, {"n": 1})
+    assert code == 200, res
+    # a body that stops at 10 of 100 bytes: the server closes the connection after --timeout
+    (slow,) = stalled(url, 1)
+    t0 = time.perf_counter()
+    assert slow.recv(1024) == b"" and time.perf_counter() - t0 < 3
+    slow.close()
+    # the connection cap: the 21st and later idle connections get 503 without a thread
+    idle = [socket.create_connection((u.hostname, u.port), timeout=5) for _ in range(30)]
+    time.sleep(0.3)
+    refused = 0
+    for c in idle[20:]:
+        try:
+            refused += c.recv(1024).startswith(b"HTTP/1.1 503")
+        except OSError:
+            pass
+    for c in idle:
+        c.close()
+    assert refused == 10
+    time.sleep(1.5)  # the idle ones time out
+    assert request(url, {"n": 1})[0] == 200 and proc.poll() is None
+
+
+def test_sigterm_while_sampling_exits_0(strict):
+    proc, url = strict
+    worker = threading.Thread(target=lambda: request(url, HOSTILE, timeout=30))
+    worker.start()
+    time.sleep(0.8)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    worker.join(30)
+    assert proc.returncode == 0, err[-2000:]
+    assert "terminate called" not in err and "Traceback" not in err and "stopped" in err
