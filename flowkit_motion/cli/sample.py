@@ -82,7 +82,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def sampler_overrides(args: argparse.Namespace) -> dict:
     """The sampler options given on the command line (name, steps, eta, --set)."""
-    from flowkit_motion.method.config import ConfigError, parse_value
+    from flowkit_motion.method.config import parse_value
+    from flowkit_motion.method.schema import ConfigError
 
     opts: dict = {}
     if args.sampler is not None:
@@ -106,7 +107,7 @@ def parse_label(text):
     return int(text) if text.lstrip("-").isdigit() else text
 
 
-OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from")
+OPTION_WORDS = ("label", "style", "guidance", "snap", "pretrained", "reconstruct_from", "feet")
 
 
 def as_option_error(exc: ValueError) -> ValueError:
