@@ -74,4 +74,25 @@ def verify_file(path: Union[str, os.PathLike], expected: str, what: str = "file"
     return path
 
 
-__all__ = ["ChecksumError", "sha256_file", "verify_file"]
+__all__ = ["ChecksumError", "load_failure", "sha256_file", "verify_file"]
+
+
+def load_failure(exc: BaseException) -> str:
+    """One line saying why ``torch.load(..., weights_only=True)`` refused a file.
+
+    A file holding Python objects is named as such, without torch's advice to retry with
+    ``weights_only=False`` (which would run the code a poisoned file carries).
+
+    Example:
+        >>> import pickle
+        >>> advice = "Weights only load failed. Re-running `torch.load` with `weights_only` set to `False` ..."
+        >>> load_failure(pickle.UnpicklingError(advice + chr(10) + "Trying to load unsupported GLOBAL posix.system"))
+        'it holds Python objects, not only weights (unsupported GLOBAL posix.system); refused'
+    """
+    msg = str(exc)
+    if "Weights only load failed" in msg:
+        detail = next((line.strip() for line in msg.splitlines()[1:] if "GLOBAL" in line or "Unsupported" in line), "")
+        detail = detail.replace("Trying to load u", "u").split(" whose module")[0]
+        return f"it holds Python objects, not only weights{f' ({detail})' if detail else ''}; refused"
+    first = msg.splitlines()[0] if msg else ""
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__

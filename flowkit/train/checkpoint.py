@@ -23,6 +23,7 @@ from typing import Any, Optional, Union
 
 import torch
 
+from flowkit.checksum import load_failure
 from flowkit.fileio import atomic_path, fsync_dir
 
 FORMAT = "flowkit-checkpoint"
@@ -97,7 +98,7 @@ def load_checkpoint(path: Union[str, os.PathLike], map_location: Union[str, torc
     try:
         state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as exc:  # zip/pickle errors of a truncated or damaged file
-        raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({load_failure(exc)})") from exc
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a {FORMAT} file")
     version = state.get("format_version")

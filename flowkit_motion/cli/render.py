@@ -6,6 +6,14 @@ import argparse
 from pathlib import Path
 
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.data.motion import check_fps
+from flowkit_motion.data.samples import declared_values
+
+# the most frames one rendered motion may have (8 minutes at 20 fps): a GIF of more is
+# not watchable and its frames would not fit in memory
+MAX_RENDER_FRAMES = 10_000
+# the most pose values a sample file may declare to be rendered (about 400 MB as float32)
+MAX_RENDER_VALUES = 100_000_000
 
 
 def __getattr__(name: str):
@@ -45,8 +53,15 @@ def run(args: argparse.Namespace) -> int:
     if args.format and out.suffix.lower() != "." + args.format:
         out = out.with_name(out.name + "." + args.format)
     check_output_file(out, args.overwrite)
+    if args.fps is not None:
+        check_fps(args.fps, "--fps")
+    if Path(args.file).suffix.lower() == ".npz" and declared_values(args.file) > MAX_RENDER_VALUES:
+        raise ValueError(f"FILE {args.file}: declares more than {MAX_RENDER_VALUES:,} pose values; render a part of it")
     motions, skel, titles, fps = load_for_render(Path(args.file))
     motions, titles = motions[: args.max], titles[: args.max]
+    longest = max((len(m) for m in motions), default=0)
+    if longest > MAX_RENDER_FRAMES:
+        raise ValueError(f"FILE {args.file}: a motion of {longest:,} frames is over the limit of {MAX_RENDER_FRAMES:,}")
     if out.suffix.lower() == ".png":
         render_filmstrip(motions, skel, out, titles=titles, frames=args.frames)
     else:

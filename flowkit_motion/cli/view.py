@@ -17,6 +17,11 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.data.samples import declared_values
+
+# the most pose values (motions x frames x joints x 3) one page holds: about 27 MB of HTML
+# (60,000 motions made a 612 MB page at 3 GB of memory); --n picks fewer
+MAX_PAGE_VALUES = 10_000_000
 
 
 def register(subparsers) -> None:
@@ -113,6 +118,11 @@ def _bvh_group(files: List[str]):
 def _npz_group(path: Path, args):
     from flowkit_motion.data import load_samples
 
+    if declared_values(path) > 10 * MAX_PAGE_VALUES:  # not even loaded: --n could not make it fit cheaply
+        raise ValueError(
+            f"INPUT {path}: declares {declared_values(path):,} pose values, over 10 x the page limit of "
+            f"{MAX_PAGE_VALUES:,}; view a part of it (save fewer motions)"
+        )
     s = load_samples(path)
     index = _spread(_label_filter(s.label_names, s.labels, args.label, str(path)), args.n, None, args.seed)
     extra = _extra_fields(path)
@@ -198,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
             Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
             Group(f"real: {args.compare}", real, rcap),
         ]
+    values = sum(int(np.asarray(m).size) for g in groups for m in g.motions)
+    if values > MAX_PAGE_VALUES:
+        raise ValueError(
+            f"INPUT: {values:,} pose values are over the page limit of {MAX_PAGE_VALUES:,}; pick fewer motions with --n"
+        )
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
     write_page(out, groups, skel, fps, title=title, plots=plots)
     total = sum(len(g.motions) for g in groups)

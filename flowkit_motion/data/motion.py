@@ -21,7 +21,32 @@ import numpy as np
 from flowkit_motion.data.rotations import euler_to_matrix
 from flowkit_motion.data.skeletons import Skeleton
 
-__all__ = ["Motion", "CHANNELS", "channel_rotations", "channel_translations"]
+__all__ = ["Motion", "CHANNELS", "FPS_RANGE", "channel_rotations", "channel_translations", "check_fps"]
+
+# frame rates a motion may have: beyond them a file is broken or hostile (fps = 1e-300
+# made render compute a 1e300-second frame time and overflow)
+FPS_RANGE = (0.1, 10_000.0)
+
+
+def check_fps(fps: object, what: str = "fps") -> float:
+    """``fps`` as a float within :data:`FPS_RANGE`.
+
+    Raises:
+        ValueError: not a number, or outside the range (the message names ``what``).
+
+    Example:
+        >>> check_fps(20)
+        20.0
+    """
+    try:
+        f = float(fps)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected a number, got {fps!r}") from None
+    lo, hi = FPS_RANGE
+    if not (np.isfinite(f) and lo <= f <= hi):
+        raise ValueError(f"{what}: expected a frame rate in [{lo:g}, {hi:g}] frames per second, got {fps!r}")
+    return f
+
 
 # channel name (lower case) -> ("pos", axis index) or ("rot", axis letter)
 CHANNELS = {

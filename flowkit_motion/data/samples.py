@@ -15,7 +15,9 @@ Fields (format version 1):
 from __future__ import annotations
 
 import json
+import math
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List, Optional, Sequence, Union
@@ -23,9 +25,10 @@ from typing import List, Optional, Sequence, Union
 import numpy as np
 
 from flowkit_motion.data.cache import atomic_save_npz
+from flowkit_motion.data.motion import check_fps
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton, skeleton_ref
 
-__all__ = ["MotionSamples", "save_samples", "load_samples", "SAMPLES_FORMAT_VERSION"]
+__all__ = ["MotionSamples", "save_samples", "load_samples", "declared_values", "SAMPLES_FORMAT_VERSION"]
 
 SAMPLES_FORMAT_VERSION = 1
 _FIELDS = ("positions", "labels", "label_names", "skeleton", "fps", "format_version")
@@ -100,9 +103,7 @@ def _validate(positions, labels, label_names, skeleton, fps, where: str):
         raise ValueError(f"{where}labels: values must be -1 or in [0, {len(names)}), got [{lab.min()}, {lab.max()}]")
     if lab.size and not names and lab.max() >= 0:
         raise ValueError(f"{where}label_names: empty but labels go up to {lab.max()}")
-    f = float(fps)
-    if not (np.isfinite(f) and f > 0):
-        raise ValueError(f"{where}fps: expected a positive number, got {fps!r}")
+    f = check_fps(fps, f"{where}fps")
     return pos.astype(np.float32), lab, names, skel, f
 
 
@@ -200,3 +201,27 @@ def load_samples(path: Union[str, os.PathLike]) -> MotionSamples:
     return MotionSamples(
         positions=pos, labels=lab, label_names=names, skeleton=skel, fps=f, path=path, styles=st, style_names=st_names
     )
+
+
+def declared_values(path: Union[str, os.PathLike], key: str = "positions") -> int:
+    """How many values the array ``key`` of the ``.npz`` ``path`` declares, read from its
+    header alone (a 0.9 MB file of zeros can declare 900 MB of motions).
+
+    Raises:
+        ValueError: the file or its member is not a readable .npz array (names the file).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "z.npz"
+        >>> np.savez(p, positions=np.zeros((600, 60, 21, 3), np.float32))
+        >>> declared_values(p)
+        2268000
+    """
+    try:
+        with zipfile.ZipFile(path) as zf, zf.open(f"{key}.npy") as fh:
+            version = np.lib.format.read_magic(fh)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, _ = read(fh)
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: not a readable .npz sample file ({exc})") from None
+    return math.prod(shape)

@@ -34,7 +34,7 @@ from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 import numpy as np
 import torch
 
-from flowkit.checksum import sha256_file
+from flowkit.checksum import load_failure, sha256_file
 from flowkit.fileio import atomic_path
 from flowkit_motion.data.skeletons import get_skeleton
 from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
@@ -301,7 +301,7 @@ class MotionEvaluator:
         try:
             d = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:
-            raise ValueError(f"{path}: not a readable evaluator file ({type(exc).__name__}: {exc})") from exc
+            raise ValueError(f"{path}: not a readable evaluator file ({load_failure(exc)})") from exc
         if not isinstance(d, dict) or d.get("format") != FILE_FORMAT:
             raise ValueError(f"{path}: not a {FILE_FORMAT} file")
         if d.get("format_version") != FILE_FORMAT_VERSION:
@@ -394,7 +394,7 @@ def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise ValueError(f"{path}: cannot be read as a weights-only checkpoint ({exc})") from exc
+        raise ValueError(f"{path}: cannot be read as a weights-only checkpoint ({load_failure(exc)})") from exc
     state = ckpt.get("model") if isinstance(ckpt, dict) else None
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a dict with a 'model' state dict, got keys {list(ckpt)[:5]}")

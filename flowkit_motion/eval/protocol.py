@@ -38,6 +38,7 @@ import torch
 from flowkit import metrics as M
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_text
+from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
@@ -91,9 +92,9 @@ def real_pool(
     path = _pool_cache_path(ev, clips, split, per_clip, seed) if use_cache else None
     if path is not None and str(path) in _MEMORY:
         return _MEMORY[str(path)]
-    if path is not None and path.is_file():
-        with np.load(path) as z:
-            out = torch.from_numpy(z["features"]), torch.from_numpy(z["logits"]), torch.from_numpy(z["labels"])
+    cached = load_cached_npz(path, ("features", "logits", "labels")) if path is not None else None
+    if cached is not None:
+        out = tuple(torch.from_numpy(cached[k]) for k in ("features", "logits", "labels"))
         _remember(str(path), out)
         return out
     rng = np.random.default_rng(seed)
@@ -106,8 +107,6 @@ def real_pool(
         labels.append(torch.from_numpy(y))
     f, lg, y = torch.cat(feats), torch.cat(logits), torch.cat(labels)
     if path is not None:
-        from flowkit_motion.data.cache import atomic_save_npz
-
         atomic_save_npz(path, features=f.numpy(), logits=lg.numpy(), labels=y.numpy())
         _remember(str(path), (f, lg, y))
     return f, lg, y

@@ -46,7 +46,7 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
-from flowkit.checksum import ChecksumError
+from flowkit.checksum import ChecksumError, load_failure
 from flowkit.fileio import atomic_write_json
 from flowkit.outputs import clear_owned, foreign_entries
 from flowkit_motion.method.config import read_toml, save_config, upgrade_config
@@ -449,7 +449,7 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=True)
         tuple(state["latent_shape"])
     except Exception as exc:  # a truncated or foreign file of a run without checksums
-        raise ValueError(f"stage-2 checkpoint {path} is not readable ({type(exc).__name__}: {exc})") from exc
+        raise ValueError(f"stage-2 checkpoint {path} is not readable ({load_failure(exc)})") from exc
     return state
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from flowkit.checks import check_positive_int
+from flowkit.checksum import load_failure
 from flowkit.fileio import atomic_write_bytes
 
 from .model import MotionVQVAE, mpjpe, vqvae_objective
@@ -217,7 +218,7 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # a truncated or foreign file: say which one
-        raise ValueError(f"path: {path} is not a readable VQ-VAE checkpoint ({exc})") from exc
+        raise ValueError(f"path: {path} is not a readable VQ-VAE checkpoint ({load_failure(exc)})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(
             f"path: {path} is not a flowkit VQ-VAE checkpoint"

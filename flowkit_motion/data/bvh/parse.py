@@ -20,7 +20,7 @@ from typing import BinaryIO, List, Sequence, Tuple, Union
 import numpy as np
 
 from flowkit_motion.data.kinematics import forward_kinematics
-from flowkit_motion.data.motion import CHANNELS, Motion, channel_rotations, channel_translations
+from flowkit_motion.data.motion import CHANNELS, FPS_RANGE, Motion, channel_rotations, channel_translations
 
 __all__ = ["read_bvh", "parse_bvh", "brief_list", "EXAMPLE"]
 
@@ -153,8 +153,9 @@ def _parse_stream(
         raise _err(src, lineno, f"zero frames (Frames: {num_frames})")
     ft = header("Frame Time:", r"frame\s+time\s*:\s*(\S+)$")
     frame_time = _to_float(ft, src, lineno, "Frame Time")
-    if frame_time <= 0:
-        raise _err(src, lineno, f"Frame Time must be positive, got {frame_time}")
+    lo, hi = FPS_RANGE
+    if not 1.0 / hi <= frame_time <= 1.0 / lo:
+        raise _err(src, lineno, f"Frame Time must be in [{1.0 / hi:g}, {1.0 / lo:g}] seconds, got {frame_time}")
     first = lineno + 1  # 1-based line of the first data line
     num_ch = sum(len(c) for c in channels)
     values = _read_table(fh, src, first, num_ch, num_frames, size_hint, strict)

@@ -11,6 +11,7 @@ import numpy as np
 
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.data.kinematics import children_of, positions_to_rotations
+from flowkit_motion.data.motion import check_fps
 from flowkit_motion.data.rotations import matrix_to_euler
 from flowkit_motion.data.skeletons import Skeleton, get_skeleton
 
@@ -53,8 +54,7 @@ def write_bvh(
         raise ValueError(f"positions: expected (T, {J}, 3) for skeleton {skel.name!r}, got {tuple(pos.shape)}")
     if not np.isfinite(pos).all():
         raise ValueError("positions: contains NaN or inf")
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps: expected a positive number, got {fps!r}")
+    fps = check_fps(fps)
     if len(order) != 3 or set(order.upper()) != {"X", "Y", "Z"}:
         raise ValueError(f"order: expected a permutation of 'XYZ', got {order!r}")
     order = order.upper()
