@@ -23,10 +23,21 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 from flowkit.fileio import atomic_write_json
+from flowkit.outputs import check_output_folder
 
 # the pretrained model whose model-card numbers the demo prints beside its own
 PRETRAINED_NAME = "bandai-namco-2"
 DEFAULT_CONFIG = "dsdfm-quality"
+# what a demo writes into its folder: an --out holding anything else is refused, with or
+# without --overwrite / --resume, so a demo never writes into (or replaces files of) a
+# folder it did not make
+DEMO_ENTRIES = ("run", "samples.npz", "samples.gif", "bvh", "metrics.json", "metrics.md", "summary.json")
+
+
+def _demo_entry(path: Path) -> bool:
+    """An entry of a demo folder, or a temporary file / folder an interrupted write of one left."""
+    name = path.name
+    return name in DEMO_ENTRIES or any(name.startswith(f".{e}.") for e in DEMO_ENTRIES)
 
 
 def run_demo(
@@ -75,6 +86,7 @@ def run_demo(
     n_per_action = n_per_action if n_per_action is not None else (2 if quick else 60)
     if n_per_action < 1:
         raise ValueError(f"--n-per-action must be >= 1, got {n_per_action}")
+    check_output_folder(out, True, _demo_entry, "--out", "a demo's run, samples, BVH files, GIF and metrics")
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     log(f"[demo] {config} ({profile} profile, cond={cfg['data']['cond']}) -> {out.resolve()}")

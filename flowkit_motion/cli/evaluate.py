@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Optional
 
+from flowkit.outputs import add_overwrite_argument
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from flowkit_motion.cli.data import add_loader_arguments
@@ -97,6 +99,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="output prefix: writes PREFIX.json and PREFIX.md (default: next to the samples, or RUN/eval/metrics)",
     )
+    add_overwrite_argument(p, "existing PREFIX.json / PREFIX.md")
     p.set_defaults(func=run)
 
 
@@ -125,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
             reconstruct_from=args.reconstruct_from,
             name=args.name,
             out=args.out,
+            overwrite=args.overwrite,
             data_options=loader_options(args.data, args),
             plausibility=args.plausibility,
             feet=parse_feet(args.feet),

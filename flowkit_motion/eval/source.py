@@ -14,6 +14,8 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
+from flowkit.outputs import check_output_file
+
 PathLike = Union[str, "os.PathLike[str]"]
 
 
@@ -40,6 +42,7 @@ def evaluate_source(
     data_options: Optional[dict[str, Any]] = None,
     plausibility: bool = True,
     feet: Optional[list[str]] = None,
+    overwrite: bool = True,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -67,6 +70,8 @@ def evaluate_source(
             (default: the run's setting).
         reconstruct_from: with ``samples``: the run whose VQ-VAE gives the Reconstruction row.
         name: row name (default: "Generated", or the run folder's name).
+        overwrite: False refuses existing ``PREFIX.json`` / ``PREFIX.md`` before any work
+            (:class:`flowkit.outputs.OutputExistsError`; the command line's default).
         out: output prefix; writes ``PREFIX.json`` and ``PREFIX.md`` (default:
             ``<samples>.eval`` next to the sample file, ``RUN/eval/metrics``, or
             ``<model>.eval/metrics`` in the working folder for a pretrained model).
@@ -108,6 +113,7 @@ def evaluate_source(
         motions = load_samples(samples)
         default_out = Path(samples).with_suffix("")
         default_out = default_out.with_name(default_out.name + ".eval")
+        _refuse_existing(out or default_out, overwrite)
         name = name or "Generated"
         if reconstruct_from is not None:
             from flowkit_motion.method.pipeline import load
@@ -139,6 +145,7 @@ def evaluate_source(
                 MotionEvaluator.load(evaluator) if isinstance(evaluator, (str, os.PathLike)) else evaluator
             ) or load_evaluator(data, root=root, log=log, data_options=data_options)
             evaluator.check_skeleton(pipe.skeleton, f"run {run_dir}")
+        _refuse_existing(out or default_out, overwrite)
         log(f"[evaluate] sampling {n} motions from {run_dir} ({pipe.describe_sampler()})")
         motions = pipe.sample(n, label=label, seed=seed, style=style, guidance=guidance, snap=snap)
         name = name or run_dir.name
@@ -170,6 +177,12 @@ def evaluate_source(
     prefix = Path(out) if out else default_out
     paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
     return result, [Path(p) for p in paths]
+
+
+def _refuse_existing(prefix: PathLike, overwrite: bool) -> None:
+    prefix = Path(prefix)
+    for suffix in (".json", ".md"):
+        check_output_file(prefix.with_name(prefix.name + suffix), overwrite)
 
 
 def run_dataset(

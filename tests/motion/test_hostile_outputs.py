@@ -64,6 +64,19 @@ def test_every_writing_command_refuses_an_existing_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.gif", "x.html", "x.npz", "x.png"]
 
 
+def test_evaluate_and_demo_refuse_what_they_did_not_write(tmp_path):
+    prefix = tmp_path / "metrics"
+    (tmp_path / "metrics.md").write_text("my notes\n")
+    refused(motion("evaluate", "--samples", str(SAMPLES), "--out", str(prefix)), "metrics.md", "--overwrite")
+    assert (tmp_path / "metrics.md").read_text() == "my notes\n" and not (tmp_path / "metrics.json").exists()
+    project = tmp_path / "project"
+    (project / "src").mkdir(parents=True)
+    (project / "src" / "main.py").write_text("print('mine')\n")
+    for flags in ([], ["--overwrite"], ["--resume"]):
+        refused(motion("demo", "--quick", "--no-eval", "--out", str(project), *flags), "src")
+    assert sorted(p.name for p in project.iterdir()) == ["src"]
+
+
 def test_a_bvh_folder_is_replaced_as_a_whole_or_refused(tmp_path):
     out = tmp_path / "bvh"
     out.mkdir()
