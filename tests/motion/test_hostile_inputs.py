@@ -136,3 +136,19 @@ def test_view_and_render_refuse_inputs_over_their_size_limits(tmp_path):
     assert not (tmp_path / "p.html").exists()
     proc = motion("view", str(big), "--n", "16", "--out", str(tmp_path / "ok.html"))
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_a_one_line_bvh_is_refused_at_its_first_long_line(tmp_path):
+    hierarchy = (
+        "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"
+        "  End Site\n  {\n    OFFSET 0 1 0\n  }\n}\nMOTION\nFrames: 100000\nFrame Time: 0.05\n"
+    )
+    numbers = "0.123456 " * 2_000_000  # 18 MB
+    data = tmp_path / "data-on-one-line.bvh"
+    data.write_text(hierarchy + numbers + "\n")
+    with pytest.raises(ValueError, match=r"data-on-one-line\.bvh: line 14: a MOTION line longer than"):
+        read_bvh(data)
+    whole = tmp_path / "all-on-one-line.bvh"
+    whole.write_text("HIERARCHY ROOT Hips { OFFSET 0 0 0 " + numbers)
+    with pytest.raises(ValueError, match=r"all-on-one-line\.bvh: line 1: a HIERARCHY line longer than"):
+        read_bvh(whole)

@@ -76,6 +76,7 @@ def _to_float(tok: str, src: str, line: int, what: str) -> float:
 
 
 _BLOCK = 1 << 20  # bytes of MOTION data parsed at a time: bounds the text held in memory
+_MAX_HIERARCHY_LINE = 1 << 20  # bytes: a hierarchy line is a keyword and a few numbers
 _FK_CHUNK = 2048  # frames per forward-kinematics pass: bounds the temporaries
 
 
@@ -115,10 +116,12 @@ def _parse_stream(
     lineno = 0
     found_motion = False
     while True:
-        raw = fh.readline()
+        raw = fh.readline(_MAX_HIERARCHY_LINE + 1)
         if not raw:
             break
         lineno += 1
+        if len(raw) > _MAX_HIERARCHY_LINE:
+            raise _err(src, lineno, f"a HIERARCHY line longer than {_MAX_HIERARCHY_LINE:,} bytes (not a BVH file?)")
         s = _decode(raw, src, lineno).strip()
         if s.upper() == "MOTION":
             found_motion = True
@@ -281,12 +284,17 @@ def _read_table(
     line = first  # 1-based line number of the next line
     blank_at = 0  # first blank line seen (legal only if nothing follows)
     tail = b""
+    # a data line holds num_ch numbers: generously 64 bytes each (a 200 MB single line was
+    # otherwise gathered and parsed whole, at 846 MB of memory)
+    max_line = 64 * max(num_ch, 1) + 256
     while True:
         chunk = fh.read(_BLOCK)
         data = tail + chunk
         if chunk:
             cut = data.rfind(b"\n") + 1
             if cut == 0:
+                if len(data) > max_line:
+                    raise _err(src, line, f"a MOTION line longer than {max_line:,} bytes for {num_ch} values")
                 tail = data
                 continue
             block, tail = data[:cut], data[cut:]
