@@ -255,6 +255,15 @@ def _fp16_difference(run: Path, packed: Path) -> float:
     return float(abs(x.positions - y.positions).max())
 
 
+def _is_packed(folder: Path) -> bool:
+    """True when ``folder`` holds a manifest of this format (a folder :func:`pack_pretrained` wrote)."""
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("format") == FORMAT
+
+
 def pack_pretrained(
     run: Union[str, os.PathLike],
     name: str,
@@ -308,6 +317,8 @@ def pack_pretrained(
     target = out_root / name
     if target.exists() and not overwrite:
         raise ValueError(f"name: {target} exists; pass --overwrite or choose another --name")
+    if target.exists() and not _is_packed(target):  # --overwrite replaces a packed model, nothing else
+        raise ValueError(f"name: {target} is not a packed model (no {FORMAT} {MANIFEST}); refusing to replace it")
     meta = rundir.read_meta(run)
     pipe = load(run, device="cpu")
     data = pipe.config["data"]["name"]

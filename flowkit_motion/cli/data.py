@@ -10,6 +10,8 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from flowkit.outputs import add_overwrite_argument, check_output_file
+
 
 def _add_source_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", default=None, help="dataset loader for a PATH (default: guessed)")
@@ -59,6 +61,7 @@ def register(subparsers) -> None:
     split.add_argument("--test-fraction", type=float, default=0.2, help="share of each action held out (default 0.2)")
     split.add_argument("--seed", type=int, default=0, help="shuffle seed (default 0)")
     split.add_argument("--out", required=True, help="split JSON to write")
+    add_overwrite_argument(split, "an existing --out file")
     split.set_defaults(func=run_split)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -255,6 +258,7 @@ def run_split(args: argparse.Namespace) -> int:
         root = Path(args.root)
     if not 0 < args.test_fraction < 1:
         raise ValueError(f"--test-fraction: expected a number in (0, 1), got {args.test_fraction}")
+    check_output_file(args.out, args.overwrite)
     clips = load_dataset(name, split="all", root=root, **loader_options(name, args))
     by_style = name in RELEASES and RELEASES[name].split_by_style
     rep = split_report(

@@ -50,6 +50,7 @@ def test_every_writing_command_refuses_an_existing_file(tmp_path):
         ("x.html", ["view", str(SAMPLES), "--out"]),
         ("x.gif", ["render", str(SAMPLES), "--out"]),
         ("x.png", ["plot", str(OLD_RUN), "--out"]),
+        ("x.json", ["data", "split", "bandai-namco-1", "--root", str(tmp_path), "--out"]),
     ]
     for name, args in cases:
         target = tmp_path / name
@@ -61,7 +62,7 @@ def test_every_writing_command_refuses_an_existing_file(tmp_path):
     proc = motion("sample", "--run", str(OLD_RUN), "--n", "2", "--out", str(target), "--overwrite", "--no-progress")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert len(load_samples(target)) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.gif", "x.html", "x.npz", "x.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.gif", "x.html", "x.json", "x.npz", "x.png"]
 
 
 def test_evaluate_and_demo_refuse_what_they_did_not_write(tmp_path):
@@ -74,6 +75,10 @@ def test_evaluate_and_demo_refuse_what_they_did_not_write(tmp_path):
     (project / "src" / "main.py").write_text("print('mine')\n")
     for flags in ([], ["--overwrite"], ["--resume"]):
         refused(motion("demo", "--quick", "--no-eval", "--out", str(project), *flags), "src")
+    assert sorted(p.name for p in project.iterdir()) == ["src"]
+    # pack-pretrained --overwrite replaces a packed model only
+    proc = motion("pack-pretrained", "--run", str(OLD_RUN), "--name", "project", "--out", str(tmp_path), "--overwrite")
+    assert proc.returncode == 2 and "not a packed model" in proc.stderr, proc.stderr[-2000:]
     assert sorted(p.name for p in project.iterdir()) == ["src"]
 
 
