@@ -88,39 +88,46 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--max-pending and --max-connections must be >= 1, got {args.max_pending} and {args.max_connections}"
         )
-    pipe, name = load_pipeline(args)
-    plots = plot_images(args.run) if args.run else []
-    app = ViewerApp(
-        pipe,
-        name=name,
-        max_n=args.max_n,
-        max_steps=args.max_steps,
-        plots=plots,
-        time_limit_s=args.time_limit,
-        max_pending=args.max_pending,
-    )
-    try:
-        server = make_server(
-            app, args.host, args.port, quiet=args.quiet, max_connections=args.max_connections, timeout=args.timeout
-        )
-    except OSError as exc:
-        raise ValueError(f"--host/--port: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})") from None
-    host, port = server.server_address[:2]
-    shown = f"[{host}]" if ":" in host else host
-    print(f"serving {name} on http://{shown}:{port}/ (Ctrl-C stops)", flush=True)
-    # Ctrl-C and SIGTERM stop cleanly, also when started in the background (where a shell ignores SIGINT)
+    # Ctrl-C and SIGTERM stop cleanly at any moment (loading, serving, sampling), also when
+    # started in the background (where a shell ignores SIGINT)
     previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    app = server = None
     try:
+        pipe, name = load_pipeline(args)
+        plots = plot_images(args.run) if args.run else []
+        app = ViewerApp(
+            pipe,
+            name=name,
+            max_n=args.max_n,
+            max_steps=args.max_steps,
+            plots=plots,
+            time_limit_s=args.time_limit,
+            max_pending=args.max_pending,
+        )
+        try:
+            server = make_server(
+                app, args.host, args.port, quiet=args.quiet, max_connections=args.max_connections, timeout=args.timeout
+            )
+        except OSError as exc:
+            raise ValueError(
+                f"--host/--port: cannot listen on {args.host}:{args.port} ({exc.strerror or exc})"
+            ) from None
+        host, port = server.server_address[:2]
+        shown = f"[{host}]" if ":" in host else host
+        print(f"serving {name} on http://{shown}:{port}/ (Ctrl-C stops)", flush=True)
         server.serve_forever(poll_interval=0.2)
     except KeyboardInterrupt:
         pass
     finally:
-        app.stopping.set()  # sampling in progress stops at its next model evaluation
+        if app is not None:
+            app.stopping.set()  # sampling in progress stops at its next model evaluation
         for s, handler in previous.items():
             signal.signal(s, handler)
-        server.server_close()
+        if server is not None:
+            server.server_close()
     print("stopped", file=sys.stderr)
-    _leave_when_workers_are_out(app)
+    if app is not None:
+        _leave_when_workers_are_out(app)
     return 0
 
 

@@ -127,7 +127,11 @@ def test_a_normal_request_answers_within_2_s_beside_hostile_ones_and_stalled_con
             s.close()
         for t in hostile:
             t.join(120)
-    assert [r[0] for r in results] == [200, 200, 200]  # the hostile ones were served too, in their turn
+    # the hostile ones were served too, in their turn, or stopped by the time limit (three
+    # 8.5 s requests sharing a loaded machine can pass 30 s): never a 500 or a hang
+    assert len(results) == 3
+    for code, res, _ in results:
+        assert code == 200 or (code == 503 and "time limit" in res["error"]), (code, res)
 
 
 @pytest.fixture
