@@ -29,6 +29,7 @@ import shutil
 import tarfile
 import tempfile
 import warnings
+import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -335,7 +336,7 @@ def _load_all(
                 source=str(folder or archive),
                 cache=str(cpath),
             )
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # truncated too
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
             if folder is None:
                 folder = _unpack(archive, release)

@@ -40,6 +40,7 @@ import json
 import os
 import re
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -140,7 +141,7 @@ def _parse_all(
                 out[n] = r
             if list(out) == names:
                 return out, meta["warnings"], str(cpath)
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # truncated too
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
     results, notes = map_jobs(_parse_one, [(str(f), scale, up, fps, strict) for f in files], workers)
     out = dict(zip(names, results))

@@ -152,3 +152,28 @@ def test_a_one_line_bvh_is_refused_at_its_first_long_line(tmp_path):
     whole.write_text("HIERARCHY ROOT Hips { OFFSET 0 0 0 " + numbers)
     with pytest.raises(ValueError, match=r"all-on-one-line\.bvh: line 1: a HIERARCHY line longer than"):
         read_bvh(whole)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "object array"])
+def test_a_damaged_dataset_cache_heals_with_one_warning(tmp_path, monkeypatch, shared_data, damage):
+    from flowkit_motion.data import load_dataset
+
+    monkeypatch.setenv("FLOWKIT_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "capture"
+    folder.mkdir()
+    for f in sorted((shared_data / "bandai-namco-1-sample" / "data").glob("*.bvh"))[:3]:
+        shutil.copy(f, folder / f.name)
+    first = load_dataset("bvh-folder", root=folder)
+    (cached,) = (tmp_path / "cache").rglob("parsed-*.npz")
+    if damage == "truncated":
+        data = cached.read_bytes()
+        cached.write_bytes(data[: len(data) // 2])
+    else:
+        np.savez(cached, positions=np.array([object()], dtype=object), lengths=np.zeros(1), meta=np.array("{}"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        again = load_dataset("bvh-folder", root=folder)
+    unreadable = [w for w in caught if "unreadable cache" in str(w.message)]
+    assert len(unreadable) == 1 and str(cached) in str(unreadable[0].message)
+    assert [p.shape for p in again.positions] == [p.shape for p in first.positions]
+    assert load_cached_npz(cached, ("positions", "lengths", "meta")) is not None  # rewritten
