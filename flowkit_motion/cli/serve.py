@@ -15,6 +15,9 @@ import sys
 import threading
 import time
 
+from flowkit.cli_errors import command_device
+from flowkit.devices import add_device_argument
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -39,7 +42,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--timeout", type=float, default=10.0, help="seconds a connection may stay silent, then closed (default 10)"
     )
-    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    add_device_argument(p, default="cpu", what="the served model")
     p.add_argument("--quiet", action="store_true", help="no line per request on stderr")
     p.set_defaults(func=run)
 
@@ -47,6 +50,8 @@ def register(subparsers) -> None:
 def load_pipeline(args: argparse.Namespace):
     """The pipeline named by --run or --pretrained, and a name for the page."""
     import flowkit_motion
+
+    device = command_device(args.device)  # an unknown or absent device: one error line
 
     if args.pretrained is not None:
         load_pretrained = getattr(flowkit_motion, "load_pretrained", None)
@@ -60,11 +65,9 @@ def load_pipeline(args: argparse.Namespace):
             takes_device = "device" in inspect.signature(load_pretrained).parameters
         except (TypeError, ValueError):
             takes_device = False
-        pipe = (
-            load_pretrained(args.pretrained, device=args.device) if takes_device else load_pretrained(args.pretrained)
-        )
+        pipe = load_pretrained(args.pretrained, device=device) if takes_device else load_pretrained(args.pretrained)
         return pipe, args.pretrained
-    return flowkit_motion.load(args.run, device=args.device), str(args.run)
+    return flowkit_motion.load(args.run, device=device), str(args.run)
 
 
 def _interrupt(signum, frame) -> None:
