@@ -106,7 +106,7 @@ def test_render_and_export_bvh_commands(samples, tmp_path, capsys):
         np.testing.assert_allclose(back.positions, x[i], atol=1e-3)
     # a BVH can be rendered directly too (ours, and an original with its constant joint_Root)
     assert main(["render", str(files[0]), "--out", str(tmp_path / "b.gif")]) == 0
-    from flowkit_motion.cli.render import load_for_render
+    from flowkit_motion.render.files import load_for_render
 
     orig = sorted((FIX / "data").glob("*.bvh"))[0]
     motions, skel, _, fps = load_for_render(orig)

@@ -330,7 +330,7 @@ def test_cli_sample_writes_a_sample_file(tiny_run, tmp_path, capsys):
         == 0
     )
     assert not np.allclose(load_samples(snapped).positions, load_samples(out).positions, atol=1e-4)
-    code = cli_main(["sample", "--run", str(tiny_run), "--n", "2", "--label", "jog", "--out", str(out)])
+    code = cli_main(["sample", "--run", str(tiny_run), "--n", "2", "--label", "jog", "--out", str(out) + ".new.npz"])
     assert code == 2 and "valid labels: walk" in capsys.readouterr().err
 
 
