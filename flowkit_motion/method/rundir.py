@@ -168,8 +168,9 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
         return "absent"
     if not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
-    if not [p for p in out.iterdir() if p.name != LOCK_NAME]:
-        return "absent"
+    rest = [p.name for p in out.iterdir() if p.name != LOCK_NAME]
+    if not rest or (rest == [MARKER_FILE] and read_marker(out) is not None):
+        return "absent"  # empty, or a run killed before it wrote anything but its marker
     if not is_run(out):
         raise ValueError(
             f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder (no {MARKER_FILE}, "

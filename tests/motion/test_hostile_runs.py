@@ -144,3 +144,11 @@ def test_resume_of_a_complete_run_verifies_its_weights(old_run):
         fh.write(bytes([b[0] ^ 0xFF]))
     line = one_line(motion(*TINY, "--out", str(old_run), "--resume"), 1)
     assert "stage2/model.pt" in line and "--overwrite" in line and "nothing to resume" not in line, line
+
+
+def test_a_run_killed_right_after_its_marker_starts_afresh(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    rundir.write_marker(run)
+    assert rundir.folder_state(run, False, False, "R", "O") == "absent"
+    assert rundir.folder_state(run, False, True, "R", "O") == "absent"
