@@ -21,6 +21,11 @@ from flowkit_motion.cli.evaluate import parse_feet
 from flowkit_motion.cli.sample import as_option_error, parse_label
 from flowkit_motion.data import load_dataset, load_samples
 from flowkit_motion.data.clips import resample_linear
+from flowkit_motion.data.samples import declared_values
+
+# the most pose values (motions x frames x joints x 3) one page holds: about 27 MB of HTML
+# (60,000 motions made a 612 MB page at 3 GB of memory); --n picks fewer
+MAX_PAGE_VALUES = 10_000_000
 
 
 def register(subparsers) -> None:
@@ -124,6 +129,11 @@ def _bvh_group(files: List[str]):
 
 
 def _npz_group(path: Path, args):
+    if declared_values(path) > 10 * MAX_PAGE_VALUES:  # not even loaded: --n could not make it fit cheaply
+        raise ValueError(
+            f"INPUT {path}: declares {declared_values(path):,} pose values, over 10 x the page limit of "
+            f"{MAX_PAGE_VALUES:,}; view a part of it (save fewer motions)"
+        )
     s = load_samples(path)
     index = _spread(_label_filter(s.label_names, s.labels, args.label, str(path)), args.n, None, args.seed)
     extra = _extra_fields(path)
@@ -204,6 +214,11 @@ def run(args: argparse.Namespace) -> int:
             Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
             Group(f"real: {args.compare}", real, rcap),
         ]
+    values = sum(int(np.asarray(m).size) for g in groups for m in g.motions)
+    if values > MAX_PAGE_VALUES:
+        raise ValueError(
+            f"INPUT: {values:,} pose values are over the page limit of {MAX_PAGE_VALUES:,}; pick fewer motions with --n"
+        )
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
     try:
         write_page(out, groups, skel, fps, title=title, plots=plots, stats=args.stats, feet=parse_feet(args.feet))

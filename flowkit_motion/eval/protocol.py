@@ -39,7 +39,7 @@ from flowkit import metrics as M
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_text
 from flowkit_motion.data import MotionSamples, cache_dir, load_dataset, load_samples
-from flowkit_motion.data.cache import atomic_save_npz
+from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.plausibility import foot_joints
@@ -92,9 +92,9 @@ def real_pool(
     path = _pool_cache_path(ev, clips, split, per_clip, seed) if use_cache else None
     if path is not None and str(path) in _MEMORY:
         return _MEMORY[str(path)]
-    if path is not None and path.is_file():
-        with np.load(path) as z:
-            out = torch.from_numpy(z["features"]), torch.from_numpy(z["logits"]), torch.from_numpy(z["labels"])
+    cached = load_cached_npz(path, ("features", "logits", "labels")) if path is not None else None
+    if cached is not None:
+        out = tuple(torch.from_numpy(cached[k]) for k in ("features", "logits", "labels"))
         _remember(str(path), out)
         return out
     rng = np.random.default_rng(seed)

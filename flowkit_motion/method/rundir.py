@@ -48,7 +48,7 @@ from typing import Any, Mapping, Optional, Union
 
 import torch
 
-from flowkit.checksum import ChecksumError, sha256_file, verify_file
+from flowkit.checksum import ChecksumError, load_failure, sha256_file, verify_file
 from flowkit.fileio import atomic_path, atomic_write_bytes, atomic_write_json
 from flowkit.outputs import clear_owned, foreign_entries
 from flowkit.train.lock import LOCK_NAME
@@ -169,8 +169,9 @@ def folder_state(out: PathLike, overwrite: bool, resume: bool, resume_command: s
         return "absent"
     if not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
-    if not [p for p in out.iterdir() if p.name != LOCK_NAME]:
-        return "absent"
+    rest = [p.name for p in out.iterdir() if p.name != LOCK_NAME]
+    if not rest or (rest == [MARKER_FILE] and read_marker(out) is not None):
+        return "absent"  # empty, or a run killed before it wrote anything but its marker
     if not is_run(out):
         raise ValueError(
             f"refusing to write into {out}: it is not empty and not a flowkit_motion run folder (no {MARKER_FILE}, "
@@ -433,7 +434,7 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=True)
         tuple(state["latent_shape"])
     except Exception as exc:  # a truncated or foreign file of a run without checksums
-        raise ValueError(f"stage-2 checkpoint {path} is not readable ({type(exc).__name__}: {exc})") from exc
+        raise ValueError(f"stage-2 checkpoint {path} is not readable ({load_failure(exc)})") from exc
     return state
 
 
