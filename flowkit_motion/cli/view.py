@@ -22,6 +22,7 @@ from flowkit_motion.cli.sample import as_option_error, parse_label
 from flowkit_motion.data import load_dataset, load_samples
 from flowkit_motion.data.clips import resample_linear
 from flowkit_motion.data.samples import declared_values
+from flowkit_motion.render.files import load_for_render
 
 # the most pose values (motions x frames x joints x 3) one page holds: about 27 MB of HTML
 # (60,000 motions made a 612 MB page at 3 GB of memory); --n picks fewer
@@ -110,8 +111,6 @@ def load_group(
 
 
 def _bvh_group(files: List[str]):
-    from flowkit_motion.render.files import load_for_render
-
     motions, captions, skel, fps = [], [], None, None
     for i, f in enumerate(files):
         p = Path(f)
