@@ -189,7 +189,7 @@ def load_source(a: argparse.Namespace) -> tuple:
     from flowkit_motion.eval.registry import load_evaluator
 
     if a.pretrained:
-        from flowkit_motion.pretrained import pretrained_evaluators
+        from flowkit_motion.eval.shipped import pretrained_evaluators
 
         return (flowkit_motion.load_pretrained(a.pretrained), *pretrained_evaluators(a.pretrained))
     return (

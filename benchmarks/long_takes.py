@@ -12,7 +12,8 @@ from pathlib import Path
 import torch
 
 from flowkit_motion.eval.long_report import measure_long_takes
-from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
+from flowkit_motion.eval.shipped import pretrained_evaluators
+from flowkit_motion.method.packed import load_pretrained
 
 
 def main() -> int:

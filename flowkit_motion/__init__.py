@@ -34,7 +34,7 @@ _API = {
     "available_configs": "flowkit_motion.method.config",
     "load_config": "flowkit_motion.method.config",
     "load": "flowkit_motion.method.pipeline",
-    "load_pretrained": "flowkit_motion.pretrained",
+    "load_pretrained": "flowkit_motion.method.packed",
     "train_run": "flowkit_motion.method.train",
 }
 

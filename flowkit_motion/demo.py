@@ -30,9 +30,9 @@ from flowkit_motion.data import MotionSamples, load_samples
 from flowkit_motion.eval import evaluate_samples, load_evaluator, to_markdown, write_result
 from flowkit_motion.method import rundir
 from flowkit_motion.method.config import load_config, profiles_of
+from flowkit_motion.method.packed import MODEL_CARD, resolve_pretrained
 from flowkit_motion.method.pipeline import load
 from flowkit_motion.method.train import train_run
-from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
 
 # the pretrained model whose model-card numbers the demo prints beside its own
 PRETRAINED_NAME = "bandai-namco-2"

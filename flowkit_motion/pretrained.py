@@ -1,4 +1,4 @@
-"""Pretrained models shipped inside the package: pack a trained run, load it by name.
+"""Pretrained models shipped inside the package: pack a trained run (read one with :mod:`flowkit_motion.method.packed`).
 
 A pretrained folder ``flowkit_motion/pretrained/<name>/`` (or any folder) is a run folder
 (the file names of :mod:`flowkit_motion.method.rundir`) reduced to what sampling and
@@ -48,18 +48,19 @@ from flowkit.guidance import check_guidance_scale
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.registry import load_evaluator
 from flowkit_motion.method import rundir
+from flowkit_motion.method.packed import (
+    EVALUATOR_DIR,
+    EVALUATOR_FILES,
+    FORMAT,
+    FORMAT_VERSION,
+    LICENCE_FILE,
+    MANIFEST,
+    MODEL_CARD,
+    PRETRAINED_DIR,
+)
 from flowkit_motion.method.pipeline import load
 
-PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
-FORMAT = "flowkit-motion-pretrained"
-FORMAT_VERSION = 1
-MANIFEST = "manifest.json"
-MODEL_CARD = "model_card.json"
-LICENCE_FILE = "LICENCE"
 MAX_BYTES = 10 * 1024 * 1024
-EVALUATOR_DIR = "evaluators"
-EVALUATOR_FILES = {"action": Path(EVALUATOR_DIR) / "action.pt", "style": Path(EVALUATOR_DIR) / "style.pt"}
-# a pretrained folder is a run folder (file names from flowkit_motion.method.rundir) plus the evaluators
 SUBFOLDERS = (rundir.STAGE1_DIR, rundir.STAGE2_DIR, EVALUATOR_DIR)
 LICENCE_TEXT = """\
 Licence of these model weights: CC BY-NC 4.0 (Creative Commons Attribution-NonCommercial 4.0
@@ -72,152 +73,6 @@ non-commercial use only, with attribution to Bandai Namco Research Inc.
 
 The flowkit source code is licensed separately (see the project's licence).
 """
-
-
-def available_pretrained() -> list[str]:
-    """Names of the pretrained models shipped in the package (folders with a manifest)."""
-    if not PRETRAINED_DIR.is_dir():
-        return []
-    return sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / MANIFEST).is_file())
-
-
-def resolve_pretrained(name_or_path: Union[str, os.PathLike]) -> Path:
-    """The folder of a shipped name or an explicit folder path.
-
-    Raises:
-        ValueError: neither a shipped name nor a folder holding a manifest (lists the names).
-    """
-    text = str(name_or_path)
-    path = Path(text)
-    if path.is_dir() and (path / MANIFEST).is_file():
-        return path
-    shipped = PRETRAINED_DIR / text
-    if os.sep not in text and (shipped / MANIFEST).is_file():
-        return shipped
-    names = available_pretrained()
-    valid = ", ".join(names) if names else "none shipped in this installation"
-    if path.is_dir():
-        raise ValueError(f"pretrained: folder {path} has no {MANIFEST} (not a packed model); shipped models: {valid}")
-    raise ValueError(f"pretrained: unknown model {text!r}; valid: {valid} (or a folder written by pack-pretrained)")
-
-
-def verify_pretrained(folder: Union[str, os.PathLike]) -> dict[str, Any]:
-    """Check every file of a pretrained folder against its manifest; return the manifest.
-
-    Raises:
-        ValueError: unreadable manifest, a missing file or a checksum mismatch (names the file).
-    """
-    folder = Path(folder)
-    path = folder / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: unreadable manifest ({exc})") from None
-    if manifest.get("format") != FORMAT or int(manifest.get("format_version", 0)) > FORMAT_VERSION:
-        raise ValueError(f"{path}: not a {FORMAT} manifest of version <= {FORMAT_VERSION}")
-    for rel, entry in manifest["files"].items():
-        file = folder / rel
-        if not file.is_file():
-            raise ValueError(f"{file}: listed in {MANIFEST} but missing")
-        digest = sha256_file(file)
-        if digest != entry["sha256"]:
-            raise ValueError(
-                f"{file}: sha256 {digest[:16]}... does not match the manifest's {entry['sha256'][:16]}... "
-                "(file corrupted or edited)"
-            )
-    return manifest
-
-
-def load_pretrained(name_or_path: Union[str, os.PathLike], device: Optional[str] = None) -> Any:
-    """A pretrained model as a :class:`flowkit_motion.method.pipeline.MotionPipeline`, checksums verified.
-
-    Args:
-        name_or_path: a shipped name (:func:`available_pretrained`) or a folder written by
-            :func:`pack_pretrained`.
-        device: "cpu", "cuda" or None (cuda when available).
-
-    Returns:
-        The pipeline; ``pipe.model_card`` holds the model card (recommended sampling
-        settings under ``"recommended_sampling"``). The recommended guidance and snap
-        setting are the pipeline's defaults, so ``pipe.sample(n)`` samples as the card's
-        numbers were measured.
-
-    Raises:
-        ValueError: unknown name (valid ones listed) or a file whose checksum does not match.
-    """
-    folder = resolve_pretrained(name_or_path)
-    verify_pretrained(folder)
-    pipe = load(folder, device=device)
-    pipe.model_card = json.loads((folder / MODEL_CARD).read_text())
-    rec = pipe.model_card.get("recommended_sampling", {})
-    if pipe.conditional and "guidance" in rec:
-        pipe.config["stage2"]["guidance"] = float(rec["guidance"])
-    if "snap" in rec:
-        pipe.config["stage2"]["snap_to_codebook"] = bool(rec["snap"])
-    return pipe
-
-
-def recommended_sampling(
-    pipe: Any,
-    guidance: Optional[float] = None,
-    snap: Optional[bool] = None,
-) -> tuple[Optional[float], Optional[bool]]:
-    """``(guidance, snap)``: the given values, or the model card's recommendation where None.
-
-    A run without a model card, or an unconditional one (no guidance), keeps the values given.
-
-    Example:
-        >>> class Pipe: conditional, model_card = True, {"recommended_sampling": {"guidance": 2.0, "snap": False}}
-        >>> recommended_sampling(Pipe()), recommended_sampling(Pipe(), 1.5, True)
-        ((2.0, False), (1.5, True))
-    """
-    rec = (getattr(pipe, "model_card", None) or {}).get("recommended_sampling", {})
-    if guidance is None and pipe.conditional:
-        guidance = rec.get("guidance")
-    if snap is None:
-        snap = rec.get("snap")
-    return guidance, snap
-
-
-def pretrained_evaluators(name_or_path: Union[str, os.PathLike]) -> tuple[Any, Optional[Any]]:
-    """(action evaluator, style evaluator or None) shipped with a pretrained model, checksums verified."""
-    folder = resolve_pretrained(name_or_path)
-    verify_pretrained(folder)
-    style = folder / EVALUATOR_FILES["style"]
-    return (
-        MotionEvaluator.load(folder / EVALUATOR_FILES["action"]),
-        MotionEvaluator.load(style) if style.is_file() else None,
-    )
-
-
-def shipped_evaluator(target: str, version: Mapping[str, Any]) -> Optional[tuple[Path, Any]]:
-    """The evaluator a shipped pretrained model carries for this dataset version, if any.
-
-    A fresh installation then measures with the very weights the published numbers were
-    measured with, instead of training its own (minutes, and on another CPU not bit for
-    bit the same weights).
-
-    Args:
-        target: "action" or "style".
-        version: what the evaluator would be trained from now
-            (:func:`flowkit_motion.eval.train.data_version`: dataset, preprocessing,
-            split, recipe); only an evaluator whose model card records exactly this is used.
-
-    Returns:
-        (file, evaluator) with the pretrained folder's checksums verified, or None.
-    """
-    for name in available_pretrained():
-        folder = PRETRAINED_DIR / name
-        file = folder / EVALUATOR_FILES[target]
-        try:
-            card = json.loads((folder / MODEL_CARD).read_text())
-        except (OSError, json.JSONDecodeError):
-            continue  # not a usable pretrained folder; load_pretrained reports it when asked for
-        described = (card.get("evaluators") or {}).get(target) or {}
-        if file.is_file() and described.get("data") == dict(version):
-            verify_pretrained(folder)
-            return file, MotionEvaluator.load(file)
-    return None
 
 
 def _half(obj: Any) -> Any:
@@ -420,15 +275,4 @@ def pack_pretrained(
     return target
 
 
-__all__ = [
-    "MAX_BYTES",
-    "PRETRAINED_DIR",
-    "available_pretrained",
-    "load_pretrained",
-    "pack_pretrained",
-    "pretrained_evaluators",
-    "recommended_sampling",
-    "resolve_pretrained",
-    "shipped_evaluator",
-    "verify_pretrained",
-]
+__all__ = ["MAX_BYTES", "pack_pretrained"]

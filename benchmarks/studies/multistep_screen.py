@@ -69,7 +69,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     torch.set_num_threads(args.threads)
     import flowkit_motion
     from flowkit_motion.eval.protocol import evaluate_samples
-    from flowkit_motion.pretrained import pretrained_evaluators
+    from flowkit_motion.eval.shipped import pretrained_evaluators
 
     pipe = flowkit_motion.load_pretrained(args.pretrained)
     action_ev, style_ev = pretrained_evaluators(args.pretrained)

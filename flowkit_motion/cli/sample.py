@@ -22,7 +22,9 @@ from flowkit.guidance import check_guidance_scale
 from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
 from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
 from flowkit_motion.cli.train import add_progress_arguments
+from flowkit_motion.eval.footlock import foot_lock
 from flowkit_motion.method.config import parse_value
+from flowkit_motion.method.packed import load_pretrained, recommended_sampling
 from flowkit_motion.method.pipeline import is_bvh_file, load
 from flowkit_motion.method.schema import ConfigError
 
@@ -167,8 +169,6 @@ def run(args: argparse.Namespace) -> int:
         check_guidance_scale(args.guidance, "--guidance")
     guidance, snap = args.guidance, args.snap
     if args.pretrained:
-        from flowkit_motion.pretrained import load_pretrained, recommended_sampling
-
         try:
             pipe = load_pretrained(args.pretrained, device=device)
         except ValueError as exc:
@@ -203,8 +203,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_footlock(args: argparse.Namespace, pipe, samples) -> None:
     if args.foot_lock:
-        from flowkit_motion.eval.footlock import foot_lock
-
         locked = foot_lock(samples.positions, samples.skeleton).astype("float32")
         path = pipe.save(dataclasses.replace(samples, positions=locked), footlock_path(args.out))
         print(f"the same motions after the foot-lock clean-up written to {path}")

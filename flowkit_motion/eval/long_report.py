@@ -19,7 +19,7 @@ and returns, as one flat dict:
 - ``inbetween_*`` / ``edit_*``: distance of the given frames / kept joints (m).
 
 Example:
-    >>> from flowkit_motion.pretrained import load_pretrained          # doctest: +SKIP
+    >>> from flowkit_motion.method.packed import load_pretrained          # doctest: +SKIP
     >>> measure_long_takes(load_pretrained("bandai-namco-2"))["fid_ratio"]  # doctest: +SKIP
 """
 

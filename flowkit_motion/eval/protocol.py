@@ -44,6 +44,7 @@ from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
+from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
 
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
 CONDITIONAL = ("fid", "kid", "precision", "recall", "diversity", "accuracy", "multimodality")
@@ -311,8 +312,6 @@ def evaluate_samples(
         >>> res = evaluate_samples("samples.npz", n=600, repeats=20)   # doctest: +SKIP
         >>> print(to_markdown(res))                                      # doctest: +SKIP
     """
-    from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
-
     if isinstance(samples, (str, os.PathLike)):
         samples = load_samples(samples)
     if not isinstance(samples, MotionSamples):

@@ -12,6 +12,7 @@ from flowkit.fileio import atomic_write_json
 from flowkit.registry import Registry
 from flowkit_motion.data import bandai, cache_dir
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
+from flowkit_motion.eval.shipped import shipped_evaluator
 from flowkit_motion.eval.train import (
     RECIPE_VERSION,
     TRAINABLE,
@@ -103,7 +104,7 @@ def load_evaluator(
             FileNotFoundError. A Bandai release read from its default location uses the
             evaluator shipped with a pretrained model when no cached file exists and the
             shipped one was trained from the same data version
-            (:func:`flowkit_motion.pretrained.shipped_evaluator`).
+            (:func:`flowkit_motion.eval.shipped.shipped_evaluator`).
         root: dataset location for training.
         log: progress lines (None: quiet).
         target: "action", or "style" for the style evaluator (datasets with style labels).
@@ -146,8 +147,6 @@ def _trained_or_cached(
     if file.is_file():
         return MotionEvaluator.load(file)
     if root is None and not data_options:
-        from flowkit_motion.pretrained import shipped_evaluator
-
         found = shipped_evaluator(target, data_version(name))
         if found is not None:
             if log:

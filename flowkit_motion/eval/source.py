@@ -20,6 +20,9 @@ from flowkit_motion.data import load_samples
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.protocol import evaluate_samples, write_result
+from flowkit_motion.eval.registry import load_evaluator
+from flowkit_motion.eval.shipped import pretrained_evaluators
+from flowkit_motion.method.packed import load_pretrained, recommended_sampling
 from flowkit_motion.method.pipeline import load
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -122,8 +125,6 @@ def evaluate_source(
         if reconstruct_from is not None:
             raise ValueError("reconstruct_from: applies to a sample file; a run is reconstructed with its own VQ-VAE")
         if pretrained is not None:
-            from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators, recommended_sampling
-
             pipe = load_pretrained(pretrained)
             run_dir = pipe.run_dir
             guidance, snap = recommended_sampling(pipe, guidance, snap)
@@ -132,8 +133,6 @@ def evaluate_source(
             style_evaluator = style_evaluator or shipped_style
             default_out = Path(f"{run_dir.name}.eval") / "metrics"
         else:
-            from flowkit_motion.eval.registry import load_evaluator
-
             run_dir = Path(run)
             pipe = load(run_dir)
             default_out = run_dir / "eval" / "metrics"

@@ -31,7 +31,7 @@ What a take can be (:func:`generate`):
 Memory is flat in length: one window of latents at a time, no attention across windows.
 
 Example:
-    >>> from flowkit_motion.pretrained import load_pretrained
+    >>> from flowkit_motion.method.packed import load_pretrained
     >>> pipe = load_pretrained("bandai-namco-2", device="cpu")
     >>> take = generate(pipe, sequence="walk:4,run:3", seed=0)
     >>> take.samples.positions.shape, take.transitions

@@ -20,9 +20,10 @@ from flowkit_motion.data.skeletons import Skeleton
 from flowkit_motion.eval import takes
 from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.plausibility import foot_joints
+from flowkit_motion.eval.shipped import pretrained_evaluators
 from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
 from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
-from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
+from flowkit_motion.method.packed import load_pretrained
 from flowkit_motion.render.server import BadRequest, ViewerApp
 
 

@@ -17,8 +17,9 @@ import torch
 from flowkit_motion.cli import main as cli_main
 from flowkit_motion.eval import ActionRecognizer, MotionEvaluator
 from flowkit_motion.method.config import load_config
+from flowkit_motion.method.packed import load_pretrained
 from flowkit_motion.method.train import train_run
-from flowkit_motion.pretrained import MAX_BYTES, load_pretrained, pack_pretrained
+from flowkit_motion.pretrained import MAX_BYTES, pack_pretrained
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -298,8 +299,8 @@ def test_samples_with_reconstruct_from_match_evaluating_the_run(setup, tmp_path)
 
 def test_an_empty_cache_measures_with_the_shipped_evaluators(tmp_path, monkeypatch):
     from flowkit_motion.eval import load_evaluator
+    from flowkit_motion.eval.shipped import pretrained_evaluators, shipped_evaluator
     from flowkit_motion.eval.train import data_version
-    from flowkit_motion.pretrained import pretrained_evaluators, shipped_evaluator
 
     monkeypatch.setenv("FLOWKIT_CACHE", str(tmp_path / "cache"))
     lines: list[str] = []

@@ -150,7 +150,7 @@ def test_sampling_defaults_to_the_runs_guidance(guided_run):
 
 def test_demo_table_sets_the_demo_beside_the_pretrained_card():
     from flowkit_motion.demo import PRETRAINED_NAME, pretrained_comparison
-    from flowkit_motion.pretrained import MODEL_CARD, available_pretrained, resolve_pretrained
+    from flowkit_motion.method.packed import MODEL_CARD, available_pretrained, resolve_pretrained
 
     assert pretrained_comparison({"rows": {}}, "dsdfm", name="no-such-model") == ""
     if PRETRAINED_NAME not in available_pretrained():
@@ -174,7 +174,8 @@ def test_demo_table_sets_the_demo_beside_the_pretrained_card():
 
 def test_load_pretrained_samples_with_the_cards_recommended_settings(guided_run, clips, tmp_path):
     from flowkit_motion.eval import ActionRecognizer, MotionEvaluator
-    from flowkit_motion.pretrained import load_pretrained, pack_pretrained
+    from flowkit_motion.method.packed import load_pretrained
+    from flowkit_motion.pretrained import pack_pretrained
 
     torch.manual_seed(0)  # untrained evaluators: packing does not depend on their quality
     evs = {}
@@ -296,7 +297,7 @@ def test_the_shipped_model_is_what_its_profile_resolves_to():
     import json
     import tomllib
 
-    from flowkit_motion.pretrained import MODEL_CARD, resolve_pretrained
+    from flowkit_motion.method.packed import MODEL_CARD, resolve_pretrained
 
     folder = resolve_pretrained("bandai-namco-2")
     card = json.loads((folder / MODEL_CARD).read_text())
