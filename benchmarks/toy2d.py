@@ -4,7 +4,7 @@ Thin wrapper around :mod:`flowkit.bench.toy2d` (also ``flowkit toy2d``); see its
 docstring for what is trained, measured and written.
 """
 
-from flowkit.bench.toy2d import main
+from flowkit.bench.toy2d_cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -165,13 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_info.add_argument("--json", action="store_true", help="print JSON instead of text")
     p_info.set_defaults(func=_run_info)
 
-    from flowkit.bench import toy2d  # imported here: only the parser is needed for `list`
+    from flowkit.bench import toy2d, toy2d_cli  # imported here: only the parser is needed for `list`
 
     p_toy = sub.add_parser(
         "toy2d", help="run the 2-D toy benchmark (couplers x samplers)", description=toy2d.__doc__.split("\n\n")[0]
     )
-    toy2d.add_arguments(p_toy)
-    p_toy.set_defaults(func=toy2d.run_from_args)
+    toy2d_cli.add_arguments(p_toy)
+    p_toy.set_defaults(func=toy2d_cli.run_from_args)
     return parser
 
 

@@ -29,9 +29,6 @@ Run: ``flowkit toy2d`` (or ``python benchmarks/toy2d.py``); ``--quick`` for a sm
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -39,18 +36,16 @@ from typing import Any, Callable, Optional
 
 import torch
 
-import flowkit.couplers
 from flowkit import couplers, drifts, objectives, samplers
 from flowkit.bench.data2d import DISTRIBUTIONS
 from flowkit.bench.flowmetrics import straightness, wasserstein2
+from flowkit.bench.toy2d_report import plot_trajectories, write_report
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.cpus import idle_cores
-from flowkit.fileio import atomic_path, atomic_write_text
 from flowkit.fit import fitting_samplers
 from flowkit.progress import Progress
 from flowkit.registry import unknown_name
-from flowkit.train.data import NOISE, Position, derive_seed, seeded_generator, stream_batches
-from flowkit.train.trainer import _close as close_stream
+from flowkit.train.data import NOISE, Position, close_stream, derive_seed, seeded_generator, stream_batches
 from flowkit.types import Batch
 
 TASKS: dict[str, tuple[str, str]] = {  # name -> (source at t = 1, target at t = 0)
@@ -438,7 +433,7 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
                 :: max(1, cfg.straight_steps // 20), : cfg.plot_points
             ]
         # results so far, after every row: a long run that is stopped still leaves its table
-        _write_report(cfg, floors, notes, rows, out_dir)
+        write_report(asdict(cfg), floors, notes, rows, out_dir)
         s = metrics["samplers"]
         log(
             f"{task:20s} {spec['method']:20s} seed {seed}  W2 euler-1 {s['euler-1']['w2']:.3f}"
@@ -446,257 +441,6 @@ def _run(cfg: Config, out_dir: Path, log: Callable[[str], None]) -> list[dict[st
             f"dopri5 {s['dopri5']['w2']:.3f} (NFE {s['dopri5']['nfe']})  S {metrics['straightness']:.3f}  "
             f"train {timing['train_s']:.1f}s"
         )
-    _write_report(cfg, floors, notes, rows, out_dir)
+    write_report(asdict(cfg), floors, notes, rows, out_dir)
     plot_trajectories(trajectories, out_dir)
     return rows
-
-
-def _write_report(
-    cfg: Config, floors: dict[str, float], notes: list[str], rows: list[dict[str, Any]], out_dir: Path
-) -> None:
-    report = {"config": asdict(cfg), "w2_floor": floors, "notes": notes, "rows": rows}
-    atomic_write_text(out_dir / "results.json", json.dumps(report, indent=2))
-    atomic_write_text(out_dir / "results.md", markdown(report))
-
-
-def markdown(report: dict[str, Any]) -> str:
-    """The Markdown table of a report."""
-    rows = report["rows"]
-    labels: list[str] = []
-    for row in rows:
-        for label in row["samplers"]:
-            if label not in labels:
-                labels.append(label)
-    cfg = report["config"]
-    lines = [
-        "# flowkit 2-D toy benchmark",
-        "",
-        f"steps {cfg['steps']}, batch {cfg['batch']}, Adam lr {cfg['lr']},"
-        f" MLP hidden {cfg['hidden']} depth {cfg['depth']}, "
-        f"seeds {cfg['seed']}..{cfg['seed'] + cfg['seeds'] - 1}, {cfg['threads']} thread(s);"
-        f" W2 exact on {cfg['n_eval']} held-out points.",
-        "W2 floor (two independent target sets): " + ", ".join(f"{t} {v:.3f}" for t, v in report["w2_floor"].items()),
-        "",
-    ]
-    header = (
-        ["task", "method", "seed", "coupler", "λ_cl", "pair gap"]
-        + [f"W2 {l}" for l in labels]
-        + ["NFE dopri5", "straightness", "train s", "train CPU s"]
-    )
-    lines.append("| " + " | ".join(header) + " |")
-    lines.append("|" + "---|" * len(header))
-    for row in rows:
-        gap = row.get("pair_gap")
-        cells = [
-            row["task"],
-            row["method"],
-            str(row["seed"]),
-            row["coupler"],
-            f"{row['lambda_cl']:g}",
-            "n/a" if gap is None else f"{100 * gap:.2f}%",
-        ]
-        for label in labels:
-            entry = row["samplers"].get(label)
-            cells.append("n/a" if entry is None else f"{entry['w2']:.3f}")
-        dopri = row["samplers"].get("dopri5")
-        cells += [
-            str(dopri["nfe"]) if dopri else "n/a",
-            f"{row['straightness']:.4f}",
-            f"{row['train_s']:.1f}",
-            f"{row['train_cpu_s']:.1f}",
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
-    if cfg["seeds"] > 1:
-        lines += summary_lines(rows, labels)
-    lines.append(
-        "pair gap: excess squared-Euclidean cost of the training coupler over exact OT on fresh batches. "
-        f"ctransform_ot runs with max_iter={cfg['ctransform_max_iter']} here (library default 500)."
-    )
-    lines.append(
-        "straightness: Liu et al.'s E||(z1 - z0) - v(z_t, t)||^2 along the learned ODE (Euler, "
-        f"{cfg['straight_steps']} steps). Train times on a shared machine are indicative only."
-    )
-    lines.append(
-        "n/a: the sampler assumes an N(0, I) source (divsde, drift_sde) or a score model (vp_sde, ve_sde, never run)."
-    )
-    lines += [f"Note: {n}" for n in report["notes"]]
-    return "\n".join(lines) + "\n"
-
-
-def _mean_std(values: list[float]) -> str:
-    m = sum(values) / len(values)
-    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 else 0.0
-    return f"{m:.3f} ± {sd:.3f}"
-
-
-def summary_lines(rows: list[dict[str, Any]], labels: list[str]) -> list[str]:
-    """Mean ± sample std over seeds per (task, method): the noise level of each number."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for row in rows:
-        groups.setdefault((row["task"], row["method"]), []).append(row)
-    header = ["task", "method", "seeds"] + [f"W2 {l}" for l in labels] + ["NFE dopri5", "train s", "train CPU s"]
-    lines = ["Mean ± std over seeds:", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for (task, method), group in groups.items():
-        cells = [task, method, str(len(group))]
-        for label in labels:
-            vals = [r["samplers"][label]["w2"] for r in group if label in r["samplers"]]
-            cells.append(_mean_std(vals) if vals else "n/a")
-        nfe = [float(r["samplers"]["dopri5"]["nfe"]) for r in group if "dopri5" in r["samplers"]]
-        cells += [
-            _mean_std(nfe) if nfe else "n/a",
-            _mean_std([r["train_s"] for r in group]),
-            _mean_std([r["train_cpu_s"] for r in group]),
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines + [""]
-
-
-def plot_trajectories(trajectories: dict[str, dict[str, torch.Tensor]], out_dir: Path) -> list[Path]:
-    """One PNG per method: one panel per task, paths from t = 1 (blue) to t = 0 (red)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    targets = trajectories["_target"]
-    written = []
-    for method, per_task in trajectories.items():
-        if method == "_target":
-            continue
-        fig, axes = plt.subplots(1, len(per_task), figsize=(5 * len(per_task), 5), squeeze=False)
-        for ax, (task, traj) in zip(axes[0], per_task.items()):
-            tgt = targets[task].numpy()
-            ax.scatter(tgt[:, 0], tgt[:, 1], s=2, c="0.8", label="held-out target")
-            tr = traj.numpy()
-            ax.plot(tr[:, :, 0], tr[:, :, 1], c="olive", alpha=0.25, lw=0.6)
-            ax.scatter(tr[0, :, 0], tr[0, :, 1], s=4, c="tab:blue", label="source (t = 1)")
-            ax.scatter(tr[-1, :, 0], tr[-1, :, 1], s=4, c="tab:red", label="generated (t = 0)")
-            ax.set_title(f"{method}: {task}")
-            ax.set_aspect("equal")
-            ax.legend(loc="upper right", fontsize=7)
-        path = out_dir / f"trajectories_{method}.png"
-        try:
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=90)
-        finally:
-            plt.close(fig)
-        written.append(path)
-    return written
-
-
-# -- command line -------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``flowkit toy2d`` / ``benchmarks/toy2d.py``."""
-    d = Config()
-    parser.add_argument("--out", type=Path, default=Path("out/toy2d"), help="output folder (default ./out/toy2d)")
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help="tiny smoke run (seconds): " + ", ".join(f"{k}={v}" for k, v in QUICK.items()),
-    )
-    parser.add_argument("--steps", type=int, default=None, help=f"training steps per row (default {d.steps})")
-    parser.add_argument("--batch", type=int, default=None, help=f"batch size (default {d.batch})")
-    parser.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
-    parser.add_argument("--hidden", type=int, default=None, help=f"MLP width (default {d.hidden})")
-    parser.add_argument("--depth", type=int, default=None, help=f"MLP hidden layers (default {d.depth})")
-    parser.add_argument(
-        "--n-eval", type=int, default=None, dest="n_eval", help=f"held-out points for W2 (default {d.n_eval})"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    parser.add_argument("--seeds", type=int, default=1, help="number of seeds to repeat every row with (default 1)")
-    parser.add_argument(
-        "--threads", type=int, default=d.threads, help="torch threads (default 1: timings compare per core)"
-    )
-    parser.add_argument(
-        "--tasks",
-        nargs="+",
-        default=None,
-        type=_task_arg,
-        metavar="TASK",
-        help=f"tasks: {', '.join(TASKS)} (default: all)",
-    )
-    parser.add_argument("--couplers", nargs="+", default=None, help="couplers (default: every registered one)")
-    parser.add_argument("--no-dsdfm", action="store_true", help="skip the dsdfm row (lambda_cl=0.3)")
-    parser.add_argument(
-        "--dsdfm-coupler", default=d.dsdfm_coupler, help=f"coupler of the dsdfm row (default {d.dsdfm_coupler})"
-    )
-    parser.add_argument(
-        "--ctransform-max-iter",
-        type=int,
-        default=d.ctransform_max_iter,
-        help=f"L-BFGS iterations of ctransform_ot here (default {d.ctransform_max_iter})",
-    )
-    parser.add_argument("--no-torchcfm", action="store_true", help="skip the torchcfm comparison row")
-    parser.add_argument(
-        "--prefetch",
-        choices=PREFETCH_MODES,
-        default=d.prefetch,
-        help=f"where training batches are drawn and coupled (default {d.prefetch}); process: one worker "
-        "process, off the training step's critical path when a core is free",
-    )
-
-
-def _task_arg(name: str) -> str:
-    try:
-        return task_name(name)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from exc
-
-
-def config_from_args(args: argparse.Namespace) -> Config:
-    """A :class:`Config` from parsed options (``--quick`` sets the small defaults)."""
-    base = dict(QUICK) if args.quick else {}
-    for key in ("steps", "batch", "lr", "hidden", "depth", "n_eval"):
-        value = getattr(args, key)
-        if value is not None:
-            base[key] = value
-    cfg = Config(
-        seed=args.seed,
-        seeds=args.seeds,
-        threads=args.threads,
-        ctransform_max_iter=args.ctransform_max_iter,
-        dsdfm=not args.no_dsdfm,
-        dsdfm_coupler=args.dsdfm_coupler,
-        torchcfm=not args.no_torchcfm,
-        prefetch=args.prefetch,
-        **base,
-    )
-    if args.tasks:
-        cfg.tasks = list(args.tasks)
-    cfg.couplers = args.couplers
-    try:
-        cfg.check()
-    except ValueError as exc:  # name the command-line option, not the field
-        msg = str(exc)
-        field_name = msg.split(" ", 1)[0]
-        if field_name in Config.__dataclass_fields__:
-            msg = f"--{field_name.replace('_', '-')}{msg[len(field_name) :]}"
-        raise ValueError(msg) from None
-
-    for name in list(cfg.couplers or []) + [cfg.dsdfm_coupler]:
-        try:
-            flowkit.couplers.get(name)
-        except KeyError as exc:
-            raise ValueError(f"--couplers/--dsdfm-coupler: {exc.args[0] if exc.args else exc}") from None
-    return cfg
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """CLI entry: run and print where the results went."""
-    cfg = config_from_args(args)
-    start = time.perf_counter()
-    run(cfg, args.out)
-    print(f"wrote {args.out}/results.md, results.json and trajectory PNGs in {time.perf_counter() - start:.0f} s")
-    return 0
-
-
-def main(argv: Optional[list[str]] = None) -> int:
-    """``python -m flowkit.bench.toy2d [options]``."""
-    parser = argparse.ArgumentParser(prog="toy2d", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    return run_from_args(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

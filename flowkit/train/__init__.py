@@ -14,6 +14,7 @@ See docs/training.md for the run folder, checkpoints, resumption and torchrun.
 
 from flowkit.train.checkpoint import (
     CheckpointError,
+    CheckpointMismatchError,
     latest_valid_checkpoint,
     list_checkpoints,
     load_checkpoint,
@@ -23,7 +24,8 @@ from flowkit.train.checkpoint import (
 from flowkit.train.config import TrainConfig
 from flowkit.train.ema import EMA
 from flowkit.train.hooks import EMASnapshots, load_snapshots
-from flowkit.train.trainer import CheckpointMismatchError, NonFiniteLossError, Trainer, TrainResult
+from flowkit.train.result import TrainResult
+from flowkit.train.trainer import NonFiniteLossError, Trainer
 
 __all__ = [
     "EMA",

@@ -35,6 +35,10 @@ class CheckpointError(RuntimeError):
     """A checkpoint file is unreadable, corrupt, or belongs to another model/config."""
 
 
+class CheckpointMismatchError(ValueError):
+    """A checkpoint belongs to another model or config; the message names the keys."""
+
+
 def checkpoint_name(step: int) -> str:
     return f"ckpt-{step:08d}.pt"
 

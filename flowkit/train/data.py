@@ -18,6 +18,7 @@ world size (same global ``batch_size``).
 from __future__ import annotations
 
 import queue
+import signal
 import threading
 from dataclasses import dataclass
 from typing import Any, Iterator, Optional
@@ -271,8 +272,6 @@ def _ignore_stop_signals(worker_id: int) -> None:
     """Workers leave SIGINT/SIGTERM to the main process: Ctrl-C reaches the whole process
     group, and a worker dying on it would fail the step the main process still finishes
     before checkpointing. Workers exit when the main process shuts the loader down."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
@@ -343,3 +342,37 @@ def iterable_batches(data: Any, start: Position, coupler: Any, seed: int, rank: 
         if not produced:
             raise ValueError("data iterable yielded no batch in an epoch")
         epoch, index = epoch + 1, 0
+
+
+def with_positions(stream: Any, start: Position, spe: int) -> Iterator[tuple[Position, Any]]:
+    """``(position, batch)`` pairs of a stream that starts at ``start``, ``spe`` batches an epoch."""
+    epoch, index = start.epoch, start.index
+    try:
+        for batch in stream:
+            yield Position(epoch, index), batch
+            index += 1
+            if index == spe:
+                epoch, index = epoch + 1, 0
+    finally:
+        close_stream(stream)
+
+
+def close_stream(it: Any) -> None:
+    """Shut a batch stream down (a generator's ``close``, a DataLoader's workers)."""
+    for name in ("close", "_shutdown_workers"):
+        fn = getattr(it, name, None)
+        if fn is not None:
+            fn()
+
+
+def to_device(obj: Any, device: torch.device) -> Any:
+    """A batch (tensor, :class:`Batch`, or list / tuple / dict of them) moved to ``device``."""
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device, non_blocking=True)
+    if isinstance(obj, Batch):
+        return obj.to(device)
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_device(v, device) for v in obj)
+    if isinstance(obj, dict):
+        return {k: to_device(v, device) for k, v in obj.items()}
+    return obj

@@ -6,6 +6,7 @@ import os
 
 import torch
 import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
 
 
 def setup(device_type: str) -> tuple[int, int, int]:
@@ -37,3 +38,24 @@ def any_flags(flags: list[bool], world_size: int, device: torch.device) -> list[
     t = torch.tensor([float(f) for f in flags], device=device)
     dist.all_reduce(t, op=dist.ReduceOp.MAX)
     return [bool(v) for v in t.tolist()]
+
+
+def rank_device(asked: torch.device, world_size: int, local_rank: int) -> torch.device:
+    """The device this rank trains on: under torchrun each rank owns the GPU of its local
+    rank; alone, ``cuda:N`` is GPU N and ``cuda`` the current one.
+
+    Example:
+        >>> rank_device(torch.device("cpu"), 1, 0)
+        device(type='cpu')
+    """
+    if asked.type != "cuda":
+        return asked
+    index = local_rank if world_size > 1 or asked.index is None else asked.index
+    return torch.device("cuda", index)
+
+
+def wrap(model: torch.nn.Module, device: torch.device, world_size: int, local_rank: int) -> torch.nn.Module:
+    """``model`` (already on ``device``) in DistributedDataParallel when several ranks train it, else itself."""
+    if world_size == 1:
+        return model
+    return DistributedDataParallel(model, device_ids=[local_rank] if device.type == "cuda" else None)

@@ -17,92 +17,45 @@ from __future__ import annotations
 
 import math
 import os
-import random
-import shlex
-import signal
 import sys
-import threading
 import time
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence, Union
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from flowkit.devices import resolve_device
-from flowkit.fileio import fsync_dir
 from flowkit.progress import Progress, lines_wanted
 from flowkit.rng import RankGenerator
-from flowkit.train import distributed
-from flowkit.train.checkpoint import (
-    checkpoint_name,
-    compare_state_dicts,
-    latest_valid_checkpoint,
-    list_checkpoints,
-    model_signature,
-    save_checkpoint,
-)
-from flowkit.train.config import RESUMABLE_CHANGES, TrainConfig
+from flowkit.train import distributed, interrupt, trainer_state
+from flowkit.train.checkpoint import list_checkpoints
+from flowkit.train.config import TrainConfig
 from flowkit.train.data import (
     OBJECTIVE,
     BatchSource,
     Position,
+    close_stream,
     derive_seed,
     iterable_batches,
     stream_batches,
+    to_device,
+    with_positions,
 )
 from flowkit.train.ema import EMA
 from flowkit.train.metrics_csv import MetricsCSV
+from flowkit.train.result import TrainResult
 from flowkit.train.rundir import RunLog, prepare, truncate_metrics
 from flowkit.train.schedule import lr_factor
-from flowkit.types import Batch, LossOutput
+from flowkit.types import LossOutput
 
 Objective = Callable[[torch.nn.Module, Any, Optional[torch.Generator]], Union[LossOutput, torch.Tensor]]
 
 
 class NonFiniteLossError(RuntimeError):
     """The loss (or gradient norm) became NaN or inf; the message names the step."""
-
-
-class CheckpointMismatchError(ValueError):
-    """A checkpoint belongs to another model or config; the message names the keys."""
-
-
-@dataclass
-class TrainResult:
-    """What :meth:`Trainer.fit` returns.
-
-    Attributes:
-        steps: completed optimizer steps.
-        epochs: completed passes over the data (fractional; None for iterables).
-        final_loss: mean loss of the last logging interval.
-        wall_seconds: wall time of this ``fit`` call.
-        last_checkpoint: the newest checkpoint written (or resumed from).
-        best_checkpoint: ``best.pt`` when ``best_metric`` is set.
-        run_dir: the run folder, or None.
-        interrupted: stopped by SIGINT/SIGTERM (resumable).
-        metrics: mean metrics of the last logging interval.
-        stop_signal: the signal number that stopped it (None when not interrupted).
-        train_seconds: the training clock at the end (see :attr:`Trainer.train_seconds`):
-            seconds of training, counted over resumptions, without the time spent in
-            ``hooks``.
-        hook_seconds: seconds this ``fit`` call spent in ``hooks`` (not in ``train_seconds``).
-    """
-
-    steps: int
-    epochs: Optional[float]
-    final_loss: float
-    wall_seconds: float
-    last_checkpoint: Optional[Path] = None
-    best_checkpoint: Optional[Path] = None
-    run_dir: Optional[Path] = None
-    interrupted: bool = False
-    metrics: dict[str, float] = field(default_factory=dict)
-    stop_signal: Optional[int] = None
-    train_seconds: float = 0.0
-    hook_seconds: float = 0.0
 
 
 Hook = Callable[["Trainer"], None]
@@ -195,24 +148,12 @@ class Trainer:
                 "coupler option global_batch=True gathers every rank's share, but the Trainer already couples "
                 "the whole global batch on each rank: build the coupler without global_batch"
             )
-        if device_type == "cuda":
-            # under torchrun each rank owns the GPU of its local rank; alone, "cuda:N" is GPU N
-            index = local_rank if self.world_size > 1 or asked.index is None else asked.index
-            self.device = torch.device("cuda", index)
-        else:
-            self.device = asked
+        self.device = distributed.rank_device(asked, self.world_size, local_rank)
         self.is_main = self.rank == 0
 
         self.model = model.to(self.device)
         self._ema = EMA(self.model, config.ema_decay, config.ema_warmup)
-        if self.world_size > 1:
-            from torch.nn.parallel import DistributedDataParallel
-
-            self._wrapped: torch.nn.Module = DistributedDataParallel(
-                self.model, device_ids=[local_rank] if device_type == "cuda" else None
-            )
-        else:
-            self._wrapped = self.model
+        self._wrapped = distributed.wrap(self.model, self.device, self.world_size, local_rank)
         self.optimizer = optimizer if optimizer is not None else self._build_optimizer()
         self.scheduler = scheduler
         self._base_lrs = [g["lr"] for g in self.optimizer.param_groups]
@@ -319,21 +260,21 @@ class Trainer:
         if resume:
             if ckpt_dir is None:
                 raise ValueError("resume=True needs a run_dir")
-            resumed = self._resume(ckpt_dir)
+            resumed = trainer_state.resume(self, ckpt_dir)
         elif ckpt_dir is not None and list_checkpoints(ckpt_dir):
             raise ValueError(
                 f"run_dir {self.run_dir} already holds checkpoints; pass resume=True to continue it "
                 "or choose another folder"
             )
         if not resumed:
-            self._seed_globals(cfg.seed if self.rank == 0 else derive_seed(cfg.seed, 4, self.rank))
+            trainer_state.seed_globals(cfg.seed if self.rank == 0 else derive_seed(cfg.seed, 4, self.rank))
             self._train_s_before = 0.0
         self._clock_start, self._hook_s = t_start, 0.0
         log: Optional[RunLog] = None
         csv_log: Optional[MetricsCSV] = None
         if self.run_dir is not None and self.is_main:
             prepare(self.run_dir, cfg, resumed)
-            _remove_stale_temps(self.run_dir / "checkpoints")
+            trainer_state.remove_stale_temps(self.run_dir / "checkpoints")
             # lines logged after the checkpoint we restart from are logged again
             truncate_metrics(self.run_dir / "metrics.jsonl", self.step)
             log = RunLog(self.run_dir, cfg.tensorboard)
@@ -345,7 +286,7 @@ class Trainer:
         lines = Progress(
             self.stage, self.total_steps, initial=self.step, enabled=self.is_main and lines_wanted(cfg.progress)
         )
-        handlers = self._install_signal_handlers()
+        handlers = interrupt.install_stop_handlers(self)
         interval: dict[str, list[float]] = {}
         since_ckpt: dict[str, list[float]] = {}
         last_metrics: dict[str, float] = {}
@@ -389,17 +330,17 @@ class Trainer:
                     or self.step == self.total_steps
                     or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0)
                 ):
-                    self._checkpoint({k: float(np.mean(v)) for k, v in since_ckpt.items()})
+                    trainer_state.write(self, {k: float(np.mean(v)) for k, v in since_ckpt.items()})
                     since_ckpt = {}
                 if self.hooks and self.is_main:
                     self._run_hooks()
                 if stop:
                     interrupted = True
-                    self._print_resume_hint()
+                    interrupt.print_resume_hint(self)
                     break
         finally:
-            self._restore_signal_handlers(handlers)
-            _close(batches)
+            interrupt.restore_handlers(handlers)
+            close_stream(batches)
             lines.close()
             if bar is not None:
                 bar.close()
@@ -435,7 +376,7 @@ class Trainer:
 
     def _train_step(self, batch: Any) -> tuple[float, dict[str, float], bool]:
         cfg = self.config
-        batch = _to_device(batch, self.device)
+        batch = to_device(batch, self.device)
         epoch = self.position.epoch
         factor = None
         if self.scheduler is None:
@@ -513,7 +454,7 @@ class Trainer:
         spe = self._source.steps_per_epoch
         start = Position(self.step // spe, self.step % spe)
         stream = stream_batches(self._source, start, mode, cfg.coupling_workers, derive_seed(cfg.seed, 5, self.rank))
-        return _with_positions(stream, start, spe)
+        return with_positions(stream, start, spe)
 
     def _next_position(self, used: Position) -> Position:
         if self.steps_per_epoch is not None and used.index + 1 == self.steps_per_epoch:
@@ -526,200 +467,14 @@ class Trainer:
         return self.step / self.steps_per_epoch
 
     # -- checkpoints ------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Everything a bitwise resumption needs (tensors and plain values only)."""
-        import flowkit
-
-        np_state = np.random.get_state()
-        py_state = random.getstate()
-        return {
-            "step": self.step,
-            "epoch": self.position.epoch,
-            "position": {"epoch": self.position.epoch, "index": self.position.index},
-            "world_size": self.world_size,
-            "model": self.model.state_dict(),
-            "ema": self._ema.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict() if self.scheduler is not None else None,
-            "scaler": self._scaler.state_dict() if self._scaler is not None else None,
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else [],
-                "numpy": {
-                    "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-                    "pos": int(np_state[2]),
-                    "has_gauss": int(np_state[3]),
-                    "cached_gaussian": float(np_state[4]),
-                },
-                "python": {
-                    "version": int(py_state[0]),
-                    "state": torch.tensor(list(py_state[1]), dtype=torch.int64),
-                    "gauss_next": py_state[2],
-                },
-            },
-            "generators": {"objective": self._objective_gen.get_state()},
-            "config": self.config.to_dict(),
-            "model_signature": model_signature(self.model.state_dict()),
-            "best": self._best,
-            "train_seconds": self.train_seconds,
-            "versions": {"flowkit": getattr(flowkit, "__version__", None), "torch": str(torch.__version__)},
-        }
-
-    def load_state_dict(self, state: dict[str, Any], source: str = "checkpoint") -> None:
-        """Restore a :meth:`state_dict` after checking model keys/shapes and config.
-
-        Raises:
-            CheckpointMismatchError: naming mismatched model keys or config fields.
-        """
-        problems = compare_state_dicts(state["model_signature"], self.model.state_dict())
-        if problems:
-            raise CheckpointMismatchError(f"{source} is from another model: {problems}")
-        saved, now = state["config"], self.config.to_dict()
-        diff = [
-            f"{k} (checkpoint {saved.get(k)!r}, now {now.get(k)!r})"
-            for k in sorted(set(saved) | set(now))
-            if k not in RESUMABLE_CHANGES and saved.get(k) != now.get(k)
-        ]
-        if diff:
-            raise CheckpointMismatchError(
-                f"{source} was written with another config; mismatched keys: {', '.join(diff)}"
-            )
-        self.model.load_state_dict(state["model"])
-        self._ema.load_state_dict(state["ema"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self.scheduler is not None and state.get("scheduler") is not None:
-            self.scheduler.load_state_dict(state["scheduler"])
-        if self._scaler is not None and state.get("scaler") is not None:
-            self._scaler.load_state_dict(state["scaler"])
-        self.step = int(state["step"])
-        self.position = Position(int(state["position"]["epoch"]), int(state["position"]["index"]))
-        self._best = state.get("best")
-        self._train_s_before = float(state.get("train_seconds", 0.0))  # absent in older checkpoints
-        rng = state["rng"]
-        if self.rank == 0 and int(state.get("world_size", 1)) == self.world_size:
-            torch.set_rng_state(rng["torch"])
-            if self.device.type == "cuda" and rng["cuda"]:
-                torch.cuda.set_rng_state_all(rng["cuda"])
-            n = rng["numpy"]
-            np.random.set_state(
-                ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
-            )
-            p = rng["python"]
-            random.setstate((p["version"], tuple(int(v) for v in p["state"].tolist()), p["gauss_next"]))
-            self._objective_gen.set_state(state["generators"]["objective"])
-        else:
-            # other ranks (and other world sizes) get fresh, still seeded, global streams
-            self._seed_globals(derive_seed(self.config.seed, 4, self.rank, self.step))
-
-    def _resume(self, ckpt_dir: Path) -> bool:
-        found = latest_valid_checkpoint(ckpt_dir, quarantine_bad=self.is_main)
-        if self.world_size > 1:
-            torch.distributed.barrier()  # rank 0 may have renamed corrupt files meanwhile
-        if found is None:
-            if self.is_main:
-                print(f"flowkit: no valid checkpoint in {ckpt_dir}; starting from step 0", file=sys.stderr)
-            return False
-        path, state = found
-        self.load_state_dict(state, source=f"checkpoint {path}")
-        self._last_ckpt = path
-        if self.is_main:
-            print(f"flowkit: resuming from {path} (step {self.step})", file=sys.stderr)
-        return True
-
-    def _checkpoint(self, metrics: dict[str, float]) -> None:
-        ckpt_dir = self.checkpoint_dir
-        if ckpt_dir is None:
-            return
-        if self.is_main:
-            cfg = self.config
-            if self.evaluate is not None:
-                metrics = {**metrics, **{k: float(v) for k, v in self.evaluate(self).items()}}
-            new_best = False
-            if cfg.best_metric is not None:
-                if cfg.best_metric not in metrics:
-                    raise ValueError(f"best_metric {cfg.best_metric!r} is not among the metrics {sorted(metrics)}")
-                value = metrics[cfg.best_metric]
-                if math.isfinite(value) and (
-                    self._best is None
-                    or (value < self._best["value"] if cfg.best_mode == "min" else value > self._best["value"])
-                ):
-                    self._best = {"metric": cfg.best_metric, "value": value, "step": self.step}
-                    new_best = True
-            state = self.state_dict()
-            state["metrics"] = metrics
-            path = save_checkpoint(state, ckpt_dir / checkpoint_name(self.step))
-            self._last_ckpt = path
-            if new_best:
-                _link_atomic(path, ckpt_dir / "best.pt")
-            for _, old in list_checkpoints(ckpt_dir)[cfg.keep_last :]:
-                old.unlink()
-            fsync_dir(ckpt_dir)
-        else:
-            self._last_ckpt = ckpt_dir / checkpoint_name(self.step)
-
     # -- global RNGs, progress, signals --------------------------------------------------
-    @staticmethod
-    def _seed_globals(seed: int) -> None:
-        torch.manual_seed(seed)
-        np.random.seed(seed % 2**32)
-        random.seed(seed)
-
     def _progress_bar(self):
         show = self.config.progress
         if show is None:
             show = sys.stderr.isatty()
         if not show or not self.is_main:
             return None
-        from tqdm.auto import tqdm
-
         return tqdm(total=self.total_steps, initial=self.step, unit="step", dynamic_ncols=True)
-
-    def _install_signal_handlers(self) -> Optional[dict[int, Any]]:
-        if threading.current_thread() is not threading.main_thread():
-            return None  # signals can only be handled in the main thread
-        self._stop_signal = None
-
-        def handler(signum: int, frame: Any) -> None:
-            if self._stop_signal is not None:  # second signal: stop now
-                signal.signal(signum, signal.SIG_DFL)
-                raise KeyboardInterrupt
-            self._stop_signal = signum
-            if self.is_main:
-                print(
-                    f"flowkit: {signal.Signals(signum).name} received; finishing step {self.step + 1}, "
-                    "then checkpointing (send it again to stop at once)",
-                    file=sys.stderr,
-                    flush=True,
-                )
-
-        old = {}
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, handler)
-        return old
-
-    @staticmethod
-    def _restore_signal_handlers(old: Optional[dict[int, Any]]) -> None:
-        if old:
-            for sig, h in old.items():
-                signal.signal(sig, h)
-
-    def _print_resume_hint(self) -> None:
-        if not self.is_main:
-            return
-        if self.resume_command is not None:
-            cmd = self.resume_command
-        else:
-            argv = list(sys.argv)
-            if argv and argv[0] not in ("", "-c"):
-                cmd = shlex.join([sys.executable, *argv] + ([] if "--resume" in argv else ["--resume"]))
-            else:
-                cmd = f"Trainer(..., run_dir={str(self.run_dir)!r}).fit(resume=True)"
-        where = self._last_ckpt if self._last_ckpt is not None else "(no run_dir: nothing saved)"
-        print(
-            f"flowkit: stopped at step {self.step} of {self.total_steps}; checkpoint {where}\n"
-            f"flowkit: resume with: {cmd}",
-            flush=True,
-        )
 
 
 # -- small helpers ----------------------------------------------------------------------
@@ -733,54 +488,3 @@ def _split_output(out: Any) -> tuple[torch.Tensor, dict[str, float]]:
     if not isinstance(loss, torch.Tensor) or loss.numel() != 1:
         raise ValueError(f"objective loss must be a scalar tensor, got shape {tuple(getattr(loss, 'shape', ()))}")
     return loss.reshape(()), metrics
-
-
-def _to_device(obj: Any, device: torch.device) -> Any:
-    if isinstance(obj, torch.Tensor):
-        return obj.to(device, non_blocking=True)
-    if isinstance(obj, Batch):
-        return obj.to(device)
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_to_device(v, device) for v in obj)
-    if isinstance(obj, dict):
-        return {k: _to_device(v, device) for k, v in obj.items()}
-    return obj
-
-
-def _with_positions(stream: Any, start: Position, spe: int):
-    epoch, index = start.epoch, start.index
-    try:
-        for batch in stream:
-            yield Position(epoch, index), batch
-            index += 1
-            if index == spe:
-                epoch, index = epoch + 1, 0
-    finally:
-        _close(stream)
-
-
-def _close(it: Any) -> None:
-    for name in ("close", "_shutdown_workers"):
-        fn = getattr(it, name, None)
-        if fn is not None:
-            fn()
-
-
-def _link_atomic(src: Path, dst: Path) -> None:
-    """Point ``dst`` at ``src``'s content: a hard link (no copy) renamed into place."""
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    if tmp.exists():
-        tmp.unlink()
-    try:
-        os.link(src, tmp)
-    except OSError:
-        import shutil
-
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
-def _remove_stale_temps(folder: Path) -> None:
-    """Delete temp files a killed save left behind (never a finished checkpoint)."""
-    for p in folder.glob(".*.tmp*"):
-        p.unlink()

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import flowkit
-from flowkit.bench import toy2d
+from flowkit.bench import toy2d, toy2d_cli
 from flowkit.bench.data2d import sample_8gaussians, sample_moons, sample_normal
 from flowkit.bench.flowmetrics import straightness, wasserstein2
 from flowkit.cli import main
@@ -116,9 +116,9 @@ def test_task_names_are_shell_safe_and_unknown_ones_are_named(capsys):
     with pytest.raises(ValueError, match=r"unknown task 'normal->8gaussians'; did you mean 'normal-to-8gaussians'\?"):
         toy2d.Config(tasks=["normal->8gaussians", "8gaussians-to-moons"]).check()
     parser = argparse.ArgumentParser()
-    toy2d.add_arguments(parser)
+    toy2d_cli.add_arguments(parser)
     args = parser.parse_args(["--tasks", "8gaussians-to-moons"])
-    assert toy2d.config_from_args(args).tasks == ["8gaussians-to-moons"]
+    assert toy2d_cli.config_from_args(args).tasks == ["8gaussians-to-moons"]
     with pytest.raises(SystemExit):
         parser.parse_args(["--tasks", "moons-to-normal"])
     assert "unknown task 'moons-to-normal'" in capsys.readouterr().err
@@ -156,8 +156,7 @@ def test_cli_quick_run_with_every_coupler_and_torchcfm(tmp_path, capsys):
 
 @pytest.mark.parametrize("mode", ["thread", "process"])
 def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(mode):
-    from flowkit.train.data import Position, stream_batches
-    from flowkit.train.trainer import _close
+    from flowkit.train.data import Position, close_stream, stream_batches
 
     exact = flowkit.couplers.build("exact_ot")
     stream = toy2d.ToyStream("8gaussians-to-moons", batch=32, seed=3, steps=4, coupler=exact)
@@ -166,7 +165,7 @@ def test_prefetched_toy_batches_equal_the_inline_ones_and_are_optimally_paired(m
     try:
         built = [next(it) for _ in range(6)]
     finally:
-        _close(it)
+        close_stream(it)
     for (a0, a1), (b0, b1) in zip(inline, built):
         assert torch.equal(a0, b0) and torch.equal(a1, b1)
     raw0, raw1 = toy2d.ToyStream("8gaussians-to-moons", batch=32, seed=3, steps=4).build(0, 1)
