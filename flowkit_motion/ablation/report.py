@@ -1,4 +1,4 @@
-"""Tables (Markdown), ratios and plots (PNG) from finished ablation rows.
+"""Tables (Markdown) and ratios from finished ablation rows (plots: :mod:`flowkit_motion.ablation.plots`).
 
 Paper numbers are HumanAct12 numbers from the paper's own tables. They are shown in a
 separate column labelled "paper, HumanAct12 (reference only)": the measured numbers are on
@@ -14,10 +14,8 @@ Example:
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
-from flowkit.fileio import atomic_path
 from flowkit_motion.ablation.plausibility_report import plausibility_table
 
 # paper, HumanAct12: Table 3 (unconditional) and Table 4 (action-conditional)
@@ -69,16 +67,16 @@ def _params(n: Optional[int]) -> str:
     return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}k"
 
 
-def _metric(row: Mapping[str, Any], name: str) -> Optional[Mapping[str, Any]]:
+def row_metric(row: Mapping[str, Any], name: str) -> Optional[Mapping[str, Any]]:
     return row.get("metrics", {}).get(name)
 
 
-def _mean(row: Optional[Mapping[str, Any]], name: str) -> Optional[float]:
-    m = None if row is None else _metric(row, name)
+def row_mean(row: Optional[Mapping[str, Any]], name: str) -> Optional[float]:
+    m = None if row is None else row_metric(row, name)
     return None if m is None else m["mean"]
 
 
-def _by_id(rows: Sequence[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+def rows_by_id(rows: Sequence[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
     return {r["id"]: r for r in rows}
 
 
@@ -88,7 +86,7 @@ def _table(head: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def _group(rows: Sequence[Mapping[str, Any]], group: str) -> list[Mapping[str, Any]]:
+def group_rows(rows: Sequence[Mapping[str, Any]], group: str) -> list[Mapping[str, Any]]:
     return [r for r in rows if r.get("group") == group]
 
 
@@ -109,7 +107,7 @@ def _reconstruction_line(rows: Sequence[Mapping[str, Any]], cols: Sequence[str])
 
 # ---------------------------------------------------------------------------- tables
 def table3(rows: Sequence[Mapping[str, Any]]) -> str:
-    t3 = _group(rows, "table3")
+    t3 = group_rows(rows, "table3")
     if not t3:
         return ""
     steps = sorted({r["params"]["steps"] for r in t3})
@@ -128,7 +126,7 @@ def table3(rows: Sequence[Mapping[str, Any]]) -> str:
                 cells.append("not run")
             else:
                 cells.append(
-                    f"{r['timing']['inference_s']:.3f} / {_fmt(_metric(r, 'fid'), 2)} "
+                    f"{r['timing']['inference_s']:.3f} / {_fmt(row_metric(r, 'fid'), 2)} "
                     f"({r['timing']['samples_per_s']:.0f})"
                 )
         ref = []
@@ -147,8 +145,8 @@ def table3(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
     """The paper's efficiency claims as measured ratios (Markdown and a dict)."""
-    by = _by_id(rows)
-    t3 = _group(rows, "table3")
+    by = rows_by_id(rows)
+    t3 = group_rows(rows, "table3")
     train = {}
     for r in t3:
         train.setdefault(r["params"]["method"], r["train"].get("stage2_train_s"))
@@ -200,12 +198,16 @@ def ratios(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
         out["sampling_only_speedup_derode1_over_vpsde_max_steps"] = sp_only
         lines.append(
             [
-                f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(_metric(one, 'fid'), 2)} vs "
-                f"{_fmt(_metric(vp, 'fid'), 2)})",
+                f"speed-up of DerODE 1 step over VPSDE {top} steps (FID {_fmt(row_metric(one, 'fid'), 2)} vs "
+                f"{_fmt(row_metric(vp, 'fid'), 2)})",
                 "not reported",
                 f"{sp:.1f}x (stage-2 sampling alone: {sp_only:.0f}x)",
                 "faster"
-                + (" and FID no worse" if (_mean(one, "fid") or 0) <= (_mean(vp, "fid") or 0) else ", but FID worse"),
+                + (
+                    " and FID no worse"
+                    if (row_mean(one, "fid") or 0) <= (row_mean(vp, "fid") or 0)
+                    else ", but FID worse"
+                ),
             ]
         )
     if not lines:
@@ -237,7 +239,7 @@ def metric_table(
         if line:
             lines.append(line + ["—"] * len(extra) + (["—"] if ref is not None else []))
     for r in rows:
-        cells = [r["label"]] + [_fmt(_metric(r, c)) for c in cols] + [fn(r) for _, fn in extra]
+        cells = [r["label"]] + [_fmt(row_metric(r, c)) for c in cols] + [fn(r) for _, fn in extra]
         if ref is not None:
             cells.append(ref.get(r.get("params", {}).get("method", ""), "—"))
         lines.append(cells)
@@ -308,7 +310,7 @@ def ttq_thresholds(rows: Sequence[Mapping[str, Any]], base: str = "vpsde") -> li
         >>> ttq_thresholds(rows)
         [('VPSDE final FID', 2.5), ('2 x VPSDE final FID', 5.0)]
     """
-    for r in _group(rows, "time-to-quality"):
+    for r in group_rows(rows, "time-to-quality"):
         if r["params"].get("method") == base:
             f = float(r["final_fid"])
             return [(f"{base.upper()} final FID", f), (f"2 x {base.upper()} final FID", 2 * f)]
@@ -317,7 +319,7 @@ def ttq_thresholds(rows: Sequence[Mapping[str, Any]], base: str = "vpsde") -> li
 
 def ttq_table(rows: Sequence[Mapping[str, Any]]) -> tuple[str, dict[str, Any]]:
     """The time-to-quality table (Markdown) and its numbers (method -> threshold label -> seconds)."""
-    ttq = _group(rows, "time-to-quality")
+    ttq = group_rows(rows, "time-to-quality")
     if not ttq:
         return "", {}
     thresholds = ttq_thresholds(ttq)
@@ -386,24 +388,24 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         ("The paper's efficiency claims, as ratios", ratio_text),
         (
             "Table 2 analogue: action-conditional",
-            metric_table(_group(rows, "cond"), COND_COLS, [("#params", _params_cell)], PAPER_COND),
+            metric_table(group_rows(rows, "cond"), COND_COLS, [("#params", _params_cell)], PAPER_COND),
         ),
         (
             "Tables 1 and 5 analogue: unconditional",
-            metric_table(_group(rows, "uncond"), UNCOND_COLS, [("#params", _params_cell)], PAPER_UNCOND),
+            metric_table(group_rows(rows, "uncond"), UNCOND_COLS, [("#params", _params_cell)], PAPER_UNCOND),
         ),
         (
             "Coupler ablation (with stage-2 training cost)",
-            metric_table(_group(rows, "coupler"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
+            metric_table(group_rows(rows, "coupler"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
         ),
         (
             "lambda_cl ablation",
-            metric_table(_group(rows, "lambda"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
+            metric_table(group_rows(rows, "lambda"), COND_COLS, [("stage-2 training (s)", _train_s)], real=False),
         ),
         (
             "DivSDE eta (100 steps): diversity and the displacement over DerODE alone",
             metric_table(
-                _group(rows, "eta"),
+                group_rows(rows, "eta"),
                 COND_COLS,
                 [("latent displacement std", _disp), ("motion displacement (m)", _disp_m)],
             ),
@@ -411,7 +413,7 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         (
             "Sampler steps",
             metric_table(
-                _group(rows, "steps"),
+                group_rows(rows, "steps"),
                 COND_COLS,
                 [
                     ("steps", lambda r: _num(r["params"].get("steps"))),
@@ -422,7 +424,7 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
                 real=False,
             ),
         ),
-        ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
+        ("Latent: z vs zq, snap to codebook", metric_table(group_rows(rows, "latent"), COND_COLS, real=False)),
         ("Plausibility: foot skating, jerk, bone lengths", plausibility_table(rows)),
         ("Time to quality: FID against stage-2 training seconds", ttq_text),
     ]
@@ -430,115 +432,6 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         if body:
             parts.append(f"## {title}\n\n{body}")
     return "\n".join(parts) + "\n", ratio_values
-
-
-# ---------------------------------------------------------------------------- plots
-def write_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
-    """fid_vs_steps.png, fid_vs_time.png, diversity_vs_eta.png, fid_vs_train_seconds.png (those with data); returns
-    the paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    written = []
-
-    def save(fig: Any, name: str) -> None:
-        path = folder / name
-        try:
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-        finally:
-            plt.close(fig)
-        written.append(path)
-
-    def series(group: str, key: str) -> dict[str, list[Mapping[str, Any]]]:
-        out: dict[str, list[Mapping[str, Any]]] = {}
-        for r in _group(rows, group):
-            if r["params"].get("steps") is not None:
-                out.setdefault(f"{r['params'][key]} ({group})", []).append(r)
-        return {k: sorted(v, key=lambda r: r["params"]["steps"]) for k, v in out.items()}
-
-    curves = {**series("table3", "method"), **series("steps", "sampler")}
-    if curves:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for name, rs in curves.items():
-            xs = [r["params"]["steps"] for r in rs]
-            ys = [_mean(r, "fid") for r in rs]
-            es = [_metric(r, "fid")["interval"] for r in rs]
-            ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=name)
-        ax.set_xscale("log")
-        ax.set_xlabel("sampler steps")
-        ax.set_ylabel("FID (Bandai-Namco-2 evaluator)")
-        ax.set_title("FID vs steps")
-        ax.legend(fontsize=7)
-        save(fig, "fid_vs_steps.png")
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for name, rs in curves.items():
-            xs = [r["timing"]["inference_s"] for r in rs]
-            ys = [_mean(r, "fid") for r in rs]
-            ax.plot(xs, ys, marker="o", label=name)
-            for r, x, y in zip(rs, xs, ys):
-                ax.annotate(str(r["params"]["steps"]), (x, y), fontsize=6)
-        one = _by_id(rows).get("cond-derode1")
-        if one:
-            ax.plot(
-                [one["timing"]["inference_s"]], [_mean(one, "fid")], marker="*", ms=12, ls="", label="DerODE 1 step"
-            )
-        ax.set_xscale("log")
-        ax.set_xlabel(f"inference seconds per batch of {next(iter(curves.values()))[0]['timing']['batch']}")
-        ax.set_ylabel("FID")
-        ax.set_title("FID vs inference time")
-        ax.legend(fontsize=7)
-        save(fig, "fid_vs_time.png")
-    eta = sorted(_group(rows, "eta"), key=lambda r: r["params"]["eta"])
-    if eta:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        xs = [r["params"]["eta"] for r in eta]
-        for m, style in (("diversity", "o-"), ("multimodality", "s-")):
-            if _metric(eta[0], m):
-                ax.errorbar(
-                    xs,
-                    [_mean(r, m) for r in eta],
-                    yerr=[_metric(r, m)["interval"] for r in eta],
-                    fmt=style,
-                    capsize=3,
-                    label=f"{m} (generated)",
-                )
-                real = eta[0].get("real", {}).get(m)
-                if real:
-                    ax.axhline(real["mean"], ls="--", lw=1, color="gray")
-        ax.set_xlabel("DivSDE eta (100 steps)")
-        ax.set_ylabel("diversity / multimodality (dashed: real)")
-        ax2 = ax.twinx()
-        ax2.plot(xs, [r["displacement"]["latent_std"] for r in eta], "k^:", label="latent displacement std")
-        ax2.set_ylabel("std(DivSDE - DerODE 1 step), latent")
-        ax.legend(fontsize=7, loc="upper left")
-        ax2.legend(fontsize=7, loc="lower right")
-        ax.set_title("Diversity vs eta")
-        save(fig, "diversity_vs_eta.png")
-    ttq = _group(rows, "time-to-quality")
-    if ttq:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for r in ttq:
-            ax.plot(
-                [p["train_s"] for p in r["curve"]],
-                [p["fid"] for p in r["curve"]],
-                marker="o",
-                ms=3,
-                label=f"{r['label']} ({r['sampler']['name']})",
-            )
-        for (name, v), style in zip(ttq_thresholds(ttq), ("--", ":")):
-            ax.axhline(v, ls=style, lw=1, color="gray", label=name)
-        ax.set_yscale("log")
-        ax.set_xlabel("stage-2 training seconds (trainer clock, snapshots and FID excluded)")
-        ax.set_ylabel(f"FID (n = {ttq[0]['eval']['n']}, Bandai-Namco-2 evaluator)")
-        ax.set_title("FID vs training time")
-        ax.legend(fontsize=7)
-        save(fig, "fid_vs_train_seconds.png")
-    return written
 
 
 __all__ = [
@@ -551,5 +444,4 @@ __all__ = [
     "time_to_reach",
     "ttq_table",
     "ttq_thresholds",
-    "write_plots",
 ]

@@ -37,7 +37,8 @@ from flowkit.cli_errors import guarded, signals_raise
 from flowkit.devices import add_device_argument, resolve_device
 from flowkit.progress import track
 from flowkit_motion.ablation.measure import Trainings, measure_curve, measure_row, plan_digest, stratified_subset
-from flowkit_motion.ablation.report import tables_markdown, write_plots
+from flowkit_motion.ablation.plots import write_plots
+from flowkit_motion.ablation.report import tables_markdown
 from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
 from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
 from flowkit_motion.eval import load_evaluator

@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 
 from flowkit.outputs import add_overwrite_argument, check_output_folder
+from flowkit_motion.data import load_samples
+from flowkit_motion.method.bvh_files import is_bvh_file, write_bvh_files
 
 
 def register(subparsers) -> None:
@@ -18,9 +20,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.data import load_samples
-    from flowkit_motion.method.pipeline import is_bvh_file, write_bvh_files
-
     check_output_folder(args.out, args.overwrite, is_bvh_file, "--out", "BVH files")
     s = load_samples(Path(args.file))
     write_bvh_files(

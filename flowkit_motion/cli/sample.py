@@ -23,9 +23,10 @@ from flowkit.outputs import add_overwrite_argument, check_output_file, check_out
 from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
 from flowkit_motion.cli.train import add_progress_arguments
 from flowkit_motion.eval.footlock import foot_lock
+from flowkit_motion.method.bvh_files import is_bvh_file
 from flowkit_motion.method.config import parse_value
 from flowkit_motion.method.packed import load_pretrained, recommended_sampling
-from flowkit_motion.method.pipeline import is_bvh_file, load
+from flowkit_motion.method.pipeline import load
 from flowkit_motion.method.schema import ConfigError
 
 

@@ -17,7 +17,8 @@ Definitions and protocol: docs/metrics.md.
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
 from flowkit_motion.eval.model import ActionRecognizer
 from flowkit_motion.eval.plausibility import Plausibility, measure_plausibility
-from flowkit_motion.eval.protocol import evaluate_motions, evaluate_samples, real_pool, to_markdown, write_result
+from flowkit_motion.eval.pools import real_pool
+from flowkit_motion.eval.protocol import evaluate_motions, evaluate_samples, to_markdown, write_result
 from flowkit_motion.eval.registry import cached_path, load_evaluator
 from flowkit_motion.eval.train import TrainEvaluatorConfig, train_evaluator
 

@@ -34,7 +34,7 @@ from flowkit.metrics.fid import fid
 from flowkit_motion.data import load_dataset
 from flowkit_motion.eval import takes
 from flowkit_motion.eval.plausibility import foot_joints
-from flowkit_motion.eval.protocol import real_pool
+from flowkit_motion.eval.pools import real_pool
 from flowkit_motion.method.given import joint_indices
 from flowkit_motion.method.long import generate
 

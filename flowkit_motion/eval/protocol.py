@@ -26,7 +26,6 @@ Each metric is reported as mean and 1.96 * std / sqrt(R) over the repeats.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -38,12 +37,12 @@ import torch
 from flowkit import metrics as M
 from flowkit.checks import check_positive_int
 from flowkit.fileio import atomic_write_text
-from flowkit_motion.data import MotionSamples, cache_dir, load_dataset, load_samples
-from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
+from flowkit_motion.data import MotionSamples, load_dataset, load_samples
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
+from flowkit_motion.eval.pools import draw_matched, real_pool, reconstructed_pool, stratified_counts, subsample
 from flowkit_motion.eval.registry import BY_SKELETON, load_evaluator
 
 UNCONDITIONAL = ("fid", "kid", "precision", "recall", "diversity")
@@ -58,154 +57,7 @@ TITLES = {
     "multimodality": "Multimodality →",
     "style_accuracy": "Style acc. ↑",
 }
-POOL_VERSION = 1
 GEN_STREAM = 1_000_003  # seed offset of the generated-set random stream
-
-
-# -------------------------------------------------------------------- real windows
-def _pool_cache_path(ev: MotionEvaluator, clips: Any, split: str, per_clip: int, seed: int) -> Optional[Path]:
-    key = json.dumps(
-        [
-            POOL_VERSION,
-            ev.checksum,
-            clips.dataset,
-            split,
-            clips.cache_file,
-            list(clips.names),
-            per_clip,
-            seed,
-            ev.length,
-        ]
-    )
-    h = hashlib.sha256(key.encode()).hexdigest()[:20]
-    return cache_dir() / "eval-features" / f"{ev.name}-{split}-{h}.npz"
-
-
-def real_pool(
-    ev: MotionEvaluator, clips: Any, split: str, per_clip: int = 3, seed: int = 0, use_cache: bool = True
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Features, logits and labels of ``per_clip`` random windows of every clip.
-
-    Window w of all clips is ``clips.windows(length, "random", rng)`` with one numpy
-    Generator seeded by ``seed`` (w = 0 .. per_clip-1 in turn). Results are cached under
-    cache_dir()/eval-features keyed by evaluator checksum, clip list and seed.
-    """
-    path = _pool_cache_path(ev, clips, split, per_clip, seed) if use_cache else None
-    if path is not None and str(path) in _MEMORY:
-        return _MEMORY[str(path)]
-    cached = load_cached_npz(path, ("features", "logits", "labels")) if path is not None else None
-    if cached is not None:
-        out = tuple(torch.from_numpy(cached[k]) for k in ("features", "logits", "labels"))
-        _remember(str(path), out)
-        return out
-    rng = np.random.default_rng(seed)
-    feats, logits, labels = [], [], []
-    for _ in range(per_clip):
-        x, y = clips.windows(ev.length, mode="random", rng=rng)
-        f, lg = ev.features_and_logits(x)
-        feats.append(f)
-        logits.append(lg)
-        labels.append(torch.from_numpy(y))
-    f, lg, y = torch.cat(feats), torch.cat(logits), torch.cat(labels)
-    if path is not None:
-        atomic_save_npz(path, features=f.numpy(), logits=lg.numpy(), labels=y.numpy())
-        _remember(str(path), (f, lg, y))
-    return f, lg, y
-
-
-_MEMORY: dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
-
-
-def reconstructed_pool(
-    evs: list[MotionEvaluator],
-    clips: Any,
-    per_clip: int,
-    seed: int,
-    reconstruct: Callable[[np.ndarray], np.ndarray],
-    batch_size: int = 512,
-) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Features and logits of :func:`real_pool`'s windows (same seed, same order) after ``reconstruct``.
-
-    Args:
-        evs: evaluators to score the reconstructions with (the first one's length is used).
-        clips: the clips the pool was drawn from.
-        per_clip, seed: as given to :func:`real_pool`.
-        reconstruct: (N, T, J, 3) motions -> (N, T, J, 3) motions (e.g. a VQ-VAE round trip).
-        batch_size: windows per ``reconstruct`` call.
-
-    Returns:
-        One ``(features, logits)`` per evaluator, row-aligned with ``real_pool(ev, clips, ...,
-        per_clip, seed)``.
-    """
-    rng = np.random.default_rng(seed)
-    out: list[tuple[list[torch.Tensor], list[torch.Tensor]]] = [([], []) for _ in evs]
-    for _ in range(per_clip):
-        x, _ = clips.windows(evs[0].length, mode="random", rng=rng)
-        for s in range(0, len(x), batch_size):
-            xr = np.asarray(reconstruct(x[s : s + batch_size]), dtype=np.float32)
-            if xr.shape != x[s : s + batch_size].shape:
-                raise ValueError(
-                    f"reconstruct returned shape {xr.shape} for windows of shape {x[s : s + batch_size].shape}"
-                )
-            for ev, (feats, logits) in zip(evs, out):
-                f, lg = ev.features_and_logits(xr)
-                feats.append(f)
-                logits.append(lg)
-    return [(torch.cat(f), torch.cat(lg)) for f, lg in out]
-
-
-def _remember(key: str, value: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> None:
-    # a few pools (train + test of one or two evaluators) cover an ablation's repeated calls
-    if len(_MEMORY) >= 8:
-        _MEMORY.pop(next(iter(_MEMORY)))
-    _MEMORY[key] = value
-
-
-def _stratified_counts(counts: torch.Tensor, n: int) -> torch.Tensor:
-    """Split n over classes proportionally to ``counts`` (largest remainder; sums to n)."""
-    share = counts.double() * n / counts.sum()
-    out = share.floor().long()
-    rest = n - int(out.sum())
-    if rest:
-        order = torch.argsort(share - out.double(), descending=True, stable=True)
-        out[order[:rest]] += 1
-    return out
-
-
-def _subsample(labels: Optional[torch.Tensor], total: int, n: int, g: torch.Generator) -> torch.Tensor:
-    """n of ``total`` samples; labelled files keep their label proportions (stratified)."""
-    if total == n:
-        return torch.arange(total)
-    if labels is None:
-        return torch.randperm(total, generator=g)[:n]
-    counts = _stratified_counts(torch.bincount(labels), n)
-    picks = []
-    for c, k in enumerate(counts.tolist()):
-        rows = torch.nonzero(labels == c).flatten()
-        picks.append(rows[torch.randperm(rows.numel(), generator=g)[:k]])
-    return torch.cat(picks)
-
-
-def _draw_matched(
-    pool_labels: torch.Tensor, counts: torch.Tensor, g: torch.Generator, what: str, notes: list[str]
-) -> torch.Tensor:
-    """Indices into the pool with ``counts[c]`` rows of each class c (without replacement when possible)."""
-    out = []
-    for c, k in enumerate(counts.tolist()):
-        if k == 0:
-            continue
-        rows = torch.nonzero(pool_labels == c).flatten()
-        if rows.numel() == 0:
-            raise ValueError(f"{what}: class {c} is needed {k} times but has no clips")
-        if k <= rows.numel():
-            pick = rows[torch.randperm(rows.numel(), generator=g)[:k]]
-        else:
-            msg = f"{what}: class {c} needs {k} windows but the pool has {rows.numel()}; drawn with replacement"
-            if msg not in notes:
-                notes.append(msg)
-            pick = rows[torch.randint(0, rows.numel(), (k,), generator=g)]
-        out.append(pick)
-    return torch.cat(out)
 
 
 # -------------------------------------------------------------------- metrics of one set
@@ -413,7 +265,7 @@ def evaluate_samples(
         )
 
     if conditional:
-        counts_all = _stratified_counts(torch.bincount(labels_all, minlength=C), n)
+        counts_all = stratified_counts(torch.bincount(labels_all, minlength=C), n)
         too_few = [ev.label_names[c] for c in range(C) if 0 < counts_all[c] < multimodality_pairs]
         if too_few:
             raise ValueError(
@@ -427,14 +279,14 @@ def evaluate_samples(
         # compared against the very same real sets, whatever the size of its sample file
         g = torch.Generator().manual_seed(seed + r)
         g_gen = torch.Generator().manual_seed(GEN_STREAM + seed + r)
-        pick = _subsample(labels_all if conditional else None, total, n, g_gen)
+        pick = subsample(labels_all if conditional else None, total, n, g_gen)
         if conditional:
             counts = torch.bincount(labels_all[pick], minlength=C)
         else:
             # unconditional: real sets follow the train split's label distribution
             counts = torch.bincount(tr_y[torch.randint(0, len(tr_y), (n,), generator=g)], minlength=C)
-        ref_idx = _draw_matched(tr_y, counts, g, "train pool", notes)
-        real_idx = _draw_matched(te_y, counts, g, "test pool", notes)
+        ref_idx = draw_matched(tr_y, counts, g, "train pool", notes)
+        real_idx = draw_matched(te_y, counts, g, "test pool", notes)
         if rec_f is not None:  # the Real row's random draws, replayed on the reconstructed windows
             g_rec = torch.Generator()
             g_rec.set_state(g.get_state())

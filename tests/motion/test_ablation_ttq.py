@@ -18,7 +18,8 @@ import pytest
 import torch
 
 from flowkit_motion.ablation.measure import Trainings, plan_digest
-from flowkit_motion.ablation.report import tables_markdown, time_to_reach, ttq_table, ttq_thresholds, write_plots
+from flowkit_motion.ablation.plots import write_plots
+from flowkit_motion.ablation.report import tables_markdown, time_to_reach, ttq_table, ttq_thresholds
 from flowkit_motion.ablation.runner import run_ablation
 from flowkit_motion.ablation.spec import SCALES, TRAININGS, TTQ_GROUP, TTQ_METHODS, build_plan, select_rows
 
