@@ -25,6 +25,8 @@ import scipy
 import torch
 
 import flowkit
+from flowkit.bench import toy2d, toy2d_cli
+from flowkit.cli_errors import guarded
 from flowkit.couplers import auction
 from flowkit.registry import Registry
 
@@ -165,8 +167,6 @@ def build_parser() -> argparse.ArgumentParser:
     p_info.add_argument("--json", action="store_true", help="print JSON instead of text")
     p_info.set_defaults(func=_run_info)
 
-    from flowkit.bench import toy2d, toy2d_cli  # imported here: only the parser is needed for `list`
-
     p_toy = sub.add_parser(
         "toy2d", help="run the 2-D toy benchmark (couplers x samplers)", description=toy2d.__doc__.split("\n\n")[0]
     )
@@ -184,8 +184,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     Returns:
         Process exit code: 0, 1 (runtime failure), 2 (bad argument), 130/143 (interrupted).
     """
-    from flowkit.cli_errors import guarded
-
     args = build_parser().parse_args(argv)
     return guarded(f"flowkit {args.command}", lambda: args.func(args), debug=args.debug)
 

@@ -32,7 +32,10 @@ import signal
 import sys
 import threading
 import traceback
+import warnings
 from typing import Any, Callable, Iterator, Optional
+
+from flowkit.devices import resolve_device
 
 MAX_MESSAGE = 1200  # two full command lines (a resume hint) fit; a dumped tensor does not
 
@@ -53,8 +56,6 @@ def command_device(name: Optional[str]) -> Any:
         >>> command_device("cpu")
         device(type='cpu')
     """
-    from flowkit.devices import resolve_device
-
     try:
         return resolve_device(name)
     except ValueError as exc:
@@ -183,7 +184,6 @@ def guarded(
     Returns:
         The exit code.
     """
-    import warnings
 
     def show(message: Any, category: type, filename: str, lineno: int, file: Any = None, line: Any = None) -> None:
         print(f"{prog}: warning: {one_line(message)}", file=sys.stderr, flush=True)

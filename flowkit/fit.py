@@ -35,6 +35,10 @@ from __future__ import annotations
 
 from typing import Any, Optional
 
+import flowkit.objectives
+import flowkit.samplers
+from flowkit.sde import SDE
+
 __all__ = ["build_sampler", "check_fit", "fitting_samplers", "prediction", "requirement"]
 
 DRIFT = "drift"
@@ -44,15 +48,11 @@ _KINDS = (DRIFT, SCORE)
 
 def _objective(objective: Any) -> Any:
     if isinstance(objective, str):
-        import flowkit.objectives
-
         return flowkit.objectives.build(objective)
     return objective
 
 
 def _objective_name(objective: Any) -> str:
-    import flowkit.objectives
-
     cls = objective if isinstance(objective, type) else type(objective)
     for entry in flowkit.objectives.OBJECTIVES.entries():
         if entry.factory is cls:
@@ -62,8 +62,6 @@ def _objective_name(objective: Any) -> str:
 
 def _sampler_factory(sampler: Any) -> tuple[str, Any]:
     """(name, class or factory) of a sampler given by name, class or instance."""
-    import flowkit.samplers
-
     if isinstance(sampler, str):
         return sampler, flowkit.samplers.get(sampler)
     factory = sampler if isinstance(sampler, type) or not hasattr(sampler, "sample") else type(sampler)
@@ -110,8 +108,6 @@ def requirement(sampler: Any) -> tuple[str, Optional[type]]:
         raise ValueError(f"sampler {name!r} declares needs={kind!r}; use 'drift' or 'score'")
     if kind == DRIFT:
         return DRIFT, None
-    from flowkit.sde import SDE
-
     return SCORE, getattr(factory, "sde_type", None) or SDE
 
 
@@ -126,8 +122,6 @@ def fitting_samplers(objective: Any) -> list[str]:
 
     Broken plug-ins are left out (they cannot be built).
     """
-    import flowkit.samplers
-
     pred = prediction(objective)
     return [e.name for e in flowkit.samplers.SAMPLERS.entries() if _fits(pred, requirement(e.factory))]
 
@@ -182,8 +176,6 @@ def build_sampler(name: str, objective: Any, **options: Any) -> Any:
         KeyError: unknown sampler name.
         flowkit.options.OptionError: a bad option.
     """
-    import flowkit.samplers
-
     objective = _objective(objective)
     check_fit(objective, name)
     pred = prediction(objective)

@@ -33,6 +33,7 @@ from flowkit_motion.method.config import load_config, profiles_of
 from flowkit_motion.method.packed import MODEL_CARD, resolve_pretrained
 from flowkit_motion.method.pipeline import load
 from flowkit_motion.method.train import train_run
+from flowkit_motion.render import render_gif
 
 # the pretrained model whose model-card numbers the demo prints beside its own
 PRETRAINED_NAME = "bandai-namco-2"
@@ -233,10 +234,6 @@ def _subset(samples: Any, index: list[int]) -> Any:
 
 
 def _render_grid(samples: Any, index: list[int], path: Path, quick: bool) -> Optional[Path]:
-    try:
-        from flowkit_motion.render import render_gif  # matplotlib is optional here
-    except ImportError:
-        return None
     motions = [samples.positions[i] for i in index]
     titles = [samples.label_name(i) or f"sample {i}" for i in index]
     if quick:  # a handful of frames keeps the smoke run in seconds

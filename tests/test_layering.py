@@ -44,7 +44,7 @@ SAME_FLOOR = {"flowkit_motion.errors": "flowkit_motion.data"}  # the errors ever
 
 # imports inside functions, by count: only optional dependencies should remain (see
 # docs/architecture.md); lower this when you remove some, never raise it
-FUNCTION_LEVEL_BUDGET = 88
+FUNCTION_LEVEL_BUDGET = 16
 
 
 def _module_name(path: Path) -> str:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from flowkit import samplers
 from flowkit.checks import check_positive_int, check_tensor
 from flowkit.types import DriftModel
 
@@ -72,8 +73,6 @@ def straightness(
     Returns:
         (S, trajectory) with trajectory of shape (steps + 1, B, D), z1 first.
     """
-    from flowkit import samplers
-
     check_positive_int(steps, "steps")
     res = samplers.build("euler", steps=steps).run(model, z1, cond=cond, record=True)
     traj, times = res.trajectory, res.times

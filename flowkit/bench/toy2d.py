@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import numpy as np
 import torch
 
 from flowkit import couplers, drifts, objectives, samplers
@@ -284,7 +285,6 @@ def train_torchcfm(task: str, cfg: Config, seed: int) -> tuple[torch.nn.Module, 
     -ut: the same path and loss, only the time axis flipped, so both rows are sampled by
     the same flowkit samplers.
     """
-    import numpy as np
     from torchcfm.conditional_flow_matching import ExactOptimalTransportConditionalFlowMatcher
 
     model = make_model(cfg, seed)

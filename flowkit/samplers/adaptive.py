@@ -29,6 +29,8 @@ from __future__ import annotations
 from typing import Any, Optional
 
 import torch
+from torchdiffeq import odeint
+from torchdiffeq._impl.odeint import SOLVERS  # the solver table odeint itself consults
 
 from flowkit.checks import check_positive, check_positive_int
 from flowkit.samplers._registry import register
@@ -39,8 +41,6 @@ _RK_ADAPTIVE = {"dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun"}
 
 
 def _solvers() -> list[str]:
-    from torchdiffeq._impl.odeint import SOLVERS  # the solver table odeint itself consults
-
     return sorted(SOLVERS)
 
 
@@ -93,8 +93,6 @@ class AdaptiveSampler(Sampler):
         bar: Any = None,
     ) -> RunOutput:
         # torchdiffeq owns the loop: callback and bar follow the model evaluations
-        from torchdiffeq import odeint
-
         n = self.record_steps if record else 1
         times = torch.linspace(1.0, 0.0, n + 1, dtype=z1.dtype, device=z1.device)
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Iterator, Optional, Union
 
 import torch
+from tqdm.auto import tqdm
 
 from flowkit.checks import check_positive_int, check_same_batch, check_tensor
 from flowkit.rng import draw
@@ -143,8 +144,6 @@ def _progress_bar(enabled: bool, total: Optional[int]) -> Iterator[Any]:
     if not enabled:
         yield None
         return
-    from tqdm.auto import tqdm
-
     bar = tqdm(total=total, unit="step", dynamic_ncols=True, leave=False)
     try:
         yield bar

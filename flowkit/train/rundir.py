@@ -24,14 +24,13 @@ from typing import Any
 
 import torch
 
+import flowkit
 from flowkit.fileio import atomic_write_text
 from flowkit.train.config import TrainConfig
 
 
 def code_version() -> dict[str, Any]:
     """Versions and, when the package sits in a git checkout, its commit and dirtiness."""
-    import flowkit
-
     here = Path(flowkit.__file__).resolve().parent
     info: dict[str, Any] = {
         "flowkit": getattr(flowkit, "__version__", None),

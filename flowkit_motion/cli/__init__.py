@@ -12,8 +12,14 @@ import argparse
 import importlib
 import os
 import pkgutil
+import shutil
 import sys
 from typing import Optional, Sequence
+
+import torch
+
+from flowkit.cli_errors import guarded
+from flowkit.cpus import resolve_threads
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,8 +45,6 @@ def build_parser() -> argparse.ArgumentParser:
 def invocation(argv: Sequence[str]) -> list[str]:
     """The command line that reruns ``argv`` (arguments after the program name) as typed:
     ``flowkit-motion ...`` for the console script, else ``python -m flowkit_motion ...``."""
-    import shutil
-
     script = sys.argv[0] if sys.argv and sys.argv[0] else ""
     if os.path.basename(script) == "flowkit-motion":
         on_path = shutil.which("flowkit-motion")
@@ -53,8 +57,6 @@ def invocation(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``flowkit-motion``; returns the exit code (see flowkit.cli_errors)."""
-    from flowkit.cli_errors import guarded
-
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -64,10 +66,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args.invocation = invocation(argv)
 
     def command() -> int:
-        import torch
-
-        from flowkit.cpus import resolve_threads
-
         typed = "--threads" in argv or any(a.startswith("--threads=") for a in argv)
         args.threads, args.threads_why = resolve_threads(
             args.threads if args.threads is not None else getattr(args, "default_threads", 1),

@@ -5,12 +5,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 from pathlib import Path
 from typing import Dict, Optional
 
 import numpy as np
 
+from flowkit.fileio import atomic_write_json
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.data import dataset_names, load_dataset, load_samples
+from flowkit_motion.data.bandai import RELEASES, split_report
+from flowkit_motion.data.bvh.parse import brief_list
+from flowkit_motion.data.folder import label_source
 
 
 def _add_source_options(p: argparse.ArgumentParser) -> None:
@@ -110,8 +116,6 @@ def loader_options(name: Optional[str], args: argparse.Namespace) -> Dict:
 
 def _resolve(target: str, dataset, root=None):
     """(dataset name, root) for a PATH_OR_NAME."""
-    from flowkit_motion.data import dataset_names
-
     path = Path(target)
     if target in dataset_names() and not (dataset is None and path.exists() and root is None):
         return target, root
@@ -134,8 +138,6 @@ def collect_info(target: str, dataset=None, on_error: str = "raise", **options) 
         >>> collect_info("../shared/data/bandai-namco-1-sample")["clips"]  # doctest: +SKIP
         22
     """
-    from flowkit_motion.data import load_dataset, load_samples
-
     path = Path(target)
     if path.suffix == ".npz" and path.is_file():
         s = load_samples(path)
@@ -186,8 +188,6 @@ def collect_info(target: str, dataset=None, on_error: str = "raise", **options) 
             pass
     out["splits"] = splits
     if name == "bvh-folder":
-        from flowkit_motion.data.folder import label_source
-
         out["labels_from"] = label_source(root, options.get("label_pattern"))
         out["joint_names"] = list(clips.skeleton.joint_names)
     counts = out["class_counts"]
@@ -196,8 +196,6 @@ def collect_info(target: str, dataset=None, on_error: str = "raise", **options) 
 
 
 def run_info(args: argparse.Namespace) -> int:
-    import warnings
-
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         path = Path(args.target)
@@ -223,8 +221,6 @@ def run_info(args: argparse.Namespace) -> int:
             print(f"  source frames: {info['source_frames']} at {info['source_fps']:g} fps")
         print(f"  joints: {info['joints']} ({info['skeleton']})")
         if "joint_names" in info:
-            from flowkit_motion.data.bvh.parse import brief_list
-
             print(f"    {brief_list(info['joint_names'], 'joints', limit=12)}")
             print(f"  labels from: {info['labels_from']}")
         if info["splits"]:
@@ -249,10 +245,6 @@ def run_info(args: argparse.Namespace) -> int:
 
 def run_split(args: argparse.Namespace) -> int:
     """Write the split file of a dataset (the committed ones come from this command)."""
-    from flowkit.fileio import atomic_write_json
-    from flowkit_motion.data import load_dataset
-    from flowkit_motion.data.bandai import RELEASES, split_report
-
     name, root = _resolve(args.target, args.dataset, args.root)
     if args.root is not None and root is None:
         root = Path(args.root)

@@ -16,6 +16,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from flowkit_motion.cli.train import add_progress_arguments
+from flowkit_motion.demo import DEFAULT_CONFIG, run_demo
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -28,8 +31,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick", action="store_true", help="the config's tiny profile: a seconds-scale smoke run (for tests)"
     )
-    from flowkit_motion.demo import DEFAULT_CONFIG
-
     p.add_argument(
         "--config",
         default=DEFAULT_CONFIG,
@@ -48,8 +49,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)"
     )
-    from flowkit_motion.cli.train import add_progress_arguments
-
     again = p.add_mutually_exclusive_group()
     again.add_argument("--overwrite", action="store_true", help="replace an existing demo run in --out")
     again.add_argument("--resume", action="store_true", help="continue an interrupted demo run in --out")
@@ -60,8 +59,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.demo import run_demo
-
     print(
         f"[demo] {args.threads} torch thread{'s' if args.threads > 1 else ''} "
         f"({getattr(args, 'threads_why', 'asked for')})",

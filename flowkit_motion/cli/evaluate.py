@@ -6,11 +6,13 @@ import argparse
 from typing import Optional
 
 from flowkit.outputs import add_overwrite_argument
+from flowkit_motion.cli.data import add_loader_arguments, loader_options
+from flowkit_motion.cli.sample import as_option_error, parse_label
+from flowkit_motion.eval.protocol import to_markdown
+from flowkit_motion.eval.source import evaluate_source
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from flowkit_motion.cli.data import add_loader_arguments
-
     p = subparsers.add_parser(
         "evaluate",
         help="FID, KID, precision, recall, diversity (+ accuracy, multimodality) with 95%% intervals",
@@ -110,11 +112,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.cli.data import loader_options
-    from flowkit_motion.cli.sample import as_option_error, parse_label
-    from flowkit_motion.eval.protocol import to_markdown
-    from flowkit_motion.eval.source import evaluate_source
-
     try:
         result, paths = evaluate_source(
             args.samples,

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from flowkit_motion.pretrained import pack_pretrained
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -52,8 +54,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.pretrained import pack_pretrained
-
     pack_pretrained(
         args.run,
         args.name,

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.render.plots import plot_run
 
 
 def register(subparsers) -> None:
@@ -17,8 +18,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.render.plots import plot_run
-
     folder = Path(args.run)
     if not folder.is_dir():
         raise FileNotFoundError(f"RUN {folder}: no such folder")

@@ -8,6 +8,8 @@ from pathlib import Path
 from flowkit.outputs import add_overwrite_argument, check_output_file
 from flowkit_motion.data.motion import check_fps
 from flowkit_motion.data.samples import declared_values
+from flowkit_motion.render import render_animation, render_filmstrip
+from flowkit_motion.render.files import load_for_render
 
 # the most frames one rendered motion may have (8 minutes at 20 fps): a GIF of more is
 # not watchable and its frames would not fit in memory
@@ -34,9 +36,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.render import render_animation, render_filmstrip
-    from flowkit_motion.render.files import load_for_render
-
     if args.max < 1:
         raise ValueError(f"--max: expected >= 1, got {args.max}")
     out = Path(args.out)

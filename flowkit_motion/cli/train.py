@@ -16,11 +16,11 @@ import json
 import os
 
 from flowkit.devices import add_device_argument
+from flowkit_motion.method.config import available_configs, load_config
+from flowkit_motion.method.train import train_run
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from flowkit_motion.method.config import available_configs
-
     p = subparsers.add_parser(
         "train",
         help="train a method (stage 1 VQ-VAE + stage 2 flow) into a run folder",
@@ -92,9 +92,6 @@ def add_progress_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.method.config import load_config
-    from flowkit_motion.method.train import train_run
-
     overrides = list(args.overrides)
     if args.data_root is not None:
         overrides.insert(0, f"data.root={json.dumps(args.data_root)}")

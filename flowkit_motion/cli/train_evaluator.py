@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 
+from flowkit_motion.cli.data import add_loader_arguments, loader_options
+from flowkit_motion.eval.registry import train_and_save_evaluator
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from flowkit_motion.cli.data import add_loader_arguments
-
     p = subparsers.add_parser(
         "train-evaluator",
         help="train the GRU action-recognition evaluator on a dataset's train split (about 1-2 min on 2 cores)",
@@ -50,9 +51,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.cli.data import loader_options
-    from flowkit_motion.eval.registry import train_and_save_evaluator
-
     ev, report, path = train_and_save_evaluator(
         args.data,
         args.out,

@@ -22,7 +22,10 @@ from flowkit_motion.cli.sample import as_option_error, parse_label
 from flowkit_motion.data import load_dataset, load_samples
 from flowkit_motion.data.clips import resample_linear
 from flowkit_motion.data.samples import declared_values
+from flowkit_motion.method.pipeline import load
 from flowkit_motion.render.files import load_for_render
+from flowkit_motion.render.plots import plot_images
+from flowkit_motion.render.viewer import Group, write_page
 
 # the most pose values (motions x frames x joints x 3) one page holds: about 27 MB of HTML
 # (60,000 motions made a 612 MB page at 3 GB of memory); --n picks fewer
@@ -168,10 +171,8 @@ def _dataset_group(spec: str, args):
 
 
 def _run_group(path: Path, args):
-    import flowkit_motion
-    from flowkit_motion.render.plots import plot_images
 
-    pipe = flowkit_motion.load(path, device="cpu")
+    pipe = load(path, device="cpu")
     n = args.n or 16
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
@@ -191,8 +192,6 @@ def _run_group(path: Path, args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.render.viewer import Group, write_page
-
     if args.n is not None and args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     out = Path(args.out)

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from flowkit_motion.data import get_skeleton, load_samples, read_bvh, skeleton_names
+
 
 def load_for_render(file: Path):
     """The motions of a sample ``.npz`` or a ``.bvh`` file, ready for the stick-figure renderer.
@@ -28,13 +32,7 @@ def load_for_render(file: Path):
         ``(motions, skeleton, titles, fps)``: a list of (T, J, 3) arrays, their
         :class:`~flowkit_motion.data.Skeleton`, one title per motion and the frame rate.
     """
-    from flowkit_motion.data import load_samples, read_bvh
-
     if file.suffix.lower() == ".bvh":
-        import numpy as np
-
-        from flowkit_motion.data import get_skeleton, skeleton_names
-
         m = read_bvh(file)
         pos, names = m.positions, tuple(m.joint_names)
         if len(names) > 1 and m.parents[1] == 0 and np.abs(pos[:, 0]).max() < 1e-9:

@@ -20,6 +20,7 @@ from typing import Dict, List, Optional, Union
 
 from flowkit.fileio import atomic_path
 from flowkit.train.metrics_csv import read_metrics_csv
+from flowkit_motion.render.stick import matplotlib_api
 
 __all__ = ["STAGES", "read_stage_metrics", "plot_run", "plot_png_bytes", "plot_images"]
 
@@ -69,20 +70,15 @@ def _num(v) -> float:
 
 
 def _figure(run_dir: Path):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
+    mpl = matplotlib_api()
     stages = [(name, title, read_stage_metrics(run_dir / name)) for name, title in STAGES]
     stages = [s for s in stages if s[2] and s[2].get("step")]
     if not stages:
         raise FileNotFoundError(
             f"{run_dir}: no training metrics (stage1/metrics.csv or stage2/metrics.csv); is it a run folder?"
         )
-    fig = Figure(figsize=(10, 3.4 * len(stages)), dpi=90)
-    FigureCanvasAgg(fig)
+    fig = mpl.Figure(figsize=(10, 3.4 * len(stages)), dpi=90)
+    mpl.FigureCanvasAgg(fig)
     for row, (_name, title, cols) in enumerate(stages):
         steps = cols["step"]
         ax = fig.add_subplot(len(stages), 2, 2 * row + 1)

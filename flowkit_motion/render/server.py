@@ -43,6 +43,8 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+import flowkit.samplers
+from flowkit_motion.data import save_samples, write_bvh
 from flowkit_motion.method.long import MAX_SECONDS, generate, parse_sequence
 from flowkit_motion.render.guard import Abandoned, FairTurn, WorkBudget, current_budget, watch_model
 from flowkit_motion.render.motion_stats import group_stats
@@ -152,8 +154,6 @@ class ViewerApp:
         return dict(config["stage2"]["sampler"])
 
     def _samplers(self) -> List[Dict[str, Any]]:
-        import flowkit.samplers
-
         config = getattr(self.pipe, "config", None)
         describe = getattr(self.pipe, "describe_sampler", None)
         out = []
@@ -403,8 +403,6 @@ class ViewerApp:
             if callable(save):
                 path = Path(save(samples, Path(tmp) / "motions.npz"))
             else:
-                from flowkit_motion.data import save_samples
-
                 path = save_samples(
                     Path(tmp) / "motions.npz",
                     samples.positions,
@@ -417,8 +415,6 @@ class ViewerApp:
 
     def sample_bvh_zip(self, raw: bytes, alive: Callable[[], bool] = lambda: True) -> bytes:
         """A zip with one BVH file per motion of the request."""
-        from flowkit_motion.data import write_bvh
-
         samples, meta = self.sample(self.parse(raw), alive)
         buf = io.BytesIO()
         with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:

@@ -75,8 +75,7 @@ class _Panel:
     """One axes: static floor grid + trail, and a LineCollection of bones updated per frame."""
 
     def __init__(self, ax, motion: np.ndarray, skel: Skeleton, title: str, yaw: float, pitch: float):
-        from matplotlib.collections import LineCollection
-
+        LineCollection = matplotlib_api().LineCollection
         self.m = motion
         self.skel = skel
         floor = float(motion[..., 1].min())
@@ -125,16 +124,18 @@ class _Panel:
         self.trail.set_data(self.trail2d[:k, 0], self.trail2d[:k, 1])
 
 
+def matplotlib_api():
+    """:mod:`flowkit_motion.render.mpl` (matplotlib on the Agg backend), imported on its first use."""
+    from flowkit_motion.render import mpl  # the one deferred import of matplotlib (see that module)
+
+    return mpl
+
+
 def _figure(n: int, cols: Optional[int], panel_size: float):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
+    mpl = matplotlib_api()
     rows, c = _grid(n, cols)
-    fig = Figure(figsize=(c * panel_size, rows * panel_size), dpi=80)
-    FigureCanvasAgg(fig)
+    fig = mpl.Figure(figsize=(c * panel_size, rows * panel_size), dpi=80)
+    mpl.FigureCanvasAgg(fig)
     axes = [fig.add_subplot(rows, c, i + 1) for i in range(n)]
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.94 if n > 1 else 0.92, wspace=0.02, hspace=0.12)
     return fig, axes
@@ -160,8 +161,7 @@ def render_animation(
     Returns:
         the written path (written to a temp file first, then renamed).
     """
-    from matplotlib.animation import FFMpegWriter, PillowWriter
-
+    mpl = matplotlib_api()
     skel = get_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
     ms = as_motion_list(motions)
     for i, m in enumerate(ms):
@@ -174,12 +174,10 @@ def render_animation(
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix == ".gif":
-        writer = PillowWriter(fps=fps)
+        writer = mpl.PillowWriter(fps=fps)
     elif suffix == ".mp4":
-        import matplotlib
-
-        matplotlib.rcParams["animation.ffmpeg_path"] = ffmpeg_exe()
-        writer = FFMpegWriter(fps=fps)
+        mpl.matplotlib.rcParams["animation.ffmpeg_path"] = ffmpeg_exe()
+        writer = mpl.FFMpegWriter(fps=fps)
     else:
         raise ValueError(f"out: expected a .gif or .mp4 path, got {out}")
     fig, axes = _figure(len(ms), cols, panel_size)
@@ -217,8 +215,7 @@ def ffmpeg_exe() -> str:
 
 def _write_gif_blit(fig, panels, T: int, fps: float, path: Path) -> None:
     """Draw the static parts once, then per frame only the bones and trails (blitting)."""
-    from PIL import Image
-
+    Image = matplotlib_api().Image
     canvas = fig.canvas
     for p in panels:
         p.lines.set_animated(True)
