@@ -48,6 +48,7 @@ __all__ = [
     "forward_kinematics",
     "heading_angle",
     "matrix_to_rotation_6d",
+    "root_rotation_target",
     "rotation_6d_to_matrix",
     "twist_about",
     "yaw_matrix",
@@ -377,3 +378,25 @@ def contact_movement(x: torch.Tensor, x_hat: torch.Tensor, feet: torch.Tensor) -
     rest = low[:, 1:] & low[:, :-1] & still
     moved = torch.linalg.vector_norm(f_hat.diff(dim=1), dim=-1)
     return torch.where(rest, moved, torch.zeros_like(moved))
+
+
+def root_rotation_target(x: torch.Tensor, layout: BodyLayout) -> torch.Tensor:
+    """(B, T, 3, 3) world rotation of the root of positions (B, T, J, 3): the Kabsch fit of
+    its child bones onto their rest offsets, as the project's inverse kinematics finds it
+    (:func:`~flowkit_motion.data.kinematics.positions_to_rotations`), in torch.
+
+    Example:
+        >>> lay = BodyLayout.from_skeleton([-1, 0, 0], [[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+        >>> x = torch.tensor([[0.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).expand(1, 1, 3, 3)  # a quarter turn about +Y
+        >>> bool(torch.allclose(root_rotation_target(x, lay)[0, 0], yaw_matrix(torch.tensor(math.pi / 2)), atol=1e-6))
+        True
+    """
+    kids = [j for j, p in enumerate(layout.parents) if p == layout.root and float(layout.offsets[j].norm()) > 1e-9]
+    src = layout.offsets[kids].to(x)  # (K, 3)
+    dst = x[:, :, kids] - x[:, :, layout.root : layout.root + 1]  # (B, T, K, 3)
+    h = dst.transpose(-1, -2) @ src  # sum_k dst_k src_k^T
+    u, _, vt = torch.linalg.svd(h)
+    d = torch.sign(torch.linalg.det(u @ vt))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    diag = torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1)
+    return (u * diag[..., None, :]) @ vt

@@ -40,6 +40,7 @@ from .body import (
     body_statistics,
     bspline_upsample,
     contact_movement,
+    root_rotation_target,
     twist_about,
 )
 from .quantizer import QuantizeStats, VectorQuantizer
@@ -158,7 +159,7 @@ class VQVAEOutput:
         velocity: frame-to-frame velocity error term (None unless ``velocity_weight`` > 0),
             unweighted, in units of ``pos_scale``.
         extras: every optional term that is on (``velocity``, ``acceleration``, ``contact``,
-            ``twist``), unweighted and detached, by name.
+            ``twist``, ``root_rotation``), unweighted and detached, by name.
     """
 
     loss: torch.Tensor
@@ -231,6 +232,10 @@ class MotionVQVAE(nn.Module):
             its bone (``output="body"`` only): rotations that FK maps to the same positions
             differ by such twists, and this picks the project's IK choice, so exported BVH
             rotations look like the data's (0 = off).
+        root_rotation_weight: weight of the Frobenius distance between the decoded root
+            rotation and the data's (:func:`~flowkit_motion.vqvae.body.root_rotation_target`,
+            ``output="body"`` only): the heading and tilt of the hips get a direct target
+            instead of only the few joints they move (0 = off).
         output: what the decoder's per-frame head emits: "positions" (free joint positions,
             the paper's decoder) or "body" (6-D local rotations of the joints with children,
             root height, planar root displacement and heading rate; positions by forward
@@ -289,6 +294,7 @@ class MotionVQVAE(nn.Module):
         acceleration_weight: float = 0.0,
         contact_weight: float = 0.0,
         twist_weight: float = 0.0,
+        root_rotation_weight: float = 0.0,
         output: Literal["positions", "body"] = "positions",
         output_spacing: int = 1,
         parents: Optional[Sequence[int]] = None,
@@ -336,6 +342,7 @@ class MotionVQVAE(nn.Module):
         self.acceleration_weight = check_nonnegative(acceleration_weight, "acceleration_weight")
         self.contact_weight = check_nonnegative(contact_weight, "contact_weight")
         self.twist_weight = check_nonnegative(twist_weight, "twist_weight")
+        self.root_rotation_weight = check_nonnegative(root_rotation_weight, "root_rotation_weight")
         if output not in ("positions", "body"):
             raise ValueError(f"output must be 'positions' or 'body', got {output!r}")
         self.output = output
@@ -357,8 +364,10 @@ class MotionVQVAE(nn.Module):
             self.layout = BodyLayout.from_skeleton(parents, rest_offsets)
             if self.layout.root != root_joint:
                 raise ValueError(f"root_joint={root_joint} but the skeleton's root is joint {self.layout.root}")
-        elif twist_weight > 0:
-            raise ValueError("twist_weight needs output='body' (free positions have no rotations)")
+        elif twist_weight > 0 or root_rotation_weight > 0:
+            raise ValueError(
+                "twist_weight / root_rotation_weight need output='body' (free positions have no rotations)"
+            )
         self.d_model = d_model
         self.code_dim = check_positive_int(code_dim, "code_dim")
         self.config: dict[str, Any] = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -591,7 +600,8 @@ class MotionVQVAE(nn.Module):
         rotation about its child's rest bone (and of the root's heading-relative rotation
         about the vertical), which makes the decoder pick the rotations of the project's IK
         out of the ones that give the same positions (``rotations`` / ``root_rotation``
-        from the body decoder).
+        from the body decoder); ``root_rotation``, the Frobenius distance of the decoded
+        root rotation from the data's (Kabsch fit of the root's child bones).
         """
         err = torch.linalg.vector_norm(x_hat - x, dim=-1)  # (B, T, J) metres
         if self.recon_space == "root_relative":
@@ -612,6 +622,10 @@ class MotionVQVAE(nn.Module):
             tw = twist_about(rotations[:, :, joints], self.twist_axes[1:]).pow(2)
             root_tw = twist_about(root_rotation, self.twist_axes[0]).pow(2).unsqueeze(-1)
             extras["twist"] = torch.cat([root_tw, tw], dim=-1)
+        if self.root_rotation_weight > 0 and rotations is not None:
+            assert self.layout is not None
+            diff = rotations[:, :, self.layout.root] - root_rotation_target(x, self.layout)
+            extras["root_rotation"] = torch.linalg.matrix_norm(diff)
         codebook, commit = stats.codebook_loss, stats.commit_loss
         if self.reduction == "mean":
             recon = recon.mean()
@@ -628,6 +642,7 @@ class MotionVQVAE(nn.Module):
             "acceleration": self.acceleration_weight,
             "contact": self.contact_weight,
             "twist": self.twist_weight,
+            "root_rotation": self.root_rotation_weight,
         }
         loss = recon + vq
         for name, value in extras.items():

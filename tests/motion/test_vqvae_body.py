@@ -17,6 +17,7 @@ from flowkit_motion.vqvae.body import (
     channels_from_rotations,
     contact_movement,
     heading_angle,
+    root_rotation_target,
     rotation_6d_to_matrix,
     twist_about,
     yaw_matrix,
@@ -92,6 +93,9 @@ def test_real_windows_go_through_the_channels_and_back(test_windows, skeleton):
     pos, rot, _ = body_from_channels(torch.from_numpy(ch), layout, offsets)
     np.testing.assert_allclose(pos.numpy(), x, atol=1e-5)
     np.testing.assert_allclose(rot.numpy(), local.reshape(N, T, J, 3, 3), atol=1e-6)
+    # the root-rotation loss's target is the numpy IK's root rotation
+    target = root_rotation_target(torch.from_numpy(x), layout).numpy()
+    np.testing.assert_allclose(target, local.reshape(N, T, J, 3, 3)[:, :, layout.root], atol=1e-9)
 
 
 def test_contact_term_counts_only_resting_feet():
@@ -127,7 +131,9 @@ def test_body_output_needs_a_skeleton_and_names_it(skeleton):
         MotionVQVAE(num_joints=21, frames=60, output="rotations", **TINY)
     with pytest.raises(ValueError, match="output_spacing"):
         MotionVQVAE(num_joints=21, frames=60, output_spacing=3, **TINY)
-    with pytest.raises(ValueError, match="twist_weight needs output='body'"):
+    with pytest.raises(ValueError, match="root_rotation_weight need output='body'"):
+        MotionVQVAE(num_joints=21, frames=60, root_rotation_weight=1.0, **TINY)
+    with pytest.raises(ValueError, match="twist_weight / root_rotation_weight need output='body'"):
         MotionVQVAE(num_joints=21, frames=60, twist_weight=0.1, **TINY)
     with pytest.raises(ValueError, match="rest_offsets"):
         MotionVQVAE(
