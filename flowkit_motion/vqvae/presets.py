@@ -172,14 +172,16 @@ CPU_QUICK_BODY = replace(
         acceleration_weight=1.0,
         contact_weight=1.0,
         twist_weight=0.1,
+        root_rotation_weight=0.1,
     ),
     description=(
         "cpu-quick with a decoder whose output is a body: per-frame 6-D joint rotations, root "
         "height, planar root displacement and heading rate, turned into positions by forward "
         "kinematics on the dataset's rest skeleton (rigid bones by construction, root path "
         "integrated), every channel a cubic B-spline through one head output per 2 frames "
-        "(no per-frame jitter); velocity, acceleration and foot-contact loss terms, and a small "
-        "twist penalty so the rotations are the ones the project's inverse kinematics picks. "
+        "(no per-frame jitter); velocity, acceleration and foot-contact loss terms, a small "
+        "twist penalty so the rotations are the ones the project's inverse kinematics picks, and "
+        "a root-rotation term against the data's (without it the hips' heading drifted 15 degrees). "
         'Measured against cpu-quick in docs/vqvae.md ("A decoder whose output is a body").'
     ),
 )

@@ -162,7 +162,7 @@ def test_200_steps_of_body_training_on_real_data(bandai, test_windows, tmp_path)
 
     lines = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
     rows = [l for l in lines if "loss" in l]
-    assert {"velocity", "acceleration", "contact", "twist"} <= set(rows[-1])
+    assert {"velocity", "acceleration", "contact", "twist", "root_rotation"} <= set(rows[-1])
     assert rows[-1]["recon"] < 0.6 * rows[0]["recon"], (rows[0], rows[-1])
     again = load_vqvae(run)
     assert again.output == "body" and again.layout.parents == res.model.layout.parents
