@@ -12,13 +12,19 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
+from flowkit.cli_errors import command_device
 from flowkit.devices import add_device_argument
+from flowkit.guidance import check_guidance_scale
 from flowkit.outputs import add_overwrite_argument, check_output_file, check_output_folder
 from flowkit_motion.cli._sample_long import add_long_arguments, run_long, wants_long
-from flowkit_motion.method.pipeline import is_bvh_file
+from flowkit_motion.cli.train import add_progress_arguments
+from flowkit_motion.method.config import parse_value
+from flowkit_motion.method.pipeline import is_bvh_file, load
+from flowkit_motion.method.schema import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -83,7 +89,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "bent to follow); --out keeps the model's own motions",
     )
     add_overwrite_argument(p, "an existing --out file and the BVH files of a non-empty --bvh DIR")
-    from flowkit_motion.cli.train import add_progress_arguments
 
     add_progress_arguments(p)
     add_long_arguments(p)
@@ -92,9 +97,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def sampler_overrides(args: argparse.Namespace) -> dict:
     """The sampler options given on the command line (name, steps, eta, --set)."""
-    from flowkit_motion.method.config import parse_value
-    from flowkit_motion.method.schema import ConfigError
-
     opts: dict = {}
     if args.sampler is not None:
         opts["name"] = args.sampler
@@ -147,9 +149,6 @@ def footlock_path(out: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit.cli_errors import command_device
-    from flowkit_motion.method.pipeline import load
-
     long_take = wants_long(args)
     if args.n is None:
         args.n = 1 if long_take else 100
@@ -165,8 +164,6 @@ def run(args: argparse.Namespace) -> int:
         check_output_folder(args.bvh, args.overwrite, is_bvh_file, "--bvh", "BVH files")
     device = command_device(args.device)
     if args.guidance is not None:
-        from flowkit.guidance import check_guidance_scale
-
         check_guidance_scale(args.guidance, "--guidance")
     guidance, snap = args.guidance, args.snap
     if args.pretrained:
@@ -197,18 +194,20 @@ def run(args: argparse.Namespace) -> int:
         raise as_option_error(exc) from None
     out = pipe.save(samples, args.out)
     print(f"{args.n} motions ({pipe.describe_sampler(sampler_overrides(args) or None)}) written to {out}")
-    if args.foot_lock:
-        import dataclasses
+    _write_footlock(args, pipe, samples)
+    if args.bvh:
+        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
+        print(f"{len(paths)} BVH files written to {args.bvh}")
+    return 0
 
+
+def _write_footlock(args: argparse.Namespace, pipe, samples) -> None:
+    if args.foot_lock:
         from flowkit_motion.eval.footlock import foot_lock
 
         locked = foot_lock(samples.positions, samples.skeleton).astype("float32")
         path = pipe.save(dataclasses.replace(samples, positions=locked), footlock_path(args.out))
         print(f"the same motions after the foot-lock clean-up written to {path}")
-    if args.bvh:
-        paths = pipe.write_bvh(samples, Path(args.bvh), overwrite=args.overwrite)
-        print(f"{len(paths)} BVH files written to {args.bvh}")
-    return 0
 
 
 def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
@@ -221,6 +220,7 @@ def _write_long(args: argparse.Namespace, pipe, guidance) -> int:
     out = pipe.save(take.samples, args.out)
     seconds = take.samples.positions.shape[1] / pipe.fps
     print(f"{args.n} take(s) of {seconds:g} s ({len(take.windows)} windows, {take.wall_s:.1f} s) written to {out}")
+    _write_footlock(args, pipe, take.samples)
     if args.bvh:
         paths = pipe.write_bvh(take.samples, Path(args.bvh), overwrite=args.overwrite)
         print(f"{len(paths)} BVH files written to {args.bvh}")

@@ -17,6 +17,16 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from flowkit.outputs import add_overwrite_argument, check_output_file
+from flowkit_motion.cli.evaluate import parse_feet
+from flowkit_motion.cli.sample import as_option_error, parse_label
+from flowkit_motion.data import load_dataset, load_samples
+from flowkit_motion.data.clips import resample_linear
+from flowkit_motion.data.samples import declared_values
+from flowkit_motion.render.files import load_for_render
+
+# the most pose values (motions x frames x joints x 3) one page holds: about 27 MB of HTML
+# (60,000 motions made a 612 MB page at 3 GB of memory); --n picks fewer
+MAX_PAGE_VALUES = 10_000_000
 
 
 def register(subparsers) -> None:
@@ -64,7 +74,6 @@ def register(subparsers) -> None:
 def _label_filter(names: List[str], labels: np.ndarray, label: Optional[str], where: str) -> np.ndarray:
     if label is None:
         return np.arange(len(labels))
-    from flowkit_motion.cli.sample import parse_label
 
     want = parse_label(label)
     if isinstance(want, int):
@@ -102,11 +111,6 @@ def load_group(
 
 
 def _bvh_group(files: List[str]):
-    try:
-        from flowkit_motion.render.files import load_for_render
-    except ImportError:  # the layout where it lives beside the render command
-        from flowkit_motion.cli.render import load_for_render
-
     motions, captions, skel, fps = [], [], None, None
     for i, f in enumerate(files):
         p = Path(f)
@@ -124,8 +128,11 @@ def _bvh_group(files: List[str]):
 
 
 def _npz_group(path: Path, args):
-    from flowkit_motion.data import load_samples
-
+    if declared_values(path) > 10 * MAX_PAGE_VALUES:  # not even loaded: --n could not make it fit cheaply
+        raise ValueError(
+            f"INPUT {path}: declares {declared_values(path):,} pose values, over 10 x the page limit of "
+            f"{MAX_PAGE_VALUES:,}; view a part of it (save fewer motions)"
+        )
     s = load_samples(path)
     index = _spread(_label_filter(s.label_names, s.labels, args.label, str(path)), args.n, None, args.seed)
     extra = _extra_fields(path)
@@ -147,8 +154,6 @@ def _extra_fields(path: Path) -> Dict[str, Any]:
 
 
 def _dataset_group(spec: str, args):
-    from flowkit_motion.data import load_dataset
-
     name, _, split = spec.partition(":")
     clips = load_dataset(name, split=split or "all")
     index = _spread(_label_filter(clips.label_names, clips.labels, args.label, spec), args.n, 16, args.seed)
@@ -164,7 +169,6 @@ def _dataset_group(spec: str, args):
 
 def _run_group(path: Path, args):
     import flowkit_motion
-    from flowkit_motion.cli.sample import parse_label
     from flowkit_motion.render.plots import plot_images
 
     pipe = flowkit_motion.load(path, device="cpu")
@@ -187,8 +191,6 @@ def _run_group(path: Path, args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowkit_motion.cli.evaluate import parse_feet
-    from flowkit_motion.cli.sample import as_option_error
     from flowkit_motion.render.viewer import Group, write_page
 
     if args.n is not None and args.n < 1:
@@ -206,13 +208,16 @@ def run(args: argparse.Namespace) -> int:
         if rskel.joint_names != skel.joint_names:
             raise ValueError(f"--compare {args.compare}: skeleton {rskel.name!r} differs from {skel.name!r}")
         if rfps != fps:  # one clock for the whole page: the real clips are resampled to the input's rate
-            from flowkit_motion.data.clips import resample_linear
-
             real = [resample_linear(m, rfps, fps) for m in real]
         groups = [
             Group(f"generated: {Path(args.inputs[0]).name}", motions, captions),
             Group(f"real: {args.compare}", real, rcap),
         ]
+    values = sum(int(np.asarray(m).size) for g in groups for m in g.motions)
+    if values > MAX_PAGE_VALUES:
+        raise ValueError(
+            f"INPUT: {values:,} pose values are over the page limit of {MAX_PAGE_VALUES:,}; pick fewer motions with --n"
+        )
     title = args.title or " + ".join([Path(args.inputs[0]).name] + ([args.compare] if args.compare else []))
     try:
         write_page(out, groups, skel, fps, title=title, plots=plots, stats=args.stats, feet=parse_feet(args.feet))

@@ -28,7 +28,9 @@ import os
 import shutil
 import tarfile
 import tempfile
+import time
 import warnings
+import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -142,7 +144,6 @@ def _unpack(archive: Path, release: Release = BANDAI_2) -> Path:
     dest = base / f"src-{key}"
     if not dest.is_dir():
         base.mkdir(parents=True, exist_ok=True)
-        import time
 
         for old in base.glob(".unpack-*"):  # left by a killed unpack (never renamed into place)
             if time.time() - old.stat().st_mtime > 6 * 3600:
@@ -335,7 +336,7 @@ def _load_all(
                 source=str(folder or archive),
                 cache=str(cpath),
             )
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # truncated too
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
             if folder is None:
                 folder = _unpack(archive, release)

@@ -40,11 +40,13 @@ import json
 import os
 import re
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.data.bandai import split_report
 from flowkit_motion.data.bvh.parse import read_bvh
 from flowkit_motion.data.cache import atomic_save_npz, cache_dir, fingerprint_files
 from flowkit_motion.data.clips import MotionClips
@@ -140,7 +142,7 @@ def _parse_all(
                 out[n] = r
             if list(out) == names:
                 return out, meta["warnings"], str(cpath)
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # truncated too
             warnings.warn(f"{cpath}: unreadable cache ({exc}); re-parsing", stacklevel=2)
     results, notes = map_jobs(_parse_one, [(str(f), scale, up, fps, strict) for f in files], workers)
     out = dict(zip(names, results))
@@ -353,8 +355,6 @@ def load_bvh_folder(
         >>> clips.skeleton.num_joints, clips.label_names  # doctest: +SKIP
         (31, ['jump', 'run', 'walk'])
     """
-    from flowkit_motion.data.bandai import split_report
-
     if split not in ("train", "test", "all"):
         raise ValueError(f"split: expected 'train', 'test' or 'all', got {split!r}")
     if on_error not in ("raise", "skip"):

@@ -14,6 +14,14 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
+from flowkit.guidance import check_guidance_scale
+from flowkit.outputs import check_output_file
+from flowkit_motion.data import load_samples
+from flowkit_motion.data.datasets import dataset_options
+from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.protocol import evaluate_samples, write_result
+from flowkit_motion.method.pipeline import load
+
 PathLike = Union[str, "os.PathLike[str]"]
 
 
@@ -41,6 +49,7 @@ def evaluate_source(
     plausibility: bool = True,
     feet: Optional[list[str]] = None,
     foot_lock: bool = False,
+    overwrite: bool = True,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -68,6 +77,8 @@ def evaluate_source(
             (default: the run's setting).
         reconstruct_from: with ``samples``: the run whose VQ-VAE gives the Reconstruction row.
         name: row name (default: "Generated", or the run folder's name).
+        overwrite: False refuses existing ``PREFIX.json`` / ``PREFIX.md`` before any work
+            (:class:`flowkit.outputs.OutputExistsError`; the command line's default).
         out: output prefix; writes ``PREFIX.json`` and ``PREFIX.md`` (default:
             ``<samples>.eval`` next to the sample file, ``RUN/eval/metrics``, or
             ``<model>.eval/metrics`` in the working folder for a pretrained model).
@@ -87,19 +98,12 @@ def evaluate_source(
             (the message starts with the argument's name), or an evaluator whose skeleton
             is not the run's (checked before sampling; the message names both).
     """
-    from flowkit_motion.eval.evaluator import MotionEvaluator
-    from flowkit_motion.eval.protocol import evaluate_samples, write_result
-
     if sum(x is not None for x in (samples, run, pretrained)) != 1:
         raise ValueError("evaluate: give exactly one of samples (a sample file), run (a run folder) or pretrained")
     if guidance is not None:
-        from flowkit.guidance import check_guidance_scale
-
         check_guidance_scale(guidance, "guidance")
     pipe = None
     if samples is not None:
-        from flowkit_motion.data import load_samples
-
         given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
         for opt, value in given.items():
             if value is not None:
@@ -110,10 +114,9 @@ def evaluate_source(
         motions = load_samples(samples)
         default_out = Path(samples).with_suffix("")
         default_out = default_out.with_name(default_out.name + ".eval")
+        _refuse_existing(out or default_out, overwrite)
         name = name or "Generated"
         if reconstruct_from is not None:
-            from flowkit_motion.method.pipeline import load
-
             pipe = load(reconstruct_from)
     else:
         if reconstruct_from is not None:
@@ -130,7 +133,6 @@ def evaluate_source(
             default_out = Path(f"{run_dir.name}.eval") / "metrics"
         else:
             from flowkit_motion.eval.registry import load_evaluator
-            from flowkit_motion.method.pipeline import load
 
             run_dir = Path(run)
             pipe = load(run_dir)
@@ -141,6 +143,7 @@ def evaluate_source(
                 MotionEvaluator.load(evaluator) if isinstance(evaluator, (str, os.PathLike)) else evaluator
             ) or load_evaluator(data, root=root, log=log, data_options=data_options)
             evaluator.check_skeleton(pipe.skeleton, f"run {run_dir}")
+        _refuse_existing(out or default_out, overwrite)
         log(f"[evaluate] sampling {n} motions from {run_dir} ({pipe.describe_sampler()})")
         motions = pipe.sample(n, label=label, seed=seed, style=style, guidance=guidance, snap=snap)
         name = name or run_dir.name
@@ -175,6 +178,12 @@ def evaluate_source(
     return result, [Path(p) for p in paths]
 
 
+def _refuse_existing(prefix: PathLike, overwrite: bool) -> None:
+    prefix = Path(prefix)
+    for suffix in (".json", ".md"):
+        check_output_file(prefix.with_name(prefix.name + suffix), overwrite)
+
+
 def run_dataset(
     section: dict[str, Any], data: Optional[str], root: Optional[PathLike], data_options: Optional[dict[str, Any]]
 ) -> tuple[str, Optional[PathLike], dict[str, Any]]:
@@ -193,8 +202,6 @@ def run_dataset(
         >>> run_dataset({"name": "bvh-folder", "root": "mine"}, "bandai-namco-2", None, None)
         ('bandai-namco-2', None, {})
     """
-    from flowkit_motion.data.datasets import dataset_options
-
     if data is not None and data != section["name"]:
         return data, root, dict(data_options or {})
     own = dict(dataset_options(section), **(data_options or {}))

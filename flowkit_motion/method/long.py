@@ -52,7 +52,7 @@ from flowkit.samplers import InpaintingSampler, Known
 from flowkit_motion.data import MotionSamples
 from flowkit_motion.data.clips import facing_angle
 from flowkit_motion.data.rotations import yaw_matrix
-from flowkit_motion.eval.plausibility import foot_joints
+from flowkit_motion.data.skeletons import foot_joints
 from flowkit_motion.method.stage2 import sampler_for
 
 MAX_SECONDS = 600.0  # the default limit on a take's length (--max-seconds)
@@ -221,12 +221,15 @@ class _Plan:
         self.floor: Optional[np.ndarray] = None  # (n,) world floor height, set by the first placed window
         self.pos = np.zeros((n, self.length, J, 3), dtype=np.float32)
         self.fixed = np.zeros(self.length, dtype=bool)
+        self.given = np.zeros(self.length, dtype=bool)  # frames of the given clips: never redrawn
         if head is not None:
             self.pos[:, : self.head] = head
             self.fixed[: self.head] = True
+            self.given[: self.head] = True
         if tail is not None:
             self.pos[:, self.length - self.tail :] = tail
             self.fixed[self.length - self.tail :] = True
+            self.given[self.length - self.tail :] = True
 
 
 def generate(
@@ -248,6 +251,7 @@ def generate(
     ramp: Optional[int] = None,
     inpaint: str = "guide",
     inpaint_scale: float = 4.0,
+    regenerate: bool = False,
     max_seconds: float = MAX_SECONDS,
 ) -> LongTake:
     """Generate ``n`` long takes with one pipeline (see the module docstring).
@@ -268,6 +272,8 @@ def generate(
         ramp: frames over which new frames fade into a fixed boundary (default: ``overlap``;
             docs/long-takes.md measures 6 to 30).
         inpaint, inpaint_scale: the :class:`~flowkit.samplers.InpaintingSampler` mode and scale.
+        regenerate: redraw the earlier-drawn frames of a window that its held tokens do not
+            cover (they then follow on from the held ones); False keeps every drawn frame.
         max_seconds: the longest take accepted.
 
     Returns:
@@ -306,12 +312,14 @@ def generate(
     tail = None if end is None else np.asarray(end, dtype=np.float32)[:overlap]
     plan = _Plan(n, take_frames, head, tail, J, list(foot_joints(pipe.skeleton)))
     if edit is not None:  # the edited clip's floor
-        plan.floor = np.full(n, floor_height(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
+        plan.floor = np.full(n, _take_floor(np.asarray(edit, dtype=np.float32)[None], plan.feet)[0])
     ext = max(plan.length, W)
     if ext > plan.length:  # a take shorter than a window: free frames past its end, cropped after
         pos = np.zeros((n, ext, J, 3), dtype=np.float32)
         fixed = np.zeros(ext, dtype=bool)
-        pos[:, : plan.length], fixed[: plan.length] = plan.pos, plan.fixed
+        given = np.zeros(ext, dtype=bool)
+        pos[:, : plan.length], fixed[: plan.length], given[: plan.length] = plan.pos, plan.fixed, plan.given
+        plan.given = given
         plan.pos, plan.fixed = pos, fixed
     actions, styles = _frame_conditions(pipe, segments, counts, take_frames, plan.offset, ext)
     keep_mask = None
@@ -351,6 +359,8 @@ def generate(
                 z = pipe.encode(_fill_free(win, fixed))
                 mask = torch.as_tensor(held)[None, :, None].expand_as(z)
                 known = Known(z, mask)
+                if regenerate:  # drawn frames the held tokens do not cover are drawn again, in step with them
+                    fixed = np.repeat(held, per) | plan.given[s : s + W]
             else:  # too few fixed frames to determine a token: guide the decoded frames towards them
                 mask = np.broadcast_to(fixed[None, :, None, None], win.shape).copy()
                 known = Known(torch.as_tensor(win.copy()), torch.as_tensor(mask), space=_decoder(pipe))
@@ -470,7 +480,7 @@ def _origin(plan: _Plan, s: int, fixed: np.ndarray, edit_frame: Optional[np.ndar
     return np.zeros((n, 1, 1, 3), dtype=np.float32)
 
 
-def floor_height(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
+def _take_floor(x: np.ndarray, feet: Sequence[int]) -> np.ndarray:
     """(n,) floor of motions (n, T, J, 3): the 10th percentile over frames of the lowest foot joint."""
     return np.percentile(x[:, :, list(feet), 1].min(axis=2), 10, axis=1)
 
@@ -487,8 +497,8 @@ def _place(plan: _Plan, s: int, new: np.ndarray, win: np.ndarray, fixed: np.ndar
         new = new + shift
     placed = new + origin
     if plan.floor is None:
-        plan.floor = floor_height(placed if not fixed.any() else plan.pos[:, s : s + W][:, fixed], plan.feet)
-    placed[..., 1] += (plan.floor - floor_height(placed, plan.feet))[:, None, None]
+        plan.floor = _take_floor(placed if not fixed.any() else plan.pos[:, s : s + W][:, fixed], plan.feet)
+    placed[..., 1] += (plan.floor - _take_floor(placed, plan.feet))[:, None, None]
     out = plan.pos[:, s : s + W]
     idx = np.flatnonzero(fixed)
     for f in np.flatnonzero(~fixed):
@@ -555,7 +565,6 @@ __all__ = [
     "check_seconds",
     "encoder_context",
     "fit_to_kept",
-    "floor_height",
     "generate",
     "parse_sequence",
 ]

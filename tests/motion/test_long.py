@@ -8,6 +8,8 @@ own inside (seams measured against the frames away from them).
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -16,10 +18,12 @@ from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import get_skeleton, load_samples, save_samples
 from flowkit_motion.data.skeletons import Skeleton
 from flowkit_motion.eval import takes
+from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
 from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
-from flowkit_motion.pretrained import load_pretrained
+from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
+from flowkit_motion.render.server import BadRequest, ViewerApp
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +108,8 @@ def test_inbetween_starts_and_ends_on_the_given_poses(pipe, walk):
     steps = takes.step_sizes(np.concatenate([walk, x[1:], end[1:]])[None])[0]
     given = np.concatenate([steps[: len(walk) - 1], steps[-(len(end) - 1) :]])
     assert steps.max() <= 1.5 * given.max()  # it travels to the end pose rather than jumping there
+    again = generate(pipe, seconds=4, start=walk, end=end, seed=2, regenerate=True).samples.positions[0]
+    assert np.abs(again[0] - walk[-1]).max() < 1e-6 and np.abs(again[-1] - end[0]).max() < 1e-6  # given: never redrawn
 
 
 def test_edit_keeps_the_kept_joints_near_the_clip_and_redoes_the_rest(pipe, walk):
@@ -147,12 +153,13 @@ def test_cli_writes_takes_and_refuses_bad_input_writing_nothing(tmp_path, capsys
     assert (
         cli_main(
             ["sample", "--pretrained", "bandai-namco-2", "--start", str(clip), "--seconds", "2"]
-            + ["--out", str(out), "--bvh", str(tmp_path / "bvh")]
+            + ["--out", str(out), "--bvh", str(tmp_path / "bvh"), "--foot-lock"]
         )
         == 0
     )
     got = load_samples(out).positions
     assert got.shape == (1, 40, 21, 3) and np.abs(got[0, 0] - walk[-1]).max() < 1e-6
+    assert load_samples(tmp_path / "take.footlock.npz").positions.shape == got.shape
     bvh = sorted((tmp_path / "bvh").glob("*.bvh"))
     assert len(bvh) == 1 and read_clip(bvh[0], get_skeleton("bandai-namco-2"), 20.0).shape == (40, 21, 3)
     other = tmp_path / "smpl.npz"
@@ -170,3 +177,30 @@ def test_cli_writes_takes_and_refuses_bad_input_writing_nothing(tmp_path, capsys
         line = cli_error(capsys, *args, "--out", str(bad))
         assert pattern in line, line
         assert not bad.exists()
+
+
+@pytest.mark.slow
+def test_measure_long_takes_reports_every_number(pipe):
+    evaluator, _ = pretrained_evaluators("bandai-namco-2")
+    res = measure_long_takes(pipe, evaluator, per_action=1, clips=2, sequence="walk:3,run:3")
+    assert res["inbetween_err_max_m"] < 1e-5 and res["edit_kept_err_max_m"] < 1e-5
+    assert res["continuation_first_frame_err_m"] < 1e-5 and res["drift_floor_m"] < 0.05
+    assert 0 < res["fid_single"] < res["fid_long"] * 10 and 0 <= res["segment_accuracy"] <= 1
+    assert res["fid_windows"] == 10 * 10  # ten 3-s windows of a 30-s take per action
+    assert all(np.isfinite(v) for v in res.values())
+
+
+def test_server_draws_long_takes_and_refuses_bad_ones(pipe):
+    app = ViewerApp(pipe)
+    res = app.sample_json(json.dumps({"n": 1, "seconds": 4, "label": "walk", "seed": 0}).encode())
+    assert np.asarray(res["positions"]).shape == (1, 80, 21, 3)
+    res = app.sample_json(json.dumps({"n": 2, "sequence": "walk:2,run:2", "seed": 0}).encode())
+    assert np.asarray(res["positions"]).shape == (2, 80, 21, 3)
+    for body, pattern in (
+        ({"n": 1, "seconds": 0}, "seconds: expected 0.1 <= seconds <= 600"),
+        ({"n": 1, "sequence": "walk:2,fly:1"}, "segment fly:1: unknown label 'fly'"),
+        ({"n": 1, "sequence": "walk:0"}, "sequence: segment 'walk:0'"),
+        ({"n": 1, "sequence": "walk:2", "seconds": 3}, "leave seconds and label out"),
+    ):
+        with pytest.raises(BadRequest, match=pattern):
+            app.sample_json(json.dumps(body).encode())
