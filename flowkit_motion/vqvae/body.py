@@ -45,13 +45,13 @@ __all__ = [
     "bspline_upsample",
     "channels_from_rotations",
     "contact_movement",
-    "forward_kinematics",
+    "chain_kinematics",
     "heading_angle",
     "matrix_to_rotation_6d",
     "root_rotation_target",
     "rotation_6d_to_matrix",
     "twist_about",
-    "yaw_matrix",
+    "yaw_rotation",
 ]
 
 ROOT_CHANNELS = ("height", "step_x", "step_z", "heading_rate", "heading_cos", "heading_sin")
@@ -89,14 +89,14 @@ def matrix_to_rotation_6d(mat: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) -> (..., 6): the first two columns (inverse of :func:`rotation_6d_to_matrix`).
 
     Example:
-        >>> R = yaw_matrix(torch.tensor(0.3))
+        >>> R = yaw_rotation(torch.tensor(0.3))
         >>> bool(torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-6))
         True
     """
     return torch.cat([mat[..., :, 0], mat[..., :, 1]], dim=-1)
 
 
-def yaw_matrix(theta: torch.Tensor) -> torch.Tensor:
+def yaw_rotation(theta: torch.Tensor) -> torch.Tensor:
     """Rotations about +Y by ``theta`` radians, (...) -> (..., 3, 3)."""
     c, s = torch.cos(theta), torch.sin(theta)
     o, z = torch.ones_like(theta), torch.zeros_like(theta)
@@ -110,7 +110,7 @@ def heading_angle(mat: torch.Tensor) -> torch.Tensor:
     ``atan2(R02 - R20, R00 + R22)``, exact for any rotation whose swing is below pi.
 
     Example:
-        >>> round(float(heading_angle(yaw_matrix(torch.tensor(1.2)))), 6)
+        >>> round(float(heading_angle(yaw_rotation(torch.tensor(1.2)))), 6)
         1.2
     """
     return torch.atan2(mat[..., 0, 2] - mat[..., 2, 0], mat[..., 0, 0] + mat[..., 2, 2])
@@ -131,7 +131,7 @@ def twist_about(mat: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
     return 0.5 * (vee * axis).sum(-1)
 
 
-def forward_kinematics(
+def chain_kinematics(
     local_rot: torch.Tensor, root_pos: torch.Tensor, parents: Sequence[int], offsets: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """World rotations and positions from local rotations on rigid rest offsets.
@@ -147,7 +147,7 @@ def forward_kinematics(
 
     Example:
         >>> R = torch.eye(3).expand(1, 2, 3, 3)
-        >>> _, p = forward_kinematics(R, torch.zeros(1, 3), [-1, 0], torch.tensor([[0.0, 0, 0], [0, 1.0, 0]]))
+        >>> _, p = chain_kinematics(R, torch.zeros(1, 3), [-1, 0], torch.tensor([[0.0, 0, 0], [0, 1.0, 0]]))
         >>> p[0, 1].tolist()
         [0.0, 1.0, 0.0]
     """
@@ -296,10 +296,10 @@ def body_from_channels(
     relative = rot[:, :, k]
     eye = torch.eye(3, dtype=channels.dtype, device=channels.device).expand(B, T, J, 3, 3)
     index = torch.tensor(layout.rotating, device=channels.device)
-    world_root = yaw_matrix(heading) @ relative
+    world_root = yaw_rotation(heading) @ relative
     rot = torch.cat([rot[:, :, :k], world_root.unsqueeze(2), rot[:, :, k + 1 :]], dim=2)
     local = eye.index_copy(2, index, rot) if n_rot < J else rot
-    _, positions = forward_kinematics(local, root_pos, layout.parents, offsets)
+    _, positions = chain_kinematics(local, root_pos, layout.parents, offsets)
     return positions, local, relative
 
 
@@ -310,7 +310,7 @@ def channels_from_rotations(local: np.ndarray, root_pos: np.ndarray, layout: Bod
     root = torch.as_tensor(root_pos, dtype=torch.float64)
     g0 = loc[:, :, layout.root]
     heading = heading_angle(g0)  # (N, T)
-    relative = yaw_matrix(-heading) @ g0
+    relative = yaw_rotation(-heading) @ g0
     rot = loc[:, :, list(layout.rotating)].clone()
     rot[:, :, layout.rotating.index(layout.root)] = relative
     d6 = matrix_to_rotation_6d(rot).reshape(*rot.shape[:2], -1)
@@ -388,7 +388,7 @@ def root_rotation_target(x: torch.Tensor, layout: BodyLayout) -> torch.Tensor:
     Example:
         >>> lay = BodyLayout.from_skeleton([-1, 0, 0], [[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
         >>> x = torch.tensor([[0.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).expand(1, 1, 3, 3)  # a quarter turn about +Y
-        >>> bool(torch.allclose(root_rotation_target(x, lay)[0, 0], yaw_matrix(torch.tensor(math.pi / 2)), atol=1e-6))
+        >>> bool(torch.allclose(root_rotation_target(x, lay)[0, 0], yaw_rotation(torch.tensor(math.pi / 2)), atol=1e-6))
         True
     """
     kids = [j for j, p in enumerate(layout.parents) if p == layout.root and float(layout.offsets[j].norm()) > 1e-9]

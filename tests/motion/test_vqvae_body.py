@@ -20,7 +20,7 @@ from flowkit_motion.vqvae.body import (
     root_rotation_target,
     rotation_6d_to_matrix,
     twist_about,
-    yaw_matrix,
+    yaw_rotation,
 )
 from flowkit_motion.vqvae.presets import build_vqvae
 from flowkit_motion.vqvae.train import load_vqvae, rest_skeleton, save_vqvae, train_vqvae
@@ -50,15 +50,15 @@ def test_6d_rotations_are_rotations_and_heading_inverts_yaw():
     torch.testing.assert_close(R.transpose(-1, -2) @ R, eye)
     torch.testing.assert_close(torch.linalg.det(R), torch.ones(100, dtype=torch.float64))
     theta = torch.linspace(-3.1, 3.1, 50, dtype=torch.float64)
-    torch.testing.assert_close(heading_angle(yaw_matrix(theta)), theta)
+    torch.testing.assert_close(heading_angle(yaw_rotation(theta)), theta)
     # a tilt about x after the yaw leaves the twist about y unchanged
     c, s = np.cos(0.4), np.sin(0.4)
     tilt = torch.tensor([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=torch.float64)
-    torch.testing.assert_close(heading_angle(yaw_matrix(theta) @ tilt), theta)
+    torch.testing.assert_close(heading_angle(yaw_rotation(theta) @ tilt), theta)
     # a rotation about the axis itself has twist sin(angle); a rotation about a
     # perpendicular axis has none
     axis = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
-    torch.testing.assert_close(twist_about(yaw_matrix(theta), axis), torch.sin(theta))
+    torch.testing.assert_close(twist_about(yaw_rotation(theta), axis), torch.sin(theta))
     assert float(twist_about(tilt, axis).abs()) < 1e-12
 
 
