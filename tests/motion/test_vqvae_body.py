@@ -17,9 +17,10 @@ from flowkit_motion.vqvae.body import (
     channels_from_rotations,
     contact_movement,
     heading_angle,
+    root_rotation_target,
     rotation_6d_to_matrix,
     twist_about,
-    yaw_matrix,
+    yaw_rotation,
 )
 from flowkit_motion.vqvae.presets import build_vqvae
 from flowkit_motion.vqvae.train import load_vqvae, rest_skeleton, save_vqvae, train_vqvae
@@ -49,15 +50,15 @@ def test_6d_rotations_are_rotations_and_heading_inverts_yaw():
     torch.testing.assert_close(R.transpose(-1, -2) @ R, eye)
     torch.testing.assert_close(torch.linalg.det(R), torch.ones(100, dtype=torch.float64))
     theta = torch.linspace(-3.1, 3.1, 50, dtype=torch.float64)
-    torch.testing.assert_close(heading_angle(yaw_matrix(theta)), theta)
+    torch.testing.assert_close(heading_angle(yaw_rotation(theta)), theta)
     # a tilt about x after the yaw leaves the twist about y unchanged
     c, s = np.cos(0.4), np.sin(0.4)
     tilt = torch.tensor([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=torch.float64)
-    torch.testing.assert_close(heading_angle(yaw_matrix(theta) @ tilt), theta)
+    torch.testing.assert_close(heading_angle(yaw_rotation(theta) @ tilt), theta)
     # a rotation about the axis itself has twist sin(angle); a rotation about a
     # perpendicular axis has none
     axis = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
-    torch.testing.assert_close(twist_about(yaw_matrix(theta), axis), torch.sin(theta))
+    torch.testing.assert_close(twist_about(yaw_rotation(theta), axis), torch.sin(theta))
     assert float(twist_about(tilt, axis).abs()) < 1e-12
 
 
@@ -92,6 +93,9 @@ def test_real_windows_go_through_the_channels_and_back(test_windows, skeleton):
     pos, rot, _ = body_from_channels(torch.from_numpy(ch), layout, offsets)
     np.testing.assert_allclose(pos.numpy(), x, atol=1e-5)
     np.testing.assert_allclose(rot.numpy(), local.reshape(N, T, J, 3, 3), atol=1e-6)
+    # the root-rotation loss's target is the numpy IK's root rotation
+    target = root_rotation_target(torch.from_numpy(x), layout).numpy()
+    np.testing.assert_allclose(target, local.reshape(N, T, J, 3, 3)[:, :, layout.root], atol=1e-9)
 
 
 def test_contact_term_counts_only_resting_feet():
@@ -127,7 +131,9 @@ def test_body_output_needs_a_skeleton_and_names_it(skeleton):
         MotionVQVAE(num_joints=21, frames=60, output="rotations", **TINY)
     with pytest.raises(ValueError, match="output_spacing"):
         MotionVQVAE(num_joints=21, frames=60, output_spacing=3, **TINY)
-    with pytest.raises(ValueError, match="twist_weight needs output='body'"):
+    with pytest.raises(ValueError, match="root_rotation_weight need output='body'"):
+        MotionVQVAE(num_joints=21, frames=60, root_rotation_weight=1.0, **TINY)
+    with pytest.raises(ValueError, match="twist_weight / root_rotation_weight need output='body'"):
         MotionVQVAE(num_joints=21, frames=60, twist_weight=0.1, **TINY)
     with pytest.raises(ValueError, match="rest_offsets"):
         MotionVQVAE(
@@ -156,7 +162,7 @@ def test_200_steps_of_body_training_on_real_data(bandai, test_windows, tmp_path)
 
     lines = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
     rows = [l for l in lines if "loss" in l]
-    assert {"velocity", "acceleration", "contact", "twist"} <= set(rows[-1])
+    assert {"velocity", "acceleration", "contact", "twist", "root_rotation"} <= set(rows[-1])
     assert rows[-1]["recon"] < 0.6 * rows[0]["recon"], (rows[0], rows[-1])
     again = load_vqvae(run)
     assert again.output == "body" and again.layout.parents == res.model.layout.parents
