@@ -13,7 +13,7 @@ from PIL import Image
 from flowkit_motion.data import load_dataset
 from flowkit_motion.render import project, render_filmstrip, render_gif, render_mp4
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 
 
 @pytest.fixture(scope="module")

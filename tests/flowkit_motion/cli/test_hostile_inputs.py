@@ -22,8 +22,8 @@ from flowkit_motion.cli.view import MAX_PAGE_VALUES
 from flowkit_motion.data import load_samples, read_bvh, save_samples
 from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
 
-ROOT = Path(__file__).resolve().parents[2]
-FIXTURES = Path(__file__).parent / "fixtures"
+ROOT = Path(__file__).resolve().parents[3]
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 OLD_RUN = FIXTURES / "run-0dda51c-tiny"
 SAMPLES = FIXTURES / "run-0dda51c-tiny-samples.npz"
 

@@ -207,7 +207,7 @@ def test_view_page_draws_in_firefox_too(tmp_path):
     if not firefox:
         pytest.skip("no Firefox found (apt-get install firefox-esr)")
     html = tmp_path / "page.html"
-    fix = Path(__file__).parent / "fixtures" / "bandai-mini" / "data"
+    fix = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini" / "data"
     assert cli_main(["view", *map(str, sorted(fix.glob("*.bvh"))[:2]), "--out", str(html)]) == 0
     shot = tmp_path / "firefox.png"
     subprocess.run(

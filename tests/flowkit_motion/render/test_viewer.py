@@ -22,7 +22,7 @@ from flowkit_motion.data import (
 from flowkit_motion.eval import measure_plausibility
 from flowkit_motion.render.viewer import Group, decode_motion, encode_motion, joint_sides, page_html
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 SKEL = get_skeleton("bandai-namco-2")
 
 

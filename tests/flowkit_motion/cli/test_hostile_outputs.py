@@ -20,8 +20,8 @@ from flowkit.fileio import atomic_write_text
 from flowkit.outputs import OutputExistsError, check_output_folder, write_folder
 from flowkit_motion.data import load_samples, save_samples
 
-ROOT = Path(__file__).resolve().parents[2]
-FIXTURES = Path(__file__).parent / "fixtures"
+ROOT = Path(__file__).resolve().parents[3]
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 OLD_RUN = FIXTURES / "run-0dda51c-tiny"
 SAMPLES = FIXTURES / "run-0dda51c-tiny-samples.npz"
 

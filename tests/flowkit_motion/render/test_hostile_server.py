@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from viewer_support import start_server, stop_server
 
-OLD_RUN = Path(__file__).parent / "fixtures" / "run-0dda51c-tiny"
+OLD_RUN = Path(__file__).resolve().parents[1] / "fixtures" / "run-0dda51c-tiny"
 # the most one request may ask of a server started with --max-n 100 --max-steps 1000:
 # 100 motions, 1000 Euler steps (8.5 s alone on a loaded 2-core machine)
 HOSTILE = {"n": 100, "sampler": "euler", "steps": 1000}

@@ -14,7 +14,7 @@ from flowkit_motion.data import get_skeleton, load_dataset, read_bvh
 from flowkit_motion.data.bandai import SPLIT_FILE, load_bandai, make_split
 from flowkit_motion.data.clips import facing_angle, resample_linear
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 
 
 @pytest.fixture()

@@ -19,7 +19,7 @@ from flowkit_motion.cli import main as cli_main
 from flowkit_motion.data import load_samples
 from flowkit_motion.method.rundir import read_run_config
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 OLD_RUN = FIXTURES / "run-0dda51c-tiny"
 
 

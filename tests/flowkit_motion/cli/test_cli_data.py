@@ -11,7 +11,7 @@ import pytest
 from flowkit_motion.cli import main
 from flowkit_motion.data import load_dataset, load_samples, read_bvh, save_samples
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 
 
 @pytest.fixture()

@@ -25,7 +25,7 @@ import torch
 
 from flowkit_motion.data import get_skeleton, load_samples, read_bvh
 
-SAMPLE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "bandai-namco-1-sample"
+SAMPLE = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "bandai-namco-1-sample"
 PATTERN = r"dataset-1_(?P<label>[^_]+)_"
 
 pytestmark = [

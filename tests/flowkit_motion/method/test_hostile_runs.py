@@ -20,8 +20,8 @@ import pytest
 from flowkit.outputs import OutputExistsError
 from flowkit_motion.method import rundir
 
-ROOT = Path(__file__).resolve().parents[2]
-OLD_RUN = Path(__file__).parent / "fixtures" / "run-0dda51c-tiny"
+ROOT = Path(__file__).resolve().parents[3]
+OLD_RUN = Path(__file__).resolve().parents[1] / "fixtures" / "run-0dda51c-tiny"
 TINY = ["train", "--config", "dsdfm", "--profile", "tiny"]
 
 

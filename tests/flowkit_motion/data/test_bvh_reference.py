@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from flowkit_motion.data import parse_bvh, read_bvh
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 SAMPLE1 = DATA / "bandai-namco-1-sample" / "data"
 
 

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from flowkit_motion.data import get_skeleton, parse_bvh, read_bvh, write_bvh
 from flowkit_motion.data.kinematics import forward_kinematics
 
-FIX = Path(__file__).parent / "fixtures" / "bandai-mini"
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 CLIPS = sorted((FIX / "data").glob("*.bvh"))
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TINY = ["train", "--config", "dsdfm", "--profile", "tiny"]
 
 
