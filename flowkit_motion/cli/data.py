@@ -14,9 +14,10 @@ import numpy as np
 from flowkit.fileio import atomic_write_json
 from flowkit.outputs import add_overwrite_argument, check_output_file
 from flowkit_motion.data import dataset_names, load_dataset, load_samples
-from flowkit_motion.data.bandai import RELEASES, split_report
+from flowkit_motion.data.bandai import RELEASES
 from flowkit_motion.data.bvh.parse import brief_list
 from flowkit_motion.data.folder import label_source
+from flowkit_motion.data.split import split_report
 
 
 def _add_source_options(p: argparse.ArgumentParser) -> None:

@@ -28,7 +28,7 @@ space (``fps=None`` keeps the files' rate, which must then be the same in every 
 float32. Parsed clips are cached under ``cache_dir()/bvh-folder`` keyed by the files'
 names, sizes and mtimes and the parse options (labels are read afresh every time).
 
-Split: deterministic, stratified by label (:func:`flowkit_motion.data.bandai.split_report`,
+Split: deterministic, stratified by label (:func:`flowkit_motion.data.split.split_report`,
 ``test_fraction`` 0.2, seed 0): every label with >= 2 clips on both sides.
 """
 
@@ -46,13 +46,13 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from flowkit_motion.data.bandai import split_report
 from flowkit_motion.data.bvh.parse import read_bvh
 from flowkit_motion.data.cache import atomic_save_npz, cache_dir, fingerprint_files
 from flowkit_motion.data.clips import MotionClips
 from flowkit_motion.data.kinematics import resample_motion
 from flowkit_motion.data.parallel import map_jobs
 from flowkit_motion.data.skeletons import get_skeleton, skeleton_from_hierarchy
+from flowkit_motion.data.split import split_report
 
 __all__ = ["load_bvh_folder", "find_bvh_files", "label_source", "PARSE_VERSION"]
 

@@ -21,9 +21,9 @@ from typing import List, Tuple, Union
 
 import numpy as np
 
-from flowkit_motion.data.bandai import make_split
 from flowkit_motion.data.clips import MotionClips
 from flowkit_motion.data.skeletons import get_skeleton
+from flowkit_motion.data.split import make_split
 
 __all__ = ["CLASS_NAMES", "read_humanact12_pkl", "read_humanact12_folder", "label_from_filename", "load_humanact12"]
 
@@ -136,7 +136,7 @@ def load_humanact12(
 
     Args:
         split: "all", or "train"/"test" from a deterministic split stratified by label
-            (:func:`flowkit_motion.data.bandai.make_split`; HumanAct12 has no official one).
+            (:func:`flowkit_motion.data.split.make_split`; HumanAct12 has no official one).
         root: humanact12poses.pkl or a folder of P..G..R..F..T..A....npy files.
         on_error: "raise" or "skip" (folder only; skipped files in ``clips.skipped``).
     """

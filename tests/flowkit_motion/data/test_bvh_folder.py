@@ -15,10 +15,11 @@ from conftest import DATA
 
 from flowkit_motion.cli import main
 from flowkit_motion.data import get_skeleton, load_dataset, load_samples, read_bvh, save_samples, write_bvh
-from flowkit_motion.data.bandai import BANDAI_1, split_report
+from flowkit_motion.data.bandai import BANDAI_1
 from flowkit_motion.data.cache import cache_dir
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.data.kinematics import resample_motion
+from flowkit_motion.data.split import split_report
 
 SAMPLE = DATA / "bandai-namco-1-sample"
 # small real clips (fast to parse): 2 dash, 2 run, respond, bow

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from flowkit_motion.data import get_skeleton, load_dataset, read_bvh
-from flowkit_motion.data.bandai import SPLIT_FILE, load_bandai, make_split
+from flowkit_motion.data.bandai import SPLIT_FILE, load_bandai
 from flowkit_motion.data.clips import facing_angle, resample_linear
+from flowkit_motion.data.split import make_split
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 
