@@ -11,13 +11,15 @@ import http.client
 import json
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.parse
 from pathlib import Path
 
 import pytest
-from viewer_support import start_server, stop_server
+from viewer_support import CLI, ENV, start_server, stop_server
 
 OLD_RUN = Path(__file__).parent / "fixtures" / "run-0dda51c-tiny"
 # the most one request may ask of a server started with --max-n 100 --max-steps 1000:
@@ -203,3 +205,37 @@ def test_sigterm_while_sampling_exits_0(strict):
     worker.join(30)
     assert proc.returncode == 0, err[-2000:]
     assert "terminate called" not in err and "Traceback" not in err and "stopped" in err
+
+
+def _status(pid: int) -> tuple[bool, bool]:
+    """(SIGTERM has a handler, libtorch is loaded) in process ``pid``, from /proc."""
+    try:
+        fields = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+        maps = Path(f"/proc/{pid}/maps").read_text()
+    except (OSError, ValueError):
+        return False, False
+    return bool(int(fields["SigCgt"], 16) >> (signal.SIGTERM - 1) & 1), "libtorch" in maps
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads /proc to know how far start-up is")
+@pytest.mark.parametrize("stage", ["before torch is imported", "while torch is loaded"])
+def test_sigterm_during_start_up_exits_0(stage):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CLI, "serve", "--run", str(OLD_RUN), "--port", "0", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
+    end = time.monotonic() + 60
+    caught = torch = False
+    while proc.poll() is None and time.monotonic() < end:
+        caught, torch = _status(proc.pid)
+        if torch if stage == "while torch is loaded" else caught:
+            break
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    # at that stage the handler was already there, and serving had not begun
+    assert caught and torch == (stage == "while torch is loaded") and "serving" not in out, (stage, caught, torch, out)
+    assert proc.returncode == 0 and "Traceback" not in err and "stopped" in err, (proc.returncode, err[-2000:])
