@@ -41,6 +41,12 @@ class UsageError(ValueError):
     """A bad command-line argument or config value (exit 2)."""
 
 
+class CorruptFileError(RuntimeError, ValueError):
+    """A file that exists but cannot be what it should be: truncated, foreign, edited, or
+    holding Python objects where only weights belong (exit 1, a runtime failure like a
+    checksum mismatch; also a ``ValueError``, what the loaders raised before)."""
+
+
 class DeviceUnavailableError(RuntimeError):
     """A valid device name whose hardware this machine lacks (exit 1, not a usage error)."""
 
@@ -145,6 +151,8 @@ def describe(exc: BaseException) -> tuple[str, int]:
             return one_line(f"disk full (no space left on device){where}; free space and run again"), 1
         reason = exc.strerror or str(exc)
         return one_line(f"{name}: {reason}" if name else reason), 1
+    if isinstance(exc, CorruptFileError):  # before ValueError: it is one too
+        return one_line(exc), 1
     if isinstance(exc, KeyError) and exc.args:
         return one_line(exc.args[0]), 2
     if isinstance(exc, FileNotFoundError):
@@ -204,6 +212,7 @@ def guarded(
 
 
 __all__ = [
+    "CorruptFileError",
     "DeviceUnavailableError",
     "EXPECTED",
     "Interrupted",

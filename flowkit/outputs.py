@@ -53,9 +53,17 @@ class OutputExistsError(UsageError):
     """An output that exists and may not be replaced (exit 2; the message says how to go on)."""
 
 
-def add_overwrite_argument(parser: Any, what: str = "existing output files and folders") -> None:
-    """Add ``--overwrite`` to an argparse parser (``args.overwrite``)."""
-    parser.add_argument("--overwrite", action="store_true", help=f"replace {what} (refused by default)")
+def add_overwrite_argument(parser: Any, what: str = "existing output files and folders", *aliases: str) -> None:
+    """Add ``--overwrite`` to an argparse parser (``args.overwrite``).
+
+    Args:
+        parser: the argparse parser.
+        what: what the flag replaces, for the help text.
+        aliases: older spellings of the same flag (``"--force"``), same meaning.
+    """
+    parser.add_argument(
+        "--overwrite", *aliases, dest="overwrite", action="store_true", help=f"replace {what} (refused by default)"
+    )
 
 
 def check_output_file(path: PathLike, overwrite: bool, option: str = "--out") -> None:

@@ -133,7 +133,7 @@ def as_option_error(exc: ValueError) -> ValueError:
     first, sep, rest = msg.partition(" ")
     word = first.rstrip(":")
     if word not in OPTION_WORDS:
-        return ValueError(msg)
+        return exc  # its own class: a corrupt file stays exit 1
     return ValueError("--" + word.replace("_", "-") + first[len(word) :] + sep + rest)
 
 

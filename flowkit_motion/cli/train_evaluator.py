@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from flowkit.outputs import add_overwrite_argument
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from flowkit_motion.cli.data import add_loader_arguments
@@ -44,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--epochs", type=int, default=None, help="training epochs (default: the recipe's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--force", action="store_true", help="retrain even when a cached evaluator exists")
+    add_overwrite_argument(p, "an existing --out or --report, and retrain over a cached evaluator", "--force")
     p.add_argument("--report", default=None, help="also write the training report as JSON here")
     p.set_defaults(func=run)
 
@@ -59,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         seed=args.seed,
         target=args.target,
-        force=args.force,
+        overwrite=args.overwrite,
         root=args.root,
         report_path=args.report,
         log=print,
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if report is None:
         acc = ev.meta.get("test_accuracy")
-        print(f"cached evaluator {path} (test accuracy {acc:.3f}); pass --force to retrain")
+        print(f"cached evaluator {path} (test accuracy {acc:.3f}); pass --overwrite to retrain")
         return 0
     print(f"saved {path} (weights sha256 {ev.checksum[:16]})")
     print(

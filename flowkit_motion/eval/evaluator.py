@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from flowkit.checksum import load_failure, sha256_file
+from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_path
 from flowkit_motion.data import canonicalize_facing
 from flowkit_motion.data.skeletons import get_skeleton
@@ -300,7 +301,7 @@ class MotionEvaluator:
         try:
             d = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:
-            raise ValueError(f"{path}: not a readable evaluator file ({load_failure(exc)})") from exc
+            raise CorruptFileError(f"{path}: not a readable evaluator file ({load_failure(exc)})") from exc
         if not isinstance(d, dict) or d.get("format") != FILE_FORMAT:
             raise ValueError(f"{path}: not a {FILE_FORMAT} file")
         if d.get("format_version") != FILE_FORMAT_VERSION:
@@ -309,7 +310,7 @@ class MotionEvaluator:
             )
         state = d["state_dict"]
         if state_checksum(state) != d["checksum"]:
-            raise ValueError(f"{path}: weight checksum mismatch (file corrupted or edited)")
+            raise CorruptFileError(f"{path}: weight checksum mismatch (file corrupted or edited)")
         arch = d["arch"]
         model = ActionRecognizer(arch["input_size"], arch["num_classes"], arch["hidden_size"], arch["num_layers"])
         model.load_state_dict(state)
@@ -393,7 +394,7 @@ def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise ValueError(f"{path}: cannot be read as a weights-only checkpoint ({load_failure(exc)})") from exc
+        raise CorruptFileError(f"{path}: cannot be read as a weights-only checkpoint ({load_failure(exc)})") from exc
     state = ckpt.get("model") if isinstance(ckpt, dict) else None
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a dict with a 'model' state dict, got keys {list(ckpt)[:5]}")

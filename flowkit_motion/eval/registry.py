@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Union
 
 from flowkit.fileio import atomic_write_json
+from flowkit.outputs import check_output_file
 from flowkit.registry import Registry
 from flowkit_motion.data import bandai, cache_dir
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
@@ -183,7 +184,7 @@ def train_and_save_evaluator(
     epochs: Optional[int] = None,
     seed: int = 0,
     target: str = "action",
-    force: bool = False,
+    overwrite: bool = False,
     root: Any = None,
     report_path: Optional[Any] = None,
     log: Optional[Callable[[str], None]] = None,
@@ -193,24 +194,35 @@ def train_and_save_evaluator(
 
     Args:
         data: dataset name.
-        out: evaluator file; None = the cache path :func:`flowkit_motion.eval.load_evaluator`
-            looks in, where an existing evaluator is reused unless ``force``.
+        out: evaluator file, refused when it exists unless ``overwrite``; None = the cache
+            path :func:`flowkit_motion.eval.load_evaluator` looks in, where an existing
+            evaluator is reused unless ``overwrite``.
         epochs: training epochs (None: the recipe's).
         seed: training seed.
         target: ``"action"`` or ``"style"``: what the recogniser learns (:func:`train_evaluator`).
-        force: retrain even when the cached evaluator exists.
+        overwrite: replace an existing ``out`` or ``report_path``, and retrain over a cached
+            evaluator.
         root: dataset location.
-        report_path: also write the training report here as JSON.
+        report_path: also write the training report here as JSON (refused when it exists
+            unless ``overwrite``).
         log: progress lines.
         data_options: loader options (a bvh-folder's ``label_pattern``, ...); part of the
             cache key of a bvh-folder evaluator.
 
     Returns:
         ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
+
+    Raises:
+        flowkit.outputs.OutputExistsError: ``out`` or ``report_path`` exists (checked
+            before any training).
     """
+    if out:
+        check_output_file(out, overwrite)
     path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
-    if path.is_file() and not force and out is None:
+    if path.is_file() and not overwrite and not out:
         return MotionEvaluator.load(path), None, path
+    if report_path:
+        check_output_file(report_path, overwrite, "--report")
     cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
     ev, report = train_evaluator(data, cfg, root=root, log=log, target=target, data_options=data_options)
     ev.save(path)

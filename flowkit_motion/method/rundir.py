@@ -49,6 +49,7 @@ from typing import Any, Mapping, Optional, Union
 import torch
 
 from flowkit.checksum import ChecksumError, load_failure, sha256_file, verify_file
+from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_path, atomic_write_bytes, atomic_write_json
 from flowkit.outputs import clear_owned, foreign_entries
 from flowkit.train.lock import LOCK_NAME
@@ -425,7 +426,7 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: the checkpoint is missing (message names it).
-        ValueError: the file is not a readable stage-2 checkpoint.
+        flowkit.cli_errors.CorruptFileError: the file is not a readable stage-2 checkpoint (exit 1).
     """
     path = Path(run_dir) / STAGE2_FILE
     if not path.is_file():
@@ -434,7 +435,7 @@ def load_stage2(run_dir: PathLike) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=True)
         tuple(state["latent_shape"])
     except Exception as exc:  # a truncated or foreign file of a run without checksums
-        raise ValueError(f"stage-2 checkpoint {path} is not readable ({load_failure(exc)})") from exc
+        raise CorruptFileError(f"stage-2 checkpoint {path} is not readable ({load_failure(exc)})") from exc
     return state
 
 

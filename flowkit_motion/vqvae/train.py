@@ -30,6 +30,7 @@ import torch
 
 from flowkit.checks import check_positive_int
 from flowkit.checksum import load_failure
+from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_write_bytes
 from flowkit.train import TrainConfig, Trainer
 
@@ -239,7 +240,8 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
     """Load a model written by :func:`save_vqvae` (a file, or a run folder holding ``vqvae.pt``).
 
     Raises:
-        ValueError: the file is missing or is not a flowkit VQ-VAE checkpoint.
+        ValueError: the file is missing or is not a flowkit VQ-VAE checkpoint
+            (:class:`flowkit.cli_errors.CorruptFileError`, exit 1, when it is unreadable).
     """
     path = Path(path)
     if path.is_dir():
@@ -249,7 +251,7 @@ def load_vqvae(path: Union[str, os.PathLike], device: Union[str, torch.device] =
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # a truncated or foreign file: say which one
-        raise ValueError(f"path: {path} is not a readable VQ-VAE checkpoint ({load_failure(exc)})") from exc
+        raise CorruptFileError(f"path: {path} is not a readable VQ-VAE checkpoint ({load_failure(exc)})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(
             f"path: {path} is not a flowkit VQ-VAE checkpoint"

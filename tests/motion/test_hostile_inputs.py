@@ -79,12 +79,22 @@ def test_a_poisoned_weights_file_is_refused_without_the_advice_to_load_it_anyway
     torch.save({"latent_shape": [15, 16], "x": _Payload(marker)}, run / "stage2" / "model.pt")
     line = one_line(
         motion("sample", "--run", str(run), "--n", "1", "--out", str(tmp_path / "s.npz"), "--no-progress"),
-        2,  # a run without digests: its unreadable stage-2 file is a ValueError (with digests: ChecksumError, 1)
+        1,  # a corrupt file (docs/training.md), with or without digests in meta.json
         "model.pt",
         "Python objects",
     )
     assert "weights_only" not in line and "False" not in line, line
     assert not marker.exists() and not (tmp_path / "s.npz").exists()
+    # a poisoned evaluator file: the same refusal, the same exit code
+    evaluator = tmp_path / "ev.pt"
+    torch.save({"format": "x", "x": _Payload(marker)}, evaluator)
+    line = one_line(
+        motion("evaluate", "--samples", str(SAMPLES), "--evaluator", str(evaluator), "--out", str(tmp_path / "r")),
+        1,
+        "ev.pt",
+        "Python objects",
+    )
+    assert "weights_only" not in line and not marker.exists() and not (tmp_path / "r.json").exists()
 
 
 def test_frame_rates_have_bounds(tmp_path):

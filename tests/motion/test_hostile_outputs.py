@@ -18,6 +18,7 @@ import pytest
 
 from flowkit.fileio import atomic_write_text
 from flowkit.outputs import OutputExistsError, check_output_folder, write_folder
+from flowkit_motion.cli import build_parser
 from flowkit_motion.data import load_samples, save_samples
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -51,6 +52,8 @@ def test_every_writing_command_refuses_an_existing_file(tmp_path):
         ("x.gif", ["render", str(SAMPLES), "--out"]),
         ("x.png", ["plot", str(OLD_RUN), "--out"]),
         ("x.json", ["data", "split", "bandai-namco-1", "--root", str(tmp_path), "--out"]),
+        ("x.pt", ["train-evaluator", "--epochs", "1", "--out"]),
+        ("x-report.json", ["train-evaluator", "--epochs", "1", "--out", str(tmp_path / "new.pt"), "--report"]),
     ]
     for name, args in cases:
         target = tmp_path / name
@@ -62,7 +65,22 @@ def test_every_writing_command_refuses_an_existing_file(tmp_path):
     proc = motion("sample", "--run", str(OLD_RUN), "--n", "2", "--out", str(target), "--overwrite", "--no-progress")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert len(load_samples(target)) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.gif", "x.html", "x.json", "x.npz", "x.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "x-report.json",
+        "x.gif",
+        "x.html",
+        "x.json",
+        "x.npz",
+        "x.png",
+        "x.pt",
+    ]  # no new.pt: the --report refusal came before training
+
+
+def test_train_evaluator_force_is_overwrite():
+    parser = build_parser()
+    for flag in ("--overwrite", "--force"):
+        assert parser.parse_args(["train-evaluator", flag]).overwrite is True
+    assert parser.parse_args(["train-evaluator"]).overwrite is False
 
 
 def test_evaluate_and_demo_refuse_what_they_did_not_write(tmp_path):
