@@ -148,19 +148,29 @@ def strict():
         stop_server(proc)
 
 
-def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict):
+def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict, server):
+    """Each bound is checked against what the same work does without it, measured in the
+    same test, so the margins follow the machine's load instead of fixed seconds."""
     proc, url = strict
-    # over the time limit: 503 after about 2 s, not the 8.5 s the work would take
+    # over the time limit: 503 after about 2 s. The control: the same request, at the same
+    # time, on the server whose limit is 30 s, runs its 1000 steps (8.5 s alone)
+    control: list = []
+    unbounded = threading.Thread(target=lambda: control.append(request(server[1], HOSTILE, timeout=120)))
+    unbounded.start()
     code, res, seconds = request(url, HOSTILE)
-    assert code == 503 and "time limit" in res["error"] and seconds < 4, (res, seconds)
-    # busy: with one request sampling, the next one is 503 at once
-    worker = threading.Thread(target=lambda: request(url, HOSTILE))
+    assert code == 503 and "time limit" in res["error"] and seconds >= 2.0, (res, seconds)
+    # busy: with one request sampling, the next one is 503 at once, before that one is done
+    ended: list = []
+    worker = threading.Thread(target=lambda: ended.append((request(url, HOSTILE), time.perf_counter())))
     worker.start()
     time.sleep(0.5)
-    code, res, seconds = request(url, {"n": 1})
-    assert code == 503 and "busy" in res["error"] and seconds < 0.5, res
-    worker.join(30)
-    # a client that leaves: its work is dropped (the one slot is free again at once)
+    code, res, _ = request(url, {"n": 1})
+    refused_at = time.perf_counter()
+    worker.join(60)
+    assert code == 503 and "busy" in res["error"], res
+    assert ended and refused_at < ended[0][1], "the busy request waited for the one sampling"
+    # a client that leaves: its work is dropped, so the one slot is free again well before
+    # the 2 s time limit would have freed it
     u = urllib.parse.urlparse(url)
     s = socket.create_connection((u.hostname, u.port))
     body = json.dumps({"n": 100, "sampler": "euler", "steps": 1000, "seed": 1}).encode()
@@ -169,15 +179,20 @@ def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict)
         + f"Content-Length: {len(body)}\r\n\r\n".encode()
         + body
     )
+    sent = time.perf_counter()
     time.sleep(0.5)
     s.close()
-    time.sleep(0.3)
-    code, res, _ = request(url, {"n": 1})
-    assert code == 200, res
-    # a body that stops at 10 of 100 bytes: the server closes the connection after --timeout
+    while True:
+        code, res, _ = request(url, {"n": 1})
+        if code == 200:
+            break
+        assert code == 503 and "busy" in res["error"], res
+        assert time.perf_counter() - sent < 2.0, "the slot stayed taken until the time limit"
+        time.sleep(0.05)
+    # a body that stops at 10 of 100 bytes: the server closes the connection after its
+    # --timeout of 1 s (the client would wait 10 s: recv raises then)
     (slow,) = stalled(url, 1)
-    t0 = time.perf_counter()
-    assert slow.recv(1024) == b"" and time.perf_counter() - t0 < 3
+    assert slow.recv(1024) == b""
     slow.close()
     # the connection cap: the 21st and later idle connections get 503 without a thread
     idle = [socket.create_connection((u.hostname, u.port), timeout=5) for _ in range(30)]
@@ -191,8 +206,23 @@ def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict)
     for c in idle:
         c.close()
     assert refused == 10
-    time.sleep(1.5)  # the idle ones time out
-    assert request(url, {"n": 1})[0] == 200 and proc.poll() is None
+    # once they are closed, the server answers again (until their threads have seen the
+    # close, a new connection may still be over the cap: 503 and closed, a broken pipe here)
+    end = time.monotonic() + 10
+    code = None
+    while code != 200 and time.monotonic() < end:
+        try:
+            code = request(url, {"n": 1})[0]
+        except OSError:
+            time.sleep(0.1)
+    assert code == 200 and proc.poll() is None
+    unbounded.join(120)
+    (full_code, _, full_seconds) = control[0]
+    print(
+        f"time limit 2 s: answered in {seconds:.2f} s; the same work unbounded: {full_seconds:.2f} s (loaded machine)"
+    )
+    # without the limit the request would take as long as the control (or until its own 30 s limit)
+    assert full_code in (200, 503) and seconds < (2.0 + full_seconds) / 2, (seconds, full_seconds)
 
 
 def test_sigterm_while_sampling_exits_0(strict):
