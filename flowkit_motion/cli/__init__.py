@@ -12,6 +12,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import shutil
 import signal
 import sys
 from typing import Optional, Sequence
@@ -48,8 +49,6 @@ def build_parser() -> argparse.ArgumentParser:
 def invocation(argv: Sequence[str]) -> list[str]:
     """The command line that reruns ``argv`` (arguments after the program name) as typed:
     ``flowkit-motion ...`` for the console script, else ``python -m flowkit_motion ...``."""
-    import shutil
-
     script = sys.argv[0] if sys.argv and sys.argv[0] else ""
     if os.path.basename(script) == "flowkit-motion":
         on_path = shutil.which("flowkit-motion")

@@ -13,6 +13,7 @@ from flowkit.outputs import check_output_file
 from flowkit.registry import Registry
 from flowkit_motion.data import bandai, cache_dir
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
+from flowkit_motion.eval.shipped import shipped_evaluator
 from flowkit_motion.eval.train import (
     RECIPE_VERSION,
     TRAINABLE,
@@ -104,7 +105,7 @@ def load_evaluator(
             FileNotFoundError. A Bandai release read from its default location uses the
             evaluator shipped with a pretrained model when no cached file exists and the
             shipped one was trained from the same data version
-            (:func:`flowkit_motion.pretrained.shipped_evaluator`).
+            (:func:`flowkit_motion.eval.shipped.shipped_evaluator`).
         root: dataset location for training.
         log: progress lines (None: quiet).
         target: "action", or "style" for the style evaluator (datasets with style labels).
@@ -147,8 +148,6 @@ def _trained_or_cached(
     if file.is_file():
         return MotionEvaluator.load(file)
     if root is None and not data_options:
-        from flowkit_motion.pretrained import shipped_evaluator
-
         found = shipped_evaluator(target, data_version(name))
         if found is not None:
             if log:
