@@ -5,9 +5,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Union
 
+from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_write_json
 from flowkit.outputs import check_output_file
 from flowkit.registry import Registry
@@ -131,6 +133,21 @@ def _pretrained_humanact12(
     return load_humanact12_evaluator(path)
 
 
+def _cached(file: Path) -> Optional[MotionEvaluator]:
+    """The evaluator cached at ``file``, or None when there is none or it is damaged.
+
+    A damaged cache file (truncated, edited, poisoned) is ignored with one warning naming
+    it, like the dataset caches: the caller rebuilds it as if it were missing.
+    """
+    if not file.is_file():
+        return None
+    try:
+        return MotionEvaluator.load(file)
+    except CorruptFileError as exc:
+        warnings.warn(f"unreadable cache ({exc}); ignored, as if missing", stacklevel=2)
+        return None
+
+
 def _trained_or_cached(
     name: str,
     path: Any,
@@ -144,8 +161,9 @@ def _trained_or_cached(
     if path is not None:
         return MotionEvaluator.load(path)
     file = cached_path(name, target, root=root, data_options=data_options)
-    if file.is_file():
-        return MotionEvaluator.load(file)
+    cached = _cached(file)
+    if cached is not None:
+        return cached
     if root is None and not data_options:
         from flowkit_motion.pretrained import shipped_evaluator
 
@@ -219,8 +237,9 @@ def train_and_save_evaluator(
     if out:
         check_output_file(out, overwrite)
     path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
-    if path.is_file() and not overwrite and not out:
-        return MotionEvaluator.load(path), None, path
+    cached = None if overwrite or out else _cached(path)
+    if cached is not None:
+        return cached, None, path
     if report_path:
         check_output_file(report_path, overwrite, "--report")
     cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))

@@ -21,11 +21,13 @@ import torch
 from flowkit_motion.cli.view import MAX_PAGE_VALUES
 from flowkit_motion.data import load_samples, read_bvh, save_samples
 from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
+from flowkit_motion.eval.registry import cached_path, load_evaluator
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = Path(__file__).parent / "fixtures"
 OLD_RUN = FIXTURES / "run-0dda51c-tiny"
 SAMPLES = FIXTURES / "run-0dda51c-tiny-samples.npz"
+SHIPPED_ACTION = ROOT / "flowkit_motion" / "pretrained" / "bandai-namco-2" / "evaluators" / "action.pt"
 
 
 def motion(*args: str) -> subprocess.CompletedProcess:
@@ -187,3 +189,21 @@ def test_a_damaged_dataset_cache_heals_with_one_warning(tmp_path, monkeypatch, s
     assert len(unreadable) == 1 and str(cached) in str(unreadable[0].message)
     assert [p.shape for p in again.positions] == [p.shape for p in first.positions]
     assert load_cached_npz(cached, ("positions", "lengths", "meta")) is not None  # rewritten
+
+
+@pytest.mark.parametrize("damage", ["truncated", "poisoned"])
+def test_a_damaged_cached_evaluator_is_ignored_with_one_warning(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("FLOWKIT_CACHE", str(tmp_path))
+    cached = cached_path("bandai-namco-2", "action")
+    cached.parent.mkdir(parents=True)
+    marker = tmp_path / "code-ran"
+    if damage == "truncated":
+        cached.write_bytes(SHIPPED_ACTION.read_bytes()[:1000])
+    else:
+        torch.save({"format": "x", "x": _Payload(marker)}, cached)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ev = load_evaluator("bandai-namco-2", train_if_missing=False)
+    # the shipped evaluator, as when the cache is empty; the damaged file named once
+    assert Path(ev.meta["file"]).resolve() == SHIPPED_ACTION.resolve() and not marker.exists()
+    assert len(caught) == 1 and str(cached) in str(caught[0].message), [str(w.message) for w in caught]
