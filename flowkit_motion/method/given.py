@@ -32,7 +32,7 @@ from typing import Union
 import numpy as np
 
 from flowkit_motion.data import load_samples
-from flowkit_motion.data.bvh.parse import read_bvh
+from flowkit_motion.data.bvh.parse import parse_bvh, read_bvh
 from flowkit_motion.data.kinematics import resample_motion
 from flowkit_motion.data.skeletons import Skeleton
 
@@ -75,20 +75,54 @@ def read_clip(path: Union[str, os.PathLike], skeleton: Skeleton, fps: float, arg
             motion = read_bvh(p, scale=0.01)
         except (ValueError, OSError) as exc:
             raise ValueError(f"{arg}: {exc}") from None
-        names = tuple(motion.joint_names)
-        drop = len(names) == skeleton.num_joints + 1 and names[1:] == skeleton.joint_names
-        if not drop and names != skeleton.joint_names:
-            raise ValueError(
-                f"{arg}: {p} has {len(names)} joints ({', '.join(names[:4])}, ...), not the model's skeleton "
-                f"{skeleton.name!r} ({skeleton.num_joints} joints)"
-            )
-        x = resample_motion(motion, fps).positions
-        x = np.asarray(x[:, 1:] if drop else x, dtype=np.float32)
+        x = _bvh_positions(motion, skeleton, fps, arg, str(p))
     else:
         raise ValueError(f"{arg}: {p} is neither a .bvh nor a .npz sample file")
     if x.shape[0] < 1 or not np.isfinite(x).all():
         raise ValueError(f"{arg}: {p} holds no finite frame")
     return x
+
+
+def parse_clip(text: str, skeleton: Skeleton, fps: float, arg: str = "clip") -> np.ndarray:
+    """A clip given as BVH text (an upload) as positions (T, J, 3) in metres at ``fps``.
+
+    Args:
+        text: the BVH file's text (centimetres, as the dataset's).
+        skeleton, fps, arg: as for :func:`read_clip`.
+
+    Returns:
+        float32 positions (T, J, 3), T >= 1.
+
+    Raises:
+        ValueError: malformed BVH (naming ``arg`` and the line), another skeleton, no finite frame.
+
+    Example:
+        >>> from flowkit_motion.data import get_skeleton
+        >>> parse_clip("HIERARCHY", get_skeleton("bandai-namco-2"), 20.0, "start")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ValueError: start: ...
+    """
+    try:
+        motion = parse_bvh(text, source=arg, scale=0.01)
+    except ValueError as exc:  # the parser names the source (``arg``) and the line
+        line = str(exc).splitlines()[0]
+        raise ValueError(line if line.startswith(f"{arg}:") else f"{arg}: {line}") from None
+    x = _bvh_positions(motion, skeleton, fps, arg, "the clip")
+    if x.shape[0] < 1 or not np.isfinite(x).all():
+        raise ValueError(f"{arg}: the clip holds no finite frame")
+    return x
+
+
+def _bvh_positions(motion, skeleton: Skeleton, fps: float, arg: str, what: str) -> np.ndarray:
+    names = tuple(motion.joint_names)
+    drop = len(names) == skeleton.num_joints + 1 and names[1:] == skeleton.joint_names
+    if not drop and names != skeleton.joint_names:
+        raise ValueError(
+            f"{arg}: {what} has {len(names)} joints ({', '.join(names[:4])}, ...), not the model's skeleton "
+            f"{skeleton.name!r} ({skeleton.num_joints} joints)"
+        )
+    x = resample_motion(motion, fps).positions
+    return np.asarray(x[:, 1:] if drop else x, dtype=np.float32)
 
 
 def _subtree(parents: tuple[int, ...], j: int) -> list[int]:
@@ -164,4 +198,4 @@ def joint_indices(skeleton: Skeleton, spec: str, arg: str = "--keep") -> list[in
     return sorted(out)
 
 
-__all__ = ["JOINT_GROUPS", "joint_groups", "joint_indices", "read_clip"]
+__all__ = ["JOINT_GROUPS", "joint_groups", "joint_indices", "parse_clip", "read_clip"]

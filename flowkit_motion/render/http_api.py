@@ -21,7 +21,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Optional
 
 from flowkit_motion.render.guard import Abandoned, OriginGuard, client_gone
-from flowkit_motion.render.server import MAX_BODY_BYTES, BadRequest, ViewerApp
+from flowkit_motion.render.server import MAX_CLIP_BODY_BYTES, BadRequest, ViewerApp
 
 __all__ = ["make_server"]
 
@@ -121,12 +121,13 @@ class _Handler(BaseHTTPRequestHandler):
             raise BadRequest(f"Content-Length: not an integer: {length!r}") from None
         if size < 0:
             raise BadRequest(f"Content-Length: negative: {size}")
-        if size > MAX_BODY_BYTES:
-            if size <= 64 * MAX_BODY_BYTES:
+        # the larger limit of a body with clips; ViewerApp.parse holds one without to MAX_BODY_BYTES
+        if size > MAX_CLIP_BODY_BYTES:
+            if size <= 2 * MAX_CLIP_BODY_BYTES:
                 self.rfile.read(size)  # drained, so the client reads the 400 instead of a reset connection
             else:
                 self.close_connection = True  # the unread body must not be parsed as a next request
-            raise BadRequest(f"body: {size} bytes is over the limit of {MAX_BODY_BYTES}")
+            raise BadRequest(f"body: {size} bytes is over the limit of {MAX_CLIP_BODY_BYTES}")
         return self.rfile.read(size)
 
 

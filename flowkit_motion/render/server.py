@@ -4,9 +4,9 @@
 styles, samplers and their options, skeleton, fps); ``POST /api/sample`` takes a JSON body
 such as ``{"n": 4, "label": "walk", "sampler": "euler", "steps": 10, "seed": 0}`` and
 returns the motions (with ``"seconds": 30`` or ``"sequence": "walk:4,run:3"`` long takes,
-docs/long-takes.md); ``POST /api/sample.npz`` and ``POST /api/sample.bvh.zip`` take the
-same body and return the batch as a sample file or a zip of BVH files (the same seed gives
-the same motions). See docs/viewer.md.
+and ``"start"`` / ``"end"``: a clip's BVH text to continue or lead into, docs/long-takes.md);
+``POST /api/sample.npz`` and ``POST /api/sample.bvh.zip`` take the same body and return
+the batch as a sample file or a zip of BVH files (the same seed gives the same motions). See docs/viewer.md.
 
 Built on the standard library's ``ThreadingHTTPServer``: four routes and JSON need no
 framework, and nothing has to be installed next to torch. Sampling is serialised by one
@@ -43,6 +43,7 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from flowkit_motion.method.given import parse_clip
 from flowkit_motion.method.long import MAX_SECONDS, generate, parse_sequence
 from flowkit_motion.render.guard import Abandoned, FairTurn, WorkBudget, current_budget, watch_model
 from flowkit_motion.render.motion_stats import group_stats
@@ -52,6 +53,7 @@ __all__ = [
     "BadRequest",
     "EVALUATIONS_PER_STEP",
     "MAX_BODY_BYTES",
+    "MAX_CLIP_BODY_BYTES",
     "OPTION_BOUNDS",
     "ViewerApp",
     "pipeline_guidance",
@@ -59,7 +61,24 @@ __all__ = [
 ]
 
 MAX_BODY_BYTES = 16 * 1024
-_REQUEST_KEYS = ("n", "label", "style", "sampler", "steps", "eta", "guidance", "seed", "options", "seconds", "sequence")
+# a body with a start or end clip (BVH text) may be this large: two of the dataset's clips
+# (95 % are under 320 kB, the largest 615 kB)
+MAX_CLIP_BODY_BYTES = 2 * 1024 * 1024
+_REQUEST_KEYS = (
+    "n",
+    "label",
+    "style",
+    "sampler",
+    "steps",
+    "eta",
+    "guidance",
+    "seed",
+    "options",
+    "seconds",
+    "sequence",
+    "start",
+    "end",
+)
 _SCALARS = (bool, int, float, str)
 # the most stage-2 evaluations one sampler step takes (dopri5's 6 stages, twice with guidance)
 EVALUATIONS_PER_STEP = 12
@@ -214,8 +233,12 @@ class ViewerApp:
         """Validate a request body; returns the sampling arguments.
 
         Raises:
-            BadRequest: malformed JSON, unknown keys, wrong types or values out of range.
+            BadRequest: malformed JSON, unknown keys, wrong types or values out of range,
+                a body over :data:`MAX_BODY_BYTES` without a clip (over
+                :data:`MAX_CLIP_BODY_BYTES` with one), a clip that is not BVH of the run's skeleton.
         """
+        if len(raw) > MAX_CLIP_BODY_BYTES:
+            raise BadRequest(f"body: {len(raw)} bytes is over the limit of {MAX_CLIP_BODY_BYTES}")
         try:
             body = json.loads(raw.decode("utf-8"))
         except ValueError as exc:  # also an integer past Python's digit limit
@@ -224,6 +247,11 @@ class ViewerApp:
             raise BadRequest(f"body: not valid JSON ({reason})") from None
         if not isinstance(body, dict):
             raise BadRequest(f"body: expected a JSON object, got {type(body).__name__}")
+        if len(raw) > MAX_BODY_BYTES and body.get("start") is None and body.get("end") is None:
+            raise BadRequest(
+                f"body: {len(raw)} bytes is over the limit of {MAX_BODY_BYTES}"
+                f" ({MAX_CLIP_BODY_BYTES} with a start or end clip)"
+            )
         unknown = sorted(set(body) - set(_REQUEST_KEYS))
         if unknown:
             raise BadRequest(f"unknown key(s) {', '.join(unknown)}; known: {', '.join(_REQUEST_KEYS)}")
@@ -276,6 +304,18 @@ class ViewerApp:
             if sum(seg.seconds for seg in segments) > MAX_SECONDS:
                 raise BadRequest(f"sequence: longer than the maximum of {MAX_SECONDS:g} s")
         req["sequence"] = sequence
+        for key in ("start", "end"):
+            text = body.get(key)
+            if text is not None:
+                if not isinstance(text, str):
+                    raise BadRequest(f"{key}: expected a clip's BVH text, got {type(text).__name__}")
+                if req["seconds"] is None and sequence is None:
+                    raise BadRequest(f"{key}: give seconds or sequence for the take around the clip")
+                try:
+                    text = parse_clip(text, self.pipe.skeleton, float(self.pipe.fps), key)
+                except ValueError as exc:
+                    raise BadRequest(str(exc).splitlines()[0]) from None
+            req[key] = text
 
     def _sampler_overrides(self, body: Dict[str, Any]) -> Dict[str, Any]:
         names = [s["name"] for s in self.samplers]
@@ -348,6 +388,8 @@ class ViewerApp:
                             req["seconds"],
                             req["sequence"],
                             n=req["n"],
+                            start=req.get("start"),
+                            end=req.get("end"),
                             **{k: v for k, v in kwargs.items() if k != "sampler"},
                             sampler=req["sampler"],
                         )

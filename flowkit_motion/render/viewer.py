@@ -142,7 +142,9 @@ def skeleton_info(skeleton: Skeleton) -> Dict[str, Any]:
 def _template() -> str:
     html = (STATIC / "viewer.html").read_text(encoding="utf-8")
     html = html.replace("/*__CSS__*/", (STATIC / "viewer.css").read_text(encoding="utf-8"))
-    return html.replace("/*__JS__*/", (STATIC / "viewer.js").read_text(encoding="utf-8"))
+    # the live long-take controls first: viewer.js builds them in live mode
+    js = "\n".join((STATIC / name).read_text(encoding="utf-8") for name in ("viewer_long.js", "viewer.js"))
+    return html.replace("/*__JS__*/", js)
 
 
 def _script_json(data: Any) -> str:

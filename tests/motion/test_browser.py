@@ -17,7 +17,8 @@ import pytest
 from viewer_support import chromium, page_data, start_server, stop_server, tiny_run
 
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.data import get_skeleton, load_samples, read_bvh
+from flowkit_motion.data import get_skeleton, load_samples, read_bvh, write_bvh
+from flowkit_motion.pretrained import load_pretrained
 from flowkit_motion.render.viewer import decode_motion
 
 pytestmark = pytest.mark.slow
@@ -226,3 +227,47 @@ def test_view_page_draws_in_firefox_too(tmp_path):
     blue = (np.abs(inside - [0x1F, 0x6F, 0xD1]).sum(-1) < 40).sum()
     red = (np.abs(inside - [0xD1, 0x34, 0x3A]).sum(-1) < 40).sum()
     assert blue > 200 and red > 200, (blue, red)
+
+
+def test_served_page_builds_a_sequence_with_a_start_clip_and_plays_the_long_take(browser, tmp_path):
+    # the shipped model behind the page: a 2-segment timeline after an uploaded BVH clip
+    pipe = load_pretrained("bandai-namco-2", device="cpu")
+    clip = write_bvh(tmp_path / "walk.bvh", pipe.sample(1, label="walk", seed=3).positions[0], pipe.skeleton, pipe.fps)
+    proc, url = start_server(None, "--max-n", "4", pretrained="bandai-namco-2")
+    try:
+        page, errors = _open(browser, url + "/")
+        page.wait_for_function("document.getElementById('status').textContent.indexOf('s each') >= 0", timeout=60000)
+        page.fill("#n", "1")
+        page.click("#add-segment")
+        page.click("#add-segment")
+        for k, (action, seconds) in enumerate([("walk", "2"), ("run", "3")]):
+            row = page.locator(".segment").nth(k)
+            row.locator(".seg-action").select_option(action)
+            row.locator(".seg-seconds").fill(seconds)
+        page.click("#add-segment")  # a third, removed again
+        page.locator(".segment").nth(2).locator(".seg-remove").click()
+        assert page.locator(".segment").count() == 2
+        assert page.text_content("#timeline-total") == "total 5.0 s"
+        page.set_input_files("#start-clip", str(clip))
+        page.wait_for_function("document.getElementById('start-clip-name').textContent.indexOf('walk.bvh') >= 0")
+        page.select_option("#speed", "2")
+        page.click("#generate")
+        page.wait_for_function(
+            "document.getElementById('status').textContent.indexOf(', 5.0 s each') >= 0", timeout=60000
+        )
+        assert page.evaluate("window.flowkitViewer.tiles()") == 1
+        assert page.evaluate("window.flowkitViewer.frames(0)") == 100  # 5 s at 20 fps
+        # it plays past the model's one window (60 frames)
+        page.wait_for_function("window.flowkitViewer.frame() > 70", timeout=15000)
+        page.screenshot(path=str(tmp_path / "long.png"), full_page=True)
+        # a bad clip is the server's one line, shown in the page
+        bad = tmp_path / "bad.bvh"
+        bad.write_text("HIERARCHY\nROOT Hips\n")
+        page.set_input_files("#start-clip", str(bad))
+        page.wait_for_function("document.getElementById('start-clip-name').textContent.indexOf('bad.bvh') >= 0")
+        page.click("#generate")
+        page.wait_for_function("document.getElementById('status').className === 'error'", timeout=30000)
+        assert page.text_content("#status").startswith("start: ")
+        assert not [e for e in errors if "400" not in e], errors
+    finally:
+        stop_server(proc)

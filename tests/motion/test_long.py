@@ -15,15 +15,15 @@ import pytest
 import torch
 
 from flowkit_motion.cli import main as cli_main
-from flowkit_motion.data import get_skeleton, load_samples, save_samples
+from flowkit_motion.data import get_skeleton, load_samples, save_samples, write_bvh
 from flowkit_motion.data.skeletons import Skeleton
 from flowkit_motion.eval import takes
 from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.plausibility import foot_joints
-from flowkit_motion.method.given import joint_groups, joint_indices, read_clip
+from flowkit_motion.method.given import joint_groups, joint_indices, parse_clip, read_clip
 from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
 from flowkit_motion.pretrained import load_pretrained, pretrained_evaluators
-from flowkit_motion.render.server import BadRequest, ViewerApp
+from flowkit_motion.render.server import MAX_CLIP_BODY_BYTES, BadRequest, ViewerApp
 
 
 @pytest.fixture(scope="module")
@@ -201,6 +201,34 @@ def test_server_draws_long_takes_and_refuses_bad_ones(pipe):
         ({"n": 1, "sequence": "walk:2,fly:1"}, "segment fly:1: unknown label 'fly'"),
         ({"n": 1, "sequence": "walk:0"}, "sequence: segment 'walk:0'"),
         ({"n": 1, "sequence": "walk:2", "seconds": 3}, "leave seconds and label out"),
+    ):
+        with pytest.raises(BadRequest, match=pattern):
+            app.sample_json(json.dumps(body).encode())
+
+
+def test_server_continues_and_leads_into_uploaded_clips_and_refuses_bad_ones(pipe, walk, tmp_path):
+    text = write_bvh(tmp_path / "walk.bvh", walk, pipe.skeleton, pipe.fps).read_text()
+    clip = parse_clip(text, pipe.skeleton, pipe.fps, "start")  # the clip as the server reads it
+    assert (
+        clip.shape == walk.shape and np.abs(clip - read_clip(tmp_path / "walk.bvh", pipe.skeleton, pipe.fps)).max() == 0
+    )
+    app = ViewerApp(pipe)
+    body = {"n": 1, "seconds": 2, "label": "run", "start": text, "end": text, "seed": 0}
+    x = np.asarray(app.sample_json(json.dumps(body).encode())["positions"])
+    assert x.shape == (1, 40, 21, 3)
+    assert np.abs(x[0, 0] - clip[-1]).max() < 1e-4 and np.abs(x[0, -1] - clip[0]).max() < 1e-4  # JSON rounds to 10 µm
+    x = np.asarray(
+        app.sample_json(json.dumps({"n": 1, "sequence": "walk:2,run:2", "start": text}).encode())["positions"]
+    )
+    assert x.shape == (1, 80, 21, 3) and np.abs(x[0, 0] - clip[-1]).max() < 1e-4
+    other = text.replace("Head", "Kopf", 1)
+    for body, pattern in (
+        ({"n": 1, "start": text}, "start: give seconds or sequence"),
+        ({"n": 1, "seconds": 2, "end": "HIERARCHY\nROOT"}, "^end: line 2: no MOTION section"),
+        ({"n": 1, "seconds": 2, "start": 5}, "start: expected a clip's BVH text, got int"),
+        ({"n": 1, "seconds": 2, "start": other}, "start: the clip has 21 joints .* not the model's skeleton"),
+        ({"n": 1, "label": "x" * 20000}, "over the limit of 16384 .2097152 with a start or end clip"),
+        ({"n": 1, "seconds": 2, "start": " " * MAX_CLIP_BODY_BYTES}, f"over the limit of {MAX_CLIP_BODY_BYTES}$"),
     ):
         with pytest.raises(BadRequest, match=pattern):
             app.sample_json(json.dumps(body).encode())

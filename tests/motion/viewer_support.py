@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Tuple
+from typing import Any, Optional, Tuple
 
 import numpy as np
 
@@ -56,10 +56,15 @@ def tiny_run(tmp_path_factory) -> Path:
     return out
 
 
-def start_server(run_dir: Path, *args: str, timeout: float = 120) -> Tuple[subprocess.Popen, str]:
-    """``flowkit-motion serve`` as a real subprocess on a free port of 127.0.0.1; (process, base URL)."""
+def start_server(
+    run_dir: Optional[Path], *args: str, timeout: float = 120, pretrained: str = ""
+) -> Tuple[subprocess.Popen, str]:
+    """``flowkit-motion serve`` as a real subprocess on a free port of 127.0.0.1; (process, base URL).
+
+    Serves ``run_dir``, or the pipeline named by ``pretrained``."""
+    source = ["--pretrained", pretrained] if pretrained else ["--run", str(run_dir)]
     proc = subprocess.Popen(
-        [sys.executable, "-c", CLI, "serve", "--run", str(run_dir), "--port", "0", "--quiet", *args],
+        [sys.executable, "-c", CLI, "serve", *source, "--port", "0", "--quiet", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -582,7 +582,7 @@
     var panel = document.getElementById("controls");
     panel.style.display = "flex";
     var status = document.getElementById("status");
-    var lastBody = null, info = null;
+    var lastBody = null, info = null, longTake = null;
 
     function field(label, input) {
       var l = el("label", null, label + " ");
@@ -614,6 +614,7 @@
       var etaL = field("DivSDE \u03b7", number("eta", i.default_sampler.eta !== undefined ? i.default_sampler.eta : 0.1, 0, 10, 0.05));
       if (i.supports_guidance) field("Guidance", number("guidance", i.default_guidance === null ? 1 : i.default_guidance, 0, i.max_guidance, 0.5));
       field("Seed", number("seed", 0, 0, 2147483647, 1));
+      longTake = flowkitLong.controls(panel, null, i, el);
       function syncOptions() {
         var s = i.samplers.filter(function (x) { return x.name === samp.value; })[0];
         stepsL.style.display = s && s.options.steps ? "" : "none";
@@ -640,7 +641,7 @@
       if (s.options.eta) b.eta = Number(document.getElementById("eta").value);
       var g = document.getElementById("guidance");
       if (g) b.guidance = Number(g.value);
-      return b;
+      return longTake ? longTake.apply(b) : b;
     }
 
     function generate() {
@@ -657,13 +658,15 @@
           var j = res[1];
           lastBody = b;
           var motions = j.positions.map(function (p, k) {
-            return { frames: p.length, pos: fromNested(p), caption: { index: k, label: j.labels[k], style: j.styles ? j.styles[k] : "", sampler: j.sampler },
+            return { frames: p.length, pos: fromNested(p), caption: { index: k, label: b.sequence || j.labels[k], style: j.styles ? j.styles[k] : "", sampler: j.sampler },
                      stats: j.stats ? j.stats[k] : null };
           });
           buildGrid([{ name: "", motions: motions, stats: j.group_stats || null }]);
           setPlaying(true);
+          var T = j.positions.length ? j.positions[0].length : 0;
           status.textContent = j.positions.length + " motions in " + ((performance.now() - t0) / 1000).toFixed(2) +
-            " s (sampling " + j.elapsed_s.toFixed(2) + " s, " + j.nfe + (j.nfe === 1 ? " network evaluation)" : " network evaluations)");
+            " s (sampling " + j.elapsed_s.toFixed(2) + " s, " + j.nfe + (j.nfe === 1 ? " network evaluation)" : " network evaluations)") +
+            ", " + (T / j.fps).toFixed(1) + " s each";
           document.getElementById("dl-npz").disabled = false;
           document.getElementById("dl-bvh").disabled = false;
         })
@@ -710,6 +713,7 @@
     stats: function (k) { return tiles[k].box.querySelector(".stats") ? tiles[k].box.querySelector(".stats").textContent : null; },
     groupStats: function () { return Array.prototype.map.call(document.querySelectorAll(".group-stats"), function (e) { return e.textContent; }); },
     bvh: function (k) { var t = tiles[k]; return motionToBVH(t.pos, t.T, skel, fps); },
-    frame: currentFrame
+    frame: currentFrame,
+    frames: function (k) { return tiles[k].T; }
   };
 })();
