@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
 from flowkit.fileio import atomic_path
-from flowkit_motion.ablation.plausibility_report import plausibility_table
+from flowkit_motion.ablation.plausibility_report import long_takes_table, plausibility_table
 
 # paper, HumanAct12: Table 3 (unconditional) and Table 4 (action-conditional)
 PAPER_T3 = {
@@ -424,6 +424,7 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], header: Mapping[str, Any]
         ),
         ("Latent: z vs zq, snap to codebook", metric_table(_group(rows, "latent"), COND_COLS, real=False)),
         ("Plausibility: foot skating, jerk, bone lengths", plausibility_table(rows)),
+        ("Long takes: windows cut from 30-s takes, seams, constraints", long_takes_table(rows)),
         ("Time to quality: FID against stage-2 training seconds", ttq_text),
     ]
     for title, body in sections:

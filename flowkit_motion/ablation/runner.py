@@ -41,11 +41,16 @@ from flowkit_motion.ablation.report import tables_markdown, write_plots
 from flowkit_motion.ablation.spec import DEFAULT_SAMPLERS, SCALES, TTQ_GROUP, build_plan, select_rows
 from flowkit_motion.ablation.state import RowStore, atomic_write_json, atomic_write_text, git_commit, provenance
 from flowkit_motion.eval import load_evaluator
+from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.method.config import load_config
 from flowkit_motion.method.pipeline import load
 from flowkit_motion.method.rundir import read_run_config
 from flowkit_motion.method.stage2 import sampler_for
 from flowkit_motion.method.train import load_clips
+
+# ``--long-takes`` per row: one 30-s take per action (its ten 3-s windows) and two real clips
+# continued, in-betweened and edited: minutes per row on 2 CPU cores
+LONG_TAKES = {"per_action": 1, "clips": 2}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -97,6 +102,12 @@ def parser() -> argparse.ArgumentParser:
         help="accepted for symmetry with 'flowkit-motion train': finished rows and interrupted "
         "trainings always continue",
     )
+    p.add_argument(
+        "--long-takes",
+        action="store_true",
+        help="also measure each row's long takes (docs/long-takes.md: windows cut from 30-s takes, seams, "
+        "constraints, drift; minutes per row) and add their table to the report",
+    )
     p.add_argument("--debug", action="store_true", help="print the traceback of a failure (also FLOWKIT_DEBUG=1)")
     p.add_argument("--force", action="store_true", help="recompute the selected rows even if finished")
     p.add_argument(
@@ -118,6 +129,7 @@ def run_ablation(
     force: bool = False,
     log: Callable[[str], None] = print,
     command: Optional[list[str]] = None,
+    long_takes: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) the selected rows and rewrite the report.
 
@@ -134,6 +146,8 @@ def run_ablation(
             stdout is not a terminal unless False.
         force: recompute finished rows.
         log: message sink.
+        long_takes: also measure the long takes of every selected row that has none yet
+            (:data:`LONG_TAKES`; off by default, which keeps the default ablation's runtime).
 
     Returns:
         ``{"computed": [ids], "skipped": [ids], "reused": [ids], "files": [paths], "ratios": {...}}``.
@@ -226,6 +240,8 @@ def run_ablation(
                     f"[done] {row.id}: FID {fid:.3f}, {result['timing']['inference_s']:.3f} s/batch, "
                     f"{record['wall_s']:.0f} s"
                 )
+        if long_takes:
+            evaluator = _add_long_takes(store, chosen, digests, dev, evaluator, profile.seed, log)
     finally:
         files = write_report(out, scale, digests, [r.id for r in rows])
     return {
@@ -235,6 +251,27 @@ def run_ablation(
         "files": files["files"],
         "ratios": files["ratios"],
     }
+
+
+def _add_long_takes(
+    store: RowStore, chosen: Sequence[Any], digests: dict[str, str], dev: str, evaluator: Any, seed: int, log: Callable
+) -> Any:
+    """Measure :data:`LONG_TAKES` for each finished, non-reused row without them; returns the evaluator."""
+    for row in chosen:
+        rec = store.get(row.id, digests[row.id])
+        if row.group == TTQ_GROUP or rec is None or rec.get("reused_from") or rec.get("long_takes"):
+            continue
+        if evaluator is None:
+            evaluator = load_evaluator(load_config("dsdfm")["data"]["name"], log=log)
+        t0 = time.perf_counter()
+        pipe = load(rec["run_dir"], device=dev)
+        rec["long_takes"] = measure_long_takes(pipe, evaluator, seed=seed, sampler=row.sampler or None, **LONG_TAKES)
+        store.put(rec)
+        log(
+            f"[long takes] {row.id}: FID cut / single {rec['long_takes']['fid_long']} / "
+            f"{rec['long_takes']['fid_single']}, {time.perf_counter() - t0:.0f} s"
+        )
+    return evaluator
 
 
 def _same_resolved(store: RowStore, trainer: Trainings, training: Any, row: Any, profile: str) -> Optional[dict]:
@@ -343,6 +380,7 @@ def _main(args: argparse.Namespace) -> int:
         progress=progress,
         force=args.force,
         command=args.command,
+        long_takes=args.long_takes,
     )
     print(
         f"computed {len(summary['computed'])}, reused {len(summary['reused'])}, skipped {len(summary['skipped'])} rows"
@@ -352,4 +390,4 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["main", "parser", "run_ablation", "write_report"]
+__all__ = ["LONG_TAKES", "main", "parser", "run_ablation", "write_report"]

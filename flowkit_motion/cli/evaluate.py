@@ -99,6 +99,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="add a plausibility row of the generated motions after the foot-lock clean-up (contact feet held, "
         "legs bent to follow); the model's own row stays",
     )
+    p.add_argument(
+        "--takes",
+        action="store_true",
+        help="with --run / --pretrained: also measure long takes (docs/long-takes.md): FID and accuracy of 3-s "
+        "windows cut from 30-s takes vs single windows, per-segment accuracy, seam jerk / skating ratios, "
+        "constraint errors, root-height drift over 60 s",
+    )
+    p.add_argument(
+        "--takes-per-action",
+        type=int,
+        default=4,
+        metavar="N",
+        help="with --takes: 30-s takes per action (default 4: 40 cut windows per action)",
+    )
+    p.add_argument(
+        "--takes-clips",
+        type=int,
+        default=8,
+        metavar="N",
+        help="with --takes: real test clips continued, in-betweened and edited (default 8)",
+    )
     p.add_argument("--name", default=None, help="row name (default: Generated, or the run folder's name)")
     p.add_argument(
         "--out",
@@ -139,12 +160,24 @@ def run(args: argparse.Namespace) -> int:
             plausibility=args.plausibility,
             feet=parse_feet(args.feet),
             foot_lock=args.foot_lock,
+            long_takes=_takes_options(args),
         )
     except ValueError as exc:
         raise as_option_error(exc) from None
     print(to_markdown(result))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def _takes_options(args: argparse.Namespace) -> Optional[dict[str, int]]:
+    if not args.takes:
+        return None
+    if args.samples is not None:
+        raise ValueError("--takes: long takes are drawn from a model; give --run or --pretrained, not --samples")
+    for opt, v in (("--takes-per-action", args.takes_per_action), ("--takes-clips", args.takes_clips)):
+        if v < 1:
+            raise ValueError(f"{opt}: expected an integer >= 1, got {v}")
+    return {"per_action": args.takes_per_action, "clips": args.takes_clips}
 
 
 def parse_feet(text: Optional[str]) -> Optional[list[str]]:

@@ -26,7 +26,8 @@ Example:
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, Optional
+from functools import partial
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
@@ -36,7 +37,7 @@ from flowkit_motion.eval import takes
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.protocol import real_pool
 from flowkit_motion.method.given import joint_indices
-from flowkit_motion.method.long import generate
+from flowkit_motion.method.long import generate as _generate
 
 SEQUENCE = "walk:4,run:4,wave-both-hands:4,walk:4,raise-up-both-hands:4,walk-turn-left:4"
 
@@ -52,7 +53,8 @@ def measure_long_takes(
     per_action: int = 4,
     clips: int = 8,
     seed: int = 0,
-    sequence: str = SEQUENCE,
+    sequence: Optional[str] = None,
+    sampler: Optional[Mapping[str, Any]] = None,
     log: Optional[Callable[[str, Any], None]] = None,
 ) -> dict[str, Any]:
     """Measure long takes of ``pipe`` (see the module docstring).
@@ -64,6 +66,10 @@ def measure_long_takes(
         per_action: 30-s takes per action for FID and accuracy.
         clips: real test clips used as start / end / edit clips.
         seed: seed of every draw.
+        sequence: the sequence of the per-segment and seam figures (default: :data:`SEQUENCE`
+            where the model has its actions, else its first six actions, 4 s each).
+        sampler: sampler override of every draw (None: the model's own; as for
+            :meth:`MotionPipeline.sample`).
         log: called with (name, value) as each number is measured.
     """
     out: dict[str, Any] = {}
@@ -74,6 +80,10 @@ def measure_long_takes(
             log(name, value)
 
     W, fps = pipe.window, pipe.fps
+    generate = partial(_generate, sampler=sampler)
+    if sequence is None:
+        known = all(seg.split(":")[0] in pipe.label_names for seg in SEQUENCE.split(","))
+        sequence = SEQUENCE if known else ",".join(f"{name}:4" for name in pipe.label_names[:6])
     test = load_dataset(pipe.meta["dataset"], split="test", root=root)
     real_f, _, _ = real_pool(evaluator, test, "test")
 
@@ -96,7 +106,7 @@ def measure_long_takes(
         cuts.append(c)
         labels += [a] * len(c)
     cut, y = np.concatenate(cuts), np.asarray(labels)
-    single = pipe.sample(len(cut), label=y.tolist(), seed=seed + 99).positions
+    single = pipe.sample(len(cut), label=y.tolist(), seed=seed + 99, sampler=sampler).positions
     put("fid_long", round(fid(evaluator.features(cut), real_f), 3))
     put("fid_single", round(fid(evaluator.features(single), real_f), 3))
     put("fid_ratio", round(out["fid_long"] / out["fid_single"], 3))
@@ -130,7 +140,7 @@ def measure_long_takes(
         "real_p95_velocity_change",
         round(float(np.percentile(np.concatenate([_velocity_change(p) for p in test.positions]), 95)), 4),
     )
-    own = pipe.sample(200, seed=seed + 7).positions
+    own = pipe.sample(200, seed=seed + 7, sampler=sampler).positions
     put("model_p95_velocity_change", round(float(np.percentile(_velocity_change(own), 95)), 4))
 
     errs = []

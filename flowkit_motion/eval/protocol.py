@@ -42,6 +42,7 @@ from flowkit_motion.data import MotionSamples, cache_dir, load_dataset, load_sam
 from flowkit_motion.data.cache import atomic_save_npz, load_cached_npz
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.long_table import long_takes_markdown
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
 
@@ -534,7 +535,8 @@ def to_markdown(result: dict[str, Any]) -> str:
         )
     notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
     plaus = "\n" + plausibility_markdown(result["plausibility"]) if result.get("plausibility") else ""
-    return "\n".join(lines) + "\n" + cap + notes + "\n" + plaus
+    takes = "\n" + long_takes_markdown(result["long_takes"]) if result.get("long_takes") else ""
+    return "\n".join(lines) + "\n" + cap + notes + "\n" + plaus + takes
 
 
 def write_result(

@@ -19,6 +19,7 @@ from flowkit.outputs import check_output_file
 from flowkit_motion.data import load_samples
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.protocol import evaluate_samples, write_result
 from flowkit_motion.method.pipeline import load
 
@@ -50,6 +51,7 @@ def evaluate_source(
     feet: Optional[list[str]] = None,
     foot_lock: bool = False,
     overwrite: bool = True,
+    long_takes: Optional[dict[str, Any]] = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The metrics of one sample file or of ``n`` motions sampled from one run, written as JSON + Markdown.
 
@@ -88,6 +90,10 @@ def evaluate_source(
         plausibility, feet: measure foot skating, jerk, bone lengths, ... (on by default),
             with these foot joints (default: by name); ``foot_lock`` adds the row of the
             motions after the foot-lock clean-up.
+        long_takes: with a run or pretrained model, also measure its long takes
+            (:func:`~flowkit_motion.eval.long_report.measure_long_takes` with these options,
+            e.g. ``{"per_action": 4, "clips": 8}``; ``{}`` for its defaults) into
+            ``result["long_takes"]``; None: not.
 
     Returns:
         ``(result, [json path, markdown path])``.
@@ -102,6 +108,8 @@ def evaluate_source(
         raise ValueError("evaluate: give exactly one of samples (a sample file), run (a run folder) or pretrained")
     if guidance is not None:
         check_guidance_scale(guidance, "guidance")
+    if long_takes is not None and samples is not None:
+        raise ValueError("long_takes: drawn from a model; give a run or a pretrained model, not samples")
     pipe = None
     if samples is not None:
         given = {"label": label, "style": style, "guidance": guidance, "snap": snap}
@@ -173,6 +181,11 @@ def evaluate_source(
         foot_lock=foot_lock,
         **recon,
     )
+    if long_takes is not None:
+        log("[evaluate] long takes (docs/long-takes.md)")
+        result["long_takes"] = measure_long_takes(
+            pipe, as_evaluator(evaluator), root=root, seed=seed, **long_takes, log=lambda k, v: log(f"  {k} {v}")
+        )
     prefix = Path(out) if out else default_out
     paths = write_result(result, prefix.with_name(prefix.name + ".json"), prefix.with_name(prefix.name + ".md"))
     return result, [Path(p) for p in paths]

@@ -254,3 +254,24 @@ def test_rows_of_an_older_training_are_reported_stale_not_mixed_in(tmp_path):
     assert res["rows"] == [] and res["stale"] == ["t3-dsdfm-s10"]
     assert res["missing"] == ["t3-dsdfm-s10", "cond-dsdfm"]
     assert "not shown: t3-dsdfm-s10" in (tmp_path / "tables-tiny.md").read_text()
+
+
+@pytest.mark.slow
+def test_long_takes_option_measures_rows_once_and_reports_them(tiny):
+    out, _ = tiny
+    one = run_ablation("tiny", out, only="t3-dsdfm-s10", progress=False, log=lambda m: None, long_takes=True)
+    assert one["computed"] == [] and one["skipped"] == ["t3-dsdfm-s10"]  # the row itself is not redrawn
+    (path,) = (out / "rows").glob("t3-dsdfm-s10*.json")
+    rec = json.loads(path.read_text())
+    lt = rec["long_takes"]
+    # ten 3-s windows of one 30-s take for each of the ten actions
+    assert lt["fid_windows"] == 10 * 10 and lt["inbetween_err_max_m"] < 1e-5 and lt["fid_long"] > 0
+    # a ratio is inf where the tiny model does not skate at all inside its takes
+    assert not any(np.isnan(v) for v in lt.values())
+    report = (out / "tables-tiny.md").read_text()
+    assert f"| {rec['label']} |" in report.split("## Long takes")[1]
+    stamp = path.stat().st_mtime_ns
+    run_ablation("tiny", out, only="t3-dsdfm-s10", progress=False, log=lambda m: None, long_takes=True)
+    assert path.stat().st_mtime_ns == stamp  # measured once
+    others = [json.loads(p.read_text()) for p in (out / "rows").glob("*.json") if p != path]
+    assert others and not any("long_takes" in r for r in others)

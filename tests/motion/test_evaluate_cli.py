@@ -401,12 +401,16 @@ def test_options_that_do_not_fit_the_source_are_one_line_errors(tmp_path, capsys
         (["--samples", missing, "--no-snap"], "--snap: applies only when sampling a run"),
         (["--run", str(tmp_path), "--reconstruct-from", str(tmp_path)], "--reconstruct-from: applies to a sample file"),
         (["--run", str(tmp_path), "--guidance", "-1"], "--guidance must be a finite number >= 0"),
+        (["--samples", missing, "--takes"], "--takes: long takes are drawn from a model"),
+        (["--run", str(tmp_path), "--takes", "--takes-clips", "0"], "--takes-clips: expected an integer >= 1"),
     ):
         assert main(["evaluate", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and pattern in err[0], err
     with pytest.raises(ValueError, match="exactly one of samples"):
         evaluate_source(missing, str(tmp_path))
+    with pytest.raises(ValueError, match="long_takes: drawn from a model"):
+        evaluate_source(missing, long_takes={})
     assert list(tmp_path.iterdir()) == []
 
 
