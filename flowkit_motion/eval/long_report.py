@@ -121,7 +121,10 @@ def measure_long_takes(
     seg = np.concatenate([x[:, m - W // 2 : m + W // 2] for m in mids])
     seg_y = np.repeat([pipe.label_index(s.action) for s in st.segments], x.shape[0])
     put("segment_accuracy", round(accuracy(seg - seg[:, :1, :1], seg_y), 3))
-    for name, frames in (("transitions", st.transitions), ("windows", [w + W // 2 for w in st.windows[1:]])):
+    # a window's first new frame is where the one before it ends (its start + the overlap only
+    # where windows are spaced exactly one overlap apart, as in the default takes)
+    seams = [w + W for w in st.windows[:-1]]
+    for name, frames in (("transitions", st.transitions), ("windows", seams)):
         r = takes.seam_ratios(x, frames, pipe.skeleton, fps)
         put(f"seam_{name}_jerk", round(r["jerk"], 3))
         put(f"seam_{name}_skating", round(r["skating"], 3))
