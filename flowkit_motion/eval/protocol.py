@@ -40,6 +40,7 @@ from flowkit.fileio import atomic_write_text
 from flowkit_motion.data import MotionSamples, load_dataset, load_samples
 from flowkit_motion.data.datasets import dataset_options
 from flowkit_motion.eval.evaluator import MotionEvaluator
+from flowkit_motion.eval.long_table import long_takes_markdown
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.plausibility_table import plausibility_markdown, plausibility_rows
 from flowkit_motion.eval.pools import draw_matched, real_pool, reconstructed_pool, stratified_counts, subsample
@@ -385,7 +386,8 @@ def to_markdown(result: dict[str, Any]) -> str:
         )
     notes = "".join(f"\n- note: {x}" for x in result.get("notes", []))
     plaus = "\n" + plausibility_markdown(result["plausibility"]) if result.get("plausibility") else ""
-    return "\n".join(lines) + "\n" + cap + notes + "\n" + plaus
+    takes = "\n" + long_takes_markdown(result["long_takes"]) if result.get("long_takes") else ""
+    return "\n".join(lines) + "\n" + cap + notes + "\n" + plaus + takes
 
 
 def write_result(
