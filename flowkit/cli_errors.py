@@ -32,13 +32,22 @@ import signal
 import sys
 import threading
 import traceback
+import warnings
 from typing import Any, Callable, Iterator, Optional
+
+from flowkit.devices import resolve_device
 
 MAX_MESSAGE = 1200  # two full command lines (a resume hint) fit; a dumped tensor does not
 
 
 class UsageError(ValueError):
     """A bad command-line argument or config value (exit 2)."""
+
+
+class CorruptFileError(RuntimeError, ValueError):
+    """A file that exists but cannot be what it should be: truncated, foreign, edited, or
+    holding Python objects where only weights belong (exit 1, a runtime failure like a
+    checksum mismatch; also a ``ValueError``, what the loaders raised before)."""
 
 
 class DeviceUnavailableError(RuntimeError):
@@ -53,8 +62,6 @@ def command_device(name: Optional[str]) -> Any:
         >>> command_device("cpu")
         device(type='cpu')
     """
-    from flowkit.devices import resolve_device
-
     try:
         return resolve_device(name)
     except ValueError as exc:
@@ -145,6 +152,8 @@ def describe(exc: BaseException) -> tuple[str, int]:
             return one_line(f"disk full (no space left on device){where}; free space and run again"), 1
         reason = exc.strerror or str(exc)
         return one_line(f"{name}: {reason}" if name else reason), 1
+    if isinstance(exc, CorruptFileError):  # before ValueError: it is one too
+        return one_line(exc), 1
     if isinstance(exc, KeyError) and exc.args:
         return one_line(exc.args[0]), 2
     if isinstance(exc, FileNotFoundError):
@@ -183,7 +192,6 @@ def guarded(
     Returns:
         The exit code.
     """
-    import warnings
 
     def show(message: Any, category: type, filename: str, lineno: int, file: Any = None, line: Any = None) -> None:
         print(f"{prog}: warning: {one_line(message)}", file=sys.stderr, flush=True)
@@ -204,6 +212,7 @@ def guarded(
 
 
 __all__ = [
+    "CorruptFileError",
     "DeviceUnavailableError",
     "EXPECTED",
     "Interrupted",

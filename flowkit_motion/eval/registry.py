@@ -5,13 +5,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Union
 
+from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_write_json
+from flowkit.outputs import check_output_file
 from flowkit.registry import Registry
 from flowkit_motion.data import bandai, cache_dir
 from flowkit_motion.eval.evaluator import MotionEvaluator, load_humanact12_evaluator
+from flowkit_motion.eval.shipped import shipped_evaluator
 from flowkit_motion.eval.train import (
     RECIPE_VERSION,
     TRAINABLE,
@@ -103,7 +107,7 @@ def load_evaluator(
             FileNotFoundError. A Bandai release read from its default location uses the
             evaluator shipped with a pretrained model when no cached file exists and the
             shipped one was trained from the same data version
-            (:func:`flowkit_motion.pretrained.shipped_evaluator`).
+            (:func:`flowkit_motion.eval.shipped.shipped_evaluator`).
         root: dataset location for training.
         log: progress lines (None: quiet).
         target: "action", or "style" for the style evaluator (datasets with style labels).
@@ -130,6 +134,21 @@ def _pretrained_humanact12(
     return load_humanact12_evaluator(path)
 
 
+def _cached(file: Path) -> Optional[MotionEvaluator]:
+    """The evaluator cached at ``file``, or None when there is none or it is damaged.
+
+    A damaged cache file (truncated, edited, poisoned) is ignored with one warning naming
+    it, like the dataset caches: the caller rebuilds it as if it were missing.
+    """
+    if not file.is_file():
+        return None
+    try:
+        return MotionEvaluator.load(file)
+    except CorruptFileError as exc:
+        warnings.warn(f"unreadable cache ({exc}); ignored, as if missing", stacklevel=2)
+        return None
+
+
 def _trained_or_cached(
     name: str,
     path: Any,
@@ -143,11 +162,10 @@ def _trained_or_cached(
     if path is not None:
         return MotionEvaluator.load(path)
     file = cached_path(name, target, root=root, data_options=data_options)
-    if file.is_file():
-        return MotionEvaluator.load(file)
+    cached = _cached(file)
+    if cached is not None:
+        return cached
     if root is None and not data_options:
-        from flowkit_motion.pretrained import shipped_evaluator
-
         found = shipped_evaluator(target, data_version(name))
         if found is not None:
             if log:
@@ -183,7 +201,7 @@ def train_and_save_evaluator(
     epochs: Optional[int] = None,
     seed: int = 0,
     target: str = "action",
-    force: bool = False,
+    overwrite: bool = False,
     root: Any = None,
     report_path: Optional[Any] = None,
     log: Optional[Callable[[str], None]] = None,
@@ -193,24 +211,36 @@ def train_and_save_evaluator(
 
     Args:
         data: dataset name.
-        out: evaluator file; None = the cache path :func:`flowkit_motion.eval.load_evaluator`
-            looks in, where an existing evaluator is reused unless ``force``.
+        out: evaluator file, refused when it exists unless ``overwrite``; None = the cache
+            path :func:`flowkit_motion.eval.load_evaluator` looks in, where an existing
+            evaluator is reused unless ``overwrite``.
         epochs: training epochs (None: the recipe's).
         seed: training seed.
         target: ``"action"`` or ``"style"``: what the recogniser learns (:func:`train_evaluator`).
-        force: retrain even when the cached evaluator exists.
+        overwrite: replace an existing ``out`` or ``report_path``, and retrain over a cached
+            evaluator.
         root: dataset location.
-        report_path: also write the training report here as JSON.
+        report_path: also write the training report here as JSON (refused when it exists
+            unless ``overwrite``).
         log: progress lines.
         data_options: loader options (a bvh-folder's ``label_pattern``, ...); part of the
             cache key of a bvh-folder evaluator.
 
     Returns:
         ``(evaluator, report, path)``; ``report`` is None when the cached evaluator was reused.
+
+    Raises:
+        flowkit.outputs.OutputExistsError: ``out`` or ``report_path`` exists (checked
+            before any training).
     """
+    if out:
+        check_output_file(out, overwrite)
     path = Path(out) if out else cached_path(data, target, root=root, data_options=data_options)
-    if path.is_file() and not force and out is None:
-        return MotionEvaluator.load(path), None, path
+    cached = None if overwrite or out else _cached(path)
+    if cached is not None:
+        return cached, None, path
+    if report_path:
+        check_output_file(report_path, overwrite, "--report")
     cfg = TrainEvaluatorConfig(seed=seed, **({"epochs": epochs} if epochs is not None else {}))
     ev, report = train_evaluator(data, cfg, root=root, log=log, target=target, data_options=data_options)
     ev.save(path)
