@@ -25,6 +25,9 @@ OLD_RUN = Path(__file__).resolve().parents[1] / "fixtures" / "run-0dda51c-tiny"
 # the most one request may ask of a server started with --max-n 100 --max-steps 1000:
 # 100 motions, 1000 Euler steps (8.5 s alone on a loaded 2-core machine)
 HOSTILE = {"n": 100, "sampler": "euler", "steps": 1000}
+# four times that, for the server started with --max-steps 4000 and a 2 s time limit: long
+# enough to outlast the limit on an idle machine too (HOSTILE alone takes about 2 s there)
+HEAVY = {"n": 100, "sampler": "euler", "steps": 4000}
 
 
 def request(url: str, body, headers=None, method: str = "POST", path: str = "/api/sample", timeout: float = 60):
@@ -140,7 +143,7 @@ def test_a_normal_request_answers_within_2_s_beside_hostile_ones_and_stalled_con
 def strict():
     proc, url = start_server(
         OLD_RUN,
-        *("--max-n", "100", "--max-steps", "1000", "--max-pending", "1", "--time-limit", "2"),
+        *("--max-n", "100", "--max-steps", "4000", "--max-pending", "1", "--time-limit", "2"),
         *("--timeout", "1", "--max-connections", "20"),
     )
     yield proc, url
@@ -152,16 +155,16 @@ def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict,
     """Each bound is checked against what the same work does without it, measured in the
     same test, so the margins follow the machine's load instead of fixed seconds."""
     proc, url = strict
-    # over the time limit: 503 after about 2 s. The control: the same request, at the same
-    # time, on the server whose limit is 30 s, runs its 1000 steps (8.5 s alone)
+    # over the time limit: 503 after about 2 s. The control: a quarter of that work (HOSTILE,
+    # 1000 of HEAVY's 4000 Euler steps), at the same time, on the server whose limit is 30 s
     control: list = []
     unbounded = threading.Thread(target=lambda: control.append(request(server[1], HOSTILE, timeout=120)))
     unbounded.start()
-    code, res, seconds = request(url, HOSTILE)
+    code, res, seconds = request(url, HEAVY)
     assert code == 503 and "time limit" in res["error"] and seconds >= 2.0, (res, seconds)
     # busy: with one request sampling, the next one is 503 at once, before that one is done
     ended: list = []
-    worker = threading.Thread(target=lambda: ended.append((request(url, HOSTILE), time.perf_counter())))
+    worker = threading.Thread(target=lambda: ended.append((request(url, HEAVY), time.perf_counter())))
     worker.start()
     time.sleep(0.5)
     code, res, _ = request(url, {"n": 1})
@@ -173,7 +176,7 @@ def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict,
     # the 2 s time limit would have freed it
     u = urllib.parse.urlparse(url)
     s = socket.create_connection((u.hostname, u.port))
-    body = json.dumps({"n": 100, "sampler": "euler", "steps": 1000, "seed": 1}).encode()
+    body = json.dumps({**HEAVY, "seed": 1}).encode()
     s.sendall(
         b"POST /api/sample HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
         + f"Content-Length: {len(body)}\r\n\r\n".encode()
@@ -218,16 +221,14 @@ def test_busy_time_limit_departed_client_stalled_body_and_connection_cap(strict,
     assert code == 200 and proc.poll() is None
     unbounded.join(120)
     (full_code, _, full_seconds) = control[0]
-    print(
-        f"time limit 2 s: answered in {seconds:.2f} s; the same work unbounded: {full_seconds:.2f} s (loaded machine)"
-    )
-    # without the limit the request would take as long as the control (or until its own 30 s limit)
-    assert full_code in (200, 503) and seconds < (2.0 + full_seconds) / 2, (seconds, full_seconds)
+    print(f"time limit 2 s: answered in {seconds:.2f} s; a quarter of the work unbounded: {full_seconds:.2f} s")
+    # without the limit the request would take four times the control (Euler steps cost alike)
+    assert full_code in (200, 503) and seconds < (2.0 + 4 * full_seconds) / 2, (seconds, full_seconds)
 
 
 def test_sigterm_while_sampling_exits_0(strict):
     proc, url = strict
-    worker = threading.Thread(target=lambda: request(url, HOSTILE, timeout=30))
+    worker = threading.Thread(target=lambda: request(url, HEAVY, timeout=30))
     worker.start()
     time.sleep(0.8)
     proc.send_signal(signal.SIGTERM)
