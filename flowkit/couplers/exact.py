@@ -15,7 +15,7 @@ matmul -- where ``a' = a - mean(a)`` and ``b' = b - mean(b)``. Centring changes 
 matrix only by row and column constants (same optimal permutation) but removes the
 large common offset that would otherwise swamp float32 dot products: with data at
 mean 1e3 a float32 ``a @ b.T`` loses every significant digit of the part that decides
-the assignment (tests/flowkit/couplers/test_couplers.py measures both). Above D = 64 a batch whose
+the assignment (tests/core/couplers/test_couplers.py measures both). Above D = 64 a batch whose
 mean is small against its rows' spread (noise, normalised latents: ``UNCENTRED_MEAN_SHARE``)
 is paired uncentred, which saves the centring copy (a pass that writes both batches) and
 keeps the rounding within 0.5% of the centred one's; the pairing is the same.

@@ -13,7 +13,7 @@ at t = 1 and the 1/t^2 one at t = 0. The state after the t = 1/N step is the out
 (for N = 1 there is no step and the output is z0_hat itself). The denoised estimate
 reported to a callback is z0_hat at every step.
 
-What it measurably does (tests/flowkit/samplers/test_samplers.py measures it): the output
+What it measurably does (tests/core/samplers/test_samplers.py measures it): the output
 differs from z0_hat by a standard deviation of about 0.29*eta at N = 10, 0.025*eta at
 N = 100 and 0.0025*eta at N = 1000 -- the reverse chain contracts onto z0_hat, so at the
 paper's settings (eta = 0.1, N = 100) a latent moves by about 0.0025. For small N the

@@ -18,7 +18,7 @@ Whether it beats Euler is a property of the model: on the ``bandai-namco-2`` mot
 it takes about 15% off Euler's FID at 10 unguided steps and gains nothing under guidance
 (docs/quality.md, "Sampling the shipped model"); on the exact velocity of a
 Gaussian-to-Gaussian flow its error is 5-10x below Euler's at 8-64 steps
-(tests/flowkit/samplers/test_samplers.py). On an equal-time grid the steps next to t = 0 and t = 1 stay
+(tests/core/samplers/test_samplers.py). On an equal-time grid the steps next to t = 0 and t = 1 stay
 O(1) long in ``lambda``, so the error does not fall by a clean 4x per halving there.
 
 Example:

@@ -1,6 +1,6 @@
 """The training engine: one loop for the VQ-VAE, the latent drift and every baseline.
 
-What it promises (each has a test in tests/flowkit/train):
+What it promises (each has a test in tests/core/train):
 - deterministic: batches, noise and objective draws are functions of (seed, step);
   under ``torchrun`` every rank draws the one-process numbers of its rows, so N ranks
   train the one-process model to float rounding; a run killed at any moment and

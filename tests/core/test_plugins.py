@@ -337,7 +337,7 @@ def test_pip_install_example_plugin_and_build_by_name(tmp_path):
             "addopts=",
             "-k",
             "heun",
-            str(ROOT / "tests" / "flowkit" / "samplers" / "test_sampler_contract.py"),
+            str(ROOT / "tests" / "core" / "samplers" / "test_sampler_contract.py"),
         ],
         capture_output=True,
         text=True,

@@ -2,7 +2,7 @@
 
 On real files: the clips of ../shared/data/bandai-namco-1-sample copied into plain folders
 (no JSON, no cfg/), labelled by a file-name pattern. The whole train-evaluator -> evaluate
-path through the command line is in the slow test tests/flowkit_motion/data/test_own_data.py.
+path through the command line is in the slow test tests/motion/data/test_own_data.py.
 """
 
 from __future__ import annotations

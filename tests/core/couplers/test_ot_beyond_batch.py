@@ -51,7 +51,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow  # two interpreters per case, like tests/flowkit/train/test_ddp.py
+@pytest.mark.slow  # two interpreters per case, like tests/core/train/test_ddp.py
 @pytest.mark.parametrize("sizes", [(40, 40), (48, 33)])
 def test_two_gloo_ranks_get_the_pairs_of_one_solve_over_the_global_batch(tmp_path, sizes):
     port, arg = str(_free_port()), ",".join(map(str, sizes))

@@ -1,7 +1,7 @@
 """Every built-in sampler reproduces, bitwise on CPU, outputs recorded before its loop moved
 into the base class (``data/sampler_reference.json``, floats stored as ``float.hex``).
 
-Regenerate the file (``python tests/flowkit/samplers/test_sampler_reference.py``) only for a change of
+Regenerate the file (``python tests/core/samplers/test_sampler_reference.py``) only for a change of
 results that is intended, and say so in the commit.
 """
 

@@ -57,7 +57,7 @@ def test_the_public_api_resolves_lazily():
 )
 def test_the_old_module_paths_are_gone(old):
     # one name per module: the old paths of the first re-layout are not served any more
-    # (run folders written then still load: tests/flowkit_motion/method/test_old_runs.py)
+    # (run folders written then still load: tests/motion/method/test_old_runs.py)
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module(old)
 
