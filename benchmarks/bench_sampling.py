@@ -27,7 +27,7 @@ from typing import Any, Callable, Optional
 import torch
 from common import median_time, print_header
 
-FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "flowkit_motion" / "fixtures" / "run-0dda51c-tiny"
+FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "motion" / "fixtures" / "run-0dda51c-tiny"
 
 
 def median_s(fn: Callable[[], Any], repeats: int) -> float:
