@@ -18,12 +18,14 @@ Data flow for positions ``x`` (B, T, J, 3) in metres (first-frame root subtracte
 
 Loss (paper eq. 3): ``recon + codebook + beta * commit`` with recon the per-joint Euclidean
 error ||e - e_hat||_2 (not squared). See :meth:`MotionVQVAE.losses` for the normalisation.
+
+The encoder and decoder parts are in :mod:`.blocks`, the loss in :mod:`.losses`, the
+Trainer objective and MPJPE in :mod:`.objective`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any, Literal, Optional, Sequence, Union
 
 import numpy as np
@@ -31,64 +33,11 @@ import torch
 from torch import nn
 
 from flowkit.checks import check_nonnegative, check_positive_int, check_tensor
-from flowkit.types import LossOutput
 
-from .body import (
-    Body,
-    BodyLayout,
-    body_from_channels,
-    body_statistics,
-    bspline_upsample,
-    contact_movement,
-    root_rotation_target,
-    twist_about,
-)
+from .blocks import DilatedResidualStack, JointTransformer, TemporalGRU
+from .body import Body, BodyLayout, body_from_channels, body_statistics, bspline_upsample
+from .losses import VQVAELosses, VQVAEOutput
 from .quantizer import QuantizeStats, VectorQuantizer
-
-
-# ---------------------------------------------------------------------------- parts
-class JointTransformer(nn.Module):
-    """Transformer over the J joint tokens of each frame, batch-first, fused attention.
-
-    Args:
-        num_joints: J tokens per frame.
-        d_model: token width.
-        layers: number of pre-norm Transformer encoder layers.
-        heads: attention heads (must divide d_model).
-        ff_mult: feed-forward width = ff_mult * d_model (PyTorch's default 2048 would
-            dominate the cost at d_model = 64).
-        dropout: dropout inside the layers.
-    """
-
-    def __init__(
-        self, num_joints: int, d_model: int, layers: int, heads: int, ff_mult: int = 2, dropout: float = 0.0
-    ) -> None:
-        super().__init__()
-        if d_model % heads:
-            raise ValueError(f"heads={heads} must divide d_model={d_model}")
-        self.joint_embed = nn.Parameter(torch.randn(num_joints, d_model) * 0.02)
-        layer = nn.TransformerEncoderLayer(
-            d_model,
-            heads,
-            dim_feedforward=ff_mult * d_model,
-            dropout=dropout,
-            activation="gelu",
-            batch_first=True,
-            norm_first=True,
-        )
-        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
-        self.norm = nn.LayerNorm(d_model)
-
-    def forward(self, tokens: torch.Tensor, extra: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """(N, J, d_model) joint features (joint embedding added here) -> (N, J, d_model).
-
-        ``extra`` (N, k, d_model) tokens (e.g. a CLS token) are appended without a joint
-        embedding and returned after the J joints.
-        """
-        tokens = tokens + self.joint_embed
-        if extra is not None:
-            tokens = torch.cat([tokens, extra], dim=1)
-        return self.norm(self.encoder(tokens))
 
 
 def _check_pow2(value: int, name: str) -> int:
@@ -98,85 +47,7 @@ def _check_pow2(value: int, name: str) -> int:
     return value
 
 
-class DilatedResidualStack(nn.Module):
-    """Residual 1-D convolutions over time with growing dilation (``depth`` blocks, rate 3).
-
-    Each block is GELU -> Conv1d(k=3, dilation 3**i) -> GELU -> Conv1d(k=1) plus the input,
-    so ``depth`` = 3 sees 27 frames either side without any recurrence: the CPU-friendly
-    alternative to the GRU (all frames in one batched convolution instead of T sequential
-    matrix products). Input and output are (B, channels, T).
-    """
-
-    def __init__(self, channels: int, depth: int) -> None:
-        super().__init__()
-        self.blocks = nn.ModuleList(
-            nn.Sequential(
-                nn.GELU(),
-                nn.Conv1d(channels, channels, 3, padding=3**i, dilation=3**i),
-                nn.GELU(),
-                nn.Conv1d(channels, channels, 1),
-            )
-            for i in range(depth)
-        )
-
-    def forward(self, h: torch.Tensor) -> torch.Tensor:
-        for block in self.blocks:
-            h = h + block(h)
-        return h
-
-
-class TemporalGRU(nn.Module):
-    """(Bi)GRU over time followed by a projection back to ``channels``; (B, channels, T) in and out.
-
-    The same interface as :class:`DilatedResidualStack`, so the encoder and decoder call
-    either without knowing which one it is.
-    """
-
-    def __init__(self, channels: int, layers: int, bidirectional: bool) -> None:
-        super().__init__()
-        self.gru = nn.GRU(channels, channels, layers, batch_first=True, bidirectional=bidirectional)
-        self.proj = nn.Linear(channels * (2 if bidirectional else 1), channels)
-
-    def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return self.proj(self.gru(h.transpose(1, 2))[0]).transpose(1, 2)
-
-
-@dataclass
-class VQVAEOutput:
-    """Loss terms of one forward pass (all tensors are scalars).
-
-    Attributes:
-        loss: recon + the weighted ``extras`` + codebook + beta * commit (what the optimiser
-            minimises).
-        recon: per-joint Euclidean error term, in units of ``pos_scale`` (see ``losses``).
-        codebook: ||zq - sg(z)||^2 (mean over latent elements; constant when EMA is on).
-        commit: ||sg(zq) - z||^2 (mean over latent elements).
-        mpjpe_m: mean per-joint position error in metres (detached, no root alignment).
-        perplexity: code perplexity of the batch.
-        used_codes: distinct codes in the batch.
-        reset_codes: dead codes reset in this call.
-        codes: (B, L) code indices.
-        velocity: frame-to-frame velocity error term (None unless ``velocity_weight`` > 0),
-            unweighted, in units of ``pos_scale``.
-        extras: every optional term that is on (``velocity``, ``acceleration``, ``contact``,
-            ``twist``, ``root_rotation``), unweighted and detached, by name.
-    """
-
-    loss: torch.Tensor
-    recon: torch.Tensor
-    codebook: torch.Tensor
-    commit: torch.Tensor
-    mpjpe_m: torch.Tensor
-    perplexity: torch.Tensor
-    used_codes: int
-    reset_codes: int
-    codes: torch.Tensor
-    velocity: Optional[torch.Tensor] = None
-    extras: dict[str, torch.Tensor] = field(default_factory=dict)
-
-
-# ---------------------------------------------------------------------------- model
-class MotionVQVAE(nn.Module):
+class MotionVQVAE(VQVAELosses, nn.Module):
     """VQ-VAE over joint-position sequences (DSDFM stage 1).
 
     Args:
@@ -575,92 +446,6 @@ class MotionVQVAE(nn.Module):
         """Encode, quantise and decode (no statistics updated when in eval mode)."""
         return self.decode(self.quantize(self.encode(x))[0])
 
-    def losses(
-        self,
-        x: torch.Tensor,
-        x_hat: torch.Tensor,
-        stats: QuantizeStats,
-        codes: torch.Tensor,
-        root_rotation: Optional[torch.Tensor] = None,
-        rotations: Optional[torch.Tensor] = None,
-    ) -> VQVAEOutput:
-        """Paper eq. 3 from a reconstruction, plus the optional smoothness and body terms.
-
-        recon = per-joint Euclidean error ||e - e_hat||_2 divided by ``pos_scale`` (so the
-        loss is unit-free and its balance with the VQ terms does not depend on metres vs
-        centimetres). ``reduction="mean"`` averages it over (B, T, J) and the VQ terms over
-        latent elements; ``reduction="sum"`` sums over (T, J) and over (L, D) per window and
-        averages over B (the paper's literal sums; T*J times larger recon gradients).
-
-        The weighted extras (each off at weight 0): ``velocity`` and ``acceleration``, the
-        per-joint error of the first / second frame differences in the recon space;
-        ``contact``, the movement per frame of the predicted feet (world positions) on the
-        frames where the real foot rests (within 5 cm of its lowest height in the window,
-        moving under 5 mm per frame); ``twist``, the squared twist of each one-child joint's
-        rotation about its child's rest bone (and of the root's heading-relative rotation
-        about the vertical), which makes the decoder pick the rotations of the project's IK
-        out of the ones that give the same positions (``rotations`` / ``root_rotation``
-        from the body decoder); ``root_rotation``, the Frobenius distance of the decoded
-        root rotation from the data's (Kabsch fit of the root's child bones).
-        """
-        err = torch.linalg.vector_norm(x_hat - x, dim=-1)  # (B, T, J) metres
-        if self.recon_space == "root_relative":
-            y_hat, y = self.to_features(x_hat), self.to_features(x)
-        else:
-            y_hat, y = x_hat, x
-        recon = (err if y is x else torch.linalg.vector_norm(y_hat - y, dim=-1)) / self.pos_scale
-        extras: dict[str, torch.Tensor] = {}
-        if self.velocity_weight > 0:
-            extras["velocity"] = torch.linalg.vector_norm(y_hat.diff(dim=1) - y.diff(dim=1), dim=-1) / self.pos_scale
-        if self.acceleration_weight > 0:
-            acc = y_hat.diff(n=2, dim=1) - y.diff(n=2, dim=1)
-            extras["acceleration"] = torch.linalg.vector_norm(acc, dim=-1) / self.pos_scale
-        if self.contact_weight > 0:
-            extras["contact"] = contact_movement(x, x_hat, self.contact_joints) / self.pos_scale
-        if self.twist_weight > 0 and rotations is not None and root_rotation is not None:
-            joints = self._twist_joints[1:]  # [0] is the root, whose axis is +Y in its heading frame
-            tw = twist_about(rotations[:, :, joints], self.twist_axes[1:]).pow(2)
-            root_tw = twist_about(root_rotation, self.twist_axes[0]).pow(2).unsqueeze(-1)
-            extras["twist"] = torch.cat([root_tw, tw], dim=-1)
-        if self.root_rotation_weight > 0 and rotations is not None:
-            assert self.layout is not None
-            diff = rotations[:, :, self.layout.root] - root_rotation_target(x, self.layout)
-            extras["root_rotation"] = torch.linalg.matrix_norm(diff)
-        codebook, commit = stats.codebook_loss, stats.commit_loss
-        if self.reduction == "mean":
-            recon = recon.mean()
-            extras = {k: v.mean() for k, v in extras.items()}
-        else:
-            B = x.shape[0]
-            n_latent = codes.numel() * self.code_dim / B
-            recon = recon.sum() / B
-            extras = {k: v.sum() / B for k, v in extras.items()}
-            codebook, commit = codebook * n_latent, commit * n_latent
-        vq = commit * self.beta + (0.0 if self.quantizer.ema else codebook)
-        weights = {
-            "velocity": self.velocity_weight,
-            "acceleration": self.acceleration_weight,
-            "contact": self.contact_weight,
-            "twist": self.twist_weight,
-            "root_rotation": self.root_rotation_weight,
-        }
-        loss = recon + vq
-        for name, value in extras.items():
-            loss = loss + weights[name] * value
-        return VQVAEOutput(
-            loss=loss,
-            recon=recon,
-            codebook=codebook.detach(),
-            commit=commit,
-            mpjpe_m=err.detach().mean(),
-            perplexity=stats.perplexity,
-            used_codes=stats.used_codes,
-            reset_codes=stats.reset_codes,
-            codes=codes,
-            velocity=extras["velocity"].detach() if "velocity" in extras else None,
-            extras={k: v.detach() for k, v in extras.items()},
-        )
-
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, VQVAEOutput]:
         """x (B, T, J, 3) -> (x_hat (B, T, J, 3), loss terms :class:`VQVAEOutput`)."""
         z = self.encode(x)
@@ -684,74 +469,3 @@ class MotionVQVAE(nn.Module):
         dec += [self.head] if self.decoder_head == "mlp" else [self.head_in, self.head_spatial, self.head_out]
         code_n = self.quantizer.codebook.numel()
         return {"encoder": enc_n, "decoder": count(dec), "codebook": code_n, "total": enc_n + count(dec) + code_n}
-
-
-# ---------------------------------------------------------------------------- objective + metrics
-def _positions_from_batch(batch: Any) -> torch.Tensor:
-    if isinstance(batch, (tuple, list)):
-        if not batch:
-            raise ValueError("batch is an empty tuple; expected x (B, T, J, 3) or (x, labels)")
-        batch = batch[0]
-    if not isinstance(batch, torch.Tensor):
-        raise ValueError(f"batch must be a (B, T, J, 3) tensor or (x, labels), got {type(batch).__name__}")
-    return batch
-
-
-def vqvae_objective(model: MotionVQVAE, batch: Any, generator: Optional[torch.Generator] = None) -> LossOutput:
-    """Stage-1 objective for :class:`flowkit.train.Trainer` (used without a coupler).
-
-    Args:
-        model: a :class:`MotionVQVAE`.
-        batch: positions (B, T, J, 3) in metres, or a tuple/list ``(positions, labels)``.
-        generator: unused (the quantiser's code resets draw from the global RNG).
-
-    Returns:
-        LossOutput with the eq.-3 loss and metrics ``recon``, ``commit``, ``codebook``,
-        ``mpjpe_mm``, ``perplexity``, ``used_codes``, ``reset_codes``.
-
-    Example:
-        >>> m = MotionVQVAE(num_joints=21, frames=8, d_model=16, layers=1, heads=2, hidden=32,
-        ...                 num_codes=32, code_dim=16)
-        >>> out = vqvae_objective(m, torch.randn(2, 8, 21, 3) * 0.1)
-        >>> sorted(out.metrics)[:3]
-        ['codebook', 'commit', 'mpjpe_mm']
-    """
-    x = _positions_from_batch(batch)
-    x = x.to(next(model.parameters()).device)
-    _, out = model(x)
-    metrics = {
-        "recon": float(out.recon.detach()),
-        "commit": float(out.commit.detach()),
-        "codebook": float(out.codebook),
-        "mpjpe_mm": 1000.0 * float(out.mpjpe_m),
-        "perplexity": float(out.perplexity),
-        "used_codes": float(out.used_codes),
-        "reset_codes": float(out.reset_codes),
-    }
-    metrics.update({name: float(value) for name, value in out.extras.items()})
-    return LossOutput(out.loss, metrics)
-
-
-def mpjpe(x_hat: torch.Tensor, x: torch.Tensor, root_align: bool = True, root_joint: int = 0) -> torch.Tensor:
-    """Mean per-joint position error per window, same units as the inputs.
-
-    Args:
-        x_hat, x: (B, T, J, 3) positions.
-        root_align: subtract each frame's root joint from both before comparing (the
-            standard "MPJPE after root alignment"); False compares the raw positions.
-        root_joint: index of the root joint.
-
-    Returns:
-        (B,) errors.
-
-    Example:
-        >>> x = torch.zeros(1, 2, 3, 3); y = x.clone(); y[..., 0] += 1.0
-        >>> float(mpjpe(y, x, root_align=False)[0]), float(mpjpe(y, x)[0])
-        (1.0, 0.0)
-    """
-    if x_hat.shape != x.shape or x.dim() != 4:
-        raise ValueError(f"x_hat {tuple(x_hat.shape)} and x {tuple(x.shape)} must both be (B, T, J, 3)")
-    if root_align:
-        x_hat = x_hat - x_hat[:, :, root_joint : root_joint + 1]
-        x = x - x[:, :, root_joint : root_joint + 1]
-    return torch.linalg.vector_norm(x_hat - x, dim=-1).mean(dim=(1, 2))

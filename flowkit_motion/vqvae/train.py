@@ -2,7 +2,7 @@
 
 ``train_vqvae`` draws a pool of random 60-frame training windows (``windows_per_clip`` per
 clip, each pass re-cropped), fits the normalisation statistics on it, trains with
-:class:`flowkit.train.Trainer` and :func:`~flowkit_motion.vqvae.model.vqvae_objective`
+:class:`flowkit.train.Trainer` and :func:`~flowkit_motion.vqvae.objective.vqvae_objective`
 (no coupler: each batch of windows goes to the objective as is), then measures the
 reconstruction error on held-out windows and writes ``vqvae.pt`` into the run folder.
 
@@ -34,7 +34,8 @@ from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_write_bytes
 from flowkit.train import TrainConfig, Trainer
 
-from .model import MotionVQVAE, mpjpe, vqvae_objective
+from .model import MotionVQVAE
+from .objective import mpjpe, vqvae_objective
 from .presets import VQVAEPreset, build_vqvae, get_preset
 
 CHECKPOINT_FORMAT = "flowkit-motion-vqvae"

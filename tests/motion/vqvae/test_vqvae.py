@@ -231,7 +231,7 @@ def test_checkpoints_from_before_the_spatial_option_load_as_transformer(test_win
 
 def test_conv_temporal_stack_sees_27_frames():
     """Dilations 1, 3, 9 with kernel 3: an output frame depends on inputs within 13 frames."""
-    from flowkit_motion.vqvae.model import DilatedResidualStack
+    from flowkit_motion.vqvae.blocks import DilatedResidualStack
 
     stack = DilatedResidualStack(4, depth=3)
     h = torch.zeros(1, 4, 60, requires_grad=True)
