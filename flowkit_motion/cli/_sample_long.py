@@ -15,7 +15,8 @@ import argparse
 from typing import Any, Optional
 
 from flowkit_motion.method.given import JOINT_GROUPS, joint_indices, read_clip
-from flowkit_motion.method.long import MAX_SECONDS, check_seconds, generate
+from flowkit_motion.method.long import generate
+from flowkit_motion.method.long_segments import MAX_SECONDS, check_seconds
 
 LONG_OPTIONS = ("seconds", "sequence", "start", "end", "edit")
 

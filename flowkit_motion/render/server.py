@@ -46,7 +46,8 @@ import numpy as np
 import flowkit.samplers
 from flowkit_motion.data import save_samples, write_bvh
 from flowkit_motion.method.given import parse_clip
-from flowkit_motion.method.long import MAX_SECONDS, generate, parse_sequence
+from flowkit_motion.method.long import generate
+from flowkit_motion.method.long_segments import MAX_SECONDS, parse_sequence
 from flowkit_motion.render.guard import Abandoned, FairTurn, WorkBudget, current_budget, watch_model
 from flowkit_motion.render.motion_stats import group_stats
 from flowkit_motion.render.viewer import page_html, skeleton_info

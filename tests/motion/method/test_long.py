@@ -22,7 +22,9 @@ from flowkit_motion.eval.long_report import measure_long_takes
 from flowkit_motion.eval.plausibility import foot_joints
 from flowkit_motion.eval.shipped import pretrained_evaluators
 from flowkit_motion.method.given import joint_groups, joint_indices, parse_clip, read_clip
-from flowkit_motion.method.long import Segment, encoder_context, generate, parse_sequence
+from flowkit_motion.method.long import generate
+from flowkit_motion.method.long_segments import Segment, parse_sequence
+from flowkit_motion.method.long_windows import encoder_context
 from flowkit_motion.method.packed import load_pretrained
 from flowkit_motion.render.server import MAX_CLIP_BODY_BYTES, BadRequest, ViewerApp
 
