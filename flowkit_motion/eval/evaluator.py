@@ -38,6 +38,7 @@ from flowkit.checksum import load_failure, sha256_file
 from flowkit.cli_errors import CorruptFileError
 from flowkit.fileio import atomic_path
 from flowkit_motion.data import canonicalize_facing
+from flowkit_motion.data.humanact12 import CLASS_NAMES
 from flowkit_motion.data.skeletons import get_skeleton
 from flowkit_motion.eval.model import EMBEDDING_DIM, ActionRecognizer
 
@@ -47,20 +48,6 @@ PREPROCESSINGS = ("root-xyz", "facing-z,root-xyz")
 
 HUMANACT12_FILE = "action_recognition_model_humanact12.tar"
 HUMANACT12_SHA256 = "e2d231fd8a425bc642d4c342466d5eaae2ae16e8a67e8dd253820ef5512d7bca"
-HUMANACT12_LABELS = (
-    "warm_up",
-    "walk",
-    "run",
-    "jump",
-    "drink",
-    "lift_dumbbell",
-    "sit",
-    "eat",
-    "turn steering wheel",
-    "phone",
-    "boxing",
-    "throw",
-)
 
 
 @contextlib.contextmanager
@@ -407,7 +394,7 @@ def load_humanact12_evaluator(path: Union[str, os.PathLike, None] = None, verify
         skeleton="smpl-24",
         fps=20.0,
         length=60,
-        label_names=HUMANACT12_LABELS,
+        label_names=CLASS_NAMES,  # the checkpoint's logits are in the dataset's class order
         preprocess="root-xyz",
         meta={
             "file": str(path),
