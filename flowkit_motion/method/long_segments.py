@@ -108,12 +108,10 @@ def frame_conditions(pipe, segments, counts, take_frames, offset, ext) -> tuple[
     return actions, styles
 
 
+# the other functions are parts of flowkit_motion.method.long.generate
 __all__ = [
     "MAX_SECONDS",
     "Segment",
     "check_seconds",
-    "frame_conditions",
     "parse_sequence",
-    "segment_frames",
-    "take_segments",
 ]

@@ -210,17 +210,8 @@ def decoder_space(pipe: Any):
     return decode
 
 
+# the other names are parts of flowkit_motion.method.long.generate
 __all__ = [
-    "TOKEN_TOL",
-    "TakePlan",
-    "decoder_space",
     "encoder_context",
-    "fill_free",
     "fit_to_kept",
-    "held_tokens",
-    "model_heading",
-    "place_window",
-    "take_floor",
-    "turned",
-    "window_origin",
 ]
