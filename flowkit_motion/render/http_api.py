@@ -1,10 +1,10 @@
 """The HTTP side of ``flowkit-motion serve``: routes, guards and limits around a :class:`ViewerApp`.
 
 ``GET /``, ``GET /api/info``, ``POST /api/sample`` (``.npz``, ``.bvh.zip``); see
-:mod:`flowkit_motion.render.server` for the app and docs/viewer.md for the API. Every
-request's ``Host`` / ``Origin`` / ``Content-Type`` pass :class:`OriginGuard` first; a
-silent socket is closed after ``timeout`` seconds; connections beyond ``max_connections``
-get 503 without a thread.
+:mod:`flowkit_motion.render.server` for the app, :mod:`flowkit_motion.render.requests` for
+what a body may hold and docs/viewer.md for the API. Every request's ``Host`` / ``Origin``
+/ ``Content-Type`` pass :class:`OriginGuard` first; a silent socket is closed after
+``timeout`` seconds; connections beyond ``max_connections`` get 503 without a thread.
 
 Example:
     >>> app = ViewerApp(load("runs/dsdfm"))                      # doctest: +SKIP
@@ -21,7 +21,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Optional
 
 from flowkit_motion.render.guard import Abandoned, OriginGuard, client_gone
-from flowkit_motion.render.server import MAX_CLIP_BODY_BYTES, BadRequest, ViewerApp
+from flowkit_motion.render.requests import MAX_CLIP_BODY_BYTES, BadRequest
+from flowkit_motion.render.server import ViewerApp
 
 __all__ = ["make_server"]
 
@@ -121,7 +122,7 @@ class _Handler(BaseHTTPRequestHandler):
             raise BadRequest(f"Content-Length: not an integer: {length!r}") from None
         if size < 0:
             raise BadRequest(f"Content-Length: negative: {size}")
-        # the larger limit of a body with clips; ViewerApp.parse holds one without to MAX_BODY_BYTES
+        # the larger limit of a body with clips; parse_request holds one without to MAX_BODY_BYTES
         if size > MAX_CLIP_BODY_BYTES:
             if size <= 2 * MAX_CLIP_BODY_BYTES:
                 self.rfile.read(size)  # drained, so the client reads the 400 instead of a reset connection

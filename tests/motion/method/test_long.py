@@ -26,7 +26,8 @@ from flowkit_motion.method.long import generate
 from flowkit_motion.method.long_segments import Segment, parse_sequence
 from flowkit_motion.method.long_windows import encoder_context
 from flowkit_motion.method.packed import load_pretrained
-from flowkit_motion.render.server import MAX_CLIP_BODY_BYTES, BadRequest, ViewerApp
+from flowkit_motion.render.requests import MAX_CLIP_BODY_BYTES, BadRequest
+from flowkit_motion.render.server import ViewerApp
 
 
 @pytest.fixture(scope="module")

@@ -175,7 +175,8 @@ def test_twenty_concurrent_requests_each_get_their_own_motions(server, pipe):
 
 
 def test_styles_and_guidance_are_offered_and_checked_when_the_pipeline_has_them(run_dir):
-    from flowkit_motion.render.server import BadRequest, ViewerApp
+    from flowkit_motion.render.requests import BadRequest
+    from flowkit_motion.render.server import ViewerApp
 
     pipe = flowkit_motion.load(run_dir, device="cpu")
     plain = ViewerApp(pipe)
