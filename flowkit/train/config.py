@@ -38,6 +38,9 @@ RESUMABLE_CHANGES = frozenset(
         "tensorboard",
     }
 )
+# Fields added after checkpoints were first written, with the value every older run had:
+# a checkpoint whose config lacks one was written with that value.
+ADDED_FIELDS: dict[str, Any] = {"pool_steps": 1}
 
 
 @dataclass
@@ -91,6 +94,11 @@ class TrainConfig:
         coupling_workers: worker processes that build batches when prefetching (0 = one
             background thread; scipy's assignment solver holds the GIL, so a process is
             what takes exact OT off the critical path).
+        pool_steps: couple this many consecutive steps' batches in one solve over all their
+            points and train on them one batch per step (1 = each batch on its own; see
+            :mod:`flowkit.train.pool`). Needs a coupler and map-style data. With exact OT
+            the pairs come closer to the OT map of the population than those of one
+            batch, for one solve over ``pool_steps * batch_size`` points per pool.
 
     Example:
         >>> cfg = TrainConfig(max_steps=100, batch_size=64, lr=1e-3)
@@ -128,6 +136,7 @@ class TrainConfig:
     tensorboard: bool = True
     prefetch_coupling: bool = True
     coupling_workers: int = 1
+    pool_steps: int = 1
 
     def __post_init__(self) -> None:
         check_options({f.name: getattr(self, f.name) for f in fields(self)}, _spec(), where="TrainConfig")
@@ -160,6 +169,7 @@ class TrainConfig:
         check_positive_int(self.log_every, "log_every")
         if self.coupling_workers < 0:
             raise ValueError(f"coupling_workers must be >= 0, got {self.coupling_workers!r}")
+        check_positive_int(self.pool_steps, "pool_steps")
 
     def total_steps(self, steps_per_epoch: Optional[int]) -> int:
         """The step count the run stops at, given the number of batches per epoch.

@@ -21,7 +21,7 @@ import queue
 import signal
 import threading
 from dataclasses import dataclass
-from typing import Any, Iterator, Optional
+from typing import Any, Callable, Iterable, Iterator, Optional
 
 import numpy as np
 import torch
@@ -195,6 +195,22 @@ def rank_rows(batch: Batch, rank: int, world_size: int) -> Batch:
 
 def couple(coupler: Any, items: Any, generator: torch.Generator) -> Batch:
     """Draw z1 ~ N(0, I) like z0 and pair; ``items`` is z0 or (z0, labels)."""
+    z0, z1, labels = with_noise(items, generator)
+    if labels is None:
+        a, b = coupler.pair(z0, z1, generator=generator)
+        return Batch(a, b, None)
+    a, b, y = coupler.pair(z0, z1, y0=labels, generator=generator)
+    return Batch(a, b, y)
+
+
+def with_noise(items: Any, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    """``(z0, z1, labels)``: ``items`` (z0 or (z0, labels)) with z1 ~ N(0, I) drawn like z0.
+
+    Example:
+        >>> z0, z1, labels = with_noise(torch.zeros(3, 2), seeded_generator(0))
+        >>> tuple(z1.shape), labels is None
+        ((3, 2), True)
+    """
     labels = None
     if isinstance(items, (tuple, list)):
         if len(items) == 1:
@@ -209,11 +225,7 @@ def couple(coupler: Any, items: Any, generator: torch.Generator) -> Batch:
         raise ValueError(f"with a coupler the data z0 must be a floating tensor, got {type(z0).__name__}")
     # drawn on the CPU whatever the data's device: the same numbers on every machine
     z1 = torch.randn(z0.shape, generator=generator, dtype=z0.dtype).to(z0.device)
-    if labels is None:
-        a, b = coupler.pair(z0, z1, generator=generator)
-        return Batch(a, b, None)
-    a, b, y = coupler.pair(z0, z1, y0=labels, generator=generator)
-    return Batch(a, b, y)
+    return z0, z1, labels
 
 
 class _PositionSampler(Sampler):
@@ -232,12 +244,12 @@ class _PositionSampler(Sampler):
                 epoch, index = epoch + 1, 0
 
 
-class _BatchDataset(Dataset):
-    def __init__(self, source: BatchSource) -> None:
-        self.source = source
+class _BuildDataset(Dataset):
+    def __init__(self, build: Callable[..., Any]) -> None:
+        self.build = build
 
-    def __getitem__(self, key: tuple[int, int]) -> Any:
-        return self.source.build(*key)
+    def __getitem__(self, key: tuple[int, ...]) -> Any:
+        return self.build(*key)
 
 
 def stream_batches(source: BatchSource, start: Position, mode: str, workers: int, seed: int) -> Iterator[Any]:
@@ -247,16 +259,25 @@ def stream_batches(source: BatchSource, start: Position, mode: str, workers: int
         mode: "inline" (built when asked), "thread" (one background thread builds the
             next batches) or "process" (``workers`` DataLoader worker processes).
     """
-    sampler = _PositionSampler(start, source.steps_per_epoch)
+    return stream_built(source.build, _PositionSampler(start, source.steps_per_epoch), mode, workers, seed)
+
+
+def stream_built(
+    build: Callable[..., Any], keys: Iterable[tuple[int, ...]], mode: str, workers: int, seed: int
+) -> Iterator[Any]:
+    """``build(*key)`` for every key of ``keys``, in order, built ``mode`` (see :func:`stream_batches`).
+
+    ``build`` must pickle (a bound method of a picklable object) for ``mode="process"``.
+    """
     if mode == "inline":
-        return (source.build(e, i) for e, i in sampler)
+        return (build(*key) for key in keys)
     if mode == "thread":
-        return _threaded((source.build(e, i) for e, i in sampler), depth=2)
+        return _threaded((build(*key) for key in keys), depth=2)
     if mode == "process":
         loader = DataLoader(
-            _BatchDataset(source),
+            _BuildDataset(build),
             batch_size=None,
-            sampler=sampler,
+            sampler=keys,
             num_workers=workers,
             prefetch_factor=2,
             # a generator of our own: otherwise the loader draws its worker seed from the

@@ -46,6 +46,7 @@ from flowkit.train.data import (
 )
 from flowkit.train.ema import EMA
 from flowkit.train.metrics_csv import MetricsCSV
+from flowkit.train.pool import check_pool, pooled_batches
 from flowkit.train.result import TrainResult
 from flowkit.train.rundir import RunLog, prepare, truncate_metrics
 from flowkit.train.schedule import lr_factor
@@ -187,6 +188,7 @@ class Trainer:
                     f" Dataset or iterable of batches, got {type(data).__name__}"
                 ) from None
             self._iterable = data
+        check_pool(config.pool_steps, coupler, self._iterable)
         self.steps_per_epoch = self._source.steps_per_epoch if self._source is not None else None
         self.total_steps = config.total_steps(self.steps_per_epoch)
 
@@ -453,7 +455,11 @@ class Trainer:
             mode = "process"
         spe = self._source.steps_per_epoch
         start = Position(self.step // spe, self.step % spe)
-        stream = stream_batches(self._source, start, mode, cfg.coupling_workers, derive_seed(cfg.seed, 5, self.rank))
+        loader_seed = derive_seed(cfg.seed, 5, self.rank)
+        if cfg.pool_steps > 1:
+            stream = pooled_batches(self._source, cfg.pool_steps, self.step, mode, cfg.coupling_workers, loader_seed)
+        else:
+            stream = stream_batches(self._source, start, mode, cfg.coupling_workers, loader_seed)
         return with_positions(stream, start, spe)
 
     def _next_position(self, used: Position) -> Position:

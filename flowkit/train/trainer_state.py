@@ -31,7 +31,7 @@ from flowkit.train.checkpoint import (
     model_signature,
     save_checkpoint,
 )
-from flowkit.train.config import RESUMABLE_CHANGES
+from flowkit.train.config import ADDED_FIELDS, RESUMABLE_CHANGES
 from flowkit.train.data import Position, derive_seed
 
 
@@ -82,7 +82,7 @@ def restore(trainer: Any, state: dict[str, Any], source: str = "checkpoint") -> 
     problems = compare_state_dicts(state["model_signature"], trainer.model.state_dict())
     if problems:
         raise CheckpointMismatchError(f"{source} is from another model: {problems}")
-    saved, now = state["config"], trainer.config.to_dict()
+    saved, now = {**ADDED_FIELDS, **state["config"]}, trainer.config.to_dict()
     diff = [
         f"{k} (checkpoint {saved.get(k)!r}, now {now.get(k)!r})"
         for k in sorted(set(saved) | set(now))
