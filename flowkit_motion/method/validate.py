@@ -136,6 +136,11 @@ def validate(cfg: Mapping[str, Any], deep: bool = True) -> None:
                 raise ConfigError(
                     f"config key '{where}.{auto[0]}' is set by the pipeline from the latents and labels; remove it"
                 )
+        if sec == "coupler" and "pool_steps" in section:
+            # the pool is the trainer's (which batches are solved together), not a coupler's
+            raise ConfigError(
+                "config key 'stage2.coupler.pool_steps' is a training option: set stage2.train.pool_steps instead"
+            )
         if not deep:
             continue
         try:

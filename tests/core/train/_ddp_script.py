@@ -1,12 +1,12 @@
 """Training script for the DDP tests; run with `torchrun --standalone --nproc_per_node=2`
 or plain `python` (single process). Rank 0 writes RUN_DIR/final.pt.
 
-usage: _ddp_script.py RUN_DIR [--resume] [--steps N] [--objective regression|fm|ot|dsm] [--workers N]
+usage: _ddp_script.py RUN_DIR [--resume] [--steps N] [--objective regression|fm|ot|dsm] [--workers N] [--pool K]
 
 regression: a deterministic objective; fm: a sort coupler and flow matching with direct
 torch.rand draws; ot: the registry's exact_ot coupler within labels and DerODE with
 condition dropout (random t, t' and coins); dsm: VP denoising score matching without a
-coupler (random t and noise drawn by the objective).
+coupler (random t and noise drawn by the objective). --pool K: TrainConfig.pool_steps.
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--objective", default="regression")
     ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--pool", type=int, default=1)
     args = ap.parse_args(argv)
     g = torch.Generator().manual_seed(0)
     x = torch.randn(256, 2, generator=g)
@@ -88,6 +89,7 @@ def main(argv: list[str]) -> int:
         progress=False,
         tensorboard=False,
         coupling_workers=args.workers,
+        pool_steps=args.pool,
     )
     trainer = Trainer(model, objective, data, cfg, coupler=coupler, run_dir=args.run_dir)
     result = trainer.fit(resume=args.resume)

@@ -70,6 +70,19 @@ def test_exact_ot_and_random_draws_match_one_process(tmp_path, workers):
     assert _max_diff(_weights(single), _weights(ddp)) < 1e-5
 
 
+def test_pooled_exact_ot_over_two_ranks_matches_one_process_and_resumes_inside_a_pool(tmp_path):
+    # pool_steps=4: every rank solves each pool of 4 global batches and keeps its slices;
+    # the 2-rank run stops at step 10 (inside the pool of steps 8-11) and resumes
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    _run(single, 1, "--objective", "ot", "--pool", "4", "--workers", "1")
+    _run(ddp, 2, "--objective", "ot", "--pool", "4", "--steps", "10")
+    _run(ddp, 2, "--objective", "ot", "--pool", "4", "--workers", "1", "--resume")
+    assert _max_diff(_weights(single), _weights(ddp)) < 1e-5
+    unpooled = tmp_path / "unpooled"
+    _run(unpooled, 1, "--objective", "ot")
+    assert _max_diff(_weights(single), _weights(unpooled)) > 1e-3  # the pool changed the pairs
+
+
 def test_denoising_score_matching_noise_matches_one_process(tmp_path):
     single, ddp = tmp_path / "single", tmp_path / "ddp"
     _run(single, 1, "--objective", "dsm")

@@ -19,6 +19,8 @@ from flowkit_motion.method.config import (
 from flowkit_motion.method.latents import LatentStats, max_pairwise_distance, resolve_auto_options
 from flowkit_motion.method.rundir import read_run_config
 from flowkit_motion.method.schema import ConfigError
+from flowkit_motion.method.stage2 import train_config
+from flowkit_motion.method.validate import preflight
 
 METHODS = ["dsdfm", "vpsde", "vesde", "fm-random", "ot-nocl"]
 
@@ -106,6 +108,11 @@ def test_overrides_types_and_section_replacement():
             r"incompatible config: sampler 'divsde' integrates a drift, but objective 'dsm_vp' "
             r"predicts a score under VPSDE; samplers that fit: vp_sde",
         ),
+        ("stage2.train.pool_steps=2.5", r"\[stage2.train\]: option 'pool_steps' must be int, got float 2.5"),
+        (
+            "stage2.coupler.pool_steps=4",
+            r"'stage2.coupler.pool_steps' is a training option",
+        ),
         ("stage2.sampler", r"must look like key.path=value"),
         ("stage2=1", r"is a section"),
     ],
@@ -113,6 +120,14 @@ def test_overrides_types_and_section_replacement():
 def test_bad_overrides_name_the_key(override, message):
     with pytest.raises(ConfigError, match=message):
         load_config("dsdfm", overrides=[override])
+
+
+def test_pool_steps_is_a_stage2_train_key_checked_before_training():
+    cfg = load_config("dsdfm", profile="tiny", overrides=["stage2.train.pool_steps=4"])
+    preflight(cfg)
+    assert train_config(cfg).pool_steps == 4
+    with pytest.raises(ConfigError, match=r"\[stage2.train\] pool_steps must be a positive integer, got 0"):
+        preflight(load_config("dsdfm", profile="tiny", overrides=["stage2.train.pool_steps=0"]))
 
 
 def test_unknown_config_name_lists_the_shipped_ones(tmp_path):
