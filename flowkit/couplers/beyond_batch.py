@@ -15,7 +15,8 @@ OT plan the smaller the batch. Two ways to pair more points at once:
 * **A pool of k steps** (:class:`OTPool`): k consecutive batches are coupled in one
   solve over ``k * B`` points, then handed out one batch per step (each batch's data rows
   with the noise matched to them). The solve is O((kB)^3) in the worst case but runs once
-  per k steps.
+  per k steps. :class:`flowkit.train.Trainer` pools its own batches this way with
+  ``TrainConfig(pool_steps=k)`` (:mod:`flowkit.train.pool`).
 
 Example:
     >>> import torch, flowkit
