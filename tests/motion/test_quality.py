@@ -107,15 +107,19 @@ def test_quality_config_extends_dsdfm_and_changes_only_named_keys():
     assert ds2["stage1"] == {**deep4["stage1"], "model": {**deep4["stage1"]["model"], "downsample": 2}}
     assert ds2["stage2"]["drift"] == {**deep4["stage2"]["drift"], "patch": 2}
     assert {**ds2["stage2"], "drift": None} == {**deep4["stage2"], "drift": None}
+    # quality-body: quality-deep4 on the body decoder, everything else equal
+    body = load_config("dsdfm-quality", profile="quality-body")
+    assert body["stage1"] == {**deep4["stage1"], "preset": "cpu-quick-body"}
+    assert body["stage2"] == deep4["stage2"]
     assert quality["stage2"]["train"]["max_steps"] > 5 * 540  # cpu-quick: 30 epochs = 540 steps
     demo = load_config("dsdfm-quality", profile="demo")
-    assert demo["stage1"] == dsdfm["stage1"]  # the MLP VQ-VAE is faster but costs the demo's FID
-    assert demo["stage2"]["sampler"] == {"name": "dpmpp_2m", "steps": 10, "shift": 2.0}
-    assert demo["stage2"]["guidance"] == 2.5
-    # the demo keeps cpu-quick's network; its 2 threads pay for a third more epochs in its
-    # 10-minute budget
+    # the body decoder with the per-frame MLP encoder: rigid bones, and half the stage-1 time
+    assert demo["stage1"]["preset"] == "cpu-quick-body" and demo["stage1"]["model"] == {"spatial": "mlp"}
+    assert demo["stage2"]["sampler"] == {"name": "dpmpp_2m", "steps": 10, "shift": 4.0}
+    assert demo["stage2"]["guidance"] == 3.0
+    # the demo keeps cpu-quick's network; the minutes the MLP stage 1 saves pay for 80 epochs
     assert demo["stage2"]["drift"] == dsdfm["stage2"]["drift"]
-    assert demo["stage2"]["train"]["epochs"] == 40 > dsdfm["stage2"]["train"]["epochs"] == 30
+    assert demo["stage2"]["train"]["epochs"] == 80 > dsdfm["stage2"]["train"]["epochs"] == 30
     # plain exact-OT flow matching, as the shipped model (J_CL measured no better there)
     assert demo["stage2"]["objective"]["lambda_cl"] == 0.0 < dsdfm["stage2"]["objective"]["lambda_cl"]
 
