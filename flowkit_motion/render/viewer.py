@@ -1,10 +1,10 @@
 """A self-contained HTML page of animated 3D skeletons (no network, no libraries).
 
-The page is one file: the hand-written canvas renderer (``static/viewer.js``), its style
-sheet and the motions, quantised to int16 steps of at most 1 mm around a per-motion
-origin and base64-encoded (100 motions of 60 frames x 21 joints take about 1 MB). Each
-tile can be orbited, zoomed and panned, and downloads its motion as BVH written in the
-page's JavaScript. The same page, in live mode, is what ``flowkit-motion serve`` shows.
+The page is one file: the hand-written canvas renderer (the ``static/`` scripts named in
+``SCRIPTS``, inlined in order), its style sheet and the motions, quantised to int16 steps
+of at most 1 mm around a per-motion origin and base64-encoded (100 motions of 60 frames
+x 21 joints take about 1 MB). Each tile can be orbited, zoomed and panned, and downloads
+its motion as BVH written in the page's JavaScript. The same page, in live mode, is what ``flowkit-motion serve`` shows.
 
 Example:
     >>> import numpy as np
@@ -42,9 +42,13 @@ __all__ = [
     "page_html",
     "write_page",
     "STATIC",
+    "SCRIPTS",
 ]
 
 STATIC = Path(__file__).resolve().parent / "static"
+# The page's scripts, inlined in this order: each but the last defines one global
+# (flowkitLong, flowkitBVH, ...) that the later ones use; viewer.js starts the page.
+SCRIPTS = ("viewer_long.js", "viewer_bvh.js", "viewer_tile.js", "viewer_panel.js", "viewer_live.js", "viewer.js")
 MAX_STEP_M = 0.001  # quantisation step (metres) for motions spanning under 65 m
 
 
@@ -142,8 +146,7 @@ def skeleton_info(skeleton: Skeleton) -> Dict[str, Any]:
 def _template() -> str:
     html = (STATIC / "viewer.html").read_text(encoding="utf-8")
     html = html.replace("/*__CSS__*/", (STATIC / "viewer.css").read_text(encoding="utf-8"))
-    # the live long-take controls first: viewer.js builds them in live mode
-    js = "\n".join((STATIC / name).read_text(encoding="utf-8") for name in ("viewer_long.js", "viewer.js"))
+    js = "\n".join((STATIC / name).read_text(encoding="utf-8") for name in SCRIPTS)
     return html.replace("/*__JS__*/", js)
 
 

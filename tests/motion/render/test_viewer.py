@@ -20,7 +20,15 @@ from flowkit_motion.data import (
     skeleton_from_hierarchy,
 )
 from flowkit_motion.eval import measure_plausibility
-from flowkit_motion.render.viewer import Group, decode_motion, encode_motion, joint_sides, page_html
+from flowkit_motion.render.viewer import (
+    SCRIPTS,
+    STATIC,
+    Group,
+    decode_motion,
+    encode_motion,
+    joint_sides,
+    page_html,
+)
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures" / "bandai-mini"
 SKEL = get_skeleton("bandai-namco-2")
@@ -63,6 +71,21 @@ def test_hundred_motions_fit_in_five_megabytes_with_no_network_reference():
     assert not re.search(r"""(src|href)=["'](?!data:|#)""", html.replace('href="#"', ""))
     data = page_data(html)
     assert len(data["groups"][0]["motions"]) == 100
+
+
+def test_page_inlines_every_script_of_static_in_load_order():
+    # a script left out of SCRIPTS would be shipped but never run (its global undefined)
+    assert sorted(SCRIPTS) == sorted(p.name for p in STATIC.glob("*.js"))
+    assert SCRIPTS[-1] == "viewer.js"  # it starts the page, so everything it calls must exist
+    html = page_html([Group("", np.zeros((1, 2, 21, 3), np.float32))], SKEL, fps=20)
+    at = [html.index((STATIC / name).read_text(encoding="utf-8")) for name in SCRIPTS]
+    assert at == sorted(at)
+    for name in SCRIPTS[:-1]:
+        defined = re.search(r"^var (flowkit\w+) = ", (STATIC / name).read_text(encoding="utf-8"), re.M).group(1)
+        later = "".join((STATIC / n).read_text(encoding="utf-8") for n in SCRIPTS[SCRIPTS.index(name) + 1 :])
+        assert defined + "." in later, f"{name}: {defined} is used by no later script"
+        earlier = "".join((STATIC / n).read_text(encoding="utf-8") for n in SCRIPTS[: SCRIPTS.index(name)])
+        assert defined + "." not in earlier.replace("var " + defined, ""), f"{name}: {defined} used before it loads"
 
 
 def test_left_and_right_joints_are_told_apart_for_every_known_skeleton():
