@@ -307,7 +307,7 @@ def test_the_shipped_model_is_what_its_profile_resolves_to():
     card = json.loads((folder / MODEL_CARD).read_text())
     packed = tomllib.loads((folder / "config.toml").read_text())
     profile = card["method"]["profile"]
-    assert profile == "quality-deep4" and packed == load_config("dsdfm-quality", profile=profile)
+    assert profile == "quality-body" and packed == load_config("dsdfm-quality", profile=profile)
     rec = card["recommended_sampling"]
     assert rec == {
         "sampler": packed["stage2"]["sampler"],
