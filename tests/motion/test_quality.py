@@ -163,13 +163,17 @@ def test_demo_table_sets_the_demo_beside_the_pretrained_card():
     rows = card["metrics"]["rows"]
     gen = next(k for k in rows if k not in ("Real", "Reconstruction"))
     mine = {"rows": {"demo-run": {"fid": {"mean": 9.876}, "accuracy": {"mean": 0.123}}}}
+    card_plaus = (card["metrics"].get("plausibility") or {}).get("rows") or {}
+    n_plaus = 5 if card_plaus else 0  # the card's plausibility rows bring their columns
     table = pretrained_comparison(mine, "demo-run").splitlines()
-    assert "9.876" in table[3] and "0.123" in table[3] and table[3].count(" - ") == 3
+    assert "9.876" in table[3] and "0.123" in table[3] and table[3].count(" - ") == 3 + n_plaus
     assert f"{rows[gen]['fid']['mean']:.3f}" in table[4]
+    if card_plaus:
+        assert "Jerk m/s³" in table[1] and f"{card_plaus[gen]['jerk']['mean']:.3f}" in table[4]
     assert f"{rows['Real']['accuracy']['mean']:.3f}" in table[5]
     assert f"{rows['Reconstruction']['fid']['mean']:.3f}" in table[6]
     assert pretrained_comparison(mine, "another-row") == ""
-    # the demo's plausibility rows add their columns (the card's too, once it carries them)
+    # the demo's plausibility rows fill their columns
     mine["plausibility"] = {"rows": {"demo-run": {"jerk": {"mean": 71.5}, "skate_speed": {"mean": None}}}}
     table = pretrained_comparison(mine, "demo-run").splitlines()
     assert "Jerk m/s³" in table[1] and "Bone std mm" in table[1] and "71.500" in table[3]
